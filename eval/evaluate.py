@@ -1,0 +1,22 @@
+"""Evaluate: ``python eval/evaluate.py experiment=paper [overrides]``. See README.md."""
+from pathlib import Path
+
+import hydra
+
+from settling.cli import preflight, run_task
+from settling.config import register_configs
+from settling.harness import check_common, evaluate
+
+CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "configs")
+register_configs()
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="eval")
+def main(cfg):
+    metrics = run_task(evaluate, cfg)
+    return metrics.get("objective") if isinstance(metrics, dict) else None
+
+
+if __name__ == "__main__":
+    preflight(CONFIG_DIR, "eval", check=check_common)
+    main()

@@ -1,0 +1,254 @@
+"""Evidence I and IV of the paper: Table 2, the 1,200-run sweep, the ablations, the figures.
+
+``run(cfg, out_dir)`` is the runner behind ``python eval/evaluate.py experiment=paper``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from settling import plots
+from settling.baselines import direct_descent, mean_aggregate, stochastic_denoise
+from settling.envs.geometric import (NOMINAL_CENTRES, clearances, conditional_mean_path, custom_contexts,
+                                     designated_modes, is_valid, mode_profile, path_metrics, summarize, waypoint_x)
+from settling.harness import contexts_from_cfg, run_methods, wilson_interval
+from settling.methods import Settling, analytic_constraint, operator_config
+from settling.proposals import ConditionalMean
+from settling.reporting import Reporter
+from settling.states import make_state_space
+
+# The paper's printed numbers (Table 2, section 7.1.3), shown next to ours; never used to compute.
+PAPER_TABLE = {
+    "mean": {"successes": 0, "smoothness": 0.00000, "clearance": -0.235, "label": "Mean-seeking aggregate"},
+    "denoise": {"successes": 100, "smoothness": 0.02631, "clearance": 0.045, "label": "Stochastic denoising"},
+    "descent": {"successes": 0, "smoothness": 0.03022, "clearance": -0.178, "label": "Direct energy descent"},
+    "descent_exact": {"successes": None, "smoothness": None, "clearance": None,
+                      "label": "Direct descent, exact gradient"},
+    "settling": {"successes": 99, "smoothness": 0.00092, "clearance": 0.027, "label": "Settling"},
+}
+PAPER_SWEEP = {"jitter": [100, 100, 99, 99, 97, 98], "sigma": [100, 100, 100, 99, 94, 94]}
+
+NOTES = {
+    "clearance": (
+        "The paper's clearance column is reproduced when each method's path is measured against the "
+        "NOMINAL obstacle centres (-0.4, 0) and (0.4, 0) instead of the jittered ones it was evaluated on: "
+        "that gives -0.2346, 0.0452, -0.1778 and 0.0277 against the printed -0.235, 0.045, -0.178 and 0.027 "
+        "(the last rounds to 0.028, not 0.027). The success counts, which use the jittered centres, match "
+        "exactly, so the released metric code most likely reads the nominal centres. We report clearance "
+        "against the contexts' own (jittered) centres, the quantity the paper defines, as `clearance`, and "
+        "the nominal-centre variant as `clearance_nominal_centres`."),
+    "clearance_q05": (
+        "The paper says the 5th-percentile clearance of the jitter sweep stays above 0.0347. We measure "
+        "0.0400, 0.0389, 0.0364, 0.0370, 0.0350 and 0.0342 for jitter 0 .. 0.20: the claim holds up to jitter "
+        "0.16 and fails at 0.20 by 0.0005, with every numpy percentile method (0.0339 .. 0.0342). "
+        "The median (about 0.0495) matches."),
+    "descent_exact": (
+        "Direct descent with the exact smoothness gradient instead of the released shifted stencil; "
+        "evidence-I.md states 5/100 and roughness 0.0007 for it."),
+}
+
+
+def settling_method(cfg, *, steps=None, lr=None, sigma=None, record=False):
+    """The analytic Settling operator of the config, with optional overrides for diagnostics."""
+    overrides = {k: v for k, v in dict(steps=steps, lr=lr, sigma=sigma).items() if v is not None}
+    op = replace(operator_config(cfg), **overrides)
+    space = make_state_space(op.state).to(device=cfg.device)
+    return Settling(space, ConditionalMean(space), analytic_constraint(space, op), op, record=record)
+
+
+def table_methods(cfg) -> dict:
+    settling = settling_method(cfg)
+    return {
+        "mean": mean_aggregate,
+        "denoise": stochastic_denoise,
+        "descent": direct_descent,
+        "descent_exact": lambda ctx: direct_descent(ctx, exact=True),
+        "settling": settling,
+    }
+
+
+def nominal_centre_clearance(waypoints, ctx) -> float:
+    nominal = custom_contexts(np.tile(np.asarray(NOMINAL_CENTRES), (len(ctx), 1, 1)),
+                              dtype=waypoints.dtype, device=waypoints.device)
+    return float(clearances(waypoints, nominal).flatten(1).amin(1).mean())
+
+
+def run_sweep(cfg) -> tuple[list, dict]:
+    """The 1,200-run sweep: jitter at fixed sigma, sigma at fixed jitter; each point one batch."""
+    rows, raw = [], {}
+    for kind, values in (("jitter", cfg.sweep.jitters), ("sigma", cfg.sweep.sigmas)):
+        for v in values:
+            jitter = v if kind == "jitter" else cfg.sweep.sigma_jitter
+            sigma = cfg.sweep.jitter_sigma if kind == "jitter" else v
+            ctx = contexts_from_cfg(cfg, jitter=jitter)
+            wp, info = settling_method(cfg, sigma=sigma)(ctx)
+            m = path_metrics(wp, ctx, info["diverged"])
+            clr = m["clearance"].cpu().numpy()
+            rows.append({"sweep": kind, "jitter": float(jitter), "sigma": float(sigma),
+                         "successes": int(m["success"].sum()), "n": len(ctx),
+                         "clearance_median": float(np.median(clr)),
+                         "clearance_q05": float(np.percentile(clr, 5)),
+                         "failed_seeds": [int(s) for s in ctx.seeds[~m["success"].cpu()]]})
+            raw[(kind, float(v))] = clr
+    return rows, raw
+
+
+def run_ablations(cfg) -> dict:
+    ctx = contexts_from_cfg(cfg)
+    frozen = score(settling_method(cfg, steps=0), ctx)
+    # The exactly symmetric context: nominal obstacles, proposal exactly at the saddle, no tie-break.
+    sym = custom_contexts([NOMINAL_CENTRES], dtype=ctx.centres.dtype, device=cfg.device)
+    wp, info = settling_method(cfg, sigma=0.0)(sym)
+    no_tb = summarize(path_metrics(wp, sym, info["diverged"]), sym.seeds)
+    no_tb["final_grad_norm"] = float(info["stats"].final_grad_norm[0])
+    no_tb["max_abs_height"] = float(info["state"].abs().max())
+    # sigma = 0 on the jittered contexts: the jitter itself breaks the symmetry.
+    sigma0 = score(settling_method(cfg, sigma=0.0), ctx)
+    return {"frozen": frozen, "no_tie_break": no_tb, "sigma0_jittered": sigma0}
+
+
+def score(method, ctx) -> dict:
+    wp, info = method(ctx)
+    return summarize(path_metrics(wp, ctx, info["diverged"]), ctx.seeds)
+
+
+class AmbiguityMean(torch.nn.Module):
+    """Conditional mean of the ambiguity sweep's modes, (0.72 + a) b(x) and -(0.72 - a) b(x): a b(x),
+    with a read from the context (both centres sit at y = a)."""
+
+    def __init__(self, space):
+        super().__init__()
+        self.space = space
+
+    def forward(self, ctx):
+        alpha = ctx.centres[:, 0, 1]                                                          # (B,)
+        x = torch.as_tensor(waypoint_x(self.space.n_waypoints), dtype=alpha.dtype, device=alpha.device)
+        b = torch.as_tensor(mode_profile(x.cpu().numpy()), dtype=alpha.dtype, device=alpha.device)
+        wp = torch.stack((x.expand(len(ctx), -1), alpha[:, None] * b), dim=-1)                # (B, N, 2)
+        return self.space.encode(wp)
+
+
+def ambiguity_sweep(cfg) -> dict:
+    """Both centres move to y = +alpha; modes 0.72 +/- alpha; proposal = their mean (in state space).
+
+    ``single_run``: the released diagnostic, one shared default_rng(seed) across alphas (binary).
+    ``probability``: the same question over ``commitment_seeds`` context seeds per alpha, with
+    Wilson intervals, using each seed's tie-break stream.
+    """
+    f = cfg.figures
+    alphas = np.linspace(0.0, f.ambiguity_max, f.ambiguity_n)
+    dtype = contexts_from_cfg(cfg, n=1).centres.dtype
+    method = settling_method(cfg, steps=f.ambiguity_steps)
+    space = method.space
+    method.proposal = AmbiguityMean(space)
+    interior = ~space.pin((-1.0, 0.0), (1.0, 0.0)).mask
+    centres = np.array([[[-0.4, a], [0.4, a]] for a in alphas])
+    ctx = custom_contexts(centres, dtype=dtype, device=cfg.device)
+    means = np.stack([conditional_mean_path(40, 0.72 + a, 0.72 - a) for a in alphas])       # (A, N, 2)
+    mean_wp = torch.as_tensor(means, dtype=dtype, device=cfg.device)
+
+    rng = np.random.default_rng(f.ambiguity_seed)
+    eps = np.zeros((len(alphas), space.dim))
+    for a in range(len(alphas)):
+        eps[a, interior.numpy()] = rng.normal(0.0, cfg.operator.sigma, int(interior.sum()))
+    wp, info = method(ctx, tie_break=torch.as_tensor(eps, dtype=dtype, device=cfg.device))
+    mid = wp.shape[1] // 2
+    committed = (wp[:, mid, 1].abs() > f.commit_threshold).cpu()
+    single = {"alpha": alphas.tolist(), "mean_valid": is_valid(mean_wp, ctx).cpu().tolist(),
+              "settling_valid": is_valid(wp, ctx).cpu().tolist(), "committed": committed.tolist(),
+              "settled_y_mid": wp[:, mid, 1].cpu().tolist()}
+
+    S = f.commitment_seeds
+    rep = custom_contexts(np.repeat(centres, S, axis=0), seeds=np.tile(np.arange(S), len(alphas)),
+                          dtype=dtype, device=cfg.device)                                      # seeds 0..S-1 per alpha
+    wp_r, _ = method(rep)
+    com = (wp_r[:, mid, 1].abs() > f.commit_threshold).reshape(len(alphas), S).cpu()
+    up = (wp_r[:, mid, 1] > f.commit_threshold).reshape(len(alphas), S).cpu()
+    val = is_valid(wp_r, rep).reshape(len(alphas), S).cpu()
+    prob = []
+    for a in range(len(alphas)):
+        k = int(com[a].sum())
+        lo, hi = wilson_interval(k, S)
+        prob.append({"alpha": float(alphas[a]), "committed": k, "upper": int(up[a].sum()), "valid": int(val[a].sum()),
+                     "n": S, "p": k / S, "wilson_lo": lo, "wilson_hi": hi})
+    return {"single_run": single, "probability": prob}
+
+
+def dynamics_run(cfg):
+    """The released dynamics figure: nominal context, lr 0.006, sigma 0.025, default_rng(42)."""
+    f = cfg.figures
+    method = settling_method(cfg, steps=f.dynamics_steps, lr=f.dynamics_lr, sigma=f.dynamics_sigma, record=True)
+    ctx = custom_contexts([NOMINAL_CENTRES], dtype=torch.float64, device=cfg.device)
+    interior = ~method.space.pin(ctx.start, ctx.goal).mask
+    eps = torch.zeros(1, method.space.dim, dtype=torch.float64, device=cfg.device)
+    eps[0, interior] = torch.as_tensor(np.random.default_rng(f.dynamics_seed).normal(0.0, f.dynamics_sigma,
+                                                                                   int(interior.sum())))
+    wp, info = method(ctx, tie_break=eps)
+    traj = method.space.decode(info["stats"].trajectory[:, 0])                                # (K+1, N, 2)
+    return ctx, traj, info["stats"]
+
+
+def run(cfg, out_dir: Path) -> dict:
+    timing = {}
+    t0 = time.perf_counter()
+    ctx = contexts_from_cfg(cfg)
+    table = run_methods(table_methods(cfg), ctx)
+    raw = table.pop("_raw")
+    for name, row in table.items():
+        row["clearance_nominal_centres"] = nominal_centre_clearance(raw[name]["waypoints"], ctx)
+    timing["table_s"] = time.perf_counter() - t0
+    s = raw["settling"]["info"]["stats"]
+    table["settling"]["converged"] = int(s.converged.sum())
+
+    metrics = {"experiment": "paper", "table": table, "timing": timing, "notes": NOTES}
+    if cfg.sweep.enabled:
+        t0 = time.perf_counter()
+        metrics["sweep"], sweep_raw = run_sweep(cfg)
+        timing["sweep_s"] = time.perf_counter() - t0
+    if cfg.ablations:
+        t0 = time.perf_counter()
+        metrics["ablations"] = run_ablations(cfg)
+        timing["ablations_s"] = time.perf_counter() - t0
+
+    reporter = Reporter(out_dir, cfg)
+    rows = [(PAPER_TABLE[k]["label"], table[k], PAPER_TABLE[k]) for k in PAPER_TABLE]
+    reporter.table("Table 2 (Evidence I)", rows)
+    if cfg.sweep.enabled:
+        reporter.sweep(metrics["sweep"], PAPER_SWEEP)
+    if cfg.ablations:
+        reporter.ablations(metrics["ablations"])
+    reporter.scalars("table", {k: {f: v[f] for f in ("success_rate", "smoothness", "clearance")} for k, v in table.items()})
+
+    if cfg.figures.enabled:
+        t0 = time.perf_counter()
+        metrics["ambiguity"] = ambiguity_sweep(cfg)
+        nominal = custom_contexts([NOMINAL_CENTRES], dtype=torch.float64, device=cfg.device)
+        nominal_runs = {name: m(nominal) for name, m in table_methods(cfg).items() if name != "descent_exact"}
+        dyn_ctx, traj, dyn_stats = dynamics_run(cfg)
+        figs = {
+            "environment": plots.environment(nominal, designated_modes()),
+            "mean_collapse": plots.mean_collapse(nominal, designated_modes(), conditional_mean_path()),
+            "operators": plots.operator_comparison(nominal, {k: v[0][0].cpu() for k, v in nominal_runs.items()},
+                                                   {k: PAPER_TABLE[k]["label"] for k in nominal_runs}),
+            "dynamics": plots.dynamics_snapshots(dyn_ctx, traj, list(cfg.figures.snapshots)),
+            "robustness": plots.robustness_sweeps(metrics["sweep"]) if cfg.sweep.enabled else None,
+            "energy_convergence": plots.energy_convergence(
+                {PAPER_TABLE[k]["label"]: v[1].get("energy") for k, v in nominal_runs.items()}),
+            "ambiguity": plots.ambiguity_paper(metrics["ambiguity"]["single_run"]),
+            "commitment_probability": plots.commitment_probability(metrics["ambiguity"]["probability"]),
+            "landscape": plots.reduced_landscape(),
+        }
+        for name, fig in figs.items():
+            if fig is not None:
+                reporter.figure(name, fig)
+        if cfg.figures.animation:
+            plots.settling_animation(dyn_ctx, traj, out_dir / "settling_animation.gif")
+        timing["figures_s"] = time.perf_counter() - t0
+    reporter.hparams({"operator/" + k: v for k, v in cfg.operator.items() if v is not None},
+                     {"hparam/settling_success": table["settling"]["success_rate"]})
+    reporter.close()
+    return metrics

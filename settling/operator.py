@@ -1,0 +1,121 @@
+"""The settling operator: the paper's Algorithm 1, batched over contexts.
+
+    s(0) = proposal + tie_break                 # one-time tie-break, never re-injected
+    for k in 0 .. K-1:
+        g = grad_s E(s(k), c)                   # analytic when the energy has one, else autograd
+        g[pinned] = 0
+        g = g * min(1, clip / |g|)              # optional per-sample global-norm clip
+        s(k+1) = Proj(s(k) - lr * g)            # optional projection, then pinned coords reset
+
+The energy is any callable ``E(state (B, D), context) -> (B,)``; analytic energies and learned
+critics are interchangeable. ``settle`` returns the final state and a ``SettleStats`` of
+per-sample tensors. Nothing in the loop synchronises with the host, and recording the
+trajectory is off unless asked for.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import torch
+
+from settling.energies.analytic import energy_and_grad
+from settling.states import Pin
+
+
+@dataclass
+class SettleStats:
+    """Per-sample statistics of one settling run (B = batch, K = steps)."""
+
+    energy: torch.Tensor                 # (B, K+1) energy at s(0) .. s(K)
+    grad_norm: torch.Tensor              # (B, K)   norm of the pinned, unclipped gradient at s(0) .. s(K-1)
+    converged: torch.Tensor              # (B,) bool: final gradient norm below ``tol``
+    diverged: torch.Tensor               # (B,) bool: any NaN or inf in the state, energy or gradient
+    final_grad_norm: torch.Tensor        # (B,) gradient norm at s(K)
+    trajectory: Optional[torch.Tensor] = None  # (K+1, B, D) when ``record=True``
+
+
+def check_settle_args(steps, lr, clip, tol):
+    if int(steps) != steps or steps < 0:
+        raise ValueError(f"steps must be a non-negative integer, got {steps}")
+    if not lr > 0:
+        raise ValueError(f"step size lr must be > 0, got {lr}")
+    if clip is not None and not clip > 0:
+        raise ValueError(f"clip must be > 0 or None, got {clip}")
+    if not tol >= 0:
+        raise ValueError(f"tol must be >= 0, got {tol}")
+
+
+def settle(
+    state0: torch.Tensor,
+    context,
+    energy: Callable,
+    *,
+    steps: int,
+    lr: float,
+    tie_break: Optional[torch.Tensor] = None,
+    clip: Optional[float] = None,
+    pin: Optional[Pin] = None,
+    project: Optional[Callable[[torch.Tensor], torch.Tensor]] = None,
+    grad: str = "auto",
+    record: bool = False,
+    tol: float = 1e-3,
+    step_hook: Optional[Callable] = None,
+) -> tuple[torch.Tensor, SettleStats]:
+    """Relax ``state0`` (B, D) on ``energy`` for ``steps`` gradient steps of size ``lr``.
+
+    ``tie_break`` (B, D) is added once to the initial state. ``pin`` holds coordinates fixed.
+    ``project`` maps a state onto simple domain bounds after each step. ``grad`` is 'auto'
+    (the energy's analytic gradient when it has one) or 'autograd'. ``step_hook(k, s, g_applied)``,
+    if given, is called after each step's update is computed (for diagnostics; it must not
+    modify its arguments).
+    """
+    check_settle_args(steps, lr, clip, tol)
+    if state0.ndim != 2:
+        raise ValueError(f"state0 must be (B, D), got shape {tuple(state0.shape)}")
+    B, D = state0.shape
+    s = state0.detach().clone()
+    if tie_break is not None:
+        if tie_break.shape != s.shape:
+            raise ValueError(f"tie_break must match the state's shape {tuple(s.shape)}, got {tuple(tie_break.shape)}")
+        s = s + tie_break
+    if pin is not None:
+        mask = pin.mask.to(s.device)                                  # (D,)
+        values = pin.values.to(device=s.device, dtype=s.dtype).expand(B, D)
+        s = torch.where(mask, values, s)
+
+    energies = s.new_empty(B, steps + 1)
+    grad_norms = s.new_empty(B, steps)
+    traj = s.new_empty(steps + 1, B, D) if record else None
+
+    for k in range(steps):
+        if record:
+            traj[k] = s
+        e, g = energy_and_grad(energy, s, context, grad)
+        if pin is not None:
+            g = g.masked_fill(mask, 0.0)
+        gn = torch.linalg.vector_norm(g, dim=1)                       # (B,)
+        energies[:, k] = e
+        grad_norms[:, k] = gn
+        if clip is not None:
+            g = g * torch.clamp(clip / gn, max=1.0).unsqueeze(1)     # rescale only where |g| > clip
+        if step_hook is not None:
+            step_hook(k, s, g)
+        s = s - lr * g
+        if project is not None:
+            s = project(s)
+        if pin is not None:
+            s = torch.where(mask, values, s)
+
+    e, g = energy_and_grad(energy, s, context, grad)
+    if pin is not None:
+        g = g.masked_fill(mask, 0.0)
+    final_gn = torch.linalg.vector_norm(g, dim=1)
+    energies[:, steps] = e
+    if record:
+        traj[steps] = s
+    bad = ~(torch.isfinite(energies).all(1) & torch.isfinite(grad_norms).all(1)
+            & torch.isfinite(s).all(1) & torch.isfinite(final_gn))
+    stats = SettleStats(energy=energies, grad_norm=grad_norms, converged=(final_gn < tol) & ~bad,
+                        diverged=bad, final_grad_norm=final_gn, trajectory=traj)
+    return s, stats

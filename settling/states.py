@@ -1,0 +1,156 @@
+"""State parameterisations: how a flat settling state (B, D) maps to a path of waypoints.
+
+Both parameterisations of the paper's geometric task are *linear* maps from the state to the
+(N, 2) waypoint array, so each is one fixed basis and its transpose:
+
+- ``Waypoints``: the state is the (N, 2) waypoint array itself, flattened row-major (D = 2N).
+- ``SplineHeights``: the state is the heights of K control points at fixed x; the path is the
+  clamped cubic spline through them (zero end slopes, as ``scipy.interpolate.CubicSpline`` with
+  ``bc_type='clamped'``), sampled at the N waypoint x. The waypoint x are fixed.
+
+Energies that live on waypoints use ``decode`` for the forward map and ``pullback`` (the
+transposed Jacobian) to bring a waypoint gradient back to the state, so an analytic gradient
+costs one small matmul per step.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+# Knots of the released 7-control-point parameterisation (evidence-I.md).
+PAPER_KNOTS = (-1.0, -0.65, -0.4, 0.0, 0.4, 0.65, 1.0)
+
+
+def clamped_cubic_spline_basis(knots: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(len(x), len(knots)) matrix B with spline(x) = B @ heights, zero slope at both ends.
+
+    Solves the standard tridiagonal system for the knot slopes m_i (Hermite form):
+        h_i m_{i-1} + 2 (h_{i-1} + h_i) m_i + h_{i-1} m_{i+1} = 3 (h_i d_{i-1} + h_{i-1} d_i),
+    with m_0 = m_n = 0, once per unit height vector, then evaluates the cubic Hermite pieces.
+    """
+    knots = np.asarray(knots, dtype=np.float64)
+    x = np.asarray(x, dtype=np.float64)
+    n = len(knots)
+    if n < 2 or np.any(np.diff(knots) <= 0):
+        raise ValueError("spline knots must be strictly increasing and at least two")
+    h = np.diff(knots)                                      # (n-1,)
+    eye = np.eye(n)
+    delta = (eye[1:] - eye[:-1]) / h[:, None]               # (n-1, n): secant slopes per unit height
+    # Interior slope equations (clamped: m_0 = m_{n-1} = 0).
+    A = np.zeros((n, n))
+    rhs = np.zeros((n, n))
+    A[0, 0] = A[-1, -1] = 1.0
+    for i in range(1, n - 1):
+        A[i, i - 1] = h[i]
+        A[i, i] = 2.0 * (h[i - 1] + h[i])
+        A[i, i + 1] = h[i - 1]
+        rhs[i] = 3.0 * (h[i] * delta[i - 1] + h[i - 1] * delta[i])
+    slopes = np.linalg.solve(A, rhs)                        # (n, n): slope at knot i per unit height j
+
+    seg = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, n - 2)
+    t = (x - knots[seg]) / h[seg]
+    h00 = 2 * t**3 - 3 * t**2 + 1
+    h10 = t**3 - 2 * t**2 + t
+    h01 = -2 * t**3 + 3 * t**2
+    h11 = t**3 - t**2
+    basis = (h00[:, None] * eye[seg] + h01[:, None] * eye[seg + 1]
+             + (h10 * h[seg])[:, None] * slopes[seg] + (h11 * h[seg])[:, None] * slopes[seg + 1])
+    return basis
+
+
+@dataclass(frozen=True)
+class Pin:
+    """Coordinates held fixed by the operator: after every step, state[:, mask] := values[mask]."""
+
+    mask: torch.Tensor    # (D,) bool
+    values: torch.Tensor  # (D,)
+
+
+class StateSpace(nn.Module):
+    """A linear map from a flat state (B, D) to waypoints (B, N, 2)."""
+
+    dim: int
+    n_waypoints: int
+
+    def decode(self, state: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def pullback(self, grad_waypoints: torch.Tensor) -> torch.Tensor:
+        """Transposed Jacobian of ``decode``: (B, N, 2) waypoint gradient -> (B, D)."""
+        raise NotImplementedError
+
+    def encode(self, waypoints: torch.Tensor) -> torch.Tensor:
+        """The state whose decoded path is closest (least squares) to ``waypoints``."""
+        raise NotImplementedError
+
+    def pin(self, start, goal) -> Pin:
+        """The coordinates that hold the path's start and goal."""
+        raise NotImplementedError
+
+
+class Waypoints(StateSpace):
+    """State = the waypoint array itself, (N, 2) flattened row-major: D = 2N."""
+
+    def __init__(self, n_waypoints: int = 40):
+        super().__init__()
+        self.n_waypoints = n_waypoints
+        self.dim = 2 * n_waypoints
+
+    def decode(self, state):
+        return state.reshape(state.shape[0], self.n_waypoints, 2)
+
+    def pullback(self, grad_waypoints):
+        return grad_waypoints.reshape(grad_waypoints.shape[0], self.dim)
+
+    def encode(self, waypoints):
+        return waypoints.reshape(waypoints.shape[0], self.dim)
+
+    def pin(self, start, goal):
+        mask = torch.zeros(self.n_waypoints, 2, dtype=torch.bool)
+        mask[0] = mask[-1] = True
+        values = torch.zeros(self.n_waypoints, 2, dtype=torch.float64)
+        values[0] = torch.as_tensor(start, dtype=torch.float64)
+        values[-1] = torch.as_tensor(goal, dtype=torch.float64)
+        return Pin(mask.reshape(-1), values.reshape(-1))
+
+
+class SplineHeights(StateSpace):
+    """State = control-point heights; path y = basis @ heights at fixed x (clamped cubic spline)."""
+
+    def __init__(self, knots=PAPER_KNOTS, n_waypoints: int = 40, x_range=(-1.0, 1.0)):
+        super().__init__()
+        self.knots = tuple(float(k) for k in knots)
+        self.n_waypoints = n_waypoints
+        self.dim = len(self.knots)
+        x = np.linspace(x_range[0], x_range[1], n_waypoints)
+        self.register_buffer("x", torch.from_numpy(x))                                    # (N,)
+        self.register_buffer("basis", torch.from_numpy(clamped_cubic_spline_basis(np.array(self.knots), x)))  # (N, K)
+
+    def decode(self, state):
+        y = state @ self.basis.T                                                # (B, N)
+        return torch.stack((self.x.expand_as(y), y), dim=-1)                   # (B, N, 2)
+
+    def pullback(self, grad_waypoints):
+        return grad_waypoints[..., 1] @ self.basis                             # (B, K): x is fixed
+
+    def encode(self, waypoints):
+        sol = torch.linalg.lstsq(self.basis, waypoints[..., 1].T)              # basis (N,K), y (N,B)
+        return sol.solution.T                                                   # (B, K)
+
+    def pin(self, start, goal):
+        mask = torch.zeros(self.dim, dtype=torch.bool)
+        mask[0] = mask[-1] = True
+        values = torch.zeros(self.dim, dtype=torch.float64)
+        values[0], values[-1] = float(start[1]), float(goal[1])
+        return Pin(mask, values)
+
+
+def make_state_space(kind: str, n_waypoints: int = 40) -> StateSpace:
+    if kind == "spline":
+        return SplineHeights(n_waypoints=n_waypoints)
+    if kind == "waypoints":
+        return Waypoints(n_waypoints)
+    raise ValueError(f"unknown state parameterisation {kind!r}; expected 'spline' or 'waypoints'")
