@@ -1,13 +1,10 @@
 """Evaluate: ``python eval/evaluate.py experiment=paper [overrides]``. See README.md."""
-from pathlib import Path
-
 import hydra
 
 from settling.cli import preflight, run_task
-from settling.config import register_configs
+from settling.config import CONFIG_DIR, register_configs
 from settling.harness import check_common, evaluate
 
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "configs")
 register_configs()
 
 

@@ -6,11 +6,15 @@ first in its defaults, so every key of every experiment file is checked against 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
 
 from settling.methods import OperatorConfig
+
+# The repository's configs/ (the package is installed editable from the repository).
+CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "configs")
 
 
 @dataclass

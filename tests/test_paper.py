@@ -1,0 +1,77 @@
+"""Fidelity to the paper's released protocol: every count of Table 2 and the 1,200-run sweep.
+
+Expected numbers are the paper's (and evidence-I.md's), typed in here, not produced by this code.
+"""
+import json
+
+import pytest
+
+from settling.experiments.paper import run_sweep, table_methods
+from settling.harness import contexts_from_cfg, evaluate, run_methods
+
+PAPER = {"mean": (0, 0.00000), "denoise": (100, 0.02631), "descent": (0, 0.03022),
+         "descent_exact": (5, 0.0007), "settling": (99, 0.00092)}
+
+
+@pytest.fixture(scope="module")
+def paper_cfg():
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from settling.config import CONFIG_DIR, register_configs
+    register_configs()
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose(config_name="eval", overrides=["experiment=paper"])
+    GlobalHydra.instance().clear()
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def table(paper_cfg):
+    return run_methods(table_methods(paper_cfg), contexts_from_cfg(paper_cfg))
+
+
+@pytest.mark.parametrize("method", list(PAPER))
+def test_table2_success_counts_and_smoothness(table, method):
+    successes, smooth = PAPER[method]
+    assert table[method]["successes"] == successes
+    assert table[method]["n"] == 100
+    digits = 4 if method == "descent_exact" else 5   # evidence-I.md gives 0.0007 for the exact variant
+    assert round(table[method]["smoothness"], digits) == smooth
+
+
+def test_single_settling_failure_is_seed_25(table):
+    assert table["settling"]["failed_seeds"] == [25]
+    clearance = float(table["_raw"]["settling"]["clearance"][25])
+    assert round(clearance, 5) == 0.01674
+
+
+def test_sweep_counts(paper_cfg):
+    rows, _ = run_sweep(paper_cfg)
+    jitter = [r["successes"] for r in rows if r["sweep"] == "jitter"]
+    sigma = [r["successes"] for r in rows if r["sweep"] == "sigma"]
+    assert jitter == [100, 100, 99, 99, 97, 98]
+    assert sigma == [100, 100, 100, 99, 94, 94]
+    assert sum(r["n"] for r in rows) == 1200
+    assert all(abs(r["clearance_median"] - 0.0495) < 0.0005 for r in rows if r["sweep"] == "jitter")
+
+
+def test_evaluate_writes_metrics_and_is_deterministic(compose_cfg, tmp_path):
+    overrides = ["experiment=paper", "figures.enabled=false", "contexts.n=20", "sweep.enabled=false"]
+    cfg = compose_cfg("eval", overrides)
+    a = evaluate(cfg, tmp_path / "a")
+    b = evaluate(compose_cfg("eval", overrides), tmp_path / "b")
+    ja, jb = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("a", "b"))
+    for m in (ja, jb):
+        m.pop("timing")
+        for row in m["table"].values():
+            row.pop("seconds")
+    assert ja == jb
+    for method in ("mean", "denoise", "descent", "descent_exact", "settling"):
+        row = a["table"][method]
+        assert {"successes", "n", "success_rate", "collision_rate", "smoothness", "clearance", "failed_seeds"} <= set(row)
+    assert a["ablations"]["frozen"]["successes"] == 0
+    assert a["ablations"]["no_tie_break"]["successes"] == 0
+    assert (tmp_path / "a" / "table.md").exists() and any((tmp_path / "a" / "tb").iterdir())
+    assert b["table"]["settling"]["n"] == 20
