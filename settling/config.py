@@ -62,6 +62,58 @@ class BenchConfig:
 
 
 @dataclass
+class SensorConfig:
+    """Illustration III (experiment=sensor_fusion): two sensors at separation Delta, noise sigma."""
+
+    sigma: float = 1.0               # sensor noise std
+    dim: int = 1                     # dimension of the fused state
+    centre: float = 0.0              # every coordinate of the mean (z1 + z2) / 2
+    separation_max: float = 4.0      # sweep Delta over linspace(0, separation_max, separation_n)
+    separation_n: int = 161
+    lam_anchor: float = 0.0          # weight of |s - mean|^2; 0 keeps the closed form Delta_c = 2 sigma
+    steps: int = 3000
+    lr: float = 1.0                  # stable for lr < 2 sigma^2 / (1 + 2 lam_anchor sigma^2)
+    tie_break: float = 1e-3          # std of the one-time tie-break; context b uses default_rng(seed + b)
+    seed: int = 0
+    tol: float = 1e-8                # converged: final gradient norm below tol
+    amplitude_threshold: float = 1e-2  # |s* - mean| above this counts as a selected branch
+    refine_n: int = 41               # the onset fit sweep: linspace(lo, lo + refine_span sigma) above the zoomed bracket
+    refine_span: float = 0.02        # in units of sigma; the onset is fitted only this close to Delta_c
+    refine_steps: int = 20000        # descent slows critically near Delta_c (rate ~ lr |Delta - Delta_c|)
+    figure_separation: float = 3.0   # the separation of the energy-field and trajectory panels
+    figure_steps: int = 60
+
+
+@dataclass
+class SemanticConfig:
+    """Illustration II (experiment=semantic): (a) the paper's panels, (b) the embedding measurement."""
+
+    temperature: float = 0.05        # T in the calibrated state softmax(similarity / T)
+    alpha: float = 3.0               # commitment strength of stage 2 (K = 2 equal scores: alpha_c = 1)
+    lr: float = 1.5                  # logit descent is slow for tiny weights (rate ~ lr p_k); lr < 2 is stable
+    stage1_steps: int = 800
+    stage2_steps: int = 800
+    tie_break: float = 1e-2          # std of the one-time tie-break on the stage-2 logits
+    seed: int = 0
+    tol: float = 1e-3
+    commit_threshold: float = 0.9    # committed: largest weight above this
+    # (a) illustrations
+    lambda_c: float = 0.72           # the paper's illustrative transition point
+    m0: float = 0.2
+    beta: float = 1.0
+    lambda_n: int = 51
+    alphas: List[float] = field(default_factory=lambda: [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0])
+    synthetic_n: int = 400           # instances of the synthetic risk-commitment population
+    # (b) measured with all-MiniLM-L6-v2 (the optional extra [semantic])
+    embedding: str = "auto"          # 'auto': run (b) when the extra is installed; 'required'; 'off'
+    data: str = "data/semantic/items.json"   # relative paths are read from the repository root
+    max_items: Optional[int] = None  # the first max_items items (None: all)
+    ambiguity_n: int = 41            # lambda grid linspace(0, 1, ambiguity_n)
+    bootstrap: int = 2000
+    bootstrap_seed: int = 0
+
+
+@dataclass
 class EvalSchema:
     runner: Any = None           # {_target_: settling.experiments.<name>.run, _partial_: true}
     name: str = "paper"
@@ -75,6 +127,8 @@ class EvalSchema:
     ablations: bool = True
     figures: FiguresConfig = field(default_factory=FiguresConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    semantic: SemanticConfig = field(default_factory=SemanticConfig)
 
 
 def register_configs() -> None:

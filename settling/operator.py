@@ -34,6 +34,14 @@ class SettleStats:
     final_grad_norm: torch.Tensor        # (B,) gradient norm at s(K)
     trajectory: Optional[torch.Tensor] = None  # (K+1, B, D) when ``record=True``
 
+    @staticmethod
+    def cat(parts: list["SettleStats"]) -> "SettleStats":
+        """Join the stats of consecutive batch chunks."""
+        return SettleStats(*(torch.cat([getattr(p, f) for p in parts]) for f in
+                             ("energy", "grad_norm", "converged", "diverged", "final_grad_norm")),
+                           trajectory=None if parts[0].trajectory is None else
+                           torch.cat([p.trajectory for p in parts], dim=1))
+
 
 def check_settle_args(steps, lr, clip, tol):
     if int(steps) != steps or steps < 0:
@@ -61,6 +69,7 @@ def settle(
     record: bool = False,
     tol: float = 1e-3,
     step_hook: Optional[Callable] = None,
+    chunk: Optional[int] = 1024,
 ) -> tuple[torch.Tensor, SettleStats]:
     """Relax ``state0`` (B, D) on ``energy`` for ``steps`` gradient steps of size ``lr``.
 
@@ -69,11 +78,21 @@ def settle(
     (the energy's analytic gradient when it has one) or 'autograd'. ``step_hook(k, s, g_applied)``,
     if given, is called after each step's update is computed (for diagnostics; it must not
     modify its arguments).
+
+    Samples are independent, so a batch larger than ``chunk`` is settled ``chunk`` contexts at a
+    time: the working set then stays in cache, which is several times faster on a CPU for large
+    batches, and the results are the same (``context`` must support slicing, ``context[i:j]``).
     """
     check_settle_args(steps, lr, clip, tol)
     if state0.ndim != 2:
         raise ValueError(f"state0 must be (B, D), got shape {tuple(state0.shape)}")
     B, D = state0.shape
+    if chunk is not None and B > chunk and step_hook is None:
+        parts = [settle(state0[i:i + chunk], None if context is None else context[i:i + chunk], energy,
+                        steps=steps, lr=lr, tie_break=None if tie_break is None else tie_break[i:i + chunk],
+                        clip=clip, pin=pin, project=project, grad=grad, record=record, tol=tol, chunk=None)
+                 for i in range(0, B, chunk)]
+        return torch.cat([p[0] for p in parts]), SettleStats.cat([p[1] for p in parts])
     s = state0.detach().clone()
     if tie_break is not None:
         if tie_break.shape != s.shape:
@@ -84,8 +103,8 @@ def settle(
         values = pin.values.to(device=s.device, dtype=s.dtype).expand(B, D)
         s = torch.where(mask, values, s)
 
-    energies = s.new_empty(B, steps + 1)
-    grad_norms = s.new_empty(B, steps)
+    energies = s.new_empty(steps + 1, B)     # step-major so each step writes one contiguous row
+    grad_norms = s.new_empty(steps, B)
     traj = s.new_empty(steps + 1, B, D) if record else None
 
     for k in range(steps):
@@ -95,8 +114,8 @@ def settle(
         if pin is not None:
             g = g.masked_fill(mask, 0.0)
         gn = torch.linalg.vector_norm(g, dim=1)                       # (B,)
-        energies[:, k] = e
-        grad_norms[:, k] = gn
+        energies[k] = e
+        grad_norms[k] = gn
         if clip is not None:
             g = g * torch.clamp(clip / gn, max=1.0).unsqueeze(1)     # rescale only where |g| > clip
         if step_hook is not None:
@@ -111,11 +130,11 @@ def settle(
     if pin is not None:
         g = g.masked_fill(mask, 0.0)
     final_gn = torch.linalg.vector_norm(g, dim=1)
-    energies[:, steps] = e
+    energies[steps] = e
     if record:
         traj[steps] = s
-    bad = ~(torch.isfinite(energies).all(1) & torch.isfinite(grad_norms).all(1)
+    bad = ~(torch.isfinite(energies).all(0) & torch.isfinite(grad_norms).all(0)
             & torch.isfinite(s).all(1) & torch.isfinite(final_gn))
-    stats = SettleStats(energy=energies, grad_norm=grad_norms, converged=(final_gn < tol) & ~bad,
+    stats = SettleStats(energy=energies.T, grad_norm=grad_norms.T, converged=(final_gn < tol) & ~bad,
                         diverged=bad, final_grad_norm=final_gn, trajectory=traj)
     return s, stats

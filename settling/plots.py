@@ -195,3 +195,26 @@ def settling_animation(ctx, traj, path: Path, every: int = 2, fps: int = 20) -> 
     FuncAnimation(fig, update, frames=frames, blit=True).save(str(path), writer=PillowWriter(fps=fps))
     plt.close(fig)
     return path
+
+
+def bench(rows: list) -> plt.Figure:
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    for dtype in sorted({r["dtype"] for r in rows}):
+        pts = [r for r in rows if r["dtype"] == dtype]
+        b = [r["batch"] for r in pts]
+        axes[0].plot(b, [r["context_steps_per_s"] for r in pts], "o-", label=f"{dtype} (best)")
+        axes[0].plot(b, [r["context_steps_per_s_median"] for r in pts], "x:", label=f"{dtype} (median)")
+        if all(r["peak_over_baseline_mib"] is not None for r in pts):
+            axes[1].plot(b, [r["peak_over_baseline_mib"] for r in pts], "o-", label=dtype)
+    axes[0].axhline(1e6, color="r", ls=":", lw=0.8, label="target 1e6")
+    for ax in axes:
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("batch size (contexts)")
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("context-steps / s")
+    axes[1].set_ylabel("peak memory over baseline (MiB)")
+    axes[0].set_title("settle() throughput", fontsize=10)
+    axes[1].set_title("peak resident memory", fontsize=10)
+    fig.tight_layout()
+    return fig

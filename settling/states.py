@@ -70,17 +70,31 @@ class Pin:
 
 
 class StateSpace(nn.Module):
-    """A linear map from a flat state (B, D) to waypoints (B, N, 2)."""
+    """A linear map from a flat state (B, D) to waypoints (B, N, 2).
+
+    The operator's hot path uses the column form: ``decode_xy`` gives x and y, each (B, N) or
+    broadcastable to it, and ``pullback_xy`` takes their gradients. When ``fixed_x`` is True the
+    x column does not depend on the state and energies may skip its gradient (pass None).
+    """
 
     dim: int
     n_waypoints: int
+    fixed_x: bool = False
+
+    def decode_xy(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        raise NotImplementedError
+
+    def pullback_xy(self, grad_x, grad_y: torch.Tensor) -> torch.Tensor:
+        """Transposed Jacobian of ``decode_xy``: (B, N) gradients of x and y -> (B, D)."""
+        raise NotImplementedError
 
     def decode(self, state: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
+        x, y = self.decode_xy(state)
+        return torch.stack((x.expand_as(y), y), dim=-1)                        # (B, N, 2)
 
     def pullback(self, grad_waypoints: torch.Tensor) -> torch.Tensor:
         """Transposed Jacobian of ``decode``: (B, N, 2) waypoint gradient -> (B, D)."""
-        raise NotImplementedError
+        return self.pullback_xy(grad_waypoints[..., 0], grad_waypoints[..., 1])
 
     def encode(self, waypoints: torch.Tensor) -> torch.Tensor:
         """The state whose decoded path is closest (least squares) to ``waypoints``."""
@@ -99,8 +113,15 @@ class Waypoints(StateSpace):
         self.n_waypoints = n_waypoints
         self.dim = 2 * n_waypoints
 
+    def decode_xy(self, state):
+        wp = state.reshape(state.shape[0], self.n_waypoints, 2)
+        return wp[..., 0], wp[..., 1]
+
     def decode(self, state):
         return state.reshape(state.shape[0], self.n_waypoints, 2)
+
+    def pullback_xy(self, grad_x, grad_y):
+        return torch.stack((grad_x, grad_y), dim=-1).reshape(grad_y.shape[0], self.dim)
 
     def pullback(self, grad_waypoints):
         return grad_waypoints.reshape(grad_waypoints.shape[0], self.dim)
@@ -120,6 +141,8 @@ class Waypoints(StateSpace):
 class SplineHeights(StateSpace):
     """State = control-point heights; path y = basis @ heights at fixed x (clamped cubic spline)."""
 
+    fixed_x = True
+
     def __init__(self, knots=PAPER_KNOTS, n_waypoints: int = 40, x_range=(-1.0, 1.0)):
         super().__init__()
         self.knots = tuple(float(k) for k in knots)
@@ -129,12 +152,11 @@ class SplineHeights(StateSpace):
         self.register_buffer("x", torch.from_numpy(x))                                    # (N,)
         self.register_buffer("basis", torch.from_numpy(clamped_cubic_spline_basis(np.array(self.knots), x)))  # (N, K)
 
-    def decode(self, state):
-        y = state @ self.basis.T                                                # (B, N)
-        return torch.stack((self.x.expand_as(y), y), dim=-1)                   # (B, N, 2)
+    def decode_xy(self, state):
+        return self.x, state @ self.basis.T                                    # (N,), (B, N)
 
-    def pullback(self, grad_waypoints):
-        return grad_waypoints[..., 1] @ self.basis                             # (B, K): x is fixed
+    def pullback_xy(self, grad_x, grad_y):
+        return grad_y @ self.basis                                              # (B, K): x is fixed
 
     def encode(self, waypoints):
         sol = torch.linalg.lstsq(self.basis, waypoints[..., 1].T)              # basis (N,K), y (N,B)

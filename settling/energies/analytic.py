@@ -30,86 +30,123 @@ class Energy(nn.Module):
 
 
 class WaypointEnergy(Energy):
-    """An energy of the decoded path. Subclasses implement ``path_energy_and_grad``."""
+    """An energy of the decoded path, written on its columns x, y (each (B, N) or broadcastable).
+
+    Subclasses implement ``xy_energy`` (differentiable; autograd checks it) and
+    ``xy_energy_and_grad`` (closed form). ``need_gx=False`` lets them skip the x gradient when the
+    state space holds x fixed (the spline), which halves the work of the hot loop.
+    """
 
     def __init__(self, space: StateSpace, weight: float):
         super().__init__()
         self.space = space
         self.weight = float(weight)
 
-    def path_energy_and_grad(self, waypoints, context):  # -> (B,), (B, N, 2)
+    def xy_energy(self, x, y, context):  # -> (B,)
+        raise NotImplementedError
+
+    def xy_energy_and_grad(self, x, y, context, need_gx=True):  # -> (B,), (B, N) or None, (B, N)
         raise NotImplementedError
 
     def path_energy(self, waypoints, context):
-        return self.path_energy_and_grad(waypoints, context)[0]
+        return self.xy_energy(waypoints[..., 0], waypoints[..., 1], context)
+
+    def path_energy_and_grad(self, waypoints, context):
+        e, gx, gy = self.xy_energy_and_grad(waypoints[..., 0], waypoints[..., 1], context)
+        return e, torch.stack((gx, gy), dim=-1)
 
     def forward(self, state, context):
-        return self.path_energy(self.space.decode(state), context)
+        x, y = self.space.decode_xy(state)
+        return self.xy_energy(x, y, context)
 
     def energy_and_grad(self, state, context):
-        energy, grad_wp = self.path_energy_and_grad(self.space.decode(state), context)
-        return energy, self.space.pullback(grad_wp)
+        x, y = self.space.decode_xy(state)
+        need_gx = not self.space.fixed_x
+        energy, gx, gy = self.xy_energy_and_grad(x, y, context, need_gx)
+        return energy, self.space.pullback_xy(gx if need_gx else None, gy)
 
 
 class ObstacleBarrier(WaypointEnergy):
-    """weight * sum over waypoints and obstacles of relu(radius - d)^2, d = sqrt(|p - c|^2 + eps)."""
+    """weight * sum over waypoints and obstacles of relu(radius - d)^2, d = sqrt(|p - c|^2 + eps).
+
+    One pass per obstacle over (B, N) columns: K is small, and reductions over a size-2 axis
+    are slow, so nothing here builds a (B, N, K, 2) tensor.
+    """
 
     def __init__(self, space: StateSpace, weight: float = 80.0, radius: float = ENERGY_RADIUS, eps: float = 1e-8):
         super().__init__(space, weight)
         self.radius, self.eps = float(radius), float(eps)
 
-    def path_energy(self, waypoints, context):
-        # Written with differentiable ops so that autograd through ``forward`` is a real check.
-        diff = waypoints[:, :, None, :] - context.centres[:, None, :, :]      # (B, N, K, 2)
-        d = torch.sqrt(diff.pow(2).sum(-1) + self.eps)                       # (B, N, K)
-        return self.weight * torch.relu(self.radius - d).pow(2).flatten(1).sum(1)
+    def _distances(self, x, y, centres):
+        for k in range(centres.shape[1]):
+            dx = x - centres[:, k, 0:1]                                      # (B, N)
+            dy = y - centres[:, k, 1:2]                                      # (B, N)
+            yield dx, dy, torch.addcmul(dx * dx + self.eps, dy, dy).sqrt_()
 
-    def path_energy_and_grad(self, waypoints, context):
-        diff = waypoints[:, :, None, :] - context.centres[:, None, :, :]      # (B, N, K, 2)
-        d = torch.sqrt(diff.pow(2).sum(-1) + self.eps)                       # (B, N, K)
-        pen = torch.relu(self.radius - d)                                     # (B, N, K)
-        energy = self.weight * pen.pow(2).flatten(1).sum(1)                   # (B,)
-        coef = (-2.0 * self.weight) * pen / d                                 # dE/dd * dd/d(diff) scale
-        grad = (coef[..., None] * diff).sum(2)                                # (B, N, 2)
-        return energy, grad
+    def xy_energy(self, x, y, context):
+        total = 0.0
+        for _, _, d in self._distances(x, y, context.centres):
+            total = total + torch.relu(self.radius - d).pow(2).sum(1)
+        return self.weight * total
+
+    def xy_energy_and_grad(self, x, y, context, need_gx=True):
+        energy, gx, gy = 0.0, None, None
+        for dx, dy, d in self._distances(x, y, context.centres):
+            pen = torch.sub(self.radius, d).clamp_min_(0.0)                  # (B, N) relu(r - d)
+            energy = energy + torch.linalg.vecdot(pen, pen)                   # (B,)
+            coef = pen.div_(d)                                                # -dE/dd / (2 w) per unit offset
+            gy = coef * dy if gy is None else gy.addcmul_(coef, dy)
+            if need_gx:
+                dx = dx.expand_as(dy)
+                gx = coef * dx if gx is None else gx.addcmul_(coef, dx)
+        scale = -2.0 * self.weight
+        return self.weight * energy, (gx.mul_(scale) if need_gx else None), gy.mul_(scale)
 
 
 class Endpoint(WaypointEnergy):
     """weight * (|s[0] - start|^2 + |s[-1] - goal|^2)."""
 
-    def path_energy_and_grad(self, waypoints, context):
-        start = waypoints.new_tensor(context.start)
-        goal = waypoints.new_tensor(context.goal)
-        e0, e1 = waypoints[:, 0] - start, waypoints[:, -1] - goal            # (B, 2)
-        energy = self.weight * (e0.pow(2).sum(1) + e1.pow(2).sum(1))
-        grad = torch.zeros_like(waypoints)
-        grad[:, 0], grad[:, -1] = 2.0 * self.weight * e0, 2.0 * self.weight * e1
-        return energy, grad
+    def xy_energy(self, x, y, context):
+        x = x.expand_as(y)
+        (sx, sy), (gx_, gy_) = context.start, context.goal
+        return self.weight * ((x[:, 0] - sx) ** 2 + (y[:, 0] - sy) ** 2 + (x[:, -1] - gx_) ** 2 + (y[:, -1] - gy_) ** 2)
 
-    def path_energy(self, waypoints, context):
-        start, goal = waypoints.new_tensor(context.start), waypoints.new_tensor(context.goal)
-        return self.weight * ((waypoints[:, 0] - start).pow(2).sum(1) + (waypoints[:, -1] - goal).pow(2).sum(1))
+    def xy_energy_and_grad(self, x, y, context, need_gx=True):
+        x = x.expand_as(y)
+        (sx, sy), (tx, ty) = context.start, context.goal
+        ex0, ey0, ex1, ey1 = x[:, 0] - sx, y[:, 0] - sy, x[:, -1] - tx, y[:, -1] - ty
+        energy = self.weight * (ex0 * ex0 + ey0 * ey0 + ex1 * ex1 + ey1 * ey1)
+        gy = torch.zeros_like(y)
+        gy[:, 0], gy[:, -1] = 2.0 * self.weight * ey0, 2.0 * self.weight * ey1
+        gx = None
+        if need_gx:
+            gx = torch.zeros_like(y)
+            gx[:, 0], gx[:, -1] = 2.0 * self.weight * ex0, 2.0 * self.weight * ex1
+        return energy, gx, gy
 
 
-def second_differences(waypoints: torch.Tensor) -> torch.Tensor:
-    """(B, N-2, 2): d2[j] = s[j+2] - 2 s[j+1] + s[j]."""
-    return waypoints[:, 2:] - 2.0 * waypoints[:, 1:-1] + waypoints[:, :-2]
+def second_differences(v: torch.Tensor) -> torch.Tensor:
+    """(B, N-2): d2[j] = v[j+2] - 2 v[j+1] + v[j] along the last axis."""
+    return v[..., 2:] - 2.0 * v[..., 1:-1] + v[..., :-2]
 
 
 class Smoothness(WaypointEnergy):
     """weight * sum |d2|^2, with its exact gradient 2 w (d2[i-2] - 2 d2[i-1] + d2[i])."""
 
-    def path_energy(self, waypoints, context):
-        return self.weight * second_differences(waypoints).pow(2).flatten(1).sum(1)
+    def xy_energy(self, x, y, context):
+        return self.weight * (second_differences(x).pow(2).sum(-1) + second_differences(y).pow(2).sum(-1))
 
-    def path_energy_and_grad(self, waypoints, context):
-        d2 = second_differences(waypoints)                                    # (B, N-2, 2)
-        energy = self.weight * d2.pow(2).flatten(1).sum(1)
-        grad = torch.zeros_like(waypoints)
-        grad[:, 2:] += d2
-        grad[:, 1:-1] -= 2.0 * d2
-        grad[:, :-2] += d2
-        return energy, 2.0 * self.weight * grad
+    def column_grad(self, v):
+        d2 = second_differences(v)                                            # (B, N-2)
+        g = torch.zeros_like(v)
+        g[..., 2:] += d2
+        g[..., 1:-1] -= 2.0 * d2
+        g[..., :-2] += d2
+        return 2.0 * self.weight * g
+
+    def xy_energy_and_grad(self, x, y, context, need_gx=True):
+        x = x.expand_as(y)
+        return self.xy_energy(x, y, context), (self.column_grad(x) if need_gx else None), self.column_grad(y)
 
 
 class ReleasedSmoothness(Smoothness):
@@ -121,16 +158,15 @@ class ReleasedSmoothness(Smoothness):
     second difference is never read). The update is 2 w r. See evidence-I.md.
     """
 
-    def path_energy_and_grad(self, waypoints, context):
-        energy = self.path_energy(waypoints, context)
-        d2 = second_differences(waypoints)[:, :-1]                            # (B, N-3, 2): d2[0..N-4]
-        r = torch.zeros_like(waypoints)
-        n = waypoints.shape[1]
+    def column_grad(self, v):
+        d2 = second_differences(v)[..., :-1]                                  # (B, N-3): d2[0..N-4]
+        r = torch.zeros_like(v)
+        n = v.shape[-1]
         # i = 1..N-2 reads d2[i-1] (valid for i <= N-3), d2[i-2] (i >= 2), d2[i-3] (i >= 3).
-        r[:, 1:n - 2] += d2
-        r[:, 2:n - 1] -= 2.0 * d2[:, : n - 3]
-        r[:, 3:n - 1] += d2[:, : n - 4]
-        return energy, 2.0 * self.weight * r
+        r[..., 1:n - 2] += d2
+        r[..., 2:n - 1] -= 2.0 * d2[..., : n - 3]
+        r[..., 3:n - 1] += d2[..., : n - 4]
+        return 2.0 * self.weight * r
 
 
 class ProposalAnchor(Energy):

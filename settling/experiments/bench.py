@@ -1,0 +1,249 @@
+"""Benchmark: the released code's shape (a Python loop over contexts) against the batched operator.
+
+``python eval/bench.py`` (or ``eval/evaluate.py experiment=bench``) writes ``bench.json`` and
+``figures/bench.png``. Measured, in one run:
+
+- wall time of Table 2 + the 1,200-run sweep: numpy, context by context, central-difference
+  gradients as released (``loop``), and the batched torch harness (``batched``); both count
+  successes, so the speed-up is over the same results;
+- throughput of ``settle`` in context-steps per second at each batch size;
+- peak resident memory of each batch-size run (Linux VmHWM, reset before each run).
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.ndimage import gaussian_filter1d
+
+from settling.envs.geometric import make_contexts, waypoint_x
+from settling.experiments.paper import run_sweep, settling_method, table_methods
+from settling.harness import contexts_from_cfg, run_methods, torch_dtype, write_json
+from settling.operator import settle
+from settling.reporting import Reporter
+from settling.states import SplineHeights
+
+# --- the loop reference: one context at a time, numpy, as released (evidence-I.md) -------------
+X = waypoint_x(40)
+START, GOAL = np.array([-1.0, 0.0]), np.array([1.0, 0.0])
+
+
+def _obstacle_energy(s, centres, lam):
+    d = np.sqrt(((s[:, None, :] - centres[None]) ** 2).sum(-1) + 1e-8)
+    return lam * (np.maximum(0.30 - d, 0.0) ** 2).sum()
+
+
+def _obstacle_grad(s, centres, lam):
+    diff = s[:, None, :] - centres[None]
+    d = np.sqrt((diff ** 2).sum(-1) + 1e-8)
+    return ((-2.0 * lam * np.maximum(0.30 - d, 0.0) / d)[..., None] * diff).sum(1)
+
+
+def _valid(s, centres):
+    return bool((np.linalg.norm(s[:, None, :] - centres[None], axis=-1) >= 0.27).all())
+
+
+def loop_settling(centres, seed, sigma, basis, steps=120, lr=0.025, fd=1e-4):
+    h = np.zeros(7)
+    h[1:6] += np.random.default_rng(seed + 30000).normal(0.0, sigma, 5)
+    h0 = h.copy()
+
+    def energy(hh):
+        return _obstacle_energy(np.stack((X, basis @ hh), 1), centres, 80.0)
+
+    for _ in range(steps):
+        g = np.zeros(7)
+        for j in range(1, 6):   # central differences over the 5 interior heights, as released
+            e = np.zeros(7)
+            e[j] = fd
+            g[j] = (energy(h + e) - energy(h - e)) / (2 * fd)
+        g[1:6] += 2 * 0.05 * (h - h0)[1:6]
+        n = np.linalg.norm(g)
+        if n > 2.0:
+            g *= 2.0 / n
+        h = h - lr * g
+        h[0] = h[-1] = 0.0
+    return _valid(np.stack((X, basis @ h), 1), centres)
+
+
+def loop_denoise(centres, seed):
+    rng = np.random.default_rng(seed + 10000)
+    s = rng.normal(0, 0.9, (40, 2))
+    s[:, 0] = X
+    s[0], s[-1] = START, GOAL
+    scale = 0.9 * 0.45
+    for _ in range(100):
+        s[:, 1] = gaussian_filter1d(s[:, 1], 1.8, mode="reflect", truncate=4.0)
+        g = _obstacle_grad(s, centres, 25.0)
+        g[0] += 2 * 30.0 * (s[0] - START)
+        g[-1] += 2 * 30.0 * (s[-1] - GOAL)
+        s = s - 0.04 * g
+        noise = rng.normal(0, scale, (40, 2))
+        noise[:, 0] = 0.0
+        noise[[0, -1]] = 0.0
+        s = s + noise
+        scale *= 0.94
+        s[0], s[-1] = START, GOAL
+    return _valid(s, centres)
+
+
+def loop_descent(centres, seed):
+    rng = np.random.default_rng(seed + 20000)
+    s = rng.normal(0, 0.4, (40, 2))
+    s[:, 0] = X
+    s[0], s[-1] = START, GOAL
+    for _ in range(180):
+        g = _obstacle_grad(s, centres, 80.0)
+        g[0] += 2 * 50.0 * (s[0] - START)
+        g[-1] += 2 * 50.0 * (s[-1] - GOAL)
+        d2 = s[2:] - 2 * s[1:-1] + s[:-2]
+        r = np.zeros_like(s)
+        for i in range(1, 39):
+            r[i] = sum(c * d2[j] for c, j in ((1, i - 1), (-2, i - 2), (1, i - 3)) if 0 <= j <= 36)
+        g += 2 * 2.0 * r
+        n = np.linalg.norm(g)
+        if n > 3.0:
+            g *= 3.0 / n
+        s = s - 0.008 * g
+        s[0], s[-1] = START, GOAL
+    s[:, 1] = gaussian_filter1d(s[:, 1], 2.0, mode="reflect", truncate=4.0)
+    s[0], s[-1] = START, GOAL
+    return _valid(s, centres)
+
+
+def loop_reference(cfg, n_contexts: int) -> dict:
+    """Table 2 (denoise, descent, settling; the mean needs no compute) and the sweep, one context
+    at a time. With ``n_contexts`` < 100 the time is extrapolated linearly and flagged."""
+    basis = SplineHeights().basis.numpy()
+    seeds = list(range(cfg.contexts.first_seed, cfg.contexts.first_seed + n_contexts))
+    t0 = time.perf_counter()
+    counts = {}
+    ctx = make_contexts(seeds, cfg.contexts.jitter)
+    cs = ctx.centres.numpy()
+    counts["denoise"] = sum(loop_denoise(cs[b], s) for b, s in enumerate(seeds))
+    counts["descent"] = sum(loop_descent(cs[b], s) for b, s in enumerate(seeds))
+    counts["settling"] = sum(loop_settling(cs[b], s, cfg.operator.sigma, basis) for b, s in enumerate(seeds))
+    table_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sweep = []
+    points = [(j, cfg.sweep.jitter_sigma) for j in cfg.sweep.jitters] + [(cfg.sweep.sigma_jitter, s) for s in cfg.sweep.sigmas]
+    for jitter, sigma in points:
+        cs = make_contexts(seeds, jitter).centres.numpy()
+        sweep.append(sum(loop_settling(cs[b], s, sigma, basis) for b, s in enumerate(seeds)))
+    sweep_s = time.perf_counter() - t0
+    scale = 100 / n_contexts
+    return {"n_contexts": n_contexts, "extrapolated": n_contexts < 100, "table_s": table_s * scale,
+            "sweep_s": sweep_s * scale, "total_s": (table_s + sweep_s) * scale, "counts": counts, "sweep_counts": sweep}
+
+
+# --- the batched harness and operator ------------------------------------------------------------
+def batched_reference(cfg, repeats: int) -> dict:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        table = run_methods(table_methods(cfg), contexts_from_cfg(cfg))
+        t1 = time.perf_counter()
+        sweep, _ = run_sweep(cfg)
+        t2 = time.perf_counter()
+        times.append((t1 - t0, t2 - t1, t2 - t0))
+    best = min(times, key=lambda t: t[2])
+    return {"table_s": best[0], "sweep_s": best[1], "total_s": best[2],
+            "total_s_median": float(np.median([t[2] for t in times])), "repeats": repeats,
+            "counts": {k: v["successes"] for k, v in table.items() if k != "_raw"},
+            "sweep_counts": [r["successes"] for r in sweep]}
+
+
+def _reset_peak_rss() -> bool:
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def _rss_kib(field: str) -> int | None:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(field + ":"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def throughput(cfg, batch: int, dtype: torch.dtype, steps: int, repeats: int) -> dict:
+    method = settling_method(cfg)
+    space = method.space.to(dtype=dtype)
+    ctx = make_contexts(range(batch), cfg.contexts.jitter, dtype=dtype, device=cfg.device)
+    pin = space.pin(ctx.start, ctx.goal)
+    eps = 0.3 * torch.randn(batch, space.dim, dtype=dtype, generator=torch.Generator().manual_seed(0)).to(cfg.device)
+    eps = eps.masked_fill(pin.mask.to(eps.device), 0.0)
+    h0 = torch.zeros(batch, space.dim, dtype=dtype, device=cfg.device)
+    ctx = ctx.with_anchor(h0 + eps)
+    run = lambda: settle(h0, ctx, method.energy, steps=steps, lr=cfg.operator.lr, tie_break=eps,  # noqa: E731
+                         clip=cfg.operator.clip, pin=pin)
+    run()                                               # warm-up: allocator, caches
+    rss0 = _rss_kib("VmRSS")
+    peak_ok = _reset_peak_rss()
+    times = []
+    for _ in range(repeats):
+        if cfg.device.startswith("cuda"):
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        run()
+        if cfg.device.startswith("cuda"):
+            torch.cuda.synchronize()
+        times.append(time.perf_counter() - t0)
+    peak = _rss_kib("VmHWM") if peak_ok else None
+    best, median = min(times), float(np.median(times))
+    return {"batch": batch, "dtype": str(dtype).replace("torch.", ""), "steps": steps,
+            "seconds_best": best, "seconds_median": median,
+            "context_steps_per_s": batch * steps / best, "context_steps_per_s_median": batch * steps / median,
+            "peak_rss_mib": None if peak is None or rss0 is None else (peak - rss0) / 1024 + rss0 / 1024,
+            "peak_over_baseline_mib": None if peak is None or rss0 is None else (peak - rss0) / 1024}
+
+
+def run(cfg, out_dir: Path) -> dict:
+    b = cfg.bench
+    if b.repeats < 1 or b.steps < 1 or not b.batch_sizes or min(b.batch_sizes) < 1:
+        from settling.harness import ConfigError
+        raise ConfigError("bench.repeats, bench.steps and every bench.batch_sizes entry must be >= 1")
+    from tqdm.auto import tqdm
+    result = {"experiment": "bench", "threads": torch.get_num_threads(), "device": cfg.device,
+              "torch": torch.__version__}
+    print("batched harness: Table 2 + 1,200-run sweep ...")
+    result["batched"] = batched_reference(cfg, b.repeats)
+    result["throughput"] = []
+    dtypes = [torch_dtype(cfg.dtype)] + ([torch.float32] if cfg.dtype == "float64" else [])
+    for dtype in dtypes:
+        for batch in tqdm(list(b.batch_sizes), desc=f"throughput {dtype}"):
+            result["throughput"].append(throughput(cfg, int(batch), dtype, b.steps, b.repeats))
+    n_loop = min(int(b.loop_contexts), cfg.contexts.n)
+    if n_loop > 0:
+        print(f"loop reference (numpy, one context at a time, {n_loop} contexts per point) ...")
+        result["loop"] = loop_reference(cfg, n_loop)
+        result["speedup_table_plus_sweep"] = result["loop"]["total_s"] / result["batched"]["total_s"]
+    result["targets"] = {
+        "table_plus_sweep_s <= 2": result["batched"]["total_s"] <= 2.0,
+        "float64 batch 1e4 >= 1e6 context-steps/s": any(
+            t["batch"] == 10000 and t["dtype"] == "float64" and t["context_steps_per_s"] >= 1e6
+            for t in result["throughput"]),
+    }
+    write_json(Path(out_dir) / "bench.json", result)
+    reporter = Reporter(out_dir, cfg)
+    lines = ["| What | Value |", "|---|---|",
+             f"| Table 2 + sweep, batched (best of {b.repeats}) | {result['batched']['total_s']:.2f} s |"]
+    if "loop" in result:
+        flag = " (extrapolated)" if result["loop"]["extrapolated"] else ""
+        lines.append(f"| Table 2 + sweep, Python loop{flag} | {result['loop']['total_s']:.1f} s |")
+        lines.append(f"| Speed-up | {result['speedup_table_plus_sweep']:.0f}x |")
+    for t in result["throughput"]:
+        lines.append(f"| settle, batch {t['batch']}, {t['dtype']} | {t['context_steps_per_s']:.3g} context-steps/s "
+                     f"(median {t['context_steps_per_s_median']:.3g}); peak +{t['peak_over_baseline_mib'] or 0:.0f} MiB |")
+    reporter.section("Benchmark", lines)
+    from settling import plots
+    reporter.figure("bench", plots.bench(result["throughput"]))
+    reporter.close()
+    return result
