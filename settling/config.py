@@ -11,7 +11,9 @@ from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
 
+from settling.data import DataConfig
 from settling.methods import OperatorConfig
+from settling.training import CriticLossConfig, TrainerConfig
 
 # The repository's configs/ (the package is installed editable from the repository).
 CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "configs")
@@ -131,5 +133,30 @@ class EvalSchema:
     semantic: SemanticConfig = field(default_factory=SemanticConfig)
 
 
+@dataclass
+class TrainProposalSchema:
+    name: str = "train_proposal"
+    seed: int = 0
+    tensorboard: bool = True
+    data: DataConfig = field(default_factory=DataConfig)
+    model: Any = None            # {_target_: settling.models.MLPProposal, ...}
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+
+@dataclass
+class TrainCriticSchema:
+    name: str = "train_critic"
+    seed: int = 0
+    tensorboard: bool = True
+    data: DataConfig = field(default_factory=DataConfig)
+    model: Any = None            # {_target_: settling.models.MLPCritic, ...}
+    critic: CriticLossConfig = field(default_factory=CriticLossConfig)
+    operator: OperatorConfig = field(default_factory=OperatorConfig)  # for the settled-trajectory figures and mining
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+
 def register_configs() -> None:
-    ConfigStore.instance().store(name="eval_schema", node=EvalSchema)
+    cs = ConfigStore.instance()
+    cs.store(name="eval_schema", node=EvalSchema)
+    cs.store(name="train_proposal_schema", node=TrainProposalSchema)
+    cs.store(name="train_critic_schema", node=TrainCriticSchema)

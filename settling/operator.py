@@ -75,9 +75,10 @@ def settle(
 
     ``tie_break`` (B, D) is added once to the initial state. ``pin`` holds coordinates fixed.
     ``project`` maps a state onto simple domain bounds after each step. ``grad`` is 'auto'
-    (the energy's analytic gradient when it has one) or 'autograd'. ``step_hook(k, s, g_applied)``,
-    if given, is called after each step's update is computed (for diagnostics; it must not
-    modify its arguments).
+    (the energy's analytic gradient when it has one) or 'autograd'.
+    ``step_hook(k, s, g, g_applied, context)``, if given, is called at each step with the state,
+    its pinned unclipped gradient and the direction actually applied (after clipping), for
+    diagnostics such as gradient alignment; it must not modify its arguments.
 
     Samples are independent, so a batch larger than ``chunk`` is settled ``chunk`` contexts at a
     time: the working set then stays in cache, which is several times faster on a CPU for large
@@ -116,11 +117,10 @@ def settle(
         gn = torch.linalg.vector_norm(g, dim=1)                       # (B,)
         energies[k] = e
         grad_norms[k] = gn
-        if clip is not None:
-            g = g * torch.clamp(clip / gn, max=1.0).unsqueeze(1)     # rescale only where |g| > clip
+        applied = g if clip is None else g * torch.clamp(clip / gn, max=1.0).unsqueeze(1)  # rescale where |g| > clip
         if step_hook is not None:
-            step_hook(k, s, g)
-        s = s - lr * g
+            step_hook(k, s, g, applied, context)
+        s = s - lr * applied
         if project is not None:
             s = project(s)
         if pin is not None:

@@ -218,3 +218,39 @@ def bench(rows: list) -> plt.Figure:
     axes[1].set_title("peak resident memory", fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def context_grid(ctx, paths: dict, max_contexts: int = 6) -> plt.Figure:
+    """Up to ``max_contexts`` contexts side by side, each with every labelled path overlaid."""
+    n = min(len(ctx), max_contexts)
+    fig, axes = plt.subplots(1, n, figsize=(2.8 * n, 2.6))
+    for b, ax in enumerate(np.atleast_1d(axes)):
+        draw_scene(ax, ctx.centres[b], title=f"context {int(ctx.seeds[b])}")
+        for i, (label, wp) in enumerate(paths.items()):
+            wp = _np(wp[b])
+            ax.plot(wp[:, 0], wp[:, 1], "o-", ms=1.5, lw=1, color=f"C{i}", label=label if b == 0 else None)
+    fig.legend(loc="lower center", ncol=max(1, len(paths)), fontsize=8)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    return fig
+
+
+def landscape_slices(energies: dict, ctx, space, knots=(2, 4), extent=1.2, n=61) -> plt.Figure:
+    """Each energy on a 2-D slice of state space: the heights at knots x = -0.4 and x = +0.4
+    (the two obstacles), all other heights 0. Four basins = above/below each obstacle."""
+    g = torch.linspace(-extent, extent, n, dtype=torch.float64)
+    A, B = torch.meshgrid(g, g, indexing="xy")
+    states = torch.zeros(n * n, space.dim, dtype=torch.float64)
+    states[:, knots[0]], states[:, knots[1]] = A.reshape(-1), B.reshape(-1)
+    rep = ctx[torch.zeros(n * n, dtype=torch.long)]
+    fig, axes = plt.subplots(1, len(energies), figsize=(4.2 * len(energies), 3.6))
+    for ax, (name, energy) in zip(np.atleast_1d(axes), energies.items()):
+        with torch.no_grad():
+            E = _np(energy(states, rep)).reshape(n, n)
+        cs = ax.contourf(_np(A), _np(B), E, levels=30, cmap="viridis")
+        fig.colorbar(cs, ax=ax)
+        ax.set_xlabel("height at x = -0.4")
+        ax.set_ylabel("height at x = +0.4")
+        ax.set_title(name, fontsize=10)
+        ax.set_aspect("equal")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,28 @@
+# Train the MLP energy critic with the margin loss: python train/critic.py [overrides]
+defaults:
+  - train_critic_schema
+  - _self_
+  - override hydra/job_logging: default
+
+seed: 0
+model:
+  _target_: settling.models.MLPCritic
+  hidden: 128
+  depth: 3
+  activation: silu
+critic:
+  margin: 1.0
+  energy_reg: 0.01
+  grad_reg: 0.0
+  hard_negatives: false
+trainer:
+  steps: 1500
+  batch_size: 512
+  lr: 1.0e-3
+
+hydra:
+  run:
+    dir: runs/train_critic/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: runs/multirun/train_critic/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}

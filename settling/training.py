@@ -1,0 +1,297 @@
+"""Training the learned proposal (squared loss) and the energy critic (margin loss, paper section 6).
+
+``train_proposal(cfg, out_dir)`` and ``train_critic(cfg, out_dir)`` are what ``train/*.py`` call;
+tests call them directly. Both share ``fit``: Adam, a progress bar, TensorBoard scalars and
+figures, atomic ``checkpoints/last.pt`` (model, optimiser, step and sampler state, so
+``trainer.resume=true`` continues bit-identically), and a hard stop on a non-finite loss that
+keeps the last good checkpoint.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from settling.checkpoints import save_checkpoint
+from settling.data import check_data_config, load_or_build, training_contexts
+from settling.envs.geometric import is_valid
+from settling.harness import ConfigError
+
+
+class TrainingError(RuntimeError):
+    pass
+
+
+@dataclass
+class TrainerConfig:
+    steps: int = 1500
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    log_every: int = 50
+    eval_every: int = 250
+    figure_every: int = 750
+    ckpt_every: int = 250
+    resume: bool = False
+    progress: bool = True
+    threads: Optional[int] = None
+
+
+@dataclass
+class CriticLossConfig:
+    margin: float = 1.0
+    energy_reg: float = 0.01     # + energy_reg * mean(E+^2 + E-^2): pins the arbitrary offset
+    grad_reg: float = 0.0        # + grad_reg * mean |grad_s E(s+)|^2: flattens the valid basins
+    hard_negatives: bool = False  # mine negatives by settling the current critic (IBC-style)
+    hard_every: int = 250
+    hard_contexts: int = 256
+    hard_fraction: float = 0.5   # share of negatives drawn from the mined pool once it exists
+
+
+def check_trainer_config(t) -> None:
+    for key in ("steps", "batch_size", "log_every", "eval_every", "figure_every", "ckpt_every"):
+        if getattr(t, key) < 1:
+            raise ConfigError(f"trainer.{key} must be >= 1, got {getattr(t, key)}")
+    if not t.lr > 0:
+        raise ConfigError(f"trainer.lr must be > 0, got {t.lr}")
+
+
+def _writer(out_dir: Path, enabled: bool):
+    if not enabled:
+        return None
+    from torch.utils.tensorboard import SummaryWriter
+    return SummaryWriter(str(out_dir / "tb"))
+
+
+def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, figures: Callable,
+        meta: dict) -> dict:
+    """Generic loop. ``batch_loss(gen) -> (loss, logs)``; ``evaluate() -> logs``; ``figures() -> {name: Figure}``."""
+    from tqdm.auto import tqdm
+    t = cfg.trainer
+    check_trainer_config(t)
+    if t.threads:
+        torch.set_num_threads(int(t.threads))
+    out_dir = Path(out_dir)
+    ckpt = out_dir / "checkpoints" / "last.pt"
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    opt = torch.optim.Adam(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
+    step = 0
+    if t.resume:
+        if not ckpt.exists():
+            raise ConfigError(f"trainer.resume=true but there is no checkpoint at {ckpt}; "
+                              f"point hydra.run.dir at the run to continue")
+        payload = torch.load(ckpt, map_location="cpu", weights_only=False)
+        model.load_state_dict(payload["state_dict"])
+        opt.load_state_dict(payload["trainer"]["optimizer"])
+        gen.set_state(payload["trainer"]["generator"])
+        torch.set_rng_state(payload["trainer"]["torch_rng"])
+        step = payload["trainer"]["step"]
+    config = OmegaConf.to_container(cfg, resolve=True)
+
+    def save(final=False):
+        save_checkpoint(ckpt, model, config, {**meta, "step": step, "final": final},
+                        {"optimizer": opt.state_dict(), "generator": gen.get_state(),
+                         "torch_rng": torch.get_rng_state(), "step": step})
+
+    writer = _writer(out_dir, cfg.tensorboard)
+    history = {}
+    t0 = time.perf_counter()
+    bar = tqdm(total=t.steps, initial=step, desc=f"train {model.kind}", disable=not t.progress, leave=False)
+    while step < t.steps:
+        model.train()
+        loss, logs = batch_loss(gen)
+        if not torch.isfinite(loss):
+            bar.close()
+            raise TrainingError(f"{model.kind} loss became {loss.item()} at step {step}; stopped. The last good "
+                                f"checkpoint (step {step - step % t.ckpt_every if ckpt.exists() else 'none'}) is kept at {ckpt}")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), float("inf"))
+        if not torch.isfinite(gnorm):
+            bar.close()
+            raise TrainingError(f"{model.kind} gradient became non-finite at step {step}; stopped, {ckpt} kept")
+        opt.step()
+        step += 1
+        bar.update(1)
+        if writer is not None and (step % t.log_every == 0 or step == t.steps):
+            writer.add_scalar("train/loss", loss.item(), step)
+            writer.add_scalar("train/grad_norm", gnorm.item(), step)
+            for k, v in logs.items():
+                writer.add_scalar(f"train/{k}", float(v), step)
+        if step % t.eval_every == 0 or step == t.steps:
+            model.eval()
+            history = evaluate()
+            bar.set_postfix({k: f"{v:.3g}" for k, v in history.items()})
+            if writer is not None:
+                for k, v in history.items():
+                    writer.add_scalar(f"heldout/{k}", v, step)
+        if writer is not None and (step % t.figure_every == 0 or step == t.steps):
+            model.eval()
+            for name, fig in figures().items():
+                writer.add_figure(f"figures/{name}", fig, step)
+        if step % t.ckpt_every == 0 or step == t.steps:
+            save(final=step == t.steps)
+    bar.close()
+    if writer is not None:
+        writer.close()
+    seconds = time.perf_counter() - t0
+    result = {"kind": model.kind, "steps": step, "train_seconds": seconds, "final_loss": float(loss.item()),
+              "heldout": history, "checkpoint": str(ckpt), **{k: v for k, v in meta.items() if k != "data_spec"}}
+    (out_dir / "train_metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    print(f"{model.kind}: {step} steps in {seconds:.1f} s, held-out {history}; checkpoint {ckpt}")
+    return result
+
+
+# --- proposal ------------------------------------------------------------------------------------
+def train_proposal(cfg, out_dir) -> dict:
+    check_data_config(cfg.data)
+    data = load_or_build(cfg.data, "proposal")
+    model = instantiate(cfg.model, state=cfg.data.state)
+    tr, ho = data["train"], data["heldout"]
+    feats, targets = tr["features"].float(), tr["targets"].float()
+    target_mean = targets.mean(0)
+
+    def batch_loss(gen):
+        idx = torch.randint(0, len(feats), (cfg.trainer.batch_size,), generator=gen)
+        pred = model(feats[idx])
+        return (pred - targets[idx]).pow(2).sum(1).mean(), {}
+
+    def evaluate():
+        with torch.no_grad():
+            f = (ho or tr)["features"].float()
+            pred = model(f)
+            out = {"mse": float((pred - (ho or tr)["targets"].float()).pow(2).sum(1).mean()),
+                   # The analytic conditional mean of the two designated modes, in state space.
+                   "dist_to_conditional_mean": float((pred - target_mean).norm(dim=1).mean())}
+        return out
+
+    def figures():
+        from settling import plots
+        ctx = training_contexts(cfg.data, 6)
+        with torch.no_grad():
+            paths = model.space.decode(model(ctx.features().float()).double())
+        return {"proposal_paths": plots.context_grid(ctx, {"mlp proposal": paths})}
+
+    return fit(model, batch_loss, cfg, Path(out_dir), evaluate=evaluate, figures=figures,
+               meta={"kind": "proposal", "state": cfg.data.state, "state_dim": model.state_dim})
+
+
+# --- critic --------------------------------------------------------------------------------------
+def margin_loss(e_pos: torch.Tensor, e_neg: torch.Tensor, margin: float) -> torch.Tensor:
+    """max(0, E(s+) - E(s-) + m), per pair."""
+    return torch.relu(e_pos - e_neg + margin)
+
+
+def ranking_accuracy(model, split: dict) -> float:
+    """Fraction of same-context (positive, negative) pairs ranked E(s+) < E(s-)."""
+    with torch.no_grad():
+        C, P, D = split["positives"].shape
+        Q = split["negatives"].shape[1]
+        f = split["features"].float()
+        ep = model(split["positives"].float().reshape(C * P, D), f.repeat_interleave(P, 0)).reshape(C, P)
+        en = model(split["negatives"].float().reshape(C * Q, D), f.repeat_interleave(Q, 0)).reshape(C, Q)
+        return float((ep[:, :, None] < en[:, None, :]).double().mean())
+
+
+def train_critic(cfg, out_dir) -> dict:
+    check_data_config(cfg.data)
+    lc = cfg.critic
+    if not lc.margin > 0:
+        raise ConfigError(f"critic.margin must be > 0, got {lc.margin}")
+    for key in ("energy_reg", "grad_reg"):
+        if lc[key] < 0:
+            raise ConfigError(f"critic.{key} must be >= 0, got {lc[key]}")
+    data = load_or_build(cfg.data, "critic")
+    model = instantiate(cfg.model, state=cfg.data.state)
+    tr, ho = data["train"], data["heldout"]
+    feats, pos, neg = tr["features"].float(), tr["positives"].float(), tr["negatives"].float()
+    C, P, D = pos.shape
+    Q = neg.shape[1]
+    hard = {"states": None}       # (C, H, D) mined negatives, refreshed every hard_every steps
+    state = {"step": 0}
+
+    def mine(gen):
+        from settling.methods import Settling, operator_config
+        from settling.proposals import ConditionalMean
+        idx = torch.randperm(C, generator=gen)[: lc.hard_contexts]
+        ctx = _train_ctx(tr, idx)
+        op = operator_config(cfg)
+        method = Settling(_space(cfg), ConditionalMean(_space(cfg)), model, op)
+        interior = ~_space(cfg).pin(ctx.start, ctx.goal).mask
+        eps = op.sigma * torch.randn(len(idx), D, generator=gen, dtype=torch.float64) * interior
+        wp, info = method(ctx, tie_break=eps)
+        bad = ~is_valid(wp, ctx)
+        states = hard["states"] if hard["states"] is not None else neg.clone()
+        states[idx[bad], 0] = info["state"][bad].float()   # the mined state replaces one negative slot
+        hard["states"] = states
+        return int(bad.sum())
+
+    def batch_loss(gen):
+        state["step"] += 1
+        B = cfg.trainer.batch_size
+        c = torch.randint(0, C, (B,), generator=gen)
+        sp = pos[c, torch.randint(0, P, (B,), generator=gen)]
+        sn = neg[c, torch.randint(0, Q, (B,), generator=gen)]
+        logs = {}
+        if lc.hard_negatives:
+            if state["step"] % lc.hard_every == 0:
+                logs["mined_invalid"] = mine(gen)
+            if hard["states"] is not None:
+                use = torch.rand(B, generator=gen) < lc.hard_fraction
+                sn = torch.where(use[:, None], hard["states"][c, 0], sn)
+        if lc.grad_reg > 0:
+            sp = sp.requires_grad_(True)
+        e_pos, e_neg = model(sp, feats[c]), model(sn, feats[c])
+        hinge = margin_loss(e_pos, e_neg, lc.margin)
+        loss = hinge.mean()
+        if lc.energy_reg > 0:
+            loss = loss + lc.energy_reg * (e_pos.pow(2) + e_neg.pow(2)).mean()
+        if lc.grad_reg > 0:
+            (g,) = torch.autograd.grad(e_pos.sum(), sp, create_graph=True)
+            loss = loss + lc.grad_reg * g.pow(2).sum(1).mean()
+        with torch.no_grad():
+            logs.update({"margin_violation_rate": float((hinge > 0).float().mean()),
+                         "energy_gap": float((e_neg - e_pos).mean()),
+                         "energy_pos": float(e_pos.mean()), "energy_neg": float(e_neg.mean())})
+        return loss, logs
+
+    def evaluate():
+        return {"ranking_accuracy": ranking_accuracy(model, ho or tr)}
+
+    def figures():
+        from settling import plots
+        from settling.envs.geometric import NOMINAL_CENTRES, custom_contexts
+        from settling.methods import Settling, operator_config
+        from settling.proposals import ConditionalMean
+        space = _space(cfg)
+        nominal = custom_contexts([NOMINAL_CENTRES])
+        ctx = _train_ctx(tr, torch.arange(6))
+        op = operator_config(cfg)
+        eps = op.sigma * torch.randn(6, D, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+        eps = eps * (~space.pin(ctx.start, ctx.goal).mask)
+        wp, _ = Settling(space, ConditionalMean(space), model, op)(ctx, tie_break=eps)
+        return {"landscape": plots.landscape_slices({"critic": model}, nominal, space),
+                "settled_under_critic": plots.context_grid(ctx, {"settled (critic)": wp.detach()})}
+
+    return fit(model, batch_loss, cfg, Path(out_dir), evaluate=evaluate, figures=figures,
+               meta={"kind": "critic", "state": cfg.data.state, "state_dim": model.state_dim,
+                     "dropped_contexts": tr["dropped_contexts"],
+                     "candidate_valid_fraction": tr["candidate_valid_fraction"]})
+
+
+def _space(cfg):
+    from settling.states import make_state_space
+    return make_state_space(cfg.data.state)
+
+
+def _train_ctx(split: dict, idx: torch.Tensor):
+    from settling.envs.geometric import GeometricContext
+    return GeometricContext(split["centres"][idx].double(), -(1 + idx).to(torch.int64))
+
