@@ -141,9 +141,9 @@ def test_bad_sensor_values_name_the_key(compose_cfg, tmp_path, override, key):
         run_cfg(compose_cfg, tmp_path, override)
 
 
-def test_cli_reports_a_bad_sensor_value_in_one_line():
+def test_cli_reports_a_bad_sensor_value_in_one_line(tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "eval" / "evaluate.py"), "experiment=sensor_fusion",
-                        "sensor.sigma=-1", "hydra.run.dir=" + str(ROOT / "runs" / "_test_cli")],
+                        "sensor.sigma=-1", f"hydra.run.dir={tmp_path}"],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
     assert r.returncode != 0 and len(lines) == 1 and "sensor.sigma must be > 0, got -1" in lines[0], r.stderr

@@ -16,6 +16,7 @@ loader, and the optional embedding model (the ``[semantic]`` extra, all-MiniLM-L
 """
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import math
@@ -163,8 +164,10 @@ def embedding_available() -> bool:
             and importlib.util.find_spec("sentence_transformers") is not None)
 
 
+@functools.lru_cache(maxsize=2)
 def load_embedding_model(device: str = "cpu"):
-    """all-MiniLM-L6-v2 from the ``[semantic]`` extra, loaded from the wheel's own files, offline."""
+    """all-MiniLM-L6-v2 from the ``[semantic]`` extra, loaded once per process from the wheel's own
+    files, offline."""
     if not embedding_available():
         raise ImportError(f"the semantic embedding model is not installed: {INSTALL_HINT}")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
