@@ -13,7 +13,7 @@ model:
 critic:
   margin: 1.0
   energy_reg: 0.01
-  grad_reg: 0.0
+  grad_reg: 0.1
   hard_negatives: false
 trainer:
   steps: 1500

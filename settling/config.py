@@ -116,6 +116,16 @@ class SemanticConfig:
 
 
 @dataclass
+class LearnedConfig:
+    heldout_first_seed: int = 1000     # held-out evaluation contexts (never used in training)
+    heldout_n: int = 100
+    heldout_jitter: float = 0.20
+    alignment_tol: float = 1e-6        # states with |g| <= tol are excluded from delta statistics
+    lipschitz_iters: int = 20
+    sweep: bool = True
+
+
+@dataclass
 class EvalSchema:
     runner: Any = None           # {_target_: settling.experiments.<name>.run, _partial_: true}
     name: str = "paper"
@@ -129,6 +139,9 @@ class EvalSchema:
     ablations: bool = True
     figures: FiguresConfig = field(default_factory=FiguresConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
+    proposal_ckpt: Optional[str] = None
+    critic_ckpt: Optional[str] = None
+    learned: LearnedConfig = field(default_factory=LearnedConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     semantic: SemanticConfig = field(default_factory=SemanticConfig)
 

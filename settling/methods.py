@@ -100,7 +100,7 @@ class Settling:
                                   clip=cfg.clip, pin=pin, grad=cfg.grad, record=self.record, tol=cfg.tol,
                                   step_hook=self.step_hook)
             diverged = stats.diverged
-        info = {"diverged": diverged, "state": state, "init": s0 + eps, "stats": stats}
+        info = {"diverged": diverged, "state": state, "init": s0 + eps, "stats": stats, "context": ctx}
         if stats is not None:
             info["energy"] = stats.energy
         return self.space.decode(state), info

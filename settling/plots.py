@@ -254,3 +254,32 @@ def landscape_slices(energies: dict, ctx, space, knots=(2, 4), extent=1.2, n=61)
         ax.set_aspect("equal")
     fig.tight_layout()
     return fig
+
+
+def alignment_histograms(rec: dict, report: dict) -> plt.Figure:
+    """delta_raw, delta_cal and cosine over all recorded steps, split by whether the constraint is active."""
+    from settling.alignment import cosine, relative_error
+    gl, g = rec["g_learned"].flatten(0, 1), rec["g"].flatten(0, 1)
+    keep = torch.linalg.vector_norm(g, dim=1) > report["tol"]
+    active = rec["E_constraint"].flatten() > 0
+    alpha = report["alpha"]
+    series = {"delta_raw": relative_error(gl, g), "delta_cal": relative_error(gl, g, alpha) if alpha > 0 else None,
+              "cosine": cosine(gl, g)}
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    for ax, (name, v) in zip(axes, series.items()):
+        if v is None:
+            ax.set_title(f"{name}: alpha <= 0, undefined", fontsize=10)
+            continue
+        for mask, label in ((keep & active, "constraint active"), (keep & ~active, "constraint inactive")):
+            x = _np(v[mask])
+            x = x[np.isfinite(x)]
+            if name.startswith("delta"):
+                x = np.clip(x, 0, 5)
+            if x.size:
+                ax.hist(x, bins=50, alpha=0.6, label=f"{label} (n={x.size})")
+        if name.startswith("delta"):
+            ax.axvline(1.0, color="r", ls=":", lw=1, label="delta = 1 (Lemma 2 limit)")
+        ax.set_title(name + (f" (alpha = {alpha:.3g})" if name == "delta_cal" else ""), fontsize=10)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

@@ -47,7 +47,7 @@ class TrainerConfig:
 class CriticLossConfig:
     margin: float = 1.0
     energy_reg: float = 0.01     # + energy_reg * mean(E+^2 + E-^2): pins the arbitrary offset
-    grad_reg: float = 0.0        # + grad_reg * mean |grad_s E(s+)|^2: flattens the valid basins
+    grad_reg: float = 0.1        # + grad_reg * mean |grad_s E(s+)|^2: flattens the valid basins, so minima sit inside them
     hard_negatives: bool = False  # mine negatives by settling the current critic (IBC-style)
     hard_every: int = 250
     hard_contexts: int = 256

@@ -77,15 +77,19 @@ def nominal_centre_clearance(waypoints, ctx) -> float:
     return float(clearances(waypoints, nominal).flatten(1).amin(1).mean())
 
 
-def run_sweep(cfg) -> tuple[list, dict]:
-    """The 1,200-run sweep: jitter at fixed sigma, sigma at fixed jitter; each point one batch."""
+def run_sweep(cfg, method_for_sigma=None) -> tuple[list, dict]:
+    """The 1,200-run sweep: jitter at fixed sigma, sigma at fixed jitter; each point one batch.
+
+    ``method_for_sigma(sigma)`` builds the method to sweep (default: the analytic Settling).
+    """
+    method_for_sigma = method_for_sigma or (lambda sigma: settling_method(cfg, sigma=sigma))
     rows, raw = [], {}
     for kind, values in (("jitter", cfg.sweep.jitters), ("sigma", cfg.sweep.sigmas)):
         for v in values:
             jitter = v if kind == "jitter" else cfg.sweep.sigma_jitter
             sigma = cfg.sweep.jitter_sigma if kind == "jitter" else v
             ctx = contexts_from_cfg(cfg, jitter=jitter)
-            wp, info = settling_method(cfg, sigma=sigma)(ctx)
+            wp, info = method_for_sigma(sigma)(ctx)
             m = path_metrics(wp, ctx, info["diverged"])
             clr = m["clearance"].cpu().numpy()
             rows.append({"sweep": kind, "jitter": float(jitter), "sigma": float(sigma),

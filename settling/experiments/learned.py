@@ -1,0 +1,181 @@
+"""The learned test (paper sections 6 and 8): learned proposal and critic through the same operator.
+
+``python eval/evaluate.py experiment=learned proposal_ckpt=PATH critic_ckpt=PATH`` evaluates the grid
+proposals {mean, mlp} x energies {none, analytic, critic} on the same contexts and validity rule as
+the analytic diagnostic, the paper's baselines beside them, the learned sweep, held-out contexts,
+and the gradient alignment delta of Lemma 2 (``settling.alignment``).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from settling import plots
+from settling.alignment import AlignmentRecorder, alignment_report
+from settling.baselines import direct_descent, mean_aggregate, stochastic_denoise
+from settling.checkpoints import load_model
+from settling.energies.analytic import EnergySum, ProposalAnchor
+from settling.envs.geometric import NOMINAL_CENTRES, custom_contexts, make_contexts
+from settling.experiments.paper import PAPER_TABLE, run_sweep
+from settling.harness import ConfigError, contexts_from_cfg, run_methods, torch_dtype
+from settling.methods import Settling, analytic_constraint, operator_config
+from settling.proposals import ConditionalMean
+from settling.reporting import Reporter
+from settling.states import make_state_space
+
+PROPOSALS = ("mean", "mlp")
+ENERGIES = ("none", "analytic", "critic")
+
+
+def load_learned(cfg):
+    if not cfg.proposal_ckpt or not cfg.critic_ckpt:
+        missing = [k for k in ("proposal_ckpt", "critic_ckpt") if not cfg[k]]
+        raise ConfigError(f"experiment=learned needs {' and '.join(missing)}=PATH; train them with "
+                          f"`python train/proposal.py` and `python train/critic.py` (each writes checkpoints/last.pt)")
+    state = cfg.operator.state
+    proposal, p_payload = load_model(cfg.proposal_ckpt, "proposal", state=state)
+    critic, c_payload = load_model(cfg.critic_ckpt, "critic", state=state)
+    for p in list(proposal.parameters()) + list(critic.parameters()):
+        p.requires_grad_(False)
+    return proposal, critic, {"proposal": p_payload["meta"], "critic": c_payload["meta"],
+                              "proposal_config": p_payload["config"], "critic_config": c_payload["config"]}
+
+
+class Grid:
+    """Builds the method for (proposal, energy) with the config's operator, on one state space."""
+
+    def __init__(self, cfg, proposal, critic):
+        self.op = operator_config(cfg)
+        self.space = make_state_space(self.op.state).to(device=cfg.device)
+        self.proposals = {"mean": ConditionalMean(self.space), "mlp": proposal}
+        self.energies = {"none": None, "analytic": analytic_constraint(self.space, self.op), "critic": critic}
+
+    def method(self, proposal: str, energy: str, *, sigma=None, step_hook=None) -> Settling:
+        op = self.op if sigma is None else replace(self.op, sigma=sigma)
+        if energy == "none":   # the proposal alone: no tie-break, no steps
+            op = replace(op, sigma=0.0, steps=0)
+        return Settling(self.space, self.proposals[proposal], self.energies[energy], op, step_hook=step_hook)
+
+
+def grid_rows(grid: Grid, ctx) -> tuple[dict, dict]:
+    methods = {f"{p}.{e}": grid.method(p, e) for p in PROPOSALS for e in ENERGIES}
+    rows = run_methods(methods, ctx)
+    raw = rows.pop("_raw")
+    nested = {p: {e: rows[f"{p}.{e}"] for e in ENERGIES} for p in PROPOSALS}
+    return nested, raw
+
+
+def proposal_distance(grid: Grid, ctx) -> dict:
+    """How far the learned proposal is from the analytic conditional mean, per context."""
+    with torch.no_grad():
+        mlp = grid.proposals["mlp"](ctx).to(ctx.centres.dtype)
+        mean = grid.proposals["mean"](ctx)
+    d_state = torch.linalg.vector_norm(mlp - mean, dim=1)
+    d_path = (grid.space.decode(mlp) - grid.space.decode(mean)).norm(dim=-1).amax(1)
+    return {"state_l2_mean": float(d_state.mean()), "state_l2_max": float(d_state.max()),
+            "path_max_abs_mean": float(d_path.mean()), "path_max_abs_max": float(d_path.max())}
+
+
+def measure_alignment(cfg, grid: Grid, ctx) -> tuple[dict, dict]:
+    """Settle mlp + critic with a recorder comparing each step's direction to the analytic gradient."""
+    space, op = grid.space, grid.op
+    free = (~space.pin(ctx.start, ctx.goal).mask).to(ctx.centres.dtype)
+    analytic = EnergySum([grid.energies["analytic"], ProposalAnchor(op.lam_anchor)])
+    recorder = AlignmentRecorder(analytic, grid.energies["analytic"], free, op.lr,
+                                 lipschitz_iters=cfg.learned.lipschitz_iters)
+    method = grid.method("mlp", "critic", step_hook=recorder)
+    _, info = method(ctx)
+    rec = recorder.finish(info["state"], info["context"])
+    rec["lr"] = op.lr
+    return alignment_report(rec, tol=cfg.learned.alignment_tol), rec
+
+
+def run(cfg, out_dir: Path) -> dict:
+    timing = {}
+    t0 = time.perf_counter()
+    proposal, critic, meta = load_learned(cfg)
+    dtype = torch_dtype(cfg.dtype)
+    grid = Grid(cfg, proposal, critic)
+    ctx = contexts_from_cfg(cfg)
+    baselines = run_methods({"mean": mean_aggregate, "denoise": stochastic_denoise, "descent": direct_descent,
+                             "descent_exact": lambda c: direct_descent(c, exact=True)}, ctx)
+    baselines.pop("_raw")
+    rows, raw = grid_rows(grid, ctx)
+    timing["grid_s"] = time.perf_counter() - t0
+    metrics = {"experiment": "learned", "checkpoints": {"proposal": cfg.proposal_ckpt, "critic": cfg.critic_ckpt},
+               "training": meta, "table": baselines, "grid": rows,
+               "proposal_distance_to_conditional_mean": proposal_distance(grid, ctx), "timing": timing}
+
+    t0 = time.perf_counter()
+    held = make_contexts(range(cfg.learned.heldout_first_seed, cfg.learned.heldout_first_seed + cfg.learned.heldout_n),
+                         cfg.learned.heldout_jitter, dtype=dtype, device=cfg.device)
+    metrics["heldout"] = {"jitter": cfg.learned.heldout_jitter, "first_seed": cfg.learned.heldout_first_seed,
+                          **{name: row for name, row in run_methods(
+                              {"mean.analytic": grid.method("mean", "analytic"),
+                               "mlp.critic": grid.method("mlp", "critic"),
+                               "mlp.none": grid.method("mlp", "none")}, held).items() if name != "_raw"}}
+    timing["heldout_s"] = time.perf_counter() - t0
+    if cfg.learned.sweep:
+        t0 = time.perf_counter()
+        metrics["sweep_learned"], _ = run_sweep(cfg, lambda sigma: grid.method("mlp", "critic", sigma=sigma))
+        timing["sweep_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    metrics["alignment"], rec = measure_alignment(cfg, grid, ctx)
+    timing["alignment_s"] = time.perf_counter() - t0
+
+    reporter = Reporter(out_dir, cfg)
+    table_rows = [(PAPER_TABLE[k]["label"], baselines[k], PAPER_TABLE[k]) for k in baselines]
+    labels = {"none": "proposal alone", "analytic": "settle on analytic energy", "critic": "settle on critic"}
+    for p in PROPOSALS:
+        for e in ENERGIES:
+            paper = PAPER_TABLE["settling"] if (p, e) == ("mean", "analytic") else \
+                PAPER_TABLE["mean"] if (p, e) == ("mean", "none") else None
+            table_rows.append((f"{p} proposal, {labels[e]}", rows[p][e], paper))
+    reporter.table("Learned grid (same contexts, same validity rule)", table_rows)
+    h = metrics["heldout"]
+    reporter.section(f"Held-out contexts (seeds {h['first_seed']}.., jitter {h['jitter']})",
+                     ["| Method | Success |", "|---|---|"] +
+                     [f"| {k} | {h[k]['successes']}/{h[k]['n']} |" for k in ("mean.analytic", "mlp.critic", "mlp.none")])
+    if cfg.learned.sweep:
+        reporter.sweep(metrics["sweep_learned"])
+    reporter.section("Gradient alignment (mlp proposal + critic vs analytic energy)", alignment_lines(metrics["alignment"]))
+    reporter.scalars("grid", {f"{p}.{e}": rows[p][e] for p in PROPOSALS for e in ENERGIES})
+
+    if cfg.figures.enabled:
+        t0 = time.perf_counter()
+        show = ctx[torch.arange(min(6, len(ctx)))]
+        reporter.figure("grid_trajectories", plots.context_grid(
+            show, {f"{p}+{e}": raw[f"{p}.{e}"]["waypoints"][: len(show)] for p in PROPOSALS for e in ENERGIES}))
+        nominal = custom_contexts([NOMINAL_CENTRES], dtype=torch.float64)
+        reporter.figure("landscapes", plots.landscape_slices(
+            {"analytic barrier (lam 80)": grid.energies["analytic"], "learned critic": critic}, nominal, grid.space))
+        reporter.figure("alignment_histograms", plots.alignment_histograms(rec, metrics["alignment"]))
+        timing["figures_s"] = time.perf_counter() - t0
+    reporter.hparams({"critic_margin": meta["critic_config"]["critic"]["margin"],
+                      "critic_seed": meta["critic_config"]["seed"], "proposal_seed": meta["proposal_config"]["seed"]},
+                     {"hparam/mlp_critic_success": rows["mlp"]["critic"]["success_rate"],
+                      "hparam/delta_cal_median": metrics["alignment"]["all_steps"]["delta_cal"]["median"] or float("nan")})
+    reporter.close()
+    metrics["objective"] = rows["mlp"]["critic"]["success_rate"]
+    return metrics
+
+
+def alignment_lines(a: dict) -> list[str]:
+    def q(d):
+        return "n/a" if d["median"] is None else f"{d['median']:.3g} [{d['p10']:.3g}, {d['p90']:.3g}]"
+
+    lines = [f"alpha (least-squares scale) = {a['alpha']:.4g}; statistics are median [p10, p90] over states with |g| > {a['tol']}",
+             "", "| Steps | States | Excluded | delta_raw | delta_cal | cosine | frac delta_cal<1 | "
+             "descent when lemma holds | descent otherwise |", "|---|---|---|---|---|---|---|---|---|"]
+    for name in ("all_steps", "constraint_active", "constraint_inactive"):
+        b = a[name]
+        lem = b["lemma"]
+        fmt = (lambda v: "n/a" if v is None else f"{v:.3f}")
+        lines.append(f"| {name} | {b['n_states']} | {fmt(b['excluded_fraction'])} | {q(b['delta_raw'])} | "
+                     f"{q(b['delta_cal'])} | {q(b['cosine'])} | {fmt(b['frac_delta_cal_lt_1'])} | "
+                     f"{fmt(lem['descent_when_held'])} (n={lem['conditions_held']}) | "
+                     f"{fmt(lem['descent_when_failed'])} (n={lem['conditions_failed']}) |")
+    return lines
