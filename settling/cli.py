@@ -56,11 +56,15 @@ def preflight(config_dir: str, config_name: str, check: Callable | None = None, 
 
 
 def run_task(task: Callable, cfg):
-    """Call ``task(cfg, out_dir)`` inside a Hydra job; config value errors become one line."""
+    """Call ``task(cfg, out_dir)`` inside a Hydra job. Errors about the user's input (a bad value, a
+    missing or mismatched checkpoint, a training run that went non-finite) become one line."""
+    from settling.checkpoints import CheckpointError
+    from settling.harness import ConfigError
+    from settling.training import TrainingError
     out_dir = HydraConfig.get().runtime.output_dir
     try:
         return task(cfg, out_dir)
-    except (ValueError, FileNotFoundError) as err:
-        if type(err).__name__ in ("ConfigError", "CheckpointError", "FileNotFoundError"):
-            fail(str(err))
-        raise
+    except (ConfigError, CheckpointError, FileNotFoundError) as err:
+        fail(str(err))
+    except TrainingError as err:
+        fail(str(err), code=1)

@@ -25,18 +25,17 @@ class ConfigError(ValueError):
     """A bad config value. The CLI prints it as one line and exits non-zero."""
 
 
-def run_methods(methods: Mapping[str, Callable], context: GeometricContext) -> dict:
-    """{name: table row} for each method on the same contexts, plus per-context tensors under '_raw'."""
+def run_methods(methods: Mapping[str, Callable], context: GeometricContext) -> tuple[dict, dict]:
+    """Run each method on the same contexts. Returns ({name: table row}, {name: per-context detail}),
+    the detail holding the paths, the method's info, the per-context metrics and the seconds taken."""
     rows, raw = {}, {}
     for name, method in methods.items():
         t0 = time.perf_counter()
         waypoints, info = method(context)
         per_context = path_metrics(waypoints, context, info.get("diverged"))
         rows[name] = summarize(per_context, context.seeds)
-        rows[name]["seconds"] = time.perf_counter() - t0
-        raw[name] = {"waypoints": waypoints, "info": info, **per_context}
-    rows["_raw"] = raw
-    return rows
+        raw[name] = {"waypoints": waypoints, "info": info, **per_context, "seconds": time.perf_counter() - t0}
+    return rows, raw
 
 
 def contexts_from_cfg(cfg, *, jitter=None, n=None) -> GeometricContext:

@@ -62,6 +62,23 @@ def check_trainer_config(t) -> None:
         raise ConfigError(f"trainer.lr must be > 0, got {t.lr}")
 
 
+def check_train_config(cfg) -> None:
+    """Value checks of a training config, each naming its key (run before anything is built)."""
+    check_data_config(cfg.data)
+    check_trainer_config(cfg.trainer)
+    if "critic" in cfg:
+        if not cfg.critic.margin > 0:
+            raise ConfigError(f"critic.margin must be > 0, got {cfg.critic.margin}")
+        for key in ("energy_reg", "grad_reg"):
+            if cfg.critic[key] < 0:
+                raise ConfigError(f"critic.{key} must be >= 0, got {cfg.critic[key]}")
+        if not 0 <= cfg.critic.hard_fraction <= 1:
+            raise ConfigError(f"critic.hard_fraction must be in [0, 1], got {cfg.critic.hard_fraction}")
+        for key in ("hard_every", "hard_contexts"):
+            if cfg.critic[key] < 1:
+                raise ConfigError(f"critic.{key} must be >= 1, got {cfg.critic[key]}")
+
+
 def _writer(out_dir: Path, enabled: bool):
     if not enabled:
         return None
@@ -70,8 +87,11 @@ def _writer(out_dir: Path, enabled: bool):
 
 
 def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, figures: Callable,
-        meta: dict) -> dict:
-    """Generic loop. ``batch_loss(gen) -> (loss, logs)``; ``evaluate() -> logs``; ``figures() -> {name: Figure}``."""
+        meta: dict, extra_state: Optional[dict] = None) -> dict:
+    """Generic loop. ``batch_loss(gen) -> (loss, logs)``; ``evaluate() -> logs``; ``figures() -> {name: Figure}``.
+
+    ``extra_state``: the caller's mutable loop state (a dict); it is checkpointed and, on resume, updated in place.
+    """
     from tqdm.auto import tqdm
     t = cfg.trainer
     check_trainer_config(t)
@@ -93,12 +113,14 @@ def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, 
         gen.set_state(payload["trainer"]["generator"])
         torch.set_rng_state(payload["trainer"]["torch_rng"])
         step = payload["trainer"]["step"]
+        if extra_state is not None:
+            extra_state.update(payload["trainer"].get("extra") or {})
     config = OmegaConf.to_container(cfg, resolve=True)
 
     def save(final=False):
         save_checkpoint(ckpt, model, config, {**meta, "step": step, "final": final},
                         {"optimizer": opt.state_dict(), "generator": gen.get_state(),
-                         "torch_rng": torch.get_rng_state(), "step": step})
+                         "torch_rng": torch.get_rng_state(), "step": step, "extra": extra_state})
 
     writer = _writer(out_dir, cfg.tensorboard)
     history = {}
@@ -151,8 +173,9 @@ def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, 
 
 # --- proposal ------------------------------------------------------------------------------------
 def train_proposal(cfg, out_dir) -> dict:
-    check_data_config(cfg.data)
+    check_train_config(cfg)
     data = load_or_build(cfg.data, "proposal")
+    torch.manual_seed(cfg.seed)   # the initial weights depend on the seed alone, not on earlier draws
     model = instantiate(cfg.model, state=cfg.data.state)
     tr, ho = data["train"], data["heldout"]
     feats, targets = tr["features"].float(), tr["targets"].float()
@@ -201,21 +224,18 @@ def ranking_accuracy(model, split: dict) -> float:
 
 
 def train_critic(cfg, out_dir) -> dict:
-    check_data_config(cfg.data)
+    check_train_config(cfg)
     lc = cfg.critic
-    if not lc.margin > 0:
-        raise ConfigError(f"critic.margin must be > 0, got {lc.margin}")
-    for key in ("energy_reg", "grad_reg"):
-        if lc[key] < 0:
-            raise ConfigError(f"critic.{key} must be >= 0, got {lc[key]}")
     data = load_or_build(cfg.data, "critic")
+    torch.manual_seed(cfg.seed)   # the initial weights depend on the seed alone, not on earlier draws
     model = instantiate(cfg.model, state=cfg.data.state)
     tr, ho = data["train"], data["heldout"]
     feats, pos, neg = tr["features"].float(), tr["positives"].float(), tr["negatives"].float()
     C, P, D = pos.shape
     Q = neg.shape[1]
-    hard = {"states": None}       # (C, H, D) mined negatives, refreshed every hard_every steps
-    state = {"step": 0}
+    # states: (C, H, D) mined negatives, refreshed every hard_every steps. Saved in the checkpoint
+    # (fit's extra_state), so a resumed run mines and samples exactly as an uninterrupted one.
+    hard = {"states": None, "step": 0}
 
     def mine(gen):
         from settling.methods import Settling, operator_config
@@ -234,14 +254,14 @@ def train_critic(cfg, out_dir) -> dict:
         return int(bad.sum())
 
     def batch_loss(gen):
-        state["step"] += 1
+        hard["step"] += 1
         B = cfg.trainer.batch_size
         c = torch.randint(0, C, (B,), generator=gen)
         sp = pos[c, torch.randint(0, P, (B,), generator=gen)]
         sn = neg[c, torch.randint(0, Q, (B,), generator=gen)]
         logs = {}
         if lc.hard_negatives:
-            if state["step"] % lc.hard_every == 0:
+            if hard["step"] % lc.hard_every == 0:
                 logs["mined_invalid"] = mine(gen)
             if hard["states"] is not None:
                 use = torch.rand(B, generator=gen) < lc.hard_fraction
@@ -280,7 +300,7 @@ def train_critic(cfg, out_dir) -> dict:
         return {"landscape": plots.landscape_slices({"critic": model}, nominal, space),
                 "settled_under_critic": plots.context_grid(ctx, {"settled (critic)": wp.detach()})}
 
-    return fit(model, batch_loss, cfg, Path(out_dir), evaluate=evaluate, figures=figures,
+    return fit(model, batch_loss, cfg, Path(out_dir), evaluate=evaluate, figures=figures, extra_state=hard,
                meta={"kind": "critic", "state": cfg.data.state, "state_dim": model.state_dim,
                      "dropped_contexts": tr["dropped_contexts"],
                      "candidate_valid_fraction": tr["candidate_valid_fraction"]})

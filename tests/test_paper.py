@@ -29,7 +29,8 @@ def paper_cfg():
 
 @pytest.fixture(scope="module")
 def table(paper_cfg):
-    return run_methods(table_methods(paper_cfg), contexts_from_cfg(paper_cfg))
+    rows, raw = run_methods(table_methods(paper_cfg), contexts_from_cfg(paper_cfg))
+    return {**rows, "_raw": raw}
 
 
 @pytest.mark.parametrize("method", list(PAPER))
@@ -65,8 +66,6 @@ def test_evaluate_writes_metrics_and_is_deterministic(compose_cfg, tmp_path):
     ja, jb = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("a", "b"))
     for m in (ja, jb):
         m.pop("timing")
-        for row in m["table"].values():
-            row.pop("seconds")
     assert ja == jb
     for method in ("mean", "denoise", "descent", "descent_exact", "settling"):
         row = a["table"][method]

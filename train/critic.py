@@ -3,7 +3,7 @@ import hydra
 
 from settling.cli import preflight, run_task
 from settling.config import CONFIG_DIR, register_configs
-from settling.training import train_critic
+from settling.training import check_train_config, train_critic
 
 register_configs()
 
@@ -14,5 +14,5 @@ def main(cfg):
 
 
 if __name__ == "__main__":
-    preflight(CONFIG_DIR, "train_critic")
+    preflight(CONFIG_DIR, "train_critic", check=check_train_config)
     main()

@@ -143,7 +143,7 @@ def batched_reference(cfg, repeats: int) -> dict:
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        table = run_methods(table_methods(cfg), contexts_from_cfg(cfg))
+        table, _ = run_methods(table_methods(cfg), contexts_from_cfg(cfg))
         t1 = time.perf_counter()
         sweep, _ = run_sweep(cfg)
         t2 = time.perf_counter()
@@ -151,7 +151,7 @@ def batched_reference(cfg, repeats: int) -> dict:
     best = min(times, key=lambda t: t[2])
     return {"table_s": best[0], "sweep_s": best[1], "total_s": best[2],
             "total_s_median": float(np.median([t[2] for t in times])), "repeats": repeats,
-            "counts": {k: v["successes"] for k, v in table.items() if k != "_raw"},
+            "counts": {k: v["successes"] for k, v in table.items()},
             "sweep_counts": [r["successes"] for r in sweep]}
 
 

@@ -62,8 +62,7 @@ class Grid:
 
 def grid_rows(grid: Grid, ctx) -> tuple[dict, dict]:
     methods = {f"{p}.{e}": grid.method(p, e) for p in PROPOSALS for e in ENERGIES}
-    rows = run_methods(methods, ctx)
-    raw = rows.pop("_raw")
+    rows, raw = run_methods(methods, ctx)
     nested = {p: {e: rows[f"{p}.{e}"] for e in ENERGIES} for p in PROPOSALS}
     return nested, raw
 
@@ -100,9 +99,8 @@ def run(cfg, out_dir: Path) -> dict:
     dtype = torch_dtype(cfg.dtype)
     grid = Grid(cfg, proposal, critic)
     ctx = contexts_from_cfg(cfg)
-    baselines = run_methods({"mean": mean_aggregate, "denoise": stochastic_denoise, "descent": direct_descent,
-                             "descent_exact": lambda c: direct_descent(c, exact=True)}, ctx)
-    baselines.pop("_raw")
+    baselines, _ = run_methods({"mean": mean_aggregate, "denoise": stochastic_denoise, "descent": direct_descent,
+                                "descent_exact": lambda c: direct_descent(c, exact=True)}, ctx)
     rows, raw = grid_rows(grid, ctx)
     timing["grid_s"] = time.perf_counter() - t0
     metrics = {"experiment": "learned", "checkpoints": {"proposal": cfg.proposal_ckpt, "critic": cfg.critic_ckpt},
@@ -113,10 +111,9 @@ def run(cfg, out_dir: Path) -> dict:
     held = make_contexts(range(cfg.learned.heldout_first_seed, cfg.learned.heldout_first_seed + cfg.learned.heldout_n),
                          cfg.learned.heldout_jitter, dtype=dtype, device=cfg.device)
     metrics["heldout"] = {"jitter": cfg.learned.heldout_jitter, "first_seed": cfg.learned.heldout_first_seed,
-                          **{name: row for name, row in run_methods(
-                              {"mean.analytic": grid.method("mean", "analytic"),
-                               "mlp.critic": grid.method("mlp", "critic"),
-                               "mlp.none": grid.method("mlp", "none")}, held).items() if name != "_raw"}}
+                          **run_methods({"mean.analytic": grid.method("mean", "analytic"),
+                                         "mlp.critic": grid.method("mlp", "critic"),
+                                         "mlp.none": grid.method("mlp", "none")}, held)[0]}
     timing["heldout_s"] = time.perf_counter() - t0
     if cfg.learned.sweep:
         t0 = time.perf_counter()

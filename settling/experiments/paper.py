@@ -200,18 +200,18 @@ def run(cfg, out_dir: Path) -> dict:
     timing = {}
     t0 = time.perf_counter()
     ctx = contexts_from_cfg(cfg)
-    table = run_methods(table_methods(cfg), ctx)
-    raw = table.pop("_raw")
+    table, raw = run_methods(table_methods(cfg), ctx)
     for name, row in table.items():
         row["clearance_nominal_centres"] = nominal_centre_clearance(raw[name]["waypoints"], ctx)
     timing["table_s"] = time.perf_counter() - t0
+    timing["methods_s"] = {name: r["seconds"] for name, r in raw.items()}
     s = raw["settling"]["info"]["stats"]
     table["settling"]["converged"] = int(s.converged.sum())
 
     metrics = {"experiment": "paper", "table": table, "timing": timing, "notes": NOTES}
     if cfg.sweep.enabled:
         t0 = time.perf_counter()
-        metrics["sweep"], sweep_raw = run_sweep(cfg)
+        metrics["sweep"], _ = run_sweep(cfg)
         timing["sweep_s"] = time.perf_counter() - t0
     if cfg.ablations:
         t0 = time.perf_counter()
