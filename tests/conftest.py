@@ -1,4 +1,5 @@
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
@@ -17,3 +18,26 @@ def compose_cfg():
 
     yield _compose
     GlobalHydra.instance().clear()
+
+
+@pytest.fixture(autouse=True)
+def keep_threads():
+    """Some experiments set torch's thread count (``threads:``); restore it after each test."""
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(n)
+
+
+def _central_differences(f, s, eps=1e-6):
+    g = torch.zeros_like(s)
+    for j in range(s.shape[1]):
+        d = torch.zeros_like(s)
+        d[:, j] = eps
+        g[:, j] = (f(s + d) - f(s - d)) / (2 * eps)
+    return g
+
+
+@pytest.fixture
+def central_differences():
+    """central_differences(f, s (B, D), eps) -> (B, D): the reference gradient of a batched f."""
+    return _central_differences

@@ -11,15 +11,6 @@ from settling.envs.geometric import make_contexts
 from settling.states import SplineHeights, Waypoints
 
 
-def central_differences(f, s, eps=1e-6):
-    g = torch.zeros_like(s)
-    for j in range(s.shape[1]):
-        d = torch.zeros_like(s)
-        d[:, j] = eps
-        g[:, j] = (f(s + d) - f(s - d)) / (2 * eps)
-    return g
-
-
 def _state_near_obstacles(space, B=6, seed=0):
     torch.manual_seed(seed)
     if isinstance(space, SplineHeights):
@@ -36,7 +27,7 @@ def _state_near_obstacles(space, B=6, seed=0):
     lambda sp: Endpoint(sp, 50.0),
     lambda sp: EnergySum([ObstacleBarrier(sp, 80.0), ProposalAnchor(0.05), Smoothness(sp, 0.3)], [1.0, 2.0, 1.0]),
 ], ids=["barrier", "smoothness", "endpoint", "sum"])
-def test_analytic_gradient_equals_central_differences(space, make):
+def test_analytic_gradient_equals_central_differences(space, make, central_differences):
     ctx = make_contexts(range(6), 0.08)
     s = _state_near_obstacles(space)
     ctx = ctx.with_anchor(torch.randn_like(s))

@@ -23,28 +23,12 @@ from settling.operator import settle
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True)
-def keep_threads():
-    n = torch.get_num_threads()
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture
 def sc(compose_cfg):
     return compose_cfg("eval", ["experiment=semantic"]).semantic
 
 
-def central_differences(f, s, eps=1e-6):
-    g = torch.zeros_like(s)
-    for j in range(s.shape[1]):
-        d = torch.zeros_like(s)
-        d[:, j] = eps
-        g[:, j] = (f(s + d) - f(s - d)) / (2 * eps)
-    return g
-
-
-def test_commitment_gradient_matches_central_differences_and_autograd():
+def test_commitment_gradient_matches_central_differences_and_autograd(central_differences):
     rng = np.random.default_rng(1)
     ctx = candidate_context(rng.uniform(0, 1, (5, 4)), 0.1).with_alpha(torch.tensor([0.0, 0.5, 1.0, 2.0, 4.0]))
     s = torch.as_tensor(rng.normal(0, 2, (5, 4)))

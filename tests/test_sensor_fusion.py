@@ -22,24 +22,8 @@ from settling.harness import ConfigError, evaluate
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True)
-def keep_threads():
-    n = torch.get_num_threads()
-    yield
-    torch.set_num_threads(n)
-
-
-def central_differences(f, s, eps=1e-6):
-    g = torch.zeros_like(s)
-    for j in range(s.shape[1]):
-        d = torch.zeros_like(s)
-        d[:, j] = eps
-        g[:, j] = (f(s + d) - f(s - d)) / (2 * eps)
-    return g
-
-
 @pytest.mark.parametrize("dim, lam", [(1, 0.0), (3, 0.0), (3, 0.4)])
-def test_analytic_gradient_matches_central_differences_and_autograd(dim, lam):
+def test_analytic_gradient_matches_central_differences_and_autograd(dim, lam, central_differences):
     ctx = sensor_contexts(np.linspace(0.5, 4.0, 6), 0.8, dim=dim, seed=3)
     energy = EvidenceMixtureEnergy(lam)
     ctx = ctx.with_anchor(ctx.mean() + 0.1)
