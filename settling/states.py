@@ -150,7 +150,10 @@ class SplineHeights(StateSpace):
         self.dim = len(self.knots)
         x = np.linspace(x_range[0], x_range[1], n_waypoints)
         self.register_buffer("x", torch.from_numpy(x))                                    # (N,)
-        self.register_buffer("basis", torch.from_numpy(clamped_cubic_spline_basis(np.array(self.knots), x)))  # (N, K)
+        basis = clamped_cubic_spline_basis(np.array(self.knots), x)
+        self.register_buffer("basis", torch.from_numpy(basis))                                 # (N, K)
+        # Least-squares encoding as one fixed matrix: a LAPACK solve per call is not bit-reproducible.
+        self.register_buffer("basis_pinv", torch.from_numpy(np.linalg.pinv(basis)))           # (K, N)
 
     def decode_xy(self, state):
         return self.x, state @ self.basis.T                                    # (N,), (B, N)
@@ -159,8 +162,7 @@ class SplineHeights(StateSpace):
         return grad_y @ self.basis                                              # (B, K): x is fixed
 
     def encode(self, waypoints):
-        sol = torch.linalg.lstsq(self.basis, waypoints[..., 1].T)              # basis (N,K), y (N,B)
-        return sol.solution.T                                                   # (B, K)
+        return waypoints[..., 1] @ self.basis_pinv.T                            # (B, N) @ (N, K)
 
     def pin(self, start, goal):
         mask = torch.zeros(self.dim, dtype=torch.bool)
