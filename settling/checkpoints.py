@@ -64,6 +64,7 @@ def load_model(path, kind: str, *, state: str | None = None):
         model = cls(**payload["hparams"])
         model.load_state_dict(payload["state_dict"])
     except (TypeError, RuntimeError) as err:
-        raise CheckpointError(f"{path}: state_dict does not match its config ({err})".splitlines()[0]) from None
+        # torch's message starts with a bare header line; the missing / mismatched keys follow it.
+        raise CheckpointError(f"{path}: state_dict does not match its config ({' '.join(str(err).split())})") from None
     model.eval()
     return model, payload

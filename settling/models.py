@@ -36,8 +36,8 @@ class MLPProposal(nn.Module):
         self.hparams = dict(state=state, n_features=n_features, hidden=hidden, depth=depth, activation=activation)
         self.space = make_state_space(state)
         pin = self.space.pin((-1.0, 0.0), (1.0, 0.0))
-        self.register_buffer("free", ~pin.mask)
-        self.register_buffer("pinned_values", pin.values)
+        self.register_buffer("free", ~pin.mask, persistent=False)
+        self.register_buffer("pinned_values", pin.values, persistent=False)
         self.net = mlp(n_features, int(self.free.sum()), hidden, depth, activation)
         self.state_dim = self.space.dim
 

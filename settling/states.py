@@ -149,11 +149,11 @@ class SplineHeights(StateSpace):
         self.n_waypoints = n_waypoints
         self.dim = len(self.knots)
         x = np.linspace(x_range[0], x_range[1], n_waypoints)
-        self.register_buffer("x", torch.from_numpy(x))                                    # (N,)
+        self.register_buffer("x", torch.from_numpy(x), persistent=False)     # (N,)
         basis = clamped_cubic_spline_basis(np.array(self.knots), x)
-        self.register_buffer("basis", torch.from_numpy(basis))                                 # (N, K)
+        self.register_buffer("basis", torch.from_numpy(basis), persistent=False)    # (N, K)
         # Least-squares encoding as one fixed matrix: a LAPACK solve per call is not bit-reproducible.
-        self.register_buffer("basis_pinv", torch.from_numpy(np.linalg.pinv(basis)))           # (K, N)
+        self.register_buffer("basis_pinv", torch.from_numpy(np.linalg.pinv(basis)), persistent=False)  # (K, N)
 
     def decode_xy(self, state):
         return self.x, state @ self.basis.T                                    # (N,), (B, N)
