@@ -204,8 +204,9 @@ def bench(rows: list) -> plt.Figure:
         b = [r["batch"] for r in pts]
         axes[0].plot(b, [r["context_steps_per_s"] for r in pts], "o-", label=f"{dtype} (best)")
         axes[0].plot(b, [r["context_steps_per_s_median"] for r in pts], "x:", label=f"{dtype} (median)")
-        if all(r["peak_over_baseline_mib"] is not None for r in pts):
-            axes[1].plot(b, [r["peak_over_baseline_mib"] for r in pts], "o-", label=dtype)
+        if all(r["settle_peak_over_inputs_mib"] is not None for r in pts):
+            axes[1].plot(b, [max(r["settle_peak_over_inputs_mib"], 1e-3) for r in pts], "o-", label=f"{dtype}: settle() working memory")
+            axes[1].plot(b, [r["peak_rss_mib"] for r in pts], "x:", label=f"{dtype}: process peak RSS")
     axes[0].axhline(1e6, color="r", ls=":", lw=0.8, label="target 1e6")
     for ax in axes:
         ax.set_xscale("log")
@@ -213,7 +214,7 @@ def bench(rows: list) -> plt.Figure:
         ax.set_xlabel("batch size (contexts)")
         ax.legend(fontsize=8)
     axes[0].set_ylabel("context-steps / s")
-    axes[1].set_ylabel("peak memory over baseline (MiB)")
+    axes[1].set_ylabel("MiB")
     axes[0].set_title("settle() throughput", fontsize=10)
     axes[1].set_title("peak resident memory", fontsize=10)
     fig.tight_layout()

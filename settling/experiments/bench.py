@@ -7,10 +7,14 @@
   gradients as released (``loop``), and the batched torch harness (``batched``); both count
   successes, so the speed-up is over the same results;
 - throughput of ``settle`` in context-steps per second at each batch size;
-- peak resident memory of each batch-size run (Linux VmHWM, reset before each run).
+- peak resident memory of ``settle`` at each batch size, each in a fresh subprocess (Linux
+  VmHWM), so that no allocator cache from another run hides or inflates it.
 """
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -155,14 +159,6 @@ def batched_reference(cfg, repeats: int) -> dict:
             "sweep_counts": [r["successes"] for r in sweep]}
 
 
-def _reset_peak_rss() -> bool:
-    try:
-        Path("/proc/self/clear_refs").write_text("5")
-        return True
-    except OSError:
-        return False
-
-
 def _rss_kib(field: str) -> int | None:
     try:
         for line in Path("/proc/self/status").read_text().splitlines():
@@ -173,36 +169,67 @@ def _rss_kib(field: str) -> int | None:
     return None
 
 
-def throughput(cfg, batch: int, dtype: torch.dtype, steps: int, repeats: int) -> dict:
-    method = settling_method(cfg)
-    space = method.space.to(dtype=dtype)
-    ctx = make_contexts(range(batch), cfg.contexts.jitter, dtype=dtype, device=cfg.device)
+def _settle_inputs(batch: int, dtype: torch.dtype, jitter: float, device: str, op):
+    """The analytic operator's inputs for ``batch`` protocol contexts (seeds 0..batch-1)."""
+    from settling.methods import Settling, analytic_constraint
+    from settling.proposals import ConditionalMean
+    space = SplineHeights().to(device=device, dtype=dtype)
+    method = Settling(space, ConditionalMean(space), analytic_constraint(space, op), op)
+    ctx = make_contexts(range(batch), jitter, dtype=dtype, device=device)
     pin = space.pin(ctx.start, ctx.goal)
-    eps = 0.3 * torch.randn(batch, space.dim, dtype=dtype, generator=torch.Generator().manual_seed(0)).to(cfg.device)
+    eps = 0.3 * torch.randn(batch, space.dim, dtype=dtype, generator=torch.Generator().manual_seed(0)).to(device)
     eps = eps.masked_fill(pin.mask.to(eps.device), 0.0)
-    h0 = torch.zeros(batch, space.dim, dtype=dtype, device=cfg.device)
+    h0 = torch.zeros(batch, space.dim, dtype=dtype, device=device)
     ctx = ctx.with_anchor(h0 + eps)
-    run = lambda: settle(h0, ctx, method.energy, steps=steps, lr=cfg.operator.lr, tie_break=eps,  # noqa: E731
-                         clip=cfg.operator.clip, pin=pin)
-    run()                                               # warm-up: allocator, caches
-    rss0 = _rss_kib("VmRSS")
-    peak_ok = _reset_peak_rss()
+    return lambda steps: settle(h0, ctx, method.energy, steps=steps, lr=op.lr, tie_break=eps, clip=op.clip, pin=pin)
+
+
+def throughput(cfg, batch: int, dtype: torch.dtype, steps: int, repeats: int) -> dict:
+    from settling.methods import operator_config
+    run = _settle_inputs(batch, dtype, cfg.contexts.jitter, cfg.device, operator_config(cfg))
+    run(steps)                                          # warm-up: allocator, caches
     times = []
     for _ in range(repeats):
         if cfg.device.startswith("cuda"):
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        run()
+        run(steps)
         if cfg.device.startswith("cuda"):
             torch.cuda.synchronize()
         times.append(time.perf_counter() - t0)
-    peak = _rss_kib("VmHWM") if peak_ok else None
     best, median = min(times), float(np.median(times))
     return {"batch": batch, "dtype": str(dtype).replace("torch.", ""), "steps": steps,
             "seconds_best": best, "seconds_median": median,
             "context_steps_per_s": batch * steps / best, "context_steps_per_s_median": batch * steps / median,
-            "peak_rss_mib": None if peak is None or rss0 is None else (peak - rss0) / 1024 + rss0 / 1024,
-            "peak_over_baseline_mib": None if peak is None or rss0 is None else (peak - rss0) / 1024}
+            **peak_memory(batch, dtype, steps, cfg.contexts.jitter, cfg.device)}
+
+
+def peak_memory(batch: int, dtype: torch.dtype, steps: int, jitter: float, device: str) -> dict:
+    """Peak RSS of one settle() call in a fresh interpreter: total, and over the inputs' baseline."""
+    if device != "cpu":
+        return {"peak_rss_mib": None, "settle_peak_over_inputs_mib": None}
+    args = json.dumps([batch, str(dtype).replace("torch.", ""), steps, jitter])
+    out = subprocess.run([sys.executable, "-m", "settling.experiments.bench", "--peak-memory", args],
+                         capture_output=True, text=True, timeout=600)
+    if out.returncode != 0:
+        return {"peak_rss_mib": None, "settle_peak_over_inputs_mib": None, "error": out.stderr.strip()[-200:]}
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _peak_memory_child(args: str) -> None:
+    from settling.methods import OperatorConfig
+    batch, dtype, steps, jitter = json.loads(args)
+    run = _settle_inputs(batch, getattr(torch, dtype), jitter, "cpu", OperatorConfig())
+    run(1)                                   # import-time and first-call allocations belong to the baseline
+    base = _rss_kib("VmRSS")
+    Path("/proc/self/clear_refs").write_text("5")   # reset VmHWM to the current RSS
+    run(steps)
+    peak = _rss_kib("VmHWM")
+    print(json.dumps({"peak_rss_mib": peak / 1024, "settle_peak_over_inputs_mib": (peak - base) / 1024}))
+
+
+def _mib(v) -> str:
+    return "n/a" if v is None else f"{v:.0f} MiB"
 
 
 def run(cfg, out_dir: Path) -> dict:
@@ -241,9 +268,14 @@ def run(cfg, out_dir: Path) -> dict:
         lines.append(f"| Speed-up | {result['speedup_table_plus_sweep']:.0f}x |")
     for t in result["throughput"]:
         lines.append(f"| settle, batch {t['batch']}, {t['dtype']} | {t['context_steps_per_s']:.3g} context-steps/s "
-                     f"(median {t['context_steps_per_s_median']:.3g}); peak +{t['peak_over_baseline_mib'] or 0:.0f} MiB |")
+                     f"(median {t['context_steps_per_s_median']:.3g}); peak RSS {_mib(t['peak_rss_mib'])}, "
+                     f"settle's own {_mib(t['settle_peak_over_inputs_mib'])} |")
     reporter.section("Benchmark", lines)
     from settling import plots
     reporter.figure("bench", plots.bench(result["throughput"]))
     reporter.close()
     return result
+
+
+if __name__ == "__main__" and len(sys.argv) == 3 and sys.argv[1] == "--peak-memory":
+    _peak_memory_child(sys.argv[2])
