@@ -1,9 +1,21 @@
 """Benchmark: ``python eval/bench.py [overrides]`` is ``eval/evaluate.py experiment=bench``."""
 import sys
 
+import hydra
+
+from settling.cli import preflight, run_task
+from settling.config import CONFIG_DIR, register_configs
+from settling.harness import check_common, evaluate
+
+register_configs()
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="eval")
+def main(cfg):
+    run_task(evaluate, cfg)
+
+
 if __name__ == "__main__":
     sys.argv.insert(1, "experiment=bench")
-    from evaluate import CONFIG_DIR, check_common, main, preflight  # eval/ is the script's directory
-
     preflight(CONFIG_DIR, "eval", check=check_common)
     main()
