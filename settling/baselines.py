@@ -92,7 +92,7 @@ def direct_descent(ctx: GeometricContext, *, exact: bool = False, steps: int = 1
                    lam_smooth: float = 2.0, final_smooth_sigma: float = 2.0, seed_offset: int = 20000,
                    n_waypoints: int = 40):
     dtype, device = ctx.centres.dtype, ctx.centres.device
-    B, N = len(ctx), n_waypoints
+    N = n_waypoints
     init = np.stack([np.random.default_rng(seed + seed_offset).normal(0.0, init_std, (N, 2))
                      for seed in ctx.seeds.tolist()])
     init[:, :, 0] = waypoint_x(N)

@@ -49,7 +49,7 @@ def test_single_settling_failure_is_seed_25(table):
 
 
 def test_sweep_counts(paper_cfg):
-    rows, _ = run_sweep(paper_cfg)
+    rows = run_sweep(paper_cfg)
     jitter = [r["successes"] for r in rows if r["sweep"] == "jitter"]
     sigma = [r["successes"] for r in rows if r["sweep"] == "sigma"]
     assert jitter == [100, 100, 99, 99, 97, 98]

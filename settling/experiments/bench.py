@@ -23,7 +23,7 @@ import torch
 from scipy.ndimage import gaussian_filter1d
 
 from settling.envs.geometric import make_contexts, waypoint_x
-from settling.experiments.paper import run_sweep, settling_method, table_methods
+from settling.experiments.paper import run_sweep, table_methods
 from settling.harness import contexts_from_cfg, run_methods, torch_dtype, write_json
 from settling.operator import settle
 from settling.reporting import Reporter
@@ -149,7 +149,7 @@ def batched_reference(cfg, repeats: int) -> dict:
         t0 = time.perf_counter()
         table, _ = run_methods(table_methods(cfg), contexts_from_cfg(cfg))
         t1 = time.perf_counter()
-        sweep, _ = run_sweep(cfg)
+        sweep = run_sweep(cfg)
         t2 = time.perf_counter()
         times.append((t1 - t0, t2 - t1, t2 - t0))
     best = min(times, key=lambda t: t[2])

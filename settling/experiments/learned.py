@@ -117,7 +117,7 @@ def run(cfg, out_dir: Path) -> dict:
     timing["heldout_s"] = time.perf_counter() - t0
     if cfg.learned.sweep:
         t0 = time.perf_counter()
-        metrics["sweep_learned"], _ = run_sweep(cfg, lambda sigma: grid.method("mlp", "critic", sigma=sigma))
+        metrics["sweep_learned"] = run_sweep(cfg, lambda sigma: grid.method("mlp", "critic", sigma=sigma))
         timing["sweep_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     metrics["alignment"], rec = measure_alignment(cfg, grid, ctx)

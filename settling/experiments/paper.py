@@ -15,7 +15,7 @@ from settling import plots
 from settling.baselines import direct_descent, mean_aggregate, stochastic_denoise
 from settling.envs.geometric import (NOMINAL_CENTRES, clearances, conditional_mean_path, custom_contexts,
                                      designated_modes, is_valid, mode_profile, path_metrics, summarize, waypoint_x)
-from settling.harness import contexts_from_cfg, run_methods, wilson_interval
+from settling.harness import contexts_from_cfg, run_methods, torch_dtype, wilson_interval
 from settling.methods import Settling, analytic_constraint, operator_config
 from settling.proposals import ConditionalMean
 from settling.reporting import Reporter
@@ -77,13 +77,13 @@ def nominal_centre_clearance(waypoints, ctx) -> float:
     return float(clearances(waypoints, nominal).flatten(1).amin(1).mean())
 
 
-def run_sweep(cfg, method_for_sigma=None) -> tuple[list, dict]:
+def run_sweep(cfg, method_for_sigma=None) -> list:
     """The 1,200-run sweep: jitter at fixed sigma, sigma at fixed jitter; each point one batch.
 
     ``method_for_sigma(sigma)`` builds the method to sweep (default: the analytic Settling).
     """
     method_for_sigma = method_for_sigma or (lambda sigma: settling_method(cfg, sigma=sigma))
-    rows, raw = [], {}
+    rows = []
     for kind, values in (("jitter", cfg.sweep.jitters), ("sigma", cfg.sweep.sigmas)):
         for v in values:
             jitter = v if kind == "jitter" else cfg.sweep.sigma_jitter
@@ -97,8 +97,7 @@ def run_sweep(cfg, method_for_sigma=None) -> tuple[list, dict]:
                          "clearance_median": float(np.median(clr)),
                          "clearance_q05": float(np.percentile(clr, 5)),
                          "failed_seeds": [int(s) for s in ctx.seeds[~m["success"].cpu()]]})
-            raw[(kind, float(v))] = clr
-    return rows, raw
+    return rows
 
 
 def run_ablations(cfg) -> dict:
@@ -145,7 +144,7 @@ def ambiguity_sweep(cfg) -> dict:
     """
     f = cfg.figures
     alphas = np.linspace(0.0, f.ambiguity_max, f.ambiguity_n)
-    dtype = contexts_from_cfg(cfg, n=1).centres.dtype
+    dtype = torch_dtype(cfg.dtype)
     method = settling_method(cfg, steps=f.ambiguity_steps)
     space = method.space
     method.proposal = AmbiguityMean(space)
@@ -211,7 +210,7 @@ def run(cfg, out_dir: Path) -> dict:
     metrics = {"experiment": "paper", "table": table, "timing": timing, "notes": NOTES}
     if cfg.sweep.enabled:
         t0 = time.perf_counter()
-        metrics["sweep"], _ = run_sweep(cfg)
+        metrics["sweep"] = run_sweep(cfg)
         timing["sweep_s"] = time.perf_counter() - t0
     if cfg.ablations:
         t0 = time.perf_counter()
