@@ -147,25 +147,27 @@ class EvalSchema:
 
 
 @dataclass
-class TrainProposalSchema:
-    name: str = "train_proposal"
+class TrainSchema:
+    """What both training entry points share."""
+
+    name: str = "train"
     seed: int = 0
     tensorboard: bool = True
     data: DataConfig = field(default_factory=DataConfig)
-    model: Any = None            # {_target_: settling.models.MLPProposal, ...}
+    model: Any = None            # {_target_: settling.models.MLPProposal | MLPCritic, ...}
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
 
 @dataclass
-class TrainCriticSchema:
+class TrainProposalSchema(TrainSchema):
+    name: str = "train_proposal"
+
+
+@dataclass
+class TrainCriticSchema(TrainSchema):
     name: str = "train_critic"
-    seed: int = 0
-    tensorboard: bool = True
-    data: DataConfig = field(default_factory=DataConfig)
-    model: Any = None            # {_target_: settling.models.MLPCritic, ...}
     critic: CriticLossConfig = field(default_factory=CriticLossConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)  # for the settled-trajectory figures and mining
-    trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
 
 def register_configs() -> None:

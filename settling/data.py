@@ -47,19 +47,13 @@ class DataConfig:
 
 
 def check_data_config(cfg) -> None:
-    from settling.harness import ConfigError
+    from settling.harness import require
     for key in ("n_contexts", "samples_per_context", "candidates_per_context", "positives_per_context",
                 "negatives_per_context"):
-        if getattr(cfg, key) < 1:
-            raise ConfigError(f"data.{key} must be >= 1, got {getattr(cfg, key)}")
-    for key in ("heldout_contexts",):
-        if getattr(cfg, key) < 0:
-            raise ConfigError(f"data.{key} must be >= 0, got {getattr(cfg, key)}")
-    for key in ("jitter", "mode_noise", "positive_margin"):
-        if getattr(cfg, key) < 0:
-            raise ConfigError(f"data.{key} must be >= 0, got {getattr(cfg, key)}")
-    if cfg.state not in ("spline", "waypoints"):
-        raise ConfigError(f"data.state must be 'spline' or 'waypoints', got {cfg.state!r}")
+        require(getattr(cfg, key) >= 1, f"data.{key}", ">= 1", getattr(cfg, key))
+    for key in ("heldout_contexts", "jitter", "mode_noise", "positive_margin"):
+        require(getattr(cfg, key) >= 0, f"data.{key}", ">= 0", getattr(cfg, key))
+    require(cfg.state in ("spline", "waypoints"), "data.state", "'spline' or 'waypoints'", cfg.state)
 
 
 def training_rng(seed: int) -> np.random.Generator:

@@ -25,6 +25,12 @@ class ConfigError(ValueError):
     """A bad config value. The CLI prints it as one line and exits non-zero."""
 
 
+def require(ok: bool, key: str, rule: str, value) -> None:
+    """Raise ConfigError('<key> must be <rule>, got <value>') unless ``ok``."""
+    if not ok:
+        raise ConfigError(f"{key} must be {rule}, got {value!r}")
+
+
 def run_methods(methods: Mapping[str, Callable], context: GeometricContext) -> tuple[dict, dict]:
     """Run each method on the same contexts. Returns ({name: table row}, {name: per-context detail}),
     the detail holding the paths, the method's info, the per-context metrics and the seconds taken."""

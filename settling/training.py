@@ -21,7 +21,7 @@ from omegaconf import OmegaConf
 from settling.checkpoints import save_checkpoint
 from settling.data import check_data_config, load_or_build, training_contexts
 from settling.envs.geometric import is_valid
-from settling.harness import ConfigError
+from settling.harness import ConfigError, require
 
 
 class TrainingError(RuntimeError):
@@ -56,10 +56,8 @@ class CriticLossConfig:
 
 def check_trainer_config(t) -> None:
     for key in ("steps", "batch_size", "log_every", "eval_every", "figure_every", "ckpt_every"):
-        if getattr(t, key) < 1:
-            raise ConfigError(f"trainer.{key} must be >= 1, got {getattr(t, key)}")
-    if not t.lr > 0:
-        raise ConfigError(f"trainer.lr must be > 0, got {t.lr}")
+        require(getattr(t, key) >= 1, f"trainer.{key}", ">= 1", getattr(t, key))
+    require(t.lr > 0, "trainer.lr", "> 0", t.lr)
 
 
 def check_train_config(cfg) -> None:
@@ -67,16 +65,13 @@ def check_train_config(cfg) -> None:
     check_data_config(cfg.data)
     check_trainer_config(cfg.trainer)
     if "critic" in cfg:
-        if not cfg.critic.margin > 0:
-            raise ConfigError(f"critic.margin must be > 0, got {cfg.critic.margin}")
+        c = cfg.critic
+        require(c.margin > 0, "critic.margin", "> 0", c.margin)
         for key in ("energy_reg", "grad_reg"):
-            if cfg.critic[key] < 0:
-                raise ConfigError(f"critic.{key} must be >= 0, got {cfg.critic[key]}")
-        if not 0 <= cfg.critic.hard_fraction <= 1:
-            raise ConfigError(f"critic.hard_fraction must be in [0, 1], got {cfg.critic.hard_fraction}")
+            require(c[key] >= 0, f"critic.{key}", ">= 0", c[key])
+        require(0 <= c.hard_fraction <= 1, "critic.hard_fraction", "in [0, 1]", c.hard_fraction)
         for key in ("hard_every", "hard_contexts"):
-            if cfg.critic[key] < 1:
-                raise ConfigError(f"critic.{key} must be >= 1, got {cfg.critic[key]}")
+            require(c[key] >= 1, f"critic.{key}", ">= 1", c[key])
 
 
 def _writer(out_dir: Path, enabled: bool):

@@ -28,7 +28,7 @@ from settling import plots_domains
 from settling.envs.semantic import (INSTALL_HINT, CommitmentEnergy, NormalFormContext, PitchforkNormalForm,
                                     candidate_context, candidates, curie_weiss_branch, embedding_available, encode,
                                     load_embedding_model, load_items, mixed_query_scores, pitchfork_reference)
-from settling.harness import ConfigError, torch_dtype
+from settling.harness import ConfigError, require, torch_dtype
 from settling.operator import settle
 from settling.proposals import seeded_tie_break
 from settling.reporting import Reporter
@@ -43,8 +43,7 @@ STATIC_GAP = 0.1   # (a1): the dashed mean-seeking curve is the two-candidate ma
 def validate_semantic_config(sc) -> None:
     """Value checks of ``cfg.semantic``; each error names its key."""
     def need(ok, key, rule):
-        if not ok:
-            raise ConfigError(f"semantic.{key} must be {rule}, got {getattr(sc, key)!r}")
+        require(ok, f"semantic.{key}", rule, getattr(sc, key))
 
     need(sc.temperature > 0, "temperature", "> 0")
     need(sc.alpha >= 0, "alpha", ">= 0")

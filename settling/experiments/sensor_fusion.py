@@ -18,7 +18,7 @@ from scipy.optimize import curve_fit
 from settling import plots_domains
 from settling.envs.sensor import (EvidenceMixtureEnergy, branch_amplitude, branch_prefactor, critical_separation,
                                   mean_energy, sensor_contexts)
-from settling.harness import ConfigError, torch_dtype
+from settling.harness import require, torch_dtype
 from settling.operator import settle
 from settling.proposals import seeded_tie_break
 from settling.reporting import Reporter
@@ -27,8 +27,7 @@ from settling.reporting import Reporter
 def validate_sensor_config(sc) -> None:
     """Value checks of ``cfg.sensor``; each error names its key."""
     def need(ok, key, rule):
-        if not ok:
-            raise ConfigError(f"sensor.{key} must be {rule}, got {getattr(sc, key)}")
+        require(ok, f"sensor.{key}", rule, getattr(sc, key))
 
     need(sc.sigma > 0, "sigma", "> 0")
     need(sc.dim >= 1, "dim", ">= 1")
