@@ -82,7 +82,9 @@ def settle(
 
     Samples are independent, so a batch larger than ``chunk`` is settled ``chunk`` contexts at a
     time: the working set then stays in cache, which is several times faster on a CPU for large
-    batches, and the results are the same (``context`` must support slicing, ``context[i:j]``).
+    batches (``context`` must support slicing, ``context[i:j]``). The results agree with one
+    whole-batch run to rounding error, not always bit for bit: BLAS picks its kernel by matrix
+    shape. The same call is always bit-identical on CPU.
     """
     check_settle_args(steps, lr, clip, tol)
     if state0.ndim != 2:

@@ -63,3 +63,28 @@ def test_bad_arguments_name_the_problem(kwargs, key):
 def test_tie_break_shape_is_checked():
     with pytest.raises(ValueError, match="tie_break"):
         settle(torch.zeros(2, 3), None, Bowl(), steps=1, lr=0.1, tie_break=torch.zeros(3))
+
+
+def test_projection_is_applied_after_every_step():
+    """Proj onto a box: the iterates never leave it, and the bowl's minimum inside it is reached."""
+    lo, hi = 0.5, 2.0
+    s, stats = settle(torch.full((3, 4), 1.5, dtype=torch.float64), None, Bowl(), steps=40, lr=0.2,
+                      project=lambda z: z.clamp(lo, hi), record=True)
+    assert (stats.trajectory[1:] >= lo).all() and (stats.trajectory[1:] <= hi).all()
+    torch.testing.assert_close(s, torch.full((3, 4), lo, dtype=torch.float64))
+
+
+def test_chunked_and_whole_batch_agree_to_rounding():
+    ctx = make_contexts(range(50), 0.08)
+    space = SplineHeights()
+    h0 = 0.2 * torch.randn(50, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    ctx = ctx.with_anchor(h0)
+    energy = EnergySum([ObstacleBarrier(space), ProposalAnchor()])
+    a, sa = settle(h0, ctx, energy, steps=20, lr=0.025, clip=2.0, chunk=None)
+    b, sb = settle(h0, ctx, energy, steps=20, lr=0.025, clip=2.0, chunk=7)
+    # A 1-row chunk (50 = 7 * 7 + 1) makes BLAS use another kernel: equal to rounding, not bitwise.
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-13)
+    torch.testing.assert_close(sa.energy, sb.energy, rtol=1e-12, atol=1e-12)
+    assert torch.equal(sa.diverged, sb.diverged)
+    c, _ = settle(h0, ctx, energy, steps=20, lr=0.025, clip=2.0, chunk=7)
+    assert torch.equal(b, c)  # the same call twice: bit-identical
