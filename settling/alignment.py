@@ -81,6 +81,7 @@ class AlignmentRecorder:
         out = {k: torch.stack(v) for k, v in self.rows.items()}
         e_final = self.analytic(final_state, context).detach()
         out["E_analytic_next"] = torch.cat((out["E_analytic"][1:], e_final[None]))
+        out["lr"] = self.lr
         return out
 
 
@@ -103,8 +104,8 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
     d_raw = relative_error(gl, g)
     d_cal = relative_error(gl, g, alpha) if alpha > 0 else torch.full_like(d_raw, float("nan"))
     cos = cosine(gl, g)
-    eta_applied = rec["applied_scale"].flatten() * (rec_lr := rec.get("lr", 1.0)) / alpha if alpha > 0 else \
-        torch.full_like(d_raw, float("nan"))
+    lr = rec.get("lr", 1.0)
+    eta_applied = rec["applied_scale"].flatten() * lr / alpha if alpha > 0 else torch.full_like(d_raw, float("nan"))
     L = rec["L"].flatten()
     bound = 2 * (1 - d_cal) / (L * (1 + d_cal) ** 2)
     held = keep & (d_cal < 1) & (eta_applied < bound)
@@ -127,5 +128,5 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
             },
         }
 
-    return {"alpha": alpha, "tol": tol, "lr": rec_lr, "all_steps": block(torch.ones_like(keep)),
+    return {"alpha": alpha, "tol": tol, "lr": lr, "all_steps": block(torch.ones_like(keep)),
             "constraint_active": block(active), "constraint_inactive": block(~active)}

@@ -88,7 +88,6 @@ def measure_alignment(cfg, grid: Grid, ctx) -> tuple[dict, dict]:
     method = grid.method("mlp", "critic", step_hook=recorder)
     _, info = method(ctx)
     rec = recorder.finish(info["state"], info["context"])
-    rec["lr"] = op.lr
     return alignment_report(rec, tol=cfg.learned.alignment_tol), rec
 
 
