@@ -18,7 +18,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from settling.checkpoints import save_checkpoint
+from settling.checkpoints import read_checkpoint, save_checkpoint
 from settling.data import check_data_config, load_or_build, training_contexts
 from settling.envs.geometric import is_valid
 from settling.harness import ConfigError, require
@@ -74,6 +74,23 @@ def check_train_config(cfg) -> None:
             require(c[key] >= 1, f"critic.{key}", ">= 1", c[key])
 
 
+RESUMABLE_KEYS = {"steps", "resume", "progress", "threads", "log_every", "eval_every", "figure_every", "ckpt_every"}
+
+
+def _config_changes(old: dict, new: dict) -> list[str]:
+    """Keys whose values differ between a checkpoint's config and the current one (resume check)."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if key == "trainer" and isinstance(a, dict) and isinstance(b, dict):
+            a = {k: v for k, v in a.items() if k not in RESUMABLE_KEYS}
+            b = {k: v for k, v in b.items() if k not in RESUMABLE_KEYS}
+        if a != b:
+            out.append(f"{key}: {a!r} -> {b!r}" if not isinstance(a, dict) else
+                       f"{key}." + ",".join(k for k in sorted(set(a) | set(b or {})) if a.get(k) != (b or {}).get(k)))
+    return out
+
+
 def _writer(out_dir: Path, enabled: bool):
     if not enabled:
         return None
@@ -98,11 +115,17 @@ def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, 
     gen = torch.Generator().manual_seed(cfg.seed)
     opt = torch.optim.Adam(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
     step = 0
+    config = OmegaConf.to_container(cfg, resolve=True)
     if t.resume:
         if not ckpt.exists():
             raise ConfigError(f"trainer.resume=true but there is no checkpoint at {ckpt}; "
                               f"point hydra.run.dir at the run to continue")
-        payload = torch.load(ckpt, map_location="cpu", weights_only=False)
+        payload = read_checkpoint(ckpt, model.kind)
+        changed = _config_changes(payload["config"], config)
+        if changed:
+            raise ConfigError(f"trainer.resume=true but {ckpt} was trained with a different config: "
+                              + "; ".join(changed) + " (only trainer.steps, trainer.resume, trainer.progress, "
+                              "trainer.threads and the logging intervals may change on resume)")
         model.load_state_dict(payload["state_dict"])
         opt.load_state_dict(payload["trainer"]["optimizer"])
         gen.set_state(payload["trainer"]["generator"])
@@ -110,7 +133,6 @@ def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, 
         step = payload["trainer"]["step"]
         if extra_state is not None:
             extra_state.update(payload["trainer"].get("extra") or {})
-    config = OmegaConf.to_container(cfg, resolve=True)
 
     def save(final=False):
         save_checkpoint(ckpt, model, config, {**meta, "step": step, "final": final},
@@ -118,7 +140,7 @@ def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, 
                          "torch_rng": torch.get_rng_state(), "step": step, "extra": extra_state})
 
     writer = _writer(out_dir, cfg.tensorboard)
-    history = {}
+    history, loss = {}, None
     t0 = time.perf_counter()
     bar = tqdm(total=t.steps, initial=step, desc=f"train {model.kind}", disable=not t.progress, leave=False)
     while step < t.steps:
@@ -159,7 +181,8 @@ def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, 
     if writer is not None:
         writer.close()
     seconds = time.perf_counter() - t0
-    result = {"kind": model.kind, "steps": step, "train_seconds": seconds, "final_loss": float(loss.item()),
+    result = {"kind": model.kind, "steps": step, "train_seconds": seconds,
+              "final_loss": None if loss is None else float(loss.item()),
               "heldout": history, "checkpoint": str(ckpt), **{k: v for k, v in meta.items() if k != "data_spec"}}
     (out_dir / "train_metrics.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"{model.kind}: {step} steps in {seconds:.1f} s, held-out {history}; checkpoint {ckpt}")

@@ -517,3 +517,14 @@ def test_critic_multirun_sweep(tmp_path):
         assert payload["meta"]["step"] == 5
         margins.add(payload["config"]["critic"]["margin"])
     assert margins == {0.5, 1.0}
+
+
+def test_resume_refuses_a_changed_config_and_a_checkpoint_of_the_other_kind(tmp_path, cache):
+    run = tmp_path / "run"
+    train_critic(_tiny("train_critic", cache, "trainer.steps=4"), run)
+    with pytest.raises(ConfigError, match="critic.margin"):
+        train_critic(_tiny("train_critic", cache, "trainer.steps=8", "trainer.resume=true", "critic.margin=2.0"), run)
+    with pytest.raises(CheckpointError, match="proposal was expected"):
+        train_proposal(_tiny("train_proposal", cache, "trainer.steps=8", "trainer.resume=true"), run)
+    # Only the budget changed: resume is allowed.
+    assert train_critic(_tiny("train_critic", cache, "trainer.steps=8", "trainer.resume=true"), run)["steps"] == 8
