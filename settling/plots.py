@@ -266,7 +266,7 @@ def alignment_histograms(rec: dict, report: dict) -> plt.Figure:
     alpha = report["alpha"]
     series = {"delta_raw": relative_error(gl, g), "delta_cal": relative_error(gl, g, alpha) if alpha > 0 else None,
               "cosine": cosine(gl, g)}
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
     for ax, (name, v) in zip(axes, series.items()):
         if v is None:
             ax.set_title(f"{name}: alpha <= 0, undefined", fontsize=10)
@@ -275,12 +275,35 @@ def alignment_histograms(rec: dict, report: dict) -> plt.Figure:
             x = _np(v[mask])
             x = x[np.isfinite(x)]
             if name.startswith("delta"):
-                x = np.clip(x, 0, 5)
+                x = np.log10(np.maximum(x, 1e-6))      # deltas span decades
             if x.size:
-                ax.hist(x, bins=50, alpha=0.6, label=f"{label} (n={x.size})")
+                ax.hist(x, bins=60, alpha=0.6, density=True, label=f"{label} (n={x.size})")
         if name.startswith("delta"):
-            ax.axvline(1.0, color="r", ls=":", lw=1, label="delta = 1 (Lemma 2 limit)")
+            ax.axvline(0.0, color="r", ls=":", lw=1, label="delta = 1 (Lemma 2 limit)")
+            ax.set_xlabel(f"log10 {name}")
+        else:
+            ax.set_xlabel("cosine(g~, g)")
+        ax.set_ylabel("density")
         ax.set_title(name + (f" (alpha = {alpha:.3g})" if name == "delta_cal" else ""), fontsize=10)
+        ax.legend(fontsize=7)
+    ax = axes[3]
+    if alpha > 0:
+        d = series["delta_cal"]
+        applied = rec["applied_scale"].flatten() * rec["lr"] / alpha            # the lemma's eta
+        bound = 2 * (1 - d) / (rec["L"].flatten() * (1 + d) ** 2)
+        ok = keep & (d < 1)
+        decreased = (rec["E_analytic_next"].flatten() < rec["E_analytic"].flatten())
+        for m, colour, label in ((ok & decreased, "tab:green", "analytic energy decreased"),
+                                 (ok & ~decreased, "tab:red", "increased")):
+            ax.scatter(_np(bound[m]), _np(applied[m]), s=4, alpha=0.5, color=colour, label=f"{label} (n={int(m.sum())})")
+        if ok.any():
+            lo, hi = float(bound[ok].min()), float(max(bound[ok].max(), applied[ok].max()))
+            ax.plot([lo, hi], [lo, hi], "k:", lw=1, label="applied step = bound")
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+        ax.set_xlabel("Lemma 2 step bound 2(1-d)/(L(1+d)^2)")
+        ax.set_ylabel("applied step lr * clip / alpha")
+        ax.set_title("steps with delta_cal < 1 (below the line: lemma holds)", fontsize=9)
         ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
