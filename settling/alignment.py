@@ -125,6 +125,10 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
                 "descent_when_held": float(decreased[held & mask].double().mean()) if (held & mask).any() else None,
                 "conditions_failed": int((m & ~held).sum()),
                 "descent_when_failed": float(decreased[m & ~held].double().mean()) if (m & ~held).any() else None,
+                # delta_cal < 1 alone, whatever the step size: is the step-size condition the binding one?
+                "delta_cal_lt_1": int((m & (d_cal < 1)).sum()),
+                "descent_when_delta_cal_lt_1": float(decreased[m & (d_cal < 1)].double().mean())
+                if (m & (d_cal < 1)).any() else None,
             },
         }
 
