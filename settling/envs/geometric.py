@@ -5,11 +5,13 @@ Every constant below is from ``shared/reference/evidence-I.md``. Context seed ``
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
 import torch
+
+from settling.context import BatchedContext
 
 N_WAYPOINTS = 40
 START = (-1.0, 0.0)
@@ -23,7 +25,7 @@ MODE_WIDTH = 0.38
 
 
 @dataclass(frozen=True)
-class GeometricContext:
+class GeometricContext(BatchedContext):
     """A batch of obstacle layouts. Energies read ``centres``; the anchor term reads ``anchor``."""
 
     centres: torch.Tensor                  # (B, K, 2) obstacle centres
@@ -32,23 +34,9 @@ class GeometricContext:
     goal: tuple = GOAL
     anchor: Optional[torch.Tensor] = None  # (B, D) centre of the proposal-anchor term, if any
 
-    def __len__(self) -> int:
-        return self.centres.shape[0]
-
-    def __getitem__(self, idx) -> "GeometricContext":
-        return replace(self, **{f.name: getattr(self, f.name)[idx] for f in fields(self)
-                                if isinstance(getattr(self, f.name), torch.Tensor)})
-
-    def with_anchor(self, anchor: torch.Tensor) -> "GeometricContext":
-        return replace(self, anchor=anchor)
-
     def features(self) -> torch.Tensor:
         """(B, K) vertical obstacle offsets: the only thing that varies between contexts."""
         return self.centres[..., 1]
-
-    def to(self, device=None, dtype=None) -> "GeometricContext":
-        return replace(self, centres=self.centres.to(device=device, dtype=dtype),
-                       anchor=None if self.anchor is None else self.anchor.to(device=device, dtype=dtype))
 
 
 def make_contexts(seeds: Sequence[int], jitter: float, *, dtype=torch.float64, device=None) -> GeometricContext:

@@ -20,18 +20,19 @@ kappa = 1 + 2 lam sigma^2 and x the offset from m along (z2 - z1):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 import torch
 from scipy.optimize import brentq
 
+from settling.context import BatchedContext
 from settling.energies.analytic import Energy
 
 
 @dataclass(frozen=True)
-class SensorContext:
+class SensorContext(BatchedContext):
     """A batch of two-sensor readings. ``anchor`` is the centre of the optional anchor term."""
 
     z1: torch.Tensor                       # (B, D) reading of sensor 1
@@ -39,16 +40,6 @@ class SensorContext:
     sigma: torch.Tensor                    # (B,)   noise std of both sensors
     seeds: torch.Tensor                    # (B,)   int64: names the tie-break stream of each context
     anchor: Optional[torch.Tensor] = None  # (B, D)
-
-    def __len__(self) -> int:
-        return self.z1.shape[0]
-
-    def __getitem__(self, idx) -> "SensorContext":
-        return replace(self, **{f.name: getattr(self, f.name)[idx] for f in fields(self)
-                                if isinstance(getattr(self, f.name), torch.Tensor)})
-
-    def with_anchor(self, anchor: torch.Tensor) -> "SensorContext":
-        return replace(self, anchor=anchor)
 
     def mean(self) -> torch.Tensor:
         """(B, D) the mean aggregate (z1 + z2) / 2."""
