@@ -72,7 +72,7 @@ class Settling:
     def __init__(self, space: StateSpace, proposal: Callable, constraint: Optional[Callable], cfg,
                  *, record: bool = False, step_hook: Optional[Callable] = None):
         validate_operator_config(cfg)
-        self.space, self.proposal, self.constraint, self.cfg = space, proposal, constraint, cfg
+        self.space, self.proposal, self.cfg = space, proposal, cfg
         self.record, self.step_hook = record, step_hook
         terms = [] if constraint is None else [constraint]
         if cfg.lam_anchor > 0:
@@ -90,9 +90,10 @@ class Settling:
         with torch.no_grad():
             s0 = self.proposal(context).to(context.centres.dtype)                # (B, D)
         eps = self.tie_break(context, ~pin.mask) if tie_break is None else tie_break
-        ctx = context.with_anchor(s0 + eps if cfg.anchor_to == "init" else s0)
+        init = s0 + eps
+        ctx = context.with_anchor(init if cfg.anchor_to == "init" else s0)
         if self.energy is None or cfg.steps == 0:
-            state = torch.where(pin.mask.to(s0.device), pin.values.to(s0), s0 + eps)
+            state = torch.where(pin.mask.to(s0.device), pin.values.to(s0), init)
             stats = None
             diverged = ~torch.isfinite(state).all(1)
         else:
@@ -100,7 +101,7 @@ class Settling:
                                   clip=cfg.clip, pin=pin, grad=cfg.grad, record=self.record, tol=cfg.tol,
                                   step_hook=self.step_hook)
             diverged = stats.diverged
-        info = {"diverged": diverged, "state": state, "init": s0 + eps, "stats": stats, "context": ctx}
+        info = {"diverged": diverged, "state": state, "init": init, "stats": stats, "context": ctx}
         if stats is not None:
             info["energy"] = stats.energy
         return self.space.decode(state), info
