@@ -38,8 +38,8 @@ def save_checkpoint(path, model, config: dict, meta: dict, trainer_state: dict |
 def read_checkpoint(path, kind: str) -> dict:
     path = Path(path)
     if not path.exists():
-        raise CheckpointError(f"{kind} checkpoint not found: {path}. Train one with `{TRAIN_HINT[kind]}` "
-                              f"and pass its checkpoints/last.pt")
+        raise CheckpointError(f"{kind} checkpoint not found: {path}. Train one with "
+                              f"`{TRAIN_HINT.get(kind, 'python eval/evaluate.py experiment=slalom')}` and pass its checkpoints/last.pt")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as err:  # not a torch file, truncated, ...
@@ -51,10 +51,11 @@ def read_checkpoint(path, kind: str) -> dict:
     return payload
 
 
-def load_model(path, kind: str, *, state: str | None = None):
-    """(model, payload). ``state`` is the evaluation's state parameterisation, which must match."""
+def load_model(path, kind: str, *, state: str | None = None, classes: dict | None = None):
+    """(model, payload). ``state`` is the evaluation's state parameterisation, which must match.
+    ``classes`` adds {class name: class} to the models this can rebuild."""
     payload = read_checkpoint(path, kind)
-    cls = MODEL_CLASSES.get(payload["model_class"])
+    cls = {**MODEL_CLASSES, **(classes or {})}.get(payload["model_class"])
     if cls is None:
         raise CheckpointError(f"{path}: unknown model class {payload['model_class']!r}")
     if state is not None and payload["hparams"].get("state") != state:

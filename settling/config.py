@@ -12,6 +12,7 @@ from typing import Any, List, Optional
 from hydra.core.config_store import ConfigStore
 
 from settling.data import DataConfig
+from settling.envs.slalom import PlannerConfig, SlalomTaskConfig
 from settling.methods import OperatorConfig
 from settling.training import CriticLossConfig, TrainerConfig
 
@@ -126,6 +127,103 @@ class LearnedConfig:
 
 
 @dataclass
+class SlalomMethod:
+    steps: int = 3000
+    batch_size: int = 256
+    lr: float = 1e-3
+    hidden: int = 128
+    depth: int = 3
+
+
+@dataclass
+class SlalomCritic(SlalomMethod):
+    margin: float = 1.0
+    energy_reg: float = 0.01
+    grad_reg: float = 0.1
+    positive_margin: float = 0.02          # positives clear every obstacle by clearance + this
+    positive_length_ratio: float = 1.05    # demonstrations longer than this x the shortest are negatives
+    quality_gap: float = 0.05              # an inflated demonstration this much longer is a negative
+    inflate: List[float] = field(default_factory=lambda: [1.2, 2.0])
+    pos_noise: float = 0.005
+    noise_scales: List[float] = field(default_factory=lambda: [0.03, 0.1, 0.2])
+    candidates_per_context: int = 48
+    positives_per_context: int = 8
+    negatives_per_context: int = 16
+
+
+@dataclass
+class SlalomMDN(SlalomMethod):
+    components: int = 8
+    sigma_min: float = 0.01            # floor on every component std (standardised units)
+
+
+@dataclass
+class SlalomDDPM(SlalomMethod):
+    hidden: int = 256
+    diffusion_steps: int = 50
+
+
+@dataclass
+class SlalomIBC(SlalomMethod):
+    hidden: int = 256
+    negatives: int = 64                # per positive: uniform in the training box ...
+    langevin_fraction: float = 0.5     # ... this share refined by Langevin on the current energy
+    langevin_steps: int = 10
+    langevin_step_size: float = 0.01
+    langevin_noise: float = 0.1
+    inference: str = "langevin"        # 'langevin' or 'dfo' (derivative-free iterative resampling)
+    samples: int = 64
+    inference_steps: int = 50
+    dfo_iters: int = 3
+
+
+@dataclass
+class SlalomMethods:
+    mse: SlalomMethod = field(default_factory=SlalomMethod)
+    critic: SlalomCritic = field(default_factory=SlalomCritic)
+    mdn: SlalomMDN = field(default_factory=SlalomMDN)
+    ddpm: SlalomDDPM = field(default_factory=SlalomDDPM)
+    ibc: SlalomIBC = field(default_factory=SlalomIBC)
+
+
+@dataclass
+class SlalomSettle:
+    """The settling operator on the slalom task (learned and analytic energies alike)."""
+
+    steps: int = 200
+    lr: float = 0.004
+    sigma: float = 0.1                 # one-time tie-break std on the interior coordinates
+    clip: Optional[float] = 5.0
+    lam_anchor: float = 0.0
+    lam_len: float = 0.0               # + lam_len * tension (analytic path-length term) in the learned total energy
+
+
+@dataclass
+class SlalomConfig:
+    task: SlalomTaskConfig = field(default_factory=SlalomTaskConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    ks: List[int] = field(default_factory=lambda: [2, 3, 4, 5, 6])
+    eval_first_seed: int = 0
+    eval_seed_stride: int = 100000     # K = k uses seeds eval_first_seed + k * stride + (0 .. eval_n - 1)
+    eval_n: int = 500
+    train_seed: int = 0
+    train_contexts: int = 3000
+    heldout_contexts: int = 200
+    cache_dir: str = "data/cache"
+    models_dir: Optional[str] = None   # reuse checkpoints trained there under the same config (None: <run>/models)
+    progress: bool = True
+    methods: SlalomMethods = field(default_factory=SlalomMethods)
+    settle: SlalomSettle = field(default_factory=SlalomSettle)
+    run: List[str] = field(default_factory=lambda: ["mse", "mdn_best", "mdn_sample", "ddpm", "ibc", "settle_mse_critic",
+                                                     "settle_mdn_critic", "settle_mse_analytic"])
+    draws: int = 8                     # repeated draws per context for the class coverage of stochastic methods
+    sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2, 0.3])   # tie-break sensitivity
+    sensitivity_k: int = 6
+    examples: int = 4                  # contexts drawn in the example figure
+    alignment_contexts: int = 100      # contexts of K = sensitivity_k on which delta is measured
+
+
+@dataclass
 class EvalSchema:
     runner: Any = None           # {_target_: settling.experiments.<name>.run, _partial_: true}
     name: str = "paper"
@@ -144,6 +242,7 @@ class EvalSchema:
     learned: LearnedConfig = field(default_factory=LearnedConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     semantic: SemanticConfig = field(default_factory=SemanticConfig)
+    slalom: SlalomConfig = field(default_factory=SlalomConfig)
 
 
 @dataclass

@@ -31,10 +31,11 @@ class MLPProposal(nn.Module):
     kind = "proposal"
 
     def __init__(self, state: str = "spline", n_features: int = 2, hidden: int = 64, depth: int = 2,
-                 activation: str = "silu"):
+                 activation: str = "silu", n_waypoints: int = 40, n_knots: int | None = None):
         super().__init__()
-        self.hparams = dict(state=state, n_features=n_features, hidden=hidden, depth=depth, activation=activation)
-        self.space = make_state_space(state)
+        self.hparams = dict(state=state, n_features=n_features, hidden=hidden, depth=depth, activation=activation,
+                            n_waypoints=n_waypoints, n_knots=n_knots)
+        self.space = make_state_space(state, n_waypoints, n_knots)
         pin = self.space.pin((-1.0, 0.0), (1.0, 0.0))
         self.register_buffer("free", ~pin.mask, persistent=False)
         self.register_buffer("pinned_values", pin.values, persistent=False)
@@ -57,12 +58,13 @@ class MLPCritic(Energy):
     kind = "critic"
 
     def __init__(self, state: str = "spline", n_features: int = 2, hidden: int = 128, depth: int = 3,
-                 activation: str = "silu"):
+                 activation: str = "silu", n_waypoints: int = 40, n_knots: int | None = None):
         super().__init__()
         if activation in ("relu",):
             raise ValueError("the critic needs a smooth activation (silu, softplus, tanh, gelu)")
-        self.hparams = dict(state=state, n_features=n_features, hidden=hidden, depth=depth, activation=activation)
-        self.state_dim = make_state_space(state).dim
+        self.hparams = dict(state=state, n_features=n_features, hidden=hidden, depth=depth, activation=activation,
+                            n_waypoints=n_waypoints, n_knots=n_knots)
+        self.state_dim = make_state_space(state, n_waypoints, n_knots).dim
         self.net = mlp(self.state_dim + n_features, 1, hidden, depth, activation)
 
     def forward(self, state, context) -> torch.Tensor:

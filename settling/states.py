@@ -172,9 +172,16 @@ class SplineHeights(StateSpace):
         return Pin(mask, values)
 
 
-def make_state_space(kind: str, n_waypoints: int = 40) -> StateSpace:
+def uniform_knots(n_knots: int, x_range=(-1.0, 1.0)) -> tuple:
+    return tuple(float(k) for k in np.linspace(x_range[0], x_range[1], n_knots))
+
+
+def make_state_space(kind: str, n_waypoints: int = 40, n_knots: int | None = None) -> StateSpace:
+    """'spline': the paper's 7 knots, or ``n_knots`` uniform knots; 'waypoints': the (N, 2) array."""
     if kind == "spline":
-        return SplineHeights(n_waypoints=n_waypoints)
+        if n_knots is not None and n_knots < 3:
+            raise ValueError(f"a spline state needs at least 3 knots, got {n_knots}")
+        return SplineHeights(knots=PAPER_KNOTS if n_knots is None else uniform_knots(n_knots), n_waypoints=n_waypoints)
     if kind == "waypoints":
         return Waypoints(n_waypoints)
     raise ValueError(f"unknown state parameterisation {kind!r}; expected 'spline' or 'waypoints'")

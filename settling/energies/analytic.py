@@ -73,26 +73,37 @@ class ObstacleBarrier(WaypointEnergy):
     are slow, so nothing here builds a (B, N, K, 2) tensor.
     """
 
-    def __init__(self, space: StateSpace, weight: float = 80.0, radius: float = ENERGY_RADIUS, eps: float = 1e-8):
+    def __init__(self, space: StateSpace, weight: float = 80.0, radius: float = ENERGY_RADIUS, eps: float = 1e-8,
+                 margin: float = 0.05):
         super().__init__(space, weight)
-        self.radius, self.eps = float(radius), float(eps)
+        self.radius, self.eps, self.margin = float(radius), float(eps), float(margin)
 
-    def _distances(self, x, y, centres):
+    def _radius(self, context, k):
+        """The radius the barrier acts on: ``radius`` for every obstacle, or, when the context carries
+        per-obstacle ``radii`` (B, K) and a ``mask`` (B, K) of real obstacles, radii + margin on real
+        obstacles and 0 (no barrier) on padding."""
+        radii = getattr(context, "radii", None)
+        if radii is None:
+            return self.radius
+        return ((radii[:, k:k + 1] + self.margin) * context.mask[:, k:k + 1])           # (B, 1)
+
+    def _distances(self, x, y, context):
+        centres = context.centres
         for k in range(centres.shape[1]):
             dx = x - centres[:, k, 0:1]                                      # (B, N)
             dy = y - centres[:, k, 1:2]                                      # (B, N)
-            yield dx, dy, torch.addcmul(dx * dx + self.eps, dy, dy).sqrt_()
+            yield self._radius(context, k), dx, dy, torch.addcmul(dx * dx + self.eps, dy, dy).sqrt_()
 
     def xy_energy(self, x, y, context):
         total = 0.0
-        for _, _, d in self._distances(x, y, context.centres):
-            total = total + torch.relu(self.radius - d).pow(2).sum(1)
+        for r, _, _, d in self._distances(x, y, context):
+            total = total + torch.relu(r - d).pow(2).sum(1)
         return self.weight * total
 
     def xy_energy_and_grad(self, x, y, context, need_gx=True):
         energy, gx, gy = 0.0, None, None
-        for dx, dy, d in self._distances(x, y, context.centres):
-            pen = torch.sub(self.radius, d).clamp_min_(0.0)                  # (B, N) relu(r - d)
+        for r, dx, dy, d in self._distances(x, y, context):
+            pen = torch.sub(r, d).clamp_min_(0.0)                            # (B, N) relu(r - d)
             energy = energy + torch.linalg.vecdot(pen, pen)                   # (B,)
             coef = pen.div_(d)                                                # -dE/dd / (2 w) per unit offset
             gy = coef * dy if gy is None else gy.addcmul_(coef, dy)
@@ -143,6 +154,31 @@ class Smoothness(WaypointEnergy):
         g[..., 1:-1] -= 2.0 * d2
         g[..., :-2] += d2
         return 2.0 * self.weight * g
+
+    def xy_energy_and_grad(self, x, y, context, need_gx=True):
+        x = x.expand_as(y)
+        return self.xy_energy(x, y, context), (self.column_grad(x) if need_gx else None), self.column_grad(y)
+
+
+class Tension(WaypointEnergy):
+    """weight * (N - 1) * sum |p[i+1] - p[i]|^2: the discrete Dirichlet energy of the path.
+
+    The factor N - 1 makes it resolution-free (a straight path of length L has energy L^2), and by
+    Cauchy-Schwarz it bounds the squared path length from above, with equality for evenly spaced
+    waypoints on a straight line: it is the smooth stand-in for path length.
+    """
+
+    def xy_energy(self, x, y, context):
+        x = x.expand_as(y)
+        n1 = y.shape[-1] - 1
+        return self.weight * n1 * (torch.diff(x, dim=-1).pow(2).sum(-1) + torch.diff(y, dim=-1).pow(2).sum(-1))
+
+    def column_grad(self, v):
+        d = torch.diff(v, dim=-1)                                             # (B, N-1)
+        g = torch.zeros_like(v)
+        g[..., 1:] += d
+        g[..., :-1] -= d
+        return 2.0 * self.weight * (v.shape[-1] - 1) * g
 
     def xy_energy_and_grad(self, x, y, context, need_gx=True):
         x = x.expand_as(y)

@@ -1,0 +1,83 @@
+"""Slalom demonstrations: the multimodal training set, and the reference set of each evaluation context.
+
+Training contexts come from the training stream (``settling.data.training_rng``, a spawn key), with
+K drawn uniformly from ``ks`` per context; evaluation contexts are ``default_rng(seed)``. Both are
+planned by ``settling.envs.slalom.plan_demonstrations`` and cached under ``data/cache`` (the
+file name is a hash of everything that determines the contents). See ``data/README.md``.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from settling.data import training_rng
+from settling.envs.slalom import SlalomContext, make_slalom_contexts, plan_demonstrations, sample_contexts
+
+FORMAT_VERSION = 1
+
+
+def _plain(cfg) -> dict:
+    if hasattr(cfg, "__dataclass_fields__"):
+        from dataclasses import asdict
+        return asdict(cfg)
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def _cached(spec: dict, cache_dir: str, kind: str, build):
+    digest = hashlib.sha256(json.dumps({"kind": kind, "v": FORMAT_VERSION, **spec}, sort_keys=True).encode()).hexdigest()[:16]
+    path = Path(cache_dir) / f"slalom-{kind}-{digest}.pt"
+    if path.exists():
+        return torch.load(path, weights_only=False), path
+    data = build()
+    data["spec"] = {"kind": kind, "format_version": FORMAT_VERSION, **spec}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(data, tmp)
+    os.replace(tmp, path)
+    return data, path
+
+
+def context_tensors(ctx: SlalomContext) -> dict:
+    return {"centres": ctx.centres, "radii": ctx.radii, "mask": ctx.mask, "seeds": ctx.seeds}
+
+
+def context_from(d: dict) -> SlalomContext:
+    return SlalomContext(d["centres"], d["radii"], d["mask"], d["seeds"])
+
+
+def training_set(s, *, progress: bool = True) -> tuple[dict, Path]:
+    """``n_train`` contexts (K uniform over ``ks``) plus ``n_heldout`` more, with their demonstrations."""
+    spec = {"task": _plain(s.task), "planner": _plain(s.planner), "ks": list(s.ks), "seed": s.train_seed,
+            "n": s.train_contexts, "heldout": s.heldout_contexts}
+
+    def build():
+        rng = training_rng(s.train_seed)
+        n = s.train_contexts + s.heldout_contexts
+        ks = rng.choice(np.asarray(list(s.ks)), n)
+        # One child generator per context, so a context does not depend on how many tries the others took.
+        children = rng.spawn(n)
+        ctx = sample_contexts(children, ks.tolist(), -(1 + np.arange(n)), s.task)
+        demos = plan_demonstrations(ctx, s.task, s.planner, progress=progress and s.progress)
+        return {"contexts": context_tensors(ctx), "demos": demos, "n_train": s.train_contexts}
+
+    return _cached(spec, s.cache_dir, "train", build)
+
+
+def evaluation_set(s, k: int, *, progress: bool = True) -> tuple[SlalomContext, dict]:
+    """The evaluation contexts for K = k (seeds ``eval_first_seed + k * eval_seed_stride + i``), and
+    their reference demonstrations (for the shortest valid path; never used in training)."""
+    seeds = list(range(s.eval_first_seed + k * s.eval_seed_stride, s.eval_first_seed + k * s.eval_seed_stride + s.eval_n))
+    spec = {"task": _plain(s.task), "planner": _plain(s.planner), "k": k, "seeds": [seeds[0], len(seeds)]}
+
+    def build():
+        ctx = make_slalom_contexts(seeds, k, s.task)
+        return {"contexts": context_tensors(ctx), "demos": plan_demonstrations(ctx, s.task, s.planner, progress=progress and s.progress)}
+
+    data, _ = _cached(spec, s.cache_dir, "eval", build)
+    return context_from(data["contexts"]), data["demos"]

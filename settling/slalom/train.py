@@ -1,0 +1,292 @@
+"""Training every learned slalom method with the learned issue's loop (``settling.training.fit``).
+
+Each ``train_<method>(s, data, out_dir)`` takes the experiment's ``slalom`` config, the training
+set of ``settling.slalom.data.training_set`` and a run directory; it returns (model, train metrics)
+and leaves ``checkpoints/last.pt`` and TensorBoard events there. ``load_or_train`` reuses a
+checkpoint whose recorded config equals the current one and refuses (names the keys) otherwise.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from settling.checkpoints import CheckpointError, load_model
+from settling.envs.slalom import class_init_paths, n_knots, clearances, path_length, task_space
+from settling.models import MLPCritic, MLPProposal
+from settling.slalom.data import context_from
+from settling.slalom.models import DDPM, IBCEnergy, MDNProposal
+from settling.training import _config_changes, fit, margin_loss
+
+MODEL_CLASSES = {"mse": MLPProposal, "critic": MLPCritic, "mdn": MDNProposal, "ddpm": DDPM, "ibc": IBCEnergy}
+
+
+def _space_kwargs(s) -> dict:
+    t = s.task
+    return {"state": t.state, "n_features": 4 * t.k_max, "n_waypoints": t.n_waypoints,
+            "n_knots": n_knots(t) if t.state == "spline" else None}
+
+
+class Split:
+    """Demonstrations of a set of contexts: features per context, demos with their context index."""
+
+    def __init__(self, data: dict, which: str):
+        n_train = data["n_train"]
+        ctx_all = context_from(data["contexts"])
+        d = data["demos"]
+        lo, hi = (0, n_train) if which == "train" else (n_train, len(ctx_all))
+        keep = (d["context"] >= lo) & (d["context"] < hi)
+        self.ctx = ctx_all[torch.arange(lo, hi)]
+        self.feats = self.ctx.features().float()
+        self.states = d["states"][keep]
+        self.ci = d["context"][keep] - lo
+        self.code = d["code"][keep]
+        self.length = d["length"][keep]
+        self.shortest = d["shortest"][lo:hi]
+
+    def __len__(self):
+        return len(self.states)
+
+
+def _cfg(s, method: str, model_kw: dict, extra: dict | None = None):
+    m = s.methods[method]
+    trainer = {"steps": m.steps, "batch_size": m.batch_size, "lr": m.lr, "progress": s.progress,
+               "log_every": 50, "eval_every": max(1, m.steps // 4), "figure_every": 10 ** 9,
+               "ckpt_every": max(1, m.steps // 4), "threads": None, "weight_decay": 0.0, "resume": False}
+    return OmegaConf.create({"name": f"slalom_{method}", "seed": s.train_seed, "tensorboard": s.tensorboard,
+                             "model": model_kw, "trainer": trainer, "method": m, "task": s.task, "planner": s.planner,
+                             "data": {"train_contexts": s.train_contexts, "heldout_contexts": s.heldout_contexts,
+                                      "ks": list(s.ks), "train_seed": s.train_seed}, **(extra or {})})
+
+
+def _fit(model, method, s, loss, evaluate, out_dir, extra=None, model_kw=None):
+    cfg = _cfg(s, method, model_kw or dict(model.hparams), extra)
+    torch.manual_seed(s.train_seed)
+    result = fit(model, loss, cfg, Path(out_dir), evaluate=evaluate, figures=lambda: {},
+                 meta={"kind": model.kind, "method": method, "state_dim": model.state_dim})
+    model.eval()
+    return model, result
+
+
+# --- MSE proposal -----------------------------------------------------------------------------------
+def train_mse(s, data, out_dir):
+    tr, ho = Split(data, "train"), Split(data, "heldout")
+    torch.manual_seed(s.train_seed)
+    m = s.methods.mse
+    model = MLPProposal(hidden=m.hidden, depth=m.depth, **_space_kwargs(s))
+    targets = tr.states.float()
+
+    def loss(gen):
+        i = torch.randint(0, len(tr), (m.batch_size,), generator=gen)
+        return (model(tr.feats[tr.ci[i]]) - targets[i]).pow(2).sum(1).mean(), {}
+
+    def evaluate():
+        with torch.no_grad():
+            return {"mse": float((model(ho.feats[ho.ci]) - ho.states.float()).pow(2).sum(1).mean())}
+
+    return _fit(model, "mse", s, loss, evaluate, out_dir)
+
+
+# --- MDN ----------------------------------------------------------------------------------------------
+def train_mdn(s, data, out_dir):
+    tr, ho = Split(data, "train"), Split(data, "heldout")
+    m = s.methods.mdn
+    torch.manual_seed(s.train_seed)
+    model = MDNProposal(components=m.components, hidden=m.hidden, depth=m.depth, sigma_min=m.sigma_min,
+                        **_space_kwargs(s))
+    model.set_normaliser(tr.states)
+    z = model.to_z(tr.states)
+
+    def loss(gen):
+        i = torch.randint(0, len(tr), (m.batch_size,), generator=gen)
+        return model.nll(tr.feats[tr.ci[i]], z[i]).mean(), {}
+
+    def evaluate():
+        with torch.no_grad():
+            return {"nll": float(model.nll(ho.feats[ho.ci], model.to_z(ho.states)).mean())}
+
+    return _fit(model, "mdn", s, loss, evaluate, out_dir)
+
+
+# --- DDPM ---------------------------------------------------------------------------------------------
+def train_ddpm(s, data, out_dir):
+    tr, ho = Split(data, "train"), Split(data, "heldout")
+    m = s.methods.ddpm
+    torch.manual_seed(s.train_seed)
+    model = DDPM(steps=m.diffusion_steps, hidden=m.hidden, depth=m.depth, **_space_kwargs(s))
+    model.set_normaliser(tr.states)
+    z = model.to_z(tr.states)
+
+    def loss(gen):
+        i = torch.randint(0, len(tr), (m.batch_size,), generator=gen)
+        return model.loss(tr.feats[tr.ci[i]], z[i], gen), {}
+
+    def evaluate():
+        with torch.no_grad():
+            g = torch.Generator().manual_seed(0)
+            return {"eps_mse": float(model.loss(ho.feats[ho.ci], model.to_z(ho.states), g))}
+
+    return _fit(model, "ddpm", s, loss, evaluate, out_dir)
+
+
+# --- IBC ----------------------------------------------------------------------------------------------
+def train_ibc(s, data, out_dir):
+    tr, ho = Split(data, "train"), Split(data, "heldout")
+    m = s.methods.ibc
+    torch.manual_seed(s.train_seed)
+    model = IBCEnergy(hidden=m.hidden, depth=m.depth, **_space_kwargs(s))
+    model.set_normaliser(tr.states)
+    z = model.to_z(tr.states)
+
+    def info_nce(feats, zp, gen):
+        B = zp.shape[0]
+        neg = model.uniform((B, m.negatives), gen)
+        n_ref = int(round(m.langevin_fraction * m.negatives))
+        if n_ref:
+            model.eval()
+            neg[:, :n_ref] = model.langevin(neg[:, :n_ref], feats, steps=m.langevin_steps, step_size=m.langevin_step_size,
+                                            noise=m.langevin_noise, generator=gen)
+            model.train()
+        cand = torch.cat((zp[:, None], neg), dim=1)                                    # positive at index 0
+        logits = -model.energy(cand, feats)
+        return torch.nn.functional.cross_entropy(logits, torch.zeros(B, dtype=torch.long)), logits
+
+    def loss(gen):
+        i = torch.randint(0, len(tr), (m.batch_size,), generator=gen)
+        nce, _ = info_nce(tr.feats[tr.ci[i]], z[i], gen)
+        return nce, {}
+
+    def evaluate():
+        g = torch.Generator().manual_seed(0)
+        nce, logits = info_nce(ho.feats[ho.ci], model.to_z(ho.states), g)
+        return {"info_nce": float(nce), "top1": float((logits.argmax(1) == 0).float().mean())}
+
+    return _fit(model, "ibc", s, loss, evaluate, out_dir)
+
+
+# --- margin critic ------------------------------------------------------------------------------------
+def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
+    """Positive and negative states per context, from the demonstrations, labelled by rule:
+
+    - positive: a demonstration (+ noise of std ``pos_noise``) that clears every obstacle by
+      clearance + ``positive_margin``, and whose class is no longer than ``positive_length_ratio``
+      times the context's shortest demonstration;
+    - negative: anything that fails the validity rule, any longer-class demonstration (when the
+      ratio is finite), and any 'inflated' demonstration (pushed away from the line y = 0 by a
+      factor in ``inflate``) whose path is ``quality_gap`` longer than the one it came from.
+    Candidates: demonstrations + noise at several scales, mixtures of two demonstrations of the same
+    context (mean-collapse states), class initialisations of random (also infeasible) classes, and
+    inflated demonstrations.
+    """
+    c = s.methods.critic
+    space = task_space(s.task)
+    C, D = len(split.ctx), space.dim
+    interior = (~space.pin(split.ctx.start, split.ctx.goal).mask).double()
+    by_ctx = [torch.nonzero(split.ci == b).flatten() for b in range(C)]
+    has = torch.tensor([len(ix) > 0 for ix in by_ctx])
+    P, Q, n = c.positives_per_context, c.negatives_per_context, c.candidates_per_context
+    pos_all, neg_all, keep = [], [], []
+    for b in range(C):
+        ix = by_ctx[b]
+        if len(ix) == 0:
+            continue
+        demos = split.states[ix]
+        short = split.length[ix] <= c.positive_length_ratio * split.shortest[b]
+        one = split.ctx[torch.full((n,), b)]
+        pick = torch.as_tensor(rng.integers(0, len(ix), n))
+        kind = rng.integers(0, 4, n)
+        scale = torch.as_tensor(rng.choice(np.asarray(list(c.noise_scales)), n))[:, None]
+        noise = torch.as_tensor(rng.normal(0, 1, (n, D))) * interior
+        base = demos[pick].clone()
+        t = torch.as_tensor(rng.uniform(0.2, 0.8, (n, 1)))
+        other = demos[torch.as_tensor(rng.integers(0, len(ix), n))]
+        mixed = t * base + (1 - t) * other
+        k_obs = int(one.n_obstacles[0])
+        codes = torch.as_tensor(rng.integers(0, 1 << k_obs, n))
+        inits = space.encode(class_init_paths(one, codes, s.task.n_waypoints, s.planner.init_offset))
+        infl = torch.as_tensor(rng.uniform(*c.inflate, (n, 1)))
+        cands = torch.where(torch.as_tensor(kind == 0)[:, None], base + scale * noise,
+                torch.where(torch.as_tensor(kind == 1)[:, None], mixed + 0.3 * scale * noise,
+                torch.where(torch.as_tensor(kind == 2)[:, None], inits + 0.3 * scale * noise, base * infl)))
+        wp = space.decode(cands)
+        clr = clearances(wp, one).flatten(1).amin(1)
+        valid = clr >= s.task.clearance
+        length = path_length(wp)
+        from_short = short[pick]
+        inflated = torch.as_tensor(kind == 3) & (length >= (1 + c.quality_gap) * split.length[ix][pick])
+        negative = ~valid | inflated | (torch.as_tensor(kind == 0) & ~from_short & (scale[:, 0] <= min(c.noise_scales)))
+        # Positives: the short demonstrations themselves plus small noise.
+        pd = demos[short]
+        pj = torch.as_tensor(rng.integers(0, len(pd), 4 * P))
+        pc = pd[pj] + c.pos_noise * torch.as_tensor(rng.normal(0, 1, (4 * P, D))) * interior
+        pv = clearances(space.decode(pc), split.ctx[torch.full((4 * P,), b)]).flatten(1).amin(1) >= s.task.clearance + c.positive_margin
+        longer = demos[~short]
+        neg_pool = torch.cat((cands[negative], longer)) if len(longer) else cands[negative]
+        if pv.sum() == 0 or len(neg_pool) == 0:
+            continue
+        pos_all.append(pc[pv][torch.as_tensor(rng.integers(0, int(pv.sum()), P))])
+        neg_all.append(neg_pool[torch.as_tensor(rng.integers(0, len(neg_pool), Q))])
+        keep.append(b)
+    keep = torch.as_tensor(keep, dtype=torch.long)
+    return {"features": split.feats[keep], "positives": torch.stack(pos_all).float(),
+            "negatives": torch.stack(neg_all).float(), "dropped_contexts": int(C - len(keep)),
+            "contexts_without_demos": int((~has).sum())}
+
+
+def train_critic(s, data, out_dir):
+    tr, ho = Split(data, "train"), Split(data, "heldout")
+    c = s.methods.critic
+    rng = np.random.default_rng(np.random.SeedSequence(s.train_seed, spawn_key=(0xC217,)))
+    pairs, held = critic_pairs(tr, s, rng), critic_pairs(ho, s, rng)
+    torch.manual_seed(s.train_seed)
+    model = MLPCritic(hidden=c.hidden, depth=c.depth, **_space_kwargs(s))
+    feats, pos, neg = pairs["features"], pairs["positives"], pairs["negatives"]
+    C, P, D = pos.shape
+    Q = neg.shape[1]
+
+    def loss(gen):
+        B = c.batch_size
+        ci = torch.randint(0, C, (B,), generator=gen)
+        sp = pos[ci, torch.randint(0, P, (B,), generator=gen)]
+        sn = neg[ci, torch.randint(0, Q, (B,), generator=gen)]
+        if c.grad_reg > 0:
+            sp = sp.requires_grad_(True)
+        e_pos, e_neg = model(sp, feats[ci]), model(sn, feats[ci])
+        hinge = margin_loss(e_pos, e_neg, c.margin)
+        total = hinge.mean() + c.energy_reg * (e_pos.pow(2) + e_neg.pow(2)).mean()
+        if c.grad_reg > 0:
+            (g,) = torch.autograd.grad(e_pos.sum(), sp, create_graph=True)
+            total = total + c.grad_reg * g.pow(2).sum(1).mean()
+        return total, {"margin_violation_rate": float((hinge > 0).float().mean())}
+
+    def evaluate():
+        from settling.training import ranking_accuracy
+        return {"ranking_accuracy": ranking_accuracy(model, held)}
+
+    return _fit(model, "critic", s, loss, evaluate, out_dir)
+
+
+TRAINERS = {"mse": train_mse, "critic": train_critic, "mdn": train_mdn, "ddpm": train_ddpm, "ibc": train_ibc}
+
+
+def load_or_train(method: str, s, data, out_dir) -> tuple[torch.nn.Module, dict]:
+    """Reuse ``out_dir/checkpoints/last.pt`` when it finished under the same config; else train."""
+    out_dir = Path(out_dir)
+    ckpt = out_dir / "checkpoints" / "last.pt"
+    if ckpt.exists():
+        payload = torch.load(ckpt, map_location="cpu", weights_only=False)
+        model_cls = MODEL_CLASSES[method]
+        if not payload.get("meta", {}).get("final"):
+            raise CheckpointError(f"{ckpt} is an unfinished {method} run; delete it or point slalom.models_dir elsewhere")
+        probe = _cfg(s, method, payload["hparams"])
+        changed = _config_changes(payload["config"], OmegaConf.to_container(probe, resolve=True))
+        if changed:
+            raise CheckpointError(f"{ckpt} was trained with a different config ({'; '.join(changed)}); "
+                                  f"delete it or point slalom.models_dir elsewhere")
+        model, _ = load_model(ckpt, payload["kind"], classes={payload["model_class"]: model_cls})
+        import json
+        metrics = json.loads((out_dir / "train_metrics.json").read_text()) if (out_dir / "train_metrics.json").exists() else {}
+        return model, {**metrics, "reused": True}
+    return TRAINERS[method](s, data, out_dir)
