@@ -212,6 +212,7 @@ class SlalomConfig:
     cache_dir: str = "data/cache"
     models_dir: Optional[str] = None   # reuse checkpoints trained there under the same config (None: <run>/models)
     progress: bool = True
+    train_tensorboard: bool = True     # TensorBoard curves of every model's training, in <models_dir>/<model>/tb
     methods: SlalomMethods = field(default_factory=SlalomMethods)
     settle: SlalomSettle = field(default_factory=SlalomSettle)
     run: List[str] = field(default_factory=lambda: ["mse", "mdn_best", "mdn_sample", "ddpm", "ibc", "settle_mse_critic",

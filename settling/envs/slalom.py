@@ -41,6 +41,7 @@ class SlalomTaskConfig:
     y_range: List[float] = field(default_factory=lambda: [-0.15, 0.15])   # obstacle centre y
     radius_range: List[float] = field(default_factory=lambda: [0.07, 0.13])
     min_gap: float = 0.01                     # obstacles never overlap: edge-to-edge distance >= min_gap
+    min_dx: float = 0.2                       # consecutive obstacle centres are at least this far apart in x
     certificate_pad: float = 0.08             # the certificate path passes this far beyond the outermost edge
     clearance: float = 0.02                   # validity: every waypoint >= radius + clearance from every centre
     max_tries: int = 1000                     # rejection sampling attempts per context before giving up
@@ -62,6 +63,8 @@ def check_task_config(t) -> None:
     require(t.radius_range[0] > 0, "slalom.task.radius_range", "positive", list(t.radius_range))
     require(-1 < t.x_range[0] and t.x_range[1] < 1, "slalom.task.x_range", "inside (-1, 1)", list(t.x_range))
     require(t.clearance >= 0, "slalom.task.clearance", ">= 0", t.clearance)
+    require(t.min_dx >= 0 and (t.k_max - 1) * t.min_dx <= t.x_range[1] - t.x_range[0], "slalom.task.min_dx",
+            f">= 0 and (k_max - 1) * min_dx <= the x_range width {t.x_range[1] - t.x_range[0]}", t.min_dx)
 
 
 def task_space(t):
@@ -94,7 +97,9 @@ class SlalomContext(BatchedContext):
 
 
 def _sample_layout(rng: np.random.Generator, k: int, t) -> tuple[np.ndarray, np.ndarray]:
-    cx = np.sort(rng.uniform(*t.x_range, k))
+    # Sorted uniform draws on a range shortened by the required spacing, then spread: spacing >= min_dx.
+    slack = (t.x_range[1] - t.x_range[0]) - (k - 1) * t.min_dx
+    cx = t.x_range[0] + np.sort(rng.uniform(0.0, slack, k)) + t.min_dx * np.arange(k)
     cy = rng.uniform(*t.y_range, k)
     r = rng.uniform(*t.radius_range, k)
     return np.stack((cx, cy), 1), r
