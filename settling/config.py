@@ -149,6 +149,10 @@ class SlalomCritic(SlalomMethod):
     candidates_per_context: int = 48
     positives_per_context: int = 8
     negatives_per_context: int = 16
+    hard_negatives: bool = True            # mine negatives by settling the MSE proposal on the current critic
+    hard_every: int = 500
+    hard_contexts: int = 1024
+    hard_fraction: float = 0.5             # share of each batch's negatives from the mined pool, once it exists
 
 
 @dataclass
@@ -191,7 +195,8 @@ class SlalomSettle:
     """The settling operator on the slalom task (learned and analytic energies alike)."""
 
     steps: int = 200
-    lr: float = 0.004
+    lr: float = 0.004                  # on the analytic energy (stiff barrier: stable below ~0.006)
+    critic_lr: float = 0.03            # on the learned critic (its gradients are ~10x smaller)
     sigma: float = 0.1                 # one-time tie-break std on the interior coordinates
     clip: Optional[float] = 5.0
     lam_anchor: float = 0.0

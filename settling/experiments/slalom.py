@@ -88,7 +88,8 @@ class Methods:
     def settle(self, proposal, which, ctx, gen, *, sigma=None, steps=None, step_hook=None) -> Output:
         st = self.s.settle
         sigma = st.sigma if sigma is None else sigma
-        op = OperatorConfig(state=self.s.task.state, steps=st.steps if steps is None else steps, lr=st.lr, sigma=sigma,
+        op = OperatorConfig(state=self.s.task.state, steps=st.steps if steps is None else steps,
+                            lr=st.critic_lr if which == "critic" else st.lr, sigma=sigma,
                             clip=st.clip, lam_anchor=st.lam_anchor, anchor_to="proposal")
         lam_len = st.lam_len if which == "critic" else 0.0
         method = Settling(self.space, proposal, self.constraint(which, lam_len), op, step_hook=step_hook)
@@ -179,9 +180,12 @@ def run(cfg, out_dir: Path) -> dict:
     needed = sorted({m for name in s.run for m in METHODS[name][1]})
     models_dir = Path(s.models_dir) if s.models_dir else out_dir / "models"
     models, training = {}, {}
+    if "critic" in needed and "mse" not in needed:
+        needed.append("mse")                        # the critic's hard negatives come from settling the MSE proposal
+    needed.sort(key=lambda m: m == "critic")        # ... so the critic trains last
     for m in needed:
         print(f"[slalom] {m}: training (or reusing) in {models_dir / m}")
-        model, res = load_or_train(m, s, data, models_dir / m)
+        model, res = load_or_train(m, s, data, models_dir / m, proposal=models.get("mse"))
         for p in model.parameters():
             p.requires_grad_(False)
         models[m] = model
@@ -224,6 +228,14 @@ def run(cfg, out_dir: Path) -> dict:
     if "settle_mse_critic" in k6:
         metrics["objective"] = k6["settle_mse_critic"]["validity"]
     return metrics
+
+
+def settle_states(s, space, proposal, critic, ctx, gen):
+    """Learned Settling with the experiment's operator settings: (states, info). Used by the critic's
+    hard-negative mining, so that it mines exactly where the evaluated operator goes."""
+    m = Methods(s, {"critic": critic})
+    out = m.settle(proposal, "critic", ctx, gen)
+    return out.states, out.info
 
 
 SETTLERS = ("settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic")
@@ -269,7 +281,7 @@ def measure_alignment(methods: Methods, s) -> dict:
     space = methods.space
     analytic = methods.analytic if s.settle.lam_anchor == 0 else EnergySum([methods.analytic, ProposalAnchor(s.settle.lam_anchor)])
     barrier = methods.analytic.terms[0]
-    rec = AlignmentRecorder(analytic, barrier, methods.interior, s.settle.lr, lipschitz_iters=10)
+    rec = AlignmentRecorder(analytic, barrier, methods.interior, s.settle.critic_lr, lipschitz_iters=10)
     out = methods("settle_mse_critic", ctx, s.sensitivity_k, step_hook=rec)
     return alignment_report(rec.finish(out.states, out.info["context"]))
 

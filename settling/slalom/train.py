@@ -14,7 +14,7 @@ import torch
 from omegaconf import OmegaConf
 
 from settling.checkpoints import CheckpointError, load_model
-from settling.envs.slalom import class_init_paths, n_knots, clearances, path_length, task_space
+from settling.envs.slalom import class_init_paths, clearances, is_valid, n_knots, path_length, task_space
 from settling.models import MLPCritic, MLPProposal
 from settling.slalom.data import context_from
 from settling.slalom.models import DDPM, IBCEnergy, MDNProposal
@@ -50,7 +50,7 @@ class Split:
         return len(self.states)
 
 
-def _cfg(s, method: str, model_kw: dict, extra: dict | None = None):
+def _cfg(s, method: str, model_kw: dict):
     m = s.methods[method]
     trainer = {"steps": m.steps, "batch_size": m.batch_size, "lr": m.lr, "progress": s.progress,
                "log_every": 50, "eval_every": max(1, m.steps // 4), "figure_every": 10 ** 9,
@@ -58,13 +58,13 @@ def _cfg(s, method: str, model_kw: dict, extra: dict | None = None):
     return OmegaConf.create({"name": f"slalom_{method}", "seed": s.train_seed, "tensorboard": s.train_tensorboard,
                              "model": model_kw, "trainer": trainer, "method": m, "task": s.task, "planner": s.planner,
                              "data": {"train_contexts": s.train_contexts, "heldout_contexts": s.heldout_contexts,
-                                      "ks": list(s.ks), "train_seed": s.train_seed}, **(extra or {})})
+                                      "ks": list(s.ks), "train_seed": s.train_seed}})
 
 
-def _fit(model, method, s, loss, evaluate, out_dir, extra=None, model_kw=None):
-    cfg = _cfg(s, method, model_kw or dict(model.hparams), extra)
+def _fit(model, method, s, loss, evaluate, out_dir, extra_state=None):
+    cfg = _cfg(s, method, dict(model.hparams))
     torch.manual_seed(s.train_seed)
-    result = fit(model, loss, cfg, Path(out_dir), evaluate=evaluate, figures=lambda: {},
+    result = fit(model, loss, cfg, Path(out_dir), evaluate=evaluate, figures=lambda: {}, extra_state=extra_state,
                  meta={"kind": model.kind, "method": method, "state_dim": model.state_dim})
     model.eval()
     return model, result
@@ -230,12 +230,16 @@ def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
         neg_all.append(neg_pool[torch.as_tensor(rng.integers(0, len(neg_pool), Q))])
         keep.append(b)
     keep = torch.as_tensor(keep, dtype=torch.long)
-    return {"features": split.feats[keep], "positives": torch.stack(pos_all).float(),
+    return {"features": split.feats[keep], "contexts": keep, "positives": torch.stack(pos_all).float(),
             "negatives": torch.stack(neg_all).float(), "dropped_contexts": int(C - len(keep)),
             "contexts_without_demos": int((~has).sum())}
 
 
-def train_critic(s, data, out_dir):
+def train_critic(s, data, out_dir, proposal=None):
+    """The margin critic; with ``hard_negatives``, every ``hard_every`` steps the MSE ``proposal`` is
+    settled on the current critic from ``hard_contexts`` training contexts, and each result that is
+    invalid, or valid but longer than ``positive_length_ratio`` x the shortest demonstration, becomes
+    a negative of its context (the operator's own failure modes)."""
     tr, ho = Split(data, "train"), Split(data, "heldout")
     c = s.methods.critic
     rng = np.random.default_rng(np.random.SeedSequence(s.train_seed, spawn_key=(0xC217,)))
@@ -243,14 +247,44 @@ def train_critic(s, data, out_dir):
     torch.manual_seed(s.train_seed)
     model = MLPCritic(hidden=c.hidden, depth=c.depth, **_space_kwargs(s))
     feats, pos, neg = pairs["features"], pairs["positives"], pairs["negatives"]
+    kept = pairs["contexts"]
     C, P, D = pos.shape
     Q = neg.shape[1]
+    if c.hard_negatives and proposal is None:
+        raise ValueError("critic.hard_negatives needs the trained MSE proposal")
+    hard = {"states": None, "step": 0, "mined": 0}
+    space = task_space(s.task)
+
+    def mine(gen):
+        from settling.experiments.slalom import settle_states
+        idx = torch.randperm(C, generator=gen)[: c.hard_contexts]
+        ctx = tr.ctx[kept[idx]]
+        model.eval()
+        states, info = settle_states(s, space, proposal, model, ctx, gen)
+        model.train()
+        wp = space.decode(states)
+        bad = ~is_valid(wp, ctx, s.task.clearance) | (path_length(wp) > c.positive_length_ratio * tr.shortest[kept[idx]])
+        pool = hard["states"] if hard["states"] is not None else neg.clone()
+        slot = torch.randint(0, Q, (len(idx),), generator=gen)
+        pool[idx[bad], slot[bad]] = states[bad].float()
+        hard["states"] = pool
+        hard["mined"] = int(bad.sum())
+        return hard["mined"]
 
     def loss(gen):
+        hard["step"] += 1
         B = c.batch_size
         ci = torch.randint(0, C, (B,), generator=gen)
         sp = pos[ci, torch.randint(0, P, (B,), generator=gen)]
-        sn = neg[ci, torch.randint(0, Q, (B,), generator=gen)]
+        qi = torch.randint(0, Q, (B,), generator=gen)
+        sn = neg[ci, qi]
+        logs = {}
+        if c.hard_negatives:
+            if hard["step"] % c.hard_every == 0:
+                logs["mined_bad"] = mine(gen)
+            if hard["states"] is not None:
+                use = torch.rand(B, generator=gen) < c.hard_fraction
+                sn = torch.where(use[:, None], hard["states"][ci, qi], sn)
         if c.grad_reg > 0:
             sp = sp.requires_grad_(True)
         e_pos, e_neg = model(sp, feats[ci]), model(sn, feats[ci])
@@ -259,19 +293,20 @@ def train_critic(s, data, out_dir):
         if c.grad_reg > 0:
             (g,) = torch.autograd.grad(e_pos.sum(), sp, create_graph=True)
             total = total + c.grad_reg * g.pow(2).sum(1).mean()
-        return total, {"margin_violation_rate": float((hinge > 0).float().mean())}
+        logs["margin_violation_rate"] = float((hinge > 0).float().mean())
+        return total, logs
 
     def evaluate():
         from settling.training import ranking_accuracy
-        return {"ranking_accuracy": ranking_accuracy(model, held)}
+        return {"ranking_accuracy": ranking_accuracy(model, held), "last_mined_bad": hard["mined"]}
 
-    return _fit(model, "critic", s, loss, evaluate, out_dir)
+    return _fit(model, "critic", s, loss, evaluate, out_dir, extra_state=hard)
 
 
 TRAINERS = {"mse": train_mse, "critic": train_critic, "mdn": train_mdn, "ddpm": train_ddpm, "ibc": train_ibc}
 
 
-def load_or_train(method: str, s, data, out_dir) -> tuple[torch.nn.Module, dict]:
+def load_or_train(method: str, s, data, out_dir, proposal=None) -> tuple[torch.nn.Module, dict]:
     """Reuse ``out_dir/checkpoints/last.pt`` when it finished under the same config; else train."""
     out_dir = Path(out_dir)
     ckpt = out_dir / "checkpoints" / "last.pt"
@@ -289,4 +324,6 @@ def load_or_train(method: str, s, data, out_dir) -> tuple[torch.nn.Module, dict]
         import json
         metrics = json.loads((out_dir / "train_metrics.json").read_text()) if (out_dir / "train_metrics.json").exists() else {}
         return model, {**metrics, "reused": True}
+    if method == "critic":
+        return train_critic(s, data, out_dir, proposal=proposal)
     return TRAINERS[method](s, data, out_dir)

@@ -1,0 +1,212 @@
+"""The slalom follow-up: task generator, demonstrations, baselines' losses, the report's statistics."""
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from settling.energies.analytic import ObstacleBarrier, Tension
+from settling.envs.slalom import (PlannerConfig, SlalomTaskConfig, certificate_paths, class_init_paths, clearances,
+                                  homotopy_class, is_valid, make_slalom_contexts, path_length, plan_demonstrations,
+                                  task_space)
+from settling.harness import ConfigError, wilson_interval
+
+TINY = SlalomTaskConfig(k_max=3)
+
+
+@pytest.mark.parametrize("k", [2, 3, 4, 5, 6])
+def test_generator_guarantees_feasibility(k):
+    t = SlalomTaskConfig()
+    ctx = make_slalom_contexts(range(40), k, t)
+    assert (ctx.n_obstacles == k).all()
+    # Real obstacles never overlap and respect the x spacing.
+    for b in range(len(ctx)):
+        c, r = ctx.centres[b, :k].numpy(), ctx.radii[b, :k].numpy()
+        d = np.linalg.norm(c[:, None] - c[None], axis=-1) + np.eye(k) * 1e9
+        assert (d >= r[:, None] + r[None] + t.min_gap - 1e-12).all()
+        assert (np.diff(c[:, 0]) >= t.min_dx - 1e-12).all()
+    # At least one of the two certificate paths passes the shared validity rule in every context.
+    cert = certificate_paths(task_space(t), ctx.centres, ctx.radii, ctx.mask, t.certificate_pad)
+    ok = torch.stack([is_valid(cert[:, i], ctx, t.clearance) for i in range(2)], 1)
+    assert ok.any(1).all()
+
+
+def test_generator_reports_an_impossible_layout():
+    t = SlalomTaskConfig(radius_range=[0.6, 0.7], max_tries=20, min_dx=0.0)
+    with pytest.raises(ValueError, match="no feasible slalom layout"):
+        make_slalom_contexts([0], 4, t)
+
+
+def test_validity_rule_and_class_codes_on_known_paths():
+    t = SlalomTaskConfig()
+    ctx = make_slalom_contexts([7], 3, t)
+    x = torch.linspace(-1, 1, 64, dtype=torch.float64)
+    high = torch.stack((x, 0.9 * torch.ones_like(x)), -1)[None]
+    through = torch.stack((x, ctx.centres[0, 0, 1].expand_as(x)), -1)[None]   # passes through obstacle 0's centre
+    assert is_valid(high, ctx) and not is_valid(through, ctx)
+    assert int(homotopy_class(high, ctx)) == 0b111
+    low = high * torch.tensor([1.0, -1.0], dtype=torch.float64)
+    assert int(homotopy_class(low, ctx)) == 0
+    # Clearance from geometry alone: distance to the centre minus the radius.
+    p = torch.tensor([[[0.0, 0.0]]], dtype=torch.float64)
+    want = (p[0, 0] - ctx.centres[0, :3]).norm(dim=-1) - ctx.radii[0, :3]
+    assert torch.allclose(clearances(p, ctx)[0, 0, :3], want)
+    assert torch.isinf(clearances(p, ctx)[0, 0, 3:]).all()        # padding never collides
+    assert path_length(high).item() == pytest.approx(2.0)
+
+
+def test_class_initialisations_pass_their_gates():
+    ctx = make_slalom_contexts(range(5), 3, TINY)
+    codes = torch.tensor([0, 1, 2, 5, 7])
+    paths = class_init_paths(ctx, codes, 2001, offset=0.08)
+    for b in range(5):
+        for k in range(3):
+            cx, cy, r = ctx.centres[b, k, 0], ctx.centres[b, k, 1], ctx.radii[b, k]
+            y = np.interp(float(cx), paths[b, :, 0].numpy(), paths[b, :, 1].numpy())
+            side = 1 if (int(codes[b]) >> k) & 1 else -1
+            assert y == pytest.approx(float(cy + side * (r + 0.08)), abs=2e-3)
+    assert (homotopy_class(paths, ctx) == codes).all()
+
+
+def test_barrier_with_per_obstacle_radii_matches_brute_force(central_differences):
+    t = SlalomTaskConfig()
+    space = task_space(t)
+    ctx = make_slalom_contexts(range(3), 4, t)
+    s = 0.2 * torch.randn(3, space.dim, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    bar = ObstacleBarrier(space, 30.0, margin=0.05)
+    wp = space.decode(s)
+    d = (wp[:, :, None] - ctx.centres[:, None]).norm(dim=-1)
+    want = 30.0 * (torch.relu(ctx.radii[:, None] + 0.05 - d) * ctx.mask[:, None]).pow(2).sum((1, 2))
+    assert torch.allclose(bar(s, ctx), want, atol=1e-6)
+    _, g = bar.energy_and_grad(s, ctx)
+    assert torch.allclose(g, central_differences(lambda v: bar(v, ctx), s), atol=1e-5)
+
+
+def test_tension_closed_form_and_gradient(central_differences):
+    space = task_space(SlalomTaskConfig())
+    ten = Tension(space, 1.0)
+    flat = torch.zeros(1, space.dim, dtype=torch.float64)
+    assert ten(flat, None).item() == pytest.approx(4.0)            # a straight path of length 2: L^2
+    s = 0.3 * torch.randn(4, space.dim, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    wp = space.decode(s)
+    assert (ten(s, None) >= path_length(wp) ** 2 - 1e-9).all()     # Cauchy-Schwarz
+    _, g = ten.energy_and_grad(s, None)
+    assert torch.allclose(g, central_differences(lambda v: ten(v, None), s), atol=1e-5)
+
+
+def test_demonstration_classes_are_distinct_and_valid():
+    t = SlalomTaskConfig()
+    ctx = make_slalom_contexts(range(12), 4, t)
+    d = plan_demonstrations(ctx, t, PlannerConfig())
+    assert (d["n_demos"] >= 1).all()
+    wp = task_space(t).decode(d["states"])
+    sub = ctx[d["context"]]
+    assert is_valid(wp, sub, t.clearance).all()
+    assert (homotopy_class(wp, sub) == d["code"]).all()
+    for b in range(len(ctx)):
+        codes = d["code"][d["context"] == b].tolist()
+        assert len(codes) == len(set(codes))
+    assert torch.allclose(d["length"], path_length(wp).float().double(), atol=1e-5)
+
+
+def test_mdn_loss_is_finite_for_extreme_inputs():
+    from settling.slalom.models import MDNProposal
+    torch.manual_seed(0)
+    mdn = MDNProposal(n_features=12, components=4, hidden=16, depth=2, n_knots=9)
+    with torch.no_grad():
+        for p in mdn.net.parameters():
+            p.mul_(50.0)                                            # huge logits, means and log-scales
+    feats = torch.cat((1e4 * torch.randn(8, 12), torch.zeros(8, 12)))
+    z = torch.cat((1e4 * torch.randn(8, mdn.n_free), torch.zeros(8, mdn.n_free)))
+    nll = mdn.nll(feats, z)
+    assert torch.isfinite(nll).all()
+    nll.mean().backward()
+    assert all(torch.isfinite(p.grad).all() for p in mdn.net.parameters())
+
+
+def test_mdn_log_likelihood_matches_scipy():
+    from scipy.stats import multivariate_normal
+    from settling.slalom.models import MDNProposal
+    torch.manual_seed(1)
+    mdn = MDNProposal(n_features=12, components=3, hidden=16, depth=1, n_knots=7).double()
+    feats, z = torch.randn(2, 12, dtype=torch.float64), torch.randn(2, mdn.n_free, dtype=torch.float64)
+    log_pi, mu, sigma = mdn.params(feats)
+    for b in range(2):
+        dens = sum(math.exp(log_pi[b, j]) * multivariate_normal(mu[b, j].detach().numpy(),
+                                                                 np.diag(sigma[b, j].detach().numpy() ** 2)).pdf(z[b].numpy())
+                   for j in range(3))
+        assert mdn.nll(feats, z)[b].item() == pytest.approx(-math.log(dens), rel=1e-8)
+
+
+def test_wilson_interval_matches_scipy_for_known_counts():
+    from scipy.stats import binomtest
+    for k, n in [(0, 500), (1, 500), (250, 500), (495, 500), (500, 500), (57, 100), (3, 7)]:
+        ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+        lo, hi = wilson_interval(k, n)
+        assert lo == pytest.approx(ref.low, abs=1e-9) and hi == pytest.approx(ref.high, abs=1e-9)
+
+
+def test_report_row_counts_and_intervals():
+    from settling.experiments.slalom import Output, summarise
+    valid = torch.tensor([True] * 7 + [False] * 3)
+    sc = {"valid": valid, "length_ratio": torch.linspace(1.0, 1.9, 10, dtype=torch.float64),
+          "smoothness": torch.ones(10, dtype=torch.float64)}
+    r = summarise(sc, Output(torch.zeros(10, 3), 5, 4, {}), seconds=0.1)
+    assert (r["valid"], r["n"], r["validity"]) == (7, 10, 0.7)
+    assert r["wilson95"] == list(wilson_interval(7, 10))
+    assert r["length_ratio_valid"]["p50"] == pytest.approx(1.3)   # the median of the 7 valid ones: 1.0 .. 1.6
+    assert r["length_within_5pct"] == pytest.approx(1 / 7)
+
+
+TINY_OVERRIDES = [
+    "experiment=slalom", "slalom.task.k_max=3", "slalom.ks=[2,3]", "slalom.sensitivity_k=3", "slalom.eval_n=6",
+    "slalom.train_contexts=24", "slalom.heldout_contexts=6", "slalom.draws=2", "slalom.sigmas=[0.0,0.1]",
+    "slalom.settle.steps=10", "slalom.planner.steps=60", "slalom.alignment_contexts=3", "slalom.progress=false",
+    "slalom.train_tensorboard=false", "tensorboard=false", "figures.formats=[png]",
+    "slalom.methods.mse.steps=20", "slalom.methods.critic.steps=20", "slalom.methods.mdn.steps=20",
+    "slalom.methods.ddpm.steps=20", "slalom.methods.ddpm.diffusion_steps=5", "slalom.methods.ibc.steps=10",
+    "slalom.methods.ibc.inference_steps=3", "slalom.methods.ibc.samples=8", "slalom.methods.ibc.negatives=8",
+    "slalom.methods.critic.candidates_per_context=16",
+]
+
+
+def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
+    from settling.experiments.slalom import METHODS
+    from settling.harness import evaluate
+    cfg = compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}"])
+    metrics = evaluate(cfg, tmp_path / "run")
+    saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    for k in ("2", "3"):
+        assert set(saved["per_k"][k]["methods"]) == set(METHODS)
+        for name, r in saved["per_k"][k]["methods"].items():
+            assert r["n"] == 6 and 0 <= r["wilson95"][0] <= r["validity"] <= r["wilson95"][1] <= 1
+            assert r["net_evals_per_context"] >= 1
+            if METHODS[name][2]:
+                assert r["coverage"]["draws"] == 2
+    assert set(saved["sensitivity"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic"}
+    assert saved["alignment"]["all_steps"]["n_states"] == 3 * 10
+    for fig in ("validity_vs_k", "validity_vs_compute", "examples"):
+        assert (tmp_path / "run" / "figures" / f"{fig}.png").exists()
+    assert "Slalom K = 3" in (tmp_path / "run" / "table.md").read_text()
+    assert metrics["objective"] == saved["per_k"]["3"]["methods"]["settle_mse_critic"]["validity"]
+
+    # A second run reuses the trained models, and refuses them once their config changes.
+    models = tmp_path / "run" / "models"
+    again = evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}",
+                                                           f"slalom.models_dir={models}"]), tmp_path / "run2")
+    assert all(t["reused"] for t in again["training"].values())
+    for k in ("2", "3"):
+        for name in METHODS:
+            assert again["per_k"][k]["methods"][name]["valid"] == saved["per_k"][k]["methods"][name]["valid"]
+    from settling.checkpoints import CheckpointError
+    with pytest.raises(CheckpointError, match="different config"):
+        evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}", f"slalom.models_dir={models}",
+                                                       "slalom.methods.mse.hidden=32"]), tmp_path / "run3")
+
+
+def test_bad_slalom_config_names_the_key(compose_cfg, tmp_path):
+    from settling.harness import evaluate
+    cfg = compose_cfg("eval", ["experiment=slalom", "slalom.run=[mse,nonsense]"])
+    with pytest.raises(ConfigError, match="slalom.run"):
+        evaluate(cfg, tmp_path)
