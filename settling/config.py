@@ -128,7 +128,7 @@ class LearnedConfig:
 
 @dataclass
 class SlalomMethod:
-    steps: int = 3000
+    steps: int = 5000
     batch_size: int = 256
     lr: float = 1e-3
     hidden: int = 128
@@ -137,6 +137,8 @@ class SlalomMethod:
 
 @dataclass
 class SlalomCritic(SlalomMethod):
+    steps: int = 15000
+    hidden: int = 256
     margin: float = 1.0
     energy_reg: float = 0.01
     grad_reg: float = 0.1
@@ -151,33 +153,35 @@ class SlalomCritic(SlalomMethod):
     negatives_per_context: int = 16
     hard_negatives: bool = True            # mine negatives by settling the MSE proposal on the current critic
     hard_every: int = 500
-    hard_contexts: int = 1024
+    hard_contexts: int = 2048
     hard_fraction: float = 0.5             # share of each batch's negatives from the mined pool, once it exists
 
 
 @dataclass
 class SlalomMDN(SlalomMethod):
+    steps: int = 8000
     components: int = 8
     sigma_min: float = 0.01            # floor on every component std (standardised units)
 
 
 @dataclass
 class SlalomDDPM(SlalomMethod):
+    steps: int = 15000
     hidden: int = 256
     diffusion_steps: int = 50
 
 
 @dataclass
 class SlalomIBC(SlalomMethod):
-    hidden: int = 256
-    negatives: int = 64                # per positive: uniform in the training box ...
+    batch_size: int = 128
+    negatives: int = 32                # per positive: uniform in the training box ...
     langevin_fraction: float = 0.5     # ... this share refined by Langevin on the current energy
-    langevin_steps: int = 10
+    langevin_steps: int = 5
     langevin_step_size: float = 0.01
     langevin_noise: float = 0.1
     inference: str = "langevin"        # 'langevin' or 'dfo' (derivative-free iterative resampling)
-    samples: int = 64
-    inference_steps: int = 50
+    samples: int = 32
+    inference_steps: int = 30
     dfo_iters: int = 3
 
 
@@ -222,7 +226,7 @@ class SlalomConfig:
     settle: SlalomSettle = field(default_factory=SlalomSettle)
     run: List[str] = field(default_factory=lambda: ["mse", "mdn_best", "mdn_sample", "ddpm", "ibc", "settle_mse_critic",
                                                      "settle_mdn_critic", "settle_mse_analytic"])
-    draws: int = 8                     # repeated draws per context for the class coverage of stochastic methods
+    draws: int = 4                     # repeated draws per context for the class coverage of stochastic methods
     sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2, 0.3])   # tie-break sensitivity
     sensitivity_k: int = 6
     examples: int = 4                  # contexts drawn in the example figure

@@ -131,7 +131,7 @@ def test_mdn_log_likelihood_matches_scipy():
     torch.manual_seed(1)
     mdn = MDNProposal(n_features=12, components=3, hidden=16, depth=1, n_knots=7).double()
     feats, z = torch.randn(2, 12, dtype=torch.float64), torch.randn(2, mdn.n_free, dtype=torch.float64)
-    log_pi, mu, sigma = mdn.params(feats)
+    log_pi, mu, sigma = (t.detach() for t in mdn.params(feats))
     for b in range(2):
         dens = sum(math.exp(log_pi[b, j]) * multivariate_normal(mu[b, j].detach().numpy(),
                                                                  np.diag(sigma[b, j].detach().numpy() ** 2)).pdf(z[b].numpy())

@@ -14,6 +14,7 @@ import torch
 from omegaconf import OmegaConf
 
 from settling.checkpoints import CheckpointError, load_model
+from settling.harness import ConfigError
 from settling.envs.slalom import class_init_paths, clearances, is_valid, n_knots, path_length, task_space
 from settling.models import MLPCritic, MLPProposal
 from settling.slalom.data import context_from
@@ -161,7 +162,7 @@ def train_ibc(s, data, out_dir):
     def evaluate():
         g = torch.Generator().manual_seed(0)
         nce, logits = info_nce(ho.feats[ho.ci], model.to_z(ho.states), g)
-        return {"info_nce": float(nce), "top1": float((logits.argmax(1) == 0).float().mean())}
+        return {"info_nce": float(nce.detach()), "top1": float((logits.argmax(1) == 0).float().mean())}
 
     return _fit(model, "ibc", s, loss, evaluate, out_dir)
 
@@ -229,6 +230,11 @@ def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
         pos_all.append(pc[pv][torch.as_tensor(rng.integers(0, int(pv.sum()), P))])
         neg_all.append(neg_pool[torch.as_tensor(rng.integers(0, len(neg_pool), Q))])
         keep.append(b)
+    if not keep:
+        raise ConfigError(f"the critic has no training pairs: no context has both a positive and a negative. Positives "
+                          f"must clear every obstacle by clearance + positive_margin = {s.task.clearance + c.positive_margin}, "
+                          f"but demonstrations only clear by about slalom.planner.margin = {s.planner.margin}; lower "
+                          f"slalom.methods.critic.positive_margin")
     keep = torch.as_tensor(keep, dtype=torch.long)
     return {"features": split.feats[keep], "contexts": keep, "positives": torch.stack(pos_all).float(),
             "negatives": torch.stack(neg_all).float(), "dropped_contexts": int(C - len(keep)),
