@@ -173,10 +173,11 @@ class SlalomDDPM(SlalomMethod):
 
 @dataclass
 class SlalomIBC(SlalomMethod):
+    steps: int = 2000                  # each step also runs Langevin on the negatives: ~0.1 s a step here
     batch_size: int = 128
     negatives: int = 32                # per positive: uniform in the training box ...
     langevin_fraction: float = 0.5     # ... this share refined by Langevin on the current energy
-    langevin_steps: int = 5
+    langevin_steps: int = 3
     langevin_step_size: float = 0.01
     langevin_noise: float = 0.1
     inference: str = "langevin"        # 'langevin' or 'dfo' (derivative-free iterative resampling)

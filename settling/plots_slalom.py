@@ -15,7 +15,7 @@ def _np(x):
 
 def validity_vs_k(ks, per_k: dict, labels: dict) -> plt.Figure:
     """Validity per method against K, with Wilson 95% intervals as error bars."""
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    fig, ax = plt.subplots(figsize=(9, 4))
     names = list(per_k[str(ks[0])]["methods"])
     for i, name in enumerate(names):
         v = np.array([per_k[str(k)]["methods"][name]["validity"] for k in ks])
@@ -26,7 +26,7 @@ def validity_vs_k(ks, per_k: dict, labels: dict) -> plt.Figure:
     ax.set_ylabel("validity (Wilson 95%)")
     ax.set_xticks(ks)
     ax.set_ylim(-0.02, 1.02)
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
@@ -35,7 +35,7 @@ def validity_vs_k(ks, per_k: dict, labels: dict) -> plt.Figure:
 def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
     """Validity against network evaluations per context at K = k: each method a point, each settling
     method also a curve over its number of steps. Marker size grows with the median length ratio."""
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    fig, ax = plt.subplots(figsize=(9, 4))
     for i, (name, r) in enumerate(row["methods"].items()):
         x = max(r["net_evals_per_context"], r["grad_evals_per_context"], 1)
         ax.scatter([x], [r["validity"]], color=f"C{i}", s=40, zorder=3, label=labels[name][0])
@@ -48,7 +48,7 @@ def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
     ax.set_ylabel(f"validity at K = {k}")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return fig
 
