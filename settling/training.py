@@ -230,6 +230,22 @@ def margin_loss(e_pos: torch.Tensor, e_neg: torch.Tensor, margin: float) -> torc
     return torch.relu(e_pos - e_neg + margin)
 
 
+def regularised_margin_loss(model, sp, sn, feats, lc):
+    """The critic's loss: mean margin hinge + energy_reg * mean(E+^2 + E-^2) + grad_reg * mean |grad E(s+)|^2.
+    Returns (loss, per-pair hinge, E(s+), E(s-))."""
+    if lc.grad_reg > 0:
+        sp = sp.requires_grad_(True)
+    e_pos, e_neg = model(sp, feats), model(sn, feats)
+    hinge = margin_loss(e_pos, e_neg, lc.margin)
+    loss = hinge.mean()
+    if lc.energy_reg > 0:
+        loss = loss + lc.energy_reg * (e_pos.pow(2) + e_neg.pow(2)).mean()
+    if lc.grad_reg > 0:
+        (g,) = torch.autograd.grad(e_pos.sum(), sp, create_graph=True)
+        loss = loss + lc.grad_reg * g.pow(2).sum(1).mean()
+    return loss, hinge, e_pos, e_neg
+
+
 def ranking_accuracy(model, split: dict) -> float:
     """Fraction of same-context (positive, negative) pairs ranked E(s+) < E(s-)."""
     with torch.no_grad():
@@ -284,16 +300,7 @@ def train_critic(cfg, out_dir) -> dict:
             if hard["states"] is not None:
                 use = torch.rand(B, generator=gen) < lc.hard_fraction
                 sn = torch.where(use[:, None], hard["states"][c, 0], sn)
-        if lc.grad_reg > 0:
-            sp = sp.requires_grad_(True)
-        e_pos, e_neg = model(sp, feats[c]), model(sn, feats[c])
-        hinge = margin_loss(e_pos, e_neg, lc.margin)
-        loss = hinge.mean()
-        if lc.energy_reg > 0:
-            loss = loss + lc.energy_reg * (e_pos.pow(2) + e_neg.pow(2)).mean()
-        if lc.grad_reg > 0:
-            (g,) = torch.autograd.grad(e_pos.sum(), sp, create_graph=True)
-            loss = loss + lc.grad_reg * g.pow(2).sum(1).mean()
+        loss, hinge, e_pos, e_neg = regularised_margin_loss(model, sp, sn, feats[c], lc)
         with torch.no_grad():
             logs.update({"margin_violation_rate": float((hinge > 0).float().mean()),
                          "energy_gap": float((e_neg - e_pos).mean()),

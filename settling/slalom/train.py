@@ -19,7 +19,7 @@ from settling.envs.slalom import class_init_paths, clearances, is_valid, n_knots
 from settling.models import MLPCritic, MLPProposal
 from settling.slalom.data import context_from
 from settling.slalom.models import DDPM, IBCEnergy, MDNProposal
-from settling.training import _config_changes, fit, margin_loss
+from settling.training import _config_changes, fit, regularised_margin_loss
 
 MODEL_CLASSES = {"mse": MLPProposal, "critic": MLPCritic, "mdn": MDNProposal, "ddpm": DDPM, "ibc": IBCEnergy}
 
@@ -291,14 +291,7 @@ def train_critic(s, data, out_dir, proposal=None):
             if hard["states"] is not None:
                 use = torch.rand(B, generator=gen) < c.hard_fraction
                 sn = torch.where(use[:, None], hard["states"][ci, qi], sn)
-        if c.grad_reg > 0:
-            sp = sp.requires_grad_(True)
-        e_pos, e_neg = model(sp, feats[ci]), model(sn, feats[ci])
-        hinge = margin_loss(e_pos, e_neg, c.margin)
-        total = hinge.mean() + c.energy_reg * (e_pos.pow(2) + e_neg.pow(2)).mean()
-        if c.grad_reg > 0:
-            (g,) = torch.autograd.grad(e_pos.sum(), sp, create_graph=True)
-            total = total + c.grad_reg * g.pow(2).sum(1).mean()
+        total, hinge, _, _ = regularised_margin_loss(model, sp, sn, feats[ci], c)
         logs["margin_violation_rate"] = float((hinge > 0).float().mean())
         return total, logs
 
