@@ -11,15 +11,12 @@ from pathlib import Path
 
 import torch
 
+from settling.errors import CheckpointError
 from settling.models import MLPCritic, MLPProposal
 
 FORMAT = "settling-checkpoint-v1"
 MODEL_CLASSES = {"MLPProposal": MLPProposal, "MLPCritic": MLPCritic}
 TRAIN_HINT = {"proposal": "python train/proposal.py", "critic": "python train/critic.py"}
-
-
-class CheckpointError(ValueError):
-    pass
 
 
 def save_checkpoint(path, model, config: dict, meta: dict, trainer_state: dict | None = None) -> Path:

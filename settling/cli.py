@@ -14,6 +14,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 
 from settling.config import register_configs
+from settling.errors import CheckpointError, ConfigError, DataError, TrainingError
 
 HYDRA_FLAGS = {"-m", "--multirun", "-h", "--help", "--hydra-help", "-c", "--cfg", "--info", "--version",
                "--shell-completion", "-sc", "-cd", "--config-dir", "-cp", "--config-path", "-cn", "--config-name"}
@@ -58,13 +59,10 @@ def preflight(config_dir: str, config_name: str, check: Callable | None = None, 
 def run_task(task: Callable, cfg):
     """Call ``task(cfg, out_dir)`` inside a Hydra job. Errors about the user's input (a bad value, a
     missing or mismatched checkpoint, a training run that went non-finite) become one line."""
-    from settling.checkpoints import CheckpointError
-    from settling.harness import ConfigError
-    from settling.training import TrainingError
     out_dir = HydraConfig.get().runtime.output_dir
     try:
         return task(cfg, out_dir)
-    except (ConfigError, CheckpointError, FileNotFoundError) as err:
+    except (ConfigError, CheckpointError, DataError, FileNotFoundError) as err:
         fail(str(err))
     except TrainingError as err:
         fail(str(err), code=1)

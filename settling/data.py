@@ -47,7 +47,7 @@ class DataConfig:
 
 
 def check_data_config(cfg) -> None:
-    from settling.harness import require
+    from settling.errors import require
     for key in ("n_contexts", "samples_per_context", "candidates_per_context", "positives_per_context",
                 "negatives_per_context"):
         require(getattr(cfg, key) >= 1, f"data.{key}", ">= 1", getattr(cfg, key))

@@ -18,17 +18,8 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from settling.errors import ConfigError, require  # noqa: F401  (re-exported for the runners)
 from settling.envs.geometric import GeometricContext, make_contexts, path_metrics, summarize
-
-
-class ConfigError(ValueError):
-    """A bad config value. The CLI prints it as one line and exits non-zero."""
-
-
-def require(ok: bool, key: str, rule: str, value) -> None:
-    """Raise ConfigError('<key> must be <rule>, got <value>') unless ``ok``."""
-    if not ok:
-        raise ConfigError(f"{key} must be {rule}, got {value!r}")
 
 
 def run_methods(methods: Mapping[str, Callable], context: GeometricContext) -> tuple[dict, dict]:

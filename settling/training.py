@@ -21,11 +21,7 @@ from omegaconf import OmegaConf
 from settling.checkpoints import read_checkpoint, save_checkpoint
 from settling.data import check_data_config, load_or_build, training_contexts
 from settling.envs.geometric import is_valid
-from settling.harness import ConfigError, require
-
-
-class TrainingError(RuntimeError):
-    pass
+from settling.errors import ConfigError, TrainingError, require
 
 
 @dataclass

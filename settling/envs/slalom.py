@@ -53,7 +53,7 @@ def n_knots(t) -> int:
 
 
 def check_task_config(t) -> None:
-    from settling.harness import require
+    from settling.errors import require
     require(t.k_max >= 1, "slalom.task.k_max", ">= 1", t.k_max)
     require(t.n_waypoints >= 8, "slalom.task.n_waypoints", ">= 8", t.n_waypoints)
     require(t.state in ("spline", "waypoints"), "slalom.task.state", "'spline' or 'waypoints'", t.state)
