@@ -7,13 +7,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, List, Optional
+from typing import Any, Dict, List, Optional
 
 from hydra.core.config_store import ConfigStore
 
 from settling.data import DataConfig
-from settling.envs.slalom import PlannerConfig, SlalomTaskConfig
-from settling.methods import OperatorConfig
+from settling.methods.settling import OperatorConfig
+from settling.tasks.slalom import PlannerConfig, SlalomTaskConfig
 from settling.training import CriticLossConfig, TrainerConfig
 
 # The repository's configs/ (the package is installed editable from the repository).
@@ -127,7 +127,7 @@ class LearnedConfig:
 
 
 @dataclass
-class SlalomMethod:
+class SlalomModel:
     steps: int = 5000
     batch_size: int = 256
     lr: float = 1e-3
@@ -136,7 +136,7 @@ class SlalomMethod:
 
 
 @dataclass
-class SlalomCritic(SlalomMethod):
+class SlalomCritic(SlalomModel):
     steps: int = 15000
     hidden: int = 256
     margin: float = 1.0
@@ -158,21 +158,21 @@ class SlalomCritic(SlalomMethod):
 
 
 @dataclass
-class SlalomMDN(SlalomMethod):
+class SlalomMDN(SlalomModel):
     steps: int = 8000
     components: int = 8
     sigma_min: float = 0.01            # floor on every component std (standardised units)
 
 
 @dataclass
-class SlalomDDPM(SlalomMethod):
+class SlalomDDPM(SlalomModel):
     steps: int = 15000
     hidden: int = 256
     diffusion_steps: int = 50
 
 
 @dataclass
-class SlalomIBC(SlalomMethod):
+class SlalomIBC(SlalomModel):
     steps: int = 2000                  # each step also runs Langevin on the negatives: ~0.1 s a step here
     batch_size: int = 128
     negatives: int = 32                # per positive: uniform in the training box ...
@@ -180,32 +180,15 @@ class SlalomIBC(SlalomMethod):
     langevin_steps: int = 3
     langevin_step_size: float = 0.01
     langevin_noise: float = 0.1
-    inference: str = "langevin"        # 'langevin' or 'dfo' (derivative-free iterative resampling)
-    samples: int = 32
-    inference_steps: int = 30
-    dfo_iters: int = 3
 
 
 @dataclass
-class SlalomMethods:
-    mse: SlalomMethod = field(default_factory=SlalomMethod)
+class SlalomModels:
+    mse: SlalomModel = field(default_factory=SlalomModel)
     critic: SlalomCritic = field(default_factory=SlalomCritic)
     mdn: SlalomMDN = field(default_factory=SlalomMDN)
     ddpm: SlalomDDPM = field(default_factory=SlalomDDPM)
     ibc: SlalomIBC = field(default_factory=SlalomIBC)
-
-
-@dataclass
-class SlalomSettle:
-    """The settling operator on the slalom task (learned and analytic energies alike)."""
-
-    steps: int = 200
-    lr: float = 0.004                  # on the analytic energy (stiff barrier: stable below ~0.006)
-    critic_lr: float = 0.03            # on the learned critic (its gradients are ~10x smaller)
-    sigma: float = 0.1                 # one-time tie-break std on the interior coordinates
-    clip: Optional[float] = 5.0
-    lam_anchor: float = 0.0
-    lam_len: float = 0.0               # + lam_len * tension (analytic path-length term) in the learned total energy
 
 
 @dataclass
@@ -223,8 +206,9 @@ class SlalomConfig:
     models_dir: Optional[str] = None   # reuse checkpoints trained there under the same config (None: <run>/models)
     progress: bool = True
     train_tensorboard: bool = True     # TensorBoard curves of every model's training, in <models_dir>/<model>/tb
-    methods: SlalomMethods = field(default_factory=SlalomMethods)
-    settle: SlalomSettle = field(default_factory=SlalomSettle)
+    models: SlalomModels = field(default_factory=SlalomModels)     # what each learned model is and how it trains
+    methods: Dict[str, Any] = field(default_factory=dict)           # method specs (configs/method/*.yaml)
+    mining_method: str = "settle_mse_critic"   # the critic's hard negatives come from settling with this method
     run: List[str] = field(default_factory=lambda: ["mse", "mdn_best", "mdn_sample", "ddpm", "ibc", "settle_mse_critic",
                                                      "settle_mdn_critic", "settle_mse_analytic"])
     draws: int = 4                     # repeated draws per context for the class coverage of stochastic methods

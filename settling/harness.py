@@ -1,38 +1,57 @@
 """One harness for every experiment.
 
-- ``run_methods(methods, context)``: each method is ``method(context) -> (waypoints, info)``; every
-  one is scored by the same validity rule and metrics (``settling.envs.geometric``).
+- ``run_methods(task, methods, contexts)``: each method is ``method(contexts, generator) ->
+  MethodOutput``; every one is scored by the task's one validity rule and metrics.
 - ``evaluate(cfg)``: what ``eval/evaluate.py`` calls. It checks the config, calls the experiment's
   runner ``runner(cfg, out_dir) -> metrics``, and writes ``metrics.json`` into the run directory.
 """
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Callable, Mapping, Optional
 
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from settling.errors import ConfigError, require  # noqa: F401  (re-exported for the runners)
-from settling.envs.geometric import GeometricContext, make_contexts, path_metrics, summarize
+from settling.errors import ConfigError
+from settling.stats import wilson_interval  # noqa: F401  (the runners' import point)
+from settling.methods.settling import validate_operator_config
+from settling.tasks.geometric import GeometricContext, GeometricTask, make_contexts
 
 
-def run_methods(methods: Mapping[str, Callable], context: GeometricContext) -> tuple[dict, dict]:
-    """Run each method on the same contexts. Returns ({name: table row}, {name: per-context detail}),
-    the detail holding the paths, the method's info, the per-context metrics and the seconds taken."""
+def run_methods(task, methods: Mapping[str, Callable], contexts, *,
+                generator: Optional[Callable[[str], torch.Generator]] = None) -> tuple[dict, dict]:
+    """Run each method on the same contexts and score it by the task's rule.
+
+    ``generator(name)``, if given, makes each method's seeded ``torch.Generator``. Returns
+    ({name: table row}, {name: detail}), the detail holding the method's output, the per-context
+    metrics and the seconds taken.
+    """
     rows, raw = {}, {}
     for name, method in methods.items():
         t0 = time.perf_counter()
-        waypoints, info = method(context)
-        per_context = path_metrics(waypoints, context, info.get("diverged"))
-        rows[name] = summarize(per_context, context.seeds)
-        raw[name] = {"waypoints": waypoints, "info": info, **per_context, "seconds": time.perf_counter() - t0}
+        out = method(contexts, None if generator is None else generator(name))
+        seconds = time.perf_counter() - t0
+        per_context = task.score(out, contexts)
+        rows[name] = {**task.summarise(per_context, contexts), **cost(out, seconds, len(contexts))}
+        raw[name] = {"output": out, "waypoints": out.paths, "info": out.info, **per_context, "seconds": seconds}
     return rows, raw
+
+
+def cost(out, seconds: float, n: int) -> dict:
+    """What a method's run cost, per context: network and gradient evaluations, wall time."""
+    return {"net_evals_per_context": out.net_evals, "grad_evals_per_context": out.grad_evals,
+            "wall_s": seconds, "wall_ms_per_context": 1e3 * seconds / n}
+
+
+def score(task, method, contexts, generator=None) -> dict:
+    """One method's table row on ``contexts``."""
+    out = method(contexts, generator)
+    return task.summarise(task.score(out, contexts), contexts)
 
 
 def contexts_from_cfg(cfg, *, jitter=None, n=None) -> GeometricContext:
@@ -42,23 +61,16 @@ def contexts_from_cfg(cfg, *, jitter=None, n=None) -> GeometricContext:
                          dtype=torch_dtype(cfg.dtype), device=cfg.device)
 
 
+def task_from_cfg(cfg, state: Optional[str] = None) -> GeometricTask:
+    """The paper's task on the config's state space, dtype and device."""
+    return GeometricTask(cfg.operator.state if state is None else state, dtype=torch_dtype(cfg.dtype), device=cfg.device)
+
+
 def torch_dtype(name: str) -> torch.dtype:
     try:
         return {"float64": torch.float64, "float32": torch.float32}[name]
     except KeyError:
         raise ConfigError(f"dtype must be 'float64' or 'float32', got {name!r}") from None
-
-
-def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score interval for k successes in n trials (95% by default)."""
-    if n <= 0:
-        raise ValueError("Wilson interval needs n > 0")
-    p = k / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    # Exact ends at k = 0 and k = n (the formula gives them up to rounding).
-    return (0.0 if k == 0 else max(0.0, centre - half)), (1.0 if k == n else min(1.0, centre + half))
 
 
 def check_common(cfg) -> None:
@@ -72,12 +84,7 @@ def check_common(cfg) -> None:
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"device={cfg.device} but no CUDA device is available")
     torch_dtype(cfg.dtype)
-    from settling.methods import validate_operator_config
-    try:
-        validate_operator_config(cfg.operator)
-    except ValueError as err:
-        msg = str(err)
-        raise ConfigError(msg if msg.startswith("operator.") else f"operator.{msg}") from None
+    validate_operator_config(cfg.operator)
     if cfg.runner is None:
         raise ConfigError("no experiment selected: pass experiment=<name> (e.g. experiment=paper)")
 

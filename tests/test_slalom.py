@@ -7,10 +7,21 @@ import pytest
 import torch
 
 from settling.energies.analytic import ObstacleBarrier, Tension
-from settling.envs.slalom import (PlannerConfig, SlalomTaskConfig, certificate_paths, class_init_paths, clearances,
-                                  homotopy_class, is_valid, make_slalom_contexts, path_length, plan_demonstrations,
-                                  task_space)
-from settling.harness import ConfigError, wilson_interval
+from settling.errors import ConfigError
+from settling.harness import wilson_interval
+from settling.tasks.slalom import (
+    PlannerConfig,
+    SlalomTaskConfig,
+    certificate_paths,
+    class_init_paths,
+    clearances,
+    homotopy_class,
+    is_valid,
+    make_slalom_contexts,
+    path_length,
+    plan_demonstrations,
+    task_space,
+)
 
 TINY = SlalomTaskConfig(k_max=3)
 
@@ -127,6 +138,7 @@ def test_mdn_loss_is_finite_for_extreme_inputs():
 
 def test_mdn_log_likelihood_matches_scipy():
     from scipy.stats import multivariate_normal
+
     from settling.slalom.models import MDNProposal
     torch.manual_seed(1)
     mdn = MDNProposal(n_features=12, components=3, hidden=16, depth=1, n_knots=7).double()
@@ -148,11 +160,11 @@ def test_wilson_interval_matches_scipy_for_known_counts():
 
 
 def test_report_row_counts_and_intervals():
-    from settling.experiments.slalom import Output, summarise
+    from settling.tasks.slalom import PlannerConfig, SlalomTask
     valid = torch.tensor([True] * 7 + [False] * 3)
     sc = {"valid": valid, "length_ratio": torch.linspace(1.0, 1.9, 10, dtype=torch.float64),
-          "smoothness": torch.ones(10, dtype=torch.float64)}
-    r = summarise(sc, Output(torch.zeros(10, 3), 5, 4, {}), seconds=0.1)
+          "smoothness": torch.ones(10, dtype=torch.float64), "diverged": torch.zeros(10, dtype=torch.bool)}
+    r = SlalomTask(TINY, PlannerConfig()).summarise(sc, None)
     assert (r["valid"], r["n"], r["validity"]) == (7, 10, 0.7)
     assert r["wilson95"] == list(wilson_interval(7, 10))
     assert r["length_ratio_valid"]["p50"] == pytest.approx(1.3)   # the median of the 7 valid ones: 1.0 .. 1.6
@@ -162,19 +174,20 @@ def test_report_row_counts_and_intervals():
 TINY_OVERRIDES = [
     "experiment=slalom", "slalom.task.k_max=3", "slalom.ks=[2,3]", "slalom.sensitivity_k=3", "slalom.eval_n=6",
     "slalom.train_contexts=24", "slalom.heldout_contexts=6", "slalom.draws=2", "slalom.sigmas=[0.0,0.1]",
-    "slalom.settle.steps=10", "slalom.planner.steps=60", "slalom.alignment_contexts=3", "slalom.progress=false",
+    "operator.steps=10", "slalom.planner.steps=60", "slalom.alignment_contexts=3", "slalom.progress=false",
     "slalom.train_tensorboard=false", "tensorboard=false", "figures.formats=[png]",
-    "slalom.methods.mse.steps=20", "slalom.methods.critic.steps=20", "slalom.methods.mdn.steps=20",
-    "slalom.methods.ddpm.steps=20", "slalom.methods.ddpm.diffusion_steps=5", "slalom.methods.ibc.steps=10",
-    "slalom.methods.ibc.inference_steps=3", "slalom.methods.ibc.samples=8", "slalom.methods.ibc.negatives=8",
-    "slalom.methods.critic.candidates_per_context=16",
+    "slalom.models.mse.steps=20", "slalom.models.critic.steps=20", "slalom.models.mdn.steps=20",
+    "slalom.models.ddpm.steps=20", "slalom.models.ddpm.diffusion_steps=5", "slalom.models.ibc.steps=10",
+    "slalom.methods.ibc.steps=3", "slalom.methods.ibc.samples=8", "slalom.models.ibc.negatives=8",
+    "slalom.models.critic.candidates_per_context=16",
 ]
 
 
 def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
-    from settling.experiments.slalom import METHODS
     from settling.harness import evaluate
     cfg = compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}"])
+    METHODS = {"mse": False, "mdn_best": False, "mdn_sample": True, "ddpm": True, "ibc": True,
+               "settle_mse_critic": True, "settle_mdn_critic": True, "settle_mse_analytic": True}   # stochastic?
     metrics = evaluate(cfg, tmp_path / "run")
     saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
     for k in ("2", "3"):
@@ -182,7 +195,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
         for name, r in saved["per_k"][k]["methods"].items():
             assert r["n"] == 6 and 0 <= r["wilson95"][0] <= r["validity"] <= r["wilson95"][1] <= 1
             assert r["net_evals_per_context"] >= 1
-            if METHODS[name][2]:
+            if METHODS[name]:
                 assert r["coverage"]["draws"] == 2
     assert set(saved["sensitivity"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic"}
     assert saved["alignment"]["all_steps"]["n_states"] == 3 * 10
@@ -202,7 +215,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     from settling.checkpoints import CheckpointError
     with pytest.raises(CheckpointError, match="different config"):
         evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}", f"slalom.models_dir={models}",
-                                                       "slalom.methods.mse.hidden=32"]), tmp_path / "run3")
+                                                       "slalom.models.mse.hidden=32"]), tmp_path / "run3")
 
 
 def test_bad_slalom_config_names_the_key(compose_cfg, tmp_path):

@@ -1,7 +1,29 @@
 # @package _global_
 # The many-mode slalom follow-up: python eval/evaluate.py experiment=slalom [slalom.<key>=...]
-# Trains every learned method into <run>/models (or reuses slalom.models_dir), then evaluates all.
+# Trains every learned model the methods need into <run>/models (or reuses slalom.models_dir),
+# then runs every method of slalom.run on the same contexts, scored by the task's rule.
+# A method is one file of configs/method/, listed here under the name the report uses.
+defaults:
+  - /method@slalom.methods.mse: mse
+  - /method@slalom.methods.mdn_best: mdn_best
+  - /method@slalom.methods.mdn_sample: mdn_sample
+  - /method@slalom.methods.ddpm: ddpm
+  - /method@slalom.methods.ibc: ibc
+  - /method@slalom.methods.settle_mse_critic: settle_mse_critic
+  - /method@slalom.methods.settle_mdn_critic: settle_mdn_critic
+  - /method@slalom.methods.settle_mse_analytic: settle_mse_analytic
+
 name: slalom
 runner:
   _target_: settling.experiments.slalom.run
   _partial_: true
+# The one operator config, at the slalom settings: a stiff barrier (stable below lr ~0.006), no
+# anchor, the tie-break drawn from each (method, K, draw)'s own generator.
+operator:
+  steps: 200
+  lr: 0.004
+  sigma: 0.1
+  clip: 5.0
+  lam_anchor: 0.0
+  anchor_to: proposal
+  tie_break: generator

@@ -5,19 +5,32 @@
 - ``direct_descent``: unguided gradient descent from noise through the settling operator, with
   the released shifted smoothness stencil (``exact=False``) or its true gradient (``exact=True``).
 
-Each returns ``(waypoints (B, N, 2), info)`` where ``info`` has ``diverged`` (B,) and an
-``energy`` history (B, steps + 1) for the convergence figure.
+Each is a ``Method`` of the paper's task: ``method(contexts) -> MethodOutput`` with the
+waypoints (B, N, 2) and, for the iterative ones, an ``energy`` history (B, steps + 1) in
+``info`` for the convergence figure. Their random streams are named by the context seeds
+(i + 10000, i + 20000), so they take no generator.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from settling.energies.analytic import (Endpoint, EnergySum, ObstacleBarrier, ReleasedSmoothness, Smoothness,
-                                        energy_and_grad)
-from settling.envs.geometric import GeometricContext, conditional_mean_path, waypoint_x
+from settling.energies.analytic import (
+    Endpoint,
+    ObstacleBarrier,
+    ReleasedSmoothness,
+    Smoothness,
+)
+from settling.energies.base import EnergySum, energy_and_grad
+from settling.methods.base import Method, MethodOutput
 from settling.operator import settle
 from settling.states import Waypoints
+from settling.tasks.geometric import (
+    ENERGY_RADIUS,
+    GeometricContext,
+    conditional_mean_path,
+    waypoint_x,
+)
 
 
 def gaussian_smoothing_matrix(n: int, sigma: float, truncate: float = 4.0) -> np.ndarray:
@@ -43,16 +56,49 @@ def _pin_endpoints(s: torch.Tensor, ctx: GeometricContext) -> torch.Tensor:
     return s
 
 
-def mean_aggregate(ctx: GeometricContext, n_waypoints: int = 40):
-    path = torch.as_tensor(conditional_mean_path(n_waypoints), dtype=ctx.centres.dtype, device=ctx.centres.device)
-    wp = path.expand(len(ctx), -1, -1).clone()
-    return wp, {"diverged": torch.zeros(len(ctx), dtype=torch.bool, device=wp.device)}
+class PaperBaseline(Method):
+    """A baseline of the paper's task, its released constants as keyword defaults of ``run``."""
+
+    tasks = ("geometric",)
+
+    def __init__(self, **params):
+        self.params = params
+
+    def __call__(self, contexts, generator=None) -> MethodOutput:
+        return self.run(contexts, **self.params)
+
+
+class MeanAggregate(PaperBaseline):
+    """The arithmetic mean of the two designated modes: the squared-loss answer, y = 0."""
+
+    @staticmethod
+    def run(ctx: GeometricContext, n_waypoints: int = 40) -> MethodOutput:
+        path = torch.as_tensor(conditional_mean_path(n_waypoints), dtype=ctx.centres.dtype, device=ctx.centres.device)
+        wp = path.expand(len(ctx), -1, -1).clone()
+        return MethodOutput(wp, torch.zeros(len(ctx), dtype=torch.bool, device=wp.device))
+
+
+class StochasticDenoise(PaperBaseline):
+    """Gaussian smoothing + obstacle/endpoint gradient + decaying noise, 100 steps, as released."""
+
+    @staticmethod
+    def run(ctx, **kw) -> MethodOutput:
+        return stochastic_denoise(ctx, **kw)
+
+
+class DirectDescent(PaperBaseline):
+    """Gradient descent from noise on barrier + endpoint + smoothness; ``exact=False`` is the
+    released shifted smoothness stencil, ``exact=True`` its true gradient."""
+
+    @staticmethod
+    def run(ctx, **kw) -> MethodOutput:
+        return direct_descent(ctx, **kw)
 
 
 def stochastic_denoise(ctx: GeometricContext, *, steps: int = 100, lr: float = 0.04, init_std: float = 0.9,
                        noise_scale: float = 0.9 * 0.45, decay: float = 0.94, smooth_sigma: float = 1.8,
                        lam_obs: float = 25.0, lam_end: float = 30.0, seed_offset: int = 10000,
-                       n_waypoints: int = 40):
+                       n_waypoints: int = 40) -> MethodOutput:
     dtype, device = ctx.centres.dtype, ctx.centres.device
     B, N = len(ctx), n_waypoints
     x = waypoint_x(N)
@@ -72,7 +118,7 @@ def stochastic_denoise(ctx: GeometricContext, *, steps: int = 100, lr: float = 0
     G = torch.as_tensor(gaussian_smoothing_matrix(N, smooth_sigma), dtype=dtype, device=device)
     noise = torch.as_tensor(noise, dtype=dtype, device=device)
     space = Waypoints(N)
-    energy = EnergySum([ObstacleBarrier(space, lam_obs), Endpoint(space, lam_end)])
+    energy = EnergySum([ObstacleBarrier(space, lam_obs, radius=ENERGY_RADIUS), Endpoint(space, lam_end)])
 
     s = _pin_endpoints(torch.as_tensor(init, dtype=dtype, device=device), ctx)   # (B, N, 2)
     history = s.new_empty(B, steps + 1)
@@ -84,13 +130,13 @@ def stochastic_denoise(ctx: GeometricContext, *, steps: int = 100, lr: float = 0
         s = _pin_endpoints(s, ctx)
     history[:, steps] = energy(space.encode(s), ctx)
     diverged = ~(torch.isfinite(s).flatten(1).all(1) & torch.isfinite(history).all(1))
-    return s, {"diverged": diverged, "energy": history}
+    return MethodOutput(s, diverged, grad_evals=steps, info={"energy": history})
 
 
 def direct_descent(ctx: GeometricContext, *, exact: bool = False, steps: int = 180, lr: float = 0.008,
                    clip: float = 3.0, init_std: float = 0.4, lam_obs: float = 80.0, lam_end: float = 50.0,
                    lam_smooth: float = 2.0, final_smooth_sigma: float = 2.0, seed_offset: int = 20000,
-                   n_waypoints: int = 40):
+                   n_waypoints: int = 40) -> MethodOutput:
     dtype, device = ctx.centres.dtype, ctx.centres.device
     N = n_waypoints
     init = np.stack([np.random.default_rng(seed + seed_offset).normal(0.0, init_std, (N, 2))
@@ -98,11 +144,11 @@ def direct_descent(ctx: GeometricContext, *, exact: bool = False, steps: int = 1
     init[:, :, 0] = waypoint_x(N)
     space = Waypoints(N)
     smooth = (Smoothness if exact else ReleasedSmoothness)(space, lam_smooth)
-    energy = EnergySum([ObstacleBarrier(space, lam_obs), Endpoint(space, lam_end), smooth])
+    energy = EnergySum([ObstacleBarrier(space, lam_obs, radius=ENERGY_RADIUS), Endpoint(space, lam_end), smooth])
     s0 = space.encode(_pin_endpoints(torch.as_tensor(init, dtype=dtype, device=device), ctx))
     s, stats = settle(s0, ctx, energy, steps=steps, lr=lr, clip=clip,
                       pin=space.pin(ctx.start, ctx.goal))
     wp = space.decode(s)
     G = torch.as_tensor(gaussian_smoothing_matrix(N, final_smooth_sigma), dtype=dtype, device=device)
     wp = _pin_endpoints(torch.stack((wp[..., 0], wp[..., 1] @ G.T), dim=-1), ctx)
-    return wp, {"diverged": stats.diverged, "energy": stats.energy}
+    return MethodOutput(wp, stats.diverged, grad_evals=steps, info={"energy": stats.energy})

@@ -1,20 +1,31 @@
-"""Settling as a method of the harness: proposal -> one-time tie-break -> settle on an energy.
+"""Settling as a method: proposal -> one-time tie-break -> ``settle`` on E = constraint + anchor.
 
-A method is any callable ``method(context) -> (waypoints (B, N, 2), info)`` where ``info`` holds
-at least ``diverged`` (B,). The baselines in ``settling.baselines`` have the same shape, so the
-harness runs every method the same way, through the same validity rule.
+``Settling`` is task-agnostic. It is handed a state space, a proposal ``pi(c) -> (B, D)``, a
+constraint energy (analytic or learned, or ``None``) and one ``OperatorConfig``; the paper's
+E_total adds the anchor lam_anchor |s - a|^2. The tie-break is drawn once, before the descent,
+from one of two streams:
+
+- ``seeded`` (the paper's protocol): for context seed i, the interior coordinates get
+  ``numpy.random.default_rng(i + tie_break_offset).normal(0, sigma)``, so a context's result does
+  not depend on which batch it is in;
+- ``generator``: ``sigma * randn`` from the generator the harness hands the method, for tasks whose
+  evaluation draws repeat a context several times (slalom's coverage draws).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Optional
 
+import numpy as np
 import torch
 
-from settling.energies.analytic import EnergySum, ObstacleBarrier, ProposalAnchor, Smoothness
+from settling.energies.base import EnergySum, ProposalAnchor
+from settling.errors import ConfigError, require
+from settling.methods.base import Method, MethodOutput
 from settling.operator import check_settle_args, settle
-from settling.proposals import seeded_tie_break
 from settling.states import StateSpace
+
+TIE_BREAKS = ("seeded", "generator")
 
 
 @dataclass
@@ -32,37 +43,49 @@ class OperatorConfig:
     anchor_to: str = "init"        # 'init': anchor to the tie-broken state (released); 'proposal': to pi(c)
     grad: str = "auto"             # 'auto' (analytic when available) or 'autograd'
     tol: float = 1e-3              # convergence: final gradient norm below tol
-    tie_break_offset: int = 30000  # the tie-break stream for context seed i is default_rng(i + offset)
+    tie_break: str = "seeded"      # 'seeded' (context seed i -> default_rng(i + offset)) or 'generator'
+    tie_break_offset: int = 30000  # the seeded tie-break stream for context seed i is default_rng(i + offset)
 
 
 def operator_config(cfg) -> OperatorConfig:
-    """The typed OperatorConfig of an eval config (``cfg.operator``)."""
+    """The typed OperatorConfig of a config's ``operator`` block."""
     from omegaconf import OmegaConf
     return OperatorConfig(**OmegaConf.to_container(cfg.operator, resolve=True))
 
 
-def validate_operator_config(cfg) -> None:
-    check_settle_args(cfg.steps, cfg.lr, cfg.clip, cfg.tol)
-    if cfg.sigma < 0:
-        raise ValueError(f"operator.sigma must be >= 0, got {cfg.sigma}")
-    if cfg.anchor_to not in ("init", "proposal"):
-        raise ValueError(f"operator.anchor_to must be 'init' or 'proposal', got {cfg.anchor_to!r}")
-    if cfg.grad not in ("auto", "autograd"):
-        raise ValueError(f"operator.grad must be 'auto' or 'autograd', got {cfg.grad!r}")
+def validate_operator_config(cfg, prefix: str = "operator") -> None:
+    """Check every operator value; each error names ``<prefix>.<key>``."""
+    try:
+        check_settle_args(cfg.steps, cfg.lr, cfg.clip, cfg.tol)
+    except ValueError as err:
+        raise ConfigError(f"{prefix}.{err}") from None
+    require(cfg.sigma >= 0, f"{prefix}.sigma", ">= 0", cfg.sigma)
+    require(cfg.anchor_to in ("init", "proposal"), f"{prefix}.anchor_to", "'init' or 'proposal'", cfg.anchor_to)
+    require(cfg.grad in ("auto", "autograd"), f"{prefix}.grad", "'auto' or 'autograd'", cfg.grad)
+    require(cfg.tie_break in TIE_BREAKS, f"{prefix}.tie_break", f"one of {TIE_BREAKS}", cfg.tie_break)
     for key in ("lam_obs", "lam_anchor", "lam_smooth"):
-        if getattr(cfg, key) < 0:
-            raise ValueError(f"operator.{key} must be >= 0, got {getattr(cfg, key)}")
+        require(getattr(cfg, key) >= 0, f"{prefix}.{key}", ">= 0", getattr(cfg, key))
 
 
-def analytic_constraint(space: StateSpace, cfg) -> torch.nn.Module:
-    """E_constraint of the geometric task: the obstacle barrier (plus smoothness if weighted)."""
-    terms = [ObstacleBarrier(space, cfg.lam_obs)]
-    if cfg.lam_smooth > 0:
-        terms.append(Smoothness(space, cfg.lam_smooth))
-    return EnergySum(terms)
+def seeded_tie_break(seeds, sigma: float, interior: torch.Tensor, *, offset: int = 30000,
+                     dtype=torch.float64, device=None) -> torch.Tensor:
+    """The released one-time tie-break: for context seed i, the interior coordinates get
+    ``default_rng(i + offset).normal(0, sigma, n_interior)``; pinned coordinates get 0."""
+    if sigma < 0:
+        raise ValueError(f"tie-break sigma must be >= 0, got {sigma}")
+    interior = interior.cpu().numpy().astype(bool)
+    eps = np.zeros((len(seeds), interior.size))
+    for b, seed in enumerate(seeds):
+        eps[b, interior] = np.random.default_rng(int(seed) + offset).normal(0.0, sigma, int(interior.sum()))
+    return torch.as_tensor(eps, dtype=dtype, device=device)
 
 
-class Settling:
+def is_learned(module) -> bool:
+    """A learned component has parameters; analytic energies and proposals have none."""
+    return isinstance(module, torch.nn.Module) and any(True for _ in module.parameters())
+
+
+class Settling(Method):
     """proposal(c) + tie-break, then ``settle`` on E = constraint + anchor (the paper's E_total).
 
     ``constraint=None`` leaves only the anchor, whose minimum is the initial state: the proposal
@@ -72,24 +95,45 @@ class Settling:
     def __init__(self, space: StateSpace, proposal: Callable, constraint: Optional[Callable], cfg,
                  *, record: bool = False, step_hook: Optional[Callable] = None):
         validate_operator_config(cfg)
-        self.space, self.proposal, self.cfg = space, proposal, cfg
+        self.space, self.proposal, self.constraint, self.cfg = space, proposal, constraint, cfg
         self.record, self.step_hook = record, step_hook
         terms = [] if constraint is None else [constraint]
         if cfg.lam_anchor > 0:
             terms.append(ProposalAnchor(cfg.lam_anchor))
         self.energy = EnergySum(terms) if terms else None
+        self.stochastic = cfg.tie_break == "generator" and cfg.sigma > 0
 
-    def tie_break(self, context, interior: torch.Tensor) -> torch.Tensor:
-        return seeded_tie_break(context.seeds.tolist(), self.cfg.sigma, interior,
-                                offset=self.cfg.tie_break_offset, dtype=context.centres.dtype,
-                                device=context.centres.device)
+    def variant(self, *, step_hook: Optional[Callable] = None, record: bool = False, **operator) -> "Settling":
+        """The same proposal and constraint with some operator values changed (sweeps, diagnostics)."""
+        return Settling(self.space, self.proposal, self.constraint, replace(self.cfg, **operator),
+                        record=record, step_hook=step_hook)
 
-    def __call__(self, context, tie_break: Optional[torch.Tensor] = None):
+    def tie_break(self, context, interior: torch.Tensor, generator=None) -> torch.Tensor:
+        """(B, D) one-time tie-break, zero on the pinned coordinates."""
+        cfg, dtype = self.cfg, context.centres.dtype
+        if cfg.tie_break == "seeded":
+            return seeded_tie_break(context.seeds.tolist(), cfg.sigma, interior, offset=cfg.tie_break_offset,
+                                    dtype=dtype, device=context.centres.device)
+        if generator is None:
+            raise ConfigError("operator.tie_break=generator needs the harness to pass the method a generator")
+        noise = torch.randn(len(context), self.space.dim, generator=generator, dtype=torch.float64)
+        return (cfg.sigma * noise * interior.to(torch.float64)).to(dtype)
+
+    def net_evals(self) -> float:
+        """Network evaluations per context: the proposal's, plus one per step on a learned energy."""
+        proposal = float(getattr(self.proposal, "net_evals", 1.0 if is_learned(self.proposal) else 0.0))
+        steps = self.cfg.steps if self.energy is not None else 0
+        return proposal + (steps if is_learned(self.constraint) else 0)
+
+    def __call__(self, context, generator: Optional[torch.Generator] = None, *,
+                 tie_break: Optional[torch.Tensor] = None) -> MethodOutput:
+        """``tie_break`` (B, D) replaces the configured stream; only the released figures' own
+        diagnostics use it (the dynamics and ambiguity figures draw from one shared stream)."""
         cfg = self.cfg
         pin = self.space.pin(context.start, context.goal)
         with torch.no_grad():
             s0 = self.proposal(context).to(context.centres.dtype)                # (B, D)
-        eps = self.tie_break(context, ~pin.mask) if tie_break is None else tie_break
+        eps = self.tie_break(context, ~pin.mask, generator) if tie_break is None else tie_break
         init = s0 + eps
         ctx = context.with_anchor(init if cfg.anchor_to == "init" else s0)
         if self.energy is None or cfg.steps == 0:
@@ -101,7 +145,9 @@ class Settling:
                                   clip=cfg.clip, pin=pin, grad=cfg.grad, record=self.record, tol=cfg.tol,
                                   step_hook=self.step_hook)
             diverged = stats.diverged
-        info = {"diverged": diverged, "state": state, "init": init, "stats": stats, "context": ctx}
+        info = {"state": state, "init": init, "stats": stats, "context": ctx}
         if stats is not None:
             info["energy"] = stats.energy
-        return self.space.decode(state), info
+        steps = cfg.steps if self.energy is not None else 0
+        return MethodOutput(self.space.decode(state), diverged, net_evals=self.net_evals(), grad_evals=steps,
+                            info=info)

@@ -7,6 +7,7 @@ checkpoint whose recorded config equals the current one and refuses (names the k
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -14,12 +15,24 @@ import torch
 from omegaconf import OmegaConf
 
 from settling.checkpoints import CheckpointError, load_model
-from settling.harness import ConfigError
-from settling.envs.slalom import class_init_paths, clearances, is_valid, n_knots, path_length, task_space
+from settling.errors import ConfigError
 from settling.models import MLPCritic, MLPProposal
 from settling.slalom.data import context_from
 from settling.slalom.models import DDPM, IBCEnergy, MDNProposal
-from settling.training import _config_changes, fit, regularised_margin_loss
+from settling.tasks.slalom import (
+    class_init_paths,
+    clearances,
+    is_valid,
+    n_knots,
+    path_length,
+    task_space,
+)
+from settling.training import (
+    _config_changes,
+    fit,
+    ranking_accuracy,
+    regularised_margin_loss,
+)
 
 MODEL_CLASSES = {"mse": MLPProposal, "critic": MLPCritic, "mdn": MDNProposal, "ddpm": DDPM, "ibc": IBCEnergy}
 
@@ -52,7 +65,7 @@ class Split:
 
 
 def _cfg(s, method: str, model_kw: dict):
-    m = s.methods[method]
+    m = s.models[method]
     trainer = {"steps": m.steps, "batch_size": m.batch_size, "lr": m.lr, "progress": s.progress,
                "log_every": 50, "eval_every": max(1, m.steps // 4), "figure_every": 10 ** 9,
                "ckpt_every": max(1, m.steps // 4), "threads": None, "weight_decay": 0.0, "resume": False}
@@ -75,7 +88,7 @@ def _fit(model, method, s, loss, evaluate, out_dir, extra_state=None):
 def train_mse(s, data, out_dir):
     tr, ho = Split(data, "train"), Split(data, "heldout")
     torch.manual_seed(s.train_seed)
-    m = s.methods.mse
+    m = s.models.mse
     model = MLPProposal(hidden=m.hidden, depth=m.depth, **_space_kwargs(s))
     targets = tr.states.float()
 
@@ -93,7 +106,7 @@ def train_mse(s, data, out_dir):
 # --- MDN ----------------------------------------------------------------------------------------------
 def train_mdn(s, data, out_dir):
     tr, ho = Split(data, "train"), Split(data, "heldout")
-    m = s.methods.mdn
+    m = s.models.mdn
     torch.manual_seed(s.train_seed)
     model = MDNProposal(components=m.components, hidden=m.hidden, depth=m.depth, sigma_min=m.sigma_min,
                         **_space_kwargs(s))
@@ -114,7 +127,7 @@ def train_mdn(s, data, out_dir):
 # --- DDPM ---------------------------------------------------------------------------------------------
 def train_ddpm(s, data, out_dir):
     tr, ho = Split(data, "train"), Split(data, "heldout")
-    m = s.methods.ddpm
+    m = s.models.ddpm
     torch.manual_seed(s.train_seed)
     model = DDPM(steps=m.diffusion_steps, hidden=m.hidden, depth=m.depth, **_space_kwargs(s))
     model.set_normaliser(tr.states)
@@ -135,7 +148,7 @@ def train_ddpm(s, data, out_dir):
 # --- IBC ----------------------------------------------------------------------------------------------
 def train_ibc(s, data, out_dir):
     tr, ho = Split(data, "train"), Split(data, "heldout")
-    m = s.methods.ibc
+    m = s.models.ibc
     torch.manual_seed(s.train_seed)
     model = IBCEnergy(hidden=m.hidden, depth=m.depth, **_space_kwargs(s))
     model.set_normaliser(tr.states)
@@ -181,7 +194,7 @@ def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
     context (mean-collapse states), class initialisations of random (also infeasible) classes, and
     inflated demonstrations.
     """
-    c = s.methods.critic
+    c = s.models.critic
     space = task_space(s.task)
     C, D = len(split.ctx), space.dim
     interior = (~space.pin(split.ctx.start, split.ctx.goal).mask).double()
@@ -241,13 +254,13 @@ def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
             "contexts_without_demos": int((~has).sum())}
 
 
-def train_critic(s, data, out_dir, proposal=None):
-    """The margin critic; with ``hard_negatives``, every ``hard_every`` steps the MSE ``proposal`` is
-    settled on the current critic from ``hard_contexts`` training contexts, and each result that is
-    invalid, or valid but longer than ``positive_length_ratio`` x the shortest demonstration, becomes
-    a negative of its context (the operator's own failure modes)."""
+def train_critic(s, data, out_dir, settler=None):
+    """The margin critic; with ``hard_negatives``, every ``hard_every`` steps ``settler(critic)`` (the
+    evaluated Settling method on the current critic) settles ``hard_contexts`` training contexts, and
+    each result that is invalid, or valid but longer than ``positive_length_ratio`` x the shortest
+    demonstration, becomes a negative of its context (the operator's own failure modes)."""
     tr, ho = Split(data, "train"), Split(data, "heldout")
-    c = s.methods.critic
+    c = s.models.critic
     rng = np.random.default_rng(np.random.SeedSequence(s.train_seed, spawn_key=(0xC217,)))
     pairs, held = critic_pairs(tr, s, rng), critic_pairs(ho, s, rng)
     torch.manual_seed(s.train_seed)
@@ -256,17 +269,16 @@ def train_critic(s, data, out_dir, proposal=None):
     kept = pairs["contexts"]
     C, P, D = pos.shape
     Q = neg.shape[1]
-    if c.hard_negatives and proposal is None:
-        raise ValueError("critic.hard_negatives needs the trained MSE proposal")
+    if c.hard_negatives and settler is None:
+        raise ValueError("critic.hard_negatives needs the Settling method to mine with")
     hard = {"states": None, "step": 0, "mined": 0}
     space = task_space(s.task)
 
     def mine(gen):
-        from settling.experiments.slalom import settle_states
         idx = torch.randperm(C, generator=gen)[: c.hard_contexts]
         ctx = tr.ctx[kept[idx]]
         model.eval()
-        states, info = settle_states(s, space, proposal, model, ctx, gen)
+        states = settler(model)(ctx, gen).info["state"]
         model.train()
         wp = space.decode(states)
         bad = ~is_valid(wp, ctx, s.task.clearance) | (path_length(wp) > c.positive_length_ratio * tr.shortest[kept[idx]])
@@ -296,16 +308,16 @@ def train_critic(s, data, out_dir, proposal=None):
         return total, logs
 
     def evaluate():
-        from settling.training import ranking_accuracy
         return {"ranking_accuracy": ranking_accuracy(model, held), "last_mined_bad": hard["mined"]}
 
     return _fit(model, "critic", s, loss, evaluate, out_dir, extra_state=hard)
 
 
 TRAINERS = {"mse": train_mse, "critic": train_critic, "mdn": train_mdn, "ddpm": train_ddpm, "ibc": train_ibc}
+TRAINABLE = tuple(TRAINERS)
 
 
-def load_or_train(method: str, s, data, out_dir, proposal=None) -> tuple[torch.nn.Module, dict]:
+def load_or_train(method: str, s, data, out_dir, settler=None) -> tuple[torch.nn.Module, dict]:
     """Reuse ``out_dir/checkpoints/last.pt`` when it finished under the same config; else train."""
     out_dir = Path(out_dir)
     ckpt = out_dir / "checkpoints" / "last.pt"
@@ -320,9 +332,8 @@ def load_or_train(method: str, s, data, out_dir, proposal=None) -> tuple[torch.n
             raise CheckpointError(f"{ckpt} was trained with a different config ({'; '.join(changed)}); "
                                   f"delete it or point slalom.models_dir elsewhere")
         model, _ = load_model(ckpt, payload["kind"], classes={payload["model_class"]: model_cls})
-        import json
         metrics = json.loads((out_dir / "train_metrics.json").read_text()) if (out_dir / "train_metrics.json").exists() else {}
         return model, {**metrics, "reused": True}
     if method == "critic":
-        return train_critic(s, data, out_dir, proposal=proposal)
+        return train_critic(s, data, out_dir, settler=settler)
     return TRAINERS[method](s, data, out_dir)

@@ -1,7 +1,9 @@
 """The paper's geometric A-to-B task (Evidence I): contexts, the one validity rule, the metrics.
 
-Every constant below is from ``shared/reference/evidence-I.md``. Context seed ``i`` always means
-``numpy.random.default_rng(i)``, so any seed range is a valid evaluation set.
+Every constant below is the paper's released protocol (see docs/protocol.md). Context seed ``i``
+always means ``numpy.random.default_rng(i)``, so any seed range is a valid evaluation set.
+``GeometricTask`` bundles them for the harness: contexts, the state space, the validity rule and
+metrics, the analytic energy (the obstacle barrier) and the analytic proposal (the conditional mean).
 """
 from __future__ import annotations
 
@@ -12,6 +14,10 @@ import numpy as np
 import torch
 
 from settling.context import BatchedContext
+from settling.energies.analytic import ObstacleBarrier, Smoothness
+from settling.energies.base import EnergySum
+from settling.states import StateSpace, make_state_space
+from settling.tasks.base import Task
 
 N_WAYPOINTS = 40
 START = (-1.0, 0.0)
@@ -139,3 +145,55 @@ def summarize(per_context: dict[str, torch.Tensor], seeds: torch.Tensor) -> dict
         "diverged": int(per_context["diverged"].sum()),
         "failed_seeds": [int(s) for s in seeds.cpu()[~success]],
     }
+
+
+class ConditionalMean(torch.nn.Module):
+    """The analytic proposal: the arithmetic mean of the two designated modes, in state space.
+
+    In every protocol context the mean path is y = 0, so the spline heights are all zero.
+    """
+
+    def __init__(self, space: StateSpace):
+        super().__init__()
+        self.space = space
+
+    def forward(self, context) -> torch.Tensor:
+        mean = torch.as_tensor(conditional_mean_path(self.space.n_waypoints), dtype=context.centres.dtype,
+                               device=context.centres.device)                       # (N, 2)
+        state = self.space.encode(mean[None])                                       # (1, D)
+        return state.expand(len(context), -1).clone()
+
+
+def analytic_constraint(space: StateSpace, op) -> torch.nn.Module:
+    """E_constraint of the paper's task: the obstacle barrier (plus smoothness if weighted)."""
+    terms = [ObstacleBarrier(space, op.lam_obs, radius=ENERGY_RADIUS)]
+    if op.lam_smooth > 0:
+        terms.append(Smoothness(space, op.lam_smooth))
+    return EnergySum(terms)
+
+
+class GeometricTask(Task):
+    """The paper's A-to-B task around two obstacles, on the state space ``state``."""
+
+    name = "geometric"
+
+    def __init__(self, state: str = "spline", *, dtype=torch.float64, device="cpu"):
+        self.space = make_state_space(state).to(device=device)
+        self.dtype, self.device = dtype, device
+
+    def contexts(self, seeds, jitter: float = 0.08) -> GeometricContext:
+        return make_contexts(seeds, jitter, dtype=self.dtype, device=self.device)
+
+    def score(self, output, contexts) -> dict:
+        per = path_metrics(output.paths, contexts, output.diverged)
+        per["valid"] = per["success"]
+        return per
+
+    def summarise(self, per_context: dict, contexts) -> dict:
+        return summarize(per_context, contexts.seeds)
+
+    def analytic_energy(self, op=None):
+        return analytic_constraint(self.space, op)
+
+    def mean_proposal(self):
+        return ConditionalMean(self.space)

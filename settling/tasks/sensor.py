@@ -28,7 +28,7 @@ import torch
 from scipy.optimize import brentq
 
 from settling.context import BatchedContext
-from settling.energies.analytic import Energy
+from settling.energies.base import Energy
 
 
 @dataclass(frozen=True)

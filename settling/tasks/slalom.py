@@ -24,7 +24,13 @@ import numpy as np
 import torch
 
 from settling.context import BatchedContext
+from settling.energies.analytic import ObstacleBarrier, Tension
+from settling.energies.base import EnergySum
+from settling.errors import require
+from settling.operator import settle
 from settling.states import make_state_space
+from settling.stats import wilson_interval
+from settling.tasks.base import Task
 
 START = (-1.0, 0.0)
 GOAL = (1.0, 0.0)
@@ -53,7 +59,6 @@ def n_knots(t) -> int:
 
 
 def check_task_config(t) -> None:
-    from settling.errors import require
     require(t.k_max >= 1, "slalom.task.k_max", ">= 1", t.k_max)
     require(t.n_waypoints >= 8, "slalom.task.n_waypoints", ">= 8", t.n_waypoints)
     require(t.state in ("spline", "waypoints"), "slalom.task.state", "'spline' or 'waypoints'", t.state)
@@ -81,6 +86,7 @@ class SlalomContext(BatchedContext):
     start: tuple = START
     goal: tuple = GOAL
     anchor: Optional[torch.Tensor] = None
+    reference_length: Optional[torch.Tensor] = None   # (B,) shortest planner demonstration (evaluation sets)
 
     @property
     def n_obstacles(self) -> torch.Tensor:
@@ -267,7 +273,6 @@ class PlannerConfig:
 
 
 def analytic_energy(space, p):
-    from settling.energies.analytic import EnergySum, ObstacleBarrier, Tension
     return EnergySum([ObstacleBarrier(space, p.lam_obs, margin=p.margin), Tension(space, p.lam_len)])
 
 
@@ -277,7 +282,6 @@ def plan_demonstrations(ctx: SlalomContext, t, p, *, progress: bool = False) -> 
     distinct). Returns flat tensors over the kept demonstrations:
     ``states`` (M, D), ``context`` (M,) index into ``ctx``, ``code`` (M,), ``length`` (M,), plus
     ``n_demos`` (B,) and ``shortest`` (B,) (inf where no class survived)."""
-    from settling.operator import settle
     space = task_space(t).to(ctx.centres.device)
     energy = analytic_energy(space, p)
     pin = space.pin(START, GOAL)
@@ -306,3 +310,51 @@ def plan_demonstrations(ctx: SlalomContext, t, p, *, progress: bool = False) -> 
     shortest = torch.full((B,), float("inf"), dtype=torch.float64)
     out["shortest"] = shortest.scatter_reduce(0, out["context"], out["length"].double(), reduce="amin")
     return out
+
+
+# --- the task, for the harness -------------------------------------------------------------------------
+def _quantiles(x: torch.Tensor, qs=(50, 90)) -> dict:
+    x = x[torch.isfinite(x)].double().numpy()
+    if x.size == 0:
+        return {f"p{q}": None for q in qs}
+    return {f"p{q}": float(np.percentile(x, q)) for q in qs}
+
+
+class SlalomTask(Task):
+    """The slalom family on its config ``t``; ``planner`` defines the analytic energy.
+
+    ``score`` needs the contexts' ``reference_length`` (the shortest planner demonstration) for
+    the length ratio; evaluation sets carry it.
+    """
+
+    name = "slalom"
+
+    def __init__(self, t: SlalomTaskConfig, planner: PlannerConfig):
+        check_task_config(t)
+        self.t, self.planner = t, planner
+        self.space = task_space(t)
+
+    def contexts(self, seeds, k: int) -> SlalomContext:
+        return make_slalom_contexts(seeds, k, self.t)
+
+    def score(self, output, contexts) -> dict:
+        wp = output.paths
+        valid = is_valid(wp, contexts, self.t.clearance) & ~output.diverged
+        ref = contexts.reference_length
+        ratio = path_length(wp) / ref.to(wp) if ref is not None else torch.full_like(wp[:, 0, 0], float("nan"))
+        return {"valid": valid, "diverged": output.diverged, "length_ratio": ratio, "smoothness": smoothness(wp),
+                "code": homotopy_class(wp, contexts)}
+
+    def summarise(self, per_context: dict, contexts) -> dict:
+        v = per_context["valid"]
+        n, k = int(v.numel()), int(v.sum())
+        lo, hi = wilson_interval(k, n)
+        ratio = per_context["length_ratio"]
+        return {"valid": k, "n": n, "validity": k / n, "wilson95": [lo, hi],
+                "length_ratio_valid": _quantiles(ratio[v]),
+                "length_within_5pct": float((ratio[v] <= 1.05).double().mean()) if k else None,
+                "smoothness_valid_mean": float(per_context["smoothness"][v].mean()) if k else None,
+                "diverged": int(per_context["diverged"].sum())}
+
+    def analytic_energy(self, op=None):
+        return analytic_energy(self.space, self.planner)
