@@ -6,7 +6,7 @@ defaults:
 
 seed: 0
 model:
-  _target_: settling.models.MLPCritic
+  _target_: settling.learning.models.MLPCritic
   hidden: 128
   depth: 3
   activation: silu

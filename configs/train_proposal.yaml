@@ -6,7 +6,7 @@ defaults:
 
 seed: 0
 model:
-  _target_: settling.models.MLPProposal
+  _target_: settling.learning.models.MLPProposal
   hidden: 64
   depth: 2
   activation: silu

@@ -12,7 +12,7 @@ from pathlib import Path
 import torch
 
 from settling.errors import CheckpointError
-from settling.models import MLPCritic, MLPProposal
+from settling.learning.models import MLPCritic, MLPProposal
 
 FORMAT = "settling-checkpoint-v1"
 MODEL_CLASSES = {"MLPProposal": MLPProposal, "MLPCritic": MLPCritic}

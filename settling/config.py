@@ -248,7 +248,7 @@ class TrainSchema:
     seed: int = 0
     tensorboard: bool = True
     data: DataConfig = field(default_factory=DataConfig)
-    model: Any = None            # {_target_: settling.models.MLPProposal | MLPCritic, ...}
+    model: Any = None            # {_target_: settling.learning.models.MLPProposal | MLPCritic, ...}
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
 

@@ -21,16 +21,39 @@ from hydra.utils import instantiate
 
 import settling.checkpoints
 import settling.training
-from settling.alignment import alignment_report, cosine, fit_scale, local_lipschitz, relative_error
+from settling.alignment import (
+    alignment_report,
+    cosine,
+    fit_scale,
+    local_lipschitz,
+    relative_error,
+)
 from settling.checkpoints import CheckpointError, load_model, save_checkpoint
 from settling.config import CONFIG_DIR, register_configs
-from settling.data import TRAIN_SPAWN_KEY, DataConfig, load_or_build, training_contexts, training_rng
-from settling.envs.geometric import GeometricContext, is_valid, make_contexts
-from settling.harness import ConfigError, evaluate
-from settling.models import MLPCritic, MLPProposal
-from settling.proposals import ConditionalMean
+from settling.data import (
+    TRAIN_SPAWN_KEY,
+    DataConfig,
+    load_or_build,
+    training_contexts,
+    training_rng,
+)
+from settling.errors import ConfigError
+from settling.harness import evaluate
+from settling.learning.models import MLPCritic, MLPProposal
 from settling.states import make_state_space
-from settling.training import TrainingError, margin_loss, ranking_accuracy, train_critic, train_proposal
+from settling.tasks.geometric import (
+    ConditionalMean,
+    GeometricContext,
+    is_valid,
+    make_contexts,
+)
+from settling.training import (
+    TrainingError,
+    margin_loss,
+    ranking_accuracy,
+    train_critic,
+    train_proposal,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 RADIUS, CLEARANCE = 0.25, 0.02        # evidence-I.md: obstacle radius and the validity margin

@@ -122,7 +122,7 @@ def test_demonstration_classes_are_distinct_and_valid():
 
 
 def test_mdn_loss_is_finite_for_extreme_inputs():
-    from settling.slalom.models import MDNProposal
+    from settling.learning.models import MDNProposal
     torch.manual_seed(0)
     mdn = MDNProposal(n_features=12, components=4, hidden=16, depth=2, n_knots=9)
     with torch.no_grad():
@@ -139,7 +139,7 @@ def test_mdn_loss_is_finite_for_extreme_inputs():
 def test_mdn_log_likelihood_matches_scipy():
     from scipy.stats import multivariate_normal
 
-    from settling.slalom.models import MDNProposal
+    from settling.learning.models import MDNProposal
     torch.manual_seed(1)
     mdn = MDNProposal(n_features=12, components=3, hidden=16, depth=1, n_knots=7).double()
     feats, z = torch.randn(2, 12, dtype=torch.float64), torch.randn(2, mdn.n_free, dtype=torch.float64)

@@ -1,11 +1,13 @@
 # @package _global_
 # Benchmark: python eval/bench.py  (== eval/evaluate.py experiment=bench)
+# Sized for about 2-3 minutes on a loaded 2-core machine (the output states its wall time and load).
 name: bench
+threads: 1            # one torch thread: on a shared 2-core machine two threads oversubscribe the cores
 runner:
   _target_: settling.experiments.bench.run
   _partial_: true
 bench:
-  batch_sizes: [100, 1000, 10000, 100000]
+  batch_sizes: [100, 1000, 10000]   # add 100000 for the large-batch point (about 1 min more here)
   steps: 120
-  repeats: 3
-  loop_contexts: 100
+  repeats: 3                        # timed passes per point, after one warm-up: best and median
+  loop_contexts: 10                 # Python-loop reference: contexts per point, extrapolated to contexts.n

@@ -1,5 +1,5 @@
 # @package _global_
-# Illustration III, measured: the pitchfork of two-sensor fusion in the separation (settling.envs.sensor).
+# Illustration III, measured: the pitchfork of two-sensor fusion in the separation (settling.tasks.sensor).
 name: sensor_fusion
 runner:
   _target_: settling.experiments.sensor_fusion.run

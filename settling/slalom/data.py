@@ -2,7 +2,7 @@
 
 Training contexts come from the training stream (``settling.data.training_rng``, a spawn key), with
 K drawn uniformly from ``ks`` per context; evaluation contexts are ``default_rng(seed)``. Both are
-planned by ``settling.envs.slalom.plan_demonstrations`` and cached under ``data/cache`` (the
+planned by ``settling.tasks.slalom.plan_demonstrations`` and cached under ``data/cache`` (the
 file name is a hash of everything that determines the contents). See ``data/README.md``.
 """
 from __future__ import annotations
@@ -17,7 +17,12 @@ import torch
 from omegaconf import OmegaConf
 
 from settling.data import training_rng
-from settling.envs.slalom import SlalomContext, make_slalom_contexts, plan_demonstrations, sample_contexts
+from settling.tasks.slalom import (
+    SlalomContext,
+    make_slalom_contexts,
+    plan_demonstrations,
+    sample_contexts,
+)
 
 FORMAT_VERSION = 1
 

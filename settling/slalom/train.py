@@ -16,9 +16,17 @@ from omegaconf import OmegaConf
 
 from settling.checkpoints import CheckpointError, load_model
 from settling.errors import ConfigError
-from settling.models import MLPCritic, MLPProposal
+from settling.learning.losses import ranking_accuracy, regularised_margin_loss
+from settling.learning.models import (
+    DDPM,
+    IBCEnergy,
+    MDNProposal,
+    MLPCritic,
+    MLPProposal,
+)
+from settling.learning.trainers import KINDS, train_on_demonstrations
 from settling.slalom.data import context_from
-from settling.slalom.models import DDPM, IBCEnergy, MDNProposal
+from settling.tasks.base import Demonstrations
 from settling.tasks.slalom import (
     class_init_paths,
     clearances,
@@ -27,12 +35,7 @@ from settling.tasks.slalom import (
     path_length,
     task_space,
 )
-from settling.training import (
-    _config_changes,
-    fit,
-    ranking_accuracy,
-    regularised_margin_loss,
-)
+from settling.training import _config_changes, fit
 
 MODEL_CLASSES = {"mse": MLPProposal, "critic": MLPCritic, "mdn": MDNProposal, "ddpm": DDPM, "ibc": IBCEnergy}
 
@@ -63,6 +66,9 @@ class Split:
     def __len__(self):
         return len(self.states)
 
+    def demonstrations(self) -> Demonstrations:
+        return Demonstrations(self.ctx, self.states, self.ci, length=self.length, code=self.code)
+
 
 def _cfg(s, method: str, model_kw: dict):
     m = s.models[method]
@@ -84,100 +90,12 @@ def _fit(model, method, s, loss, evaluate, out_dir, extra_state=None):
     return model, result
 
 
-# --- MSE proposal -----------------------------------------------------------------------------------
-def train_mse(s, data, out_dir):
-    tr, ho = Split(data, "train"), Split(data, "heldout")
-    torch.manual_seed(s.train_seed)
-    m = s.models.mse
-    model = MLPProposal(hidden=m.hidden, depth=m.depth, **_space_kwargs(s))
-    targets = tr.states.float()
-
-    def loss(gen):
-        i = torch.randint(0, len(tr), (m.batch_size,), generator=gen)
-        return (model(tr.feats[tr.ci[i]]) - targets[i]).pow(2).sum(1).mean(), {}
-
-    def evaluate():
-        with torch.no_grad():
-            return {"mse": float((model(ho.feats[ho.ci]) - ho.states.float()).pow(2).sum(1).mean())}
-
-    return _fit(model, "mse", s, loss, evaluate, out_dir)
-
-
-# --- MDN ----------------------------------------------------------------------------------------------
-def train_mdn(s, data, out_dir):
-    tr, ho = Split(data, "train"), Split(data, "heldout")
-    m = s.models.mdn
-    torch.manual_seed(s.train_seed)
-    model = MDNProposal(components=m.components, hidden=m.hidden, depth=m.depth, sigma_min=m.sigma_min,
-                        **_space_kwargs(s))
-    model.set_normaliser(tr.states)
-    z = model.to_z(tr.states)
-
-    def loss(gen):
-        i = torch.randint(0, len(tr), (m.batch_size,), generator=gen)
-        return model.nll(tr.feats[tr.ci[i]], z[i]).mean(), {}
-
-    def evaluate():
-        with torch.no_grad():
-            return {"nll": float(model.nll(ho.feats[ho.ci], model.to_z(ho.states)).mean())}
-
-    return _fit(model, "mdn", s, loss, evaluate, out_dir)
-
-
-# --- DDPM ---------------------------------------------------------------------------------------------
-def train_ddpm(s, data, out_dir):
-    tr, ho = Split(data, "train"), Split(data, "heldout")
-    m = s.models.ddpm
-    torch.manual_seed(s.train_seed)
-    model = DDPM(steps=m.diffusion_steps, hidden=m.hidden, depth=m.depth, **_space_kwargs(s))
-    model.set_normaliser(tr.states)
-    z = model.to_z(tr.states)
-
-    def loss(gen):
-        i = torch.randint(0, len(tr), (m.batch_size,), generator=gen)
-        return model.loss(tr.feats[tr.ci[i]], z[i], gen), {}
-
-    def evaluate():
-        with torch.no_grad():
-            g = torch.Generator().manual_seed(0)
-            return {"eps_mse": float(model.loss(ho.feats[ho.ci], model.to_z(ho.states), g))}
-
-    return _fit(model, "ddpm", s, loss, evaluate, out_dir)
-
-
-# --- IBC ----------------------------------------------------------------------------------------------
-def train_ibc(s, data, out_dir):
-    tr, ho = Split(data, "train"), Split(data, "heldout")
-    m = s.models.ibc
-    torch.manual_seed(s.train_seed)
-    model = IBCEnergy(hidden=m.hidden, depth=m.depth, **_space_kwargs(s))
-    model.set_normaliser(tr.states)
-    z = model.to_z(tr.states)
-
-    def info_nce(feats, zp, gen):
-        B = zp.shape[0]
-        neg = model.uniform((B, m.negatives), gen)
-        n_ref = int(round(m.langevin_fraction * m.negatives))
-        if n_ref:
-            model.eval()
-            neg[:, :n_ref] = model.langevin(neg[:, :n_ref], feats, steps=m.langevin_steps, step_size=m.langevin_step_size,
-                                            noise=m.langevin_noise, generator=gen)
-            model.train()
-        cand = torch.cat((zp[:, None], neg), dim=1)                                    # positive at index 0
-        logits = -model.energy(cand, feats)
-        return torch.nn.functional.cross_entropy(logits, torch.zeros(B, dtype=torch.long)), logits
-
-    def loss(gen):
-        i = torch.randint(0, len(tr), (m.batch_size,), generator=gen)
-        nce, _ = info_nce(tr.feats[tr.ci[i]], z[i], gen)
-        return nce, {}
-
-    def evaluate():
-        g = torch.Generator().manual_seed(0)
-        nce, logits = info_nce(ho.feats[ho.ci], model.to_z(ho.states), g)
-        return {"info_nce": float(nce.detach()), "top1": float((logits.argmax(1) == 0).float().mean())}
-
-    return _fit(model, "ibc", s, loss, evaluate, out_dir)
+# --- the demonstration-fitted models: the one trainer of settling.learning -------------------------------
+def train_demonstration_model(kind: str, s, data, out_dir):
+    """The MSE proposal, the MDN, the DDPM or IBC, fitted to the slalom demonstrations."""
+    tr, ho = Split(data, "train").demonstrations(), Split(data, "heldout").demonstrations()
+    return train_on_demonstrations(kind, tr, ho, s.models[kind], _space_kwargs(s), s.train_seed,
+                                   lambda model: _cfg(s, kind, dict(model.hparams)), out_dir, {"method": kind})
 
 
 # --- margin critic ------------------------------------------------------------------------------------
@@ -313,8 +231,7 @@ def train_critic(s, data, out_dir, settler=None):
     return _fit(model, "critic", s, loss, evaluate, out_dir, extra_state=hard)
 
 
-TRAINERS = {"mse": train_mse, "critic": train_critic, "mdn": train_mdn, "ddpm": train_ddpm, "ibc": train_ibc}
-TRAINABLE = tuple(TRAINERS)
+TRAINABLE = (*KINDS, "critic")
 
 
 def load_or_train(method: str, s, data, out_dir, settler=None) -> tuple[torch.nn.Module, dict]:
@@ -336,4 +253,4 @@ def load_or_train(method: str, s, data, out_dir, settler=None) -> tuple[torch.nn
         return model, {**metrics, "reused": True}
     if method == "critic":
         return train_critic(s, data, out_dir, settler=settler)
-    return TRAINERS[method](s, data, out_dir)
+    return train_demonstration_model(method, s, data, out_dir)
