@@ -7,17 +7,35 @@ both with pinned coordinates zeroed, and report
     delta_raw = |g~ - g| / |g|,     delta_cal = |alpha g~ - g| / |g|,     cosine(g~, g),
 where alpha > 0 is one least-squares scale per critic (learned energies have an arbitrary scale).
 
-Lemma 2 says: if |e| <= delta |g| with delta < 1 and eta < 2 (1 - delta) / (L (1 + delta)^2), the
-step s - eta (g + e) decreases the analytic energy. Here the applied step is
-s - lr c g~ = s - (lr c / alpha) (alpha g~), so the lemma's eta is lr c / alpha (c: the clip factor),
-its g + e is alpha g~, and L is estimated locally by Hessian-vector power iteration.
+Lemma 2 (inexact consistency descent): if E is L-smooth, |e| <= delta |g| with 0 <= delta < 1, g != 0
+and 0 < eta < 2 (1 - delta) / (L (1 + delta)^2), then the step s+ = s - eta (g + e) strictly decreases
+E, and its proof gives the amount:
+
+    E(s) - E(s+) >= eta [(1 - delta) - L eta (1 + delta)^2 / 2] |g|^2.
+
+Here the applied step is s - lr c g~ = s - (lr c / alpha) (alpha g~), so the lemma's eta is
+lr c / alpha (c: the clip factor) and its g + e is alpha g~. The proof uses the descent lemma on the
+segment from s to s+, so L must bound the curvature on that whole segment, not only at s: the
+barrier is a ReLU^2, whose Hessian jumps where a waypoint crosses the barrier radius. The recorder
+therefore takes L as the largest |eigenvalue| of the analytic energy's Hessian, restricted to the
+free coordinates and computed exactly (``eigvalsh``) for small state dimensions, over
+``segment_points`` evenly spaced points of the segment (both ends included) plus the points just
+before and just after every crossing of a barrier radius (``barrier_crossings``).
+
+Limitation: this is a sampled maximum, so it is a lower bound on the supremum over the segment.
+With the crossings sampled, every jump is seen from both sides and what can be missed is the
+smooth variation between samples (on the learned runs, 33 points plus crossings came within 0.3% of
+a 513-point reference; 33 points alone missed jumps by up to 2%). For an energy with jumps that
+``barrier_crossings`` does not know about, only the even samples are taken. ``alignment_report``
+also counts the steps whose measured decrease falls short of the guaranteed amount: with a true
+bound on L that count is zero.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from settling.energies.analytic import energy_and_grad
+from settling.energies.base import energy_and_grad
 
 
 def relative_error(g_learned: torch.Tensor, g: torch.Tensor, alpha: float = 1.0) -> torch.Tensor:
@@ -26,7 +44,8 @@ def relative_error(g_learned: torch.Tensor, g: torch.Tensor, alpha: float = 1.0)
 
 
 def cosine(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    return (a * b).sum(-1) / (torch.linalg.vector_norm(a, dim=-1) * torch.linalg.vector_norm(b, dim=-1)).clamp_min(1e-300)
+    norms = torch.linalg.vector_norm(a, dim=-1) * torch.linalg.vector_norm(b, dim=-1)
+    return (a * b).sum(-1) / norms.clamp_min(1e-300)
 
 
 def fit_scale(g_learned: torch.Tensor, g: torch.Tensor) -> float:
@@ -34,10 +53,51 @@ def fit_scale(g_learned: torch.Tensor, g: torch.Tensor) -> float:
     return float((g_learned * g).sum() / g_learned.pow(2).sum().clamp_min(1e-300))
 
 
+def _free_columns(free, D: int, device) -> torch.Tensor:
+    """Indices of the coordinates that are free in at least one row (all of them when free is None)."""
+    if free is None:
+        return torch.arange(D, device=device)
+    f = free if free.ndim == 1 else free.bool().any(0)
+    return torch.nonzero(f.bool().reshape(-1)).flatten().to(device)
+
+
+def hessian(energy, state: torch.Tensor, context, *, free: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, D, D) Hessian of ``energy`` at each row of ``state``, by one Hessian-vector product per
+    free coordinate (autograd double backward; rows are independent, so one product with the basis
+    vector e_j in every row gives column j of every row's Hessian). Rows and columns of coordinates
+    that are not free are zero, so its nonzero eigenvalues are those of the restricted Hessian."""
+    B, D = state.shape
+    s = state.detach().requires_grad_(True)
+    H = torch.zeros(B, D, D, dtype=state.dtype, device=state.device)
+    cols = _free_columns(free, D, state.device)
+    with torch.enable_grad():
+        (g,) = torch.autograd.grad(energy(s, context).sum(), s, create_graph=True)
+        if g.requires_grad:                          # False: the gradient does not depend on s (linear energy)
+            V = torch.zeros(len(cols), B, D, dtype=s.dtype, device=s.device)
+            V[torch.arange(len(cols)), :, cols] = 1.0
+            hv = torch.stack([torch.autograd.grad(g, s, grad_outputs=v, retain_graph=True)[0] for v in V])
+            H[:, :, cols] = hv.detach().permute(1, 2, 0)
+    if free is not None:
+        m = free.to(state.dtype).expand(B, D)
+        H = H * m[:, :, None] * m[:, None, :]
+    return 0.5 * (H + H.transpose(1, 2))             # exact up to rounding; eigvalsh reads one triangle
+
+
 def local_lipschitz(energy, state: torch.Tensor, context, *, iters: int = 20, free: torch.Tensor | None = None,
-                    seed: int = 0) -> torch.Tensor:
-    """(B,) largest |eigenvalue| of the analytic energy's Hessian at each state, by power iteration
-    on Hessian-vector products (autograd double backward), restricted to the ``free`` coordinates."""
+                    seed: int = 0, method: str = "auto", exact_max_dim: int = 64) -> torch.Tensor:
+    """(B,) largest |eigenvalue| of the energy's Hessian at each state, restricted to the ``free``
+    coordinates.
+
+    ``method='exact'`` builds the Hessian (one Hessian-vector product per free coordinate) and takes
+    ``eigvalsh``; ``'power'`` runs ``iters`` steps of power iteration on Hessian-vector products, which
+    approaches the eigenvalue from below (a lower bound after finitely many steps); ``'auto'`` is
+    exact when at most ``exact_max_dim`` coordinates are free, power iteration otherwise."""
+    if method not in ("auto", "exact", "power"):
+        raise ValueError(f"method must be 'auto', 'exact' or 'power', got {method!r}")
+    n_free = int(_free_columns(free, state.shape[1], state.device).numel())
+    if method == "exact" or (method == "auto" and n_free <= exact_max_dim):
+        H = hessian(energy, state, context, free=free)
+        return torch.linalg.eigvalsh(H).abs().amax(1)
     s = state.detach().requires_grad_(True)
     with torch.enable_grad():
         (g,) = torch.autograd.grad(energy(s, context).sum(), s, create_graph=True)
@@ -56,13 +116,103 @@ def local_lipschitz(energy, state: torch.Tensor, context, *, iters: int = 20, fr
     return lam.detach()
 
 
-class AlignmentRecorder:
-    """A ``settle`` step hook that records, per step and sample, what the lemma check needs."""
+def _repeat_context(context, B: int, T: int):
+    """The batch of contexts for T stacked copies of a (B, D) state batch (point-major)."""
+    if context is None:
+        return None
+    return context[torch.arange(B).repeat(T)]
 
-    def __init__(self, analytic_energy, constraint, free: torch.Tensor, lr: float, *, lipschitz_iters: int = 20):
+
+def segment_lipschitz(energy, state: torch.Tensor, step: torch.Tensor, context, *, points: int = 33,
+                      free: torch.Tensor | None = None, iters: int = 200, seed: int = 0, method: str = "auto",
+                      exact_max_dim: int = 64, per_point: bool = False,
+                      extra_t: torch.Tensor | None = None) -> torch.Tensor:
+    """(B,) the largest ``local_lipschitz`` over ``points`` evenly spaced points of the segment from
+    ``state`` to ``state - step`` (both ends included): the L the descent lemma needs for that step.
+
+    For an energy whose Hessian is continuous this converges to the segment's supremum as ``points``
+    grows. For a piecewise-smooth one (a ReLU^2 barrier) it is a lower bound: a curvature jump on a
+    stretch shorter than the spacing can be missed. ``extra_t`` (B, M), values in [0, 1] or NaN (none),
+    adds per-row points: ``AlignmentRecorder`` puts them on both sides of every point where a
+    waypoint crosses a barrier radius (``barrier_crossings``), so that every one-sided limit of the
+    Hessian at a jump is sampled. ``per_point=True`` returns all (points [+ M], B) values instead
+    (row 0 is the state itself, row ``points - 1`` the end of the step)."""
+    if points < 2:
+        raise ValueError(f"segment_lipschitz needs at least 2 points (both ends), got {points}")
+    B, D = state.shape
+    t = torch.linspace(0.0, 1.0, points, dtype=state.dtype, device=state.device)[:, None].expand(points, B)
+    if extra_t is not None and extra_t.numel():
+        # NaN (no extra point in that row) becomes t = 0, a point already sampled
+        t = torch.cat((t, torch.nan_to_num(extra_t.to(t).T, nan=0.0).clamp(0.0, 1.0)))
+    T = t.shape[0]
+    pts = (state.detach()[None] - t[:, :, None] * step.detach()[None]).reshape(T * B, D)
+    f = free if free is None or free.ndim == 1 else free.repeat(T, 1)
+    lam = local_lipschitz(energy, pts, _repeat_context(context, B, T), iters=iters, free=f, seed=seed,
+                          method=method, exact_max_dim=exact_max_dim)
+    lam = lam.reshape(T, B)
+    return lam if per_point else lam.amax(0)
+
+
+def barrier_crossings(barrier, state: torch.Tensor, step: torch.Tensor, context, *, side: float = 1e-6) -> torch.Tensor:
+    """(B, 2 M) points t in [0, 1] just before and just after each t where a waypoint of the path
+    decoded from ``state - t step`` crosses the radius of an ``ObstacleBarrier`` (NaN: no crossing).
+
+    The barrier's curvature jumps exactly there (relu(r - d)^2 switches on or off), and between two
+    crossings it is smooth. The state space is linear, so each waypoint moves on a line and each
+    crossing solves a quadratic in t: |a + t b|^2 = r^2 - eps, a = p(0) - c, b = p(1) - p(0)."""
+    x0, y0 = barrier.space.decode_xy(state.detach())
+    x1, y1 = barrier.space.decode_xy((state - step).detach())
+    x0, x1 = x0.expand_as(y0), x1.expand_as(y1)
+    roots = []
+    for k in range(context.centres.shape[1]):
+        r = barrier._radius(context, k)
+        r2 = r * r if isinstance(r, torch.Tensor) else torch.full_like(y0[:, :1], r * r)
+        ax, ay = x0 - context.centres[:, k, 0:1], y0 - context.centres[:, k, 1:2]
+        bx, by = x1 - x0, y1 - y0
+        A = bx * bx + by * by
+        Bh = ax * bx + ay * by                                    # half the linear coefficient
+        C = ax * ax + ay * ay + barrier.eps - r2
+        disc = Bh * Bh - A * C
+        ok = (disc >= 0) & (A > 0)
+        q = -(Bh + torch.copysign(disc.clamp_min(0).sqrt(), Bh))  # the stable form of the two roots
+        for root in (q / A, C / q):
+            roots.append(torch.where(ok & (root > 0) & (root < 1), root, torch.nan))
+    t = torch.cat(roots, dim=1)                                    # (B, 2 K N), mostly NaN
+    m = int(torch.isfinite(t).sum(1).max()) if t.numel() else 0
+    t = torch.nan_to_num(t, nan=float("inf")).sort(dim=1).values[:, :m]   # each row's crossings first
+    t = torch.where(torch.isfinite(t), t, torch.nan)
+    return torch.cat((t - side, t + side), dim=1)
+
+
+def find_barriers(energy) -> list:
+    """The ``ObstacleBarrier`` terms of ``energy`` (itself, or inside ``EnergySum``s)."""
+    from settling.energies.analytic import ObstacleBarrier
+    if isinstance(energy, ObstacleBarrier):
+        return [energy]
+    return [b for term in getattr(energy, "terms", []) for b in find_barriers(term)]
+
+
+class AlignmentRecorder:
+    """A ``settle`` step hook that records, per step and sample, what the lemma check needs.
+
+    ``L`` is the segment constant: ``segment_lipschitz`` over the step actually taken, with exact
+    Hessian eigenvalues when at most ``exact_max_dim`` coordinates are free, and with the points on
+    both sides of every barrier crossing added when ``crossings`` is set and the energy has
+    ``ObstacleBarrier`` terms. ``L_start`` is the same estimate at the state alone; ``L_pointwise``
+    is the earlier estimate, ``lipschitz_iters`` steps of power iteration at the state alone (kept
+    for comparison). ``E_plus`` is the analytic energy at
+    s - lr * applied, the lemma's s+ (the operator's next state when nothing projects it)."""
+
+    def __init__(self, analytic_energy, constraint, free: torch.Tensor, lr: float, *, lipschitz_iters: int = 20,
+                 segment_points: int = 33, exact_max_dim: int = 64, segment_iters: int = 200,
+                 pointwise: bool = True, crossings: bool = True):
         self.analytic, self.constraint, self.free, self.lr = analytic_energy, constraint, free, lr
-        self.iters = lipschitz_iters
-        self.rows = {k: [] for k in ("g_learned", "g", "applied_scale", "E_analytic", "E_constraint", "L")}
+        self.iters, self.points, self.exact_max_dim, self.segment_iters = lipschitz_iters, segment_points, \
+            exact_max_dim, segment_iters
+        self.pointwise = pointwise
+        self.barriers = find_barriers(analytic_energy) if crossings else []
+        keys = ["g_learned", "g", "applied_scale", "E_analytic", "E_plus", "E_constraint", "L", "L_start"]
+        self.rows = {k: [] for k in keys + (["L_pointwise"] if pointwise else [])}
 
     def __call__(self, k, s, g_learned, applied, context):
         e_a, g = energy_and_grad(self.analytic, s, context)
@@ -73,15 +223,26 @@ class AlignmentRecorder:
         gn = torch.linalg.vector_norm(g_learned, dim=1)
         self.rows["applied_scale"].append(torch.linalg.vector_norm(applied, dim=1) / gn.clamp_min(1e-300))
         self.rows["E_analytic"].append(e_a)
+        step = self.lr * applied.detach()                          # s+ = s - step, as the operator computes it
+        self.rows["E_plus"].append(energy_and_grad(self.analytic, s - step, context)[0].detach())
         self.rows["E_constraint"].append(self.constraint(s, context).detach())
-        self.rows["L"].append(local_lipschitz(self.analytic, s, context, iters=self.iters, free=self.free, seed=k))
+        extra = [barrier_crossings(b, s, step, context) for b in self.barriers]
+        lam = segment_lipschitz(self.analytic, s, step, context, points=self.points, free=self.free,
+                                iters=self.segment_iters, seed=k, exact_max_dim=self.exact_max_dim, per_point=True,
+                                extra_t=torch.cat(extra, dim=1) if extra else None)
+        self.rows["L"].append(lam.amax(0))
+        self.rows["L_start"].append(lam[0])
+        if self.pointwise:
+            self.rows["L_pointwise"].append(local_lipschitz(self.analytic, s, context, iters=self.iters,
+                                                            free=self.free, seed=k, method="power"))
 
     def finish(self, final_state, context) -> dict:
         """Stack to (K, B, ...) and add the analytic energy after the last step."""
         out = {k: torch.stack(v) for k, v in self.rows.items()}
-        e_final = self.analytic(final_state, context).detach()
+        e_final = energy_and_grad(self.analytic, final_state, context)[0].detach()
         out["E_analytic_next"] = torch.cat((out["E_analytic"][1:], e_final[None]))
         out["lr"] = self.lr
+        out["segment_points"] = self.points
         return out
 
 
@@ -93,8 +254,29 @@ def _quantiles(x: torch.Tensor) -> dict:
             "n": int(x.size)}
 
 
+def lemma_counts(keep, d_cal, eta, L, gnorm, e_before, e_after, *, rtol: float = 1e-12) -> dict:
+    """Lemma 2 checked per state with the constant ``L``: (B,) bool masks and amounts.
+
+    held: |g| > tol, delta_cal < 1 and 0 < eta < 2 (1 - delta) / (L (1 + delta)^2);
+    decreased: E(s+) < E(s); guaranteed: E(s) - E(s+) >= eta [(1 - delta) - L eta (1 + delta)^2 / 2] |g|^2,
+    up to ``rtol`` (1 + |E(s)|) of rounding."""
+    bound = 2 * (1 - d_cal) / (L * (1 + d_cal) ** 2)
+    held = keep & (d_cal < 1) & (eta > 0) & (eta < bound)
+    drop = e_before - e_after
+    promised = eta * ((1 - d_cal) - L * eta * (1 + d_cal) ** 2 / 2) * gnorm ** 2
+    slack = rtol * (1 + e_before.abs())
+    return {"bound": bound, "held": held, "decreased": e_after < e_before, "guaranteed": drop >= promised - slack,
+            "shortfall": promised - drop}
+
+
 def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None) -> dict:
-    """Every statistic of the issue, over all steps and over steps where the constraint is active."""
+    """Every statistic of the issue, over all steps and over steps where the constraint is active.
+
+    ``rec`` is ``AlignmentRecorder.finish``'s record. The lemma counts use ``rec['L']`` (the segment
+    constant) and the energy at s+ (``E_plus``, else the next recorded state's). When the record also
+    holds ``L_start`` (exact, at the state alone) or ``L_pointwise`` (power iteration at the state
+    alone), each block gets ``lemma_pointwise_exact`` / ``lemma_pointwise`` with the same counts under
+    that constant, and ``L_ratio`` compares the constants on the delta_cal < 1 states."""
     gl, g = rec["g_learned"].flatten(0, 1), rec["g"].flatten(0, 1)                    # (K*B, D)
     gnorm = torch.linalg.vector_norm(g, dim=1)
     keep = gnorm > tol
@@ -106,31 +288,68 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
     cos = cosine(gl, g)
     lr = rec.get("lr", 1.0)
     eta_applied = rec["applied_scale"].flatten() * lr / alpha if alpha > 0 else torch.full_like(d_raw, float("nan"))
-    L = rec["L"].flatten()
-    bound = 2 * (1 - d_cal) / (L * (1 + d_cal) ** 2)
-    held = keep & (d_cal < 1) & (eta_applied < bound)
-    decreased = rec["E_analytic_next"].flatten() < rec["E_analytic"].flatten()
+    e0 = rec["E_analytic"].flatten()
+    e1 = rec["E_plus"].flatten() if "E_plus" in rec else rec["E_analytic_next"].flatten()
+    constants = {"segment": rec["L"].flatten()}
+    for name, key in (("pointwise_exact", "L_start"), ("pointwise", "L_pointwise")):
+        if key in rec:
+            constants[name] = rec[key].flatten()
+    checks = {name: lemma_counts(keep, d_cal, eta_applied, L, gnorm, e0, e1) for name, L in constants.items()}
+    L, main = constants["segment"], checks["segment"]
+
+    def frac(x, m):
+        return float(x[m].double().mean()) if m.any() else None
+
+    def lemma(c, mask):
+        m = mask & keep
+        held, dec, gua = c["held"] & mask, c["decreased"], c["guaranteed"]
+        lt1 = m & (d_cal < 1)
+        return {
+            "conditions_held": int(held.sum()),
+            "descent_when_held": frac(dec, held),
+            "decreased_when_held": int((held & dec).sum()),
+            # the proof's amount: E(s) - E(s+) >= eta [(1 - delta) - L eta (1 + delta)^2 / 2] |g|^2
+            "guaranteed_decrease_when_held": int((held & gua).sum()),
+            "guarantee_shortfall_max": float(c["shortfall"][held].max()) if held.any() else None,
+            "conditions_failed": int((m & ~held).sum()),
+            "descent_when_failed": frac(dec, m & ~held),
+            # delta_cal < 1 alone, whatever the step size: is the step-size condition the binding one?
+            "delta_cal_lt_1": int(lt1.sum()),
+            "descent_when_delta_cal_lt_1": frac(dec, lt1),
+        }
 
     def block(mask):
         m = mask & keep
-        return {
+        lt1 = m & (d_cal < 1)
+        out = {
             "n_states": int(mask.sum()),
             "excluded_fraction": float(1 - m.sum() / mask.sum()) if mask.any() else None,
             "delta_raw": _quantiles(d_raw[m]), "delta_cal": _quantiles(d_cal[m]), "cosine": _quantiles(cos[m]),
             "frac_delta_cal_lt_1": float((d_cal[m] < 1).double().mean()) if m.any() else None,
-            "L_local": _quantiles(L[m]), "lemma_step_bound": _quantiles(bound[m & (d_cal < 1)]),
+            "L_local": _quantiles(L[m]), "lemma_step_bound": _quantiles(main["bound"][lt1]),
             "applied_step": _quantiles(eta_applied[m]),
-            "lemma": {
-                "conditions_held": int((held & mask).sum()),
-                "descent_when_held": float(decreased[held & mask].double().mean()) if (held & mask).any() else None,
-                "conditions_failed": int((m & ~held).sum()),
-                "descent_when_failed": float(decreased[m & ~held].double().mean()) if (m & ~held).any() else None,
-                # delta_cal < 1 alone, whatever the step size: is the step-size condition the binding one?
-                "delta_cal_lt_1": int((m & (d_cal < 1)).sum()),
-                "descent_when_delta_cal_lt_1": float(decreased[m & (d_cal < 1)].double().mean())
-                if (m & (d_cal < 1)).any() else None,
-            },
+            "lemma": lemma(main, mask),
         }
+        for name in constants:
+            if name != "segment":
+                out[f"lemma_{name}"] = lemma(checks[name], mask)
+                out[f"L_{name}"] = _quantiles(constants[name][m])
+        if "pointwise_exact" in constants:
+            ref = constants["pointwise_exact"]
+            r = L / ref
+            out["L_ratio"] = {
+                # on delta_cal < 1 states: how much larger the segment constant is than the one at s
+                "segment_over_pointwise_exact": _quantiles(r[lt1]),
+                "segment_over_pointwise_exact_max": float(r[lt1].max()) if lt1.any() else None,
+                "frac_segment_gt_pointwise_exact": frac(L > ref, lt1),
+                "frac_segment_gt_pointwise_exact_by_1pct": frac(L > 1.01 * ref, lt1),
+            }
+            if "pointwise" in constants:
+                rp = constants["pointwise"] / ref
+                out["L_ratio"]["pointwise_power_over_exact"] = _quantiles(rp[lt1])
+                out["L_ratio"]["pointwise_power_over_exact_min"] = float(rp[lt1].min()) if lt1.any() else None
+        return out
 
-    return {"alpha": alpha, "tol": tol, "lr": lr, "all_steps": block(torch.ones_like(keep)),
+    return {"alpha": alpha, "tol": tol, "lr": lr, "segment_points": rec.get("segment_points"),
+            "all_steps": block(torch.ones_like(keep)),
             "constraint_active": block(active), "constraint_inactive": block(~active)}

@@ -248,7 +248,7 @@ class TrainSchema:
     seed: int = 0
     tensorboard: bool = True
     data: DataConfig = field(default_factory=DataConfig)
-    model: Any = None            # {_target_: settling.learning.models.MLPProposal | MLPCritic, ...}
+    model: Any = None            # {_target_: a class of settling.learning.models, its hyperparameters}
     trainer: TrainerConfig = field(default_factory=TrainerConfig)
 
 
@@ -264,8 +264,16 @@ class TrainCriticSchema(TrainSchema):
     operator: OperatorConfig = field(default_factory=OperatorConfig)  # for the settled-trajectory figures and mining
 
 
+@dataclass
+class TrainDemonstrationSchema(TrainSchema):
+    """The MDN, the DDPM and IBC on the paper's task: fitted to the proposal's demonstrations."""
+
+    loss: Dict[str, Any] = field(default_factory=dict)   # the loss's own settings (IBC's negatives)
+
+
 def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="eval_schema", node=EvalSchema)
     cs.store(name="train_proposal_schema", node=TrainProposalSchema)
     cs.store(name="train_critic_schema", node=TrainCriticSchema)
+    cs.store(name="train_demonstration_schema", node=TrainDemonstrationSchema)

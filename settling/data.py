@@ -4,7 +4,7 @@ Training contexts come from ``numpy.random.SeedSequence(seed, spawn_key=(TRAIN_S
 Every evaluation context and method stream is ``default_rng(i)`` for an integer ``i``, whose
 SeedSequence has an empty spawn key, so no evaluation stream can coincide with a training one.
 
-Labels come from the validity rule (``settling.envs.geometric.is_valid``), never from which
+Labels come from the validity rule (``settling.tasks.geometric.is_valid``), never from which
 generator produced a state. The file format is documented in ``data/README.md``.
 """
 from __future__ import annotations
@@ -19,9 +19,16 @@ from typing import List
 import numpy as np
 import torch
 
-from settling.envs.geometric import (CLEARANCE, NOMINAL_CENTRES, GeometricContext, clearances, designated_modes,
-                                     waypoint_x)
 from settling.states import make_state_space
+from settling.tasks.base import Demonstrations
+from settling.tasks.geometric import (
+    CLEARANCE,
+    NOMINAL_CENTRES,
+    GeometricContext,
+    clearances,
+    designated_modes,
+    waypoint_x,
+)
 
 TRAIN_SPAWN_KEY = 0x5E771E   # marks the training stream; evaluation streams never carry a spawn key
 FORMAT_VERSION = 1
@@ -186,3 +193,18 @@ def load_or_build(cfg, kind: str) -> dict:
     torch.save(data, tmp)
     os.replace(tmp, path)
     return data
+
+
+def proposal_demonstrations(cfg) -> tuple[Demonstrations, Demonstrations]:
+    """The proposal data as demonstrations (train, held out): each training context with
+    ``samples_per_context`` draws from the two designated modes, the data every model that
+    fits demonstrations (MSE proposal, MDN, DDPM, IBC) learns from on the paper's task."""
+    data = load_or_build(cfg, "proposal")
+    S = cfg.samples_per_context
+    train_ctx = training_contexts(cfg, cfg.n_contexts)
+    splits = [(data["train"], train_ctx)]
+    if data["heldout"] is not None:
+        splits.append((data["heldout"], training_contexts(cfg, cfg.heldout_contexts, offset=cfg.n_contexts)))
+    out = [Demonstrations(ctx, d["targets"], torch.arange(len(ctx)).repeat_interleave(S), code=d["mode"])
+           for d, ctx in splits]
+    return out[0], out[-1]

@@ -18,8 +18,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from settling.errors import ConfigError
-from settling.stats import wilson_interval  # noqa: F401  (the runners' import point)
 from settling.methods.settling import validate_operator_config
+from settling.stats import wilson_interval  # noqa: F401  (the runners' import point)
 from settling.tasks.geometric import GeometricContext, GeometricTask, make_contexts
 
 

@@ -19,7 +19,7 @@ from typing import Callable, Optional
 
 import torch
 
-from settling.energies.analytic import energy_and_grad
+from settling.energies.base import energy_and_grad
 from settling.states import Pin
 
 

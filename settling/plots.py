@@ -11,7 +11,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from settling.envs.geometric import CLEARANCE, ENERGY_RADIUS, GOAL, RADIUS, START  # noqa: E402
+from settling.tasks.geometric import CLEARANCE, ENERGY_RADIUS, GOAL, RADIUS, START  # noqa: E402
 
 COLOURS = {"mean": "tab:red", "denoise": "tab:orange", "descent": "tab:purple", "settling": "tab:green",
            "upper": "tab:blue", "lower": "tab:cyan"}
@@ -21,68 +21,135 @@ def _np(x):
     return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
 
 
-def draw_scene(ax, centres, *, title: str | None = None) -> None:
-    """Obstacle cores (filled), the validity margin (dotted) and the energy radius (dashed)."""
+def scene_handles(*, modes: bool = False) -> list:
+    """Legend entries for what ``draw_scene`` draws (proxy artists, nothing is added to an axis)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    return [Line2D([], [], ls="none", marker="o", color="k", ms=5, label=f"start A {START}"),
+            Line2D([], [], ls="none", marker="*", color="k", ms=9, label=f"goal B {GOAL}"),
+            Patch(color="0.35", alpha=0.6, lw=0, label=f"obstacle (radius {RADIUS:.2f})"),
+            Line2D([], [], ls=":", color="0.2", lw=0.8, label=f"validity limit (radius {RADIUS + CLEARANCE:.2f})"),
+            Line2D([], [], ls="--", color="0.5", lw=0.8, label=f"barrier energy acts inside (radius {ENERGY_RADIUS:.2f})")]
+
+
+def draw_scene(ax, centres, *, title: str | None = None, labels: bool = True) -> None:
+    """Obstacles (filled, radius 0.25), the validity limit (dotted, 0.27: a valid path keeps every
+    waypoint outside it) and the barrier radius (dashed, 0.30: the energy is zero outside it); the
+    start A (circle) and goal B (star) on top of any path. ``scene_handles()`` explains them in a legend."""
     for cx, cy in _np(centres).reshape(-1, 2):
         ax.add_patch(Circle((cx, cy), RADIUS, color="0.35", alpha=0.6, lw=0))
         ax.add_patch(Circle((cx, cy), RADIUS + CLEARANCE, fill=False, ls=":", color="0.2", lw=0.8))
         ax.add_patch(Circle((cx, cy), ENERGY_RADIUS, fill=False, ls="--", color="0.5", lw=0.8))
-    ax.plot(*START, "ko", ms=5)
-    ax.plot(*GOAL, "k*", ms=9)
+    ax.plot(*START, "ko", ms=5, zorder=5)
+    ax.plot(*GOAL, "k*", ms=9, zorder=5)
     ax.set_xlim(-1.15, 1.15)
     ax.set_ylim(-1.0, 1.0)
     ax.set_aspect("equal")
+    if labels:
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
     if title:
         ax.set_title(title, fontsize=10)
 
 
+def _legend_right(ax, handles, **kw) -> None:
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False, **kw)
+
+
+def _legend_below(fig, handles, ncol: int | None = None) -> None:
+    """One legend for a row of panels, under them (the caller leaves room with tight_layout(rect=...))."""
+    fig.legend(handles=handles, loc="lower center", ncol=ncol or min(len(handles), 5), fontsize=8, frameon=False)
+
+
 def environment(ctx, modes) -> plt.Figure:
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig, ax = plt.subplots(figsize=(7.5, 4))
     draw_scene(ax, ctx.centres[0], title="Geometric environment (nominal context)")
     upper, lower = modes
-    ax.plot(upper[:, 0], upper[:, 1], "-", color=COLOURS["upper"], label="designated mode (upper)")
-    ax.plot(lower[:, 0], lower[:, 1], "-", color=COLOURS["lower"], label="designated mode (lower)")
-    ax.legend(loc="lower center", fontsize=8, ncol=2)
+    h_up, = ax.plot(upper[:, 0], upper[:, 1], "-", color=COLOURS["upper"], label="designated mode (upper)")
+    h_lo, = ax.plot(lower[:, 0], lower[:, 1], "-", color=COLOURS["lower"], label="designated mode (lower)")
+    _legend_right(ax, [h_up, h_lo, *scene_handles()])
     return fig
 
 
 def mean_collapse(ctx, modes, mean_path) -> plt.Figure:
-    from settling.envs.geometric import is_valid
-    fig, ax = plt.subplots(figsize=(6, 4))
+    from settling.tasks.geometric import is_valid
+    fig, ax = plt.subplots(figsize=(7.5, 4))
     draw_scene(ax, ctx.centres[0], title="Conditional mean collapse: the mean of two valid modes is invalid")
     upper, lower = modes
-    ax.plot(upper[:, 0], upper[:, 1], "-", color=COLOURS["upper"], alpha=0.7, label="valid mode")
-    ax.plot(lower[:, 0], lower[:, 1], "-", color=COLOURS["lower"], alpha=0.7, label="valid mode")
-    ax.plot(mean_path[:, 0], mean_path[:, 1], "o-", color=COLOURS["mean"], ms=3, label="conditional mean")
+    h_up, = ax.plot(upper[:, 0], upper[:, 1], "-", color=COLOURS["upper"], alpha=0.7, label="valid mode (upper)")
+    h_lo, = ax.plot(lower[:, 0], lower[:, 1], "-", color=COLOURS["lower"], alpha=0.7, label="valid mode (lower)")
+    valid = bool(is_valid(torch.as_tensor(mean_path)[None], ctx[:1])[0])
+    h_mean, = ax.plot(mean_path[:, 0], mean_path[:, 1], "o-", color=COLOURS["mean"], ms=3,
+                      label=f"conditional mean ({'valid' if valid else 'invalid'})")
     d = np.linalg.norm(mean_path[:, None, :] - _np(ctx.centres[0])[None], axis=-1).min(1) - RADIUS
     bad = d < CLEARANCE
-    ax.plot(mean_path[bad, 0], mean_path[bad, 1], "x", color="k", ms=6, label="invalid waypoints")
-    valid = bool(is_valid(torch.as_tensor(mean_path)[None], ctx[:1])[0])
-    ax.legend(loc="lower center", fontsize=8, ncol=2, title=f"mean valid: {valid}")
+    h_bad, = ax.plot(mean_path[bad, 0], mean_path[bad, 1], "x", color="k", ms=6, zorder=4,
+                     label=f"invalid waypoints ({int(bad.sum())} of {len(bad)})")
+    _legend_right(ax, [h_up, h_lo, h_mean, h_bad, *scene_handles()])
     return fig
 
 
-def operator_comparison(ctx, paths: dict, labels: dict) -> plt.Figure:
-    fig, axes = plt.subplots(1, len(paths), figsize=(3.6 * len(paths), 3.2))
-    for ax, (name, wp) in zip(np.atleast_1d(axes), paths.items()):
+def _describe_context(ctx, b: int = 0, seed: int | None = None) -> str:
+    """Which context panel ``b`` shows: 'nominal context' when the obstacles sit at the nominal
+    centres, else their centres; and the context seed (``seed``, else read from ``ctx.seeds``)."""
+    from settling.tasks.geometric import NOMINAL_CENTRES
+    centres = _np(ctx.centres[b])
+    if seed is None and getattr(ctx, "seeds", None) is not None:
+        seed = int(ctx.seeds[b])
+    if centres.shape == np.shape(NOMINAL_CENTRES) and np.allclose(centres, NOMINAL_CENTRES):
+        where = "nominal context, obstacles at (-0.4, 0) and (0.4, 0)"
+    else:
+        where = "obstacles at " + " and ".join(f"({cx:.2f}, {cy:.2f})" for cx, cy in centres)
+    return where + ("" if seed is None else f"; context seed {seed}")
+
+
+def operator_comparison(ctx, paths: dict, labels: dict, *, title: str | None = None,
+                        context_seed: int | None = None) -> plt.Figure:
+    """One panel per method on context 0 of ``ctx``. The title above the panels says which context
+    that is (read from ``ctx``; ``context_seed`` overrides the seed read from ``ctx.seeds``), unless
+    ``title`` replaces it."""
+    from matplotlib.lines import Line2D
+    fig, axes = plt.subplots(1, len(paths), figsize=(3.6 * len(paths), 3.9), squeeze=False)
+    for i, (ax, (name, wp)) in enumerate(zip(axes[0], paths.items())):
         wp = _np(wp)
         d = np.linalg.norm(wp[:, None, :] - _np(ctx.centres[0])[None], axis=-1).min() - RADIUS
-        draw_scene(ax, ctx.centres[0], title=f"{labels[name]}\nmin clearance {d:.3f}")
+        verdict = "valid" if d >= CLEARANCE else "invalid"
+        draw_scene(ax, ctx.centres[0], title=f"{labels[name]}\nmin clearance {d:.3f} ({verdict})")
         ax.plot(wp[:, 0], wp[:, 1], "o-", color=COLOURS.get(name, "k"), ms=2.5)
-    fig.tight_layout()
+        if i:
+            ax.set_ylabel("")
+    if title is None:
+        what = "Four-operator comparison" if len(paths) == 4 else "Operator comparison"
+        title = f"{what} ({_describe_context(ctx, seed=context_seed)})"
+    fig.suptitle(title, fontsize=10)
+    path_h = Line2D([], [], marker="o", ms=2.5, color="0.3", label="method's path (40 waypoints)")
+    _legend_below(fig, [path_h, *scene_handles()], ncol=6)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     return fig
 
 
-def dynamics_snapshots(ctx, traj, snapshots) -> plt.Figure:
+def dynamics_snapshots(ctx, traj, snapshots, *, lr: float | None = 0.006, sigma: float | None = 0.025,
+                       title: str | None = None) -> plt.Figure:
+    """The path at the steps in ``snapshots`` (negative: counted from the end). ``lr`` and ``sigma``
+    name the run's settings in the title (defaults: the paper's dynamics figure)."""
     traj = _np(traj)
     snaps = [k if k >= 0 else len(traj) - 1 for k in snapshots]
     snaps = [min(k, len(traj) - 1) for k in snaps]
-    fig, axes = plt.subplots(1, len(snaps), figsize=(3.0 * len(snaps), 2.8))
-    for ax, k in zip(np.atleast_1d(axes), snaps):
+    fig, axes = plt.subplots(1, len(snaps), figsize=(3.0 * len(snaps), 3.3), squeeze=False)
+    for i, (ax, k) in enumerate(zip(axes[0], snaps)):
         draw_scene(ax, ctx.centres[0], title=f"step {k}")
         ax.plot(traj[k, :, 0], traj[k, :, 1], "o-", color=COLOURS["settling"], ms=2)
-    fig.suptitle("Settling dynamics (nominal context, lr 0.006, sigma 0.025)", fontsize=10)
-    fig.tight_layout()
+        if i:
+            ax.set_ylabel("")
+    if title is None:
+        settings = ", ".join(s for s in (None if lr is None else f"lr {lr:g}",
+                                          None if sigma is None else f"tie-break sigma {sigma:g}") if s)
+        title = f"Settling dynamics ({_describe_context(ctx)}" + (f"; {settings})" if settings else ")")
+    fig.suptitle(title, fontsize=10)
+    from matplotlib.lines import Line2D
+    path_h = Line2D([], [], marker="o", ms=2, color=COLOURS["settling"], label="settling state at that step")
+    _legend_below(fig, [path_h, *scene_handles()], ncol=6)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     return fig
 
 
@@ -167,13 +234,18 @@ def reduced_landscape(centres=((-0.4, 0.0), (0.4, 0.0)), lam_obs=80.0, lam_goal=
     for cx, cy in centres:
         d = np.sqrt((X - cx) ** 2 + (Y - cy) ** 2 + 1e-8)
         E += lam_obs * np.maximum(ENERGY_RADIUS - d, 0.0) ** 2
-    fig, ax = plt.subplots(figsize=(6, 4.6))
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
     cs = ax.contourf(X, Y, E, levels=40, cmap="viridis")
-    fig.colorbar(cs, ax=ax, label="energy")
+    fig.colorbar(cs, ax=ax, label=f"E(p) = {lam_obs:g} sum relu({ENERGY_RADIUS:.2f} - d)^2 + {lam_goal:g} |p - B|^2")
     for cx, cy in centres:
         ax.add_patch(Circle((cx, cy), RADIUS, fill=False, color="w", lw=1))
+        ax.add_patch(Circle((cx, cy), ENERGY_RADIUS, fill=False, color="w", ls="--", lw=0.8))
+    ax.plot(*GOAL, "w*", ms=10)
+    ax.set_xlabel("x of the point p")
+    ax.set_ylabel("y of the point p")
     ax.set_aspect("equal")
-    ax.set_title("Reduced 2-D landscape (one point; intuition only)", fontsize=10)
+    ax.set_title("Reduced 2-D landscape of one point p (intuition only)\n"
+                 "white: obstacle (solid) and barrier radius 0.30 (dashed); star: goal B", fontsize=9)
     return fig
 
 
@@ -197,16 +269,20 @@ def settling_animation(ctx, traj, path: Path, every: int = 2, fps: int = 20) -> 
     return path
 
 
-def bench(rows: list) -> plt.Figure:
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-    for dtype in sorted({r["dtype"] for r in rows}):
-        pts = [r for r in rows if r["dtype"] == dtype]
+def bench(rows: list, *, title: str | None = None) -> plt.Figure:
+    """Throughput and memory of ``settle`` against the batch size: one colour per dtype, the best
+    pass solid and the median dotted; ``title`` (default: the number of steps) above both panels."""
+    fig, axes = plt.subplots(1, 2, figsize=(9.5, 3.8))
+    for i, dtype in enumerate(sorted({r["dtype"] for r in rows}, reverse=True)):     # float64 first
+        pts = sorted((r for r in rows if r["dtype"] == dtype), key=lambda r: r["batch"])
         b = [r["batch"] for r in pts]
-        axes[0].plot(b, [r["context_steps_per_s"] for r in pts], "o-", label=f"{dtype} (best)")
-        axes[0].plot(b, [r["context_steps_per_s_median"] for r in pts], "x:", label=f"{dtype} (median)")
+        c = f"C{i}"
+        axes[0].plot(b, [r["context_steps_per_s"] for r in pts], "o-", color=c, label=f"{dtype}, best pass")
+        axes[0].plot(b, [r["context_steps_per_s_median"] for r in pts], "x:", color=c, label=f"{dtype}, median pass")
         if all(r["settle_peak_over_inputs_mib"] is not None for r in pts):
-            axes[1].plot(b, [max(r["settle_peak_over_inputs_mib"], 1e-3) for r in pts], "o-", label=f"{dtype}: settle() working memory")
-            axes[1].plot(b, [r["peak_rss_mib"] for r in pts], "x:", label=f"{dtype}: process peak RSS")
+            axes[1].plot(b, [max(r["settle_peak_over_inputs_mib"], 1e-3) for r in pts], "o-", color=c,
+                         label=f"{dtype}: settle()'s own working memory")
+            axes[1].plot(b, [r["peak_rss_mib"] for r in pts], "x:", color=c, label=f"{dtype}: process peak RSS")
     axes[0].axhline(1e6, color="r", ls=":", lw=0.8, label="target 1e6")
     for ax in axes:
         ax.set_xscale("log")
@@ -216,43 +292,96 @@ def bench(rows: list) -> plt.Figure:
     axes[0].set_ylabel("context-steps / s")
     axes[1].set_ylabel("MiB")
     axes[0].set_title("settle() throughput", fontsize=10)
-    axes[1].set_title("peak resident memory", fontsize=10)
+    axes[1].set_title("peak resident memory (fresh process per point)", fontsize=10)
+    steps = sorted({r.get("steps") for r in rows if r.get("steps") is not None})
+    if title is None and steps:
+        title = f"settle() on the analytic energy, {', '.join(map(str, steps))} steps per pass"
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
 
 
-def context_grid(ctx, paths: dict, max_contexts: int = 6) -> plt.Figure:
-    """Up to ``max_contexts`` contexts side by side, each with every labelled path overlaid."""
+def _grid_styles(labels) -> dict:
+    """Line style per label of ``context_grid``. Labels ``"proposal+energy"`` get one colour per energy
+    and one style per proposal: the first proposal thick, solid and pale underneath, later ones thin
+    and dashed on top, so that two nearly equal paths (the MLP proposal is close to the mean) both
+    show. Any other label gets its own colour."""
+    labels = list(labels)
+    parts = [lab.split("+", 1) for lab in labels]
+    if not labels or any(len(p) != 2 for p in parts):
+        return {lab: dict(color=f"C{i}", lw=1.2, ls="-", alpha=1.0, zorder=3) for i, lab in enumerate(labels)}
+    proposals = list(dict.fromkeys(p for p, _ in parts))
+    energies = list(dict.fromkeys(e for _, e in parts))
+    looks = [dict(lw=3.2, ls="-", alpha=0.45), dict(lw=1.2, ls="--", alpha=1.0), dict(lw=1.0, ls=":", alpha=1.0)]
+    return {lab: dict(color=f"C{energies.index(e)}", zorder=3 + proposals.index(p),
+                      **looks[min(proposals.index(p), len(looks) - 1)]) for lab, (p, e) in zip(labels, parts)}
+
+
+def context_grid(ctx, paths: dict, max_contexts: int = 6, *, title: str | None = None) -> plt.Figure:
+    """Up to ``max_contexts`` contexts side by side, each with every labelled path overlaid. An
+    invalid path (the validity rule of ``tasks.geometric``) gets an x at its waypoint closest to an
+    obstacle; the axes grow to show every path whole."""
+    from matplotlib.lines import Line2D
+
+    from settling.tasks.geometric import is_valid
     n = min(len(ctx), max_contexts)
-    fig, axes = plt.subplots(1, n, figsize=(2.8 * n, 2.6))
-    for b, ax in enumerate(np.atleast_1d(axes)):
-        draw_scene(ax, ctx.centres[b], title=f"context {int(ctx.seeds[b])}")
-        for i, (label, wp) in enumerate(paths.items()):
+    styles = _grid_styles(paths)
+    fig, axes = plt.subplots(1, n, figsize=(2.9 * n, 3.2), squeeze=False)
+    shown = ctx[torch.arange(n, device=ctx.centres.device)]
+    like = dict(dtype=ctx.centres.dtype, device=ctx.centres.device)
+    valid = {label: _np(is_valid(torch.as_tensor(_np(wp[:n]), **like), shown)) for label, wp in paths.items()}
+    ymax = max([1.0] + [float(np.abs(_np(wp[:n])[..., 1]).max()) + 0.08 for wp in paths.values()])
+    for b, ax in enumerate(axes[0]):
+        ok = sum(bool(v[b]) for v in valid.values())
+        draw_scene(ax, ctx.centres[b], title=f"context seed {int(ctx.seeds[b])}: {ok}/{len(paths)} valid")
+        centres = _np(ctx.centres[b]).reshape(-1, 2)
+        for label, wp in paths.items():
             wp = _np(wp[b])
-            ax.plot(wp[:, 0], wp[:, 1], "o-", ms=1.5, lw=1, color=f"C{i}", label=label if b == 0 else None)
-    fig.legend(loc="lower center", ncol=max(1, len(paths)), fontsize=8)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+            st = styles[label]
+            ax.plot(wp[:, 0], wp[:, 1], **st)
+            if not valid[label][b]:
+                k = int((np.linalg.norm(wp[:, None, :] - centres[None], axis=-1).min(1)).argmin())
+                ax.plot(wp[k, 0], wp[k, 1], "x", color=st["color"], ms=9, mew=2.2, zorder=10)
+        ax.set_ylim(-ymax, ymax)
+        if b:
+            ax.set_ylabel("")
+    handles = [Line2D([], [], **{k: v for k, v in st.items() if k != "zorder"}, label=label)
+               for label, st in styles.items()]
+    handles += [Line2D([], [], ls="none", marker="x", color="k", ms=8, mew=2, label="invalid path (at its worst waypoint)"),
+                *scene_handles()]
+    _legend_below(fig, handles, ncol=min(len(handles), 6))
+    rows = -(-len(handles) // min(len(handles), 6))
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.045 * rows + 0.02, 1, 1))
     return fig
 
 
-def landscape_slices(energies: dict, ctx, space, knots=(2, 4), extent=1.2, n=61) -> plt.Figure:
+def landscape_slices(energies: dict, ctx, space, knots=(2, 4), extent=1.2, n=61, *,
+                     cbar_label: str | None = None) -> plt.Figure:
     """Each energy on a 2-D slice of state space: the heights at knots x = -0.4 and x = +0.4
-    (the two obstacles), all other heights 0. Four basins = above/below each obstacle."""
+    (the two obstacles), all other heights 0. Four basins = above/below each obstacle. Each panel has
+    its own colour scale (a critic's units are arbitrary), labelled ``cbar_label``."""
     g = torch.linspace(-extent, extent, n, dtype=torch.float64)
     A, B = torch.meshgrid(g, g, indexing="xy")
     states = torch.zeros(n * n, space.dim, dtype=torch.float64)
     states[:, knots[0]], states[:, knots[1]] = A.reshape(-1), B.reshape(-1)
     rep = ctx[torch.zeros(n * n, dtype=torch.long)]
+    knot_x = getattr(space, "knots", None)
+    kx = [f"{knot_x[k]:+.2f}" if knot_x is not None else f"knot {k}" for k in knots]
     fig, axes = plt.subplots(1, len(energies), figsize=(4.2 * len(energies), 3.6))
     for ax, (name, energy) in zip(np.atleast_1d(axes), energies.items()):
         with torch.no_grad():
             E = _np(energy(states, rep)).reshape(n, n)
         cs = ax.contourf(_np(A), _np(B), E, levels=30, cmap="viridis")
-        fig.colorbar(cs, ax=ax)
-        ax.set_xlabel("height at x = -0.4")
-        ax.set_ylabel("height at x = +0.4")
+        fig.colorbar(cs, ax=ax, label=cbar_label or "E(s, c) on the slice (own scale per panel)")
+        ax.set_xlabel(f"spline height at x = {kx[0]}")
+        ax.set_ylabel(f"spline height at x = {kx[1]}")
         ax.set_title(name, fontsize=10)
         ax.set_aspect("equal")
+    fig.suptitle(f"Energies on a 2-D slice of the state space: the spline heights at x = {kx[0]} and x = {kx[1]} vary, "
+                 f"every other height is 0 ({_describe_context(ctx)})", fontsize=9)
     fig.tight_layout()
     return fig
 

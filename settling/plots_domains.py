@@ -138,6 +138,7 @@ def semantic_embedding(b: dict) -> plt.Figure:
     ax_m.plot(lam, b["settled"]["margin"], "-", color=COLOURS["settling"], label="settling: top-2 weight margin")
     ax_m.plot(lam, b["settled"]["committed"], ":", color=COLOURS["settling"], label="settling: committed fraction")
     ax_m.set_xlabel("ambiguity lambda")
+    ax_m.set_ylabel("mean top-2 weight margin; fraction committed")
     ax_m.legend(fontsize=8)
     ax_m.set_title("Margin between the top two candidates", fontsize=10)
     for row in b["per_item"]["m_static"]:
@@ -154,7 +155,9 @@ def semantic_embedding(b: dict) -> plt.Figure:
     ax_i.plot([], [], "-", color=COLOURS["settling"], label="settled, per item")
     ax_i.set_xlabel("ambiguity lambda")
     ax_i.set_ylabel("p_ground truth - p_hard distractor")
-    ax_i.legend(fontsize=7, loc="lower left")
+    ax_i.axhline(0.0, color="0.5", lw=0.6, ls=":")
+    # below the axes: the per-item curves fill the panel, any legend inside would cover them
+    ax_i.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     ax_i.set_title("Per-item branch (measured)", fontsize=10)
     fig.tight_layout()
     return fig

@@ -32,22 +32,58 @@ def validity_vs_k(ks, per_k: dict, labels: dict) -> plt.Figure:
     return fig
 
 
+def _spread(points, factor: float = 1.12) -> list:
+    """x positions for (x, y) points: those that coincide (same x within 1%, same y within 0.005) are
+    spread symmetrically around their x by powers of ``factor`` (the x axis is logarithmic)."""
+    xs = [x for x, _ in points]
+    groups: list[list[int]] = []
+    for i, (x, y) in enumerate(points):
+        for g in groups:
+            x0, y0 = points[g[0]]
+            if abs(x - x0) <= 0.01 * max(abs(x0), 1e-12) and abs(y - y0) <= 0.005:
+                g.append(i)
+                break
+        else:
+            groups.append([i])
+    for g in groups:
+        for j, i in enumerate(g):
+            xs[i] = points[i][0] * factor ** (j - (len(g) - 1) / 2)
+    return xs
+
+
+MARKERS = "osD^vP*Xhp<>"
+
+
 def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
     """Validity against network evaluations per context at K = k: each method a point, each settling
-    method also a curve over its number of steps. Marker size grows with the median length ratio."""
+    method also a curve over its number of steps. Methods that land on the same point are drawn side
+    by side (offset along x, each its own marker) and named in a note."""
+    from collections import Counter
     fig, ax = plt.subplots(figsize=(9, 4))
-    for i, (name, r) in enumerate(row["methods"].items()):
-        x = max(r["net_evals_per_context"], r["grad_evals_per_context"], 1)
-        ax.scatter([x], [r["validity"]], color=f"C{i}", s=40, zorder=3, label=labels[name][0])
+    names = list(row["methods"])
+    pts = [(max(r["net_evals_per_context"], r["grad_evals_per_context"], 1), r["validity"]) for r in row["methods"].values()]
+    xs = _spread(pts)
+    for i, name in enumerate(names):
         if name in sweep:
-            pts = sweep[name]
-            ax.plot([max(p["net_evals_per_context"], p["steps"], 1) for p in pts], [p["validity"] for p in pts],
+            curve = sweep[name]
+            ax.plot([max(p["net_evals_per_context"], p["steps"], 1) for p in curve], [p["validity"] for p in curve],
                     "--", color=f"C{i}", lw=1, alpha=0.7)
+        ax.scatter([xs[i]], [pts[i][1]], color=f"C{i}", marker=MARKERS[i % len(MARKERS)], s=45, zorder=3,
+                   edgecolors="k", linewidths=0.4, label=labels[name][0])
+    shared = Counter((round(x, 6), round(y, 3)) for x, y in pts)
+    notes = []
+    for (x, y), c in shared.items():
+        if c > 1:
+            who = [labels[n][0] for n, p in zip(names, pts) if (round(p[0], 6), round(p[1], 3)) == (x, y)]
+            notes.append(f"drawn side by side, same point\n({x:g} evals, validity {y:.3f}):\n  " + "\n  ".join(who))
+    if notes:   # under the legend, outside the axes, so that it covers no point
+        ax.text(1.02, 0.0, "\n".join(notes), transform=ax.transAxes, fontsize=6.5, va="bottom", color="0.25")
     ax.set_xscale("log")
     ax.set_xlabel("network (or energy-gradient) evaluations per context")
     ax.set_ylabel(f"validity at K = {k}")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3, which="both")
+    ax.plot([], [], "--", color="0.4", lw=1, label="settling method over its number of steps")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return fig
@@ -58,8 +94,8 @@ def draw_slalom(ax, centres, radii, mask, clearance=0.02, title=None) -> None:
         if m > 0:
             ax.add_patch(Circle((cx, cy), r, color="0.35", alpha=0.6, lw=0))
             ax.add_patch(Circle((cx, cy), r + clearance, fill=False, ls=":", color="0.2", lw=0.7))
-    ax.plot(-1, 0, "ko", ms=4)
-    ax.plot(1, 0, "k*", ms=8)
+    ax.plot(-1, 0, "ko", ms=4, zorder=5)
+    ax.plot(1, 0, "k*", ms=8, zorder=5)
     ax.set_xlim(-1.1, 1.1)
     ax.set_ylim(-0.6, 0.6)
     ax.set_aspect("equal")
@@ -67,21 +103,44 @@ def draw_slalom(ax, centres, radii, mask, clearance=0.02, title=None) -> None:
         ax.set_title(title, fontsize=9)
 
 
-def examples(ctx, paths: dict, labels: dict) -> plt.Figure:
-    """One row per method, one column per context: the method's path (solid: valid, dashed: not)."""
-    from settling.envs.slalom import is_valid
+def examples(ctx, paths: dict, labels: dict, *, k: int | None = None, clearance: float = 0.02) -> plt.Figure:
+    """One row per method, one column per context: the method's path, solid when valid (every waypoint
+    at least ``clearance`` from every obstacle), dashed when not; the legend says so. The title names
+    K, the number of obstacles (``k``, else read from ``ctx.mask``)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    from settling.tasks.slalom import is_valid
     n, m = len(ctx), len(paths)
-    fig, axes = plt.subplots(m, n, figsize=(2.6 * n, 1.7 * m), squeeze=False)
+    if k is None:
+        counts = sorted({int(c) for c in _np(ctx.mask).sum(1)})
+        k_text = str(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+    else:
+        k_text = str(k)
+    ymax = max([0.6] + [float(np.abs(_np(wp[:n])[..., 1]).max()) + 0.05 for wp in paths.values()])
+    row_h = 2.6 * (2 * ymax) / 2.2 + 0.25                  # an equal-aspect panel 2.6 in wide, plus a title
+    fig, axes = plt.subplots(m, n, figsize=(2.6 * n, row_h * m + 0.8), squeeze=False)
     for i, (name, wp) in enumerate(paths.items()):
-        ok = _np(is_valid(wp[:n], ctx))
+        ok = _np(is_valid(wp[:n], ctx, clearance))
         for b in range(n):
             ax = axes[i, b]
-            draw_slalom(ax, ctx.centres[b], ctx.radii[b], ctx.mask[b], title=f"seed {int(ctx.seeds[b])}" if i == 0 else None)
+            draw_slalom(ax, ctx.centres[b], ctx.radii[b], ctx.mask[b], clearance=clearance,
+                        title=f"seed {int(ctx.seeds[b])}" if i == 0 else None)
             p = _np(wp[b])
             ax.plot(p[:, 0], p[:, 1], "-" if ok[b] else "--", color=f"C{i}", lw=1.2)
+            ax.set_ylim(-ymax, ymax)
             ax.set_xticks([])
             ax.set_yticks([])
             if b == 0:
-                ax.set_ylabel(labels[name][0], fontsize=6, rotation=0, ha="right", va="center")
-    fig.tight_layout()
+                ax.set_ylabel(f"{labels[name][0]}\n({int(ok.sum())}/{n} valid)", fontsize=6, rotation=0,
+                              ha="right", va="center")
+    handles = [Line2D([], [], ls="-", color="0.2", lw=1.2, label="valid path"),
+               Line2D([], [], ls="--", color="0.2", lw=1.2, label="invalid path"),
+               Line2D([], [], ls="none", marker="o", color="k", ms=4, label="start (-1, 0)"),
+               Line2D([], [], ls="none", marker="*", color="k", ms=8, label="goal (1, 0)"),
+               Patch(color="0.35", alpha=0.6, lw=0, label="obstacle"),
+               Line2D([], [], ls=":", color="0.2", lw=0.7, label=f"validity limit (radius + {clearance:g})")]
+    fig.suptitle(f"Example paths, K = {k_text} obstacles (one row per method, one column per context)", fontsize=9)
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0.45 / fig.get_figheight(), 1, 1))
     return fig

@@ -10,18 +10,28 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Optional
 
 import torch
-from hydra.utils import instantiate
+from hydra.utils import get_class, instantiate
 from omegaconf import OmegaConf
 
+from settling import plots
 from settling.checkpoints import read_checkpoint, save_checkpoint
-from settling.data import check_data_config, load_or_build, training_contexts
-from settling.envs.geometric import is_valid
+from settling.data import check_data_config, load_or_build, proposal_demonstrations, training_contexts
 from settling.errors import ConfigError, TrainingError, require
+from settling.learning.trainers import train_on_demonstrations
+from settling.methods.settling import Settling, operator_config
+from settling.states import make_state_space
+from settling.tasks.geometric import (
+    NOMINAL_CENTRES,
+    ConditionalMean,
+    GeometricContext,
+    custom_contexts,
+    is_valid,
+)
 
 
 @dataclass
@@ -210,7 +220,6 @@ def train_proposal(cfg, out_dir) -> dict:
         return out
 
     def figures():
-        from settling import plots
         ctx = training_contexts(cfg.data, 6)
         with torch.no_grad():
             paths = model.space.decode(model(ctx.features().float()).double())
@@ -268,18 +277,14 @@ def train_critic(cfg, out_dir) -> dict:
     hard = {"states": None, "step": 0}
 
     def mine(gen):
-        from settling.methods import Settling, operator_config
-        from settling.proposals import ConditionalMean
         idx = torch.randperm(C, generator=gen)[: lc.hard_contexts]
         ctx = _train_ctx(tr, idx)
-        op = operator_config(cfg)
-        method = Settling(_space(cfg), ConditionalMean(_space(cfg)), model, op)
-        interior = ~_space(cfg).pin(ctx.start, ctx.goal).mask
-        eps = op.sigma * torch.randn(len(idx), D, generator=gen, dtype=torch.float64) * interior
-        wp, info = method(ctx, tie_break=eps)
-        bad = ~is_valid(wp, ctx)
+        # The same Settling method as at evaluation, its tie-break drawn from the training generator.
+        op = replace(operator_config(cfg), tie_break="generator")
+        out = Settling(_space(cfg), ConditionalMean(_space(cfg)), model, op)(ctx, gen)
+        bad = ~is_valid(out.paths, ctx)
         states = hard["states"] if hard["states"] is not None else neg.clone()
-        states[idx[bad], 0] = info["state"][bad].float()   # the mined state replaces one negative slot
+        states[idx[bad], 0] = out.info["state"][bad].float()   # the mined state replaces one negative slot
         hard["states"] = states
         return int(bad.sum())
 
@@ -307,17 +312,11 @@ def train_critic(cfg, out_dir) -> dict:
         return {"ranking_accuracy": ranking_accuracy(model, ho or tr)}
 
     def figures():
-        from settling import plots
-        from settling.envs.geometric import NOMINAL_CENTRES, custom_contexts
-        from settling.methods import Settling, operator_config
-        from settling.proposals import ConditionalMean
         space = _space(cfg)
         nominal = custom_contexts([NOMINAL_CENTRES])
         ctx = _train_ctx(tr, torch.arange(6))
-        op = operator_config(cfg)
-        eps = op.sigma * torch.randn(6, D, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-        eps = eps * (~space.pin(ctx.start, ctx.goal).mask)
-        wp, _ = Settling(space, ConditionalMean(space), model, op)(ctx, tie_break=eps)
+        op = replace(operator_config(cfg), tie_break="generator")
+        wp = Settling(space, ConditionalMean(space), model, op)(ctx, torch.Generator().manual_seed(0)).paths
         return {"landscape": plots.landscape_slices({"critic": model}, nominal, space),
                 "settled_under_critic": plots.context_grid(ctx, {"settled (critic)": wp.detach()})}
 
@@ -328,11 +327,29 @@ def train_critic(cfg, out_dir) -> dict:
 
 
 def _space(cfg):
-    from settling.states import make_state_space
     return make_state_space(cfg.data.state)
 
 
 def _train_ctx(split: dict, idx: torch.Tensor):
-    from settling.envs.geometric import GeometricContext
     return GeometricContext(split["centres"][idx].double(), -(1 + idx).to(torch.int64))
 
+
+# --- the MDN, the DDPM and IBC on the paper's task -------------------------------------------------------
+def train_demonstration_model(cfg, out_dir) -> dict:
+    """Fit ``cfg.model`` (an MDN, a DDPM or an IBC energy) to the proposal's demonstrations."""
+    check_train_config(cfg)
+    tr, ho = proposal_demonstrations(cfg.data)
+    m = OmegaConf.create({"batch_size": cfg.trainer.batch_size, **OmegaConf.to_container(cfg.loss, resolve=True)})
+    _, result = train_on_demonstrations(lambda: instantiate(cfg.model, state=cfg.data.state), tr, ho, m, cfg.seed,
+                                        cfg, out_dir, {"state": cfg.data.state}, fit=fit)
+    return result
+
+
+def train(cfg, out_dir) -> dict:
+    """Train whichever model ``cfg.model`` names: the one function behind every training entry point."""
+    kind = getattr(get_class(cfg.model._target_), "kind", None)
+    if kind == "proposal":
+        return train_proposal(cfg, out_dir)
+    if kind == "critic":
+        return train_critic(cfg, out_dir)
+    return train_demonstration_model(cfg, out_dir)

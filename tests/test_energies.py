@@ -4,11 +4,18 @@ import pytest
 import torch
 from scipy.ndimage import gaussian_filter1d
 
-from settling.baselines import gaussian_smoothing_matrix
-from settling.energies import Endpoint, EnergySum, ObstacleBarrier, ProposalAnchor, ReleasedSmoothness, Smoothness
-from settling.energies.analytic import energy_and_grad
-from settling.envs.geometric import make_contexts
+from settling.energies import (
+    Endpoint,
+    EnergySum,
+    ObstacleBarrier,
+    ProposalAnchor,
+    ReleasedSmoothness,
+    Smoothness,
+)
+from settling.energies.base import energy_and_grad
+from settling.methods.baselines import gaussian_smoothing_matrix
 from settling.states import SplineHeights, Waypoints
+from settling.tasks.geometric import make_contexts
 
 
 def _state_near_obstacles(space, B=6, seed=0):

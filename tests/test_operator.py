@@ -3,9 +3,9 @@ import pytest
 import torch
 
 from settling.energies import Energy, EnergySum, ObstacleBarrier, ProposalAnchor
-from settling.envs.geometric import make_contexts, path_metrics
 from settling.operator import settle
 from settling.states import Pin, SplineHeights
+from settling.tasks.geometric import make_contexts, path_metrics
 
 
 class Bowl(Energy):

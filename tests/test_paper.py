@@ -7,7 +7,7 @@ import json
 import pytest
 
 from settling.experiments.paper import run_sweep, table_methods
-from settling.harness import contexts_from_cfg, evaluate, run_methods
+from settling.harness import contexts_from_cfg, evaluate, run_methods, task_from_cfg
 
 PAPER = {"mean": (0, 0.00000), "denoise": (100, 0.02631), "descent": (0, 0.03022),
          "descent_exact": (5, 0.0007), "settling": (99, 0.00092)}
@@ -29,7 +29,7 @@ def paper_cfg():
 
 @pytest.fixture(scope="module")
 def table(paper_cfg):
-    rows, raw = run_methods(table_methods(paper_cfg), contexts_from_cfg(paper_cfg))
+    rows, raw = run_methods(task_from_cfg(paper_cfg), table_methods(paper_cfg), contexts_from_cfg(paper_cfg))
     return {**rows, "_raw": raw}
 
 

@@ -15,9 +15,15 @@ import torch
 from scipy.optimize import minimize_scalar
 from scipy.stats import norm
 
-from settling.envs.sensor import (EvidenceMixtureEnergy, branch_amplitude, critical_separation, mean_energy,
-                                  sensor_contexts)
-from settling.harness import ConfigError, evaluate
+from settling.errors import ConfigError
+from settling.harness import evaluate
+from settling.tasks.sensor import (
+    EvidenceMixtureEnergy,
+    branch_amplitude,
+    critical_separation,
+    mean_energy,
+    sensor_contexts,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,7 +37,7 @@ def test_analytic_gradient_matches_central_differences_and_autograd(dim, lam, ce
     e, g = energy.energy_and_grad(s, ctx)
     torch.testing.assert_close(e, energy(s, ctx), rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(g, central_differences(lambda x: energy(x, ctx), s), rtol=1e-6, atol=1e-7)
-    from settling.energies.analytic import Energy
+    from settling.energies.base import Energy
     _, g_auto = Energy.energy_and_grad(energy, s, ctx)
     torch.testing.assert_close(g, g_auto, rtol=1e-10, atol=1e-12)
 

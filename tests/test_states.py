@@ -3,7 +3,12 @@ import numpy as np
 import torch
 from scipy.interpolate import CubicSpline
 
-from settling.states import PAPER_KNOTS, SplineHeights, Waypoints, clamped_cubic_spline_basis
+from settling.states import (
+    PAPER_KNOTS,
+    SplineHeights,
+    Waypoints,
+    clamped_cubic_spline_basis,
+)
 
 
 def test_spline_basis_equals_scipy_clamped_cubic_spline():

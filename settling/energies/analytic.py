@@ -1,4 +1,4 @@
-"""Analytic consistency energies of the geometric task, each with its closed-form gradient.
+"""Analytic consistency energies of paths, each with its closed-form gradient.
 
 Every energy is an ``nn.Module`` called as ``energy(state, context) -> (B,)``. An energy may also
 implement ``energy_and_grad(state, context) -> ((B,), (B, D))``; the base class falls back to
@@ -9,24 +9,12 @@ space's linear ``decode`` / ``pullback`` pair (see ``settling.states``).
 """
 from __future__ import annotations
 
-from typing import Sequence
-
 import torch
-from torch import nn
 
-from settling.envs.geometric import ENERGY_RADIUS
+from settling.energies.base import Energy
 from settling.states import StateSpace
 
-
-class Energy(nn.Module):
-    """Base class: ``forward`` gives (B,) energies; ``energy_and_grad`` adds (B, D) gradients."""
-
-    def energy_and_grad(self, state: torch.Tensor, context) -> tuple[torch.Tensor, torch.Tensor]:
-        with torch.enable_grad():
-            s = state.detach().requires_grad_(True)
-            energy = self(s, context)
-            (grad,) = torch.autograd.grad(energy.sum(), s)
-        return energy.detach(), grad
+PAPER_ENERGY_RADIUS = 0.30   # the paper task's barrier radius: obstacle radius 0.25 + a 0.05 safety margin
 
 
 class WaypointEnergy(Energy):
@@ -73,7 +61,7 @@ class ObstacleBarrier(WaypointEnergy):
     are slow, so nothing here builds a (B, N, K, 2) tensor.
     """
 
-    def __init__(self, space: StateSpace, weight: float = 80.0, radius: float = ENERGY_RADIUS, eps: float = 1e-8,
+    def __init__(self, space: StateSpace, weight: float = 80.0, radius: float = PAPER_ENERGY_RADIUS, eps: float = 1e-8,
                  margin: float = 0.05):
         super().__init__(space, weight)
         self.radius, self.eps, self.margin = float(radius), float(eps), float(margin)
@@ -203,54 +191,3 @@ class ReleasedSmoothness(Smoothness):
         r[..., 2:n - 1] -= 2.0 * d2[..., : n - 3]
         r[..., 3:n - 1] += d2[..., : n - 4]
         return 2.0 * self.weight * r
-
-
-class ProposalAnchor(Energy):
-    """weight * |s - a|^2, with a = ``context.anchor`` (the proposal, or the tie-broken init)."""
-
-    def __init__(self, weight: float = 0.05):
-        super().__init__()
-        self.weight = float(weight)
-
-    def forward(self, state, context):
-        return self.weight * (state - context.anchor).pow(2).sum(1)
-
-    def energy_and_grad(self, state, context):
-        diff = state - context.anchor
-        return self.weight * diff.pow(2).sum(1), 2.0 * self.weight * diff
-
-
-class EnergySum(Energy):
-    """A weighted sum of energies; the gradient is the same weighted sum of theirs."""
-
-    def __init__(self, terms: Sequence[nn.Module], weights: Sequence[float] | None = None):
-        super().__init__()
-        self.terms = nn.ModuleList(terms)
-        self.weights = [1.0] * len(self.terms) if weights is None else [float(w) for w in weights]
-        if len(self.weights) != len(self.terms):
-            raise ValueError(f"EnergySum got {len(self.terms)} terms but {len(self.weights)} weights")
-
-    def forward(self, state, context):
-        return sum(w * term(state, context) for w, term in zip(self.weights, self.terms))
-
-    def energy_and_grad(self, state, context):
-        total_e, total_g = None, None
-        for w, term in zip(self.weights, self.terms):
-            e, g = energy_and_grad(term, state, context)
-            e, g = (e, g) if w == 1.0 else (w * e, w * g)
-            total_e = e if total_e is None else total_e + e
-            total_g = g if total_g is None else total_g + g
-        return total_e, total_g
-
-
-def energy_and_grad(energy, state, context, mode: str = "auto"):
-    """(B,) energies and (B, D) gradients of any energy callable.
-
-    ``mode='auto'`` uses the energy's own ``energy_and_grad`` when it has one (analytic), else
-    autograd; ``mode='autograd'`` always differentiates ``forward``.
-    """
-    if mode == "auto" and hasattr(energy, "energy_and_grad"):
-        return energy.energy_and_grad(state, context)
-    if mode not in ("auto", "autograd"):
-        raise ValueError(f"gradient mode must be 'auto' or 'autograd', got {mode!r}")
-    return Energy.energy_and_grad(energy, state, context)

@@ -6,13 +6,21 @@
 - wall time of Table 2 + the 1,200-run sweep: numpy, context by context, central-difference
   gradients as released (``loop``), and the batched torch harness (``batched``); both count
   successes, so the speed-up is over the same results;
-- throughput of ``settle`` in context-steps per second at each batch size;
+- throughput of ``settle`` in context-steps per second at each batch size (best and median of
+  ``bench.repeats`` timed passes after one warm-up), and in float32 at the largest batch size only;
 - peak resident memory of ``settle`` at each batch size, each in a fresh subprocess (Linux
   VmHWM), so that no allocator cache from another run hides or inflates it.
+
+The default (``configs/experiment/bench.yaml``) is sized to finish in about 2-3 minutes on a loaded
+2-core machine: the Python loop runs ``bench.loop_contexts`` = 10 contexts per point and its time is
+extrapolated linearly to ``contexts.n`` (flagged in the output), and batch 1e5 is left out (add it
+with ``bench.batch_sizes=[100,1000,10000,100000]``). The run states its own wall time and the load
+average it ran under, since both move every number here.
 """
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -22,12 +30,16 @@ import numpy as np
 import torch
 from scipy.ndimage import gaussian_filter1d
 
-from settling.envs.geometric import make_contexts, waypoint_x
 from settling.experiments.paper import run_sweep, table_methods
-from settling.harness import contexts_from_cfg, run_methods, torch_dtype, write_json
+from settling.harness import contexts_from_cfg, run_methods, task_from_cfg, torch_dtype, write_json
+from settling.logs import get_logger
 from settling.operator import settle
+from settling.progress import progress
 from settling.reporting import Reporter
 from settling.states import SplineHeights
+from settling.tasks.geometric import make_contexts, waypoint_x
+
+log = get_logger(__name__)
 
 # --- the loop reference: one context at a time, numpy, as released (evidence-I.md) -------------
 X = waypoint_x(40)
@@ -119,7 +131,8 @@ def loop_descent(centres, seed):
 
 def loop_reference(cfg, n_contexts: int) -> dict:
     """Table 2 (denoise, descent, settling; the mean needs no compute) and the sweep, one context
-    at a time. With ``n_contexts`` < 100 the time is extrapolated linearly and flagged."""
+    at a time. With ``n_contexts`` < ``contexts.n`` the time is extrapolated linearly to
+    ``contexts.n`` contexts (each context costs the same) and flagged."""
     basis = SplineHeights().basis.numpy()
     seeds = list(range(cfg.contexts.first_seed, cfg.contexts.first_seed + n_contexts))
     t0 = time.perf_counter()
@@ -137,8 +150,10 @@ def loop_reference(cfg, n_contexts: int) -> dict:
         cs = make_contexts(seeds, jitter).centres.numpy()
         sweep.append(sum(loop_settling(cs[b], s, sigma, basis) for b, s in enumerate(seeds)))
     sweep_s = time.perf_counter() - t0
-    scale = 100 / n_contexts
-    return {"n_contexts": n_contexts, "extrapolated": n_contexts < 100, "table_s": table_s * scale,
+    full = int(cfg.contexts.n)
+    scale = full / n_contexts
+    return {"n_contexts": n_contexts, "extrapolated_to": full, "extrapolated": n_contexts < full,
+            "measured_s": table_s + sweep_s, "table_s": table_s * scale,
             "sweep_s": sweep_s * scale, "total_s": (table_s + sweep_s) * scale, "counts": counts, "sweep_counts": sweep}
 
 
@@ -147,7 +162,7 @@ def batched_reference(cfg, repeats: int) -> dict:
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        table, _ = run_methods(table_methods(cfg), contexts_from_cfg(cfg))
+        table, _ = run_methods(task_from_cfg(cfg), table_methods(cfg), contexts_from_cfg(cfg))
         t1 = time.perf_counter()
         sweep = run_sweep(cfg)
         t2 = time.perf_counter()
@@ -171,8 +186,8 @@ def _rss_kib(field: str) -> int | None:
 
 def _settle_inputs(batch: int, dtype: torch.dtype, jitter: float, device: str, op):
     """The analytic operator's inputs for ``batch`` protocol contexts (seeds 0..batch-1)."""
-    from settling.methods import Settling, analytic_constraint
-    from settling.proposals import ConditionalMean
+    from settling.methods.settling import Settling
+    from settling.tasks.geometric import ConditionalMean, analytic_constraint
     space = SplineHeights().to(device=device, dtype=dtype)
     method = Settling(space, ConditionalMean(space), analytic_constraint(space, op), op)
     ctx = make_contexts(range(batch), jitter, dtype=dtype, device=device)
@@ -184,8 +199,8 @@ def _settle_inputs(batch: int, dtype: torch.dtype, jitter: float, device: str, o
     return lambda steps: settle(h0, ctx, method.energy, steps=steps, lr=op.lr, tie_break=eps, clip=op.clip, pin=pin)
 
 
-def throughput(cfg, batch: int, dtype: torch.dtype, steps: int, repeats: int) -> dict:
-    from settling.methods import operator_config
+def throughput(cfg, batch: int, dtype: torch.dtype, steps: int, repeats: int, memory: bool = True) -> dict:
+    from settling.methods.settling import operator_config
     run = _settle_inputs(batch, dtype, cfg.contexts.jitter, cfg.device, operator_config(cfg))
     run(steps)                                          # warm-up: allocator, caches
     times = []
@@ -201,24 +216,32 @@ def throughput(cfg, batch: int, dtype: torch.dtype, steps: int, repeats: int) ->
     return {"batch": batch, "dtype": str(dtype).replace("torch.", ""), "steps": steps,
             "seconds_best": best, "seconds_median": median,
             "context_steps_per_s": batch * steps / best, "context_steps_per_s_median": batch * steps / median,
-            **peak_memory(batch, dtype, steps, cfg.contexts.jitter, cfg.device)}
+            **(peak_memory(batch, dtype, steps, cfg.contexts.jitter, cfg.device) if memory else
+               {"peak_rss_mib": None, "settle_peak_over_inputs_mib": None})}
 
 
 def peak_memory(batch: int, dtype: torch.dtype, steps: int, jitter: float, device: str) -> dict:
-    """Peak RSS of one settle() call in a fresh interpreter: total, and over the inputs' baseline."""
+    """Peak RSS of one settle() call in a fresh interpreter: total, and over the inputs' baseline.
+
+    The child runs on this process's torch thread count: left at torch's default on a loaded 2-core
+    machine, its OpenMP threads oversubscribe the cores and one batch-1e4 child took 67 s instead of 6 s."""
     if device != "cpu":
         return {"peak_rss_mib": None, "settle_peak_over_inputs_mib": None}
-    args = json.dumps([batch, str(dtype).replace("torch.", ""), steps, jitter])
+    threads = torch.get_num_threads()
+    args = json.dumps([batch, str(dtype).replace("torch.", ""), steps, jitter, threads])
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     out = subprocess.run([sys.executable, "-m", "settling.experiments.bench", "--peak-memory", args],
-                         capture_output=True, text=True, timeout=600)
+                         capture_output=True, text=True, timeout=600, env=env)
     if out.returncode != 0:
         return {"peak_rss_mib": None, "settle_peak_over_inputs_mib": None, "error": out.stderr.strip()[-200:]}
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _peak_memory_child(args: str) -> None:
-    from settling.methods import OperatorConfig
-    batch, dtype, steps, jitter = json.loads(args)
+    from settling.methods.settling import OperatorConfig
+    batch, dtype, steps, jitter, *threads = json.loads(args)
+    if threads:
+        torch.set_num_threads(int(threads[0]))
     run = _settle_inputs(batch, getattr(torch, dtype), jitter, "cpu", OperatorConfig())
     run(1)                                   # import-time and first-call allocations belong to the baseline
     base = _rss_kib("VmRSS")
@@ -232,24 +255,34 @@ def _mib(v) -> str:
     return "n/a" if v is None else f"{v:.0f} MiB"
 
 
+def _load() -> list | None:
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None
+
+
 def run(cfg, out_dir: Path) -> dict:
     b = cfg.bench
     if b.repeats < 1 or b.steps < 1 or not b.batch_sizes or min(b.batch_sizes) < 1:
-        from settling.harness import ConfigError
+        from settling.errors import ConfigError
         raise ConfigError("bench.repeats, bench.steps and every bench.batch_sizes entry must be >= 1")
-    from tqdm.auto import tqdm
+    t_start = time.perf_counter()
     result = {"experiment": "bench", "threads": torch.get_num_threads(), "device": cfg.device,
-              "torch": torch.__version__}
-    print("batched harness: Table 2 + 1,200-run sweep ...")
+              "torch": torch.__version__, "cpus": os.cpu_count(), "load_avg_start": _load()}
+    log.info(f"batched harness: Table 2 + 1,200-run sweep, best of {b.repeats} ...")
     result["batched"] = batched_reference(cfg, b.repeats)
+    dtype = torch_dtype(cfg.dtype)
+    points = [(int(batch), dtype) for batch in b.batch_sizes]
+    if dtype == torch.float64:     # float32 at the largest batch only: what halving the width buys
+        points.append((int(max(b.batch_sizes)), torch.float32))
     result["throughput"] = []
-    dtypes = [torch_dtype(cfg.dtype)] + ([torch.float32] if cfg.dtype == "float64" else [])
-    for dtype in dtypes:
-        for batch in tqdm(list(b.batch_sizes), desc=f"throughput {dtype}"):
-            result["throughput"].append(throughput(cfg, int(batch), dtype, b.steps, b.repeats))
+    for batch, dt in progress(points, desc="throughput"):
+        result["throughput"].append(throughput(cfg, batch, dt, b.steps, b.repeats))
     n_loop = min(int(b.loop_contexts), cfg.contexts.n)
     if n_loop > 0:
-        print(f"loop reference (numpy, one context at a time, {n_loop} contexts per point) ...")
+        log.info(f"loop reference (numpy, one context at a time, {n_loop} contexts per point"
+                 + (f", extrapolated to {cfg.contexts.n}" if n_loop < cfg.contexts.n else "") + ") ...")
         result["loop"] = loop_reference(cfg, n_loop)
         result["speedup_table_plus_sweep"] = result["loop"]["total_s"] / result["batched"]["total_s"]
     result["targets"] = {
@@ -258,18 +291,28 @@ def run(cfg, out_dir: Path) -> dict:
             t["batch"] == 10000 and t["dtype"] == "float64" and t["context_steps_per_s"] >= 1e6
             for t in result["throughput"]),
     }
+    result["wall_s"] = time.perf_counter() - t_start
+    result["load_avg_end"] = _load()
     write_json(Path(out_dir) / "bench.json", result)
     reporter = Reporter(out_dir, cfg)
+    bt = result["batched"]
     lines = ["| What | Value |", "|---|---|",
-             f"| Table 2 + sweep, batched (best of {b.repeats}) | {result['batched']['total_s']:.2f} s |"]
+             f"| Table 2 + sweep, batched (best of {b.repeats}) | {bt['total_s']:.2f} s (median {bt['total_s_median']:.2f} s) |"]
     if "loop" in result:
-        flag = " (extrapolated)" if result["loop"]["extrapolated"] else ""
-        lines.append(f"| Table 2 + sweep, Python loop{flag} | {result['loop']['total_s']:.1f} s |")
-        lines.append(f"| Speed-up | {result['speedup_table_plus_sweep']:.0f}x |")
+        lp = result["loop"]
+        flag = (f" ({lp['n_contexts']} contexts per point, measured {lp['measured_s']:.1f} s, extrapolated to "
+                f"{lp['extrapolated_to']})") if lp["extrapolated"] else ""
+        lines.append(f"| Table 2 + sweep, Python loop{flag} | {lp['total_s']:.1f} s |")
+        lines.append(f"| Speed-up{' (against the extrapolated loop)' if lp['extrapolated'] else ''} | "
+                     f"{result['speedup_table_plus_sweep']:.0f}x |")
     for t in result["throughput"]:
-        lines.append(f"| settle, batch {t['batch']}, {t['dtype']} | {t['context_steps_per_s']:.3g} context-steps/s "
-                     f"(median {t['context_steps_per_s_median']:.3g}); peak RSS {_mib(t['peak_rss_mib'])}, "
+        lines.append(f"| settle, batch {t['batch']}, {t['dtype']}, {t['steps']} steps | {t['context_steps_per_s']:.3g} "
+                     f"context-steps/s (median {t['context_steps_per_s_median']:.3g}); peak RSS {_mib(t['peak_rss_mib'])}, "
                      f"settle's own {_mib(t['settle_peak_over_inputs_mib'])} |")
+    load = lambda v: "n/a" if v is None else ", ".join(f"{x:.2f}" for x in v)      # noqa: E731
+    lines.append(f"| This benchmark's wall time | {result['wall_s']:.0f} s on {result['threads']} torch thread(s), "
+                 f"{result['cpus']} CPUs; load average (1, 5, 15 min) {load(result['load_avg_start'])} at the start, "
+                 f"{load(result['load_avg_end'])} at the end |")
     reporter.section("Benchmark", lines)
     from settling import plots
     reporter.figure("bench", plots.bench(result["throughput"]))

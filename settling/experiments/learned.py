@@ -15,16 +15,14 @@ import torch
 
 from settling import plots
 from settling.alignment import AlignmentRecorder, alignment_report
-from settling.baselines import direct_descent, mean_aggregate, stochastic_denoise
 from settling.checkpoints import load_model
-from settling.energies.analytic import EnergySum, ProposalAnchor
-from settling.envs.geometric import NOMINAL_CENTRES, custom_contexts, make_contexts
-from settling.experiments.paper import PAPER_TABLE, run_sweep
-from settling.harness import ConfigError, contexts_from_cfg, run_methods, torch_dtype
-from settling.methods import Settling, analytic_constraint, operator_config
-from settling.proposals import ConditionalMean
+from settling.energies.base import EnergySum, ProposalAnchor
+from settling.errors import ConfigError
+from settling.experiments.paper import PAPER_TABLE, baseline_methods, run_sweep
+from settling.harness import contexts_from_cfg, run_methods, task_from_cfg, torch_dtype
+from settling.methods.settling import Settling, operator_config
 from settling.reporting import Reporter
-from settling.states import make_state_space
+from settling.tasks.geometric import NOMINAL_CENTRES, custom_contexts, make_contexts
 
 PROPOSALS = ("mean", "mlp")
 ENERGIES = ("none", "analytic", "critic")
@@ -49,9 +47,10 @@ class Grid:
 
     def __init__(self, cfg, proposal, critic):
         self.op = operator_config(cfg)
-        self.space = make_state_space(self.op.state).to(device=cfg.device)
-        self.proposals = {"mean": ConditionalMean(self.space), "mlp": proposal}
-        self.energies = {"none": None, "analytic": analytic_constraint(self.space, self.op), "critic": critic}
+        self.task = task_from_cfg(cfg, self.op.state)
+        self.space = self.task.space
+        self.proposals = {"mean": self.task.mean_proposal(), "mlp": proposal}
+        self.energies = {"none": None, "analytic": self.task.analytic_energy(self.op), "critic": critic}
 
     def method(self, proposal: str, energy: str, *, sigma=None, step_hook=None) -> Settling:
         op = self.op if sigma is None else replace(self.op, sigma=sigma)
@@ -62,7 +61,7 @@ class Grid:
 
 def grid_rows(grid: Grid, ctx) -> tuple[dict, dict]:
     methods = {f"{p}.{e}": grid.method(p, e) for p in PROPOSALS for e in ENERGIES}
-    rows, raw = run_methods(methods, ctx)
+    rows, raw = run_methods(grid.task, methods, ctx)
     nested = {p: {e: rows[f"{p}.{e}"] for e in ENERGIES} for p in PROPOSALS}
     return nested, raw
 
@@ -86,7 +85,7 @@ def measure_alignment(cfg, grid: Grid, ctx) -> tuple[dict, dict]:
     recorder = AlignmentRecorder(analytic, grid.energies["analytic"], free, op.lr,
                                  lipschitz_iters=cfg.learned.lipschitz_iters)
     method = grid.method("mlp", "critic", step_hook=recorder)
-    _, info = method(ctx)
+    info = method(ctx).info
     rec = recorder.finish(info["state"], info["context"])
     return alignment_report(rec, tol=cfg.learned.alignment_tol), rec
 
@@ -98,8 +97,7 @@ def run(cfg, out_dir: Path) -> dict:
     dtype = torch_dtype(cfg.dtype)
     grid = Grid(cfg, proposal, critic)
     ctx = contexts_from_cfg(cfg)
-    baselines, _ = run_methods({"mean": mean_aggregate, "denoise": stochastic_denoise, "descent": direct_descent,
-                                "descent_exact": lambda c: direct_descent(c, exact=True)}, ctx)
+    baselines, _ = run_methods(grid.task, baseline_methods(), ctx)
     rows, raw = grid_rows(grid, ctx)
     timing["grid_s"] = time.perf_counter() - t0
     metrics = {"experiment": "learned", "checkpoints": {"proposal": cfg.proposal_ckpt, "critic": cfg.critic_ckpt},
@@ -110,7 +108,7 @@ def run(cfg, out_dir: Path) -> dict:
     held = make_contexts(range(cfg.learned.heldout_first_seed, cfg.learned.heldout_first_seed + cfg.learned.heldout_n),
                          cfg.learned.heldout_jitter, dtype=dtype, device=cfg.device)
     metrics["heldout"] = {"jitter": cfg.learned.heldout_jitter, "first_seed": cfg.learned.heldout_first_seed,
-                          **run_methods({"mean.analytic": grid.method("mean", "analytic"),
+                          **run_methods(grid.task, {"mean.analytic": grid.method("mean", "analytic"),
                                          "mlp.critic": grid.method("mlp", "critic"),
                                          "mlp.none": grid.method("mlp", "none")}, held)[0]}
     timing["heldout_s"] = time.perf_counter() - t0

@@ -12,14 +12,28 @@ import numpy as np
 import torch
 
 from settling import plots
-from settling.baselines import direct_descent, mean_aggregate, stochastic_denoise
-from settling.envs.geometric import (NOMINAL_CENTRES, clearances, conditional_mean_path, custom_contexts,
-                                     designated_modes, is_valid, mode_profile, path_metrics, summarize, waypoint_x)
-from settling.harness import contexts_from_cfg, run_methods, torch_dtype, wilson_interval
-from settling.methods import Settling, analytic_constraint, operator_config
-from settling.proposals import ConditionalMean
+from settling.harness import (
+    contexts_from_cfg,
+    run_methods,
+    score,
+    task_from_cfg,
+    torch_dtype,
+    wilson_interval,
+)
+from settling.methods.baselines import DirectDescent, MeanAggregate, StochasticDenoise
+from settling.methods.settling import Settling, operator_config
 from settling.reporting import Reporter
-from settling.states import make_state_space
+from settling.tasks.geometric import (
+    NOMINAL_CENTRES,
+    clearances,
+    conditional_mean_path,
+    custom_contexts,
+    designated_modes,
+    is_valid,
+    mode_profile,
+    path_metrics,
+    waypoint_x,
+)
 
 # The paper's printed numbers (Table 2, section 7.1.3), shown next to ours; never used to compute.
 PAPER_TABLE = {
@@ -56,19 +70,18 @@ def settling_method(cfg, *, steps=None, lr=None, sigma=None, record=False):
     """The analytic Settling operator of the config, with optional overrides for diagnostics."""
     overrides = {k: v for k, v in dict(steps=steps, lr=lr, sigma=sigma).items() if v is not None}
     op = replace(operator_config(cfg), **overrides)
-    space = make_state_space(op.state).to(device=cfg.device)
-    return Settling(space, ConditionalMean(space), analytic_constraint(space, op), op, record=record)
+    task = task_from_cfg(cfg, op.state)
+    return Settling(task.space, task.mean_proposal(), task.analytic_energy(op), op, record=record)
+
+
+def baseline_methods() -> dict:
+    """The paper's comparison operators with their released constants."""
+    return {"mean": MeanAggregate(), "denoise": StochasticDenoise(), "descent": DirectDescent(),
+            "descent_exact": DirectDescent(exact=True)}
 
 
 def table_methods(cfg) -> dict:
-    settling = settling_method(cfg)
-    return {
-        "mean": mean_aggregate,
-        "denoise": stochastic_denoise,
-        "descent": direct_descent,
-        "descent_exact": lambda ctx: direct_descent(ctx, exact=True),
-        "settling": settling,
-    }
+    return {**baseline_methods(), "settling": settling_method(cfg)}
 
 
 def nominal_centre_clearance(waypoints, ctx) -> float:
@@ -89,8 +102,8 @@ def run_sweep(cfg, method_for_sigma=None) -> list:
             jitter = v if kind == "jitter" else cfg.sweep.sigma_jitter
             sigma = cfg.sweep.jitter_sigma if kind == "jitter" else v
             ctx = contexts_from_cfg(cfg, jitter=jitter)
-            wp, info = method_for_sigma(sigma)(ctx)
-            m = path_metrics(wp, ctx, info["diverged"])
+            out = method_for_sigma(sigma)(ctx)
+            m = path_metrics(out.paths, ctx, out.diverged)
             clr = m["clearance"].cpu().numpy()
             rows.append({"sweep": kind, "jitter": float(jitter), "sigma": float(sigma),
                          "successes": int(m["success"].sum()), "n": len(ctx),
@@ -102,21 +115,17 @@ def run_sweep(cfg, method_for_sigma=None) -> list:
 
 def run_ablations(cfg) -> dict:
     ctx = contexts_from_cfg(cfg)
-    frozen = score(settling_method(cfg, steps=0), ctx)
+    task = task_from_cfg(cfg)
+    frozen = score(task, settling_method(cfg, steps=0), ctx)
     # The exactly symmetric context: nominal obstacles, proposal exactly at the saddle, no tie-break.
     sym = custom_contexts([NOMINAL_CENTRES], dtype=ctx.centres.dtype, device=cfg.device)
-    wp, info = settling_method(cfg, sigma=0.0)(sym)
-    no_tb = summarize(path_metrics(wp, sym, info["diverged"]), sym.seeds)
-    no_tb["final_grad_norm"] = float(info["stats"].final_grad_norm[0])
-    no_tb["max_abs_height"] = float(info["state"].abs().max())
+    out = settling_method(cfg, sigma=0.0)(sym)
+    no_tb = task.summarise(task.score(out, sym), sym)
+    no_tb["final_grad_norm"] = float(out.info["stats"].final_grad_norm[0])
+    no_tb["max_abs_height"] = float(out.info["state"].abs().max())
     # sigma = 0 on the jittered contexts: the jitter itself breaks the symmetry.
-    sigma0 = score(settling_method(cfg, sigma=0.0), ctx)
+    sigma0 = score(task, settling_method(cfg, sigma=0.0), ctx)
     return {"frozen": frozen, "no_tie_break": no_tb, "sigma0_jittered": sigma0}
-
-
-def score(method, ctx) -> dict:
-    wp, info = method(ctx)
-    return summarize(path_metrics(wp, ctx, info["diverged"]), ctx.seeds)
 
 
 class AmbiguityMean(torch.nn.Module):
@@ -158,7 +167,7 @@ def ambiguity_sweep(cfg) -> dict:
     eps = np.zeros((len(alphas), space.dim))
     for a in range(len(alphas)):
         eps[a, interior.numpy()] = rng.normal(0.0, cfg.operator.sigma, int(interior.sum()))
-    wp, info = method(ctx, tie_break=torch.as_tensor(eps, dtype=dtype, device=cfg.device))
+    wp = method(ctx, tie_break=torch.as_tensor(eps, dtype=dtype, device=cfg.device)).paths
     mid = wp.shape[1] // 2
     committed = (wp[:, mid, 1].abs() > f.commit_threshold).cpu()
     single = {"alpha": alphas.tolist(), "mean_valid": is_valid(mean_wp, ctx).cpu().tolist(),
@@ -168,7 +177,7 @@ def ambiguity_sweep(cfg) -> dict:
     S = f.commitment_seeds
     rep = custom_contexts(np.repeat(centres, S, axis=0), seeds=np.tile(np.arange(S), len(alphas)),
                           dtype=dtype, device=cfg.device)                                      # seeds 0..S-1 per alpha
-    wp_r, _ = method(rep)
+    wp_r = method(rep).paths
     com = (wp_r[:, mid, 1].abs() > f.commit_threshold).reshape(len(alphas), S).cpu()
     up = (wp_r[:, mid, 1] > f.commit_threshold).reshape(len(alphas), S).cpu()
     val = is_valid(wp_r, rep).reshape(len(alphas), S).cpu()
@@ -190,16 +199,16 @@ def dynamics_run(cfg):
     eps = torch.zeros(1, method.space.dim, dtype=torch.float64, device=cfg.device)
     eps[0, interior] = torch.as_tensor(np.random.default_rng(f.dynamics_seed).normal(0.0, f.dynamics_sigma,
                                                                                    int(interior.sum())))
-    wp, info = method(ctx, tie_break=eps)
-    traj = method.space.decode(info["stats"].trajectory[:, 0])                                # (K+1, N, 2)
-    return ctx, traj, info["stats"]
+    stats = method(ctx, tie_break=eps).info["stats"]
+    traj = method.space.decode(stats.trajectory[:, 0])                                        # (K+1, N, 2)
+    return ctx, traj, stats
 
 
 def run(cfg, out_dir: Path) -> dict:
     timing = {}
     t0 = time.perf_counter()
     ctx = contexts_from_cfg(cfg)
-    table, raw = run_methods(table_methods(cfg), ctx)
+    table, raw = run_methods(task_from_cfg(cfg), table_methods(cfg), ctx)
     for name, row in table.items():
         row["clearance_nominal_centres"] = nominal_centre_clearance(raw[name]["waypoints"], ctx)
     timing["table_s"] = time.perf_counter() - t0
@@ -235,12 +244,12 @@ def run(cfg, out_dir: Path) -> dict:
         figs = {
             "environment": plots.environment(nominal, designated_modes()),
             "mean_collapse": plots.mean_collapse(nominal, designated_modes(), conditional_mean_path()),
-            "operators": plots.operator_comparison(nominal, {k: v[0][0].cpu() for k, v in nominal_runs.items()},
+            "operators": plots.operator_comparison(nominal, {k: v.paths[0].cpu() for k, v in nominal_runs.items()},
                                                    {k: PAPER_TABLE[k]["label"] for k in nominal_runs}),
             "dynamics": plots.dynamics_snapshots(dyn_ctx, traj, list(cfg.figures.snapshots)),
             "robustness": plots.robustness_sweeps(metrics["sweep"]) if cfg.sweep.enabled else None,
             "energy_convergence": plots.energy_convergence(
-                {PAPER_TABLE[k]["label"]: v[1].get("energy") for k, v in nominal_runs.items()}),
+                {PAPER_TABLE[k]["label"]: v.info.get("energy") for k, v in nominal_runs.items()}),
             "ambiguity": plots.ambiguity_paper(metrics["ambiguity"]["single_run"]),
             "commitment_probability": plots.commitment_probability(metrics["ambiguity"]["probability"]),
             "landscape": plots.reduced_landscape(),

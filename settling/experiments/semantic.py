@@ -2,7 +2,7 @@
 with a real sentence-embedding model (all-MiniLM-L6-v2, the optional ``[semantic]`` extra).
 
 ``run(cfg, out_dir)`` is the runner behind ``python eval/evaluate.py experiment=semantic``. Everything
-goes through ``settle`` on the energies of ``settling.envs.semantic``:
+goes through ``settle`` on the energies of ``settling.tasks.semantic``:
 
 - (a1) the analytical reference m(lambda) = m0 + beta sqrt([lambda - lambda_c]+), settled on the pitchfork
   normal form; lambda_c, m0 and beta are the paper's illustrative values, not estimates;
@@ -25,13 +25,26 @@ import numpy as np
 import torch
 
 from settling import plots_domains
-from settling.envs.semantic import (INSTALL_HINT, CommitmentEnergy, NormalFormContext, PitchforkNormalForm,
-                                    candidate_context, candidates, curie_weiss_branch, embedding_available, encode,
-                                    load_embedding_model, load_items, mixed_query_scores, pitchfork_reference)
-from settling.harness import ConfigError, require, torch_dtype
+from settling.errors import ConfigError, require
+from settling.harness import torch_dtype
+from settling.methods.settling import seeded_tie_break
 from settling.operator import settle
-from settling.proposals import seeded_tie_break
 from settling.reporting import Reporter
+from settling.tasks.semantic import (
+    INSTALL_HINT,
+    CommitmentEnergy,
+    NormalFormContext,
+    PitchforkNormalForm,
+    candidate_context,
+    candidates,
+    curie_weiss_branch,
+    embedding_available,
+    encode,
+    load_embedding_model,
+    load_items,
+    mixed_query_scores,
+    pitchfork_reference,
+)
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 # (a2): one synthetic candidate set, ground truth first. Illustrative numbers, not measurements.

@@ -3,7 +3,7 @@
 ``run(cfg, out_dir)`` is the runner behind ``python eval/evaluate.py experiment=sensor_fusion``.
 For each separation Delta of the sweep, mean aggregation answers m = (z1 + z2) / 2 and Settling
 starts there, adds a one-time seeded tie-break, and runs ``settle`` on the evidence-mixture energy
-(``settling.envs.sensor``). Measured against the closed forms: E(m) = Delta^2 / 8 sigma^2, the
+(``settling.tasks.sensor``). Measured against the closed forms: E(m) = Delta^2 / 8 sigma^2, the
 critical separation 2 sigma sqrt(1 + 2 lam sigma^2), the brentq branch, the square-root onset.
 """
 from __future__ import annotations
@@ -16,12 +16,19 @@ import torch
 from scipy.optimize import curve_fit
 
 from settling import plots_domains
-from settling.envs.sensor import (EvidenceMixtureEnergy, branch_amplitude, branch_prefactor, critical_separation,
-                                  mean_energy, sensor_contexts)
-from settling.harness import require, torch_dtype
+from settling.errors import require
+from settling.harness import torch_dtype
+from settling.methods.settling import seeded_tie_break
 from settling.operator import settle
-from settling.proposals import seeded_tie_break
 from settling.reporting import Reporter
+from settling.tasks.sensor import (
+    EvidenceMixtureEnergy,
+    branch_amplitude,
+    branch_prefactor,
+    critical_separation,
+    mean_energy,
+    sensor_contexts,
+)
 
 
 def validate_sensor_config(sc) -> None:

@@ -1,23 +1,24 @@
 """Training every demonstration-fitted model the same way, whatever the task.
 
-``train_on_demonstrations(kind, train, heldout, m, space_kw, seed, fit_cfg, out_dir, meta)``
-builds the model of ``kind`` ('mse', 'mdn', 'ddpm' or 'ibc') from its config ``m``, fits it to
-``train`` (a ``settling.tasks.base.Demonstrations``) with that kind's loss through the one loop
-``settling.training.fit`` (Adam, resume, TensorBoard, atomic checkpoints), and scores it on
-``heldout``. ``space_kw`` says which state space and context features the model reads.
+``train_on_demonstrations(build, train, heldout, m, seed, fit_cfg, out_dir, meta)`` builds a
+model (``build()``, after seeding), fits it to ``train`` (a ``settling.tasks.base.Demonstrations``)
+with the loss of its ``kind`` ('proposal': squared loss, 'mdn': NLL, 'ddpm': epsilon-MSE, 'ibc':
+InfoNCE) through the one loop ``settling.training.fit`` (Adam, resume, TensorBoard, atomic
+checkpoints), and scores it on ``heldout``. ``m`` holds the batch size and the loss's settings.
 """
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 import torch
 
 from settling.learning.losses import info_nce, squared_loss
 from settling.learning.models import DDPM, IBCEnergy, MDNProposal, MLPProposal
 from settling.tasks.base import Demonstrations
-from settling.training import fit
 
-KINDS = ("mse", "mdn", "ddpm", "ibc")
+KINDS = ("mse", "mdn", "ddpm", "ibc")              # the names the slalom config gives them
+DEMONSTRATION_KINDS = ("proposal", "mdn", "ddpm", "ibc")   # model.kind of each
 
 
 def build_model(kind: str, m, space_kw: dict) -> torch.nn.Module:
@@ -32,10 +33,13 @@ def build_model(kind: str, m, space_kw: dict) -> torch.nn.Module:
     raise ValueError(f"unknown demonstration model kind {kind!r}; one of {KINDS}")
 
 
-def objective(kind: str, model, tr: Demonstrations, ho: Demonstrations, m):
-    """(loss(gen) -> (loss, logs), evaluate() -> logs) of ``kind`` on the train / held-out demonstrations."""
+def objective(model, tr: Demonstrations, ho: Demonstrations, m):
+    """(loss(gen) -> (loss, logs), evaluate() -> logs) of the model's kind on the train / held-out demonstrations."""
     f_tr, f_ho = tr.features, ho.features
-    if kind == "mse":
+    kind = model.kind
+    if kind not in DEMONSTRATION_KINDS:
+        raise ValueError(f"a {kind} model is not fitted to demonstrations; one of {DEMONSTRATION_KINDS}")
+    if kind == "proposal":
         targets = tr.states.float()
 
         def loss(gen):
@@ -83,12 +87,13 @@ def objective(kind: str, model, tr: Demonstrations, ho: Demonstrations, m):
     return loss, evaluate
 
 
-def train_on_demonstrations(kind: str, train: Demonstrations, heldout: Demonstrations, m, space_kw: dict, seed: int,
-                            fit_cfg, out_dir, meta: dict) -> tuple[torch.nn.Module, dict]:
-    """Fit a model of ``kind`` to the demonstrations; returns (model in eval mode, train metrics)."""
+def train_on_demonstrations(build: Callable[[], torch.nn.Module], train: Demonstrations, heldout: Demonstrations,
+                            m, seed: int, fit_cfg, out_dir, meta: dict, *, fit: Callable) -> tuple[torch.nn.Module, dict]:
+    """Fit ``build()`` to the demonstrations; returns (model in eval mode, train metrics).
+    ``fit_cfg`` is the config ``fit`` records, or a function of the model that makes it."""
     torch.manual_seed(seed)            # the initial weights depend on the seed alone
-    model = build_model(kind, m, space_kw)
-    loss, evaluate = objective(kind, model, train, heldout, m)
+    model = build()
+    loss, evaluate = objective(model, train, heldout, m)
     torch.manual_seed(seed)
     result = fit(model, loss, fit_cfg(model) if callable(fit_cfg) else fit_cfg, Path(out_dir), evaluate=evaluate, figures=lambda: {},
                  meta={"kind": model.kind, "state_dim": model.state_dim, **meta})

@@ -24,7 +24,7 @@ from settling.learning.models import (
     MLPCritic,
     MLPProposal,
 )
-from settling.learning.trainers import KINDS, train_on_demonstrations
+from settling.learning.trainers import KINDS, build_model, train_on_demonstrations
 from settling.slalom.data import context_from
 from settling.tasks.base import Demonstrations
 from settling.tasks.slalom import (
@@ -94,8 +94,9 @@ def _fit(model, method, s, loss, evaluate, out_dir, extra_state=None):
 def train_demonstration_model(kind: str, s, data, out_dir):
     """The MSE proposal, the MDN, the DDPM or IBC, fitted to the slalom demonstrations."""
     tr, ho = Split(data, "train").demonstrations(), Split(data, "heldout").demonstrations()
-    return train_on_demonstrations(kind, tr, ho, s.models[kind], _space_kwargs(s), s.train_seed,
-                                   lambda model: _cfg(s, kind, dict(model.hparams)), out_dir, {"method": kind})
+    m = s.models[kind]
+    return train_on_demonstrations(lambda: build_model(kind, m, _space_kwargs(s)), tr, ho, m, s.train_seed,
+                                   lambda model: _cfg(s, kind, dict(model.hparams)), out_dir, {"method": kind}, fit=fit)
 
 
 # --- margin critic ------------------------------------------------------------------------------------

@@ -1,0 +1,27 @@
+# The conditional DDPM on the paper's task, fitted by epsilon-MSE to the proposal's demonstrations (draws from
+# both designated modes): python train/train.py model=ddpm [overrides]
+defaults:
+  - train_demonstration_schema
+  - _self_
+  - override hydra/job_logging: default
+
+name: train_ddpm
+seed: 0
+model:
+  _target_: settling.learning.models.DDPM
+  n_features: 2
+  n_waypoints: 40
+  steps: 50              # denoising steps
+  hidden: 128
+  depth: 3
+trainer:
+  steps: 3000
+  batch_size: 256
+  lr: 1.0e-3
+
+hydra:
+  run:
+    dir: runs/${name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: runs/multirun/${name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}

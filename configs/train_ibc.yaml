@@ -1,0 +1,32 @@
+# Implicit BC on the paper's task: an energy fitted by InfoNCE against uniform and
+# Langevin-refined negatives: python train/train.py model=ibc [overrides]
+defaults:
+  - train_demonstration_schema
+  - _self_
+  - override hydra/job_logging: default
+
+name: train_ibc
+seed: 0
+model:
+  _target_: settling.learning.models.IBCEnergy
+  n_features: 2
+  n_waypoints: 40
+  hidden: 128
+  depth: 3
+loss:
+  negatives: 32             # per positive: uniform in the training box ...
+  langevin_fraction: 0.5    # ... this share refined by Langevin on the current energy
+  langevin_steps: 3
+  langevin_step_size: 0.01
+  langevin_noise: 0.1
+trainer:
+  steps: 1000
+  batch_size: 128
+  lr: 1.0e-3
+
+hydra:
+  run:
+    dir: runs/${name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: runs/multirun/${name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}
