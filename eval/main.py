@@ -16,7 +16,7 @@ from hydra.core.global_hydra import GlobalHydra
 from settling.config import CONFIG_DIR, register_configs
 from settling.experiments.learned import aggregate, summary_lines
 from settling.harness import evaluate, write_json
-from settling.training import train_critic, train_proposal
+from settling.training import train, train_critic, train_proposal
 
 
 def _compose(name, overrides):
@@ -32,6 +32,8 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds (default 0 1 2)")
     ap.add_argument("--out", type=Path, default=Path("runs/main") / time.strftime("%Y-%m-%d_%H-%M-%S"))
     ap.add_argument("--no-figures", action="store_true", help="skip figures (faster)")
+    ap.add_argument("--no-samplers", action="store_true",
+                    help="skip training and evaluating the MDN, DDPM and IBC baselines (faster)")
     args = ap.parse_args(argv)
     register_configs()
     fig = ["figures.enabled=false"] if args.no_figures else []
@@ -44,9 +46,14 @@ def main(argv=None):
         p_dir, c_dir = args.out / f"proposal_s{seed}", args.out / f"critic_s{seed}"
         train_proposal(_compose("train_proposal", [f"seed={seed}"]), p_dir)
         train_critic(_compose("train_critic", [f"seed={seed}"]), c_dir)
+        samplers = []
+        for name in () if args.no_samplers else ("mdn", "ddpm", "ibc"):
+            s_dir = args.out / f"{name}_s{seed}"
+            train(_compose(f"train_{name}", [f"seed={seed}"]), s_dir)
+            samplers.append(f"{name}_ckpt={s_dir}/checkpoints/last.pt")
         print(f"[3/3] learned grid, seed {seed}")
         learned.append(evaluate(_compose("eval", ["experiment=learned", f"proposal_ckpt={p_dir}/checkpoints/last.pt",
-                                                  f"critic_ckpt={c_dir}/checkpoints/last.pt",
+                                                  f"critic_ckpt={c_dir}/checkpoints/last.pt", *samplers,
                                                   *(fig if i == 0 else ["figures.enabled=false"])]),
                                 args.out / f"learned_s{seed}"))
     agg = aggregate(learned)

@@ -124,6 +124,7 @@ class LearnedConfig:
     alignment_tol: float = 1e-6        # states with |g| <= tol are excluded from delta statistics
     lipschitz_iters: int = 20
     sweep: bool = True
+    samplers: Dict[str, Any] = field(default_factory=dict)   # method specs run when their models' checkpoints are given
 
 
 @dataclass
@@ -234,6 +235,9 @@ class EvalSchema:
     bench: BenchConfig = field(default_factory=BenchConfig)
     proposal_ckpt: Optional[str] = None
     critic_ckpt: Optional[str] = None
+    mdn_ckpt: Optional[str] = None       # the paper task's MDN, DDPM and IBC (train/train.py model=mdn|ddpm|ibc)
+    ddpm_ckpt: Optional[str] = None
+    ibc_ckpt: Optional[str] = None
     learned: LearnedConfig = field(default_factory=LearnedConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     semantic: SemanticConfig = field(default_factory=SemanticConfig)

@@ -42,6 +42,13 @@ def run_methods(task, methods: Mapping[str, Callable], contexts, *,
     return rows, raw
 
 
+def method_generator(name: str, names, *, k: int = 0, draw: int = 0) -> torch.Generator:
+    """The seeded generator of method ``name`` (one of ``names``) for draw ``draw`` at K = ``k``:
+    every stochastic choice of (method, K, draw) has its own stream."""
+    tag = sorted(names).index(name)
+    return torch.Generator().manual_seed(1_000_003 * draw + 1009 * k + tag)
+
+
 def cost(out, seconds: float, n: int) -> dict:
     """What a method's run cost, per context: network and gradient evaluations, wall time."""
     return {"net_evals_per_context": out.net_evals, "grad_evals_per_context": out.grad_evals,

@@ -19,7 +19,10 @@ from settling.checkpoints import load_model
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import ConfigError
 from settling.experiments.paper import PAPER_TABLE, baseline_methods, run_sweep
-from settling.harness import contexts_from_cfg, run_methods, task_from_cfg, torch_dtype
+from settling.harness import contexts_from_cfg, method_generator, run_methods, task_from_cfg, torch_dtype
+from settling.learning.models import DDPM, IBCEnergy, MDNProposal
+from settling.methods.build import build_method, components_needed
+from settling.methods.build import label as method_label
 from settling.methods.settling import Settling, operator_config
 from settling.reporting import Reporter
 from settling.tasks.geometric import NOMINAL_CENTRES, custom_contexts, make_contexts
@@ -57,6 +60,31 @@ class Grid:
         if energy == "none":   # the proposal alone: no tie-break, no steps
             op = replace(op, sigma=0.0, steps=0)
         return Settling(self.space, self.proposals[proposal], self.energies[energy], op, step_hook=step_hook)
+
+
+SAMPLER_MODELS = {"mdn": MDNProposal, "ddpm": DDPM, "ibc": IBCEnergy}
+
+
+def load_samplers(cfg) -> tuple[dict, dict]:
+    """The MDN, DDPM and IBC models whose checkpoints the config names: ({name: model}, {name: meta})."""
+    models, meta = {}, {}
+    for name, cls in SAMPLER_MODELS.items():
+        path = cfg[f"{name}_ckpt"]
+        if path:
+            model, payload = load_model(path, name, state=cfg.operator.state, classes={cls.__name__: cls})
+            for p in model.parameters():
+                p.requires_grad_(False)
+            models[name], meta[name] = model, payload["meta"]
+    return models, meta
+
+
+def sampler_methods(cfg, grid: Grid, models: dict) -> dict:
+    """The sampler methods of ``learned.samplers`` whose models are all loaded."""
+    components = {"mse": grid.proposals["mlp"], "mean": grid.proposals["mean"], "critic": grid.energies["critic"],
+                  "analytic": grid.energies["analytic"], **models}
+    specs = cfg.learned.samplers
+    return {name: build_method(name, spec, components, grid.space, grid.op) for name, spec in specs.items()
+            if all(c in components for c in components_needed(spec))}
 
 
 def grid_rows(grid: Grid, ctx) -> tuple[dict, dict]:
@@ -99,9 +127,14 @@ def run(cfg, out_dir: Path) -> dict:
     ctx = contexts_from_cfg(cfg)
     baselines, _ = run_methods(grid.task, baseline_methods(), ctx)
     rows, raw = grid_rows(grid, ctx)
+    samplers_loaded, samplers_meta = load_samplers(cfg)
+    samplers = sampler_methods(cfg, grid, samplers_loaded)
+    gen = lambda name: method_generator(name, cfg.learned.samplers)  # noqa: E731
+    sampler_rows, sampler_raw = run_methods(grid.task, samplers, ctx, generator=gen)
     timing["grid_s"] = time.perf_counter() - t0
     metrics = {"experiment": "learned", "checkpoints": {"proposal": cfg.proposal_ckpt, "critic": cfg.critic_ckpt},
-               "training": meta, "table": baselines, "grid": rows,
+               "training": {**meta, **{f"{k}_meta": v for k, v in samplers_meta.items()}},
+               "table": baselines, "grid": rows, "samplers": sampler_rows,
                "proposal_distance_to_conditional_mean": proposal_distance(grid, ctx), "timing": timing}
 
     t0 = time.perf_counter()
@@ -110,7 +143,8 @@ def run(cfg, out_dir: Path) -> dict:
     metrics["heldout"] = {"jitter": cfg.learned.heldout_jitter, "first_seed": cfg.learned.heldout_first_seed,
                           **run_methods(grid.task, {"mean.analytic": grid.method("mean", "analytic"),
                                          "mlp.critic": grid.method("mlp", "critic"),
-                                         "mlp.none": grid.method("mlp", "none")}, held)[0]}
+                                         "mlp.none": grid.method("mlp", "none")}, held)[0],
+                          "samplers": run_methods(grid.task, samplers, held, generator=gen)[0]}
     timing["heldout_s"] = time.perf_counter() - t0
     if cfg.learned.sweep:
         t0 = time.perf_counter()
@@ -129,6 +163,13 @@ def run(cfg, out_dir: Path) -> dict:
                 PAPER_TABLE["mean"] if (p, e) == ("mean", "none") else None
             table_rows.append((f"{p} proposal, {labels[e]}", rows[p][e], paper))
     reporter.table("Learned grid (same contexts, same validity rule)", table_rows)
+    if sampler_rows:
+        labels_s = {n: method_label(n, cfg.learned.samplers[n]) for n in sampler_rows}
+        reporter.section("Mode-preserving samplers on the same contexts",
+                         ["| Method | Success | Held-out | Smoothness | Clearance | Net evals / ctx |", "|---|---|---|---|---|---|"] +
+                         [f"| {labels_s[n]} | {r['successes']}/{r['n']} | {metrics['heldout']['samplers'][n]['successes']}/{metrics['heldout']['samplers'][n]['n']} | "
+                          f"{r['smoothness']:.5f} | {r['clearance']:.3f} | {r['net_evals_per_context']:.0f} |"
+                          for n, r in sampler_rows.items()])
     h = metrics["heldout"]
     reporter.section(f"Held-out contexts (seeds {h['first_seed']}.., jitter {h['jitter']})",
                      ["| Method | Success |", "|---|---|"] +
@@ -143,6 +184,9 @@ def run(cfg, out_dir: Path) -> dict:
         show = ctx[torch.arange(min(6, len(ctx)))]
         reporter.figure("grid_trajectories", plots.context_grid(
             show, {f"{p}+{e}": raw[f"{p}.{e}"]["waypoints"][: len(show)] for p in PROPOSALS for e in ENERGIES}))
+        if sampler_raw:
+            reporter.figure("sampler_trajectories", plots.context_grid(
+                show, {n: r["waypoints"][: len(show)] for n, r in sampler_raw.items()}))
         nominal = custom_contexts([NOMINAL_CENTRES], dtype=torch.float64)
         reporter.figure("landscapes", plots.landscape_slices(
             {"analytic barrier (lam 80)": grid.energies["analytic"], "learned critic": critic}, nominal, grid.space))

@@ -25,7 +25,7 @@ from settling.alignment import AlignmentRecorder, alignment_report
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import require
 from settling.experiments.learned import alignment_lines
-from settling.harness import cost, run_methods
+from settling.harness import cost, method_generator, run_methods
 from settling.methods.build import build_method, components_needed, label
 from settling.methods.settling import Settling, operator_config
 from settling.reporting import Reporter
@@ -46,12 +46,6 @@ def check_slalom_config(s) -> None:
     require(s.mining_method in s.methods, "slalom.mining_method", f"one of {sorted(s.methods)}", s.mining_method)
 
 
-def generator(name: str, k: int, draw: int, names) -> torch.Generator:
-    """Every stochastic choice of (method, K, draw) comes from its own seeded generator."""
-    tag = sorted(names).index(name)
-    return torch.Generator().manual_seed(1_000_003 * draw + 1009 * k + tag)
-
-
 class SlalomMethods:
     """The methods of ``slalom.run`` built on the trained models, and their seeded generators."""
 
@@ -65,7 +59,7 @@ class SlalomMethods:
         self.labels = {name: label(name, s.methods[name]) for name in s.methods}
 
     def generator_for(self, k: int, draw: int = 0):
-        return lambda name: generator(name, k, draw, self.specs)
+        return lambda name: method_generator(name, self.specs, k=k, draw=draw)
 
     def settlers(self) -> dict:
         return {n: m for n, m in self.methods.items() if isinstance(m, Settling)}
