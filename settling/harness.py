@@ -18,6 +18,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from settling.errors import ConfigError
+from settling.io import write_json  # noqa: F401  (strict JSON; re-exported)
 from settling.methods.settling import validate_operator_config
 from settling.stats import wilson_interval  # noqa: F401  (the runners' import point)
 from settling.tasks.geometric import GeometricContext, GeometricTask, make_contexts
@@ -50,9 +51,10 @@ def method_generator(name: str, names, *, k: int = 0, draw: int = 0) -> torch.Ge
 
 
 def cost(out, seconds: float, n: int) -> dict:
-    """What a method's run cost, per context: network and gradient evaluations, wall time."""
+    """What a method's run cost, per context: network and gradient evaluations (deterministic), and
+    wall time under ``timing`` (the one key that differs between two runs of the same config)."""
     return {"net_evals_per_context": out.net_evals, "grad_evals_per_context": out.grad_evals,
-            "wall_s": seconds, "wall_ms_per_context": 1e3 * seconds / n}
+            "timing": {"wall_s": seconds, "wall_ms_per_context": 1e3 * seconds / n}}
 
 
 def score(task, method, contexts, generator=None) -> dict:
@@ -94,20 +96,6 @@ def check_common(cfg) -> None:
     validate_operator_config(cfg.operator)
     if cfg.runner is None:
         raise ConfigError("no experiment selected: pass experiment=<name> (e.g. experiment=paper)")
-
-
-def write_json(path: Path, obj) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
-    os.replace(tmp, path)
-
-
-def _json_default(o):
-    if isinstance(o, torch.Tensor):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
 def evaluate(cfg: DictConfig, out_dir: str | Path) -> dict:

@@ -64,9 +64,13 @@ def test_evaluate_writes_metrics_and_is_deterministic(compose_cfg, tmp_path):
     a = evaluate(cfg, tmp_path / "a")
     b = evaluate(compose_cfg("eval", overrides), tmp_path / "b")
     ja, jb = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("a", "b"))
-    for m in (ja, jb):
-        m.pop("timing")
-    assert ja == jb
+
+    def without_timing(m):   # wall-clock seconds live under "timing" keys, and only there
+        if isinstance(m, dict):
+            return {k: without_timing(v) for k, v in m.items() if k != "timing"}
+        return [without_timing(v) for v in m] if isinstance(m, list) else m
+    assert without_timing(ja) == without_timing(jb)
+    assert ja["table"]["settling"]["timing"]["wall_s"] > 0
     for method in ("mean", "denoise", "descent", "descent_exact", "settling"):
         row = a["table"][method]
         assert {"successes", "n", "success_rate", "collision_rate", "smoothness", "clearance", "failed_seeds"} <= set(row)

@@ -191,7 +191,7 @@ def compute_sweep(methods: SlalomMethods, s) -> dict:
             sc = methods.task.score(o, ctx)
             v = sc["valid"]
             rows.append({"steps": n_steps, "net_evals_per_context": o.net_evals, "validity": float(v.double().mean()),
-                         **_quantiles(sc["length_ratio"][v]), "wall_ms_per_context": cost(o, sec, len(ctx))["wall_ms_per_context"]})
+                         **_quantiles(sc["length_ratio"][v]), "timing": cost(o, sec, len(ctx))["timing"]})
         out[name] = rows
     return out
 
@@ -231,7 +231,7 @@ def report(cfg, out_dir: Path, metrics: dict, examples: dict, methods: SlalomMet
                          f"{_fmt(lr['p50'])}, {_fmt(lr['p90'])} | {_fmt(r['length_within_5pct'], '.2f')} | "
                          f"{_fmt(r['smoothness_valid_mean'], '.2e')} | "
                          f"{'' if cov is None else format(cov['classes_mean'], '.2f') + ' of ' + format(cov['demo_classes_mean'], '.1f')} | "
-                         f"{r['net_evals_per_context']:.0f} | {r['grad_evals_per_context']:.0f} | {r['wall_ms_per_context']:.3f} |")
+                         f"{r['net_evals_per_context']:.0f} | {r['grad_evals_per_context']:.0f} | {r['timing']['wall_ms_per_context']:.3f} |")
         rep.section(f"Slalom K = {k}", lines)
         rep.scalars(f"slalom_k{k}", {n: {"validity": r["validity"], "length_p50": r["length_ratio_valid"]["p50"] or float("nan")}
                                      for n, r in row["methods"].items()})
@@ -242,7 +242,7 @@ def report(cfg, out_dir: Path, metrics: dict, examples: dict, methods: SlalomMet
     lines = ["| Method | Steps | Net evals / ctx | Valid | Length p50 | Length p90 | ms / ctx |", "|---|---|---|---|---|---|---|"]
     for name, rows in metrics["compute_sweep"].items():
         lines += [f"| {methods.labels[name]} | {r['steps']} | {r['net_evals_per_context']:.0f} | {r['validity']:.3f} | "
-                  f"{_fmt(r['p50'])} | {_fmt(r['p90'])} | {r['wall_ms_per_context']:.3f} |" for r in rows]
+                  f"{_fmt(r['p50'])} | {_fmt(r['p90'])} | {r['timing']['wall_ms_per_context']:.3f} |" for r in rows]
     rep.section(f"Settling steps against validity (K = {s.sensitivity_k})", lines)
     if "alignment" in metrics:
         rep.section(f"Gradient alignment: learned total energy vs analytic energy (K = {s.sensitivity_k})",

@@ -1,0 +1,115 @@
+"""Every registered method on every task it declares, through the one harness, on tiny inputs.
+
+The registered methods are the files of configs/method/ (built by ``settling.methods.build``)
+and the paper's baselines. The learned components are untrained networks of the right shapes:
+this checks the plumbing (shapes, finiteness, the task's scoring, the cost accounting), not
+quality, which the experiments measure.
+"""
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from settling.config import CONFIG_DIR
+from settling.experiments.paper import baseline_methods
+from settling.harness import method_generator, run_methods
+from settling.learning.models import DDPM, IBCEnergy, MDNProposal, MLPCritic, MLPProposal
+from settling.methods.base import MethodOutput
+from settling.methods.build import build_method, components_needed
+from settling.methods.settling import OperatorConfig, Settling
+from settling.tasks.geometric import GeometricTask
+from settling.tasks.slalom import PlannerConfig, SlalomTask, SlalomTaskConfig, n_knots
+
+SPECS = {p.stem: OmegaConf.load(p) for p in sorted(Path(CONFIG_DIR, "method").glob("*.yaml"))}
+TINY_SLALOM = SlalomTaskConfig(k_max=3)
+
+
+def make_task(name):
+    if name == "geometric":
+        task = GeometricTask("spline")
+        return task, task.contexts(range(4), 0.08), dict(state="spline", n_features=2, n_waypoints=40), OperatorConfig(steps=5)
+    task = SlalomTask(TINY_SLALOM, PlannerConfig())
+    ctx = task.contexts(range(4), 3)
+    ctx = type(ctx)(**{**ctx.__dict__, "reference_length": torch.full((4,), 2.0, dtype=torch.float64)})
+    kw = dict(state="spline", n_features=4 * TINY_SLALOM.k_max, n_waypoints=TINY_SLALOM.n_waypoints,
+              n_knots=n_knots(TINY_SLALOM))
+    return task, ctx, kw, OperatorConfig(steps=5, lr=0.004, sigma=0.1, lam_anchor=0.0, anchor_to="proposal",
+                                         tie_break="generator")
+
+
+def components(task, kw):
+    torch.manual_seed(0)
+    small = dict(hidden=8, depth=1, **kw)
+    models = {"mse": MLPProposal(**small), "critic": MLPCritic(**small), "mdn": MDNProposal(components=2, **small),
+              "ddpm": DDPM(steps=3, **small), "ibc": IBCEnergy(**small)}
+    demos = models["mse"](torch.zeros(6, kw["n_features"], dtype=torch.float64)).double() \
+        + 0.1 * torch.randn(6, models["mse"].state_dim, dtype=torch.float64)
+    for m in ("mdn", "ddpm", "ibc"):
+        models[m].set_normaliser(demos)
+    for m in models.values():
+        m.eval()
+    return {"analytic": task.analytic_energy(OperatorConfig()), "mean": task.mean_proposal(), **models}
+
+
+def registered(task_name, task, kw, op):
+    comps = components(task, kw)
+    methods = {}
+    for name, spec in SPECS.items():
+        if all(comps.get(c) is not None for c in components_needed(spec)):
+            m = build_method(name, spec, comps, task.space, op)
+            if m.tasks is None or task_name in m.tasks:
+                methods[name] = m
+    if task_name == "geometric":
+        methods.update(baseline_methods())
+    return methods, comps
+
+
+@pytest.mark.parametrize("task_name", ["geometric", "slalom"])
+def test_every_registered_method_runs_on_every_task_it_declares(task_name):
+    task, ctx, kw, op = make_task(task_name)
+    methods, _ = registered(task_name, task, kw, op)
+    # Every method file runs on both path tasks; the paper's baselines only on the paper's task.
+    assert set(SPECS) <= set(methods)
+    assert ("denoise" in methods) == (task_name == "geometric")
+    rows, raw = run_methods(task, methods, ctx, generator=lambda n: method_generator(n, methods))
+    for name, row in rows.items():
+        out = raw[name]["output"]
+        assert isinstance(out, MethodOutput)
+        assert out.paths.shape[0] == len(ctx) and out.paths.shape[-1] == 2
+        assert torch.isfinite(out.paths).all(), name
+        assert raw[name]["valid"].dtype == torch.bool and raw[name]["valid"].shape == (len(ctx),)
+        assert row["net_evals_per_context"] >= 0 and row["timing"]["wall_s"] >= 0
+
+
+@pytest.mark.parametrize("task_name", ["geometric", "slalom"])
+def test_settling_counts_its_network_evaluations(task_name):
+    """A learned energy costs one network evaluation per step, plus the proposal's one; the final
+    gradient at s(K), computed only for the convergence statistic, is not counted."""
+    task, ctx, kw, op = make_task(task_name)
+    comps = components(task, kw)
+    calls = {"critic": 0}
+    critic = comps["critic"]
+    critic.register_forward_hook(lambda *a: calls.__setitem__("critic", calls["critic"] + 1))
+    method = Settling(task.space, comps["mse"], critic, op)
+    out = method(ctx, torch.Generator().manual_seed(0))
+    assert calls["critic"] == op.steps + 1                         # one per step, and the final statistic
+    assert out.net_evals == 1 + op.steps and out.grad_evals == op.steps
+    analytic = Settling(task.space, comps["mse"], comps["analytic"], op)(ctx, torch.Generator().manual_seed(0))
+    assert analytic.net_evals == 1 and analytic.grad_evals == op.steps
+
+
+def test_a_generator_tie_break_without_a_generator_names_the_setting():
+    from settling.errors import ConfigError
+    task, ctx, kw, op = make_task("slalom")
+    comps = components(task, kw)
+    with pytest.raises(ConfigError, match="tie_break=generator"):
+        Settling(task.space, comps["mse"], comps["analytic"], op)(ctx)
+
+
+def test_a_method_spec_naming_an_unknown_component_is_a_config_error():
+    from settling.errors import ConfigError
+    task, ctx, kw, op = make_task("geometric")
+    spec = OmegaConf.create({"_target_": "settling.methods.settling.Settling", "proposal": "mse", "constraint": "nope"})
+    with pytest.raises(ConfigError, match="methods.bad.constraint"):
+        build_method("bad", spec, components(task, kw), task.space, op)
