@@ -14,8 +14,10 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 from settling.config import CONFIG_DIR, register_configs
-from settling.experiments.learned import aggregate, summary_lines
-from settling.harness import evaluate, write_json
+from settling.aggregate import aggregate, summary_lines
+from settling.cli import guard
+from settling.harness import evaluate
+from settling.io import write_json
 from settling.training import train, train_critic, train_proposal
 
 
@@ -56,7 +58,7 @@ def main(argv=None):
                                                   f"critic_ckpt={c_dir}/checkpoints/last.pt", *samplers,
                                                   *(fig if i == 0 else ["figures.enabled=false"])]),
                                 args.out / f"learned_s{seed}"))
-    agg = aggregate(learned)
+    agg = aggregate(learned, names=[str(args.out / f"learned_s{seed}") for seed in args.seeds])
     agg["wall_seconds"] = time.perf_counter() - t0
     write_json(args.out / "summary.json", agg)
     text = "\n".join(["## Settling: analytic reproduction and learned test", "", *summary_lines(paper, agg)])
@@ -66,4 +68,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    guard(main)   # the project's errors, an unwritable --out and Ctrl-C: one line

@@ -198,7 +198,9 @@ class AlignmentRecorder:
     ``L`` is the segment constant: ``segment_lipschitz`` over the step actually taken, with exact
     Hessian eigenvalues when at most ``exact_max_dim`` coordinates are free, and with the points on
     both sides of every barrier crossing added when ``crossings`` is set and the energy has
-    ``ObstacleBarrier`` terms. ``L_start`` is the same estimate at the state alone; ``L_pointwise``
+    ``ObstacleBarrier`` terms. It is computed only where <g~, g> > 0: elsewhere delta_cal >= 1 for
+    every alpha > 0, the lemma cannot apply, and ``L`` holds ``L_start``, the same estimate at the
+    state alone (computed everywhere). ``L_pointwise``
     is the earlier estimate, ``lipschitz_iters`` steps of power iteration at the state alone (kept
     for comparison). ``E_plus`` is the analytic energy at
     s - lr * applied, the lemma's s+ (the operator's next state when nothing projects it)."""
@@ -226,12 +228,22 @@ class AlignmentRecorder:
         step = self.lr * applied.detach()                          # s+ = s - step, as the operator computes it
         self.rows["E_plus"].append(energy_and_grad(self.analytic, s - step, context)[0].detach())
         self.rows["E_constraint"].append(self.constraint(s, context).detach())
-        extra = [barrier_crossings(b, s, step, context) for b in self.barriers]
-        lam = segment_lipschitz(self.analytic, s, step, context, points=self.points, free=self.free,
-                                iters=self.segment_iters, seed=k, exact_max_dim=self.exact_max_dim, per_point=True,
-                                extra_t=torch.cat(extra, dim=1) if extra else None)
-        self.rows["L"].append(lam.amax(0))
-        self.rows["L_start"].append(lam[0])
+        # The constant at s itself, for every state.
+        L_start = local_lipschitz(self.analytic, s, context, iters=self.segment_iters, free=self.free, seed=k,
+                                  exact_max_dim=self.exact_max_dim)
+        # The segment constant where the lemma can apply: delta_cal = |alpha g~ - g| / |g| < 1 for some
+        # alpha > 0 exactly when <g~, g> > 0, so elsewhere no count depends on L and L_start is kept.
+        L = L_start.clone()
+        rows = torch.nonzero((g_learned * g).sum(1) > 0).flatten()
+        if len(rows):
+            sub = None if context is None else context[rows]
+            extra = [barrier_crossings(b, s[rows], step[rows], sub) for b in self.barriers]
+            L[rows] = segment_lipschitz(self.analytic, s[rows], step[rows], sub, points=self.points, free=self.free,
+                                        iters=self.segment_iters, seed=k, exact_max_dim=self.exact_max_dim,
+                                        extra_t=torch.cat(extra, dim=1) if extra else None)
+            L[rows] = torch.maximum(L[rows], L_start[rows])        # the same point, in another batch shape
+        self.rows["L"].append(L)
+        self.rows["L_start"].append(L_start)
         if self.pointwise:
             self.rows["L_pointwise"].append(local_lipschitz(self.analytic, s, context, iters=self.iters,
                                                             free=self.free, seed=k, method="power"))

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import List
@@ -175,24 +174,24 @@ def _cache_path(cfg, kind: str) -> Path:
 
 
 def load_or_build(cfg, kind: str) -> dict:
-    """The '{kind}' dataset ('proposal' or 'critic') for ``cfg``: from the cache if present, else
-    generated and cached (atomically). Returns {'train': ..., 'heldout': ..., 'spec': ...}."""
+    """The '{kind}' dataset ('proposal' or 'critic') for ``cfg``: from the cache if it is valid, else
+    generated and cached (``settling.cache``: the file records its spec and a checksum; a damaged or
+    mismatched file is named in a warning and rebuilt). Returns {'train', 'heldout', 'spec', 'checksum'}."""
+    from settling.cache import cached
     check_data_config(cfg)
-    path = _cache_path(cfg, kind)
-    if path.exists():
-        return torch.load(path, weights_only=False)
-    build = proposal_dataset if kind == "proposal" else critic_dataset
-    train_ctx = training_contexts(cfg, cfg.n_contexts)
-    held_ctx = training_contexts(cfg, cfg.heldout_contexts, offset=cfg.n_contexts) if cfg.heldout_contexts else None
-    rng = training_rng(cfg.seed + 1)
-    data = {"train": build(cfg, train_ctx, rng),
-            "heldout": build(cfg, held_ctx, rng) if held_ctx is not None else None,
-            "spec": {"kind": kind, "format_version": FORMAT_VERSION, **_as_dict(cfg)}}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    torch.save(data, tmp)
-    os.replace(tmp, path)
-    return data
+    if kind not in ("proposal", "critic"):
+        raise ValueError(f"unknown dataset kind {kind!r} (expected 'proposal' or 'critic')")
+    spec = {"kind": kind, "format_version": FORMAT_VERSION,
+            **{k: v for k, v in _as_dict(cfg).items() if k != "cache_dir"}}
+
+    def build():
+        make = proposal_dataset if kind == "proposal" else critic_dataset
+        train_ctx = training_contexts(cfg, cfg.n_contexts)
+        held_ctx = training_contexts(cfg, cfg.heldout_contexts, offset=cfg.n_contexts) if cfg.heldout_contexts else None
+        rng = training_rng(cfg.seed + 1)
+        return {"train": make(cfg, train_ctx, rng), "heldout": make(cfg, held_ctx, rng) if held_ctx is not None else None}
+
+    return cached(_cache_path(cfg, kind), spec, build, key="data.cache_dir")
 
 
 def proposal_demonstrations(cfg) -> tuple[Demonstrations, Demonstrations]:

@@ -5,7 +5,8 @@ Each error is about the user's input and is printed by the entry points as one l
 - ``ConfigError``: a bad config value (``require`` raises it, naming the key);
 - ``CheckpointError``: a missing, unreadable or mismatched checkpoint;
 - ``DataError``: a missing, unreadable or mismatched data cache file;
-- ``TrainingError``: a training run that went non-finite or was stopped.
+- ``TrainingError``: a training run that went non-finite or was stopped;
+- ``Interrupted``: a run stopped by the user (Ctrl-C); the entry points exit with status 130.
 """
 from __future__ import annotations
 
@@ -24,6 +25,10 @@ class DataError(ValueError):
 
 class TrainingError(RuntimeError):
     """A training run that cannot go on (a non-finite loss or gradient, an interrupt)."""
+
+
+class Interrupted(TrainingError):
+    """A run stopped by SIGINT. The message says at which step and how to resume."""
 
 
 def require(ok: bool, key: str, rule: str, value) -> None:

@@ -7,8 +7,7 @@
 """
 from __future__ import annotations
 
-import json
-import os
+import sys
 import time
 from pathlib import Path
 from typing import Callable, Mapping, Optional
@@ -98,6 +97,20 @@ def check_common(cfg) -> None:
         raise ConfigError("no experiment selected: pass experiment=<name> (e.g. experiment=paper)")
 
 
+COMMON_BLOCKS = ("name", "runner", "device", "dtype", "threads", "tensorboard")
+
+
+def recorded_config(cfg: DictConfig, runner) -> dict:
+    """The resolved config of what ran: the common keys and the blocks the experiment's module
+    declares in ``CONFIG_BLOCKS`` (all of it when the module declares none)."""
+    full = OmegaConf.to_container(cfg, resolve=True)
+    func = getattr(runner, "func", runner)
+    blocks = getattr(sys.modules.get(func.__module__), "CONFIG_BLOCKS", None)
+    if blocks is None:
+        return full
+    return {k: full[k] for k in (*COMMON_BLOCKS, *blocks) if k in full}
+
+
 def evaluate(cfg: DictConfig, out_dir: str | Path) -> dict:
     """Run the configured experiment into ``out_dir``; returns its metrics."""
     out_dir = Path(out_dir)
@@ -109,6 +122,6 @@ def evaluate(cfg: DictConfig, out_dir: str | Path) -> dict:
     t0 = time.perf_counter()
     metrics = runner(cfg, out_dir)
     metrics.setdefault("timing", {})["total_s"] = time.perf_counter() - t0
-    metrics["config"] = OmegaConf.to_container(cfg, resolve=True)
+    metrics["config"] = recorded_config(cfg, runner)
     write_json(out_dir / "metrics.json", metrics)
     return metrics

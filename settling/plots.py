@@ -122,7 +122,8 @@ def operator_comparison(ctx, paths: dict, labels: dict, *, title: str | None = N
         what = "Four-operator comparison" if len(paths) == 4 else "Operator comparison"
         title = f"{what} ({_describe_context(ctx, seed=context_seed)})"
     fig.suptitle(title, fontsize=10)
-    path_h = Line2D([], [], marker="o", ms=2.5, color="0.3", label="method's path (40 waypoints)")
+    n_wp = len(_np(next(iter(paths.values()))))
+    path_h = Line2D([], [], marker="o", ms=2.5, color="0.3", label=f"method's path ({n_wp} waypoints)")
     _legend_below(fig, [path_h, *scene_handles()], ncol=6)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     return fig

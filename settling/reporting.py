@@ -46,7 +46,8 @@ FIGURE_INDEX: dict[str, tuple[str | None, str, str]] = {
                            "Settling's energy falls and flattens; a diagnostic, not a proof of Lemma 1"),
     "ambiguity": ("Figure 13 (controlled ambiguity sweep)",
                   "collision outcome and the released binary commitment indicator against the offset alpha",
-                  "the mean collides at every alpha; the indicator flips between runs, it is not a probability"),
+                  "the mean collides at every alpha; the indicator flips back and forth across alpha "
+                  "(one shared rng): it is not a probability"),
     "commitment_probability": (None,
                                "the ambiguity sweep as probabilities over seeds, with Wilson 95% intervals "
                                "(our addition to Figure 13)",
@@ -60,6 +61,9 @@ FIGURE_INDEX: dict[str, tuple[str | None, str, str]] = {
     "grid_trajectories": (None,
                           "the {mean, MLP} proposal x {none, analytic, critic} energy grid on a few contexts",
                           "the proposal alone collides (as Theorem 1 says); settled paths go around; x marks a failure"),
+    "sampler_trajectories": (None,
+                             "the learned samplers (e.g. MDN, DDPM, IBC) on the same contexts as the grid",
+                             "which samplers pick one side of each obstacle and which average across; x marks a failure"),
     "landscapes": (None,
                    "the analytic barrier and the learned critic on a 2-D slice of the state space",
                    "both should have four low basins (above/below each obstacle) and a high centre"),

@@ -5,8 +5,15 @@ import numpy as np
 import pytest
 import torch
 
-from settling.alignment import (AlignmentRecorder, alignment_report, barrier_crossings, find_barriers, hessian,
-                                local_lipschitz, segment_lipschitz)
+from settling.alignment import (
+    AlignmentRecorder,
+    alignment_report,
+    barrier_crossings,
+    find_barriers,
+    hessian,
+    local_lipschitz,
+    segment_lipschitz,
+)
 from settling.energies import EnergySum, ObstacleBarrier, ProposalAnchor
 from settling.operator import settle
 from settling.states import Pin, make_state_space
@@ -188,7 +195,7 @@ def test_barrier_crossings_match_brute_force_sampling():
 
 
 def test_segment_constant_with_crossings_matches_a_dense_reference_on_the_barrier():
-    space, barrier, ctx, s, step, interior = _barrier_setup(n=12, seed=5, scale=0.03)
+    _, barrier, ctx, s, step, interior = _barrier_setup(n=12, seed=5, scale=0.03)
     energy = EnergySum([barrier, ProposalAnchor(0.05)])
     ctx = ctx.with_anchor(s)
     extra = barrier_crossings(barrier, s, step, ctx)
@@ -273,7 +280,7 @@ def test_recorder_on_a_quadratic_gives_the_restricted_eigenvalue_and_the_operato
     lr = 0.9 * 2 / L_free / 3
     rec = AlignmentRecorder(analytic, lambda s, c: torch.ones(s.shape[0], dtype=F64), free, lr)
     s0 = torch.randn(6, D, generator=gen, dtype=F64)
-    out, stats = settle(s0, None, learned, steps=15, lr=lr, pin=pin, step_hook=rec, tol=0.0)
+    out, _ = settle(s0, None, learned, steps=15, lr=lr, pin=pin, step_hook=rec, tol=0.0)
     r = rec.finish(out, None)
     torch.testing.assert_close(r["L"], torch.full((15, 6), L_free, dtype=F64), rtol=1e-12, atol=0)
     torch.testing.assert_close(r["L_start"], r["L"], rtol=1e-12, atol=0)
@@ -309,3 +316,23 @@ def test_recorder_on_the_analytic_operator_meets_the_guarantee_wherever_it_appli
     assert act["lemma"]["guaranteed_decrease_when_held"] == act["lemma"]["conditions_held"]
     assert (r["L"] >= r["L_start"]).all() and (r["L"] > 1.01 * r["L_start"]).any()
     assert act["lemma"]["conditions_held"] <= act["lemma_pointwise_exact"]["conditions_held"]
+
+
+def test_recorder_skips_the_segment_where_no_alpha_can_make_delta_below_one():
+    """Where <g~, g> <= 0, |alpha g~ - g| >= |g| for every alpha > 0: the lemma cannot apply, and L is
+    the constant at the state. Rows with g~ = +g and g~ = -g, on an energy with a hinge on either side
+    of s, so that the step crosses one in both cases and the segment constant would be 31."""
+    D = 3
+    w = torch.tensor([1.0, 0.0, 0.0], dtype=F64)
+    analytic = Quadratic(torch.eye(D, dtype=F64), [(30.0, w, 0.05), (30.0, -w, 0.15)])   # x > 0.05, x < -0.15
+    sign = torch.tensor([1.0, -1.0, 1.0, -1.0], dtype=F64)[:, None]
+    s0 = torch.tensor([[-0.1, 0.0, 0.0]] * 4, dtype=F64)
+    g = s0.clone()                                             # the analytic gradient at s0 (no hinge active)
+    lr = 2.0                                                   # x: -0.1 -> +0.1 (g~ = g) or -0.3 (g~ = -g)
+    rec = AlignmentRecorder(analytic, lambda s, c: torch.ones(s.shape[0], dtype=F64), torch.ones(D, dtype=F64), lr)
+    rec(0, s0, sign * g, sign * g, None)
+    r = rec.finish(s0 - lr * sign * g, None)
+    np.testing.assert_allclose(r["L_start"][0].numpy(), [1.0] * 4, rtol=1e-12)
+    np.testing.assert_allclose(r["L"][0].numpy(), [31.0, 1.0, 31.0, 1.0], rtol=1e-12)
+    full = segment_lipschitz(analytic, s0, lr * sign * g, None)                # what the skipped rows would give
+    np.testing.assert_allclose(full.numpy(), [31.0] * 4, rtol=1e-12)

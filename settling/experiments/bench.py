@@ -39,6 +39,9 @@ from settling.reporting import Reporter
 from settling.states import SplineHeights
 from settling.tasks.geometric import make_contexts, waypoint_x
 
+# The config blocks this experiment reads: metrics.json records these (and the common keys) only.
+CONFIG_BLOCKS = ("bench", "contexts", "operator", "sweep", "figures")
+
 log = get_logger(__name__)
 
 # --- the loop reference: one context at a time, numpy, as released (evidence-I.md) -------------

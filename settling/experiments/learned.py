@@ -27,6 +27,10 @@ from settling.methods.settling import Settling, operator_config
 from settling.reporting import Reporter
 from settling.tasks.geometric import NOMINAL_CENTRES, custom_contexts, make_contexts
 
+# The config blocks this experiment reads: metrics.json records these (and the common keys) only.
+CONFIG_BLOCKS = ("contexts", "operator", "sweep", "figures", "learned", "proposal_ckpt", "critic_ckpt", "mdn_ckpt", "ddpm_ckpt",
+                 "ibc_ckpt")
+
 PROPOSALS = ("mean", "mlp")
 ENERGIES = ("none", "analytic", "critic")
 
@@ -218,71 +222,3 @@ def alignment_lines(a: dict) -> list[str]:
                      f"{fmt(lem['descent_when_failed'])} (n={lem['conditions_failed']}) |")
     return lines
 
-
-def aggregate(runs: list[dict]) -> dict:
-    """Mean and range over training seeds of every learned row (runs: metrics of experiment=learned)."""
-    if not runs:
-        raise ConfigError("no learned runs to aggregate")
-
-    def stats(values):
-        vals = [v for v in values if v is not None]
-        return {"mean": sum(vals) / len(vals), "min": min(vals), "max": max(vals), "values": vals} if vals else None
-
-    out = {"n_runs": len(runs), "grid": {}, "heldout": {}, "alignment": {}}
-    for p in PROPOSALS:
-        for e in ENERGIES:
-            out["grid"][f"{p}.{e}"] = {k: stats([r["grid"][p][e][k] for r in runs])
-                                       for k in ("successes", "smoothness", "clearance")}
-    for k in ("mean.analytic", "mlp.critic", "mlp.none"):
-        out["heldout"][k] = stats([r["heldout"][k]["successes"] for r in runs])
-    if all("sweep_learned" in r for r in runs):
-        out["sweep_learned_successes"] = stats([sum(x["successes"] for x in r["sweep_learned"]) for r in runs])
-        out["sweep_learned_runs"] = sum(x["n"] for x in runs[0]["sweep_learned"])
-    for block in ("all_steps", "constraint_active"):
-        a = [r["alignment"][block] for r in runs]
-        out["alignment"][block] = {
-            "delta_raw_median": stats([x["delta_raw"]["median"] for x in a]),
-            "delta_cal_median": stats([x["delta_cal"]["median"] for x in a]),
-            "cosine_median": stats([x["cosine"]["median"] for x in a]),
-            "frac_delta_cal_lt_1": stats([x["frac_delta_cal_lt_1"] for x in a]),
-            "descent_when_held": stats([x["lemma"]["descent_when_held"] for x in a]),
-            "conditions_held": stats([x["lemma"]["conditions_held"] for x in a]),
-        }
-    out["alpha"] = stats([r["alignment"]["alpha"] for r in runs])
-    out["proposal_state_l2_to_mean"] = stats([r["proposal_distance_to_conditional_mean"]["state_l2_mean"] for r in runs])
-    return out
-
-
-def summary_lines(paper: dict | None, agg: dict) -> list[str]:
-    """One comparison table: the analytic rows (paper run) and the learned rows (mean [min, max] over seeds)."""
-    def rng(s, f="{:.0f}"):
-        if s is None:
-            return "n/a"
-        return f.format(s["mean"]) if s["min"] == s["max"] else f"{f.format(s['mean'])} [{f.format(s['min'])}, {f.format(s['max'])}]"
-
-    n = agg["n_runs"]
-    lines = [f"Learned rows: mean [min, max] over {n} training seed(s). Success counts out of 100 contexts "
-             "(seeds 0-99, jitter 0.08).", "",
-             "| Method | Success | Paper | Smoothness | Held-out (jitter 0.20) | delta_cal median (active) | cosine median (active) |",
-             "|---|---|---|---|---|---|---|"]
-    if paper is not None:
-        for key in ("mean", "denoise", "descent", "descent_exact", "settling"):
-            row, ref = paper["table"][key], PAPER_TABLE[key]
-            lines.append(f"| {ref['label']} (analytic) | {row['successes']}/{row['n']} | "
-                         f"{'' if ref['successes'] is None else str(ref['successes']) + '/100'} | {row['smoothness']:.5f} | | | |")
-    g = agg["grid"]
-    al = agg["alignment"]["constraint_active"]
-    for key, label in (("mlp.none", "MLP proposal alone"), ("mlp.analytic", "MLP proposal + analytic energy"),
-                       ("mean.critic", "mean proposal + critic"), ("mlp.critic", "MLP proposal + critic (learned Settling)")):
-        held = agg["heldout"].get(key)
-        delta = rng(al["delta_cal_median"], "{:.3f}") if key == "mlp.critic" else ""   # measured on mlp + critic
-        cos = rng(al["cosine_median"], "{:.3f}") if key == "mlp.critic" else ""
-        lines.append(f"| {label} | {rng(g[key]['successes'])}/100 | | {rng(g[key]['smoothness'], '{:.5f}')} | "
-                     f"{'' if held is None else rng(held) + '/100'} | {delta} | {cos} |")
-    if "sweep_learned_successes" in agg:
-        lines += ["", f"Learned sweep (mlp + critic): {rng(agg['sweep_learned_successes'])} of "
-                      f"{agg['sweep_learned_runs']} runs succeed."]
-    lemma = agg["alignment"]["all_steps"]
-    lines.append(f"Lemma 2 check: on steps where its conditions hold ({rng(lemma['conditions_held'])} steps), the analytic "
-                 f"energy decreased on a fraction {rng(lemma['descent_when_held'], '{:.3f}')} of them.")
-    return lines

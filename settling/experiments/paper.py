@@ -35,6 +35,9 @@ from settling.tasks.geometric import (
     waypoint_x,
 )
 
+# The config blocks this experiment reads: metrics.json records these (and the common keys) only.
+CONFIG_BLOCKS = ("contexts", "operator", "sweep", "ablations", "figures")
+
 # The paper's printed numbers (Table 2, section 7.1.3), shown next to ours; never used to compute.
 PAPER_TABLE = {
     "mean": {"successes": 0, "smoothness": 0.00000, "clearance": -0.235, "label": "Mean-seeking aggregate"},

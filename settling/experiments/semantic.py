@@ -46,6 +46,9 @@ from settling.tasks.semantic import (
     pitchfork_reference,
 )
 
+# The config blocks this experiment reads: metrics.json records these (and the common keys) only.
+CONFIG_BLOCKS = ("semantic", "figures")
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 # (a2): one synthetic candidate set, ground truth first. Illustrative numbers, not measurements.
 INSTANCE_SCORES = (0.62, 0.60, 0.45, 0.40)

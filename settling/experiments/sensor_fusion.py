@@ -30,6 +30,9 @@ from settling.tasks.sensor import (
     sensor_contexts,
 )
 
+# The config blocks this experiment reads: metrics.json records these (and the common keys) only.
+CONFIG_BLOCKS = ("sensor", "figures")
+
 
 def validate_sensor_config(sc) -> None:
     """Value checks of ``cfg.sensor``; each error names its key."""

@@ -33,6 +33,9 @@ from settling.slalom.data import evaluation_set, training_set
 from settling.slalom.train import TRAINABLE, load_or_train
 from settling.tasks.slalom import SlalomTask, _quantiles
 
+# The config blocks this experiment reads: metrics.json records these (and the common keys) only.
+CONFIG_BLOCKS = ("slalom", "operator", "figures")
+
 
 def check_slalom_config(s) -> None:
     require(len(s.ks) > 0 and all(1 <= k <= s.task.k_max for k in s.ks), "slalom.ks", f"values in 1..k_max={s.task.k_max}", list(s.ks))

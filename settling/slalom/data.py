@@ -9,11 +9,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import numpy as np
-import torch
 from omegaconf import OmegaConf
 
 from settling.data import training_rng
@@ -35,17 +33,13 @@ def _plain(cfg) -> dict:
 
 
 def _cached(spec: dict, cache_dir: str, kind: str, build):
+    """(data, path): ``settling.cache.cached`` under ``slalom-{kind}-<hash of spec>.pt``; a damaged or
+    mismatched file is named in a warning and rebuilt."""
+    from settling.cache import cached
+    full = {"kind": kind, "format_version": FORMAT_VERSION, **spec}
     digest = hashlib.sha256(json.dumps({"kind": kind, "v": FORMAT_VERSION, **spec}, sort_keys=True).encode()).hexdigest()[:16]
     path = Path(cache_dir) / f"slalom-{kind}-{digest}.pt"
-    if path.exists():
-        return torch.load(path, weights_only=False), path
-    data = build()
-    data["spec"] = {"kind": kind, "format_version": FORMAT_VERSION, **spec}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    torch.save(data, tmp)
-    os.replace(tmp, path)
-    return data, path
+    return cached(path, full, build, key="slalom.cache_dir"), path
 
 
 def context_tensors(ctx: SlalomContext) -> dict:

@@ -1,0 +1,74 @@
+"""Strict JSON output: ``write_json(path, obj)``, atomic, with no bare NaN or Infinity.
+
+JSON has no NaN or Infinity; Python's ``json`` writes them as bare ``NaN`` / ``Infinity`` tokens,
+which strict parsers (``jq``, JavaScript, ``json.loads(..., parse_constant=...)``) reject. Here
+every non-finite float becomes ``null`` and its place is listed under the top-level key
+``"nonfinite"`` as ``{"path.to.key": "nan" | "inf" | "-inf"}``, so a reader can tell a missing
+value from a diverged one. Imports nothing from the project.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+NONFINITE_KEY = "nonfinite"
+
+
+def _plain(o):
+    """Tensors, numpy values and paths as plain Python; anything else unknown is an error."""
+    if isinstance(o, Path):
+        return str(o)
+    if hasattr(o, "tolist") and callable(o.tolist):      # torch.Tensor, numpy arrays and scalars
+        return o.tolist()
+    if isinstance(o, (set, frozenset)):
+        return sorted(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _finite(obj, where: str, found: dict):
+    """A copy of ``obj`` with non-finite floats replaced by None; their paths go into ``found``."""
+    if isinstance(obj, bool) or obj is None or isinstance(obj, (int, str)):
+        return obj
+    if isinstance(obj, float):
+        if math.isfinite(obj):
+            return obj
+        found[where or "."] = "nan" if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v, f"{where}.{k}" if where else str(k), found) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v, f"{where}[{i}]", found) for i, v in enumerate(obj)]
+    return _finite(_plain(obj), where, found)
+
+
+def to_strict_json(obj) -> tuple[object, dict]:
+    """(a JSON-ready copy of ``obj`` with every non-finite float replaced by None, {path: kind})."""
+    found: dict = {}
+    return _finite(obj, "", found), found
+
+
+def dumps(obj) -> str:
+    clean, found = to_strict_json(obj)
+    if found:
+        if not isinstance(clean, dict):
+            raise ValueError(f"non-finite values at {sorted(found)} and no top-level dict to flag them in")
+        prior = clean.get(NONFINITE_KEY)
+        clean[NONFINITE_KEY] = {**(prior if isinstance(prior, dict) else {}), **found}
+    return json.dumps(clean, indent=2, sort_keys=False, allow_nan=False) + "\n"
+
+
+def write_json(path, obj) -> Path:
+    """Write ``obj`` to ``path`` as strict JSON, atomically (a temp file unique to this process,
+    then os.replace). Non-finite floats are written as null and listed under ``"nonfinite"``."""
+    path = Path(path)
+    text = dumps(obj)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
