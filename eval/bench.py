@@ -3,7 +3,7 @@ import sys
 
 import hydra
 
-from settling.cli import preflight, run_task
+from settling.cli import fail, preflight, run_task
 from settling.config import CONFIG_DIR, register_configs
 from settling.harness import check_common, evaluate
 
@@ -16,6 +16,8 @@ def main(cfg):
 
 
 if __name__ == "__main__":
+    if any(a.lstrip("+~").startswith("experiment=") for a in sys.argv[1:]):
+        fail("eval/bench.py always runs experiment=bench; for another experiment use eval/evaluate.py experiment=<name>")
     sys.argv.insert(1, "experiment=bench")
     preflight(CONFIG_DIR, "eval", check=check_common)
     main()

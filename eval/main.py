@@ -13,9 +13,9 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from settling.config import CONFIG_DIR, register_configs
 from settling.aggregate import aggregate, summary_lines
 from settling.cli import guard
+from settling.config import CONFIG_DIR, register_configs
 from settling.harness import evaluate
 from settling.io import write_json
 from settling.training import train, train_critic, train_proposal

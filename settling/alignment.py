@@ -195,30 +195,39 @@ def find_barriers(energy) -> list:
 class AlignmentRecorder:
     """A ``settle`` step hook that records, per step and sample, what the lemma check needs.
 
-    ``L`` is the segment constant: ``segment_lipschitz`` over the step actually taken, with exact
-    Hessian eigenvalues when at most ``exact_max_dim`` coordinates are free, and with the points on
-    both sides of every barrier crossing added when ``crossings`` is set and the energy has
-    ``ObstacleBarrier`` terms. It is computed only where <g~, g> > 0: elsewhere delta_cal >= 1 for
-    every alpha > 0, the lemma cannot apply, and ``L`` holds ``L_start``, the same estimate at the
-    state alone (computed everywhere). ``L_pointwise``
-    is the earlier estimate, ``lipschitz_iters`` steps of power iteration at the state alone (kept
-    for comparison). ``E_plus`` is the analytic energy at
-    s - lr * applied, the lemma's s+ (the operator's next state when nothing projects it)."""
+    At every step: the analytic energy and gradient, the energy at s+ = s - lr * applied (``E_plus``,
+    the lemma's s+; the operator's next state when nothing projects it), ``L_start`` (the constant at
+    the state alone, exact Hessian eigenvalues when at most ``exact_max_dim`` coordinates are free)
+    and ``L_pointwise`` (the earlier estimate: ``lipschitz_iters`` steps of power iteration at the
+    state, kept for comparison).
+
+    ``finish`` adds ``L``, the segment constant (``segment_lipschitz`` over the step actually taken,
+    with the points on both sides of every barrier crossing when ``crossings`` is set and the energy
+    has ``ObstacleBarrier`` terms). It is expensive, and only the states where the lemma's conditions
+    hold with ``L_start`` can hold with it (L >= L_start), so by default (``segment='candidates'``) it
+    is computed there, for the scale alpha that ``alignment_report`` fits with the same ``tol``;
+    elsewhere ``L`` holds ``L_start``. ``L_segment_computed`` marks the states where it was computed,
+    and the report counts any state that qualifies without it. ``segment='all'`` computes it
+    everywhere."""
 
     def __init__(self, analytic_energy, constraint, free: torch.Tensor, lr: float, *, lipschitz_iters: int = 20,
                  segment_points: int = 33, exact_max_dim: int = 64, segment_iters: int = 200,
-                 pointwise: bool = True, crossings: bool = True):
+                 pointwise: bool = True, crossings: bool = True, segment: str = "candidates", chunk: int = 256):
+        if segment not in ("candidates", "all"):
+            raise ValueError(f"segment must be 'candidates' or 'all', got {segment!r}")
         self.analytic, self.constraint, self.free, self.lr = analytic_energy, constraint, free, lr
         self.iters, self.points, self.exact_max_dim, self.segment_iters = lipschitz_iters, segment_points, \
             exact_max_dim, segment_iters
-        self.pointwise = pointwise
+        self.pointwise, self.segment, self.chunk = pointwise, segment, chunk
         self.barriers = find_barriers(analytic_energy) if crossings else []
-        keys = ["g_learned", "g", "applied_scale", "E_analytic", "E_plus", "E_constraint", "L", "L_start"]
+        self.context = None
+        keys = ["g_learned", "g", "applied_scale", "E_analytic", "E_plus", "E_constraint", "L_start", "state", "step"]
         self.rows = {k: [] for k in keys + (["L_pointwise"] if pointwise else [])}
 
     def __call__(self, k, s, g_learned, applied, context):
         e_a, g = energy_and_grad(self.analytic, s, context)
         g = g * self.free
+        self.context = context
         self.rows["g_learned"].append(g_learned.detach())
         self.rows["g"].append(g)
         # The clip factor c: applied = c g~ (c = 1 when unclipped).
@@ -226,35 +235,52 @@ class AlignmentRecorder:
         self.rows["applied_scale"].append(torch.linalg.vector_norm(applied, dim=1) / gn.clamp_min(1e-300))
         self.rows["E_analytic"].append(e_a)
         step = self.lr * applied.detach()                          # s+ = s - step, as the operator computes it
+        self.rows["state"].append(s.detach().clone())
+        self.rows["step"].append(step)
         self.rows["E_plus"].append(energy_and_grad(self.analytic, s - step, context)[0].detach())
         self.rows["E_constraint"].append(self.constraint(s, context).detach())
-        # The constant at s itself, for every state.
-        L_start = local_lipschitz(self.analytic, s, context, iters=self.segment_iters, free=self.free, seed=k,
-                                  exact_max_dim=self.exact_max_dim)
-        # The segment constant where the lemma can apply: delta_cal = |alpha g~ - g| / |g| < 1 for some
-        # alpha > 0 exactly when <g~, g> > 0, so elsewhere no count depends on L and L_start is kept.
-        L = L_start.clone()
-        rows = torch.nonzero((g_learned * g).sum(1) > 0).flatten()
-        if len(rows):
-            sub = None if context is None else context[rows]
-            extra = [barrier_crossings(b, s[rows], step[rows], sub) for b in self.barriers]
-            L[rows] = segment_lipschitz(self.analytic, s[rows], step[rows], sub, points=self.points, free=self.free,
-                                        iters=self.segment_iters, seed=k, exact_max_dim=self.exact_max_dim,
-                                        extra_t=torch.cat(extra, dim=1) if extra else None)
-            L[rows] = torch.maximum(L[rows], L_start[rows])        # the same point, in another batch shape
-        self.rows["L"].append(L)
-        self.rows["L_start"].append(L_start)
+        self.rows["L_start"].append(local_lipschitz(self.analytic, s, context, iters=self.segment_iters,
+                                                    free=self.free, seed=k, exact_max_dim=self.exact_max_dim))
         if self.pointwise:
             self.rows["L_pointwise"].append(local_lipschitz(self.analytic, s, context, iters=self.iters,
                                                             free=self.free, seed=k, method="power"))
 
-    def finish(self, final_state, context) -> dict:
-        """Stack to (K, B, ...) and add the analytic energy after the last step."""
+    def finish(self, final_state, context, *, tol: float = 1e-6) -> dict:
+        """Stack to (K, B, ...), add the analytic energy after the last step and the segment constant."""
         out = {k: torch.stack(v) for k, v in self.rows.items()}
         e_final = energy_and_grad(self.analytic, final_state, context)[0].detach()
         out["E_analytic_next"] = torch.cat((out["E_analytic"][1:], e_final[None]))
-        out["lr"] = self.lr
-        out["segment_points"] = self.points
+        out["lr"], out["segment_points"], out["segment_tol"] = self.lr, self.points, tol
+        K, B, D = out["state"].shape
+        L0 = out["L_start"].flatten()
+        if self.segment == "all":
+            todo = torch.ones_like(L0, dtype=torch.bool)
+        else:
+            gl, g = out["g_learned"].flatten(0, 1), out["g"].flatten(0, 1)
+            keep = torch.linalg.vector_norm(g, dim=1) > tol
+            alpha = fit_scale(gl[keep], g[keep]) if keep.any() else float("nan")
+            out["segment_alpha"] = alpha
+            if alpha > 0:
+                d = relative_error(gl, g, alpha)
+                eta = out["applied_scale"].flatten() * self.lr / alpha
+                todo = keep & (d < 1) & (eta < 2 * (1 - d) / (L0 * (1 + d) ** 2))
+            else:
+                todo = torch.zeros_like(keep)
+        L = L0.clone()
+        idx = torch.nonzero(todo).flatten()
+        S, STEP = out["state"].reshape(K * B, D), out["step"].reshape(K * B, D)
+        for i in range(0, len(idx), self.chunk):
+            rows = idx[i:i + self.chunk]
+            b = rows % B                                            # the context of each (step, sample) row
+            sub = None if self.context is None else self.context[b]
+            free = self.free if self.free.ndim == 1 else self.free[b]
+            extra = [barrier_crossings(br, S[rows], STEP[rows], sub) for br in self.barriers]
+            lam = segment_lipschitz(self.analytic, S[rows], STEP[rows], sub, points=self.points, free=free,
+                                    iters=self.segment_iters, seed=i, exact_max_dim=self.exact_max_dim,
+                                    extra_t=torch.cat(extra, dim=1) if extra else None)
+            L[rows] = torch.maximum(lam, L0[rows])                  # t = 0 is the state itself
+        out["L"] = L.reshape(K, B)
+        out["L_segment_computed"] = todo.reshape(K, B)
         return out
 
 
@@ -288,7 +314,8 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
     constant) and the energy at s+ (``E_plus``, else the next recorded state's). When the record also
     holds ``L_start`` (exact, at the state alone) or ``L_pointwise`` (power iteration at the state
     alone), each block gets ``lemma_pointwise_exact`` / ``lemma_pointwise`` with the same counts under
-    that constant, and ``L_ratio`` compares the constants on the delta_cal < 1 states."""
+    that constant, and ``L_ratio`` compares the constants on the delta_cal < 1 states where the
+    segment constant was computed."""
     gl, g = rec["g_learned"].flatten(0, 1), rec["g"].flatten(0, 1)                    # (K*B, D)
     gnorm = torch.linalg.vector_norm(g, dim=1)
     keep = gnorm > tol
@@ -308,6 +335,7 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
             constants[name] = rec[key].flatten()
     checks = {name: lemma_counts(keep, d_cal, eta_applied, L, gnorm, e0, e1) for name, L in constants.items()}
     L, main = constants["segment"], checks["segment"]
+    computed = rec["L_segment_computed"].flatten() if "L_segment_computed" in rec else torch.ones_like(keep)
 
     def frac(x, m):
         return float(x[m].double().mean()) if m.any() else None
@@ -318,6 +346,9 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
         lt1 = m & (d_cal < 1)
         return {
             "conditions_held": int(held.sum()),
+            # states that qualify although their segment constant was not computed (L = L_start there):
+            # 0 unless the report's alpha or tol differ from the ones the recorder screened with
+            "held_without_segment_L": int((held & ~computed).sum()),
             "descent_when_held": frac(dec, held),
             "decreased_when_held": int((held & dec).sum()),
             # the proof's amount: E(s) - E(s+) >= eta [(1 - delta) - L eta (1 + delta)^2 / 2] |g|^2
@@ -349,6 +380,7 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
         if "pointwise_exact" in constants:
             ref = constants["pointwise_exact"]
             r = L / ref
+            lt1 = lt1 & computed                  # where the segment constant was computed
             out["L_ratio"] = {
                 # on delta_cal < 1 states: how much larger the segment constant is than the one at s
                 "segment_over_pointwise_exact": _quantiles(r[lt1]),

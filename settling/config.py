@@ -156,6 +156,11 @@ class SlalomCritic(SlalomModel):
     hard_every: int = 500
     hard_contexts: int = 2048
     hard_fraction: float = 0.5             # share of each batch's negatives from the mined pool, once it exists
+    # 'quality': negatives are invalid states AND valid but longer ones (longer-class, inflated, mined-long
+    # demonstrations), positives only short-class demonstrations (a path-quality term the paper's loss lacks);
+    # 'invalid_only': the paper's s- not in V(c): negatives fail the validity rule (also when mined), and every
+    # valid demonstration of any class may be a positive (positive_margin still applies).
+    negatives: str = "quality"
 
 
 @dataclass

@@ -18,6 +18,8 @@ from typing import List
 import numpy as np
 import torch
 
+from settling.errors import require
+from settling.resources import require_memory
 from settling.states import make_state_space
 from settling.tasks.base import Demonstrations
 from settling.tasks.geometric import (
@@ -53,13 +55,15 @@ class DataConfig:
 
 
 def check_data_config(cfg) -> None:
-    from settling.errors import require
     for key in ("n_contexts", "samples_per_context", "candidates_per_context", "positives_per_context",
                 "negatives_per_context"):
         require(getattr(cfg, key) >= 1, f"data.{key}", ">= 1", getattr(cfg, key))
     for key in ("heldout_contexts", "jitter", "mode_noise", "positive_margin"):
         require(getattr(cfg, key) >= 0, f"data.{key}", ">= 0", getattr(cfg, key))
     require(cfg.state in ("spline", "waypoints"), "data.state", "'spline' or 'waypoints'", cfg.state)
+    # The critic data holds candidates_per_context states per context, each labelled through its path.
+    per_context = (cfg.candidates_per_context + cfg.samples_per_context) * 40 * 2 * 8 * 4
+    require_memory("data.n_contexts", cfg.n_contexts, (cfg.n_contexts + cfg.heldout_contexts) * per_context)
 
 
 def training_rng(seed: int) -> np.random.Generator:

@@ -7,6 +7,8 @@
 """
 from __future__ import annotations
 
+import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -16,11 +18,15 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from settling.errors import ConfigError
+from settling.errors import ConfigError, require
 from settling.io import write_json  # noqa: F401  (strict JSON; re-exported)
+from settling.logs import get_logger
 from settling.methods.settling import validate_operator_config
+from settling.resources import require_memory
 from settling.stats import wilson_interval  # noqa: F401  (the runners' import point)
 from settling.tasks.geometric import GeometricContext, GeometricTask, make_contexts
+
+log = get_logger(__name__)
 
 
 def run_methods(task, methods: Mapping[str, Callable], contexts, *,
@@ -81,16 +87,31 @@ def torch_dtype(name: str) -> torch.dtype:
         raise ConfigError(f"dtype must be 'float64' or 'float32', got {name!r}") from None
 
 
+MAX_SEED = 2 ** 63 - 1
+STREAM_OFFSET_MAX = 30000       # the largest method-stream offset (the tie-break, i + 30000)
+# Per context, the paper experiment keeps its methods' paths and the denoising baseline's noise stream
+# (steps x N x 2 float64, 64 KB at the defaults), which dominates.
+BYTES_PER_CONTEXT = 100 * 40 * 2 * 8 + 6 * (120 + 1) * 16 + 6 * 40 * 2 * 8
+
+
 def check_common(cfg) -> None:
     """Value checks shared by experiments; each names the offending key."""
-    if cfg.contexts.n <= 0:
-        raise ConfigError(f"contexts.n must be > 0 (the context set is empty), got {cfg.contexts.n}")
-    if cfg.contexts.first_seed < 0:
-        raise ConfigError(f"contexts.first_seed must be >= 0, got {cfg.contexts.first_seed}")
-    if cfg.contexts.jitter < 0:
-        raise ConfigError(f"contexts.jitter must be >= 0, got {cfg.contexts.jitter}")
+    c = cfg.contexts
+    require(c.n >= 1, "contexts.n", ">= 1 (the context set is empty otherwise)", c.n)
+    require(c.first_seed >= 0, "contexts.first_seed", ">= 0", c.first_seed)
+    require(c.first_seed + c.n - 1 + STREAM_OFFSET_MAX <= MAX_SEED, "contexts.first_seed",
+            f"at most {MAX_SEED - STREAM_OFFSET_MAX - c.n + 1} (its method streams i + 30000 must fit in int64)",
+            c.first_seed)
+    require(math.isfinite(c.jitter) and 0 <= c.jitter <= 1, "contexts.jitter",
+            "in [0, 1] (beyond 1 the obstacles leave the band |y| <= 1 the paths live in)", c.jitter)
+    if c.jitter > 0.25:
+        log.warning("contexts.jitter=%g is outside what the paper's operator was validated on (0 .. 0.20)", c.jitter)
+    require_memory("contexts.n", c.n, c.n * BYTES_PER_CONTEXT)
+    require(cfg.device == "cpu" or re.fullmatch(r"cuda(:\d+)?", cfg.device) is not None, "device",
+            "'cpu', 'cuda' or 'cuda:N'", cfg.device)
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"device={cfg.device} but no CUDA device is available")
+    require(cfg.threads is None or cfg.threads >= 1, "threads", "null (torch's default) or >= 1", cfg.threads)
     torch_dtype(cfg.dtype)
     validate_operator_config(cfg.operator)
     if cfg.runner is None:

@@ -150,6 +150,9 @@ class Reporter:
         for label, ours, paper in rows:
             paper = paper or {}
             ps = paper.get("successes")
+            diverged = ours.get("diverged") or 0
+            if diverged:   # their paths hold NaN or inf, so the means below are nan: say why
+                label = f"{label} ({diverged} of {ours['n']} diverged)"
             lines.append(
                 f"| {label} | {ours['successes']}/{ours['n']} | {'' if ps is None else f'{ps}/100'} | "
                 f"{100 * ours['collision_rate']:.0f}% | {ours['smoothness']:.5f} | "

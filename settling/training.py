@@ -24,6 +24,7 @@ from settling.data import check_data_config, load_or_build, proposal_demonstrati
 from settling.errors import ConfigError, TrainingError, require
 from settling.learning.trainers import train_on_demonstrations
 from settling.methods.settling import Settling, operator_config
+from settling.resources import require_memory
 from settling.states import make_state_space
 from settling.tasks.geometric import (
     NOMINAL_CENTRES,
@@ -71,6 +72,15 @@ def check_train_config(cfg) -> None:
     """Value checks of a training config, each naming its key (run before anything is built)."""
     check_data_config(cfg.data)
     check_trainer_config(cfg.trainer)
+    m = cfg.model
+    if m is not None:
+        for key in ("hidden", "depth", "components"):
+            if key in m:
+                require(m[key] >= (0 if key == "depth" else 1), f"model.{key}", ">= 0" if key == "depth" else ">= 1",
+                        m[key])
+        # Activations of one batch: (batch x hidden) float32 per layer, forward and backward, a few copies.
+        width = int(m.get("hidden", 128)) * max(1, int(m.get("depth", 3)))
+        require_memory("trainer.batch_size", cfg.trainer.batch_size, cfg.trainer.batch_size * width * 4 * 8)
     if "critic" in cfg:
         c = cfg.critic
         require(c.margin > 0, "critic.margin", "> 0", c.margin)

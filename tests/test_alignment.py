@@ -318,21 +318,32 @@ def test_recorder_on_the_analytic_operator_meets_the_guarantee_wherever_it_appli
     assert act["lemma"]["conditions_held"] <= act["lemma_pointwise_exact"]["conditions_held"]
 
 
-def test_recorder_skips_the_segment_where_no_alpha_can_make_delta_below_one():
-    """Where <g~, g> <= 0, |alpha g~ - g| >= |g| for every alpha > 0: the lemma cannot apply, and L is
-    the constant at the state. Rows with g~ = +g and g~ = -g, on an energy with a hinge on either side
-    of s, so that the step crosses one in both cases and the segment constant would be 31."""
+def test_recorder_computes_the_segment_constant_where_the_conditions_hold_with_the_pointwise_one():
+    """L >= L_start, so only the states that qualify with L_start can qualify with L: by default the
+    segment constant is computed there only. g~ = g (alpha = 1, delta = 0) on every row, and the
+    step crosses a hinge (curvature 1 -> 31) on every row; rows 0 and 2 take eta = 1.5 < 2 / L_start,
+    rows 1 and 3 a step 5 x longer (a clip factor of 5), which cannot qualify."""
     D = 3
     w = torch.tensor([1.0, 0.0, 0.0], dtype=F64)
-    analytic = Quadratic(torch.eye(D, dtype=F64), [(30.0, w, 0.05), (30.0, -w, 0.15)])   # x > 0.05, x < -0.15
-    sign = torch.tensor([1.0, -1.0, 1.0, -1.0], dtype=F64)[:, None]
-    s0 = torch.tensor([[-0.1, 0.0, 0.0]] * 4, dtype=F64)
-    g = s0.clone()                                             # the analytic gradient at s0 (no hinge active)
-    lr = 2.0                                                   # x: -0.1 -> +0.1 (g~ = g) or -0.3 (g~ = -g)
-    rec = AlignmentRecorder(analytic, lambda s, c: torch.ones(s.shape[0], dtype=F64), torch.ones(D, dtype=F64), lr)
-    rec(0, s0, sign * g, sign * g, None)
-    r = rec.finish(s0 - lr * sign * g, None)
-    np.testing.assert_allclose(r["L_start"][0].numpy(), [1.0] * 4, rtol=1e-12)
-    np.testing.assert_allclose(r["L"][0].numpy(), [31.0, 1.0, 31.0, 1.0], rtol=1e-12)
-    full = segment_lipschitz(analytic, s0, lr * sign * g, None)                # what the skipped rows would give
-    np.testing.assert_allclose(full.numpy(), [31.0] * 4, rtol=1e-12)
+    analytic = Quadratic(torch.eye(D, dtype=F64), [(30.0, w, 0.0)])                   # active for x > 0
+    s0 = torch.tensor([[-0.05, 0.0, 0.0]] * 4, dtype=F64)
+    g = s0.clone()                                             # the analytic gradient at s0 (hinge inactive)
+    scale = torch.tensor([1.0, 5.0, 1.0, 5.0], dtype=F64)[:, None]
+    lr = 1.5                                                   # x: -0.05 -> 0.025 (or 0.325): crosses 0
+    one = lambda s, c: torch.ones(s.shape[0], dtype=F64)
+    out = {}
+    for mode in ("candidates", "all"):
+        rec = AlignmentRecorder(analytic, one, torch.ones(D, dtype=F64), lr, segment=mode)
+        rec(0, s0, g, scale * g, None)
+        out[mode] = rec.finish(s0 - lr * scale * g, None)
+    np.testing.assert_allclose(out["all"]["L_start"][0].numpy(), [1.0] * 4, rtol=1e-12)
+    np.testing.assert_allclose(out["all"]["L"][0].numpy(), [31.0] * 4, rtol=1e-12)
+    np.testing.assert_allclose(out["candidates"]["L"][0].numpy(), [31.0, 1.0, 31.0, 1.0], rtol=1e-12)
+    assert out["candidates"]["L_segment_computed"][0].tolist() == [True, False, True, False]
+    # Either way the counts agree: with L = 31 the bound is 2/31 < 1.5, nothing qualifies.
+    for mode in out:
+        lem = alignment_report(out[mode])["all_steps"]["lemma"]
+        assert lem["conditions_held"] == 0 and lem["held_without_segment_L"] == 0
+        assert alignment_report(out[mode])["all_steps"]["lemma_pointwise_exact"]["conditions_held"] == 2
+    with pytest.raises(ValueError, match="segment"):
+        AlignmentRecorder(analytic, one, torch.ones(D, dtype=F64), lr, segment="some")

@@ -217,7 +217,7 @@ def run(cfg, out_dir: Path) -> dict:
     timing["table_s"] = time.perf_counter() - t0
     timing["methods_s"] = {name: r["seconds"] for name, r in raw.items()}
     s = raw["settling"]["info"]["stats"]
-    table["settling"]["converged"] = int(s.converged.sum())
+    table["settling"]["converged"] = None if s is None else int(s.converged.sum())   # None: operator.steps=0
 
     metrics = {"experiment": "paper", "table": table, "timing": timing, "notes": NOTES}
     if cfg.sweep.enabled:

@@ -26,12 +26,15 @@ from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import require
 from settling.experiments.learned import alignment_lines
 from settling.harness import cost, method_generator, run_methods
+from settling.logs import get_logger
 from settling.methods.build import build_method, components_needed, label
 from settling.methods.settling import Settling, operator_config
 from settling.reporting import Reporter
 from settling.slalom.data import evaluation_set, training_set
 from settling.slalom.train import TRAINABLE, load_or_train
 from settling.tasks.slalom import SlalomTask, _quantiles
+
+log = get_logger(__name__)
 
 # The config blocks this experiment reads: metrics.json records these (and the common keys) only.
 CONFIG_BLOCKS = ("slalom", "operator", "figures")
@@ -46,6 +49,8 @@ def check_slalom_config(s) -> None:
     unknown = [m for m in s.run if m not in s.methods]
     require(not unknown, "slalom.run", f"a list of the configured methods {sorted(s.methods)}", list(s.run))
     require(s.sensitivity_k in s.ks, "slalom.sensitivity_k", f"one of slalom.ks {list(s.ks)}", s.sensitivity_k)
+    require(s.models_dir is None or not Path(s.models_dir).exists() or Path(s.models_dir).is_dir(), "slalom.models_dir",
+            "a directory (or a path to create)", s.models_dir)
     require(s.mining_method in s.methods, "slalom.mining_method", f"one of {sorted(s.methods)}", s.mining_method)
 
 
@@ -97,7 +102,7 @@ def train_models(s, task: SlalomTask, data: dict, models_dir: Path, operator) ->
     needed.sort(key=lambda m: m == "critic")
     models, training = {}, {}
     for m in needed:
-        print(f"[slalom] {m}: training (or reusing) in {models_dir / m}")
+        log.info("slalom: %s: training (or reusing) in %s", m, models_dir / m)
         settler = None
         if m == "critic":
             components = {"analytic": task.analytic_energy(), **models}
@@ -149,7 +154,7 @@ def run(cfg, out_dir: Path) -> dict:
             if k == max(s.ks):
                 examples[name] = raw[name]["waypoints"][: s.examples]
         metrics["per_k"][str(k)] = row
-        print(f"[slalom] K={k}: " + ", ".join(f"{n} {r['valid']}/{r['n']}" for n, r in row["methods"].items()))
+        log.info("slalom: K=%d: %s", k, ", ".join(f"{n} {r['valid']}/{r['n']}" for n, r in row["methods"].items()))
     t1 = time.perf_counter()
     metrics["sensitivity"] = sensitivity(methods, s)
     metrics["compute_sweep"] = compute_sweep(methods, s)

@@ -13,19 +13,26 @@ from one of two streams:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Callable, Optional
 
 import numpy as np
 import torch
 
-from settling.energies.base import EnergySum, ProposalAnchor
+from settling.energies.base import EnergySum, ProposalAnchor, energy_and_grad
 from settling.errors import ConfigError, require
+from settling.logs import get_logger
 from settling.methods.base import Method, MethodOutput
 from settling.operator import check_settle_args, settle
 from settling.states import StateSpace
 
 TIE_BREAKS = ("seeded", "generator")
+TIE_BREAK_WHERE = ("all", "symmetric")
+# The ranges the experiments here ran the operator in; a value outside is legal, and warned about.
+VALIDATED = {"lr": (1e-4, 0.05), "sigma": (0.0, 0.5), "steps": (0, 5000), "clip": (0.1, 10.0)}
+log = get_logger(__name__)
+_warned: set = set()          # each out-of-range value is warned about once per process
 
 
 @dataclass
@@ -45,6 +52,12 @@ class OperatorConfig:
     tol: float = 1e-3              # convergence: final gradient norm below tol
     tie_break: str = "seeded"      # 'seeded' (context seed i -> default_rng(i + offset)) or 'generator'
     tie_break_offset: int = 30000  # the seeded tie-break stream for context seed i is default_rng(i + offset)
+    # Where the tie-break goes. 'all' (the released code): on every context. 'symmetric' (the paper's
+    # Algorithm 1 and eq. (5): epsilon "only when an initialization lies at an exactly symmetric saddle"): only
+    # on contexts whose proposal is a stationary point of the constraint energy, |grad E(pi(c))| < tie_break_tol
+    # (pinned coordinates excluded); every other context starts at pi(c) exactly.
+    tie_break_where: str = "all"
+    tie_break_tol: float = 1e-6
 
 
 def operator_config(cfg) -> OperatorConfig:
@@ -59,12 +72,25 @@ def validate_operator_config(cfg, prefix: str = "operator") -> None:
         check_settle_args(cfg.steps, cfg.lr, cfg.clip, cfg.tol)
     except ValueError as err:
         raise ConfigError(f"{prefix}.{err}") from None
+    require(cfg.state in ("spline", "waypoints"), f"{prefix}.state", "'spline' or 'waypoints'", cfg.state)
+    for key in ("lr", "sigma", "lam_obs", "lam_anchor", "lam_smooth", "tol"):
+        require(math.isfinite(getattr(cfg, key)), f"{prefix}.{key}", "finite", getattr(cfg, key))
+    require(cfg.clip is None or math.isfinite(cfg.clip), f"{prefix}.clip", "finite or null", cfg.clip)
     require(cfg.sigma >= 0, f"{prefix}.sigma", ">= 0", cfg.sigma)
     require(cfg.anchor_to in ("init", "proposal"), f"{prefix}.anchor_to", "'init' or 'proposal'", cfg.anchor_to)
     require(cfg.grad in ("auto", "autograd"), f"{prefix}.grad", "'auto' or 'autograd'", cfg.grad)
     require(cfg.tie_break in TIE_BREAKS, f"{prefix}.tie_break", f"one of {TIE_BREAKS}", cfg.tie_break)
+    require(cfg.tie_break_where in TIE_BREAK_WHERE, f"{prefix}.tie_break_where", f"one of {TIE_BREAK_WHERE}",
+            cfg.tie_break_where)
+    require(cfg.tie_break_tol >= 0, f"{prefix}.tie_break_tol", ">= 0", cfg.tie_break_tol)
     for key in ("lam_obs", "lam_anchor", "lam_smooth"):
         require(getattr(cfg, key) >= 0, f"{prefix}.{key}", ">= 0", getattr(cfg, key))
+    for key, (lo, hi) in VALIDATED.items():
+        v = getattr(cfg, key)
+        if v is not None and not lo <= v <= hi and (prefix, key, v) not in _warned:
+            _warned.add((prefix, key, v))
+            log.warning("%s.%s=%g is outside what this operator was validated for [%g, %g]; expect instability",
+                        prefix, key, v, lo, hi)
 
 
 def seeded_tie_break(seeds, sigma: float, interior: torch.Tensor, *, offset: int = 30000,
@@ -119,6 +145,17 @@ class Settling(Method):
         noise = torch.randn(len(context), self.space.dim, generator=generator, dtype=torch.float64)
         return (cfg.sigma * noise * interior.to(torch.float64)).to(dtype)
 
+    def at_saddle(self, s0: torch.Tensor, context, pin) -> torch.Tensor:
+        """(B,) bool: the proposal is a stationary point of the constraint energy, |grad E(pi(c))| <
+        ``tie_break_tol`` over the free coordinates (the test of ``tie_break_where='symmetric'``). With no
+        constraint the energy is the anchor alone, stationary at the proposal, so every context passes."""
+        if self.constraint is None:
+            return torch.ones(len(s0), dtype=torch.bool, device=s0.device)
+        mask = pin.mask.to(s0.device)
+        s = torch.where(mask, pin.values.to(s0), s0)
+        _, g = energy_and_grad(self.constraint, s, context.with_anchor(s), self.cfg.grad)
+        return torch.linalg.vector_norm(g.masked_fill(mask, 0.0), dim=1) < self.cfg.tie_break_tol
+
     def net_evals(self) -> float:
         """Network evaluations per context: the proposal's, plus one per step on a learned energy."""
         proposal = float(getattr(self.proposal, "net_evals", 1.0 if is_learned(self.proposal) else 0.0))
@@ -134,9 +171,13 @@ class Settling(Method):
         with torch.no_grad():
             s0 = self.proposal(context).to(context.centres.dtype)                # (B, D)
         eps = self.tie_break(context, ~pin.mask, generator) if tie_break is None else tie_break
+        saddle = None
+        if cfg.tie_break_where == "symmetric":
+            saddle = self.at_saddle(s0, context, pin)                          # (B,)
+            eps = eps * saddle.to(eps.dtype)[:, None]
         init = s0 + eps
         ctx = context.with_anchor(init if cfg.anchor_to == "init" else s0)
-        if self.energy is None or cfg.steps == 0:
+        if self.energy is None:
             state = torch.where(pin.mask.to(s0.device), pin.values.to(s0), init)
             stats = None
             diverged = ~torch.isfinite(state).all(1)
@@ -146,6 +187,8 @@ class Settling(Method):
                                   step_hook=self.step_hook)
             diverged = stats.diverged
         info = {"state": state, "init": init, "stats": stats, "context": ctx}
+        if saddle is not None:
+            info["tie_broken"] = saddle
         if stats is not None:
             info["energy"] = stats.energy
         steps = cfg.steps if self.energy is not None else 0

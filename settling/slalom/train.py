@@ -112,8 +112,16 @@ def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
     Candidates: demonstrations + noise at several scales, mixtures of two demonstrations of the same
     context (mean-collapse states), class initialisations of random (also infeasible) classes, and
     inflated demonstrations.
+
+    ``negatives='invalid_only'`` is the paper's labelling (s+ in V(c), s- not in V(c)): a negative is a
+    candidate that fails the validity rule and nothing else (no longer-class, inflated or long noisy
+    demonstrations), and every demonstration, of any class, may be a positive (``positive_length_ratio``
+    is not used; ``positive_margin`` still is). The candidates and the random draws are the same.
     """
     c = s.models.critic
+    if c.negatives not in ("quality", "invalid_only"):
+        raise ConfigError(f"slalom.models.critic.negatives must be 'quality' or 'invalid_only', got {c.negatives!r}")
+    quality = c.negatives == "quality"
     space = task_space(s.task)
     C, D = len(split.ctx), space.dim
     interior = (~space.pin(split.ctx.start, split.ctx.goal).mask).double()
@@ -127,6 +135,8 @@ def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
             continue
         demos = split.states[ix]
         short = split.length[ix] <= c.positive_length_ratio * split.shortest[b]
+        if not quality:
+            short = torch.ones_like(short)
         one = split.ctx[torch.full((n,), b)]
         pick = torch.as_tensor(rng.integers(0, len(ix), n))
         kind = rng.integers(0, 4, n)
@@ -150,6 +160,8 @@ def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
         from_short = short[pick]
         inflated = torch.as_tensor(kind == 3) & (length >= (1 + c.quality_gap) * split.length[ix][pick])
         negative = ~valid | inflated | (torch.as_tensor(kind == 0) & ~from_short & (scale[:, 0] <= min(c.noise_scales)))
+        if not quality:
+            negative = ~valid
         # Positives: the short demonstrations themselves plus small noise.
         pd = demos[short]
         pj = torch.as_tensor(rng.integers(0, len(pd), 4 * P))
@@ -200,7 +212,9 @@ def train_critic(s, data, out_dir, settler=None):
         states = settler(model)(ctx, gen).info["state"]
         model.train()
         wp = space.decode(states)
-        bad = ~is_valid(wp, ctx, s.task.clearance) | (path_length(wp) > c.positive_length_ratio * tr.shortest[kept[idx]])
+        bad = ~is_valid(wp, ctx, s.task.clearance)
+        if c.negatives == "quality":      # 'invalid_only': a valid settled path is never a negative, however long
+            bad = bad | (path_length(wp) > c.positive_length_ratio * tr.shortest[kept[idx]])
         pool = hard["states"] if hard["states"] is not None else neg.clone()
         slot = torch.randint(0, Q, (len(idx),), generator=gen)
         pool[idx[bad], slot[bad]] = states[bad].float()

@@ -28,6 +28,7 @@ from settling.energies.analytic import ObstacleBarrier, Tension
 from settling.energies.base import EnergySum
 from settling.errors import require
 from settling.operator import settle
+from settling.progress import progress as progress_bar
 from settling.states import make_state_space
 from settling.stats import wilson_interval
 from settling.tasks.base import Task
@@ -291,8 +292,7 @@ def plan_demonstrations(ctx: SlalomContext, t, p, *, progress: bool = False) -> 
     out = {"states": [], "context": [], "code": [], "length": []}
     chunks = range(0, len(idx), p.chunk)
     if progress:
-        from tqdm.auto import tqdm
-        chunks = tqdm(chunks, desc="planner", leave=False)
+        chunks = progress_bar(chunks, desc="planner", leave=False)
     for i in chunks:
         ci, cc = idx[i:i + p.chunk], code[i:i + p.chunk]
         sub = ctx[ci.to(ctx.centres.device)]
