@@ -23,12 +23,14 @@ free coordinates and computed exactly (``eigvalsh``) for small state dimensions,
 before and just after every crossing of a barrier radius (``barrier_crossings``).
 
 Limitation: this is a sampled maximum, so it is a lower bound on the supremum over the segment.
-With the crossings sampled, every jump is seen from both sides and what can be missed is the
-smooth variation between samples (on the learned runs, 33 points plus crossings came within 0.3% of
-a 513-point reference; 33 points alone missed jumps by up to 2%). For an energy with jumps that
-``barrier_crossings`` does not know about, only the even samples are taken. ``alignment_report``
-also counts the steps whose measured decrease falls short of the guaranteed amount: with a true
-bound on L that count is zero.
+With the crossings sampled, every jump is seen from both sides, and what can be missed is the smooth
+variation between samples. On the learned runs of the paper's task, 17 points plus the crossings
+came within 1% of a reference of 513 points plus the crossings (33 points: 0.3%) and gave the same
+counts; 17 points alone fell up to 5% short and counted 27 steps instead of 25 on one seed. For an
+energy with jumps that ``barrier_crossings`` does not know about, only the even samples are taken.
+Each point costs one Hessian, so ``AlignmentRecorder.finish`` computes the segment constant only
+where it can change a count. ``alignment_report`` also counts the steps whose measured decrease
+falls short of the guaranteed amount: with a true bound on L that count is zero.
 """
 from __future__ import annotations
 
@@ -123,7 +125,7 @@ def _repeat_context(context, B: int, T: int):
     return context[torch.arange(B).repeat(T)]
 
 
-def segment_lipschitz(energy, state: torch.Tensor, step: torch.Tensor, context, *, points: int = 33,
+def segment_lipschitz(energy, state: torch.Tensor, step: torch.Tensor, context, *, points: int = 17,
                       free: torch.Tensor | None = None, iters: int = 200, seed: int = 0, method: str = "auto",
                       exact_max_dim: int = 64, per_point: bool = False,
                       extra_t: torch.Tensor | None = None) -> torch.Tensor:
@@ -211,7 +213,7 @@ class AlignmentRecorder:
     everywhere."""
 
     def __init__(self, analytic_energy, constraint, free: torch.Tensor, lr: float, *, lipschitz_iters: int = 20,
-                 segment_points: int = 33, exact_max_dim: int = 64, segment_iters: int = 200,
+                 segment_points: int = 17, exact_max_dim: int = 64, segment_iters: int = 200,
                  pointwise: bool = True, crossings: bool = True, segment: str = "candidates", chunk: int = 256):
         if segment not in ("candidates", "all"):
             raise ValueError(f"segment must be 'candidates' or 'all', got {segment!r}")

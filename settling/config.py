@@ -41,7 +41,7 @@ class FiguresConfig:
     enabled: bool = True
     formats: List[str] = field(default_factory=lambda: ["png", "pdf"])
     animation: bool = True
-    # Dynamics snapshots and animation (evidence-I.md, "Figures of the released package").
+    # Dynamics snapshots and animation (docs/protocol.md, "The released figures").
     dynamics_lr: float = 0.006
     dynamics_sigma: float = 0.025
     dynamics_seed: int = 42

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-# Knots of the released 7-control-point parameterisation (evidence-I.md).
+# Knots of the released 7-control-point parameterisation (docs/protocol.md).
 PAPER_KNOTS = (-1.0, -0.65, -0.4, 0.0, 0.4, 0.65, 1.0)
 
 

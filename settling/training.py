@@ -22,6 +22,8 @@ from settling import plots
 from settling.checkpoints import read_checkpoint, save_checkpoint
 from settling.data import check_data_config, load_or_build, proposal_demonstrations, training_contexts
 from settling.errors import ConfigError, TrainingError, require
+from settling.learning.critic import margin_critic_objective
+from settling.learning.losses import ranking_accuracy
 from settling.learning.trainers import train_on_demonstrations
 from settling.methods.settling import Settling, operator_config
 from settling.resources import require_memory
@@ -362,38 +364,6 @@ def train_proposal(cfg, out_dir) -> dict:
 
 
 # --- critic --------------------------------------------------------------------------------------
-def margin_loss(e_pos: torch.Tensor, e_neg: torch.Tensor, margin: float) -> torch.Tensor:
-    """max(0, E(s+) - E(s-) + m), per pair."""
-    return torch.relu(e_pos - e_neg + margin)
-
-
-def regularised_margin_loss(model, sp, sn, feats, lc):
-    """The critic's loss: mean margin hinge + energy_reg * mean(E+^2 + E-^2) + grad_reg * mean |grad E(s+)|^2.
-    Returns (loss, per-pair hinge, E(s+), E(s-))."""
-    if lc.grad_reg > 0:
-        sp = sp.requires_grad_(True)
-    e_pos, e_neg = model(sp, feats), model(sn, feats)
-    hinge = margin_loss(e_pos, e_neg, lc.margin)
-    loss = hinge.mean()
-    if lc.energy_reg > 0:
-        loss = loss + lc.energy_reg * (e_pos.pow(2) + e_neg.pow(2)).mean()
-    if lc.grad_reg > 0:
-        (g,) = torch.autograd.grad(e_pos.sum(), sp, create_graph=True)
-        loss = loss + lc.grad_reg * g.pow(2).sum(1).mean()
-    return loss, hinge, e_pos, e_neg
-
-
-def ranking_accuracy(model, split: dict) -> float:
-    """Fraction of same-context (positive, negative) pairs ranked E(s+) < E(s-)."""
-    with torch.no_grad():
-        C, P, D = split["positives"].shape
-        Q = split["negatives"].shape[1]
-        f = split["features"].float()
-        ep = model(split["positives"].float().reshape(C * P, D), f.repeat_interleave(P, 0)).reshape(C, P)
-        en = model(split["negatives"].float().reshape(C * Q, D), f.repeat_interleave(Q, 0)).reshape(C, Q)
-        return float((ep[:, :, None] < en[:, None, :]).double().mean())
-
-
 def train_critic(cfg, out_dir) -> dict:
     check_train_config(cfg)
     lc = cfg.critic
@@ -401,44 +371,15 @@ def train_critic(cfg, out_dir) -> dict:
     torch.manual_seed(cfg.seed)   # the initial weights depend on the seed alone, not on earlier draws
     model = instantiate(cfg.model, state=cfg.data.state)
     tr, ho = data["train"], data["heldout"]
-    feats, pos, neg = tr["features"].float(), tr["positives"].float(), tr["negatives"].float()
-    C, P, D = pos.shape
-    Q = neg.shape[1]
-    # states: (C, H, D) mined negatives, refreshed every hard_every steps. Saved in the checkpoint
-    # (fit's extra_state), so a resumed run mines and samples exactly as an uninterrupted one.
-    hard = {"states": None, "step": 0}
 
-    def mine(gen):
-        idx = torch.randperm(C, generator=gen)[: lc.hard_contexts]
+    def mine(critic, idx, gen):
         ctx = _train_ctx(tr, idx)
         # The same Settling method as at evaluation, its tie-break drawn from the training generator.
         op = replace(operator_config(cfg), tie_break="generator")
-        out = Settling(_space(cfg), ConditionalMean(_space(cfg)), model, op)(ctx, gen)
-        bad = ~is_valid(out.paths, ctx)
-        states = hard["states"] if hard["states"] is not None else neg.clone()
-        states[idx[bad], 0] = out.info["state"][bad].float()   # the mined state replaces one negative slot
-        hard["states"] = states
-        return int(bad.sum())
+        out = Settling(_space(cfg), ConditionalMean(_space(cfg)), critic, op)(ctx, gen)
+        return out.info["state"], ~is_valid(out.paths, ctx)
 
-    def batch_loss(gen):
-        hard["step"] += 1
-        B = cfg.trainer.batch_size
-        c = torch.randint(0, C, (B,), generator=gen)
-        sp = pos[c, torch.randint(0, P, (B,), generator=gen)]
-        sn = neg[c, torch.randint(0, Q, (B,), generator=gen)]
-        logs = {}
-        if lc.hard_negatives:
-            if hard["step"] % lc.hard_every == 0:
-                logs["mined_invalid"] = mine(gen)
-            if hard["states"] is not None:
-                use = torch.rand(B, generator=gen) < lc.hard_fraction
-                sn = torch.where(use[:, None], hard["states"][c, 0], sn)
-        loss, hinge, e_pos, e_neg = regularised_margin_loss(model, sp, sn, feats[c], lc)
-        with torch.no_grad():
-            logs.update({"margin_violation_rate": float((hinge > 0).float().mean()),
-                         "energy_gap": float((e_neg - e_pos).mean()),
-                         "energy_pos": float(e_pos.mean()), "energy_neg": float(e_neg.mean())})
-        return loss, logs
+    batch_loss, hard = margin_critic_objective(model, tr, lc, cfg.trainer.batch_size, mine, slot="first")
 
     def evaluate():
         return {"ranking_accuracy": ranking_accuracy(model, ho or tr)}

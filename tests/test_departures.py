@@ -73,23 +73,36 @@ def test_symmetric_with_infinite_tolerance_is_the_released_rule():
     assert b.info["tie_broken"].all() and torch.equal(a.info["state"], b.info["state"])
 
 
+class _Quadratic(torch.nn.Module):
+    """E = |s - t_b|^2 with a fixed (B, D) target; ``forward`` only, so its gradient comes from autograd."""
+
+    def __init__(self, target):
+        super().__init__()
+        self.target = target
+
+    def forward(self, s, context):
+        return (s - self.target).pow(2).sum(1)
+
+
 def test_symmetric_test_uses_the_gradient_of_any_energy():
-    """A plain callable (autograd) constraint: E = |s - t_b|^2, stationary at the proposal 0 only where t_b = 0."""
+    """Stationary at the proposal 0 only where t_b = 0 (up to the tolerance)."""
     task = GeometricTask("spline")
     ctx = _jittered(4)
     target = torch.zeros(4, task.space.dim, dtype=torch.float64)
     target[1, 2], target[3, 4] = 0.3, 1e-9                                  # |grad| = 0.6 and 2e-9
     op = replace(OperatorConfig(), tie_break_where="symmetric", steps=3)
-    out = Settling(task.space, task.mean_proposal(), lambda s, c: (s - target).pow(2).sum(1), op)(ctx)
+
+    def run(**changes):
+        return Settling(task.space, task.mean_proposal(), _Quadratic(target), replace(op, **changes))(ctx)
+
+    out = run()
     assert out.info["tie_broken"].tolist() == [True, False, True, True]
-    loose = Settling(task.space, task.mean_proposal(), lambda s, c: (s - target).pow(2).sum(1),
-                     replace(op, tie_break_tol=1e-12))(ctx)
-    assert loose.info["tie_broken"].tolist() == [True, False, True, False]
+    assert run(tie_break_tol=1e-12).info["tie_broken"].tolist() == [True, False, True, False]
     # The contexts that got no tie-break start at the proposal; the others start where the default starts.
-    default = Settling(task.space, task.mean_proposal(), lambda s, c: (s - target).pow(2).sum(1),
-                       replace(op, tie_break_where="all"))(ctx)
+    default = run(tie_break_where="all")
     assert torch.equal(out.info["init"][[0, 2, 3]], default.info["init"][[0, 2, 3]])
     assert torch.equal(out.info["init"][1], torch.zeros(task.space.dim, dtype=torch.float64))
+    assert not torch.equal(default.info["init"][1], out.info["init"][1])
 
 
 def test_bad_tie_break_where_names_the_key():
@@ -127,13 +140,14 @@ def test_lam_anchor_adds_the_anchor_term_and_zero_drops_it():
 
 
 def test_truly_plain_margin_loss_is_the_mean_hinge():
+    from settling.learning.losses import regularised_margin_loss
     from settling.learning.models import MLPCritic
-    from settling.training import CriticLossConfig, regularised_margin_loss
+    from settling.training import CriticLossConfig
     torch.manual_seed(0)
     model = MLPCritic(hidden=16, depth=2)
     D = model.state_dim
     sp, sn = torch.randn(8, D), torch.randn(8, D)
-    feats = torch.randn(8, model.hparams["n_features"]) if "n_features" in model.hparams else torch.randn(8, 4)
+    feats = torch.randn(8, model.hparams["n_features"])
     plain = CriticLossConfig(energy_reg=0.0, grad_reg=0.0)
     loss, hinge, ep, en = regularised_margin_loss(model, sp.clone(), sn, feats, plain)
     assert torch.equal(loss, torch.relu(ep - en + plain.margin).mean())
@@ -172,14 +186,6 @@ def _pairs(cfg, data, **critic):
     for k, v in critic.items():
         OmegaConf.update(s, f"models.critic.{k}", v)
     return critic_pairs(Split(data, "train"), s, np.random.default_rng(5)), s
-
-
-def _valid(states, pairs, s):
-    from settling.slalom.train import Split  # noqa: F401
-    from settling.slalom.data import context_from
-    from settling.tasks.slalom import is_valid, task_space
-    space = task_space(s.task)
-    return states, space, is_valid, context_from
 
 
 def test_quality_negatives_default_is_bit_identical(tiny_slalom):

@@ -37,8 +37,9 @@ from settling.data import (
     training_contexts,
     training_rng,
 )
-from settling.errors import ConfigError
+from settling.errors import ConfigError, TrainingError
 from settling.harness import evaluate
+from settling.learning.losses import margin_loss, ranking_accuracy
 from settling.learning.models import MLPCritic, MLPProposal
 from settling.states import make_state_space
 from settling.tasks.geometric import (
@@ -47,16 +48,10 @@ from settling.tasks.geometric import (
     is_valid,
     make_contexts,
 )
-from settling.training import (
-    TrainingError,
-    margin_loss,
-    ranking_accuracy,
-    train_critic,
-    train_proposal,
-)
+from settling.training import train_critic, train_proposal
 
 ROOT = Path(__file__).resolve().parents[1]
-RADIUS, CLEARANCE = 0.25, 0.02        # evidence-I.md: obstacle radius and the validity margin
+RADIUS, CLEARANCE = 0.25, 0.02        # the protocol: obstacle radius and the validity margin
 SPLINE_DIM, WAYPOINTS_DIM = 7, 80     # the paper's 7 spline knots; 40 waypoints x 2
 QUIET = ["tensorboard=false", "trainer.progress=false"]
 SMALL_DATA = ["data.n_contexts=200", "data.heldout_contexts=50", "data.candidates_per_context=24"]

@@ -22,10 +22,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-try:                                  # the training code is being split into a package
-    from settling.learning.losses import regularised_margin_loss
-except ImportError:                   # pragma: no cover - the layout before the split
-    from settling.training import regularised_margin_loss
+from settling.learning.losses import regularised_margin_loss
 
 
 class HalfSquare(torch.nn.Module):

@@ -1,6 +1,6 @@
 """Fidelity to the paper's released protocol: every count of Table 2 and the 1,200-run sweep.
 
-Expected numbers are the paper's (and evidence-I.md's), typed in here, not produced by this code.
+Expected numbers are the paper's (and the released protocol's, docs/protocol.md), typed in here, not produced by this code.
 """
 import json
 
@@ -38,7 +38,7 @@ def test_table2_success_counts_and_smoothness(table, method):
     successes, smooth = PAPER[method]
     assert table[method]["successes"] == successes
     assert table[method]["n"] == 100
-    digits = 4 if method == "descent_exact" else 5   # evidence-I.md gives 0.0007 for the exact variant
+    digits = 4 if method == "descent_exact" else 5   # the released protocol gives 0.0007 for the exact variant
     assert round(table[method]["smoothness"], digits) == smooth
 
 

@@ -22,7 +22,6 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 import settling.checkpoints
-import settling.training
 from settling import cache as data_cache
 from settling.aggregate import aggregate, summary_lines
 from settling.checkpoints import CheckpointError, load_model, save_checkpoint
@@ -394,17 +393,25 @@ def test_concurrent_checkpoint_writers_do_not_share_a_temp_file(tmp_path, monkey
     assert sorted(p.name for p in path.parent.iterdir()) == ["last.pt"]
 
 
+def _patch_training_forward(monkeypatch, on_call):
+    """Wrap the proposal's forward: ``on_call(n, out)`` sees the n-th call in training mode (one per
+    step; evaluation runs in eval mode) and returns what the model outputs."""
+    real, calls = MLPProposal.forward, {"n": 0}
+
+    def forward(self, context):
+        out = real(self, context)
+        if self.training:
+            calls["n"] += 1
+            out = on_call(calls["n"], out)
+        return out
+
+    monkeypatch.setattr(MLPProposal, "forward", forward)
+
+
 def test_nan_before_any_checkpoint_says_none_was_written(tmp_path, cache, monkeypatch):
-    real, calls = settling.training.margin_loss, {"n": 0}
-
-    def nan_at_3(*args):
-        calls["n"] += 1
-        out = real(*args)
-        return out * float("nan") if calls["n"] >= 3 else out
-
-    monkeypatch.setattr(settling.training, "margin_loss", nan_at_3)
+    _patch_training_forward(monkeypatch, lambda n, out: out * float("nan") if n >= 3 else out)
     with pytest.raises(TrainingError) as err:
-        train_critic(_train_cfg("train_critic", cache, "trainer.steps=40", "trainer.ckpt_every=10"), tmp_path)
+        train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=40", "trainer.ckpt_every=10"), tmp_path)
     msg = str(err.value)
     assert "step 2" in msg and "no checkpoint was written" in msg and "step 10" in msg and "none" not in msg
     assert not (tmp_path / "checkpoints" / "last.pt").exists()
@@ -412,20 +419,18 @@ def test_nan_before_any_checkpoint_says_none_was_written(tmp_path, cache, monkey
 
 def test_sigint_saves_a_checkpoint_that_resumes_bit_identically(tmp_path, cache, monkeypatch):
     N, extra = 16, ["trainer.steps=16", "trainer.ckpt_every=5", "trainer.eval_every=4"]
-    train_critic(_train_cfg("train_critic", cache, *extra), tmp_path / "full")
-    real, calls = settling.training.margin_loss, {"n": 0}
+    train_proposal(_train_cfg("train_proposal", cache, *extra), tmp_path / "full")
 
-    def ctrl_c_during_step_7(*args):
-        calls["n"] += 1
-        if calls["n"] == 7:
+    def ctrl_c_during_step_7(n, out):
+        if n == 7:
             os.kill(os.getpid(), signal.SIGINT)
-        return real(*args)
+        return out
 
-    monkeypatch.setattr(settling.training, "margin_loss", ctrl_c_during_step_7)
+    _patch_training_forward(monkeypatch, ctrl_c_during_step_7)
     run = tmp_path / "interrupted"
     handler = signal.getsignal(signal.SIGINT)
     try:
-        train_critic(_train_cfg("train_critic", cache, *extra), run)
+        train_proposal(_train_cfg("train_proposal", cache, *extra), run)
     except KeyboardInterrupt:   # (a bare KeyboardInterrupt would also end the pytest session)
         pytest.fail("SIGINT escaped from training as a bare KeyboardInterrupt")
     except Interrupted as err:
@@ -435,10 +440,13 @@ def test_sigint_saves_a_checkpoint_that_resumes_bit_identically(tmp_path, cache,
     monkeypatch.undo()
     assert signal.getsignal(signal.SIGINT) is handler          # the caller's handler is restored
     assert torch.load(run / "checkpoints" / "last.pt", weights_only=False)["meta"]["step"] == 7
-    assert train_critic(_train_cfg("train_critic", cache, *extra, "trainer.resume=true"), run)["steps"] == N
+    assert train_proposal(_train_cfg("train_proposal", cache, *extra, "trainer.resume=true"), run)["steps"] == N
     a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)
     b = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
     assert _tensors_equal(a["state_dict"], b["state_dict"]) and _tensors_equal(a["trainer"], b["trainer"])
+    fresh = train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=7"), tmp_path / "seven")["steps"]
+    assert fresh == 7 and not _tensors_equal(
+        torch.load(tmp_path / "seven" / "checkpoints" / "last.pt", weights_only=False)["state_dict"], a["state_dict"])
 
 
 def test_sigint_on_the_command_line_is_one_line(tmp_path, cache):
@@ -546,7 +554,15 @@ def test_write_json_writes_null_and_flags_non_finite_values(tmp_path):
 
 
 def test_train_metrics_are_strict_json(tmp_path, cache, monkeypatch):
-    monkeypatch.setattr(settling.training, "ranking_accuracy", lambda model, split: float("nan"))
-    train_critic(_train_cfg("train_critic", cache, "trainer.steps=2"), tmp_path)
+    real = MLPProposal.forward
+
+    def nan_when_evaluated(self, context):   # training steps stay finite; the held-out metrics are NaN
+        out = real(self, context)
+        return out if self.training else out * float("nan")
+
+    monkeypatch.setattr(MLPProposal, "forward", nan_when_evaluated)
+    res = train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=2"), tmp_path)
+    assert math.isnan(res["heldout"]["mse"])
     m = _strict_json((tmp_path / "train_metrics.json").read_text())
-    assert m["heldout"]["ranking_accuracy"] is None and m["nonfinite"] == {"heldout.ranking_accuracy": "nan"}
+    assert m["heldout"]["mse"] is None and m["final_loss"] is not None
+    assert m["nonfinite"] == {f"heldout.{k}": "nan" for k in res["heldout"]}

@@ -179,7 +179,7 @@ class ReleasedSmoothness(Smoothness):
     Its energy is the same ``weight * sum |d2|^2``, but the update it returns is the released
     stencil, shifted by one waypoint: r[0] = r[N-1] = 0 and, for i = 1..N-2,
     r[i] = d2[i-1] - 2 d2[i-2] + d2[i-3], with d2 indices outside 0..N-4 read as zero (so the last
-    second difference is never read). The update is 2 w r. See evidence-I.md.
+    second difference is never read). The update is 2 w r. See docs/protocol.md.
     """
 
     def column_grad(self, v):

@@ -44,7 +44,7 @@ CONFIG_BLOCKS = ("bench", "contexts", "operator", "sweep", "figures")
 
 log = get_logger(__name__)
 
-# --- the loop reference: one context at a time, numpy, as released (evidence-I.md) -------------
+# --- the loop reference: one context at a time, numpy, as released (docs/protocol.md) -------------
 X = waypoint_x(40)
 START, GOAL = np.array([-1.0, 0.0]), np.array([1.0, 0.0])
 

@@ -65,7 +65,32 @@ NOTES = {
         "The median (about 0.0495) matches."),
     "descent_exact": (
         "Direct descent with the exact smoothness gradient instead of the released shifted stencil; "
-        "evidence-I.md states 5/100 and roughness 0.0007 for it."),
+        "the released protocol (docs/protocol.md) states 5/100 and roughness 0.0007 for it."),
+    "clip": (
+        "The operator clips each context's gradient to global norm 2.0 (the released protocol); the paper's "
+        "Algorithm 1 has no clip. operator.clip=null restores it: Settling 99/100 (the failure is seed 0, not 25), "
+        "smoothness 0.00317 (vs 0.00092), clearance 0.049; jitter sweep 100/100/99/100/100/99 (paper "
+        "100/100/99/99/97/98), sigma sweep 99/100/100/99/100/100 (paper 100/100/100/99/94/94); the jitter "
+        "sweep's 5th-percentile clearance falls to 0.030-0.035 (0.034-0.040 with the clip)."),
+    "anchor_to": (
+        "The anchor pulls toward the tie-broken start pi(c) + eps (released code, operator.anchor_to=init); "
+        "the paper's E_total anchors to pi(c). operator.anchor_to=proposal: Settling 99/100 (seed 25), "
+        "smoothness 0.00084, clearance 0.048; jitter sweep unchanged (100/100/99/99/97/98); sigma sweep "
+        "100/100/100/99/93/90 against the paper's 100/100/100/99/94/94 (seeds 23 and 23, 20, 37, 42 fail in "
+        "addition at sigma 0.4 and 0.5)."),
+    "tie_break_where": (
+        "The released code adds the tie-break eps to every context; the paper adds it only where the initial "
+        "state sits at an exactly symmetric saddle. operator.tie_break_where=symmetric applies eps only to "
+        "contexts whose proposal is a stationary point of the constraint energy, |grad E(pi(c))| < "
+        "operator.tie_break_tol (1e-6; pinned coordinates excluded). On the paper's task that is exactly the "
+        "contexts with both obstacles at y = 0 (every context at jitter 0); at jitter >= 0.04 the smallest "
+        "|grad E(pi(c))| over the 100 seeds is 17 to 69, so any tolerance below that gives the same result. "
+        "Effect: Settling 100/100, smoothness 0.000035, clearance 0.0496; jitter sweep 100 at every point; the "
+        "sigma sweep is 100 at every point, since at jitter 0.08 no context gets eps and sigma has no effect. "
+        "The paper's sigma sweep (94/100 at sigma 0.4 and 0.5) therefore only exists under the released "
+        "every-context rule. With all three paper forms together (clip=null, anchor_to=proposal, "
+        "tie_break_where=symmetric): 100/100, smoothness 0.00447; jitter sweep 99 (seed 73)/100/100/100/100/100, "
+        "sigma sweep 100 everywhere."),
 }
 
 

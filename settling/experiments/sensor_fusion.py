@@ -33,6 +33,22 @@ from settling.tasks.sensor import (
 # The config blocks this experiment reads: metrics.json records these (and the common keys) only.
 CONFIG_BLOCKS = ("sensor", "figures")
 
+# Measured at the defaults (sigma = 1, 161 separations, 3000 steps of lr 1, tie-break std 1e-3, seed 0).
+NOTES = {
+    "brentq_agreement": (
+        "reference.max_abs_error (6.4e-15) leaves out the sweep points within one grid step (0.025) of Delta_c; "
+        "over all 161 points the largest error is reference.max_abs_error_all = 9.6e-4. It comes from one point, "
+        "Delta = Delta_c = 2 sigma exactly (Delta_c -/+ one step agree to 1.1e-15). There the mean is the only "
+        "stationary point (brentq gives 0) but it is degenerate: E = x^4 / (12 sigma^4) + O(x^6), so descent "
+        "from the tie-break x0 creeps as x0 / sqrt(1 + 2 lr x0^2 t / (3 sigma^4)). With that point's x0 = "
+        "9.6428e-4 this predicts 9.63383708e-4 after 3000 steps; the measured amplitude is 9.63383708e-4. Its "
+        "gradient norm, x^3 / (3 sigma^4) = 3.0e-10, is below sensor.tol = 1e-8, so the run counts as converged "
+        "while it is still 9.6e-4 from the mean (more steps do not close this: reaching 1e-14 would take about "
+        "1e28). The same holds in the refinement window: branch_fit.fine_max_abs_error (1.3e-4) is its "
+        "Delta = Delta_c point, still at its tie-break 1.257e-4 after 20,000 steps, and that point is inside the "
+        "onset fit."),
+}
+
 
 def validate_sensor_config(sc) -> None:
     """Value checks of ``cfg.sensor``; each error names its key."""
@@ -237,7 +253,7 @@ def run(cfg, out_dir: Path) -> dict:
     validate_sensor_config(sc)
     timing = {}
     t0 = time.perf_counter()
-    metrics = {"experiment": "sensor_fusion", **run_sweep(cfg), "timing": timing}
+    metrics = {"experiment": "sensor_fusion", **run_sweep(cfg), "timing": timing, "notes": NOTES}
     timing["sweep_s"] = time.perf_counter() - t0
 
     reporter = Reporter(out_dir, cfg)

@@ -1,4 +1,4 @@
-"""The paper's comparison operators, batched, as released (evidence-I.md).
+"""The paper's comparison operators, batched, as released (docs/protocol.md).
 
 - ``mean_aggregate``: the arithmetic mean of the two designated modes (y = 0).
 - ``stochastic_denoise``: Gaussian smoothing + obstacle/endpoint gradient + decaying noise.

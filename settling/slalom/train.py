@@ -16,7 +16,8 @@ from omegaconf import OmegaConf
 
 from settling.checkpoints import CheckpointError, load_model
 from settling.errors import ConfigError
-from settling.learning.losses import ranking_accuracy, regularised_margin_loss
+from settling.learning.critic import margin_critic_objective
+from settling.learning.losses import ranking_accuracy
 from settling.learning.models import (
     DDPM,
     IBCEnergy,
@@ -196,49 +197,20 @@ def train_critic(s, data, out_dir, settler=None):
     pairs, held = critic_pairs(tr, s, rng), critic_pairs(ho, s, rng)
     torch.manual_seed(s.train_seed)
     model = MLPCritic(hidden=c.hidden, depth=c.depth, **_space_kwargs(s))
-    feats, pos, neg = pairs["features"], pairs["positives"], pairs["negatives"]
     kept = pairs["contexts"]
-    C, P, D = pos.shape
-    Q = neg.shape[1]
-    if c.hard_negatives and settler is None:
-        raise ValueError("critic.hard_negatives needs the Settling method to mine with")
-    hard = {"states": None, "step": 0, "mined": 0}
     space = task_space(s.task)
 
-    def mine(gen):
-        idx = torch.randperm(C, generator=gen)[: c.hard_contexts]
+    def mine(critic, idx, gen):
         ctx = tr.ctx[kept[idx]]
-        model.eval()
-        states = settler(model)(ctx, gen).info["state"]
-        model.train()
+        states = settler(critic)(ctx, gen).info["state"]
         wp = space.decode(states)
         bad = ~is_valid(wp, ctx, s.task.clearance)
         if c.negatives == "quality":      # 'invalid_only': a valid settled path is never a negative, however long
             bad = bad | (path_length(wp) > c.positive_length_ratio * tr.shortest[kept[idx]])
-        pool = hard["states"] if hard["states"] is not None else neg.clone()
-        slot = torch.randint(0, Q, (len(idx),), generator=gen)
-        pool[idx[bad], slot[bad]] = states[bad].float()
-        hard["states"] = pool
-        hard["mined"] = int(bad.sum())
-        return hard["mined"]
+        return states, bad
 
-    def loss(gen):
-        hard["step"] += 1
-        B = c.batch_size
-        ci = torch.randint(0, C, (B,), generator=gen)
-        sp = pos[ci, torch.randint(0, P, (B,), generator=gen)]
-        qi = torch.randint(0, Q, (B,), generator=gen)
-        sn = neg[ci, qi]
-        logs = {}
-        if c.hard_negatives:
-            if hard["step"] % c.hard_every == 0:
-                logs["mined_bad"] = mine(gen)
-            if hard["states"] is not None:
-                use = torch.rand(B, generator=gen) < c.hard_fraction
-                sn = torch.where(use[:, None], hard["states"][ci, qi], sn)
-        total, hinge, _, _ = regularised_margin_loss(model, sp, sn, feats[ci], c)
-        logs["margin_violation_rate"] = float((hinge > 0).float().mean())
-        return total, logs
+    loss, hard = margin_critic_objective(model, pairs, c, c.batch_size, mine if settler is not None else None,
+                                         slot="random")
 
     def evaluate():
         return {"ranking_accuracy": ranking_accuracy(model, held), "last_mined_bad": hard["mined"]}
