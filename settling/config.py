@@ -58,10 +58,10 @@ class FiguresConfig:
 
 @dataclass
 class BenchConfig:
-    batch_sizes: List[int] = field(default_factory=lambda: [100, 1000, 10000, 100000])
+    batch_sizes: List[int] = field(default_factory=lambda: [100, 1000, 10000])
     steps: int = 120
-    repeats: int = 3
-    loop_contexts: int = 100     # contexts the Python-loop reference runs (it is slow)
+    repeats: int = 3             # timed passes per point after one warm-up: best and median
+    loop_contexts: int = 10      # contexts per point the Python-loop reference runs, extrapolated to contexts.n
 
 
 @dataclass

@@ -30,14 +30,17 @@ import numpy as np
 import torch
 from scipy.ndimage import gaussian_filter1d
 
+from settling import plots
+from settling.errors import ConfigError
 from settling.experiments.paper import run_sweep, table_methods
 from settling.harness import contexts_from_cfg, run_methods, task_from_cfg, torch_dtype, write_json
 from settling.logs import get_logger
+from settling.methods.settling import OperatorConfig, Settling, operator_config
 from settling.operator import settle
 from settling.progress import progress
 from settling.reporting import Reporter
 from settling.states import SplineHeights
-from settling.tasks.geometric import make_contexts, waypoint_x
+from settling.tasks.geometric import ConditionalMean, analytic_constraint, make_contexts, waypoint_x
 
 # The config blocks this experiment reads: metrics.json records these (and the common keys) only.
 CONFIG_BLOCKS = ("bench", "contexts", "operator", "sweep", "figures")
@@ -189,21 +192,17 @@ def _rss_kib(field: str) -> int | None:
 
 def _settle_inputs(batch: int, dtype: torch.dtype, jitter: float, device: str, op):
     """The analytic operator's inputs for ``batch`` protocol contexts (seeds 0..batch-1)."""
-    from settling.methods.settling import Settling
-    from settling.tasks.geometric import ConditionalMean, analytic_constraint
     space = SplineHeights().to(device=device, dtype=dtype)
     method = Settling(space, ConditionalMean(space), analytic_constraint(space, op), op)
     ctx = make_contexts(range(batch), jitter, dtype=dtype, device=device)
     pin = space.pin(ctx.start, ctx.goal)
-    eps = 0.3 * torch.randn(batch, space.dim, dtype=dtype, generator=torch.Generator().manual_seed(0)).to(device)
-    eps = eps.masked_fill(pin.mask.to(eps.device), 0.0)
+    eps = method.tie_break(ctx, ~pin.mask)           # the operator's own seeded stream, sigma = operator.sigma
     h0 = torch.zeros(batch, space.dim, dtype=dtype, device=device)
     ctx = ctx.with_anchor(h0 + eps)
     return lambda steps: settle(h0, ctx, method.energy, steps=steps, lr=op.lr, tie_break=eps, clip=op.clip, pin=pin)
 
 
 def throughput(cfg, batch: int, dtype: torch.dtype, steps: int, repeats: int, memory: bool = True) -> dict:
-    from settling.methods.settling import operator_config
     run = _settle_inputs(batch, dtype, cfg.contexts.jitter, cfg.device, operator_config(cfg))
     run(steps)                                          # warm-up: allocator, caches
     times = []
@@ -241,7 +240,6 @@ def peak_memory(batch: int, dtype: torch.dtype, steps: int, jitter: float, devic
 
 
 def _peak_memory_child(args: str) -> None:
-    from settling.methods.settling import OperatorConfig
     batch, dtype, steps, jitter, *threads = json.loads(args)
     if threads:
         torch.set_num_threads(int(threads[0]))
@@ -268,7 +266,6 @@ def _load() -> list | None:
 def run(cfg, out_dir: Path) -> dict:
     b = cfg.bench
     if b.repeats < 1 or b.steps < 1 or not b.batch_sizes or min(b.batch_sizes) < 1:
-        from settling.errors import ConfigError
         raise ConfigError("bench.repeats, bench.steps and every bench.batch_sizes entry must be >= 1")
     t_start = time.perf_counter()
     result = {"experiment": "bench", "threads": torch.get_num_threads(), "device": cfg.device,
@@ -317,7 +314,6 @@ def run(cfg, out_dir: Path) -> dict:
                  f"{result['cpus']} CPUs; load average (1, 5, 15 min) {load(result['load_avg_start'])} at the start, "
                  f"{load(result['load_avg_end'])} at the end |")
     reporter.section("Benchmark", lines)
-    from settling import plots
     reporter.figure("bench", plots.bench(result["throughput"]))
     reporter.close()
     return result

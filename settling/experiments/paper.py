@@ -274,7 +274,8 @@ def run(cfg, out_dir: Path) -> dict:
             "mean_collapse": plots.mean_collapse(nominal, designated_modes(), conditional_mean_path()),
             "operators": plots.operator_comparison(nominal, {k: v.paths[0].cpu() for k, v in nominal_runs.items()},
                                                    {k: PAPER_TABLE[k]["label"] for k in nominal_runs}),
-            "dynamics": plots.dynamics_snapshots(dyn_ctx, traj, list(cfg.figures.snapshots)),
+            "dynamics": plots.dynamics_snapshots(dyn_ctx, traj, list(cfg.figures.snapshots),
+                                                 lr=cfg.figures.dynamics_lr, sigma=cfg.figures.dynamics_sigma),
             "robustness": plots.robustness_sweeps(metrics["sweep"]) if cfg.sweep.enabled else None,
             "energy_convergence": plots.energy_convergence(
                 {PAPER_TABLE[k]["label"]: v.info.get("energy") for k, v in nominal_runs.items()}),
@@ -287,6 +288,7 @@ def run(cfg, out_dir: Path) -> dict:
                 reporter.figure(name, fig)
         if cfg.figures.animation:
             plots.settling_animation(dyn_ctx, traj, out_dir / "settling_animation.gif")
+            reporter.saved_file("settling_animation")
         timing["figures_s"] = time.perf_counter() - t0
     reporter.hparams({"operator/" + k: v for k, v in cfg.operator.items() if v is not None},
                      {"hparam/settling_success": table["settling"]["success_rate"]})

@@ -266,5 +266,6 @@ def report(cfg, out_dir: Path, metrics: dict, examples: dict, methods: SlalomMet
         rep.figure("validity_vs_k", plots_slalom.validity_vs_k(ks, metrics["per_k"], table))
         rep.figure("validity_vs_compute", plots_slalom.pareto(metrics["per_k"][str(max(ks))], metrics["compute_sweep"], table, max(ks)))
         ctx, _ = evaluation_set(s, max(ks))
-        rep.figure("examples", plots_slalom.examples(ctx[torch.arange(min(s.examples, len(ctx)))], examples, table))
+        rep.figure("examples", plots_slalom.examples(ctx[torch.arange(min(s.examples, len(ctx)))], examples, table, k=max(ks),
+                                                    clearance=s.task.clearance))
     rep.close()
