@@ -16,6 +16,16 @@ trainer:
   lr: 1.0e-3
 
 hydra:
+  help:   # the training configs compose no groups: list the config only (not the eval groups)
+    template: |-
+      ${hydra.help.header}
+      == Config ==
+      Override anything in the config (key=value); python train/train.py model=<proposal|critic|mdn|ddpm|ibc>
+      picks the model.
+
+      $CONFIG
+
+      ${hydra.help.footer}
   run:
     dir: runs/train_proposal/${now:%Y-%m-%d_%H-%M-%S}
   sweep:

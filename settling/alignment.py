@@ -371,6 +371,7 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
             "excluded_fraction": float(1 - m.sum() / mask.sum()) if mask.any() else None,
             "delta_raw": _quantiles(d_raw[m]), "delta_cal": _quantiles(d_cal[m]), "cosine": _quantiles(cos[m]),
             "frac_delta_cal_lt_1": float((d_cal[m] < 1).double().mean()) if m.any() else None,
+            # L: the segment constant where it was computed, the constant at s elsewhere
             "L_local": _quantiles(L[m]), "lemma_step_bound": _quantiles(main["bound"][lt1]),
             "applied_step": _quantiles(eta_applied[m]),
             "lemma": lemma(main, mask),
@@ -382,15 +383,15 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
         if "pointwise_exact" in constants:
             ref = constants["pointwise_exact"]
             r = L / ref
-            lt1 = lt1 & computed                  # where the segment constant was computed
+            seg = lt1 & computed                  # where the segment constant was computed
             out["L_ratio"] = {
-                # on delta_cal < 1 states: how much larger the segment constant is than the one at s
-                "segment_over_pointwise_exact": _quantiles(r[lt1]),
-                "segment_over_pointwise_exact_max": float(r[lt1].max()) if lt1.any() else None,
-                "frac_segment_gt_pointwise_exact": frac(L > ref, lt1),
-                "frac_segment_gt_pointwise_exact_by_1pct": frac(L > 1.01 * ref, lt1),
+                # on those delta_cal < 1 states: how much larger the segment constant is than the one at s
+                "segment_over_pointwise_exact": _quantiles(r[seg]),
+                "segment_over_pointwise_exact_max": float(r[seg].max()) if seg.any() else None,
+                "frac_segment_gt_pointwise_exact": frac(L > ref, seg),
+                "frac_segment_gt_pointwise_exact_by_1pct": frac(L > 1.01 * ref, seg),
             }
-            if "pointwise" in constants:
+            if "pointwise" in constants:          # on every delta_cal < 1 state: power iteration vs exact
                 rp = constants["pointwise"] / ref
                 out["L_ratio"]["pointwise_power_over_exact"] = _quantiles(rp[lt1])
                 out["L_ratio"]["pointwise_power_over_exact_min"] = float(rp[lt1].min()) if lt1.any() else None

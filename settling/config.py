@@ -12,9 +12,10 @@ from typing import Any, Dict, List, Optional
 from hydra.core.config_store import ConfigStore
 
 from settling.data import DataConfig
+from settling.learning.loop import TrainerConfig
+from settling.learning.losses import CriticLossConfig
 from settling.methods.settling import OperatorConfig
 from settling.tasks.slalom import PlannerConfig, SlalomTaskConfig
-from settling.training import CriticLossConfig, TrainerConfig
 
 # The repository's configs/ (the package is installed editable from the repository).
 CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "configs")

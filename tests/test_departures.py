@@ -140,9 +140,8 @@ def test_lam_anchor_adds_the_anchor_term_and_zero_drops_it():
 
 
 def test_truly_plain_margin_loss_is_the_mean_hinge():
-    from settling.learning.losses import regularised_margin_loss
+    from settling.learning.losses import CriticLossConfig, regularised_margin_loss
     from settling.learning.models import MLPCritic
-    from settling.training import CriticLossConfig
     torch.manual_seed(0)
     model = MLPCritic(hidden=16, depth=2)
     D = model.state_dim

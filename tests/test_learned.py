@@ -20,6 +20,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 
 import settling.checkpoints
+import settling.learning.losses
 import settling.training
 from settling.alignment import (
     alignment_report,
@@ -410,14 +411,14 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
 
 # --- 9. a non-finite loss stops training and keeps the last good checkpoint ------------------------
 def test_nan_loss_stops_training_and_keeps_last_good_checkpoint(tmp_path, cache, monkeypatch):
-    real, calls = settling.training.margin_loss, {"n": 0}
+    real, calls = settling.learning.losses.margin_loss, {"n": 0}
 
     def nan_after_25(e_pos, e_neg, margin):
         calls["n"] += 1
         out = real(e_pos, e_neg, margin)
         return out * float("nan") if calls["n"] > 25 else out    # batch 26 (after 25 steps) goes NaN
 
-    monkeypatch.setattr(settling.training, "margin_loss", nan_after_25)
+    monkeypatch.setattr(settling.learning.losses, "margin_loss", nan_after_25)
     cfg = _tiny("train_critic", cache, "trainer.steps=40", "trainer.ckpt_every=10", "trainer.batch_size=32")
     with pytest.raises(TrainingError) as err:
         train_critic(cfg, tmp_path)
@@ -448,7 +449,7 @@ def test_critic_resume_is_bit_identical(tmp_path, cache, monkeypatch, interrupti
     if interruption == "stopped":
         train_critic(_tiny("train_critic", cache, f"trainer.steps={N // 2}", *extra), run)
     else:   # killed mid-run: checkpoint at step 12, then three more steps lost
-        real, calls = settling.training.margin_loss, {"n": 0}
+        real, calls = settling.learning.losses.margin_loss, {"n": 0}
 
         def crash_at_16(*args):
             calls["n"] += 1
@@ -456,7 +457,7 @@ def test_critic_resume_is_bit_identical(tmp_path, cache, monkeypatch, interrupti
                 raise _Crash
             return real(*args)
 
-        monkeypatch.setattr(settling.training, "margin_loss", crash_at_16)
+        monkeypatch.setattr(settling.learning.losses, "margin_loss", crash_at_16)
         with pytest.raises(_Crash):
             train_critic(_tiny("train_critic", cache, f"trainer.steps={N}", *extra), run)
         monkeypatch.undo()

@@ -34,6 +34,20 @@ CONFIG_BLOCKS = ("contexts", "operator", "sweep", "figures", "learned", "proposa
 PROPOSALS = ("mean", "mlp")
 ENERGIES = ("none", "analytic", "critic")
 
+# Measured with the default operator, seeds 0-99 (jitter 0.08) and held-out seeds 1000-1099 (jitter 0.20).
+NOTES = {
+    "critic_loss": (
+        "The critic's loss is the paper's margin hinge plus two terms the paper's loss does not have: "
+        "critic.energy_reg * mean(E+^2 + E-^2) (0.01) and critic.grad_reg * mean |grad E(s+)|^2 (0.1). "
+        "critic.grad_reg=0 critic.energy_reg=0 is the paper's loss alone. MLP proposal + critic, training seeds "
+        "0, 1, 2: default loss 100/100 on every seed (held out 100/100); the paper's plain hinge 99, 89, 100/100 "
+        "(held out 100, 92, 100); grad_reg=0 with energy_reg=0.01 left on (the README's earlier 'plain' run) "
+        "89, 88, 90/100 (held out 83, 82, 84); energy_reg=0 with grad_reg=0.1 (seed 0) 100/100 (held out 100). "
+        "Held-out ranking accuracy: 0.983 (default, seed 0), 0.982, 0.973, 0.990 (plain hinge). So the paper's "
+        "plain loss succeeds on seeds 0 and 2 and fails 11/100 on seed 1; the energy penalty alone is no better "
+        "than it on any seed (88-90), and the gradient penalty is what makes all three seeds reach 100/100."),
+}
+
 
 def load_learned(cfg):
     if not cfg.proposal_ckpt or not cfg.critic_ckpt:
@@ -139,7 +153,7 @@ def run(cfg, out_dir: Path) -> dict:
     metrics = {"experiment": "learned", "checkpoints": {"proposal": cfg.proposal_ckpt, "critic": cfg.critic_ckpt},
                "training": {**meta, **{f"{k}_meta": v for k, v in samplers_meta.items()}},
                "table": baselines, "grid": rows, "samplers": sampler_rows,
-               "proposal_distance_to_conditional_mean": proposal_distance(grid, ctx), "timing": timing}
+               "proposal_distance_to_conditional_mean": proposal_distance(grid, ctx), "timing": timing, "notes": NOTES}
 
     t0 = time.perf_counter()
     held = make_contexts(range(cfg.learned.heldout_first_seed, cfg.learned.heldout_first_seed + cfg.learned.heldout_n),

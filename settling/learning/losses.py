@@ -9,7 +9,22 @@
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
+
+
+@dataclass
+class CriticLossConfig:
+    """The critic's loss and its hard-negative mining (the paper task's; slalom's has the same keys)."""
+
+    margin: float = 1.0
+    energy_reg: float = 0.01     # + energy_reg * mean(E+^2 + E-^2): pins the arbitrary offset
+    grad_reg: float = 0.1        # + grad_reg * mean |grad_s E(s+)|^2: flattens the valid basins, so minima sit inside them
+    hard_negatives: bool = False  # mine negatives by settling the current critic (IBC-style)
+    hard_every: int = 250
+    hard_contexts: int = 256
+    hard_fraction: float = 0.5   # share of negatives drawn from the mined pool once it exists
 
 
 def squared_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

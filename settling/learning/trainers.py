@@ -3,7 +3,7 @@
 ``train_on_demonstrations(build, train, heldout, m, seed, fit_cfg, out_dir, meta)`` builds a
 model (``build()``, after seeding), fits it to ``train`` (a ``settling.tasks.base.Demonstrations``)
 with the loss of its ``kind`` ('proposal': squared loss, 'mdn': NLL, 'ddpm': epsilon-MSE, 'ibc':
-InfoNCE) through the one loop ``settling.training.fit`` (Adam, resume, TensorBoard, atomic
+InfoNCE) through the one loop ``settling.learning.loop.fit`` (Adam, resume, TensorBoard, atomic
 checkpoints), and scores it on ``heldout``. ``m`` holds the batch size and the loss's settings.
 """
 from __future__ import annotations
@@ -13,6 +13,7 @@ from typing import Callable
 
 import torch
 
+from settling.learning.loop import fit
 from settling.learning.losses import info_nce, squared_loss
 from settling.learning.models import DDPM, IBCEnergy, MDNProposal, MLPProposal
 from settling.tasks.base import Demonstrations
@@ -88,7 +89,7 @@ def objective(model, tr: Demonstrations, ho: Demonstrations, m):
 
 
 def train_on_demonstrations(build: Callable[[], torch.nn.Module], train: Demonstrations, heldout: Demonstrations,
-                            m, seed: int, fit_cfg, out_dir, meta: dict, *, fit: Callable) -> tuple[torch.nn.Module, dict]:
+                            m, seed: int, fit_cfg, out_dir, meta: dict) -> tuple[torch.nn.Module, dict]:
     """Fit ``build()`` to the demonstrations; returns (model in eval mode, train metrics).
     ``fit_cfg`` is the config ``fit`` records, or a function of the model that makes it."""
     torch.manual_seed(seed)            # the initial weights depend on the seed alone

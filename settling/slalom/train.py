@@ -1,4 +1,4 @@
-"""Training every learned slalom method with the learned issue's loop (``settling.training.fit``).
+"""Training every learned slalom method with the one loop (``settling.learning.loop.fit``).
 
 Each ``train_<method>(s, data, out_dir)`` takes the experiment's ``slalom`` config, the training
 set of ``settling.slalom.data.training_set`` and a run directory; it returns (model, train metrics)
@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 from settling.checkpoints import CheckpointError, load_model
 from settling.errors import ConfigError
 from settling.learning.critic import margin_critic_objective
+from settling.learning.loop import _config_changes, fit
 from settling.learning.losses import ranking_accuracy
 from settling.learning.models import (
     DDPM,
@@ -36,7 +37,6 @@ from settling.tasks.slalom import (
     path_length,
     task_space,
 )
-from settling.training import _config_changes, fit
 
 MODEL_CLASSES = {"mse": MLPProposal, "critic": MLPCritic, "mdn": MDNProposal, "ddpm": DDPM, "ibc": IBCEnergy}
 
@@ -97,7 +97,7 @@ def train_demonstration_model(kind: str, s, data, out_dir):
     tr, ho = Split(data, "train").demonstrations(), Split(data, "heldout").demonstrations()
     m = s.models[kind]
     return train_on_demonstrations(lambda: build_model(kind, m, _space_kwargs(s)), tr, ho, m, s.train_seed,
-                                   lambda model: _cfg(s, kind, dict(model.hparams)), out_dir, {"method": kind}, fit=fit)
+                                   lambda model: _cfg(s, kind, dict(model.hparams)), out_dir, {"method": kind})
 
 
 # --- margin critic ------------------------------------------------------------------------------------

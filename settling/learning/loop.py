@@ -1,0 +1,281 @@
+"""The one training loop: ``fit(model, batch_loss, cfg, out_dir, ...)``, for every model and task.
+
+Adam, a progress bar, TensorBoard scalars and figures, atomic ``checkpoints/last.pt`` (model,
+optimiser, step, sampler and caller state, so ``trainer.resume=true`` continues bit-identically),
+a lock against a second training in the same directory, and a hard stop on a non-finite loss
+that says which checkpoint, if any, is kept. Ctrl-C saves at the step boundary.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+import torch
+from omegaconf import OmegaConf
+
+from settling.checkpoints import CheckpointError, read_checkpoint, save_checkpoint
+from settling.errors import ConfigError, Interrupted, TrainingError, require
+from settling.io import write_json
+from settling.logs import get_logger
+from settling.progress import progress
+
+log = get_logger(__name__)
+
+
+@dataclass
+class TrainerConfig:
+    steps: int = 1500
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    log_every: int = 50
+    eval_every: int = 250
+    figure_every: int = 750
+    ckpt_every: int = 250
+    resume: bool = False
+    overwrite: bool = False      # replace an existing run in the same directory (else refused)
+    progress: bool = True
+    threads: Optional[int] = None
+
+
+def check_trainer_config(t) -> None:
+    for key in ("steps", "batch_size", "log_every", "eval_every", "figure_every", "ckpt_every"):
+        require(getattr(t, key) >= 1, f"trainer.{key}", ">= 1", getattr(t, key))
+    require(t.lr > 0, "trainer.lr", "> 0", t.lr)
+
+
+RESUMABLE_KEYS = {"steps", "resume", "overwrite", "progress", "threads", "log_every", "eval_every", "figure_every",
+                  "ckpt_every"}
+
+
+def _config_changes(old: dict, new: dict) -> list[str]:
+    """Keys whose values differ between a checkpoint's config and the current one (resume check)."""
+    out = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if key == "trainer" and isinstance(a, dict) and isinstance(b, dict):
+            a = {k: v for k, v in a.items() if k not in RESUMABLE_KEYS}
+            b = {k: v for k, v in b.items() if k not in RESUMABLE_KEYS}
+        if a != b:
+            out.append(f"{key}: {a!r} -> {b!r}" if not isinstance(a, dict) else
+                       f"{key}." + ",".join(k for k in sorted(set(a) | set(b or {})) if a.get(k) != (b or {}).get(k)))
+    return out
+
+
+def _writer(out_dir: Path, enabled: bool):
+    if not enabled:
+        return None
+    from torch.utils.tensorboard import SummaryWriter
+    return SummaryWriter(str(out_dir / "tb"))
+
+
+def _option(t, key: str, default):
+    """``t.key`` for a trainer config that may predate ``key`` (a plain DictConfig, a dataclass)."""
+    return t.get(key, default) if hasattr(t, "get") else getattr(t, key, default)
+
+
+class _RunLock:
+    """Holds ``out_dir/checkpoints/.lock`` (flock) for the whole run: a second training into the same
+    directory is refused with one line instead of racing on its checkpoint."""
+
+    def __init__(self, out_dir: Path):
+        self.out_dir, self.path, self.fh = out_dir, out_dir / "checkpoints" / ".lock", None
+
+    def __enter__(self):
+        import os
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            import fcntl
+        except ImportError:   # no flock on this platform: checkpoints still use per-process temp names
+            return self
+        self.fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.fh.seek(0)
+            owner = self.fh.read().strip()
+            self.fh.close()
+            raise TrainingError(f"another training (pid {owner or '?'}) is running in {self.out_dir} and holds "
+                                f"{self.path}; wait for it to finish or choose another hydra.run.dir") from None
+        self.fh.seek(0)
+        self.fh.truncate()
+        self.fh.write(f"{os.getpid()}\n")
+        self.fh.flush()
+        return self
+
+    def __exit__(self, *exc):
+        if self.fh is not None:
+            self.fh.close()   # closing releases the flock
+        return False
+
+
+def _checkpoint_step(ckpt: Path):
+    try:
+        return torch.load(ckpt, map_location="cpu", weights_only=False).get("meta", {}).get("step")
+    except Exception:
+        return None
+
+
+def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, figures: Callable,
+        meta: dict, extra_state: Optional[dict] = None) -> dict:
+    """Generic loop. ``batch_loss(gen) -> (loss, logs)``; ``evaluate() -> logs``; ``figures() -> {name: Figure}``.
+
+    ``extra_state``: the caller's mutable loop state (a dict); it is checkpointed and, on resume, updated in place.
+
+    Refuses (one line each): an existing checkpoint without ``trainer.resume`` or ``trainer.overwrite``;
+    a resume whose ``trainer.steps`` is below the checkpoint's step (a resume at exactly that step
+    returns the run's metrics as they are); a second training running in the same directory. A
+    non-finite loss or gradient stops with ``TrainingError`` saying which checkpoint, if any, is
+    kept. SIGINT finishes the current step, saves a checkpoint and raises ``Interrupted``.
+    """
+    t = cfg.trainer
+    check_trainer_config(t)
+    resume, overwrite = bool(t.resume), bool(_option(t, "overwrite", False))
+    if resume and overwrite:
+        raise ConfigError("trainer.resume=true and trainer.overwrite=true contradict each other: pass one of them")
+    if t.threads:
+        torch.set_num_threads(int(t.threads))
+    out_dir = Path(out_dir)
+    ckpt = out_dir / "checkpoints" / "last.pt"
+    metrics_path = out_dir / "train_metrics.json"
+    with _RunLock(out_dir):
+        if not resume and (ckpt.exists() or metrics_path.exists()):
+            if not overwrite:
+                what = ckpt if ckpt.exists() else metrics_path
+                at = _checkpoint_step(ckpt) if ckpt.exists() else None
+                raise ConfigError(f"{what} already exists{'' if at is None else f' (step {at})'}; pass trainer.resume=true "
+                                  f"to continue that run, trainer.overwrite=true to replace it, or another hydra.run.dir")
+            log.info("%s: trainer.overwrite=true, replacing the run in %s", model.kind, out_dir)
+            if metrics_path.exists():
+                metrics_path.unlink()   # a stale train_metrics.json must not outlive its checkpoint
+        torch.manual_seed(cfg.seed)
+        gen = torch.Generator().manual_seed(cfg.seed)
+        opt = torch.optim.Adam(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
+        step, saved, last_loss = 0, None, None   # saved: the step of the checkpoint on disk from this run
+        config = OmegaConf.to_container(cfg, resolve=True)
+        if resume:
+            if not ckpt.exists():
+                raise ConfigError(f"trainer.resume=true but there is no checkpoint at {ckpt}; "
+                                  f"point hydra.run.dir at the run to continue")
+            payload = read_checkpoint(ckpt, model.kind)
+            changed = _config_changes(payload["config"], config)
+            if changed:
+                raise ConfigError(f"trainer.resume=true but {ckpt} was trained with a different config: "
+                                  + "; ".join(changed) + " (only trainer.steps, trainer.resume, trainer.progress, "
+                                  "trainer.threads and the logging intervals may change on resume)")
+            tr = payload.get("trainer")
+            if not isinstance(tr, dict) or not {"optimizer", "generator", "torch_rng", "step"} <= set(tr):
+                raise CheckpointError(f"{ckpt} holds no training state to resume from; "
+                                      f"train afresh with trainer.overwrite=true")
+            if t.steps < tr["step"]:
+                raise ConfigError(f"trainer.steps={t.steps} is below the step of {ckpt} ({tr['step']}); resume with "
+                                  f"trainer.steps>={tr['step']} (the run and its train_metrics.json are left as they are)")
+            if t.steps == tr["step"] and metrics_path.exists():
+                try:
+                    done = json.loads(metrics_path.read_text())
+                except ValueError:
+                    done = None
+                if isinstance(done, dict) and done.get("steps") == tr["step"]:
+                    log.info("%s: already trained to step %s (%s); %s left as it is", model.kind, tr["step"], ckpt,
+                             metrics_path)
+                    return done
+            model.load_state_dict(payload["state_dict"])
+            opt.load_state_dict(tr["optimizer"])
+            gen.set_state(tr["generator"])
+            torch.set_rng_state(tr["torch_rng"])
+            step = saved = tr["step"]
+            last_loss = tr.get("loss")
+            if extra_state is not None:
+                extra_state.update(tr.get("extra") or {})
+        first_due = min(t.steps, (step // t.ckpt_every + 1) * t.ckpt_every)
+
+        def save(final=False):
+            nonlocal saved
+            save_checkpoint(ckpt, model, config, {**meta, "step": step, "final": final},
+                            {"optimizer": opt.state_dict(), "generator": gen.get_state(),
+                             "torch_rng": torch.get_rng_state(), "step": step, "extra": extra_state, "loss": last_loss})
+            saved = step
+
+        def kept() -> str:
+            if saved is not None:
+                return f"the last good checkpoint (step {saved}) is kept at {ckpt}"
+            if ckpt.exists():
+                return f"this run wrote no checkpoint yet; {ckpt} still holds the run trainer.overwrite=true was to replace"
+            return f"no checkpoint was written (the first was due at step {first_due})"
+
+        writer = _writer(out_dir, cfg.tensorboard)
+        history, loss = {}, None
+        t0 = time.perf_counter()
+        bar = progress(total=t.steps, initial=step, desc=f"train {model.kind}", disable=not t.progress, leave=False)
+        interrupts = []
+
+        def on_sigint(signum, frame):
+            interrupts.append(step)
+            if len(interrupts) > 1:   # a second Ctrl-C: stop now, mid-step
+                raise KeyboardInterrupt
+
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, on_sigint) if main else None
+        try:
+            while step < t.steps:
+                if interrupts:   # at a step boundary: the state is exactly that of `step` steps
+                    save()
+                    raise Interrupted(f"{model.kind} training interrupted at step {step}; checkpoint saved at {ckpt}; "
+                                      f"resume with trainer.resume=true hydra.run.dir={out_dir}")
+                model.train()
+                loss, logs = batch_loss(gen)
+                if not torch.isfinite(loss):
+                    raise TrainingError(f"{model.kind} loss became {loss.item()} at step {step}; stopped; {kept()}")
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), float("inf"))
+                if not torch.isfinite(gnorm):
+                    raise TrainingError(f"{model.kind} gradient became non-finite at step {step}; stopped; {kept()}")
+                opt.step()
+                step += 1
+                last_loss = float(loss.item())
+                bar.update(1)
+                if writer is not None and (step % t.log_every == 0 or step == t.steps):
+                    writer.add_scalar("train/loss", loss.item(), step)
+                    writer.add_scalar("train/grad_norm", gnorm.item(), step)
+                    for k, v in logs.items():
+                        writer.add_scalar(f"train/{k}", float(v), step)
+                if step % t.eval_every == 0 or step == t.steps:
+                    model.eval()
+                    history = evaluate()
+                    bar.set_postfix({k: f"{v:.3g}" for k, v in history.items()})
+                    if writer is not None:
+                        for k, v in history.items():
+                            writer.add_scalar(f"heldout/{k}", v, step)
+                if writer is not None and (step % t.figure_every == 0 or step == t.steps):
+                    model.eval()
+                    for name, fig in figures().items():
+                        writer.add_figure(f"figures/{name}", fig, step)
+                if step % t.ckpt_every == 0 or step == t.steps:
+                    save(final=step == t.steps)
+        except KeyboardInterrupt:
+            raise Interrupted(f"{model.kind} training interrupted during step {step + 1}; {kept()}; "
+                              f"resume with trainer.resume=true hydra.run.dir={out_dir}") from None
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
+            bar.close()
+            if writer is not None:
+                writer.close()
+        if not history:   # resumed at its final step: nothing ran, so evaluate the checkpoint once
+            model.eval()
+            history = evaluate()
+        seconds = time.perf_counter() - t0
+        result = {"kind": model.kind, "steps": step, "train_seconds": seconds, "final_loss": last_loss,
+                  "heldout": history, "checkpoint": str(ckpt), **{k: v for k, v in meta.items() if k != "data_spec"}}
+        write_json(metrics_path, result)
+    log.info("%s: %d steps in %.1f s, held-out %s; checkpoint %s", model.kind, step, seconds, history, ckpt)
+    return result
+
+
+# --- proposal ------------------------------------------------------------------------------------
