@@ -41,7 +41,17 @@ def fail(message: str, code: int = 2):
     raise SystemExit(code)
 
 
-def _one_line(err: BaseException) -> str:
+def _options(config_dir: str, group: str) -> list[str]:
+    return sorted(f.stem for f in Path(config_dir, group).glob("*.yaml"))
+
+
+def _one_line(err: BaseException, config_dir: str | None = None) -> str:
+    """The first line of each error in the chain (at most three); for an unknown group option
+    (``experiment=nope``), the options there are."""
+    missing = re.search(r"Could not find '([\w/]+)/([^']+)'", str(err))
+    if missing and config_dir and Path(config_dir, missing.group(1)).is_dir():
+        group, name = missing.groups()
+        return f"{group}={name} does not exist; choose one of: {', '.join(_options(config_dir, group))}"
     parts = []
     while err is not None and len(parts) < 3:
         line = next((ln.strip() for ln in str(err).splitlines() if ln.strip()), type(err).__name__)
@@ -202,7 +212,7 @@ def preflight(config_dir: str, config_name: str, check: Callable | None = None, 
     except ValueError as err:  # our own checks raise ValueError (ConfigError) with the key in front
         fail(str(err))
     except Exception as err:  # Hydra / OmegaConf composition errors
-        fail(_one_line(err))
+        fail(_one_line(err, config_dir))
     finally:
         GlobalHydra.instance().clear()
     run_dirs = [a.split("=", 1)[1] for a in argv if a.lstrip("+").startswith("hydra.run.dir=")]

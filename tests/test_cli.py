@@ -34,3 +34,34 @@ def test_every_experiment_config_composes(compose_cfg):
     for path in sorted((ROOT / "configs" / "experiment").glob("*.yaml")):
         cfg = compose_cfg("eval", [f"experiment={path.stem}"])
         assert cfg.runner is not None and cfg.name
+
+
+def test_an_unknown_experiment_lists_the_valid_ones():
+    r = run_eval("experiment=nope")
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode != 0 and len(lines) == 1
+    names = sorted(p.stem for p in (ROOT / "configs" / "experiment").glob("*.yaml"))
+    assert all(n in lines[0] for n in names)
+
+
+def test_training_help_shows_the_config_and_not_the_eval_groups():
+    r = subprocess.run([sys.executable, str(ROOT / "train" / "proposal.py"), "--help"], capture_output=True,
+                       text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 0 and "trainer:" in r.stdout
+    assert "experiment:" not in r.stdout and "Configuration groups" not in r.stdout
+
+
+def test_the_one_training_entry_point_refuses_an_unknown_model():
+    r = subprocess.run([sys.executable, str(ROOT / "train" / "train.py"), "model=gan"], capture_output=True,
+                       text=True, cwd=ROOT, timeout=300)
+    assert r.returncode != 0 and r.stderr.strip().startswith("error:") and "proposal" in r.stderr
+
+
+def test_multirun_job_folders_are_named_after_their_overrides(tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / "train" / "proposal.py"), "-m", "seed=0,1", "trainer.steps=2",
+                        "trainer.progress=false", "tensorboard=false", "data.n_contexts=8", "data.heldout_contexts=2",
+                        f"data.cache_dir={tmp_path / 'cache'}", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    jobs = sorted(p.name for p in (tmp_path / "sweep").iterdir() if p.is_dir())
+    assert len(jobs) == 2 and all("seed=" in j and "cache" not in j for j in jobs)

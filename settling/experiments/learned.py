@@ -132,7 +132,7 @@ def measure_alignment(cfg, grid: Grid, ctx) -> tuple[dict, dict]:
                                  lipschitz_iters=cfg.learned.lipschitz_iters)
     method = grid.method("mlp", "critic", step_hook=recorder)
     info = method(ctx).info
-    rec = recorder.finish(info["state"], info["context"])
+    rec = recorder.finish(info["state"], info["context"], tol=cfg.learned.alignment_tol)
     return alignment_report(rec, tol=cfg.learned.alignment_tol), rec
 
 
@@ -225,14 +225,16 @@ def alignment_lines(a: dict) -> list[str]:
 
     lines = [f"alpha (least-squares scale) = {a['alpha']:.4g}; statistics are median [p10, p90] over states with |g| > {a['tol']}",
              "", "| Steps | States | Excluded | delta_raw | delta_cal | cosine | frac delta_cal<1 | "
-             "descent when lemma holds | descent otherwise |", "|---|---|---|---|---|---|---|---|---|"]
+             "descent when lemma holds (by the guaranteed amount) | descent otherwise |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name in ("all_steps", "constraint_active", "constraint_inactive"):
         b = a[name]
         lem = b["lemma"]
         fmt = (lambda v: "n/a" if v is None else f"{v:.3f}")
         lines.append(f"| {name} | {b['n_states']} | {fmt(b['excluded_fraction'])} | {q(b['delta_raw'])} | "
                      f"{q(b['delta_cal'])} | {q(b['cosine'])} | {fmt(b['frac_delta_cal_lt_1'])} | "
-                     f"{fmt(lem['descent_when_held'])} (n={lem['conditions_held']}) | "
+                     f"{fmt(lem['descent_when_held'])} ({fmt(lem.get('guaranteed_decrease_when_held'))}; "
+                     f"n={lem['conditions_held']}) | "
                      f"{fmt(lem['descent_when_failed'])} (n={lem['conditions_failed']}) |")
     return lines
 
