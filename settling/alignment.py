@@ -309,6 +309,20 @@ def lemma_counts(keep, d_cal, eta, L, gnorm, e_before, e_after, *, rtol: float =
             "shortfall": promised - drop}
 
 
+def alignment_values(rec: dict, alpha: float, *, tol: float = 1e-6) -> dict:
+    """The per-state values behind ``alignment_report``'s statistics, for histograms:
+    {region: {'delta_raw', 'delta_cal', 'cosine'}} over states with |g| > tol, region 'all_steps',
+    'constraint_active' or 'constraint_inactive'."""
+    gl, g = rec["g_learned"].flatten(0, 1), rec["g"].flatten(0, 1)                    # (K*B, D)
+    keep = torch.linalg.vector_norm(g, dim=1) > tol
+    active = rec["E_constraint"].flatten() > 0
+    values = {"delta_raw": relative_error(gl, g), "cosine": cosine(gl, g)}
+    if alpha > 0:
+        values["delta_cal"] = relative_error(gl, g, alpha)
+    regions = {"all_steps": keep, "constraint_active": keep & active, "constraint_inactive": keep & ~active}
+    return {r: {k: v[m] for k, v in values.items()} for r, m in regions.items()}
+
+
 def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None) -> dict:
     """Every statistic of the issue, over all steps and over steps where the constraint is active.
 

@@ -547,3 +547,33 @@ def test_resume_refuses_a_changed_config_and_a_checkpoint_of_the_other_kind(tmp_
         train_proposal(_tiny("train_proposal", cache, "trainer.steps=8", "trainer.resume=true"), run)
     # Only the budget changed: resume is allowed.
     assert train_critic(_tiny("train_critic", cache, "trainer.steps=8", "trainer.resume=true"), run)["steps"] == 8
+
+
+def _event_tags(tb_dir):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    acc = EventAccumulator(str(tb_dir), size_guidance={"histograms": 0, "images": 0, "scalars": 0})
+    acc.Reload()
+    return acc.Tags()
+
+
+def test_tensorboard_holds_the_data_of_training_and_evaluation(trained, cache, compose_cfg, tmp_path):
+    """The event files hold the numbers, not only pictures: read them back."""
+    run = tmp_path / "critic"
+    train_critic(_tiny("train_critic", cache, "trainer.steps=6", "trainer.log_every=3", "trainer.figure_every=6",
+                       "trainer.batch_size=32", "tensorboard=true"), run)
+    tags = _event_tags(run / "tb")
+    assert {"train/loss", "train/margin_violation_rate", "heldout/ranking_accuracy"} <= set(tags["scalars"])
+    assert {"train/energies/positives", "train/energies/negatives"} <= set(tags["histograms"])
+    assert any(t.startswith("figures/") for t in tags["images"])
+
+    cfg = compose_cfg("eval", ["experiment=learned", f"proposal_ckpt={trained['proposal_ckpt']}",
+                               f"critic_ckpt={trained['critic_ckpt']}", "figures.enabled=false", "tensorboard=true",
+                               "contexts.n=5", "learned.heldout_n=5", "sweep.jitters=[0.08]", "sweep.sigmas=[0.3]"])
+    evaluate(cfg, tmp_path / "eval")
+    tags = _event_tags(tmp_path / "eval" / "tb")
+    scalars, hists = set(tags["scalars"]), set(tags["histograms"])
+    assert "grid/mlp.critic/success_rate" in scalars and "heldout/mlp.critic/success_rate" in scalars
+    assert any(t.startswith("sweep_learned/") for t in scalars)
+    assert "alignment/constraint_active/delta_cal_median" in scalars
+    for region in ("all_steps", "constraint_active", "constraint_inactive"):
+        assert {f"alignment/{region}/{k}" for k in ("delta_raw", "delta_cal", "cosine")} <= hists

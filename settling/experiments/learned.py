@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 
 from settling import plots
-from settling.alignment import AlignmentRecorder, alignment_report
+from settling.alignment import AlignmentRecorder, alignment_report, alignment_values
 from settling.checkpoints import load_model
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import ConfigError
@@ -196,6 +196,13 @@ def run(cfg, out_dir: Path) -> dict:
         reporter.sweep(metrics["sweep_learned"])
     reporter.section("Gradient alignment (mlp proposal + critic vs analytic energy)", alignment_lines(metrics["alignment"]))
     reporter.scalars("grid", {f"{p}.{e}": rows[p][e] for p in PROPOSALS for e in ENERGIES})
+    reporter.scalars("heldout", {k: v for k, v in metrics["heldout"].items() if isinstance(v, dict) and "n" in v})
+    if sampler_rows:
+        reporter.scalars("samplers", sampler_rows)
+    for r in metrics.get("sweep_learned", []):
+        reporter.scalar(f"sweep_learned/{r['sweep']}_success_rate", r["successes"] / r["n"],
+                        int(round(100 * (r["jitter"] if r["sweep"] == "jitter" else r["sigma"]))))
+    log_alignment(reporter, rec, metrics["alignment"], cfg.learned.alignment_tol)
 
     if cfg.figures.enabled:
         t0 = time.perf_counter()
@@ -217,6 +224,21 @@ def run(cfg, out_dir: Path) -> dict:
     reporter.close()
     metrics["objective"] = rows["mlp"]["critic"]["success_rate"]
     return metrics
+
+
+def log_alignment(reporter, rec: dict, report: dict, tol: float) -> None:
+    """delta_raw, delta_cal and the cosine as TensorBoard histograms by region, and their medians and
+    the lemma counts as scalars."""
+    for region, values in alignment_values(rec, report["alpha"], tol=tol).items():
+        for name, v in values.items():
+            reporter.histogram(f"alignment/{region}/{name}", v)
+        block = report[region]
+        for name in ("delta_raw", "delta_cal", "cosine"):
+            if block.get(name, {}).get("median") is not None:
+                reporter.scalar(f"alignment/{region}/{name}_median", block[name]["median"])
+        for name in ("conditions_held", "guaranteed_decrease_when_held"):
+            if block["lemma"].get(name) is not None:
+                reporter.scalar(f"alignment/{region}/{name}", block["lemma"][name])
 
 
 def alignment_lines(a: dict) -> list[str]:

@@ -63,7 +63,8 @@ def margin_critic_objective(model, pairs: dict, lc, batch_size: int,
         with torch.no_grad():
             logs.update({"margin_violation_rate": float((hinge > 0).float().mean()),
                          "energy_gap": float((e_neg - e_pos).mean()),
-                         "energy_pos": float(e_pos.mean()), "energy_neg": float(e_neg.mean())})
+                         "energy_pos": float(e_pos.mean()), "energy_neg": float(e_neg.mean()),
+                         "energies/positives": e_pos.detach(), "energies/negatives": e_neg.detach()})
         return total, logs
 
     return loss, hard

@@ -123,7 +123,8 @@ def _checkpoint_step(ckpt: Path):
 
 def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, figures: Callable,
         meta: dict, extra_state: Optional[dict] = None) -> dict:
-    """Generic loop. ``batch_loss(gen) -> (loss, logs)``; ``evaluate() -> logs``; ``figures() -> {name: Figure}``.
+    """Generic loop. ``batch_loss(gen) -> (loss, logs)`` (a log value that is a tensor of several numbers becomes a
+    TensorBoard histogram); ``evaluate() -> logs``; ``figures() -> {name: Figure}``.
 
     ``extra_state``: the caller's mutable loop state (a dict); it is checkpointed and, on resume, updated in place.
 
@@ -243,8 +244,11 @@ def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, 
                 if writer is not None and (step % t.log_every == 0 or step == t.steps):
                     writer.add_scalar("train/loss", loss.item(), step)
                     writer.add_scalar("train/grad_norm", gnorm.item(), step)
-                    for k, v in logs.items():
-                        writer.add_scalar(f"train/{k}", float(v), step)
+                    for k, v in logs.items():   # a tensor of several values is logged as a histogram
+                        if torch.is_tensor(v) and v.numel() > 1:
+                            writer.add_histogram(f"train/{k}", v.detach().float().cpu(), step)
+                        else:
+                            writer.add_scalar(f"train/{k}", float(v), step)
                 if step % t.eval_every == 0 or step == t.steps:
                     model.eval()
                     history = evaluate()
