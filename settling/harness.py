@@ -145,4 +145,7 @@ def evaluate(cfg: DictConfig, out_dir: str | Path) -> dict:
     metrics.setdefault("timing", {})["total_s"] = time.perf_counter() - t0
     metrics["config"] = recorded_config(cfg, runner)
     write_json(out_dir / "metrics.json", metrics)
+    log.info("%s: done in %.0f s; metrics.json, table.md and figures/ are in %s%s", cfg.name,
+             metrics["timing"]["total_s"], out_dir,
+             f"; {metrics['headline']}" if metrics.get("headline") else "")
     return metrics

@@ -223,6 +223,9 @@ def run(cfg, out_dir: Path) -> dict:
                       "hparam/delta_cal_median": metrics["alignment"]["all_steps"]["delta_cal"]["median"] or float("nan")})
     reporter.close()
     metrics["objective"] = rows["mlp"]["critic"]["success_rate"]
+    r, h = rows["mlp"]["critic"], metrics["heldout"]["mlp.critic"]
+    metrics["headline"] = (f"learned Settling (MLP proposal + critic) {r['successes']}/{r['n']}, held out "
+                           f"{h['successes']}/{h['n']}; the MLP proposal alone {rows['mlp']['none']['successes']}/{r['n']}")
     return metrics
 
 

@@ -293,4 +293,6 @@ def run(cfg, out_dir: Path) -> dict:
     reporter.hparams({"operator/" + k: v for k, v in cfg.operator.items() if v is not None},
                      {"hparam/settling_success": table["settling"]["success_rate"]})
     reporter.close()
+    t = metrics["table"]
+    metrics["headline"] = ", ".join(f"{PAPER_TABLE[k]['label']} {t[k]['successes']}/{t[k]['n']}" for k in PAPER_TABLE)
     return metrics

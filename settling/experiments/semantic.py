@@ -343,8 +343,9 @@ def report(reporter: Reporter, m: dict, sc) -> None:
     reporter.section("Semantic (b): measured with all-MiniLM-L6-v2", [
         f"{b['n_items']} items x {b['candidates_per_item']} candidates, lambda grid of {len(L)}, T = {b['temperature']}, "
         f"alpha = {b['alpha']}; stage 1 equals static aggregation to {b['stage1_equals_static_max_abs_error']:.1e}.",
-        f"Transition (median switch point of settling): lambda* = {t['location_median_flip']} "
-        f"(95% bootstrap {t['bootstrap_95']}, {t['bootstrap']} resamples of items).", "", *lines, "",
+        f"Transition (median switch point of settling): lambda* = {t['location_median_flip']:.3f} "
+        f"(95% bootstrap [{t['bootstrap_95'][0]:.3f}, {t['bootstrap_95'][1]:.3f}], {t['bootstrap']} resamples of items).",
+        "", *lines, "",
         f"Finding: {b['finding']}"])
 
 
@@ -383,4 +384,5 @@ def run(cfg, out_dir: Path) -> dict:
     reporter.hparams({"semantic/" + k: v for k, v in sc.items()},
                      {"hparam/transition_lambda": float("nan") if t is None else t})
     reporter.close()
+    metrics["headline"] = "(b) skipped" if t is None else f"median switch point lambda* = {t:.3f}"
     return metrics

@@ -273,4 +273,6 @@ def run(cfg, out_dir: Path) -> dict:
     reporter.hparams({"sensor/" + k: v for k, v in sc.items()},
                      {"hparam/critical_abs_error": c["abs_error"] if c["abs_error"] is not None else float("nan")})
     reporter.close()
+    if c.get("measured") is not None:
+        metrics["headline"] = f"critical separation {c['measured']:.5f} (closed form {c.get('closed_form')})"
     return metrics

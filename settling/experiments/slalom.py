@@ -167,6 +167,7 @@ def run(cfg, out_dir: Path) -> dict:
     k6 = metrics["per_k"][str(max(s.ks))]["methods"]
     if "settle_mse_critic" in k6:
         metrics["objective"] = k6["settle_mse_critic"]["validity"]
+    metrics["headline"] = f"K = {max(s.ks)}: " + ", ".join(f"{n} {r['valid']}/{r['n']}" for n, r in k6.items())
     return metrics
 
 
