@@ -39,6 +39,20 @@ log = get_logger(__name__)
 # The config blocks this experiment reads: metrics.json records these (and the common keys) only.
 CONFIG_BLOCKS = ("slalom", "operator", "figures")
 
+# Departures from the paper's form, each with its switch. Measured on a reduced run: default training
+# (3,000 contexts, every model at its default steps), evaluation on the first 200 contexts of each K
+# (slalom.eval_n=200), methods mse, settle_mse_critic and settle_mse_analytic only, threads=1.
+NOTES = {
+    "lam_anchor": (
+        "The slalom operator has lam_anchor = 0 (configs/experiment/slalom.yaml), so its total energy has no "
+        "anchor term at all; the paper's E_total has lam_p |s - pi(c)|^2. operator.lam_anchor=0.05 (the paper "
+        "task's weight; anchor_to=proposal as configured), evaluated with the same trained models (the critic's "
+        "hard negatives were mined at lam_anchor = 0): learned Settling (MSE + critic) valid 77, 75, 61, 73, "
+        "58/200 for K = 2..6 against 81, 81, 70, 79, 64/200 without the anchor (K = 6: 29% vs 32%, length p50 "
+        "1.013 vs 1.014); analytic Settling unchanged at every K (191, 169, 146, 89, 58/200; "
+        "length quantiles equal to 3 digits)."),
+}
+
 
 def check_slalom_config(s) -> None:
     require(len(s.ks) > 0 and all(1 <= k <= s.task.k_max for k in s.ks), "slalom.ks", f"values in 1..k_max={s.task.k_max}", list(s.ks))
@@ -140,7 +154,7 @@ def run(cfg, out_dir: Path) -> dict:
     metrics = {"experiment": "slalom", "training_set": {"path": str(data_path), "contexts": int(len(d["n_demos"])),
                                                         "demos": int(len(d["states"])),
                                                         "demos_per_context": float(d["n_demos"].double().mean())},
-               "training": training, "per_k": {}, "timing": timing}
+               "training": training, "per_k": {}, "timing": timing, "notes": NOTES}
     examples = {}
     for k in s.ks:
         ctx, demos = evaluation_contexts(s, k)

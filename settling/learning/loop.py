@@ -40,7 +40,10 @@ class TrainerConfig:
     resume: bool = False
     overwrite: bool = False      # replace an existing run in the same directory (else refused)
     progress: bool = True
-    threads: Optional[int] = None
+    # One thread by default: the result then does not depend on the machine's core count (another thread
+    # count picks other BLAS kernels, so other bits), and on a shared 2-core machine one thread trained
+    # 3-20x faster than two. null: torch's default. The caller's thread count is restored afterwards.
+    threads: Optional[int] = 1
 
 
 def check_trainer_config(t) -> None:
@@ -121,7 +124,18 @@ def _checkpoint_step(ckpt: Path):
         return None
 
 
-def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, figures: Callable,
+def fit(model, batch_loss, cfg, out_dir: Path, **kw) -> dict:
+    """``_fit`` at ``cfg.trainer.threads`` torch threads, restoring the caller's thread count after."""
+    before = torch.get_num_threads()
+    try:
+        if cfg.trainer.threads:
+            torch.set_num_threads(int(cfg.trainer.threads))
+        return _fit(model, batch_loss, cfg, out_dir, **kw)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, figures: Callable,
         meta: dict, extra_state: Optional[dict] = None) -> dict:
     """Generic loop. ``batch_loss(gen) -> (loss, logs)`` (a log value that is a tensor of several numbers becomes a
     TensorBoard histogram); ``evaluate() -> logs``; ``figures() -> {name: Figure}``.
@@ -139,8 +153,6 @@ def fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, 
     resume, overwrite = bool(t.resume), bool(_option(t, "overwrite", False))
     if resume and overwrite:
         raise ConfigError("trainer.resume=true and trainer.overwrite=true contradict each other: pass one of them")
-    if t.threads:
-        torch.set_num_threads(int(t.threads))
     out_dir = Path(out_dir)
     ckpt = out_dir / "checkpoints" / "last.pt"
     metrics_path = out_dir / "train_metrics.json"
