@@ -20,6 +20,16 @@ def compose_cfg():
     GlobalHydra.instance().clear()
 
 
+@pytest.fixture(scope="module")
+def one_thread():
+    """Tiny models gain nothing from intra-op threads, and on a shared 2-core machine a second,
+    spinning thread makes them many times slower. Restored after the module."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(autouse=True)
 def keep_threads():
     """Some experiments set torch's thread count (``threads:``); restore it after each test."""

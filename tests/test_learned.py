@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import tensors_equal
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
@@ -81,25 +82,8 @@ def _min_clearance(waypoints, centres):
     return d.reshape(len(w), -1).min(1)
 
 
-def _tensors_equal(a, b):
-    """Every tensor of two nested state containers is bit-identical (and the structure matches)."""
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_tensors_equal(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(_tensors_equal(x, y) for x, y in zip(a, b))
-    return a == b
+pytestmark = pytest.mark.usefixtures("one_thread")
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny models gain nothing from intra-op threads, and on a shared 2-core machine a second,
-    spinning thread makes them many times slower. Restored after the module."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")
@@ -470,7 +454,7 @@ def test_critic_resume_is_bit_identical(tmp_path, cache, monkeypatch, interrupti
     assert a["state_dict"].keys() == b["state_dict"].keys()
     for k in a["state_dict"]:
         assert torch.equal(a["state_dict"][k], b["state_dict"][k]), k
-    assert _tensors_equal(a["trainer"], b["trainer"])           # optimiser moments, samplers, mined pool
+    assert tensors_equal(a["trainer"], b["trainer"])           # optimiser moments, samplers, mined pool
     # The runs did train: the final weights differ from a fresh model's with the same seed.
     torch.manual_seed(0)
     fresh = instantiate(_tiny("train_critic", cache).model, state="spline").state_dict()

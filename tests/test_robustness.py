@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import tensors_equal
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
@@ -80,22 +81,8 @@ def _one_error_line(r, *needles, code=None):
     return lines[0]
 
 
-def _tensors_equal(a, b):
-    if isinstance(a, torch.Tensor):
-        return isinstance(b, torch.Tensor) and a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_tensors_equal(a[k], b[k]) for k in a)
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(_tensors_equal(x, y) for x, y in zip(a, b))
-    return a == b
+pytestmark = pytest.mark.usefixtures("one_thread")
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")
@@ -256,7 +243,7 @@ def test_a_damaged_data_cache_is_named_and_rebuilt(tmp_path, capfd, damage):
     err = capfd.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("warning:") and str(f) in lines[0] and "rebuilding" in lines[0], err
-    assert _tensors_equal(data["train"], fresh["train"]) and _tensors_equal(data["heldout"], fresh["heldout"])
+    assert tensors_equal(data["train"], fresh["train"]) and tensors_equal(data["heldout"], fresh["heldout"])
     assert f.read_bytes() == good                               # rebuilt bit for bit: the builder is deterministic
     load_or_build(cfg, "proposal")
     assert capfd.readouterr().err == ""                         # now valid: no warning
@@ -275,7 +262,7 @@ def test_a_cache_file_of_another_spec_is_detected(tmp_path, capfd):
     again = load_or_build(b, "proposal")
     err = capfd.readouterr().err
     assert str(fb) in err and "n_contexts=40, expected 20" in err
-    assert _tensors_equal(again["train"], fresh_b["train"])
+    assert tensors_equal(again["train"], fresh_b["train"])
 
 
 def test_refusing_mode_says_how_to_rebuild(tmp_path):
@@ -316,7 +303,7 @@ def test_slalom_demonstrations_use_the_checked_cache(tmp_path, capfd):
     ctx2, demos2 = evaluation_set(cfg.slalom, 2)
     err = capfd.readouterr().err
     assert str(f) in err and "checksum" in err
-    assert _tensors_equal(demos2, demos) and f.read_bytes() == good
+    assert tensors_equal(demos2, demos) and f.read_bytes() == good
     f.write_bytes(good[:100])
     capfd.readouterr()
     evaluation_set(cfg.slalom, 2)
@@ -443,9 +430,9 @@ def test_sigint_saves_a_checkpoint_that_resumes_bit_identically(tmp_path, cache,
     assert train_proposal(_train_cfg("train_proposal", cache, *extra, "trainer.resume=true"), run)["steps"] == N
     a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)
     b = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
-    assert _tensors_equal(a["state_dict"], b["state_dict"]) and _tensors_equal(a["trainer"], b["trainer"])
+    assert tensors_equal(a["state_dict"], b["state_dict"]) and tensors_equal(a["trainer"], b["trainer"])
     fresh = train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=7"), tmp_path / "seven")["steps"]
-    assert fresh == 7 and not _tensors_equal(
+    assert fresh == 7 and not tensors_equal(
         torch.load(tmp_path / "seven" / "checkpoints" / "last.pt", weights_only=False)["state_dict"], a["state_dict"])
 
 
