@@ -513,7 +513,7 @@ def test_critic_multirun_sweep(tmp_path):
                        env={**os.environ, "HYDRA_FULL_ERROR": "1"})
     assert r.returncode == 0, r.stderr[-2000:]
     runs = sorted(p for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
-    assert [p.name for p in runs] == ["0", "1"]
+    assert len(runs) == 2 and all(p.name.startswith("critic.margin=") for p in runs)   # named after the overrides
     margins = set()
     for run in runs:
         _, payload = load_model(run / "checkpoints" / "last.pt", "critic")

@@ -76,8 +76,8 @@ NOTES = {
         "The anchor pulls toward the tie-broken start pi(c) + eps (released code, operator.anchor_to=init); "
         "the paper's E_total anchors to pi(c). operator.anchor_to=proposal: Settling 99/100 (seed 25), "
         "smoothness 0.00084, clearance 0.048; jitter sweep unchanged (100/100/99/99/97/98); sigma sweep "
-        "100/100/100/99/93/90 against the paper's 100/100/100/99/94/94 (seeds 23 and 23, 20, 37, 42 fail in "
-        "addition at sigma 0.4 and 0.5)."),
+        "100/100/100/99/93/90 against the paper's 100/100/100/99/94/94 (in addition to the default's "
+        "failures, seed 23 fails at sigma 0.4, and seeds 20, 23, 37 and 42 at sigma 0.5)."),
     "tie_break_where": (
         "The released code adds the tie-break eps to every context; the paper adds it only where the initial "
         "state sits at an exactly symmetric saddle. operator.tie_break_where=symmetric applies eps only to "

@@ -51,6 +51,18 @@ NOTES = {
         "58/200 for K = 2..6 against 81, 81, 70, 79, 64/200 without the anchor (K = 6: 29% vs 32%, length p50 "
         "1.013 vs 1.014); analytic Settling unchanged at every K (191, 169, 146, 89, 58/200; "
         "length quantiles equal to 3 digits)."),
+    "critic_negatives": (
+        "The critic's negatives include valid paths that are only longer (longer-class demonstrations, "
+        "inflated demonstrations 5% longer, long noisy demonstrations, and mined settled paths more than 5% "
+        "longer than the shortest demonstration), and its positives are only demonstrations of classes within "
+        "1.05 x the shortest. The paper's margin loss takes s+ in V(c) and s- not in V(c): this is a path-quality "
+        "term it does not have. slalom.models.critic.negatives=invalid_only is the paper's labelling (negatives, "
+        "mined ones included, fail the validity rule; every demonstration may be a positive; positive_margin "
+        "still applies). Retrained critic (one training seed), learned Settling (MSE + critic) valid 95, 77, 37, "
+        "47, 38/200 for K = 2..6 against 81, 81, 70, 79, 64/200 with the quality negatives (K = 6: 19% [0.14, "
+        "0.25] vs 32% [0.26, 0.39]); K = 6 length / shortest p50 1.021, p90 1.049 (vs 1.014, 1.038), within 5% "
+        "of the shortest 0.92 (vs 0.94). Held-out ranking accuracy 0.961 (vs 0.968); at the end of training "
+        "1,387 of 2,048 mined settled paths were invalid (quality: 1,261 invalid or long)."),
 }
 
 
