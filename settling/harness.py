@@ -16,6 +16,8 @@ from typing import Callable, Mapping, Optional
 
 import torch
 from hydra.utils import instantiate
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 from omegaconf import DictConfig, OmegaConf
 
 from settling.errors import ConfigError, require
@@ -112,6 +114,10 @@ def check_common(cfg) -> None:
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"device={cfg.device} but no CUDA device is available")
     require(cfg.threads is None or cfg.threads >= 1, "threads", "null (torch's default) or >= 1", cfg.threads)
+    if "figures" in cfg:   # checked before anything runs: a bad format used to fail only when the first figure was saved
+        supported = sorted(FigureCanvasAgg(Figure()).get_supported_filetypes())
+        bad = [f for f in cfg.figures.formats if f not in supported]
+        require(not bad, "figures.formats", f"a list of {supported}", list(cfg.figures.formats))
     torch_dtype(cfg.dtype)
     validate_operator_config(cfg.operator)
     if cfg.runner is None:

@@ -209,9 +209,14 @@ class Reporter:
         return int(x.size)
 
     def figure(self, name: str, fig, step: int = 0) -> None:
+        """Save ``fig`` in every format and to TensorBoard. A file that cannot be written (a full or
+        read-only disk) is one warning line: the run goes on, so its metrics.json is still written."""
         self.fig_dir.mkdir(parents=True, exist_ok=True)
         for ext in self.formats:
-            fig.savefig(self.fig_dir / f"{name}.{ext}", dpi=120, bbox_inches="tight")
+            try:
+                fig.savefig(self.fig_dir / f"{name}.{ext}", dpi=120, bbox_inches="tight")
+            except (OSError, ValueError) as err:
+                log.warning("figure %s could not be saved as %s: %s", name, ext, err)
         if self.writer is not None:
             self.writer.add_figure(f"figures/{name}", fig, step, close=False)
         plt.close(fig)

@@ -26,6 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
     ("operator.lam_obs=inf", "operator.lam_obs"),
     ("operator.tie_break=sometimes", "operator.tie_break"),
     ("contexts.n=1000000000", "contexts.n"),
+    ("figures.formats=[png,xyz]", "figures.formats"),
 ])
 def test_bad_eval_values_name_their_key(compose_cfg, override, key):
     cfg = compose_cfg("eval", ["experiment=paper", override])
