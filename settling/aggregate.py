@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 
 from settling.errors import ConfigError
+from settling.tasks.geometric import PAPER_TABLE
 
 # Evaluation keys that do not change a result: where the checkpoints lie (also every other top-level
 # ``*_ckpt``), where and how it ran, outputs.
@@ -202,7 +203,6 @@ def _context_text(c: dict) -> str:
 
 def summary_lines(paper: dict | None, agg: dict) -> list[str]:
     """One comparison table: the analytic rows (paper run) and the learned rows (mean [min, max] over seeds)."""
-    from settling.experiments.paper import PAPER_TABLE
 
     def rng(s, f="{:.0f}"):
         if s is None:

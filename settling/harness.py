@@ -21,11 +21,10 @@ from matplotlib.figure import Figure
 from omegaconf import DictConfig, OmegaConf
 
 from settling.errors import ConfigError, require
-from settling.io import write_json  # noqa: F401  (strict JSON; re-exported)
+from settling.io import write_json
 from settling.logs import get_logger
 from settling.methods.settling import validate_operator_config
 from settling.resources import require_memory
-from settling.stats import wilson_interval  # noqa: F401  (the runners' import point)
 from settling.tasks.geometric import GeometricContext, GeometricTask, make_contexts
 
 log = get_logger(__name__)

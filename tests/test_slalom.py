@@ -8,7 +8,7 @@ import torch
 
 from settling.energies.analytic import ObstacleBarrier, Tension
 from settling.errors import ConfigError
-from settling.harness import wilson_interval
+from settling.stats import wilson_interval
 from settling.tasks.slalom import (
     PlannerConfig,
     SlalomTaskConfig,

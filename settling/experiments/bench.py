@@ -33,7 +33,8 @@ from scipy.ndimage import gaussian_filter1d
 from settling import plots
 from settling.errors import ConfigError
 from settling.experiments.paper import run_sweep, table_methods
-from settling.harness import contexts_from_cfg, run_methods, task_from_cfg, torch_dtype, write_json
+from settling.harness import contexts_from_cfg, run_methods, task_from_cfg, torch_dtype
+from settling.io import write_json
 from settling.logs import get_logger
 from settling.methods.settling import OperatorConfig, Settling, operator_config
 from settling.operator import settle

@@ -18,14 +18,14 @@ from settling.alignment import AlignmentRecorder, alignment_report, alignment_va
 from settling.checkpoints import load_model
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import ConfigError
-from settling.experiments.paper import PAPER_TABLE, baseline_methods, run_sweep
+from settling.experiments.paper import baseline_methods, run_sweep
 from settling.harness import contexts_from_cfg, method_generator, run_methods, task_from_cfg, torch_dtype
 from settling.learning.models import DDPM, IBCEnergy, MDNProposal
 from settling.methods.build import build_method, components_needed
 from settling.methods.build import label as method_label
 from settling.methods.settling import Settling, operator_config
 from settling.reporting import Reporter
-from settling.tasks.geometric import NOMINAL_CENTRES, custom_contexts, make_contexts
+from settling.tasks.geometric import NOMINAL_CENTRES, PAPER_TABLE, custom_contexts, make_contexts
 
 # The config blocks this experiment reads: metrics.json records these (and the common keys) only.
 CONFIG_BLOCKS = ("contexts", "operator", "sweep", "figures", "learned", "proposal_ckpt", "critic_ckpt", "mdn_ckpt", "ddpm_ckpt",

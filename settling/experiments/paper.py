@@ -12,19 +12,15 @@ import numpy as np
 import torch
 
 from settling import plots
-from settling.harness import (
-    contexts_from_cfg,
-    run_methods,
-    score,
-    task_from_cfg,
-    torch_dtype,
-    wilson_interval,
-)
+from settling.harness import contexts_from_cfg, run_methods, score, task_from_cfg, torch_dtype
 from settling.methods.baselines import DirectDescent, MeanAggregate, StochasticDenoise
 from settling.methods.settling import Settling, operator_config
 from settling.reporting import Reporter
+from settling.stats import wilson_interval
 from settling.tasks.geometric import (
     NOMINAL_CENTRES,
+    PAPER_SWEEP,
+    PAPER_TABLE,
     clearances,
     conditional_mean_path,
     custom_contexts,
@@ -38,16 +34,6 @@ from settling.tasks.geometric import (
 # The config blocks this experiment reads: metrics.json records these (and the common keys) only.
 CONFIG_BLOCKS = ("contexts", "operator", "sweep", "ablations", "figures")
 
-# The paper's printed numbers (Table 2, section 7.1.3), shown next to ours; never used to compute.
-PAPER_TABLE = {
-    "mean": {"successes": 0, "smoothness": 0.00000, "clearance": -0.235, "label": "Mean-seeking aggregate"},
-    "denoise": {"successes": 100, "smoothness": 0.02631, "clearance": 0.045, "label": "Stochastic denoising"},
-    "descent": {"successes": 0, "smoothness": 0.03022, "clearance": -0.178, "label": "Direct energy descent"},
-    "descent_exact": {"successes": None, "smoothness": None, "clearance": None,
-                      "label": "Direct descent, exact gradient"},
-    "settling": {"successes": 99, "smoothness": 0.00092, "clearance": 0.027, "label": "Settling"},
-}
-PAPER_SWEEP = {"jitter": [100, 100, 99, 99, 97, 98], "sigma": [100, 100, 100, 99, 94, 94]}
 
 NOTES = {
     "clearance": (

@@ -30,6 +30,18 @@ MODE_AMPLITUDE = 0.72
 MODE_WIDTH = 0.38
 
 
+# The paper's printed numbers (Table 2, section 7.1.3), shown next to ours; never used to compute.
+PAPER_TABLE = {
+    "mean": {"successes": 0, "smoothness": 0.00000, "clearance": -0.235, "label": "Mean-seeking aggregate"},
+    "denoise": {"successes": 100, "smoothness": 0.02631, "clearance": 0.045, "label": "Stochastic denoising"},
+    "descent": {"successes": 0, "smoothness": 0.03022, "clearance": -0.178, "label": "Direct energy descent"},
+    "descent_exact": {"successes": None, "smoothness": None, "clearance": None,
+                      "label": "Direct descent, exact gradient"},
+    "settling": {"successes": 99, "smoothness": 0.00092, "clearance": 0.027, "label": "Settling"},
+}
+PAPER_SWEEP = {"jitter": [100, 100, 99, 99, 97, 98], "sigma": [100, 100, 100, 99, 94, 94]}
+
+
 @dataclass(frozen=True)
 class GeometricContext(BatchedContext):
     """A batch of obstacle layouts. Energies read ``centres``; the anchor term reads ``anchor``."""
