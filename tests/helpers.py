@@ -1,5 +1,22 @@
 """Small helpers the tests share (imported as ``helpers``: pytest puts tests/ on the path)."""
 import torch
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
+from settling.config import CONFIG_DIR, register_configs
+
+
+def compose(name: str, overrides=()):
+    """The config ``name`` with ``overrides``, by Hydra's compose API (usable in module-scoped
+    fixtures, where conftest's function-scoped ``compose_cfg`` is not)."""
+    register_configs()
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+            return hydra_compose(config_name=name, overrides=list(overrides))
+    finally:
+        GlobalHydra.instance().clear()
 
 
 def tensors_equal(a, b) -> bool:

@@ -15,9 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import tensors_equal
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
+from helpers import compose, tensors_equal
 from hydra.utils import instantiate
 
 import settling.checkpoints
@@ -31,7 +29,6 @@ from settling.alignment import (
     relative_error,
 )
 from settling.checkpoints import CheckpointError, load_model, save_checkpoint
-from settling.config import CONFIG_DIR, register_configs
 from settling.data import (
     TRAIN_SPAWN_KEY,
     DataConfig,
@@ -59,19 +56,8 @@ QUIET = ["tensorboard=false", "trainer.progress=false"]
 SMALL_DATA = ["data.n_contexts=200", "data.heldout_contexts=50", "data.candidates_per_context=24"]
 
 
-def _compose(name, overrides):
-    """Module-scoped fixtures cannot use conftest's function-scoped compose_cfg; same compose API."""
-    register_configs()
-    GlobalHydra.instance().clear()
-    try:
-        with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-            return compose(config_name=name, overrides=list(overrides))
-    finally:
-        GlobalHydra.instance().clear()
-
-
 def _tiny(name, cache, *extra):
-    return _compose(name, [*QUIET, *SMALL_DATA, f"data.cache_dir={cache}", "model.hidden=32", *extra])
+    return compose(name, [*QUIET, *SMALL_DATA, f"data.cache_dir={cache}", "model.hidden=32", *extra])
 
 
 def _min_clearance(waypoints, centres):

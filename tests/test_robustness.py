@@ -18,15 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import tensors_equal
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
+from helpers import compose, tensors_equal
 
 import settling.checkpoints
 from settling import cache as data_cache
 from settling.aggregate import aggregate, summary_lines
 from settling.checkpoints import CheckpointError, load_model, save_checkpoint
-from settling.config import CONFIG_DIR, register_configs
 from settling.data import DataConfig, load_or_build
 from settling.errors import ConfigError, DataError, Interrupted, TrainingError
 from settling.harness import evaluate
@@ -43,18 +40,8 @@ LEARNED_EVAL = ["experiment=learned", "figures.enabled=false", "tensorboard=fals
                 "learned.lipschitz_iters=2", "learned.sweep=false", "threads=1"]
 
 
-def _compose(name, overrides):
-    register_configs()
-    GlobalHydra.instance().clear()
-    try:
-        with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-            return compose(config_name=name, overrides=list(overrides))
-    finally:
-        GlobalHydra.instance().clear()
-
-
 def _train_cfg(name, cache, *extra):
-    return _compose(name, [*QUIET, *SMALL, f"data.cache_dir={cache}", *extra])
+    return compose(name, [*QUIET, *SMALL, f"data.cache_dir={cache}", *extra])
 
 
 def _strict_json(text):
@@ -124,7 +111,7 @@ def runs(tmp_path_factory, cache):
             ck[kind, seed] = d / "checkpoints" / "last.pt"
 
     def learned(name, seed, *extra):
-        cfg = _compose("eval", [*LEARNED_EVAL, f"proposal_ckpt={ck['proposal', seed]}",
+        cfg = compose("eval", [*LEARNED_EVAL, f"proposal_ckpt={ck['proposal', seed]}",
                                 f"critic_ckpt={ck['critic', seed]}", *extra])
         in_memory[name] = evaluate(cfg, out / name)
         return out / name
@@ -135,7 +122,7 @@ def runs(tmp_path_factory, cache):
              "b0": learned("b0", 0, "contexts.n=8", "contexts.first_seed=50", "contexts.jitter=0.15"),
              "a0_again": learned("a0_again", 0, "contexts.n=5")}
     for name, n in (("paper5", 5), ("paper8", 8)):
-        evaluate(_compose("eval", ["experiment=paper", f"contexts.n={n}", "sweep.enabled=false", "ablations=false",
+        evaluate(compose("eval", ["experiment=paper", f"contexts.n={n}", "sweep.enabled=false", "ablations=false",
                                    "figures.enabled=false", "tensorboard=false", "threads=1"]), out / name)
         paths[name] = out / name
     paths["in_memory"] = in_memory
@@ -291,7 +278,7 @@ def test_an_unwritable_cache_directory_is_one_line(tmp_path, readonly_dir):
 
 def test_slalom_demonstrations_use_the_checked_cache(tmp_path, capfd):
     from settling.slalom.data import evaluation_set
-    cfg = _compose("eval", ["experiment=slalom", "slalom.task.k_max=3", "slalom.ks=[2,3]", "slalom.eval_n=3",
+    cfg = compose("eval", ["experiment=slalom", "slalom.task.k_max=3", "slalom.ks=[2,3]", "slalom.eval_n=3",
                             "slalom.planner.steps=20", "slalom.progress=false", f"slalom.cache_dir={tmp_path}"])
     ctx, demos = evaluation_set(cfg.slalom, 2)
     (f,) = tmp_path.glob("slalom-eval-*.pt")
@@ -470,11 +457,11 @@ def test_plus_keys_outside_the_schema_are_errors(script, arg, needle):
 def test_unknown_key_check_accepts_every_shipped_config():
     from settling.cli import check_known_keys
     for path in sorted((ROOT / "configs" / "experiment").glob("*.yaml")):
-        check_known_keys(_compose("eval", [f"experiment={path.stem}"]), "eval")
+        check_known_keys(compose("eval", [f"experiment={path.stem}"]), "eval")
     for name in ("train_proposal", "train_critic"):
-        check_known_keys(_compose(name, []), name)
+        check_known_keys(compose(name, []), name)
     with pytest.raises(ConfigError, match="did you mean 'contexts'"):
-        check_known_keys(_compose("eval", ["+contxts.n=3"]), "eval")
+        check_known_keys(compose("eval", ["+contxts.n=3"]), "eval")
 
 
 @pytest.mark.parametrize("arg, needle", [("model.activation=foo", "model.activation"), ("+model.foo=1", "model.foo")])
