@@ -37,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from settling.energies.analytic import ObstacleBarrier
 from settling.energies.base import energy_and_grad
 
 
@@ -188,7 +189,6 @@ def barrier_crossings(barrier, state: torch.Tensor, step: torch.Tensor, context,
 
 def find_barriers(energy) -> list:
     """The ``ObstacleBarrier`` terms of ``energy`` (itself, or inside ``EnergySum``s)."""
-    from settling.energies.analytic import ObstacleBarrier
     if isinstance(energy, ObstacleBarrier):
         return [energy]
     return [b for term in getattr(energy, "terms", []) for b in find_barriers(term)]

@@ -18,6 +18,7 @@ from typing import List
 import numpy as np
 import torch
 
+from settling.cache import cached
 from settling.errors import require
 from settling.resources import require_memory
 from settling.states import make_state_space
@@ -181,7 +182,6 @@ def load_or_build(cfg, kind: str) -> dict:
     """The '{kind}' dataset ('proposal' or 'critic') for ``cfg``: from the cache if it is valid, else
     generated and cached (``settling.cache``: the file records its spec and a checksum; a damaged or
     mismatched file is named in a warning and rebuilt). Returns {'train', 'heldout', 'spec', 'checksum'}."""
-    from settling.cache import cached
     check_data_config(cfg)
     if kind not in ("proposal", "critic"):
         raise ValueError(f"unknown dataset kind {kind!r} (expected 'proposal' or 'critic')")

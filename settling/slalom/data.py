@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import OmegaConf
 
+from settling.cache import cached
 from settling.data import training_rng
 from settling.tasks.slalom import (
     SlalomContext,
@@ -35,7 +36,6 @@ def _plain(cfg) -> dict:
 def _cached(spec: dict, cache_dir: str, kind: str, build):
     """(data, path): ``settling.cache.cached`` under ``slalom-{kind}-<hash of spec>.pt``; a damaged or
     mismatched file is named in a warning and rebuilt."""
-    from settling.cache import cached
     full = {"kind": kind, "format_version": FORMAT_VERSION, **spec}
     digest = hashlib.sha256(json.dumps({"kind": kind, "v": FORMAT_VERSION, **spec}, sort_keys=True).encode()).hexdigest()[:16]
     path = Path(cache_dir) / f"slalom-{kind}-{digest}.pt"
