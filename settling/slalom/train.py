@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from omegaconf import OmegaConf
 
-from settling.checkpoints import CheckpointError, load_model
+from settling.checkpoints import CheckpointError, load_model, read_checkpoint
 from settling.errors import ConfigError
 from settling.learning.critic import margin_critic_objective
 from settling.learning.loop import _config_changes, fit
@@ -226,8 +226,8 @@ def load_or_train(method: str, s, data, out_dir, settler=None) -> tuple[torch.nn
     out_dir = Path(out_dir)
     ckpt = out_dir / "checkpoints" / "last.pt"
     if ckpt.exists():
-        payload = torch.load(ckpt, map_location="cpu", weights_only=False)
         model_cls = MODEL_CLASSES[method]
+        payload = read_checkpoint(ckpt, model_cls.kind)      # a damaged or foreign file: one line
         if not payload.get("meta", {}).get("final"):
             raise CheckpointError(f"{ckpt} is an unfinished {method} run; delete it or point slalom.models_dir elsewhere")
         probe = _cfg(s, method, payload["hparams"])
