@@ -169,6 +169,16 @@ def aggregate(runs: list[dict], names: list[str] | None = None) -> dict:
             "descent_when_held": _stats([x["lemma"]["descent_when_held"] for x in a]),
             "conditions_held": _stats([x["lemma"]["conditions_held"] for x in a]),
         }
+    # The mode-preserving samplers, where every run evaluated the same ones.
+    common = set.intersection(*[set(r.get("samplers") or {}) for r in runs]) if runs else set()
+    out["samplers"] = {}
+    for k in sorted(common):
+        out["samplers"][k] = {
+            "successes": _stats([r["samplers"][k]["successes"] for r in runs]),
+            "n": _same([r["samplers"][k]["n"] for r in runs], names, f"samplers.{k}.n"),
+            "smoothness": _stats([r["samplers"][k]["smoothness"] for r in runs]),
+            "net_evals_per_context": _stats([r["samplers"][k].get("net_evals_per_context") for r in runs]),
+            "heldout": _stats([(r["heldout"].get("samplers") or {}).get(k, {}).get("successes") for r in runs])}
     out["alpha"] = _stats([_pick(r, n, "alignment", "alpha") for r, n in zip(runs, names)])
     out["proposal_state_l2_to_mean"] = _stats([_pick(r, n, "proposal_distance_to_conditional_mean", "state_l2_mean")
                                                for r, n in zip(runs, names)])
@@ -238,6 +248,11 @@ def summary_lines(paper: dict | None, agg: dict) -> list[str]:
         smooth = "n/a" if g[key]["smoothness"] is None else rng(g[key]["smoothness"], "{:.5f}")
         lines.append(f"| {label} | {rng(g[key]['successes'])}/{g[key]['n']} | | {smooth} | "
                      f"{'' if held is None else rng(held) + '/' + str(held['n'])} | {delta} | {cos} |")
+    for key, row in (agg.get("samplers") or {}).items():
+        held = row["heldout"]
+        lines.append(f"| {key} ({rng(row['net_evals_per_context'], '{:.0f}')} net evals / context) | "
+                     f"{rng(row['successes'])}/{row['n']} | | {rng(row['smoothness'], '{:.5f}')} | "
+                     f"{'' if held is None else rng(held) + '/' + str(agg['heldout_contexts'].get('n', ''))} | | |")
     if "sweep_learned_successes" in agg:
         lines += ["", f"Learned sweep (mlp + critic): {rng(agg['sweep_learned_successes'])} of "
                       f"{agg['sweep_learned_runs']} runs succeed."]

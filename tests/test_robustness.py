@@ -540,3 +540,18 @@ def test_train_metrics_are_strict_json(tmp_path, cache, monkeypatch):
     m = _strict_json((tmp_path / "train_metrics.json").read_text())
     assert m["heldout"]["mse"] is None and m["final_loss"] is not None
     assert m["nonfinite"] == {f"heldout.{k}": "nan" for k in res["heldout"]}
+
+
+def test_aggregate_reports_the_samplers_every_run_evaluated(runs):
+    import copy
+    a0, a1 = copy.deepcopy(_metrics(runs["a0"])), copy.deepcopy(_metrics(runs["a1"]))
+    row = {"successes": 4, "n": 5, "smoothness": 0.001, "net_evals_per_context": 50.0}
+    for m, k in ((a0, 4), (a1, 2)):
+        m["samplers"] = {"ddpm": {**row, "successes": k}}
+        m["heldout"]["samplers"] = {"ddpm": {**row, "successes": k + 1}}
+    a1["samplers"]["mdn_best"] = dict(row)                    # only one run has it: not pooled
+    agg = aggregate([a0, a1], names=["a0", "a1"])
+    assert set(agg["samplers"]) == {"ddpm"}
+    assert agg["samplers"]["ddpm"]["successes"]["values"] == [4, 2] and agg["samplers"]["ddpm"]["n"] == 5
+    text = "\n".join(summary_lines(None, agg))
+    assert "| ddpm (50 net evals / context) | 3 [2, 4]/5 |" in text and "mdn_best" not in text
