@@ -130,6 +130,13 @@ class LearnedConfig:
 
 @dataclass
 class SlalomModel:
+    """A learned slalom model: ``type`` says what it is (mse, mdn, ddpm, ibc, critic,
+    comp_critic), ``encoder`` how it reads the obstacles ('flat': the padded 4 x K vector, 'set': a
+    set encoder over the obstacles, for any K). The rest is its size and its training."""
+
+    type: str = "mse"
+    encoder: str = "flat"
+    encoder_width: int = 64
     steps: int = 5000
     batch_size: int = 256
     lr: float = 1e-3
@@ -139,6 +146,7 @@ class SlalomModel:
 
 @dataclass
 class SlalomCritic(SlalomModel):
+    type: str = "critic"
     steps: int = 15000
     hidden: int = 256
     margin: float = 1.0
@@ -153,7 +161,8 @@ class SlalomCritic(SlalomModel):
     candidates_per_context: int = 48
     positives_per_context: int = 8
     negatives_per_context: int = 16
-    hard_negatives: bool = True            # mine negatives by settling the MSE proposal on the current critic
+    hard_negatives: bool = True            # mine negatives by settling with mining_method on the current critic
+    mining_method: str = "settle_mse_critic"
     hard_every: int = 500
     hard_contexts: int = 2048
     hard_fraction: float = 0.5             # share of each batch's negatives from the mined pool, once it exists
@@ -162,10 +171,15 @@ class SlalomCritic(SlalomModel):
     # 'invalid_only': the paper's s- not in V(c): negatives fail the validity rule (also when mined), and every
     # valid demonstration of any class may be a positive (positive_margin still applies).
     negatives: str = "quality"
+    # comp_critic only: the obstacle potential's window and scale, and the path-quality MLP's width.
+    reach: float = 0.15
+    scale: float = 0.05
+    quality_hidden: int = 32
 
 
 @dataclass
 class SlalomMDN(SlalomModel):
+    type: str = "mdn"
     steps: int = 8000
     components: int = 8
     sigma_min: float = 0.01            # floor on every component std (standardised units)
@@ -173,13 +187,15 @@ class SlalomMDN(SlalomModel):
 
 @dataclass
 class SlalomDDPM(SlalomModel):
+    type: str = "ddpm"
     steps: int = 15000
     hidden: int = 256
-    diffusion_steps: int = 50
+    diffusion_steps: int = 200         # sampled at fewer by respacing (the method's steps)
 
 
 @dataclass
 class SlalomIBC(SlalomModel):
+    type: str = "ibc"
     steps: int = 2000                  # each step also runs Langevin on the negatives: ~0.1 s a step here
     batch_size: int = 128
     negatives: int = 32                # per positive: uniform in the training box ...
@@ -187,22 +203,42 @@ class SlalomIBC(SlalomModel):
     langevin_steps: int = 3
     langevin_step_size: float = 0.01
     langevin_noise: float = 0.1
+    near_fraction: float = 0.25        # ... and this share the positive + N(0, near_sigma^2) (standardised)
+    near_sigma: float = 0.1
+
+
+def _set(cls, **kw):
+    return field(default_factory=lambda: cls(encoder="set", **kw))
+
+
+def _comp_critic() -> SlalomCritic:
+    return SlalomCritic(type="comp_critic", hidden=64, depth=2, steps=6000, grad_reg=0.0, energy_reg=0.01,
+                        mining_method="settle_mdn_set_comp_x4", hard_every=1000, hard_contexts=512)
 
 
 @dataclass
 class SlalomModels:
+    """Every learned model a method may name. The flat ones read K <= max(train_ks) only."""
+
     mse: SlalomModel = field(default_factory=SlalomModel)
     critic: SlalomCritic = field(default_factory=SlalomCritic)
     mdn: SlalomMDN = field(default_factory=SlalomMDN)
     ddpm: SlalomDDPM = field(default_factory=SlalomDDPM)
     ibc: SlalomIBC = field(default_factory=SlalomIBC)
+    mse_set: SlalomModel = _set(SlalomModel)
+    mdn_set: SlalomMDN = _set(SlalomMDN)
+    ddpm_set: SlalomDDPM = _set(SlalomDDPM)
+    ibc_set: SlalomIBC = _set(SlalomIBC)
+    comp_critic: SlalomCritic = field(default_factory=_comp_critic)
 
 
 @dataclass
 class SlalomConfig:
     task: SlalomTaskConfig = field(default_factory=SlalomTaskConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
-    ks: List[int] = field(default_factory=lambda: [2, 3, 4, 5, 6])
+    train_ks: List[int] = field(default_factory=lambda: [2, 3, 4, 5, 6])   # the K's models are trained on
+    ks: List[int] = field(default_factory=lambda: [2, 3, 4, 5, 6, 8, 10])  # the K's methods are evaluated on
+    reference_classes: int = 64        # classes the planner settles per evaluation context (the shortest reference)
     eval_first_seed: int = 0
     eval_seed_stride: int = 100000     # K = k uses seeds eval_first_seed + k * stride + (0 .. eval_n - 1)
     eval_n: int = 500
@@ -215,7 +251,6 @@ class SlalomConfig:
     train_tensorboard: bool = True     # TensorBoard curves of every model's training, in <models_dir>/<model>/tb
     models: SlalomModels = field(default_factory=SlalomModels)     # what each learned model is and how it trains
     methods: Dict[str, Any] = field(default_factory=dict)           # method specs (configs/method/*.yaml)
-    mining_method: str = "settle_mse_critic"   # the critic's hard negatives come from settling with this method
     run: List[str] = field(default_factory=lambda: ["mse", "mdn_best", "mdn_sample", "ddpm", "ibc", "settle_mse_critic",
                                                      "settle_mdn_critic", "settle_mse_analytic"])
     draws: int = 4                     # repeated draws per context for the class coverage of stochastic methods

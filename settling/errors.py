@@ -6,7 +6,9 @@ Each error is about the user's input and is printed by the entry points as one l
 - ``CheckpointError``: a missing, unreadable or mismatched checkpoint;
 - ``DataError``: a missing, unreadable or mismatched data cache file;
 - ``TrainingError``: a training run that went non-finite or was stopped;
-- ``Interrupted``: a run stopped by the user (Ctrl-C); the entry points exit with status 130.
+- ``Interrupted``: a run stopped by the user (Ctrl-C); the entry points exit with status 130;
+- ``Unsupported``: a method that cannot represent these contexts (a flat model built for 6 obstacle
+  slots, asked about 10): the harness reports the method as n/a with this reason.
 """
 from __future__ import annotations
 
@@ -29,6 +31,10 @@ class TrainingError(RuntimeError):
 
 class Interrupted(TrainingError):
     """A run stopped by SIGINT. The message says at which step and how to resume."""
+
+
+class Unsupported(ValueError):
+    """A method or model that cannot take these inputs by construction (not a bug, not bad input)."""
 
 
 def require(ok: bool, key: str, rule: str, value) -> None:

@@ -20,7 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from omegaconf import DictConfig, OmegaConf
 
-from settling.errors import ConfigError, require
+from settling.errors import ConfigError, Unsupported, require
 from settling.io import write_json
 from settling.logs import get_logger
 from settling.methods.settling import validate_operator_config
@@ -36,12 +36,18 @@ def run_methods(task, methods: Mapping[str, Callable], contexts, *,
 
     ``generator(name)``, if given, makes each method's seeded ``torch.Generator``. Returns
     ({name: table row}, {name: detail}), the detail holding the method's output, the per-context
-    metrics and the seconds taken.
+    metrics and the seconds taken. A method that cannot represent these contexts (it raises
+    ``Unsupported``: a flat model asked about more obstacles than it has slots for) gets the row
+    ``{"n/a": reason}`` and no detail.
     """
     rows, raw = {}, {}
     for name, method in methods.items():
         t0 = time.perf_counter()
-        out = method(contexts, None if generator is None else generator(name))
+        try:
+            out = method(contexts, None if generator is None else generator(name))
+        except Unsupported as err:
+            rows[name] = {"n/a": str(err)}
+            continue
         seconds = time.perf_counter() - t0
         per_context = task.score(out, contexts)
         rows[name] = {**task.summarise(per_context, contexts), **cost(out, seconds, len(contexts))}

@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 from settling.config import CONFIG_DIR
 from settling.experiments.paper import baseline_methods
 from settling.harness import method_generator, run_methods
-from settling.learning.models import DDPM, IBCEnergy, MDNProposal, MLPCritic, MLPProposal
+from settling.learning.models import DDPM, CompositionalCritic, IBCEnergy, MDNProposal, MLPCritic, MLPProposal
 from settling.methods.base import MethodOutput
 from settling.methods.build import build_method, components_needed
 from settling.methods.settling import OperatorConfig, Settling
@@ -42,11 +42,17 @@ def components(task, kw):
     torch.manual_seed(0)
     small = dict(hidden=8, depth=1, **kw)
     models = {"mse": MLPProposal(**small), "critic": MLPCritic(**small), "mdn": MDNProposal(components=2, **small),
-              "ddpm": DDPM(steps=3, **small), "ibc": IBCEnergy(**small)}
+              "ddpm": DDPM(steps=50, **small), "ibc": IBCEnergy(**small)}
+    if kw["n_features"] % 4 == 0 and kw["n_features"] > 2:     # slalom: the obstacle-set models too
+        sets = dict(encoder="set", encoder_width=8, **small)
+        models.update({"mse_set": MLPProposal(**sets), "mdn_set": MDNProposal(components=2, **sets),
+                       "ddpm_set": DDPM(steps=50, **sets), "ibc_set": IBCEnergy(**sets),
+                       "comp_critic": CompositionalCritic(**small)})
     demos = models["mse"](torch.zeros(6, kw["n_features"], dtype=torch.float64)).double() \
         + 0.1 * torch.randn(6, models["mse"].state_dim, dtype=torch.float64)
-    for m in ("mdn", "ddpm", "ibc"):
-        models[m].set_normaliser(demos)
+    for m in models:
+        if hasattr(models[m], "set_normaliser"):
+            models[m].set_normaliser(demos)
     for m in models.values():
         m.eval()
     return {"analytic": task.analytic_energy(OperatorConfig()), "mean": task.mean_proposal(), **models}
@@ -69,8 +75,12 @@ def registered(task_name, task, kw, op):
 def test_every_registered_method_runs_on_every_task_it_declares(task_name):
     task, ctx, kw, op = make_task(task_name)
     methods, _ = registered(task_name, task, kw, op)
-    # Every method file runs on both path tasks; the paper's baselines only on the paper's task.
-    assert set(SPECS) <= set(methods)
+    # Every method file runs on both path tasks, except those whose models read the obstacles as a set
+    # (slalom's context layout) or compose over them; the paper's baselines only on the paper's task.
+    set_based = {n for n, spec in SPECS.items() if any(c.endswith("_set") or c == "comp_critic"
+                                                        for c in components_needed(spec))}
+    assert set(SPECS) - (set_based if task_name == "geometric" else set()) <= set(methods)
+    assert set_based and (task_name == "geometric") == (not set_based & set(methods))
     assert ("denoise" in methods) == (task_name == "geometric")
     rows, raw = run_methods(task, methods, ctx, generator=lambda n: method_generator(n, methods))
     for name, row in rows.items():

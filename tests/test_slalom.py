@@ -20,27 +20,94 @@ from settling.tasks.slalom import (
     make_slalom_contexts,
     path_length,
     plan_demonstrations,
+    geometry,
+    shortest_classes,
     task_space,
 )
 
 TINY = SlalomTaskConfig(k_max=3)
 
 
-@pytest.mark.parametrize("k", [2, 3, 4, 5, 6])
+@pytest.mark.parametrize("k", [2, 3, 4, 5, 6, 8, 10])
 def test_generator_guarantees_feasibility(k):
     t = SlalomTaskConfig()
     ctx = make_slalom_contexts(range(40), k, t)
-    assert (ctx.n_obstacles == k).all()
+    assert (ctx.n_obstacles == k).all() and ctx.mask.shape[1] == k
+    _, min_dx, radius_range = geometry(t, k)
+    assert (ctx.radii >= radius_range[0]).all() and (ctx.radii <= radius_range[1]).all()
     # Real obstacles never overlap and respect the x spacing.
     for b in range(len(ctx)):
         c, r = ctx.centres[b, :k].numpy(), ctx.radii[b, :k].numpy()
         d = np.linalg.norm(c[:, None] - c[None], axis=-1) + np.eye(k) * 1e9
         assert (d >= r[:, None] + r[None] + t.min_gap - 1e-12).all()
-        assert (np.diff(c[:, 0]) >= t.min_dx - 1e-12).all()
+        assert (np.diff(c[:, 0]) >= min_dx - 1e-12).all()
     # At least one of the two certificate paths passes the shared validity rule in every context.
     cert = certificate_paths(task_space(t), ctx.centres, ctx.radii, ctx.mask, t.certificate_pad)
     ok = torch.stack([is_valid(cert[:, i], ctx, t.clearance) for i in range(2)], 1)
     assert ok.any(1).all()
+
+
+def test_layouts_below_crowded_from_ignore_the_crowded_geometry():
+    """The crowded geometry only exists for K >= crowded_from: changing it leaves K = 6 layouts as they were."""
+    a = make_slalom_contexts(range(5), 6, SlalomTaskConfig())
+    b = make_slalom_contexts(range(5), 6, SlalomTaskConfig(crowded_radius_range=[0.05, 0.06], crowded_min_dx=0.1))
+    assert torch.equal(a.centres, b.centres) and torch.equal(a.radii, b.radii)
+
+
+def test_too_many_obstacles_for_the_x_range_is_refused():
+    t = SlalomTaskConfig(crowded_min_dx=0.3)
+    with pytest.raises(ValueError, match="crowded_min_dx=0.3 apart do not fit"):
+        make_slalom_contexts([0], 10, t)
+    with pytest.raises(ValueError, match="outside 1..slalom.task.k_max=10"):
+        make_slalom_contexts([0], 11, t)
+
+
+def _via_polyline_lengths(ctx, b, offset):
+    """Brute force: the via-point polyline length of every one of the 2^K classes of context b."""
+    k = int(ctx.n_obstacles[b])
+    c, r = ctx.centres[b, :k].numpy(), ctx.radii[b, :k].numpy()
+    out = {}
+    for code in range(1 << k):
+        pts = [(-1.0, 0.0)] + [(c[j, 0], c[j, 1] + (1 if code >> j & 1 else -1) * (r[j] + offset)) for j in range(k)]
+        pts = np.asarray(pts + [(1.0, 0.0)])
+        via = pts[1:-1]
+        inside = np.linalg.norm(via[:, None] - c[None], axis=-1) < r[None]
+        np.fill_diagonal(inside, False)
+        out[code] = np.inf if inside.any() else float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+    return out
+
+
+@pytest.mark.parametrize("k,m", [(3, 8), (6, 5), (8, 16)])
+def test_k_best_classes_match_brute_force_enumeration(k, m):
+    """The k-best dynamic programme returns exactly the m shortest class polylines of 2^K, in order."""
+    ctx = make_slalom_contexts(range(100 * k, 100 * k + 6), k, SlalomTaskConfig())
+    codes, lengths = shortest_classes(ctx, m, 0.08)
+    for b in range(len(ctx)):
+        brute = _via_polyline_lengths(ctx, b, 0.08)
+        best = sorted(v for v in brute.values() if np.isfinite(v))[:m]
+        got = lengths[b][torch.isfinite(lengths[b])].numpy()
+        np.testing.assert_allclose(got, best, rtol=1e-12)
+        for code, length in zip(codes[b].tolist(), lengths[b].tolist()):
+            if math.isfinite(length):
+                assert brute[code] == pytest.approx(length, rel=1e-12)
+
+
+def test_early_stop_changes_no_path_that_keeps_moving():
+    """Settling in rounds (paths below stop_tol freeze) equals one uninterrupted run for the paths that never
+    froze, and a frozen path's gradient norm is below stop_tol."""
+    t, p = SlalomTaskConfig(), PlannerConfig(steps=200, check_every=50, stop_tol=1e-4)
+    ctx = make_slalom_contexts(range(6), 3, t)
+    space = task_space(t)
+    from settling.operator import settle
+    from settling.tasks.slalom import START, GOAL, analytic_energy, settle_early_stop
+    s0 = space.encode(class_init_paths(ctx, torch.zeros(6, dtype=torch.long), t.n_waypoints, p.init_offset))
+    pin = space.pin(START, GOAL)
+    s, _, ran = settle_early_stop(s0, ctx, analytic_energy(space, p), p, pin)
+    full, stats = settle(s0, ctx, analytic_energy(space, p), steps=p.steps, lr=p.lr, clip=p.clip, pin=pin)
+    went_on = ran == p.steps
+    assert torch.equal(s[went_on], full[went_on])
+    _, g = analytic_energy(space, p).energy_and_grad(s[~went_on], ctx[~went_on])
+    assert (torch.linalg.vector_norm(g.masked_fill(pin.mask, 0), dim=1) < p.stop_tol).all()
 
 
 def test_generator_reports_an_impossible_layout():

@@ -12,6 +12,17 @@ defaults:
   - /method@slalom.methods.settle_mse_critic: settle_mse_critic
   - /method@slalom.methods.settle_mdn_critic: settle_mdn_critic
   - /method@slalom.methods.settle_mse_analytic: settle_mse_analytic
+  - /method@slalom.methods.mse_set: mse_set
+  - /method@slalom.methods.mdn_set_best: mdn_set_best
+  - /method@slalom.methods.mdn_set_sample: mdn_set_sample
+  - /method@slalom.methods.ddpm_set: ddpm_set
+  - /method@slalom.methods.ibc_set: ibc_set
+  - /method@slalom.methods.ddpm_set_best_x8: ddpm_set_best_x8
+  - /method@slalom.methods.settle_mse_set_comp: settle_mse_set_comp
+  - /method@slalom.methods.settle_mdn_set_comp_x4: settle_mdn_set_comp_x4
+  - /method@slalom.methods.settle_mdn_set_comp_x8: settle_mdn_set_comp_x8
+  - /method@slalom.methods.settle_ddpm_set_comp_x4: settle_ddpm_set_comp_x4
+  - /method@slalom.methods.settle_mdn_set_analytic_x8: settle_mdn_set_analytic_x8
 
 name: slalom
 runner:

@@ -31,7 +31,7 @@ from settling.methods.build import build_method, components_needed, label
 from settling.methods.settling import Settling, operator_config
 from settling.reporting import Reporter
 from settling.slalom.data import evaluation_set, training_set
-from settling.slalom.train import TRAINABLE, load_or_train
+from settling.slalom.train import CRITIC_TYPES, MODEL_CLASSES, load_or_train
 from settling.tasks.slalom import SlalomTask, _quantiles
 
 log = get_logger(__name__)
@@ -67,7 +67,12 @@ NOTES = {
 
 
 def check_slalom_config(s) -> None:
-    require(len(s.ks) > 0 and all(1 <= k <= s.task.k_max for k in s.ks), "slalom.ks", f"values in 1..k_max={s.task.k_max}", list(s.ks))
+    for key in ("ks", "train_ks"):
+        ks = list(s[key])
+        require(len(ks) > 0 and all(1 <= k <= s.task.k_max for k in ks), f"slalom.{key}",
+                f"a non-empty list of values in 1..slalom.task.k_max={s.task.k_max}", ks)
+    require(s.reference_classes >= 1, "slalom.reference_classes", ">= 1", s.reference_classes)
+    require(s.planner.max_classes >= 1, "slalom.planner.max_classes", ">= 1", s.planner.max_classes)
     require(s.eval_n >= 1, "slalom.eval_n", ">= 1", s.eval_n)
     require(s.train_contexts >= 1, "slalom.train_contexts", ">= 1", s.train_contexts)
     require(s.heldout_contexts >= 1, "slalom.heldout_contexts", ">= 1", s.heldout_contexts)
@@ -77,7 +82,13 @@ def check_slalom_config(s) -> None:
     require(s.sensitivity_k in s.ks, "slalom.sensitivity_k", f"one of slalom.ks {list(s.ks)}", s.sensitivity_k)
     require(s.models_dir is None or not Path(s.models_dir).exists() or Path(s.models_dir).is_dir(), "slalom.models_dir",
             "a directory (or a path to create)", s.models_dir)
-    require(s.mining_method in s.methods, "slalom.mining_method", f"one of {sorted(s.methods)}", s.mining_method)
+    for name in s.models:
+        m = s.models[name]
+        require(m.type in MODEL_CLASSES, f"slalom.models.{name}.type", f"one of {sorted(MODEL_CLASSES)}", m.type)
+        require(m.encoder in ("flat", "set"), f"slalom.models.{name}.encoder", "'flat' or 'set'", m.encoder)
+        if m.type in CRITIC_TYPES and m.hard_negatives:
+            require(m.mining_method in s.methods, f"slalom.models.{name}.mining_method",
+                    f"one of the configured methods {sorted(s.methods)}", m.mining_method)
 
 
 class SlalomMethods:
@@ -119,23 +130,30 @@ def coverage(methods: SlalomMethods, name: str, ctx, k: int, s, first: dict, dem
             "validity_over_draws": float(valid.double().mean())}
 
 
+def is_critic(s, name: str) -> bool:
+    return s.models[name].type in CRITIC_TYPES
+
+
 def train_models(s, task: SlalomTask, data: dict, models_dir: Path, operator) -> tuple[dict, dict]:
-    """Train (or reuse) every model the methods of ``slalom.run`` refer to. The critic trains last:
-    its hard negatives come from settling with ``slalom.mining_method`` on the current critic."""
-    needed = sorted({c for name in s.run for c in components_needed(s.methods[name]) if c in TRAINABLE})
-    if "critic" in needed:
-        needed += [c for c in components_needed(s.methods[s.mining_method]) if c in TRAINABLE and c not in needed]
-    needed.sort(key=lambda m: m == "critic")
+    """Train (or reuse) every model the methods of ``slalom.run`` refer to. Critics train last: a
+    critic's hard negatives come from settling with its ``mining_method`` on the current critic,
+    whose other components are trained first."""
+    trainable = set(s.models)
+    needed = sorted({c for name in s.run for c in components_needed(s.methods[name]) if c in trainable})
+    for critic in [c for c in needed if is_critic(s, c) and s.models[c].hard_negatives]:
+        needed += [c for c in components_needed(s.methods[s.models[critic].mining_method])
+                   if c in trainable and c not in needed and c != critic]
+    needed.sort(key=lambda m: is_critic(s, m))
     models, training = {}, {}
     for m in needed:
         log.info("slalom: %s: training (or reusing) in %s", m, models_dir / m)
         settler = None
-        if m == "critic":
+        if is_critic(s, m):
             components = {"analytic": task.analytic_energy(), **models}
+            mining = s.models[m].mining_method
 
-            def settler(critic):
-                return build_method(s.mining_method, s.methods[s.mining_method], {**components, "critic": critic},
-                                    task.space, operator)
+            def settler(critic, m=m, mining=mining, components=components):
+                return build_method(mining, s.methods[mining], {**components, m: critic}, task.space, operator)
         model, res = load_or_train(m, s, data, models_dir / m, settler=settler)
         for p in model.parameters():
             p.requires_grad_(False)

@@ -65,17 +65,24 @@ def ranking_accuracy(model, split: dict) -> float:
 
 
 def info_nce(model, feats, zp, gen, *, negatives: int, langevin_fraction: float, langevin_steps: int,
-             langevin_step_size: float, langevin_noise: float):
-    """IBC's InfoNCE: the positive ``zp`` (B, F) against ``negatives`` uniform draws per positive, a
-    ``langevin_fraction`` of them refined by Langevin on the current energy. Returns (loss, logits)."""
+             langevin_step_size: float, langevin_noise: float, near_fraction: float = 0.0, near_sigma: float = 0.1):
+    """IBC's InfoNCE: the positive ``zp`` (B, F) against ``negatives`` draws per positive: uniform in
+    the training box, a ``langevin_fraction`` of them refined by Langevin on the current energy, and
+    a ``near_fraction`` replaced by the positive plus N(0, near_sigma^2) noise (standardised units),
+    so the energy must also be sharp near the data, where uniform negatives never land.
+    ``feats`` are the raw context features; the model encodes them. Returns (loss, logits)."""
     B = zp.shape[0]
+    h = model.encode(feats)
     neg = model.uniform((B, negatives), gen)
     n_ref = int(round(langevin_fraction * negatives))
+    n_near = min(negatives - n_ref, int(round(near_fraction * negatives)))
     if n_ref:
         model.eval()
-        neg[:, :n_ref] = model.langevin(neg[:, :n_ref], feats, steps=langevin_steps, step_size=langevin_step_size,
-                                        noise=langevin_noise, generator=gen)
+        neg[:, :n_ref] = model.langevin(neg[:, :n_ref], h.detach(), steps=langevin_steps,
+                                        step_size=langevin_step_size, noise=langevin_noise, generator=gen)
         model.train()
+    if n_near:
+        neg[:, negatives - n_near:] = zp[:, None] + near_sigma * torch.randn(B, n_near, zp.shape[1], generator=gen)
     cand = torch.cat((zp[:, None], neg), dim=1)                                    # (B, 1 + negatives, F), positive first
-    logits = -model.energy(cand, feats)
+    logits = -model.energy(cand, h)
     return torch.nn.functional.cross_entropy(logits, torch.zeros(B, dtype=torch.long)), logits

@@ -1,8 +1,18 @@
 """Every learned model, task-free: they read a context only through ``context.features()``.
 
+How a model reads the features is its ``encoder``:
+
+- ``flat`` (the default): the feature vector as it is, into an MLP. A flat model is built for a
+  fixed width; a slalom context with fewer obstacle slots is zero-padded, one with more real
+  obstacles is refused (``Unsupported``), since the model has no weights for them.
+- ``set``: the features as a set of obstacles, 4 numbers each [x, y, r, mask] (slalom's layout),
+  through ``SetEncoder``: permutation-invariant, masked, defined for any number of obstacles.
+
 - ``MLPProposal`` pi_phi(c) -> state, trained with squared loss (the mean-seeking proposal);
 - ``MLPCritic`` E_theta(s, c) -> (B,), trained with the margin loss: it plugs into ``Settling``
   as an energy;
+- ``CompositionalCritic`` E(s, c) = sum_k phi(path in the frame of obstacle k) + psi(path): one
+  shared obstacle potential summed over the obstacles, plus a path-quality term, for any K;
 - ``MDNProposal``, ``DDPM``, ``IBCEnergy``: mode-preserving baselines. They work on the state's
   free (unpinned) coordinates, standardised by the training demonstrations' mean and std (buffers
   saved with the model); ``full_state`` puts the pinned start/goal coordinates back. Each sampler
@@ -18,6 +28,7 @@ import torch
 from torch import nn
 
 from settling.energies.base import Energy
+from settling.errors import Unsupported
 from settling.states import make_state_space
 
 START, GOAL = (-1.0, 0.0), (1.0, 0.0)
@@ -35,27 +46,96 @@ def mlp(d_in: int, d_out: int, hidden: int, depth: int, activation: str) -> nn.S
     return nn.Sequential(*layers)
 
 
+# --- context encoders -------------------------------------------------------------------------------
+def features_of(context) -> torch.Tensor:
+    return context.features() if hasattr(context, "features") else context
+
+
+class FlatEncoder(nn.Module):
+    """The features as they are, (B, n_features). Wider slalom features are accepted only when the
+    extra slots are padding (all zero); narrower ones are zero-padded."""
+
+    def __init__(self, n_features: int):
+        super().__init__()
+        self.n_features = self.out_dim = int(n_features)
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        F, n = feats.shape[1], self.n_features
+        if F == n:
+            return feats
+        if F < n:
+            return torch.cat((feats, feats.new_zeros(feats.shape[0], n - F)), 1)
+        if bool((feats[:, n:] != 0).any()):
+            raise Unsupported(f"a flat model reads {n} context features ({n // 4} obstacle slots); these contexts "
+                              f"have {F} ({F // 4} slots) with real obstacles beyond slot {n // 4}")
+        return feats[:, :n]
+
+
+class SetEncoder(nn.Module):
+    """A set of obstacles [x, y, r, mask] (B, 4K) -> (B, seeds * width), for any K.
+
+    Each obstacle is a token (an MLP of x, 4y, 8r); one masked self-attention layer lets the tokens
+    see each other; ``seeds`` learned queries pool them by attention (Set Transformer's PMA). Padding
+    neither attends nor is attended, so the output does not depend on the padding or the order.
+    """
+
+    def __init__(self, width: int = 64, heads: int = 4, seeds: int = 4, activation: str = "silu"):
+        super().__init__()
+        self.token = mlp(3, width, width, 1, activation)
+        self.attn = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.norm = nn.LayerNorm(width)
+        self.queries = nn.Parameter(0.1 * torch.randn(seeds, width))
+        self.pool = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.register_buffer("in_scale", torch.tensor([1.0, 4.0, 8.0]), persistent=False)
+        self.out_dim = seeds * width
+
+    def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        B = feats.shape[0]
+        if feats.shape[1] % 4:
+            raise Unsupported(f"a set encoder reads 4 features per obstacle; got {feats.shape[1]} features")
+        o = feats.reshape(B, -1, 4)
+        pad = o[..., 3] <= 0                                                     # (B, K) True on padding
+        if bool(pad.all(1).any()):
+            raise Unsupported("a set encoder needs at least one obstacle per context")
+        h = self.token(o[..., :3] * self.in_scale)
+        a, _ = self.attn(h, h, h, key_padding_mask=pad, need_weights=False)
+        h = self.norm(h + a)
+        p, _ = self.pool(self.queries.expand(B, -1, -1), h, h, key_padding_mask=pad, need_weights=False)
+        return p.flatten(1)
+
+
+def make_encoder(kind: str, n_features: int, width: int = 64) -> nn.Module:
+    if kind == "flat":
+        return FlatEncoder(n_features)
+    if kind == "set":
+        return SetEncoder(width)
+    raise ValueError(f"encoder must be 'flat' or 'set', got {kind!r}")
+
+
 class MLPProposal(nn.Module):
     """pi_phi(c): context features (B, F) -> state (B, D); pinned coordinates come from the state space."""
 
     kind = "proposal"
 
     def __init__(self, state: str = "spline", n_features: int = 2, hidden: int = 64, depth: int = 2,
-                 activation: str = "silu", n_waypoints: int = 40, n_knots: int | None = None):
+                 activation: str = "silu", n_waypoints: int = 40, n_knots: int | None = None,
+                 encoder: str = "flat", encoder_width: int = 64):
         super().__init__()
         self.hparams = dict(state=state, n_features=n_features, hidden=hidden, depth=depth, activation=activation,
-                            n_waypoints=n_waypoints, n_knots=n_knots)
+                            n_waypoints=n_waypoints, n_knots=n_knots, encoder=encoder, encoder_width=encoder_width)
         self.space = make_state_space(state, n_waypoints, n_knots)
         pin = self.space.pin(START, GOAL)
         self.register_buffer("free", ~pin.mask, persistent=False)
         self.register_buffer("pinned_values", pin.values, persistent=False)
-        self.net = mlp(n_features, int(self.free.sum()), hidden, depth, activation)
+        self.encoder = make_encoder(encoder, n_features, encoder_width)
+        self.net = mlp(self.encoder.out_dim, int(self.free.sum()), hidden, depth, activation)
         self.state_dim = self.space.dim
 
     def forward(self, context) -> torch.Tensor:
-        feats = context.features() if hasattr(context, "features") else context
+        feats = features_of(context)
         out = self.pinned_values.to(feats.dtype).expand(feats.shape[0], -1).clone()   # (B, D)
-        out[:, self.free] = self.net(feats.to(next(self.net.parameters()).dtype)).to(feats.dtype)
+        h = self.encoder(feats.to(next(self.net.parameters()).dtype))
+        out[:, self.free] = self.net(h).to(feats.dtype)
         return out
 
 
@@ -75,20 +155,89 @@ class MLPCritic(Energy):
         self.hparams = dict(state=state, n_features=n_features, hidden=hidden, depth=depth, activation=activation,
                             n_waypoints=n_waypoints, n_knots=n_knots)
         self.state_dim = make_state_space(state, n_waypoints, n_knots).dim
+        self.encoder = FlatEncoder(n_features)
         self.net = mlp(self.state_dim + n_features, 1, hidden, depth, activation)
 
     def forward(self, state, context) -> torch.Tensor:
-        feats = context.features() if hasattr(context, "features") else context
         dtype = next(self.net.parameters()).dtype
-        return self.net(torch.cat((state.to(dtype), feats.to(dtype)), dim=-1)).squeeze(-1).to(state.dtype)
+        feats = self.encoder(features_of(context).to(dtype))
+        return self.net(torch.cat((state.to(dtype), feats), dim=-1)).squeeze(-1).to(state.dtype)
+
+
+class CompositionalCritic(Energy):
+    """E(s, c) = sum_k sum_n w(d_nk) phi(waypoint n in the frame of obstacle k) + psi(path).
+
+    - phi: one small MLP shared by every obstacle, of (dx / r, dy / r, (d - r) / scale, r / 0.1),
+      where (dx, dy) is the waypoint relative to the obstacle's centre, d its distance and r the
+      radius. w is a compact smooth window in the edge distance d - r: 1 inside the obstacle, 0
+      beyond ``reach`` (C1 at both ends), so an obstacle only acts near itself and the energy of a
+      context is the sum of its obstacles' potentials, for any K, in any order.
+    - psi: a learned path-quality term: softplus(a) * tension (sum |w_{n+1} - w_n|^2 (N - 1)) plus
+      sum_n rho(segment n (N - 1)), rho a small MLP of each segment's (dx, dy).
+    Only (waypoint, obstacle) pairs inside the window are evaluated. Reads slalom's features
+    [x, y, r, mask] per obstacle.
+    """
+
+    kind = "critic"
+
+    def __init__(self, state: str = "spline", n_features: int = 24, hidden: int = 64, depth: int = 2,
+                 activation: str = "silu", n_waypoints: int = 64, n_knots: int | None = None, reach: float = 0.15,
+                 scale: float = 0.05, quality_hidden: int = 32):
+        super().__init__()
+        if activation in ("relu",):
+            raise ValueError("the critic needs a smooth activation (silu, softplus, tanh, gelu)")
+        self.hparams = dict(state=state, n_features=n_features, hidden=hidden, depth=depth, activation=activation,
+                            n_waypoints=n_waypoints, n_knots=n_knots, reach=reach, scale=scale,
+                            quality_hidden=quality_hidden)
+        self.space = make_state_space(state, n_waypoints, n_knots)
+        self.state_dim = self.space.dim
+        self.reach, self.scale = float(reach), float(scale)
+        self.phi = mlp(4, 1, hidden, depth, activation)
+        self.rho = mlp(2, 1, quality_hidden, 2, activation)
+        self.tension_weight = nn.Parameter(torch.zeros(()))
+
+    def obstacle_energy(self, wp: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        """(B,) sum over (waypoint, obstacle) pairs of w * phi, for waypoints (B, N, 2)."""
+        B = wp.shape[0]
+        if feats.shape[1] % 4:
+            raise Unsupported(f"the compositional critic reads 4 features per obstacle; got {feats.shape[1]}")
+        o = feats.reshape(B, -1, 4)
+        c, r, real = o[..., :2], o[..., 2], o[..., 3] > 0
+        rel = wp[:, :, None, :] - c[:, None, :, :]                               # (B, N, K, 2)
+        d = torch.linalg.vector_norm(rel, dim=-1)                                # (B, N, K)
+        edge = d - r[:, None, :]
+        near = (edge < self.reach) & real[:, None, :]
+        b, _, k = torch.nonzero(near, as_tuple=True)
+        rel_n, d_n, e_n = rel[near], d[near], edge[near]
+        r_n = r[b, k]
+        x = torch.stack((rel_n[:, 0] / r_n, rel_n[:, 1] / r_n, e_n / self.scale, r_n / 0.1), -1)
+        u = (e_n.clamp(min=0.0) / self.reach).clamp(max=1.0)
+        w = (1 - u * u) ** 2                                                      # 1 inside, 0 at reach, C1
+        out = wp.new_zeros(B)
+        return out.index_add(0, b, w * self.phi(x).squeeze(-1))
+
+    def quality(self, wp: torch.Tensor) -> torch.Tensor:
+        n = wp.shape[1] - 1
+        seg = torch.diff(wp, dim=1) * n                                           # (B, N-1, 2)
+        tension = seg.pow(2).sum(-1).mean(1)
+        return nn.functional.softplus(self.tension_weight) * tension + self.rho(seg).squeeze(-1).sum(1) / n
+
+    def forward(self, state, context) -> torch.Tensor:
+        dtype = self.tension_weight.dtype
+        feats = features_of(context).to(dtype)
+        wp = self.space.decode(state.to(self.space.basis.dtype if hasattr(self.space, "basis") else state.dtype))
+        wp = wp.to(dtype)
+        return (self.obstacle_energy(wp, feats) + self.quality(wp)).to(state.dtype)
 
 
 # --- mode-preserving baselines ---------------------------------------------------------------------
 class FreeStateModel(nn.Module):
     """Shared plumbing: the state space, the free-coordinate mask and the standardisation."""
 
-    def __init__(self, state: str, n_waypoints: int, n_knots, n_features: int):
+    def __init__(self, state: str, n_waypoints: int, n_knots, n_features: int, encoder: str = "flat",
+                 encoder_width: int = 64):
         super().__init__()
+        self.encoder = make_encoder(encoder, n_features, encoder_width)
         self.space = make_state_space(state, n_waypoints, n_knots)
         pin = self.space.pin(START, GOAL)
         self.register_buffer("free", ~pin.mask, persistent=False)
@@ -112,9 +261,13 @@ class FreeStateModel(nn.Module):
         out[:, self.free] = (z * self.scale + self.loc).double()
         return out
 
-    @staticmethod
-    def feats(context) -> torch.Tensor:
-        return (context.features() if hasattr(context, "features") else context).float()
+    def encode(self, feats: torch.Tensor) -> torch.Tensor:
+        """Raw features (B, F) -> the encoded context (B, encoder.out_dim) the network reads."""
+        return self.encoder(feats.float())
+
+    def feats(self, context) -> torch.Tensor:
+        """The encoded context of a context (or of its raw features)."""
+        return self.encode(features_of(context))
 
 
 # --- mixture density network ------------------------------------------------------------------------
@@ -124,15 +277,17 @@ class MDNProposal(FreeStateModel):
     kind = "mdn"
 
     def __init__(self, state="spline", n_features=24, components=8, hidden=128, depth=3, activation="silu",
-                 sigma_min=1e-2, n_waypoints=64, n_knots=None):
-        super().__init__(state, n_waypoints, n_knots, n_features)
+                 sigma_min=1e-2, n_waypoints=64, n_knots=None, encoder="flat", encoder_width=64):
+        super().__init__(state, n_waypoints, n_knots, n_features, encoder, encoder_width)
         self.hparams = dict(state=state, n_features=n_features, components=components, hidden=hidden, depth=depth,
-                            activation=activation, sigma_min=sigma_min, n_waypoints=n_waypoints, n_knots=n_knots)
+                            activation=activation, sigma_min=sigma_min, n_waypoints=n_waypoints, n_knots=n_knots,
+                            encoder=encoder, encoder_width=encoder_width)
         self.components, self.sigma_min = int(components), float(sigma_min)
-        self.net = mlp(n_features, components * (1 + 2 * self.n_free), hidden, depth, activation)
+        self.net = mlp(self.encoder.out_dim, components * (1 + 2 * self.n_free), hidden, depth, activation)
 
-    def params(self, feats):
-        out = self.net(feats)
+    def params(self, h):
+        """The mixture of an encoded context h (B, encoder.out_dim)."""
+        out = self.net(h)
         J, F = self.components, self.n_free
         log_pi = torch.log_softmax(out[:, :J], dim=1)                                  # (B, J)
         mu = out[:, J:J + J * F].reshape(-1, J, F)
@@ -141,7 +296,7 @@ class MDNProposal(FreeStateModel):
 
     def nll(self, feats, z) -> torch.Tensor:
         """(B,) -log p(z | c) in standardised coordinates, via logsumexp (finite for any finite input)."""
-        log_pi, mu, sigma = self.params(feats)
+        log_pi, mu, sigma = self.params(self.encode(feats))
         diff = (z[:, None, :] - mu) / sigma
         log_n = -0.5 * diff.pow(2).sum(-1) - sigma.log().sum(-1) - 0.5 * self.n_free * math.log(2 * math.pi)
         return -torch.logsumexp(log_pi + log_n, dim=1)
@@ -186,42 +341,58 @@ class DDPM(FreeStateModel):
     kind = "ddpm"
 
     def __init__(self, state="spline", n_features=24, steps=50, hidden=256, depth=3, activation="silu",
-                 n_waypoints=64, n_knots=None):
-        super().__init__(state, n_waypoints, n_knots, n_features)
+                 n_waypoints=64, n_knots=None, encoder="flat", encoder_width=64):
+        super().__init__(state, n_waypoints, n_knots, n_features, encoder, encoder_width)
         self.hparams = dict(state=state, n_features=n_features, steps=steps, hidden=hidden, depth=depth,
-                            activation=activation, n_waypoints=n_waypoints, n_knots=n_knots)
+                            activation=activation, n_waypoints=n_waypoints, n_knots=n_knots, encoder=encoder,
+                            encoder_width=encoder_width)
         self.T = int(steps)
         if self.T < 1:
             raise ValueError(f"ddpm.steps must be >= 1, got {steps}")
         ab = cosine_alpha_bar(self.T)
         self.register_buffer("alpha_bar", ab.float(), persistent=False)
         self.register_buffer("beta", (1 - ab[1:] / ab[:-1]).clamp(max=0.999).float(), persistent=False)   # beta_1..T
-        self.net = mlp(self.n_free + n_features + 16, self.n_free, hidden, depth, activation)
+        self.net = mlp(self.n_free + self.encoder.out_dim + 16, self.n_free, hidden, depth, activation)
 
-    def eps(self, z, t, feats):
-        return self.net(torch.cat((z, feats, time_embedding(t)), dim=1))
+    def eps(self, z, t, h):
+        """The noise prediction at z_t for an encoded context h."""
+        return self.net(torch.cat((z, h, time_embedding(t)), dim=1))
 
     def loss(self, feats, z0, generator) -> torch.Tensor:
+        feats = self.encode(feats)
         t = torch.randint(1, self.T + 1, (z0.shape[0],), generator=generator)
         noise = torch.randn(z0.shape, generator=generator)
         ab = self.alpha_bar[t][:, None]
         zt = ab.sqrt() * z0 + (1 - ab).sqrt() * noise
         return (self.eps(zt, t, feats) - noise).pow(2).sum(1).mean()
 
+    def timesteps(self, steps: int | None = None) -> list[int]:
+        """The denoising timesteps, descending: all T, or ``steps`` of them spread evenly over 1..T
+        (respacing, Nichol & Dhariwal 2021: the same model, fewer network evaluations)."""
+        if steps is None or steps == self.T:
+            return list(range(self.T, 0, -1))
+        if not 1 <= steps <= self.T:
+            raise ValueError(f"denoising steps must be in 1..{self.T} (the model's diffusion steps), got {steps}")
+        return sorted({int(round(float(x))) for x in torch.linspace(1, self.T, steps)}, reverse=True)
+
     @torch.no_grad()
-    def sample(self, context, generator: torch.Generator):
-        feats = self.feats(context)
-        z = torch.randn(feats.shape[0], self.n_free, generator=generator)
-        for t in range(self.T, 0, -1):
-            tt = torch.full((feats.shape[0],), t, dtype=torch.long)
-            beta, ab = self.beta[t - 1], self.alpha_bar[t]
-            mean = (z - beta / (1 - ab).sqrt() * self.eps(z, tt, feats)) / (1 - beta).sqrt()
-            if t > 1:
-                var = beta * (1 - self.alpha_bar[t - 1]) / (1 - ab)      # the posterior variance
+    def sample(self, context, generator: torch.Generator, steps: int | None = None):
+        """Ancestral sampling over ``timesteps(steps)``; returns (states, network evaluations per context)."""
+        h = self.feats(context)
+        ts = self.timesteps(steps)
+        z = torch.randn(h.shape[0], self.n_free, generator=generator)
+        for i, t in enumerate(ts):
+            t_prev = ts[i + 1] if i + 1 < len(ts) else 0
+            ab, ab_prev = self.alpha_bar[t], self.alpha_bar[t_prev]
+            beta = (1 - ab / ab_prev).clamp(max=0.999)
+            tt = torch.full((h.shape[0],), t, dtype=torch.long)
+            mean = (z - beta / (1 - ab).sqrt() * self.eps(z, tt, h)) / (1 - beta).sqrt()
+            if t_prev > 0:
+                var = beta * (1 - ab_prev) / (1 - ab)                     # the posterior variance
                 z = mean + var.sqrt() * torch.randn(z.shape, generator=generator)
             else:
                 z = mean
-        return self.full_state(z), self.T
+        return self.full_state(z), len(ts)
 
 
 # --- implicit behaviour cloning ---------------------------------------------------------------------
@@ -236,14 +407,15 @@ class IBCEnergy(FreeStateModel):
     kind = "ibc"
 
     def __init__(self, state="spline", n_features=24, hidden=256, depth=3, activation="silu", n_waypoints=64,
-                 n_knots=None, box_pad=0.1):
-        super().__init__(state, n_waypoints, n_knots, n_features)
+                 n_knots=None, box_pad=0.1, encoder="flat", encoder_width=64):
+        super().__init__(state, n_waypoints, n_knots, n_features, encoder, encoder_width)
         self.hparams = dict(state=state, n_features=n_features, hidden=hidden, depth=depth, activation=activation,
-                            n_waypoints=n_waypoints, n_knots=n_knots, box_pad=box_pad)
+                            n_waypoints=n_waypoints, n_knots=n_knots, box_pad=box_pad, encoder=encoder,
+                            encoder_width=encoder_width)
         self.box_pad = float(box_pad)
         self.register_buffer("lo", -3 * torch.ones(self.n_free))
         self.register_buffer("hi", 3 * torch.ones(self.n_free))
-        self.net = mlp(self.n_free + n_features, 1, hidden, depth, activation)
+        self.net = mlp(self.n_free + self.encoder.out_dim, 1, hidden, depth, activation)
 
     def set_normaliser(self, states):
         super().set_normaliser(states)
@@ -252,7 +424,7 @@ class IBCEnergy(FreeStateModel):
         self.lo.copy_(z.amin(0) - self.box_pad * span)
         self.hi.copy_(z.amax(0) + self.box_pad * span)
 
-    def energy(self, z, feats):                 # z (B, S, F), feats (B, Fc) -> (B, S)
+    def energy(self, z, feats):                 # z (B, S, F), encoded context feats (B, Fc) -> (B, S)
         B, S, _ = z.shape
         f = feats[:, None, :].expand(B, S, feats.shape[1])
         return self.net(torch.cat((z, f), dim=-1)).squeeze(-1)

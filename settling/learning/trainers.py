@@ -22,15 +22,22 @@ KINDS = ("mse", "mdn", "ddpm", "ibc")              # the names the slalom config
 DEMONSTRATION_KINDS = ("proposal", "mdn", "ddpm", "ibc")   # model.kind of each
 
 
+def _opt(m, key: str, default):
+    """``m.key``, or ``default`` where the model config has no such key (the paper task's configs)."""
+    return m.get(key, default) if hasattr(m, "get") else getattr(m, key, default)
+
+
 def build_model(kind: str, m, space_kw: dict) -> torch.nn.Module:
+    enc = {"encoder": _opt(m, "encoder", "flat"), "encoder_width": _opt(m, "encoder_width", 64)}
     if kind == "mse":
-        return MLPProposal(hidden=m.hidden, depth=m.depth, **space_kw)
+        return MLPProposal(hidden=m.hidden, depth=m.depth, **enc, **space_kw)
     if kind == "mdn":
-        return MDNProposal(components=m.components, hidden=m.hidden, depth=m.depth, sigma_min=m.sigma_min, **space_kw)
+        return MDNProposal(components=m.components, hidden=m.hidden, depth=m.depth, sigma_min=m.sigma_min, **enc,
+                           **space_kw)
     if kind == "ddpm":
-        return DDPM(steps=m.diffusion_steps, hidden=m.hidden, depth=m.depth, **space_kw)
+        return DDPM(steps=m.diffusion_steps, hidden=m.hidden, depth=m.depth, **enc, **space_kw)
     if kind == "ibc":
-        return IBCEnergy(hidden=m.hidden, depth=m.depth, **space_kw)
+        return IBCEnergy(hidden=m.hidden, depth=m.depth, **enc, **space_kw)
     raise ValueError(f"unknown demonstration model kind {kind!r}; one of {KINDS}")
 
 
@@ -74,7 +81,8 @@ def objective(model, tr: Demonstrations, ho: Demonstrations, m):
                 return {"eps_mse": float(model.loss(f_ho[ho.context], model.to_z(ho.states), g))}
         return loss, evaluate
     nce_kw = dict(negatives=m.negatives, langevin_fraction=m.langevin_fraction, langevin_steps=m.langevin_steps,
-                  langevin_step_size=m.langevin_step_size, langevin_noise=m.langevin_noise)
+                  langevin_step_size=m.langevin_step_size, langevin_noise=m.langevin_noise,
+                  near_fraction=_opt(m, "near_fraction", 0.0), near_sigma=_opt(m, "near_sigma", 0.1))
 
     def loss(gen):
         i = torch.randint(0, len(tr), (m.batch_size,), generator=gen)

@@ -52,13 +52,21 @@ class MDNSample(_ModelMethod):
 
 
 class DDPMSample(_ModelMethod):
-    """Ancestral sampling of the conditional DDPM: one network evaluation per denoising step."""
+    """Ancestral sampling of the conditional DDPM: one network evaluation per denoising step;
+    ``steps`` respaces the model's diffusion steps to fewer (None: all of them)."""
 
     stochastic = True
 
+    def __init__(self, space, model, *, steps: Optional[int] = None):
+        super().__init__(space, model)
+        self.steps = steps
+
+    def variant(self, *, steps: Optional[int] = None) -> "DDPMSample":
+        return DDPMSample(self.space, self.model, steps=steps)
+
     def __call__(self, contexts, generator=None) -> MethodOutput:
         with torch.no_grad():
-            return self.output(*self.model.sample(contexts, generator))
+            return self.output(*self.model.sample(contexts, generator, steps=self.steps))
 
 
 class IBCSample(_ModelMethod):

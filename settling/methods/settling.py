@@ -166,10 +166,16 @@ class Settling(Method):
                  tie_break: Optional[torch.Tensor] = None) -> MethodOutput:
         """``tie_break`` (B, D) replaces the configured stream; only the released figures' own
         diagnostics use it (the dynamics and ambiguity figures draw from one shared stream)."""
-        cfg = self.cfg
-        pin = self.space.pin(context.start, context.goal)
         with torch.no_grad():
             s0 = self.proposal(context).to(context.centres.dtype)                # (B, D)
+        return self.relax(s0, context, generator, tie_break=tie_break)
+
+    def relax(self, s0: torch.Tensor, context, generator: Optional[torch.Generator] = None, *,
+              tie_break: Optional[torch.Tensor] = None, proposal_evals: Optional[float] = None) -> MethodOutput:
+        """The tie-break and the descent from given initial states ``s0`` (B, D); ``proposal_evals``
+        (per context) replaces the proposal's in the count of network evaluations."""
+        cfg = self.cfg
+        pin = self.space.pin(context.start, context.goal)
         eps = self.tie_break(context, ~pin.mask, generator) if tie_break is None else tie_break
         saddle = None
         if cfg.tie_break_where == "symmetric":
@@ -192,5 +198,62 @@ class Settling(Method):
         if stats is not None:
             info["energy"] = stats.energy
         steps = cfg.steps if self.energy is not None else 0
-        return MethodOutput(self.space.decode(state), diverged, net_evals=self.net_evals(), grad_evals=steps,
-                            info=info)
+        net = self.net_evals()
+        if proposal_evals is not None:
+            net = net - float(getattr(self.proposal, "net_evals", 1.0 if is_learned(self.proposal) else 0.0)) + proposal_evals
+        return MethodOutput(self.space.decode(state), diverged, net_evals=net, grad_evals=steps, info=info)
+
+
+class MultiStartSettling(Method):
+    """Settling from ``starts`` samples of a mode-preserving model per context, the lowest energy kept.
+
+    The sampler (an MDN or a DDPM: ``proposal.sample(context, generator[, steps])``) draws ``starts``
+    initial states per context; all of them are settled in one batch on the same energy (the
+    constraint, plus the anchor when ``lam_anchor > 0``), and the one whose final energy is lowest
+    is returned. No validity oracle is used. With ``operator.steps = 0`` nothing moves: this is
+    best-of-N selection of the sampler's draws by the energy (the baselines' best-of-N).
+
+    Network evaluations per context: starts x (the sampler's + steps on a learned energy + 1 for the
+    final energy that selects). ``info['all_paths']`` (B, starts, N, 2) and ``info['all_diverged']``
+    hold every settled start, for coverage and oracle diagnostics.
+    """
+
+    stochastic = True
+
+    def __init__(self, space: StateSpace, proposal, constraint, cfg, *, starts: int = 8,
+                 sample_steps: Optional[int] = None):
+        if int(starts) < 1:
+            raise ConfigError(f"starts must be >= 1, got {starts}")
+        if not hasattr(proposal, "sample"):
+            raise ConfigError(f"a multi-start proposal must be a sampler (an MDN or a DDPM), got {type(proposal).__name__}")
+        if constraint is None:
+            raise ConfigError("multi-start Settling selects by the energy: it needs a constraint")
+        self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
+        self.settling = Settling(space, proposal, constraint, cfg)
+        self.cfg = self.settling.cfg
+
+    def variant(self, *, starts: Optional[int] = None, sample_steps: Optional[int] = None, **operator):
+        return MultiStartSettling(self.space, self.sampler, self.settling.constraint, replace(self.cfg, **operator),
+                                  starts=self.starts if starts is None else starts,
+                                  sample_steps=self.sample_steps if sample_steps is None else sample_steps)
+
+    def __call__(self, context, generator: Optional[torch.Generator] = None) -> MethodOutput:
+        B, N = len(context), self.starts
+        rep = context[torch.arange(B, device=context.centres.device).repeat_interleave(N)]
+        kw = {} if self.sample_steps is None else {"steps": int(self.sample_steps)}
+        with torch.no_grad():
+            s0, sampler_evals = self.sampler.sample(rep, generator, **kw)
+        s0 = s0.to(context.centres.dtype)
+        out = self.settling.relax(s0, rep, generator, proposal_evals=float(sampler_evals))
+        stats = out.info["stats"]
+        final = stats.energy[:, -1].clone()
+        final[out.diverged | ~torch.isfinite(final)] = float("inf")
+        pick = final.reshape(B, N).argmin(1)                                      # lowest energy, first on ties
+        rows = torch.arange(B, device=pick.device) * N + pick
+        paths = out.paths.reshape(B, N, *out.paths.shape[1:])
+        state = out.info["state"][rows]
+        info = {"state": state, "start": s0[rows], "energy": final.reshape(B, N), "picked": pick,
+                "all_paths": paths, "all_diverged": out.diverged.reshape(B, N), "context": context}
+        per_start = out.net_evals + (1.0 if is_learned(self.settling.constraint) else 0.0)
+        return MethodOutput(out.paths[rows], out.diverged[rows], net_evals=N * per_start,
+                            grad_evals=N * out.grad_evals, info=info)

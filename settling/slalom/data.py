@@ -1,7 +1,9 @@
 """Slalom demonstrations: the multimodal training set, and the reference set of each evaluation context.
 
 Training contexts come from the training stream (``settling.data.training_rng``, a spawn key), with
-K drawn uniformly from ``ks`` per context; evaluation contexts are ``default_rng(seed)``. Both are
+K drawn uniformly from ``train_ks`` per context; evaluation contexts are ``default_rng(seed)``, for
+any K of ``ks`` (which may exceed every training K). The reference set of an evaluation context
+settles the ``reference_classes`` shortest classes (``PlannerConfig.max_classes`` for training). Both are
 planned by ``settling.tasks.slalom.plan_demonstrations`` and cached under ``data/cache`` (the
 file name is a hash of everything that determines the contents). See ``data/README.md``.
 """
@@ -17,13 +19,14 @@ from omegaconf import OmegaConf
 from settling.cache import cached
 from settling.data import training_rng
 from settling.tasks.slalom import (
+    PlannerConfig,
     SlalomContext,
     make_slalom_contexts,
     plan_demonstrations,
     sample_contexts,
 )
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 def _plain(cfg) -> dict:
@@ -51,14 +54,14 @@ def context_from(d: dict) -> SlalomContext:
 
 
 def training_set(s, *, progress: bool = True) -> tuple[dict, Path]:
-    """``n_train`` contexts (K uniform over ``ks``) plus ``n_heldout`` more, with their demonstrations."""
-    spec = {"task": _plain(s.task), "planner": _plain(s.planner), "ks": list(s.ks), "seed": s.train_seed,
+    """``n_train`` contexts (K uniform over ``train_ks``) plus ``n_heldout`` more, with their demonstrations."""
+    spec = {"task": _plain(s.task), "planner": _plain(s.planner), "ks": list(s.train_ks), "seed": s.train_seed,
             "n": s.train_contexts, "heldout": s.heldout_contexts}
 
     def build():
         rng = training_rng(s.train_seed)
         n = s.train_contexts + s.heldout_contexts
-        ks = rng.choice(np.asarray(list(s.ks)), n)
+        ks = rng.choice(np.asarray(list(s.train_ks)), n)
         # One child generator per context, so a context does not depend on how many tries the others took.
         children = rng.spawn(n)
         ctx = sample_contexts(children, ks.tolist(), -(1 + np.arange(n)), s.task)
@@ -72,11 +75,12 @@ def evaluation_set(s, k: int, *, progress: bool = True) -> tuple[SlalomContext, 
     """The evaluation contexts for K = k (seeds ``eval_first_seed + k * eval_seed_stride + i``), and
     their reference demonstrations (for the shortest valid path; never used in training)."""
     seeds = list(range(s.eval_first_seed + k * s.eval_seed_stride, s.eval_first_seed + k * s.eval_seed_stride + s.eval_n))
-    spec = {"task": _plain(s.task), "planner": _plain(s.planner), "k": k, "seeds": [seeds[0], len(seeds)]}
+    planner = PlannerConfig(**{**_plain(s.planner), "max_classes": int(s.reference_classes)})
+    spec = {"task": _plain(s.task), "planner": _plain(planner), "k": k, "seeds": [seeds[0], len(seeds)]}
 
     def build():
         ctx = make_slalom_contexts(seeds, k, s.task)
-        return {"contexts": context_tensors(ctx), "demos": plan_demonstrations(ctx, s.task, s.planner, progress=progress and s.progress)}
+        return {"contexts": context_tensors(ctx), "demos": plan_demonstrations(ctx, s.task, planner, progress=progress and s.progress)}
 
     data, _ = _cached(spec, s.cache_dir, "eval", build)
     return context_from(data["contexts"]), data["demos"]

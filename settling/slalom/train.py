@@ -21,12 +21,13 @@ from settling.learning.loop import _config_changes, fit
 from settling.learning.losses import ranking_accuracy
 from settling.learning.models import (
     DDPM,
+    CompositionalCritic,
     IBCEnergy,
     MDNProposal,
     MLPCritic,
     MLPProposal,
 )
-from settling.learning.trainers import KINDS, build_model, train_on_demonstrations
+from settling.learning.trainers import build_model, train_on_demonstrations
 from settling.slalom.data import context_from
 from settling.tasks.base import Demonstrations
 from settling.tasks.slalom import (
@@ -38,12 +39,15 @@ from settling.tasks.slalom import (
     task_space,
 )
 
-MODEL_CLASSES = {"mse": MLPProposal, "critic": MLPCritic, "mdn": MDNProposal, "ddpm": DDPM, "ibc": IBCEnergy}
+# A slalom model config's ``type`` -> its class (what a checkpoint is rebuilt as).
+MODEL_CLASSES = {"mse": MLPProposal, "critic": MLPCritic, "comp_critic": CompositionalCritic, "mdn": MDNProposal,
+                 "ddpm": DDPM, "ibc": IBCEnergy}
+CRITIC_TYPES = ("critic", "comp_critic")
 
 
 def _space_kwargs(s) -> dict:
     t = s.task
-    return {"state": t.state, "n_features": 4 * t.k_max, "n_waypoints": t.n_waypoints,
+    return {"state": t.state, "n_features": 4 * max(s.train_ks), "n_waypoints": t.n_waypoints,
             "n_knots": n_knots(t) if t.state == "spline" else None}
 
 
@@ -79,7 +83,7 @@ def _cfg(s, method: str, model_kw: dict):
     return OmegaConf.create({"name": f"slalom_{method}", "seed": s.train_seed, "tensorboard": s.train_tensorboard,
                              "model": model_kw, "trainer": trainer, "method": m, "task": s.task, "planner": s.planner,
                              "data": {"train_contexts": s.train_contexts, "heldout_contexts": s.heldout_contexts,
-                                      "ks": list(s.ks), "train_seed": s.train_seed}})
+                                      "ks": list(s.train_ks), "train_seed": s.train_seed}})
 
 
 def _fit(model, method, s, loss, evaluate, out_dir, extra_state=None):
@@ -92,16 +96,17 @@ def _fit(model, method, s, loss, evaluate, out_dir, extra_state=None):
 
 
 # --- the demonstration-fitted models: the one trainer of settling.learning -------------------------------
-def train_demonstration_model(kind: str, s, data, out_dir):
-    """The MSE proposal, the MDN, the DDPM or IBC, fitted to the slalom demonstrations."""
+def train_demonstration_model(name: str, s, data, out_dir):
+    """The model ``slalom.models.<name>`` (an MSE proposal, an MDN, a DDPM or IBC), fitted to the slalom
+    demonstrations."""
     tr, ho = Split(data, "train").demonstrations(), Split(data, "heldout").demonstrations()
-    m = s.models[kind]
-    return train_on_demonstrations(lambda: build_model(kind, m, _space_kwargs(s)), tr, ho, m, s.train_seed,
-                                   lambda model: _cfg(s, kind, dict(model.hparams)), out_dir, {"method": kind})
+    m = s.models[name]
+    return train_on_demonstrations(lambda: build_model(m.type, m, _space_kwargs(s)), tr, ho, m, s.train_seed,
+                                   lambda model: _cfg(s, name, dict(model.hparams)), out_dir, {"method": name})
 
 
 # --- margin critic ------------------------------------------------------------------------------------
-def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
+def critic_pairs(split: Split, s, rng: np.random.Generator, c) -> dict:
     """Positive and negative states per context, from the demonstrations, labelled by rule:
 
     - positive: a demonstration (+ noise of std ``pos_noise``) that clears every obstacle by
@@ -119,9 +124,8 @@ def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
     demonstrations), and every demonstration, of any class, may be a positive (``positive_length_ratio``
     is not used; ``positive_margin`` still is). The candidates and the random draws are the same.
     """
-    c = s.models.critic
     if c.negatives not in ("quality", "invalid_only"):
-        raise ConfigError(f"slalom.models.critic.negatives must be 'quality' or 'invalid_only', got {c.negatives!r}")
+        raise ConfigError(f"slalom.models.<critic>.negatives must be 'quality' or 'invalid_only', got {c.negatives!r}")
     quality = c.negatives == "quality"
     space = task_space(s.task)
     C, D = len(split.ctx), space.dim
@@ -186,17 +190,25 @@ def critic_pairs(split: Split, s, rng: np.random.Generator) -> dict:
             "contexts_without_demos": int((~has).sum())}
 
 
-def train_critic(s, data, out_dir, settler=None):
-    """The margin critic; with ``hard_negatives``, every ``hard_every`` steps ``settler(critic)`` (the
-    evaluated Settling method on the current critic) settles ``hard_contexts`` training contexts, and
-    each result that is invalid, or valid but longer than ``positive_length_ratio`` x the shortest
-    demonstration, becomes a negative of its context (the operator's own failure modes)."""
+def build_critic(c, s):
+    if c.type == "comp_critic":
+        return CompositionalCritic(hidden=c.hidden, depth=c.depth, reach=c.reach, scale=c.scale,
+                                   quality_hidden=c.quality_hidden, **_space_kwargs(s))
+    return MLPCritic(hidden=c.hidden, depth=c.depth, **_space_kwargs(s))
+
+
+def train_critic(name: str, s, data, out_dir, settler=None):
+    """The margin critic ``slalom.models.<name>`` (flat or compositional); with ``hard_negatives``,
+    every ``hard_every`` steps ``settler(critic)`` (its ``mining_method`` on the current critic)
+    settles ``hard_contexts`` training contexts, and each result that is invalid, or valid but longer
+    than ``positive_length_ratio`` x the shortest demonstration, becomes a negative of its context
+    (the operator's own failure modes)."""
     tr, ho = Split(data, "train"), Split(data, "heldout")
-    c = s.models.critic
+    c = s.models[name]
     rng = np.random.default_rng(np.random.SeedSequence(s.train_seed, spawn_key=(0xC217,)))
-    pairs, held = critic_pairs(tr, s, rng), critic_pairs(ho, s, rng)
+    pairs, held = critic_pairs(tr, s, rng, c), critic_pairs(ho, s, rng, c)
     torch.manual_seed(s.train_seed)
-    model = MLPCritic(hidden=c.hidden, depth=c.depth, **_space_kwargs(s))
+    model = build_critic(c, s)
     kept = pairs["contexts"]
     space = task_space(s.task)
 
@@ -215,18 +227,19 @@ def train_critic(s, data, out_dir, settler=None):
     def evaluate():
         return {"ranking_accuracy": ranking_accuracy(model, held), "last_mined_bad": hard["mined"]}
 
-    return _fit(model, "critic", s, loss, evaluate, out_dir, extra_state=hard)
-
-
-TRAINABLE = (*KINDS, "critic")
+    return _fit(model, name, s, loss, evaluate, out_dir, extra_state=hard)
 
 
 def load_or_train(method: str, s, data, out_dir, settler=None) -> tuple[torch.nn.Module, dict]:
-    """Reuse ``out_dir/checkpoints/last.pt`` when it finished under the same config; else train."""
+    """Reuse ``out_dir/checkpoints/last.pt`` when it finished under the same config; else train
+    ``slalom.models.<method>``."""
     out_dir = Path(out_dir)
     ckpt = out_dir / "checkpoints" / "last.pt"
+    kind = s.models[method].type
+    if kind not in MODEL_CLASSES:
+        raise ConfigError(f"slalom.models.{method}.type must be one of {sorted(MODEL_CLASSES)}, got {kind!r}")
     if ckpt.exists():
-        model_cls = MODEL_CLASSES[method]
+        model_cls = MODEL_CLASSES[kind]
         payload = read_checkpoint(ckpt, model_cls.kind)      # a damaged or foreign file: one line
         if not payload.get("meta", {}).get("final"):
             raise CheckpointError(f"{ckpt} is an unfinished {method} run; delete it or point slalom.models_dir elsewhere")
@@ -238,6 +251,6 @@ def load_or_train(method: str, s, data, out_dir, settler=None) -> tuple[torch.nn
         model, _ = load_model(ckpt, payload["kind"], classes={payload["model_class"]: model_cls})
         metrics = json.loads((out_dir / "train_metrics.json").read_text()) if (out_dir / "train_metrics.json").exists() else {}
         return model, {**metrics, "reused": True}
-    if method == "critic":
-        return train_critic(s, data, out_dir, settler=settler)
+    if kind in CRITIC_TYPES:
+        return train_critic(method, s, data, out_dir, settler=settler)
     return train_demonstration_model(method, s, data, out_dir)

@@ -1,8 +1,14 @@
-"""The slalom task family: K circular obstacles between start (-1, 0) and goal (1, 0), K = 2..K_max.
+"""The slalom task family: K circular obstacles between start (-1, 0) and goal (1, 0), K = 1..k_max.
 
-Obstacles have random centres and radii. Contexts are padded to ``k_max`` obstacles (a ``mask``
-marks the real ones, padding sits far away with radius 0), so one model serves every K; the
-obstacles are sorted by x, so slot j is the j-th obstacle met on the way.
+Obstacles have random centres and radii. A batch of contexts is padded to the largest K in it (a
+``mask`` marks the real obstacles, padding sits far away with radius 0); the obstacles are sorted
+by x, so slot j is the j-th obstacle met on the way. Models read the context through
+``features()``, 4 numbers per slot: a flat model is built for a fixed number of slots, a set
+model for any.
+
+Crowded layouts: a context with K >= ``crowded_from`` obstacles is drawn with the ``crowded_*``
+geometry (a wider x range, a smaller spacing and smaller radii), since ten obstacles of the
+default sizes do not fit between start and goal. Layouts with fewer obstacles never use it.
 
 A path passes each obstacle above or below: its homotopy class is that K-bit code (bit k = 1:
 above obstacle k), up to 2^K classes, some infeasible when obstacles crowd each other.
@@ -40,9 +46,9 @@ PAD_CENTRE = (0.0, 100.0)     # where padded obstacle slots sit (radius 0, maske
 
 @dataclass
 class SlalomTaskConfig:
-    k_max: int = 6
+    k_max: int = 10                           # the most obstacles a context may have
     n_waypoints: int = 64
-    n_knots: Optional[int] = None             # spline control points; None: 2 k_max + 3
+    n_knots: int = 15                         # spline control points (uniform in x), whatever K is
     state: str = "spline"                     # 'spline' or 'waypoints'
     x_range: List[float] = field(default_factory=lambda: [-0.7, 0.7])     # obstacle centre x
     y_range: List[float] = field(default_factory=lambda: [-0.15, 0.15])   # obstacle centre y
@@ -52,25 +58,52 @@ class SlalomTaskConfig:
     certificate_pad: float = 0.08             # the certificate path passes this far beyond the outermost edge
     clearance: float = 0.02                   # validity: every waypoint >= radius + clearance from every centre
     max_tries: int = 1000                     # rejection sampling attempts per context before giving up
+    # Layouts with K >= crowded_from use this geometry instead of x_range, min_dx and radius_range.
+    crowded_from: int = 7
+    crowded_x_range: List[float] = field(default_factory=lambda: [-0.78, 0.78])
+    crowded_min_dx: float = 0.16
+    crowded_radius_range: List[float] = field(default_factory=lambda: [0.07, 0.10])
+
+
+def geometry(t, k: int) -> tuple:
+    """(x_range, min_dx, radius_range) a layout with k obstacles is drawn with."""
+    if k >= t.crowded_from:
+        return list(t.crowded_x_range), float(t.crowded_min_dx), list(t.crowded_radius_range)
+    return list(t.x_range), float(t.min_dx), list(t.radius_range)
 
 
 def n_knots(t) -> int:
-    """The spline's control points: ``t.n_knots``, or 2 k_max + 3 when unset."""
-    return 2 * t.k_max + 3 if t.n_knots is None else int(t.n_knots)
+    """The spline's control points."""
+    return int(t.n_knots)
 
 
 def check_task_config(t) -> None:
     require(t.k_max >= 1, "slalom.task.k_max", ">= 1", t.k_max)
     require(t.n_waypoints >= 8, "slalom.task.n_waypoints", ">= 8", t.n_waypoints)
+    require(t.n_knots >= 4, "slalom.task.n_knots", ">= 4", t.n_knots)
     require(t.state in ("spline", "waypoints"), "slalom.task.state", "'spline' or 'waypoints'", t.state)
-    for key in ("x_range", "y_range", "radius_range"):
+    for key in ("x_range", "y_range", "radius_range", "crowded_x_range", "crowded_radius_range"):
         lo, hi = getattr(t, key)
         require(lo <= hi, f"slalom.task.{key}", "[low, high] with low <= high", list(getattr(t, key)))
-    require(t.radius_range[0] > 0, "slalom.task.radius_range", "positive", list(t.radius_range))
-    require(-1 < t.x_range[0] and t.x_range[1] < 1, "slalom.task.x_range", "inside (-1, 1)", list(t.x_range))
+    for key in ("radius_range", "crowded_radius_range"):
+        require(getattr(t, key)[0] > 0, f"slalom.task.{key}", "positive", list(getattr(t, key)))
+    for key in ("x_range", "crowded_x_range"):
+        lo, hi = getattr(t, key)
+        require(-1 < lo and hi < 1, f"slalom.task.{key}", "inside (-1, 1)", [lo, hi])
     require(t.clearance >= 0, "slalom.task.clearance", ">= 0", t.clearance)
-    require(t.min_dx >= 0 and (t.k_max - 1) * t.min_dx <= t.x_range[1] - t.x_range[0], "slalom.task.min_dx",
-            f">= 0 and (k_max - 1) * min_dx <= the x_range width {t.x_range[1] - t.x_range[0]}", t.min_dx)
+    require(t.min_dx >= 0, "slalom.task.min_dx", ">= 0", t.min_dx)
+    require(t.crowded_min_dx >= 0, "slalom.task.crowded_min_dx", ">= 0", t.crowded_min_dx)
+
+
+def check_k(t, k: int) -> None:
+    """K = k obstacles fit the task: 1 <= k <= k_max, and k - 1 spacings fit the x range of their geometry."""
+    if not 1 <= k <= t.k_max:
+        raise ValueError(f"number of obstacles K={k} is outside 1..slalom.task.k_max={t.k_max}")
+    (lo, hi), min_dx, _ = geometry(t, k)
+    if (k - 1) * min_dx > hi - lo:
+        key = "crowded_" if k >= t.crowded_from else ""
+        raise ValueError(f"K={k} obstacles spaced slalom.task.{key}min_dx={min_dx} apart do not fit "
+                         f"slalom.task.{key}x_range=[{lo}, {hi}]")
 
 
 def task_space(t):
@@ -105,10 +138,11 @@ class SlalomContext(BatchedContext):
 
 def _sample_layout(rng: np.random.Generator, k: int, t) -> tuple[np.ndarray, np.ndarray]:
     # Sorted uniform draws on a range shortened by the required spacing, then spread: spacing >= min_dx.
-    slack = (t.x_range[1] - t.x_range[0]) - (k - 1) * t.min_dx
-    cx = t.x_range[0] + np.sort(rng.uniform(0.0, slack, k)) + t.min_dx * np.arange(k)
+    x_range, min_dx, radius_range = geometry(t, k)
+    slack = (x_range[1] - x_range[0]) - (k - 1) * min_dx
+    cx = x_range[0] + np.sort(rng.uniform(0.0, slack, k)) + min_dx * np.arange(k)
     cy = rng.uniform(*t.y_range, k)
-    r = rng.uniform(*t.radius_range, k)
+    r = rng.uniform(*radius_range, k)
     return np.stack((cx, cy), 1), r
 
 
@@ -142,7 +176,7 @@ def certificate_paths(space, centres: torch.Tensor, radii: torch.Tensor, mask: t
 
 
 def _build(layouts: list, seeds, t, dtype, device) -> SlalomContext:
-    B, K = len(layouts), t.k_max
+    B, K = len(layouts), max(len(r) for _, r in layouts)      # padded to the largest K of the batch
     centres = np.tile(np.asarray(PAD_CENTRE, dtype=np.float64), (B, K, 1))
     radii = np.zeros((B, K))
     mask = np.zeros((B, K))
@@ -163,8 +197,7 @@ def sample_contexts(rngs: Sequence[np.random.Generator], ks: Sequence[int], seed
     space = task_space(t)
     layouts = []
     for rng, k in zip(rngs, ks):
-        if not 1 <= k <= t.k_max:
-            raise ValueError(f"number of obstacles K={k} is outside 1..k_max={t.k_max}")
+        check_k(t, int(k))
         for _ in range(t.max_tries):
             c, r = _sample_layout(rng, int(k), t)
             if _overlaps(c, r, t.min_gap):
@@ -271,35 +304,126 @@ class PlannerConfig:
     clip: Optional[float] = 5.0
     init_offset: float = 0.08     # class initialisations pass each obstacle at radius + init_offset
     chunk: int = 4096             # contexts x classes settled per batch
+    # Which classes are settled: the max_classes whose initialisation polyline is shortest (all of them
+    # when 2^K <= max_classes), found by an exact k-best dynamic programme over the obstacles, never by
+    # listing 2^K classes. A class whose polyline passes through another obstacle is skipped.
+    max_classes: int = 16
+    # Early stop: every check_every steps, paths whose gradient norm is below stop_tol stop moving.
+    check_every: int = 100
+    stop_tol: float = 1e-4
 
 
 def analytic_energy(space, p):
     return EnergySum([ObstacleBarrier(space, p.lam_obs, margin=p.margin), Tension(space, p.lam_len)])
 
 
+def via_points(ctx: SlalomContext, offset: float) -> torch.Tensor:
+    """(B, K, 2 sides, 2): where a class initialisation passes obstacle k, below (side 0) or above (side 1)."""
+    side = torch.tensor([-1.0, 1.0], dtype=ctx.centres.dtype, device=ctx.centres.device)
+    vy = ctx.centres[..., 1:2] + side * (ctx.radii[..., None] + offset)                  # (B, K, 2)
+    return torch.stack((ctx.centres[..., 0:1].expand_as(vy), vy), -1)
+
+
+def shortest_classes(ctx: SlalomContext, m: int, offset: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``m`` homotopy classes of each context whose initialisation polyline (start, one via point
+    per obstacle, goal) is shortest: (codes (B, m), polyline lengths (B, m), inf where a context has
+    fewer usable classes). Every context must have the same number of obstacles.
+
+    Exact k-best Viterbi: the cost to come depends only on the side of the last obstacle, so the m
+    best prefixes ending on each side at obstacle k contain every prefix of the m best paths.
+    O(K m) per context, whatever 2^K is. A via point inside another obstacle makes its class unusable.
+    """
+    k_all = ctx.n_obstacles
+    if len(k_all) and bool((k_all != k_all[0]).any()):
+        raise ValueError("shortest_classes needs contexts with one number of obstacles; group them by K first")
+    B = len(ctx)
+    K = int(k_all[0]) if B else 0
+    dt, dev = ctx.centres.dtype, ctx.centres.device
+    via = via_points(ctx, offset)[:, :K]                                                 # (B, K, 2, 2)
+    inside = (torch.linalg.vector_norm(via[:, :, :, None, :] - ctx.centres[:, None, None, :K], dim=-1)
+              < ctx.radii[:, None, None, :K])                                            # (B, K, 2, K)
+    own = torch.eye(K, dtype=torch.bool, device=dev)[:, None, :]                           # a via point vs its own obstacle
+    blocked = (inside & ~own).any(-1)                                                    # (B, K, 2)
+    start = torch.tensor(START, dtype=dt, device=dev).expand(B, 1, 2)
+    cost = torch.zeros(B, 1, dtype=dt, device=dev)
+    code = torch.zeros(B, 1, dtype=torch.long, device=dev)
+    last = start
+    for k in range(K):
+        parts_cost, parts_code, parts_last = [], [], []
+        for side in (0, 1):
+            p = via[:, k, side]                                                          # (B, 2)
+            c = cost + torch.linalg.vector_norm(p[:, None] - last, dim=-1)               # (B, S)
+            c = torch.where(blocked[:, k, side, None], torch.full_like(c, float("inf")), c)
+            n = min(m, c.shape[1])
+            c, j = torch.topk(c, n, dim=1, largest=False)                                # ties: lowest index first
+            parts_cost.append(c)
+            parts_code.append(code.gather(1, j) + side * (1 << k))
+            parts_last.append(p[:, None].expand(B, n, 2))
+        cost, code, last = torch.cat(parts_cost, 1), torch.cat(parts_code, 1), torch.cat(parts_last, 1)
+    goal = torch.tensor(GOAL, dtype=dt, device=dev)
+    cost = cost + torch.linalg.vector_norm(goal - last, dim=-1)
+    n = min(m, cost.shape[1])
+    cost, j = torch.topk(cost, n, dim=1, largest=False)
+    return code.gather(1, j), cost
+
+
+def planner_classes(ctx: SlalomContext, p) -> tuple[torch.Tensor, torch.Tensor]:
+    """(context index (M,), class code (M,)): the classes ``plan_demonstrations`` settles."""
+    idx, codes = [], []
+    k_all = ctx.n_obstacles
+    for k in sorted(set(k_all.tolist())):
+        group = torch.nonzero(k_all == k).flatten()
+        code, length = shortest_classes(ctx[group], p.max_classes, p.init_offset)
+        ok = torch.isfinite(length)
+        idx.append(group[:, None].expand_as(code)[ok])
+        codes.append(code[ok])
+    idx, codes = torch.cat(idx), torch.cat(codes)
+    order = torch.argsort(idx * (1 << 20) + codes)            # context-major, class codes ascending
+    return idx[order], codes[order]
+
+
+def settle_early_stop(s0, ctx, energy, p, pin):
+    """``settle`` for ``p.steps`` steps, in rounds of ``p.check_every``: after each round the paths whose
+    gradient norm fell below ``p.stop_tol`` stop; the rest go on. Returns (states, diverged, steps run per path)."""
+    s, diverged = s0.clone(), torch.zeros(len(s0), dtype=torch.bool)
+    ran = torch.zeros(len(s0), dtype=torch.long)
+    active = torch.arange(len(s0))
+    done = 0
+    while done < p.steps and len(active):
+        n = min(p.check_every, p.steps - done)
+        out, stats = settle(s[active], ctx[active], energy, steps=n, lr=p.lr, clip=p.clip, pin=pin)
+        s[active] = out
+        diverged[active] |= stats.diverged.cpu()
+        ran[active] += n
+        done += n
+        active = active[(stats.final_grad_norm.cpu() >= p.stop_tol) & ~stats.diverged.cpu()]
+    return s, diverged, ran
+
+
 def plan_demonstrations(ctx: SlalomContext, t, p, *, progress: bool = False) -> dict:
-    """Settle the analytic energy from one initialisation per homotopy class of every context, and
-    keep each result that is valid and still in the class it started in (so kept classes are
-    distinct). Returns flat tensors over the kept demonstrations:
+    """Settle the analytic energy from the initialisation of each class of ``planner_classes`` of every
+    context, and keep each result that is valid and still in the class it started in (so kept classes
+    are distinct). Returns flat tensors over the kept demonstrations:
     ``states`` (M, D), ``context`` (M,) index into ``ctx``, ``code`` (M,), ``length`` (M,), plus
-    ``n_demos`` (B,) and ``shortest`` (B,) (inf where no class survived)."""
+    ``n_demos`` (B,), ``shortest`` (B,) (inf where no class survived), ``classes_tried`` and
+    ``steps_run`` (the settling steps the early stop left)."""
     space = task_space(t).to(ctx.centres.device)
     energy = analytic_energy(space, p)
     pin = space.pin(START, GOAL)
-    k = ctx.n_obstacles
-    idx = torch.cat([torch.full((1 << int(kb),), b, dtype=torch.long) for b, kb in enumerate(k.tolist())])
-    code = torch.cat([torch.arange(1 << int(kb), dtype=torch.long) for kb in k.tolist()])
+    idx, code = planner_classes(ctx, p)
     out = {"states": [], "context": [], "code": [], "length": []}
     chunks = range(0, len(idx), p.chunk)
     if progress:
         chunks = progress_bar(chunks, desc="planner", leave=False)
+    steps_run = 0
     for i in chunks:
         ci, cc = idx[i:i + p.chunk], code[i:i + p.chunk]
         sub = ctx[ci.to(ctx.centres.device)]
         s0 = space.encode(class_init_paths(sub, cc, t.n_waypoints, p.init_offset))
-        s, stats = settle(s0, sub, energy, steps=p.steps, lr=p.lr, clip=p.clip, pin=pin)
+        s, diverged, ran = settle_early_stop(s0, sub, energy, p, pin)
+        steps_run += int(ran.sum())
         wp = space.decode(s)
-        keep = (is_valid(wp, sub, t.clearance) & (homotopy_class(wp, sub).cpu() == cc) & ~stats.diverged).cpu()
+        keep = (is_valid(wp, sub, t.clearance) & (homotopy_class(wp, sub).cpu() == cc) & ~diverged).cpu()
         out["states"].append(s[keep].cpu())
         out["context"].append(ci[keep])
         out["code"].append(cc[keep])
@@ -309,6 +433,8 @@ def plan_demonstrations(ctx: SlalomContext, t, p, *, progress: bool = False) -> 
     out["n_demos"] = torch.bincount(out["context"], minlength=B)
     shortest = torch.full((B,), float("inf"), dtype=torch.float64)
     out["shortest"] = shortest.scatter_reduce(0, out["context"], out["length"].double(), reduce="amin")
+    out["classes_tried"] = int(len(idx))
+    out["steps_run"] = steps_run
     return out
 
 

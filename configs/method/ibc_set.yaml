@@ -1,0 +1,10 @@
+# Implicit BC with a set encoder: uniform samples refined by Langevin on the learned energy, the lowest kept.
+_target_: settling.methods.samplers.IBCSample
+label: IBC (set)
+model: ibc_set
+inference: langevin
+samples: 32
+steps: 30
+step_size: 0.01
+noise: 0.1
+dfo_iters: 3

@@ -1,0 +1,4 @@
+# The most probable component's mean of the set-encoder MDN.
+_target_: settling.methods.samplers.MDNBest
+label: MDN, best component (set)
+model: mdn_set

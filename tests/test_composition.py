@@ -1,0 +1,104 @@
+"""Models that read the obstacles as a set, the compositional critic, respaced DDPM sampling and
+multi-start Settling: the properties each must have by construction."""
+import pytest
+import torch
+
+from settling.errors import Unsupported
+from settling.learning.models import DDPM, CompositionalCritic, FlatEncoder, MDNProposal, SetEncoder
+from settling.methods.settling import MultiStartSettling, OperatorConfig, Settling
+from settling.tasks.slalom import PlannerConfig, SlalomTaskConfig, analytic_energy, make_slalom_contexts, task_space
+
+T = SlalomTaskConfig()
+SPACE = dict(state="spline", n_waypoints=T.n_waypoints, n_knots=T.n_knots)
+
+
+def _shuffled_and_padded(ctx, perm, pad):
+    """The same contexts with the obstacle slots permuted and ``pad`` padding slots appended."""
+    f = ctx.features().reshape(len(ctx), -1, 4)[:, perm]
+    return torch.cat((f, torch.zeros(len(ctx), pad, 4, dtype=f.dtype)), 1).flatten(1)
+
+
+def test_set_encoder_ignores_order_and_padding():
+    torch.manual_seed(0)
+    enc = SetEncoder(width=16).eval()
+    ctx = make_slalom_contexts(range(4), 5, T)
+    a = enc(ctx.features().float())
+    b = enc(_shuffled_and_padded(ctx, torch.tensor([3, 0, 4, 1, 2]), 3).float())
+    torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_flat_encoder_pads_fewer_slots_and_refuses_more_obstacles():
+    enc = FlatEncoder(4 * 6)
+    few = make_slalom_contexts(range(3), 2, T).features()
+    assert torch.equal(enc(few)[:, :8], few) and (enc(few)[:, 8:] == 0).all()
+    with pytest.raises(Unsupported, match="6 obstacle slots"):
+        enc(make_slalom_contexts(range(3), 8, T).features())
+
+
+def test_compositional_critic_is_a_sum_over_obstacles_in_any_order():
+    """E(s, c) - psi(s) is the sum of one-obstacle energies; order and padding do not matter; any K works."""
+    torch.manual_seed(0)
+    critic = CompositionalCritic(hidden=16, **SPACE).double()
+    for k in (3, 10):
+        ctx = make_slalom_contexts(range(3), k, T)
+        s = torch.randn(3, T.n_knots, dtype=torch.float64) * 0.1
+        full = critic(s, ctx)
+        wp = critic.space.decode(s)
+        f = ctx.features().reshape(3, -1, 4)
+        singles = sum(critic.obstacle_energy(wp, f[:, j].double()) for j in range(k))
+        torch.testing.assert_close(full, singles + critic.quality(wp))
+        perm = torch.randperm(k)
+        torch.testing.assert_close(full, critic(s, _shuffled_and_padded(ctx, perm, 2)))
+
+
+def test_compositional_critic_gradient_matches_central_differences(central_differences):
+    torch.manual_seed(1)
+    critic = CompositionalCritic(hidden=16, **SPACE).double()
+    ctx = make_slalom_contexts([5], 4, T)
+    s = 0.1 * torch.randn(1, T.n_knots, dtype=torch.float64)
+    _, g = critic.energy_and_grad(s, ctx)
+    torch.testing.assert_close(g, central_differences(lambda x: critic(x, ctx), s), rtol=1e-5, atol=1e-7)
+
+
+def test_ddpm_respacing_at_every_step_is_the_full_sampler():
+    torch.manual_seed(0)
+    model = DDPM(n_features=24, steps=20, hidden=32, depth=2, encoder="set", encoder_width=16, **SPACE).eval()
+    ctx = make_slalom_contexts(range(3), 4, T)
+    full, n_full = model.sample(ctx, torch.Generator().manual_seed(3))
+    again, n_again = model.sample(ctx, torch.Generator().manual_seed(3), steps=20)
+    few, n_few = model.sample(ctx, torch.Generator().manual_seed(3), steps=5)
+    assert torch.equal(full, again) and (n_full, n_again, n_few) == (20, 20, 5)
+    assert model.timesteps(5) == [20, 15, 10, 6, 1]
+    with pytest.raises(ValueError, match="1..20"):
+        model.sample(ctx, torch.Generator(), steps=40)
+
+
+def _multistart(starts, steps=40):
+    torch.manual_seed(0)
+    mdn = MDNProposal(n_features=24, components=4, hidden=32, depth=2, encoder="set", encoder_width=16, **SPACE).eval()
+    space = task_space(T)
+    energy = analytic_energy(space, PlannerConfig())
+    cfg = OperatorConfig(state="spline", steps=steps, lr=0.004, sigma=0.0, clip=5.0, lam_anchor=0.0,
+                         tie_break="generator")
+    return MultiStartSettling(space, mdn, energy, cfg, starts=starts), energy
+
+
+def test_multistart_keeps_the_lowest_final_energy_of_its_starts():
+    method, energy = _multistart(4)
+    ctx = make_slalom_contexts(range(5), 3, T)
+    out = method(ctx, torch.Generator().manual_seed(0))
+    e = out.info["energy"]                                                         # (B, starts)
+    assert torch.equal(out.info["picked"], e.argmin(1))
+    torch.testing.assert_close(energy(out.info["state"], ctx), e.min(1).values)
+    assert out.paths.shape == (5, T.n_waypoints, 2) and out.info["all_paths"].shape == (5, 4, T.n_waypoints, 2)
+    # cost: starts x (one MDN draw + 0 steps on an analytic energy + 0); gradients: starts x steps
+    assert out.net_evals == 4 * 1 and out.grad_evals == 4 * 40
+
+
+def test_one_start_is_settling_from_one_sample():
+    method, energy = _multistart(1)
+    ctx = make_slalom_contexts(range(5), 3, T)
+    out = method(ctx, torch.Generator().manual_seed(2))
+    s0, _ = method.sampler.sample(ctx, torch.Generator().manual_seed(2))
+    ref = Settling(method.space, method.sampler, energy, method.cfg).relax(s0, ctx, torch.Generator())
+    torch.testing.assert_close(out.paths, ref.paths)
