@@ -233,6 +233,15 @@ class SlalomModels:
 
 
 @dataclass
+class SlalomPareto:
+    """The compute sweep at K = sensitivity_k (the Pareto plot)."""
+
+    ddpm_steps: List[int] = field(default_factory=lambda: [10, 25, 50, 100, 200])   # DDPM denoising steps
+    starts: List[int] = field(default_factory=lambda: [1, 2, 4, 8])                  # multi-start and best-of-N
+    settle_fractions: List[float] = field(default_factory=lambda: [0.125, 0.25, 0.5, 1.0])   # x operator.steps
+
+
+@dataclass
 class SlalomConfig:
     task: SlalomTaskConfig = field(default_factory=SlalomTaskConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -258,6 +267,8 @@ class SlalomConfig:
     sensitivity_k: int = 6
     examples: int = 4                  # contexts drawn in the example figure
     alignment_contexts: int = 100      # contexts of K = sensitivity_k on which delta is measured
+    sweep_contexts: int = 200          # contexts of K = sensitivity_k the compute sweep runs on
+    pareto: SlalomPareto = field(default_factory=SlalomPareto)
 
 
 @dataclass

@@ -28,11 +28,12 @@ from settling.experiments.learned import alignment_lines
 from settling.harness import cost, method_generator, run_methods
 from settling.logs import get_logger
 from settling.methods.build import build_method, components_needed, label
-from settling.methods.settling import Settling, operator_config
+from settling.methods.samplers import DDPMSample
+from settling.methods.settling import MultiStartSettling, Settling, is_learned, operator_config
 from settling.reporting import Reporter
 from settling.slalom.data import evaluation_set, training_set
 from settling.slalom.train import CRITIC_TYPES, MODEL_CLASSES, load_or_train
-from settling.tasks.slalom import SlalomTask, _quantiles
+from settling.tasks.slalom import SlalomTask, _quantiles, homotopy_class, is_valid
 
 log = get_logger(__name__)
 
@@ -107,7 +108,15 @@ class SlalomMethods:
         return lambda name: method_generator(name, self.specs, k=k, draw=draw)
 
     def settlers(self) -> dict:
+        """The single-start Settling methods (the paper's form)."""
         return {n: m for n, m in self.methods.items() if isinstance(m, Settling)}
+
+    def learned_settlers(self) -> dict:
+        """Single-start Settling methods on a learned constraint: the ones whose delta is measured."""
+        return {n: m for n, m in self.settlers().items() if is_learned(m.constraint)}
+
+    def of_type(self, cls) -> dict:
+        return {n: m for n, m in self.methods.items() if isinstance(m, cls)}
 
     def table(self) -> dict:
         """{name: (label, components, stochastic)}, what the figures read."""
@@ -178,7 +187,10 @@ def run(cfg, out_dir: Path) -> dict:
     data, data_path = training_set(s)
     timing["training_set_s"] = time.perf_counter() - t0
     models_dir = Path(s.models_dir) if s.models_dir else out_dir / "models"
+    t0 = time.perf_counter()
     models, training = train_models(s, task, data, models_dir, operator_config(cfg))
+    timing["training_s"] = time.perf_counter() - t0
+    t_eval = time.perf_counter()
     methods = SlalomMethods(cfg, task, models)
     d = data["demos"]
     metrics = {"experiment": "slalom", "training_set": {"path": str(data_path), "contexts": int(len(d["n_demos"])),
@@ -190,29 +202,57 @@ def run(cfg, out_dir: Path) -> dict:
         ctx, demos = evaluation_contexts(s, k)
         row = {"contexts": len(ctx), "first_seed": int(ctx.seeds[0]), "demo_classes_mean": float(demos["n_demos"].double().mean()),
                "shortest_demo_length_median": float(demos["shortest"].median()), "methods": {}}
+        t1 = time.perf_counter()
         rows, raw = run_methods(task, methods.methods, ctx, generator=methods.generator_for(k))
         for name, r in rows.items():
-            if methods.methods[name].stochastic and s.draws > 1:
-                r["coverage"] = coverage(methods, name, ctx, k, s, raw[name], row["demo_classes_mean"])
+            if "n/a" not in r:
+                if methods.methods[name].stochastic and s.draws > 1:
+                    r["coverage"] = coverage(methods, name, ctx, k, s, raw[name], row["demo_classes_mean"])
+                if isinstance(methods.methods[name], MultiStartSettling):
+                    r["multistart"] = multistart_diagnostics(task, raw[name], ctx)
+                if k == max(s.ks):
+                    examples[name] = raw[name]["waypoints"][: s.examples]
             row["methods"][name] = r
-            if k == max(s.ks):
-                examples[name] = raw[name]["waypoints"][: s.examples]
+        row["seconds"] = time.perf_counter() - t1
         metrics["per_k"][str(k)] = row
-        log.info("slalom: K=%d: %s", k, ", ".join(f"{n} {r['valid']}/{r['n']}" for n, r in row["methods"].items()))
+        log.info("slalom: K=%d (%.0f s): %s", k, row["seconds"], _counts(row["methods"]))
     t1 = time.perf_counter()
     metrics["sensitivity"] = sensitivity(methods, s)
-    metrics["compute_sweep"] = compute_sweep(methods, s)
     timing["sensitivity_s"] = time.perf_counter() - t1
-    if "critic" in models and "settle_mse_critic" in methods.methods:
-        t1 = time.perf_counter()
-        metrics["alignment"] = measure_alignment(methods, s)
-        timing["alignment_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    metrics["compute_sweep"] = compute_sweep(methods, s)
+    timing["compute_sweep_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    metrics["alignment"] = {name: measure_alignment(methods, s, name) for name in methods.learned_settlers()}
+    timing["alignment_s"] = time.perf_counter() - t1
+    timing["evaluation_s"] = time.perf_counter() - t_eval
     report(cfg, out_dir, metrics, examples, methods)
-    k6 = metrics["per_k"][str(max(s.ks))]["methods"]
-    if "settle_mse_critic" in k6:
-        metrics["objective"] = k6["settle_mse_critic"]["validity"]
-    metrics["headline"] = f"K = {max(s.ks)}: " + ", ".join(f"{n} {r['valid']}/{r['n']}" for n, r in k6.items())
+    top = metrics["per_k"][str(max(s.ks))]["methods"]
+    for name in ("settle_mdn_set_comp_x8", "settle_mse_critic"):
+        if name in top and "n/a" not in top[name]:
+            metrics["objective"] = top[name]["validity"]
+            break
+    metrics["headline"] = f"K = {max(s.ks)}: " + _counts(top)
     return metrics
+
+
+def _counts(rows: dict) -> str:
+    return ", ".join(f"{n} n/a" if "n/a" in r else f"{n} {r['valid']}/{r['n']}" for n, r in rows.items())
+
+
+def multistart_diagnostics(task, raw: dict, ctx) -> dict:
+    """What the lowest-energy selection of a multi-start method left on the table: the share of contexts
+    where any start settled valid (the oracle's validity), and how many distinct valid classes the
+    starts reached."""
+    paths, div = raw["info"]["all_paths"], raw["info"]["all_diverged"]                # (B, N, W, 2), (B, N)
+    B, N = div.shape
+    rep = ctx[torch.arange(B).repeat_interleave(N)]
+    flat = paths.reshape(B * N, *paths.shape[2:])
+    valid = (is_valid(flat, rep, task.t.clearance).reshape(B, N) & ~div)
+    codes = homotopy_class(flat, rep).reshape(B, N)
+    distinct = [len(set(c[v].tolist())) for c, v in zip(codes, valid)]
+    return {"starts": N, "oracle_validity": float(valid.any(1).double().mean()),
+            "valid_starts_mean": float(valid.double().mean()), "valid_classes_mean": float(sum(distinct) / B)}
 
 
 def sensitivity(methods: SlalomMethods, s) -> dict:
@@ -230,36 +270,61 @@ def sensitivity(methods: SlalomMethods, s) -> dict:
     return out
 
 
+def _point(methods: SlalomMethods, method, ctx, gen, **param) -> dict:
+    t0 = time.perf_counter()
+    o = method(ctx, gen)
+    sec = time.perf_counter() - t0
+    sc = methods.task.score(o, ctx)
+    v = sc["valid"]
+    return {**param, "net_evals_per_context": o.net_evals, "grad_evals_per_context": o.grad_evals,
+            "validity": float(v.double().mean()), **_quantiles(sc["length_ratio"][v]),
+            "timing": cost(o, sec, len(ctx))["timing"]}
+
+
 def compute_sweep(methods: SlalomMethods, s) -> dict:
-    """Validity at K = sensitivity_k against the number of settling steps (the Pareto plot's curves)."""
+    """Validity against compute at K = sensitivity_k, on ``slalom.sweep_contexts`` of its contexts (the
+    Pareto plot's curves): each single-start Settling method over its settling steps; each multi-start
+    method over its number of starts and (on a learned energy) its steps; each DDPM over its denoising
+    steps, and DDPM's best-of-N over N."""
     ctx, _ = evaluation_contexts(s, s.sensitivity_k)
+    ctx = ctx[torch.arange(min(s.sweep_contexts, len(ctx)))]
+    p = s.pareto
+    gen = methods.generator_for(s.sensitivity_k)
     out = {}
     for name, method in methods.settlers().items():
-        rows = []
-        steps = sorted({max(1, int(round(method.cfg.steps * f))) for f in (0.05, 0.1, 0.25, 0.5, 1.0)})
-        for n_steps in steps:
-            t0 = time.perf_counter()
-            o = method.variant(steps=n_steps)(ctx, methods.generator_for(s.sensitivity_k)(name))
-            sec = time.perf_counter() - t0
-            sc = methods.task.score(o, ctx)
-            v = sc["valid"]
-            rows.append({"steps": n_steps, "net_evals_per_context": o.net_evals, "validity": float(v.double().mean()),
-                         **_quantiles(sc["length_ratio"][v]), "timing": cost(o, sec, len(ctx))["timing"]})
-        out[name] = rows
+        steps = sorted({max(1, int(round(method.cfg.steps * f))) for f in p.settle_fractions})
+        out[name] = [_point(methods, method.variant(steps=n), ctx, gen(name), steps=n) for n in steps]
+    for name, method in methods.of_type(MultiStartSettling).items():
+        if method.cfg.steps == 0:          # best-of-N selection: over N, at the sampler's steps
+            out[name] = [_point(methods, method.variant(starts=n), ctx, gen(name), starts=n) for n in p.starts]
+            continue
+        rows = [_point(methods, method.variant(starts=n), ctx, gen(name), starts=n, steps=method.cfg.steps)
+                for n in p.starts]
+        for f in p.settle_fractions:
+            n_steps = max(1, int(round(method.cfg.steps * f)))
+            if n_steps != method.cfg.steps:
+                rows.append(_point(methods, method.variant(steps=n_steps), ctx, gen(name), starts=method.starts,
+                                   steps=n_steps))
+        out[name] = sorted(rows, key=lambda r: r["net_evals_per_context"])
+    for name, method in methods.of_type(DDPMSample).items():
+        T = method.model.T
+        out[name] = [_point(methods, method.variant(steps=n), ctx, gen(name), denoise_steps=n)
+                     for n in p.ddpm_steps if n <= T]
     return out
 
 
-def measure_alignment(methods: SlalomMethods, s) -> dict:
-    """delta of the learned total energy's gradient against the analytic energy's, along learned settling."""
+def measure_alignment(methods: SlalomMethods, s, name: str) -> dict:
+    """delta of the learned total energy's gradient against the analytic energy's, along the run of the
+    single-start Settling method ``name``."""
     ctx, _ = evaluation_contexts(s, s.sensitivity_k)
     ctx = ctx[torch.arange(min(s.alignment_contexts, len(ctx)))]
-    method = methods.methods["settle_mse_critic"]
+    method = methods.methods[name]
     analytic = methods.components["analytic"]
     lam = method.cfg.lam_anchor
     total = analytic if lam == 0 else EnergySum([analytic, ProposalAnchor(lam)])
     interior = (~methods.task.space.pin(ctx.start, ctx.goal).mask).double()
     rec = AlignmentRecorder(total, analytic.terms[0], interior, method.cfg.lr, lipschitz_iters=10)
-    out = method.variant(step_hook=rec)(ctx, methods.generator_for(s.sensitivity_k)("settle_mse_critic"))
+    out = method.variant(step_hook=rec)(ctx, methods.generator_for(s.sensitivity_k)(name))
     return alignment_report(rec.finish(out.info["state"], out.info["context"]))
 
 

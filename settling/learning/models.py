@@ -72,36 +72,43 @@ class FlatEncoder(nn.Module):
 
 
 class SetEncoder(nn.Module):
-    """A set of obstacles [x, y, r, mask] (B, 4K) -> (B, seeds * width), for any K.
+    """A set of obstacles [x, y, r, mask] (B, 4K) -> (B, 2 width), for any K (DeepSets).
 
-    Each obstacle is a token (an MLP of x, 4y, 8r); one masked self-attention layer lets the tokens
-    see each other; ``seeds`` learned queries pool them by attention (Set Transformer's PMA). Padding
-    neither attends nor is attended, so the output does not depend on the padding or the order.
+    Each obstacle is a token: an MLP of (x, 4y, 8r) and of its gaps to the previous and the next
+    obstacle in x order (0 at the ends), so a token knows its neighbours; the tokens are pooled by a
+    masked mean and a masked max, both bounded whatever K is. Padding never enters, so the output
+    depends neither on it nor on the order of the slots beyond the x order the gaps are read in.
+    (Attention pooling did the same job about 10x slower on a CPU: its small batched matmuls.)
     """
 
-    def __init__(self, width: int = 64, heads: int = 4, seeds: int = 4, activation: str = "silu"):
+    def __init__(self, width: int = 64, depth: int = 2, activation: str = "silu"):
         super().__init__()
-        self.token = mlp(3, width, width, 1, activation)
-        self.attn = nn.MultiheadAttention(width, heads, batch_first=True)
-        self.norm = nn.LayerNorm(width)
-        self.queries = nn.Parameter(0.1 * torch.randn(seeds, width))
-        self.pool = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.token = mlp(7, width, width, depth, activation)
         self.register_buffer("in_scale", torch.tensor([1.0, 4.0, 8.0]), persistent=False)
-        self.out_dim = seeds * width
+        self.out_dim = 2 * width
 
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
         B = feats.shape[0]
         if feats.shape[1] % 4:
             raise Unsupported(f"a set encoder reads 4 features per obstacle; got {feats.shape[1]} features")
         o = feats.reshape(B, -1, 4)
-        pad = o[..., 3] <= 0                                                     # (B, K) True on padding
-        if bool(pad.all(1).any()):
+        real = o[..., 3] > 0                                                     # (B, K)
+        if bool((~real).all(1).any()):
             raise Unsupported("a set encoder needs at least one obstacle per context")
-        h = self.token(o[..., :3] * self.in_scale)
-        a, _ = self.attn(h, h, h, key_padding_mask=pad, need_weights=False)
-        h = self.norm(h + a)
-        p, _ = self.pool(self.queries.expand(B, -1, -1), h, h, key_padding_mask=pad, need_weights=False)
-        return p.flatten(1)
+        # x order among the real obstacles (padding last), then each one's gaps to its neighbours.
+        key = torch.where(real, o[..., 0], torch.full_like(o[..., 0], float("inf")))
+        order = key.argsort(1)
+        xyr = torch.gather(o[..., :3], 1, order[..., None].expand(-1, -1, 3)) * self.in_scale
+        m = torch.gather(real, 1, order).to(feats.dtype)
+        gap_prev = torch.cat((xyr.new_zeros(B, 1, 2), xyr[:, 1:, :2] - xyr[:, :-1, :2]), 1) * m[..., None]
+        has_prev = torch.cat((m.new_zeros(B, 1), m[:, :-1]), 1)[..., None]
+        gap_prev = gap_prev * has_prev
+        nxt = torch.cat((m[:, 1:], m.new_zeros(B, 1)), 1)[..., None]
+        gap_next = torch.cat((xyr[:, 1:, :2] - xyr[:, :-1, :2], xyr.new_zeros(B, 1, 2)), 1) * nxt * m[..., None]
+        h = self.token(torch.cat((xyr, gap_prev, gap_next), -1))                 # (B, K, width)
+        mean = (h * m[..., None]).sum(1) / m.sum(1, keepdim=True)
+        mx = h.masked_fill(m[..., None] <= 0, float("-inf")).amax(1)
+        return torch.cat((mean, mx), 1)
 
 
 def make_encoder(kind: str, n_features: int, width: int = 64) -> nn.Module:
