@@ -260,8 +260,12 @@ class SlalomConfig:
     train_tensorboard: bool = True     # TensorBoard curves of every model's training, in <models_dir>/<model>/tb
     models: SlalomModels = field(default_factory=SlalomModels)     # what each learned model is and how it trains
     methods: Dict[str, Any] = field(default_factory=dict)           # method specs (configs/method/*.yaml)
-    run: List[str] = field(default_factory=lambda: ["mse", "mdn_best", "mdn_sample", "ddpm", "ibc", "settle_mse_critic",
-                                                     "settle_mdn_critic", "settle_mse_analytic"])
+    # The flat-MLP methods, then the same baselines with a set encoder, then Settling on the compositional
+    # critic (single start, the paper's form, and multi-start), and the analytic ceiling of the same starts.
+    run: List[str] = field(default_factory=lambda: [
+        "mse", "mdn_best", "mdn_sample", "ddpm", "ibc", "settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic",
+        "mse_set", "mdn_set_best", "mdn_set_sample", "ddpm_set", "ddpm_set_best_x8", "ibc_set",
+        "settle_mse_set_comp", "settle_mdn_set_comp_x8", "settle_ddpm_set_comp_x4", "settle_mdn_set_analytic_x8"])
     draws: int = 4                     # repeated draws per context for the class coverage of stochastic methods
     sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2, 0.3])   # tie-break sensitivity
     sensitivity_k: int = 6

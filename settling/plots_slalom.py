@@ -13,20 +13,28 @@ def _np(x):
     return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
 
 
-def validity_vs_k(ks, per_k: dict, labels: dict) -> plt.Figure:
-    """Validity per method against K, with Wilson 95% intervals as error bars."""
+def validity_vs_k(ks, per_k: dict, labels: dict, train_ks=None) -> plt.Figure:
+    """Validity per method against K, with Wilson 95% intervals as error bars; the K's the models were
+    trained on shaded. A method that cannot represent a K (n/a) has no point there."""
     fig, ax = plt.subplots(figsize=(9, 4))
+    if train_ks:
+        ax.axvspan(min(train_ks) - 0.4, max(train_ks) + 0.4, color="0.9", zorder=0, label="trained on these K")
     names = list(per_k[str(ks[0])]["methods"])
     for i, name in enumerate(names):
-        v = np.array([per_k[str(k)]["methods"][name]["validity"] for k in ks])
-        ci = np.array([per_k[str(k)]["methods"][name]["wilson95"] for k in ks])
-        ax.errorbar(np.array(ks) + 0.03 * (i - len(names) / 2), v, yerr=np.abs(ci.T - v), marker="o", ms=4,
-                    capsize=2, label=labels[name][0], color=f"C{i}")
+        pts = [(k, per_k[str(k)]["methods"].get(name, {})) for k in ks]
+        pts = [(k, r) for k, r in pts if "validity" in r]
+        if not pts:
+            continue
+        x = np.array([k for k, _ in pts], dtype=float)
+        v = np.array([r["validity"] for _, r in pts])
+        ci = np.array([r["wilson95"] for _, r in pts])
+        ax.errorbar(x + 0.03 * (i - len(names) / 2), v, yerr=np.abs(ci.T - v), marker=MARKERS[i % len(MARKERS)], ms=4,
+                    capsize=2, label=labels[name][0], color=f"C{i % 10}", ls="-" if i < 10 else "--")
     ax.set_xlabel("number of obstacles K")
     ax.set_ylabel("validity (Wilson 95%)")
     ax.set_xticks(ks)
     ax.set_ylim(-0.02, 1.02)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return fig
@@ -55,20 +63,22 @@ MARKERS = "osD^vP*Xhp<>"
 
 
 def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
-    """Validity against network evaluations per context at K = k: each method a point, each settling
-    method also a curve over its number of steps. Methods that land on the same point are drawn side
-    by side (offset along x, each its own marker) and named in a note."""
+    """Validity against network evaluations per context at K = k: each method of the table a point,
+    and each method of the compute sweep a curve (over its settling steps, starts or denoising steps).
+    Methods that land on the same point are drawn side by side (offset along x, each its own marker)
+    and named in a note."""
     from collections import Counter
-    fig, ax = plt.subplots(figsize=(9, 4))
-    names = list(row["methods"])
-    pts = [(max(r["net_evals_per_context"], r["grad_evals_per_context"], 1), r["validity"]) for r in row["methods"].values()]
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    names = [n for n, r in row["methods"].items() if "validity" in r]
+    pts = [(max(row["methods"][n]["net_evals_per_context"], row["methods"][n]["grad_evals_per_context"], 1),
+            row["methods"][n]["validity"]) for n in names]
     xs = _spread(pts)
     for i, name in enumerate(names):
-        if name in sweep:
-            curve = sweep[name]
-            ax.plot([max(p["net_evals_per_context"], p["steps"], 1) for p in curve], [p["validity"] for p in curve],
-                    "--", color=f"C{i}", lw=1, alpha=0.7)
-        ax.scatter([xs[i]], [pts[i][1]], color=f"C{i}", marker=MARKERS[i % len(MARKERS)], s=45, zorder=3,
+        if name in sweep and sweep[name]:
+            curve = sorted(sweep[name], key=lambda p: max(p["net_evals_per_context"], p["grad_evals_per_context"], 1))
+            ax.plot([max(p["net_evals_per_context"], p["grad_evals_per_context"], 1) for p in curve],
+                    [p["validity"] for p in curve], "--", color=f"C{i % 10}", lw=1, alpha=0.8)
+        ax.scatter([xs[i]], [pts[i][1]], color=f"C{i % 10}", marker=MARKERS[i % len(MARKERS)], s=45, zorder=3,
                    edgecolors="k", linewidths=0.4, label=labels[name][0])
     shared = Counter((round(x, 6), round(y, 3)) for x, y in pts)
     notes = []
@@ -83,8 +93,8 @@ def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
     ax.set_ylabel(f"validity at K = {k}")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3, which="both")
-    ax.plot([], [], "--", color="0.4", lw=1, label="settling method over its number of steps")
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.plot([], [], "--", color="0.4", lw=1, label="compute sweep (steps, starts or denoising steps)")
+    ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return fig
 

@@ -239,46 +239,76 @@ def test_report_row_counts_and_intervals():
 
 
 TINY_OVERRIDES = [
-    "experiment=slalom", "slalom.task.k_max=3", "slalom.ks=[2,3]", "slalom.sensitivity_k=3", "slalom.eval_n=6",
+    "experiment=slalom", "slalom.task.k_max=3", "slalom.train_ks=[2]", "slalom.ks=[2,3]", "slalom.sensitivity_k=2",
+    "slalom.eval_n=6", "slalom.reference_classes=8",
     "slalom.train_contexts=24", "slalom.heldout_contexts=6", "slalom.draws=2", "slalom.sigmas=[0.0,0.1]",
     "operator.steps=10", "slalom.planner.steps=60", "slalom.alignment_contexts=3", "slalom.progress=false",
     "slalom.train_tensorboard=false", "tensorboard=false", "figures.formats=[png]",
-    "slalom.models.mse.steps=20", "slalom.models.critic.steps=20", "slalom.models.mdn.steps=20",
-    "slalom.models.ddpm.steps=20", "slalom.models.ddpm.diffusion_steps=5", "slalom.models.ibc.steps=10",
+    "slalom.sweep_contexts=4", "slalom.pareto.ddpm_steps=[10,50]", "slalom.pareto.starts=[1,2]",
+    "slalom.pareto.settle_fractions=[0.5,1.0]",
+    *[f"slalom.models.{m}.steps=20" for m in ("mse", "critic", "mdn", "ddpm", "mse_set", "mdn_set", "ddpm_set",
+                                             "comp_critic")],
+    "slalom.models.ddpm.diffusion_steps=50", "slalom.models.ddpm_set.diffusion_steps=50",
+    "slalom.models.ibc.steps=10", "slalom.models.ibc_set.steps=10",
     "slalom.methods.ibc.steps=3", "slalom.methods.ibc.samples=8", "slalom.models.ibc.negatives=8",
-    "slalom.models.critic.candidates_per_context=16",
+    "slalom.methods.ibc_set.steps=3", "slalom.methods.ibc_set.samples=8", "slalom.models.ibc_set.negatives=8",
+    "slalom.models.critic.candidates_per_context=16", "slalom.models.comp_critic.candidates_per_context=16",
+    "slalom.models.comp_critic.hard_every=10", "slalom.models.comp_critic.hard_contexts=8",
 ]
+# name -> (stochastic?, reads any K?) of every default method
+METHODS = {"mse": (False, False), "mdn_best": (False, False), "mdn_sample": (True, False), "ddpm": (True, False),
+           "ibc": (True, False), "settle_mse_critic": (True, False), "settle_mdn_critic": (True, False),
+           "settle_mse_analytic": (True, False), "mse_set": (False, True), "mdn_set_best": (False, True),
+           "mdn_set_sample": (True, True), "ddpm_set": (True, True), "ddpm_set_best_x8": (True, True),
+           "ibc_set": (True, True), "settle_mse_set_comp": (True, True), "settle_mdn_set_comp_x8": (True, True),
+           "settle_ddpm_set_comp_x4": (True, True), "settle_mdn_set_analytic_x8": (True, True)}
 
 
 def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
+    """Trained on K = 2 only, evaluated on K = 2 and 3: the flat models are n/a at K = 3, with the reason;
+    the set-encoder and compositional ones run at both."""
     from settling.harness import evaluate
     cfg = compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}"])
-    METHODS = {"mse": False, "mdn_best": False, "mdn_sample": True, "ddpm": True, "ibc": True,
-               "settle_mse_critic": True, "settle_mdn_critic": True, "settle_mse_analytic": True}   # stochastic?
+    assert set(cfg.slalom.run) == set(METHODS)
     metrics = evaluate(cfg, tmp_path / "run")
     saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
     for k in ("2", "3"):
         assert set(saved["per_k"][k]["methods"]) == set(METHODS)
         for name, r in saved["per_k"][k]["methods"].items():
+            stochastic, any_k = METHODS[name]
+            if k == "3" and not any_k:
+                assert "1 obstacle slots" in r["n/a"] or "2 obstacle slots" in r["n/a"], (name, r)
+                continue
             assert r["n"] == 6 and 0 <= r["wilson95"][0] <= r["validity"] <= r["wilson95"][1] <= 1
             assert r["net_evals_per_context"] >= 1
-            if METHODS[name]:
+            if stochastic:
                 assert r["coverage"]["draws"] == 2
-    assert set(saved["sensitivity"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic"}
-    assert saved["alignment"]["all_steps"]["n_states"] == 3 * 10
+    ms = saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]
+    assert ms["multistart"]["starts"] == 8 and ms["validity"] <= ms["multistart"]["oracle_validity"]
+    assert set(saved["sensitivity"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic",
+                                         "settle_mse_set_comp"}
+    assert set(saved["alignment"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_set_comp"}
+    assert saved["alignment"]["settle_mse_set_comp"]["all_steps"]["n_states"] == 3 * 10
+    sweep = saved["compute_sweep"]
+    assert [r["denoise_steps"] for r in sweep["ddpm_set"]] == [10, 50]
+    assert [r["starts"] for r in sweep["ddpm_set_best_x8"]] == [1, 2]
     for fig in ("validity_vs_k", "validity_vs_compute", "examples"):
         assert (tmp_path / "run" / "figures" / f"{fig}.png").exists()
-    assert "Slalom K = 3" in (tmp_path / "run" / "table.md").read_text()
-    assert metrics["objective"] == saved["per_k"]["3"]["methods"]["settle_mse_critic"]["validity"]
+    table = (tmp_path / "run" / "table.md").read_text()
+    assert "Slalom K = 3" in table and "n/a: a flat model reads" in table
+    assert metrics["objective"] == saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]["validity"]
 
-    # A second run reuses the trained models, and refuses them once their config changes.
+    # A second run reuses the trained models, also when only the evaluated K's change, and refuses them
+    # once their config changes.
     models = tmp_path / "run" / "models"
     again = evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}",
-                                                           f"slalom.models_dir={models}"]), tmp_path / "run2")
+                                                           f"slalom.models_dir={models}", "slalom.ks=[3,2]"]),
+                     tmp_path / "run2")
     assert all(t["reused"] for t in again["training"].values())
     for k in ("2", "3"):
         for name in METHODS:
-            assert again["per_k"][k]["methods"][name]["valid"] == saved["per_k"][k]["methods"][name]["valid"]
+            a, b = again["per_k"][k]["methods"][name], saved["per_k"][k]["methods"][name]
+            assert a.get("valid") == b.get("valid") and a.get("n/a") == b.get("n/a")
     from settling.checkpoints import CheckpointError
     with pytest.raises(CheckpointError, match="different config"):
         evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}", f"slalom.models_dir={models}",

@@ -343,6 +343,9 @@ def report(cfg, out_dir: Path, metrics: dict, examples: dict, methods: SlalomMet
                  "Classes over draws | Net evals / ctx | Grad evals / ctx | ms / ctx |",
                  "|---|---|---|---|---|---|---|---|---|---|"]
         for name, r in row["methods"].items():
+            if "n/a" in r:
+                lines.append(f"| {methods.labels[name]} | n/a: {r['n/a']} |" + " |" * 9)
+                continue
             cov = r.get("coverage")
             lr = r["length_ratio_valid"]
             lines.append(f"| {methods.labels[name]} | {r['valid']}/{r['n']} | [{r['wilson95'][0]:.3f}, {r['wilson95'][1]:.3f}] | "
@@ -350,21 +353,30 @@ def report(cfg, out_dir: Path, metrics: dict, examples: dict, methods: SlalomMet
                          f"{_fmt(r['smoothness_valid_mean'], '.2e')} | "
                          f"{'' if cov is None else format(cov['classes_mean'], '.2f') + ' of ' + format(cov['demo_classes_mean'], '.1f')} | "
                          f"{r['net_evals_per_context']:.0f} | {r['grad_evals_per_context']:.0f} | {r['timing']['wall_ms_per_context']:.3f} |")
+        multi = {n: r["multistart"] for n, r in row["methods"].items() if "multistart" in r}
+        if multi:
+            lines += ["", "Multi-start: the selected start against an oracle that may take any valid start.", "",
+                      "| Method | Starts | Selected valid | Oracle: any start valid | Valid starts | Valid classes among starts |",
+                      "|---|---|---|---|---|---|"]
+            lines += [f"| {methods.labels[n]} | {d['starts']} | {row['methods'][n]['validity']:.3f} | {d['oracle_validity']:.3f} | "
+                      f"{d['valid_starts_mean']:.3f} | {d['valid_classes_mean']:.2f} |" for n, d in multi.items()]
         rep.section(f"Slalom K = {k}", lines)
         rep.scalars(f"slalom_k{k}", {n: {"validity": r["validity"], "length_p50": r["length_ratio_valid"]["p50"] or float("nan")}
-                                     for n, r in row["methods"].items()})
+                                     for n, r in row["methods"].items() if "n/a" not in r})
     lines = ["| Method | sigma | Valid | Length p50 | Length p90 |", "|---|---|---|---|---|"]
     for name, rows in metrics["sensitivity"].items():
         lines += [f"| {methods.labels[name]} | {r['sigma']:.2f} | {r['validity']:.3f} | {_fmt(r['p50'])} | {_fmt(r['p90'])} |" for r in rows]
     rep.section(f"Tie-break sensitivity (K = {s.sensitivity_k})", lines)
-    lines = ["| Method | Steps | Net evals / ctx | Valid | Length p50 | Length p90 | ms / ctx |", "|---|---|---|---|---|---|---|"]
+    lines = ["| Method | Starts | Steps | Denoising steps | Net evals / ctx | Valid | Length p50 | Length p90 | ms / ctx |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name, rows in metrics["compute_sweep"].items():
-        lines += [f"| {methods.labels[name]} | {r['steps']} | {r['net_evals_per_context']:.0f} | {r['validity']:.3f} | "
+        lines += [f"| {methods.labels[name]} | {r.get('starts', '')} | {r.get('steps', '')} | {r.get('denoise_steps', '')} | "
+                  f"{r['net_evals_per_context']:.0f} | {r['validity']:.3f} | "
                   f"{_fmt(r['p50'])} | {_fmt(r['p90'])} | {r['timing']['wall_ms_per_context']:.3f} |" for r in rows]
-    rep.section(f"Settling steps against validity (K = {s.sensitivity_k})", lines)
-    if "alignment" in metrics:
-        rep.section(f"Gradient alignment: learned total energy vs analytic energy (K = {s.sensitivity_k})",
-                    alignment_lines(metrics["alignment"]))
+    rep.section(f"Compute sweep (K = {s.sensitivity_k}, first {s.sweep_contexts} contexts)", lines)
+    for name, a in metrics.get("alignment", {}).items():
+        rep.section(f"Gradient alignment of {methods.labels[name]}: learned total energy vs analytic energy "
+                    f"(K = {s.sensitivity_k})", alignment_lines(a))
     lines = ["| Model | Steps | Seconds | Held-out | Reused |", "|---|---|---|---|---|"]
     for m, t in metrics["training"].items():
         held = ", ".join(f"{k} {v:.4g}" for k, v in (t.get("heldout") or {}).items())
@@ -373,8 +385,10 @@ def report(cfg, out_dir: Path, metrics: dict, examples: dict, methods: SlalomMet
     if cfg.figures.enabled:
         ks = [int(k) for k in metrics["per_k"]]
         table = methods.table()
-        rep.figure("validity_vs_k", plots_slalom.validity_vs_k(ks, metrics["per_k"], table))
-        rep.figure("validity_vs_compute", plots_slalom.pareto(metrics["per_k"][str(max(ks))], metrics["compute_sweep"], table, max(ks)))
+        rep.figure("validity_vs_k", plots_slalom.validity_vs_k(ks, metrics["per_k"], table, list(s.train_ks)))
+        if str(s.sensitivity_k) in metrics["per_k"]:
+            rep.figure("validity_vs_compute", plots_slalom.pareto(metrics["per_k"][str(s.sensitivity_k)],
+                                                                  metrics["compute_sweep"], table, s.sensitivity_k))
         ctx, _ = evaluation_set(s, max(ks))
         rep.figure("examples", plots_slalom.examples(ctx[torch.arange(min(s.examples, len(ctx)))], examples, table, k=max(ks),
                                                     clearance=s.task.clearance))
