@@ -171,9 +171,11 @@ class SlalomCritic(SlalomModel):
     # 'invalid_only': the paper's s- not in V(c): negatives fail the validity rule (also when mined), and every
     # valid demonstration of any class may be a positive (positive_margin still applies).
     negatives: str = "quality"
-    # comp_critic only: the obstacle potential's window and scale, and the path-quality MLP's width.
-    reach: float = 0.15
+    # comp_critic only: the obstacle potential's window and scale, the largest radius it reads, and the
+    # path-quality MLP's width.
+    reach: float = 0.1
     scale: float = 0.05
+    max_radius: float = 0.15
     quality_hidden: int = 32
 
 
@@ -212,8 +214,8 @@ def _set(cls, **kw):
 
 
 def _comp_critic() -> SlalomCritic:
-    return SlalomCritic(type="comp_critic", hidden=64, depth=2, steps=6000, grad_reg=0.0, energy_reg=0.01,
-                        mining_method="settle_mdn_set_comp_x4", hard_every=1000, hard_contexts=512)
+    return SlalomCritic(type="comp_critic", hidden=32, depth=2, steps=4000, batch_size=128, grad_reg=0.0,
+                        energy_reg=0.01, mining_method="settle_mdn_set_comp_x4", hard_every=1000, hard_contexts=256)
 
 
 @dataclass
@@ -260,12 +262,14 @@ class SlalomConfig:
     train_tensorboard: bool = True     # TensorBoard curves of every model's training, in <models_dir>/<model>/tb
     models: SlalomModels = field(default_factory=SlalomModels)     # what each learned model is and how it trains
     methods: Dict[str, Any] = field(default_factory=dict)           # method specs (configs/method/*.yaml)
-    # The flat-MLP methods, then the same baselines with a set encoder, then Settling on the compositional
-    # critic (single start, the paper's form, and multi-start), and the analytic ceiling of the same starts.
+    # Every learned model here reads the obstacles through the same set encoder (a fair comparison, and
+    # defined for any K): the baselines, then Settling on the compositional critic (single start, the
+    # paper's form, and multi-start), then the same starts on the analytic energy (the ceiling).
+    # experiment=slalom_full adds the flat-MLP versions of the baselines and of Settling.
     run: List[str] = field(default_factory=lambda: [
-        "mse", "mdn_best", "mdn_sample", "ddpm", "ibc", "settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic",
         "mse_set", "mdn_set_best", "mdn_set_sample", "ddpm_set", "ddpm_set_best_x8", "ibc_set",
-        "settle_mse_set_comp", "settle_mdn_set_comp_x8", "settle_ddpm_set_comp_x4", "settle_mdn_set_analytic_x8"])
+        "settle_mse_set_comp", "settle_mdn_set_comp_x8", "settle_ddpm_set_comp_x4",
+        "settle_mse_set_analytic", "settle_mdn_set_analytic_x8"])
     draws: int = 4                     # repeated draws per context for the class coverage of stochastic methods
     sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2, 0.3])   # tie-break sensitivity
     sensitivity_k: int = 6

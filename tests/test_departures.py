@@ -155,7 +155,7 @@ def test_truly_plain_margin_loss_is_the_mean_hinge():
 
 
 # --- slalom critic: negatives='quality' (default) vs the paper's 'invalid_only' ------------------------
-TINY = ["experiment=slalom", "slalom.task.k_max=3", "slalom.ks=[2,3]", "slalom.sensitivity_k=3",
+TINY = ["experiment=slalom", "slalom.task.k_max=3", "slalom.ks=[2,3]", "slalom.train_ks=[2,3]", "slalom.sensitivity_k=3",
         "slalom.train_contexts=16", "slalom.heldout_contexts=4", "slalom.planner.steps=60", "slalom.progress=false",
         "slalom.train_tensorboard=false", "slalom.models.critic.candidates_per_context=32"]
 
@@ -184,7 +184,7 @@ def _pairs(cfg, data, **critic):
     s = cfg.slalom.copy()
     for k, v in critic.items():
         OmegaConf.update(s, f"models.critic.{k}", v)
-    return critic_pairs(Split(data, "train"), s, np.random.default_rng(5)), s
+    return critic_pairs(Split(data, "train"), s, np.random.default_rng(5), s.models.critic), s
 
 
 def test_quality_negatives_default_is_bit_identical(tiny_slalom):
@@ -249,6 +249,6 @@ def test_mining_counts_long_valid_paths_only_in_quality_mode(tiny_slalom, tmp_pa
     wp = space.decode(space.encode(detour.expand(len(one), -1, -1)))
     assert is_valid(wp, one, s.task.clearance).all()                          # the stub's paths are valid ...
     assert (path_length(wp) > s.models.critic.positive_length_ratio * tr.shortest).all()   # ... and long
-    _, result = train_critic(s, data, tmp_path / mode, settler=settler)
+    _, result = train_critic("critic", s, data, tmp_path / mode, settler=settler)
     mined = result["heldout"]["last_mined_bad"]
     assert (mined == 6) if expect_all else (mined == 0)

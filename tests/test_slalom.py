@@ -239,7 +239,7 @@ def test_report_row_counts_and_intervals():
 
 
 TINY_OVERRIDES = [
-    "experiment=slalom", "slalom.task.k_max=3", "slalom.train_ks=[2]", "slalom.ks=[2,3]", "slalom.sensitivity_k=2",
+    "experiment=slalom_full", "slalom.task.k_max=3", "slalom.train_ks=[2]", "slalom.ks=[2,3]", "slalom.sensitivity_k=2",
     "slalom.eval_n=6", "slalom.reference_classes=8",
     "slalom.train_contexts=24", "slalom.heldout_contexts=6", "slalom.draws=2", "slalom.sigmas=[0.0,0.1]",
     "operator.steps=10", "slalom.planner.steps=60", "slalom.alignment_contexts=3", "slalom.progress=false",
@@ -254,6 +254,8 @@ TINY_OVERRIDES = [
     "slalom.methods.ibc_set.steps=3", "slalom.methods.ibc_set.samples=8", "slalom.models.ibc_set.negatives=8",
     "slalom.models.critic.candidates_per_context=16", "slalom.models.comp_critic.candidates_per_context=16",
     "slalom.models.comp_critic.hard_every=10", "slalom.models.comp_critic.hard_contexts=8",
+    *[f"slalom.methods.{m}.operator.steps=10" for m in ("settle_mse_set_comp", "settle_mdn_set_comp_x8",
+                                                        "settle_mdn_set_comp_x4", "settle_ddpm_set_comp_x4")],
 ]
 # name -> (stochastic?, reads any K?) of every default method
 METHODS = {"mse": (False, False), "mdn_best": (False, False), "mdn_sample": (True, False), "ddpm": (True, False),
@@ -261,7 +263,8 @@ METHODS = {"mse": (False, False), "mdn_best": (False, False), "mdn_sample": (Tru
            "settle_mse_analytic": (True, False), "mse_set": (False, True), "mdn_set_best": (False, True),
            "mdn_set_sample": (True, True), "ddpm_set": (True, True), "ddpm_set_best_x8": (True, True),
            "ibc_set": (True, True), "settle_mse_set_comp": (True, True), "settle_mdn_set_comp_x8": (True, True),
-           "settle_ddpm_set_comp_x4": (True, True), "settle_mdn_set_analytic_x8": (True, True)}
+           "settle_ddpm_set_comp_x4": (True, True), "settle_mdn_set_analytic_x8": (True, True),
+           "settle_mse_set_analytic": (True, True)}
 
 
 def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
@@ -286,9 +289,12 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     ms = saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]
     assert ms["multistart"]["starts"] == 8 and ms["validity"] <= ms["multistart"]["oracle_validity"]
     assert set(saved["sensitivity"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic",
-                                         "settle_mse_set_comp"}
-    assert set(saved["alignment"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_set_comp"}
+                                         "settle_mse_set_comp", "settle_mse_set_analytic"}
+    assert set(saved["alignment"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_set_comp",
+                                       "settle_mdn_set_comp_x8", "settle_ddpm_set_comp_x4"}
     assert saved["alignment"]["settle_mse_set_comp"]["all_steps"]["n_states"] == 3 * 10
+    assert saved["alignment"]["settle_mdn_set_comp_x8"]["all_steps"]["n_states"] == 3 * 8 * 10
+    assert saved["alignment"]["settle_mdn_set_comp_x8"]["step_size"]["L_p90"] > 0
     sweep = saved["compute_sweep"]
     assert [r["denoise_steps"] for r in sweep["ddpm_set"]] == [10, 50]
     assert [r["starts"] for r in sweep["ddpm_set_best_x8"]] == [1, 2]

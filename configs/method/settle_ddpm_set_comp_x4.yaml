@@ -7,4 +7,6 @@ constraint: comp_critic
 starts: 4
 sample_steps: 10
 operator:
+  lr: 0.002
+  steps: 100
   sigma: 0.0

@@ -6,4 +6,6 @@ proposal: mdn_set
 constraint: comp_critic
 starts: 4
 operator:
+  lr: 0.002
+  steps: 100
   sigma: 0.0

@@ -5,5 +5,7 @@ label: learned Settling (8 MDN-set starts + comp. critic)
 proposal: mdn_set
 constraint: comp_critic
 starts: 8
-operator:
+operator:                # lr: the trained critic's local Lipschitz constant L is ~450-600 at the sampler's starts (K = 6), the descent lemma needs lr < 2/L; the report checks lr L
+  lr: 0.002
+  steps: 100
   sigma: 0.0

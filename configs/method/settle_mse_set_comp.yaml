@@ -4,3 +4,6 @@ _target_: settling.methods.settling.Settling
 label: learned Settling (MSE set + comp. critic)
 proposal: mse_set
 constraint: comp_critic
+operator:
+  lr: 0.002
+  steps: 100

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 from settling import plots_slalom
-from settling.alignment import AlignmentRecorder, alignment_report
+from settling.alignment import AlignmentRecorder, alignment_report, local_lipschitz
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import require
 from settling.experiments.learned import alignment_lines
@@ -112,8 +112,10 @@ class SlalomMethods:
         return {n: m for n, m in self.methods.items() if isinstance(m, Settling)}
 
     def learned_settlers(self) -> dict:
-        """Single-start Settling methods on a learned constraint: the ones whose delta is measured."""
-        return {n: m for n, m in self.settlers().items() if is_learned(m.constraint)}
+        """Settling methods (single- and multi-start) that descend a learned constraint: the ones whose
+        delta and step size are measured."""
+        return {n: m for n, m in self.methods.items() if isinstance(m, (Settling, MultiStartSettling))
+                and is_learned(m.constraint) and m.cfg.steps > 0}
 
     def of_type(self, cls) -> dict:
         return {n: m for n, m in self.methods.items() if isinstance(m, cls)}
@@ -315,7 +317,9 @@ def compute_sweep(methods: SlalomMethods, s) -> dict:
 
 def measure_alignment(methods: SlalomMethods, s, name: str) -> dict:
     """delta of the learned total energy's gradient against the analytic energy's, along the run of the
-    single-start Settling method ``name``."""
+    Settling method ``name`` (every start of a multi-start method), on ``alignment_contexts`` contexts
+    of K = sensitivity_k; plus the step-size check: the learned energy's local Lipschitz constant L at
+    the initial states, against the descent lemma's lr < 2 / L (the exact-gradient case)."""
     ctx, _ = evaluation_contexts(s, s.sensitivity_k)
     ctx = ctx[torch.arange(min(s.alignment_contexts, len(ctx)))]
     method = methods.methods[name]
@@ -325,7 +329,19 @@ def measure_alignment(methods: SlalomMethods, s, name: str) -> dict:
     interior = (~methods.task.space.pin(ctx.start, ctx.goal).mask).double()
     rec = AlignmentRecorder(total, analytic.terms[0], interior, method.cfg.lr, lipschitz_iters=10)
     out = method.variant(step_hook=rec)(ctx, methods.generator_for(s.sensitivity_k)(name))
-    return alignment_report(rec.finish(out.info["state"], out.info["context"]))
+    settled = out.info.get("settled", out.info)
+    report = alignment_report(rec.finish(settled["state"], settled["context"]))
+    init, c = settled["init"][: s.alignment_contexts], settled["context"][torch.arange(min(s.alignment_contexts,
+                                                                                          len(settled["init"])))]
+    L = local_lipschitz(method.constraint, init, c, free=interior)
+    p50, p90 = float(L.median()), float(L.quantile(0.9))
+    report["step_size"] = {"lr": method.cfg.lr, "L_p50": p50, "L_p90": p90, "lr_times_L_p90": method.cfg.lr * p90,
+                           "stable": method.cfg.lr * p90 < 2.0}
+    if method.cfg.lr * p90 >= 2.0:
+        log.warning("slalom: %s: lr=%g but the learned energy's local Lipschitz constant is L=%.0f (p90) at its "
+                    "starts: lr L = %.2f >= 2, so descent is not guaranteed (the lemma needs lr < 2 / L = %.2g)",
+                    name, method.cfg.lr, p90, method.cfg.lr * p90, 2.0 / p90)
+    return report
 
 
 # --- the report -----------------------------------------------------------------------------------
@@ -375,8 +391,12 @@ def report(cfg, out_dir: Path, metrics: dict, examples: dict, methods: SlalomMet
                   f"{_fmt(r['p50'])} | {_fmt(r['p90'])} | {r['timing']['wall_ms_per_context']:.3f} |" for r in rows]
     rep.section(f"Compute sweep (K = {s.sensitivity_k}, first {s.sweep_contexts} contexts)", lines)
     for name, a in metrics.get("alignment", {}).items():
+        st = a["step_size"]
         rep.section(f"Gradient alignment of {methods.labels[name]}: learned total energy vs analytic energy "
-                    f"(K = {s.sensitivity_k})", alignment_lines(a))
+                    f"(K = {s.sensitivity_k})", alignment_lines(a) + [
+                        "", f"Step size: lr = {st['lr']:g}; the learned energy's local Lipschitz constant at the initial "
+                        f"states is L = {st['L_p50']:.3g} (median), {st['L_p90']:.3g} (p90): lr L = {st['lr_times_L_p90']:.2f} "
+                        f"({'below' if st['stable'] else 'NOT below'} the lemma's 2)."])
     lines = ["| Model | Steps | Seconds | Held-out | Reused |", "|---|---|---|---|---|"]
     for m, t in metrics["training"].items():
         held = ", ".join(f"{k} {v:.4g}" for k, v in (t.get("heldout") or {}).items())

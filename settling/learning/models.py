@@ -181,27 +181,57 @@ class CompositionalCritic(Energy):
       context is the sum of its obstacles' potentials, for any K, in any order.
     - psi: a learned path-quality term: softplus(a) * tension (sum |w_{n+1} - w_n|^2 (N - 1)) plus
       sum_n rho(segment n (N - 1)), rho a small MLP of each segment's (dx, dy).
-    Only (waypoint, obstacle) pairs inside the window are evaluated. Reads slalom's features
-    [x, y, r, mask] per obstacle.
+    Only (waypoint, obstacle) pairs that can fall inside the window are evaluated (on a spline state,
+    the run of waypoints within max_radius + reach of the obstacle in x). Reads slalom's features
+    [x, y, r, mask] per obstacle; a radius above ``max_radius`` is refused.
     """
 
     kind = "critic"
 
     def __init__(self, state: str = "spline", n_features: int = 24, hidden: int = 64, depth: int = 2,
-                 activation: str = "silu", n_waypoints: int = 64, n_knots: int | None = None, reach: float = 0.15,
-                 scale: float = 0.05, quality_hidden: int = 32):
+                 activation: str = "silu", n_waypoints: int = 64, n_knots: int | None = None, reach: float = 0.1,
+                 scale: float = 0.05, quality_hidden: int = 32, max_radius: float = 0.15):
         super().__init__()
         if activation in ("relu",):
             raise ValueError("the critic needs a smooth activation (silu, softplus, tanh, gelu)")
         self.hparams = dict(state=state, n_features=n_features, hidden=hidden, depth=depth, activation=activation,
                             n_waypoints=n_waypoints, n_knots=n_knots, reach=reach, scale=scale,
-                            quality_hidden=quality_hidden)
+                            quality_hidden=quality_hidden, max_radius=max_radius)
         self.space = make_state_space(state, n_waypoints, n_knots)
         self.state_dim = self.space.dim
         self.reach, self.scale = float(reach), float(scale)
         self.phi = mlp(4, 1, hidden, depth, activation)
+        self.max_radius = float(max_radius)
+        if self.space.fixed_x:   # waypoints per obstacle window: the widest obstacle (r <= max_radius) plus reach, each side
+            self.window = int(math.ceil(2 * (self.max_radius + self.reach) / (2.0 / (n_waypoints - 1)))) + 2
         self.rho = mlp(2, 1, quality_hidden, 2, activation)
         self.tension_weight = nn.Parameter(torch.zeros(()))
+
+    def _pairs(self, wp: torch.Tensor, c: torch.Tensor, r: torch.Tensor, real: torch.Tensor):
+        """(dx, dy, r, usable) of the (obstacle, waypoint) pairs that can fall inside the window.
+
+        On a spline state the waypoints' x is fixed, so the waypoints within r + reach of an obstacle
+        in x are known from the context alone: a fixed-size run of them per obstacle is gathered, and
+        nothing else is computed (about 4x fewer pairs than all of them, and no data-dependent
+        shapes). Otherwise every pair is used."""
+        B, N, _ = wp.shape
+        if self.space.fixed_x:
+            if bool((real & (r > self.max_radius)).any()):
+                raise Unsupported(f"the compositional critic was built for radii <= max_radius={self.max_radius}; "
+                                  f"these contexts have radius {float(r[real].max()):.3f}")
+            x = wp[0, :, 0]
+            dx_grid = (x[-1] - x[0]) / (N - 1)
+            first = torch.floor((c[..., 0] - r - self.reach - x[0]) / dx_grid).long()      # (B, K)
+            idx = first[..., None] + torch.arange(self.window, device=wp.device)            # (B, K, W)
+            inside = (idx >= 0) & (idx < N)
+            idx = idx.clamp(0, N - 1)
+            px = x[idx]
+            py = torch.gather(wp[..., 1], 1, idx.flatten(1)).reshape(idx.shape)
+            usable = inside & real[..., None]
+            return px - c[..., 0:1], py - c[..., 1:2], r[..., None].expand_as(px), usable
+        dx = wp[:, None, :, 0] - c[..., 0:1]                                                # (B, K, N)
+        dy = wp[:, None, :, 1] - c[..., 1:2]
+        return dx, dy, r[..., None].expand_as(dx), real[..., None].expand_as(dx)
 
     def obstacle_energy(self, wp: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         """(B,) sum over (waypoint, obstacle) pairs of w * phi, for waypoints (B, N, 2)."""
@@ -210,18 +240,14 @@ class CompositionalCritic(Energy):
             raise Unsupported(f"the compositional critic reads 4 features per obstacle; got {feats.shape[1]}")
         o = feats.reshape(B, -1, 4)
         c, r, real = o[..., :2], o[..., 2], o[..., 3] > 0
-        rel = wp[:, :, None, :] - c[:, None, :, :]                               # (B, N, K, 2)
-        d = torch.linalg.vector_norm(rel, dim=-1)                                # (B, N, K)
-        edge = d - r[:, None, :]
-        near = (edge < self.reach) & real[:, None, :]
-        b, _, k = torch.nonzero(near, as_tuple=True)
-        rel_n, d_n, e_n = rel[near], d[near], edge[near]
-        r_n = r[b, k]
-        x = torch.stack((rel_n[:, 0] / r_n, rel_n[:, 1] / r_n, e_n / self.scale, r_n / 0.1), -1)
-        u = (e_n.clamp(min=0.0) / self.reach).clamp(max=1.0)
-        w = (1 - u * u) ** 2                                                      # 1 inside, 0 at reach, C1
-        out = wp.new_zeros(B)
-        return out.index_add(0, b, w * self.phi(x).squeeze(-1))
+        rs = torch.where(real, r, torch.ones_like(r))                 # padding: any positive radius, masked below
+        dx, dy, rr, usable = self._pairs(wp, c, rs, real)
+        d = torch.sqrt(dx * dx + dy * dy + 1e-12)
+        edge = d - rr
+        x = torch.stack((dx / rr, dy / rr, edge / self.scale, rr / 0.1), -1)
+        u = (edge.clamp(min=0.0) / self.reach).clamp(max=1.0)
+        w = (1 - u * u) ** 2 * usable.to(wp.dtype)                     # 1 inside, 0 at reach (C1), 0 if unusable
+        return (w * self.phi(x).squeeze(-1)).flatten(1).sum(1)
 
     def quality(self, wp: torch.Tensor) -> torch.Tensor:
         n = wp.shape[1] - 1
@@ -269,8 +295,8 @@ class FreeStateModel(nn.Module):
         return out
 
     def encode(self, feats: torch.Tensor) -> torch.Tensor:
-        """Raw features (B, F) -> the encoded context (B, encoder.out_dim) the network reads."""
-        return self.encoder(feats.float())
+        """Raw features (B, F) -> the encoded context (B, encoder.out_dim) the network reads, in its dtype."""
+        return self.encoder(feats.to(next(self.net.parameters()).dtype))
 
     def feats(self, context) -> torch.Tensor:
         """The encoded context of a context (or of its raw features)."""

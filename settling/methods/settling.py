@@ -221,7 +221,7 @@ class MultiStartSettling(Method):
     stochastic = True
 
     def __init__(self, space: StateSpace, proposal, constraint, cfg, *, starts: int = 8,
-                 sample_steps: Optional[int] = None):
+                 sample_steps: Optional[int] = None, step_hook: Optional[Callable] = None):
         if int(starts) < 1:
             raise ConfigError(f"starts must be >= 1, got {starts}")
         if not hasattr(proposal, "sample"):
@@ -229,13 +229,19 @@ class MultiStartSettling(Method):
         if constraint is None:
             raise ConfigError("multi-start Settling selects by the energy: it needs a constraint")
         self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
-        self.settling = Settling(space, proposal, constraint, cfg)
+        self.settling = Settling(space, proposal, constraint, cfg, step_hook=step_hook)
         self.cfg = self.settling.cfg
 
-    def variant(self, *, starts: Optional[int] = None, sample_steps: Optional[int] = None, **operator):
+    @property
+    def constraint(self):
+        return self.settling.constraint
+
+    def variant(self, *, starts: Optional[int] = None, sample_steps: Optional[int] = None,
+                step_hook: Optional[Callable] = None, **operator):
         return MultiStartSettling(self.space, self.sampler, self.settling.constraint, replace(self.cfg, **operator),
                                   starts=self.starts if starts is None else starts,
-                                  sample_steps=self.sample_steps if sample_steps is None else sample_steps)
+                                  sample_steps=self.sample_steps if sample_steps is None else sample_steps,
+                                  step_hook=step_hook)
 
     def __call__(self, context, generator: Optional[torch.Generator] = None) -> MethodOutput:
         B, N = len(context), self.starts
@@ -253,7 +259,8 @@ class MultiStartSettling(Method):
         paths = out.paths.reshape(B, N, *out.paths.shape[1:])
         state = out.info["state"][rows]
         info = {"state": state, "start": s0[rows], "energy": final.reshape(B, N), "picked": pick,
-                "all_paths": paths, "all_diverged": out.diverged.reshape(B, N), "context": context}
+                "all_paths": paths, "all_diverged": out.diverged.reshape(B, N), "context": context,
+                "all_starts": s0, "settled": out.info}
         per_start = out.net_evals + (1.0 if is_learned(self.settling.constraint) else 0.0)
         return MethodOutput(out.paths[rows], out.diverged[rows], net_evals=N * per_start,
                             grad_evals=N * out.grad_evals, info=info)

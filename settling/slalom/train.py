@@ -193,7 +193,7 @@ def critic_pairs(split: Split, s, rng: np.random.Generator, c) -> dict:
 def build_critic(c, s):
     if c.type == "comp_critic":
         return CompositionalCritic(hidden=c.hidden, depth=c.depth, reach=c.reach, scale=c.scale,
-                                   quality_hidden=c.quality_hidden, **_space_kwargs(s))
+                                   quality_hidden=c.quality_hidden, max_radius=c.max_radius, **_space_kwargs(s))
     return MLPCritic(hidden=c.hidden, depth=c.depth, **_space_kwargs(s))
 
 
