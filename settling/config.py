@@ -241,6 +241,8 @@ class SlalomPareto:
     ddpm_steps: List[int] = field(default_factory=lambda: [10, 25, 50, 100, 200])   # DDPM denoising steps
     starts: List[int] = field(default_factory=lambda: [1, 2, 4, 8])                  # multi-start and best-of-N
     settle_fractions: List[float] = field(default_factory=lambda: [0.125, 0.25, 0.5, 1.0])   # x operator.steps
+    # (starts, steps) of multi-start Settling at small budgets, to compare at <= 1/5 of DDPM's evaluations
+    small: List[List[int]] = field(default_factory=lambda: [[1, 4], [1, 8], [2, 4]])
 
 
 @dataclass
@@ -253,6 +255,7 @@ class SlalomConfig:
     eval_first_seed: int = 0
     eval_seed_stride: int = 100000     # K = k uses seeds eval_first_seed + k * stride + (0 .. eval_n - 1)
     eval_n: int = 500
+    eval_n_crowded: Optional[int] = 300   # contexts per K for K >= task.crowded_from (None: eval_n)
     train_seed: int = 0
     train_contexts: int = 3000
     heldout_contexts: int = 200

@@ -245,7 +245,7 @@ TINY_OVERRIDES = [
     "operator.steps=10", "slalom.planner.steps=60", "slalom.alignment_contexts=3", "slalom.progress=false",
     "slalom.train_tensorboard=false", "tensorboard=false", "figures.formats=[png]",
     "slalom.sweep_contexts=4", "slalom.pareto.ddpm_steps=[10,50]", "slalom.pareto.starts=[1,2]",
-    "slalom.pareto.settle_fractions=[0.5,1.0]",
+    "slalom.pareto.settle_fractions=[0.5,1.0]", "slalom.pareto.small=[[1,2]]",
     *[f"slalom.models.{m}.steps=20" for m in ("mse", "critic", "mdn", "ddpm", "mse_set", "mdn_set", "ddpm_set",
                                              "comp_critic")],
     "slalom.models.ddpm.diffusion_steps=50", "slalom.models.ddpm_set.diffusion_steps=50",
@@ -284,7 +284,9 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
                 continue
             assert r["n"] == 6 and 0 <= r["wilson95"][0] <= r["validity"] <= r["wilson95"][1] <= 1
             assert r["net_evals_per_context"] >= 1
-            if stochastic:
+            if "multistart" in r:
+                assert r["multistart"]["starts"] in (4, 8) and "coverage" not in r
+            elif stochastic:
                 assert r["coverage"]["draws"] == 2
     ms = saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]
     assert ms["multistart"]["starts"] == 8 and ms["validity"] <= ms["multistart"]["oracle_validity"]

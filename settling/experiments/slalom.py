@@ -75,6 +75,7 @@ def check_slalom_config(s) -> None:
     require(s.reference_classes >= 1, "slalom.reference_classes", ">= 1", s.reference_classes)
     require(s.planner.max_classes >= 1, "slalom.planner.max_classes", ">= 1", s.planner.max_classes)
     require(s.eval_n >= 1, "slalom.eval_n", ">= 1", s.eval_n)
+    require(s.eval_n_crowded is None or s.eval_n_crowded >= 1, "slalom.eval_n_crowded", "null or >= 1", s.eval_n_crowded)
     require(s.train_contexts >= 1, "slalom.train_contexts", ">= 1", s.train_contexts)
     require(s.heldout_contexts >= 1, "slalom.heldout_contexts", ">= 1", s.heldout_contexts)
     require(s.draws >= 1, "slalom.draws", ">= 1", s.draws)
@@ -208,10 +209,10 @@ def run(cfg, out_dir: Path) -> dict:
         rows, raw = run_methods(task, methods.methods, ctx, generator=methods.generator_for(k))
         for name, r in rows.items():
             if "n/a" not in r:
-                if methods.methods[name].stochastic and s.draws > 1:
-                    r["coverage"] = coverage(methods, name, ctx, k, s, raw[name], row["demo_classes_mean"])
-                if isinstance(methods.methods[name], MultiStartSettling):
+                if isinstance(methods.methods[name], MultiStartSettling):   # its starts are its draws
                     r["multistart"] = multistart_diagnostics(task, raw[name], ctx)
+                elif methods.methods[name].stochastic and s.draws > 1:
+                    r["coverage"] = coverage(methods, name, ctx, k, s, raw[name], row["demo_classes_mean"])
                 if k == max(s.ks):
                     examples[name] = raw[name]["waypoints"][: s.examples]
             row["methods"][name] = r
@@ -307,6 +308,8 @@ def compute_sweep(methods: SlalomMethods, s) -> dict:
             if n_steps != method.cfg.steps:
                 rows.append(_point(methods, method.variant(steps=n_steps), ctx, gen(name), starts=method.starts,
                                    steps=n_steps))
+        for n, n_steps in p.small:
+            rows.append(_point(methods, method.variant(starts=n, steps=n_steps), ctx, gen(name), starts=n, steps=n_steps))
         out[name] = sorted(rows, key=lambda r: r["net_evals_per_context"])
     for name, method in methods.of_type(DDPMSample).items():
         T = method.model.T
@@ -379,6 +382,22 @@ def report(cfg, out_dir: Path, metrics: dict, examples: dict, methods: SlalomMet
         rep.section(f"Slalom K = {k}", lines)
         rep.scalars(f"slalom_k{k}", {n: {"validity": r["validity"], "length_p50": r["length_ratio_valid"]["p50"] or float("nan")}
                                      for n, r in row["methods"].items() if "n/a" not in r})
+    ks = list(metrics["per_k"])
+    names = list(metrics["per_k"][ks[0]]["methods"])
+    lines = [f"Trained on K = {', '.join(map(str, s.train_ks))}. Each cell: valid / contexts, and length / shortest "
+             "(median, p90) of the valid paths; n/a: the method cannot represent that K (its reason is in the K table).", "",
+             "| Method | " + " | ".join(f"K = {k}" for k in ks) + " |", "|---|" + "---|" * len(ks)]
+    for name in names:
+        cells = []
+        for k in ks:
+            r = metrics["per_k"][k]["methods"][name]
+            if "n/a" in r:
+                cells.append("n/a")
+            else:
+                q = r["length_ratio_valid"]
+                cells.append(f"{r['valid']}/{r['n']} ({_fmt(q['p50'], '.3f')}, {_fmt(q['p90'], '.3f')})")
+        lines.append(f"| {methods.labels[name]} | " + " | ".join(cells) + " |")
+    rep.section("Validity against K", lines)
     lines = ["| Method | sigma | Valid | Length p50 | Length p90 |", "|---|---|---|---|---|"]
     for name, rows in metrics["sensitivity"].items():
         lines += [f"| {methods.labels[name]} | {r['sigma']:.2f} | {r['validity']:.3f} | {_fmt(r['p50'])} | {_fmt(r['p90'])} |" for r in rows]

@@ -72,9 +72,11 @@ def training_set(s, *, progress: bool = True) -> tuple[dict, Path]:
 
 
 def evaluation_set(s, k: int, *, progress: bool = True) -> tuple[SlalomContext, dict]:
-    """The evaluation contexts for K = k (seeds ``eval_first_seed + k * eval_seed_stride + i``), and
+    """The evaluation contexts for K = k (seeds ``eval_first_seed + k * eval_seed_stride + i``, i < eval_n,
+    or < min(eval_n, eval_n_crowded) for a crowded K), and
     their reference demonstrations (for the shortest valid path; never used in training)."""
-    seeds = list(range(s.eval_first_seed + k * s.eval_seed_stride, s.eval_first_seed + k * s.eval_seed_stride + s.eval_n))
+    n = s.eval_n if k < s.task.crowded_from or s.eval_n_crowded is None else min(s.eval_n, s.eval_n_crowded)
+    seeds = list(range(s.eval_first_seed + k * s.eval_seed_stride, s.eval_first_seed + k * s.eval_seed_stride + n))
     planner = PlannerConfig(**{**_plain(s.planner), "max_classes": int(s.reference_classes)})
     spec = {"task": _plain(s.task), "planner": _plain(planner), "k": k, "seeds": [seeds[0], len(seeds)]}
 
