@@ -277,7 +277,7 @@ class SlalomConfig:
     sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2, 0.3])   # tie-break sensitivity
     sensitivity_k: int = 6
     examples: int = 4                  # contexts drawn in the example figure
-    alignment_contexts: int = 100      # contexts of K = sensitivity_k on which delta is measured
+    alignment_contexts: int = 100      # paths (contexts x starts) of K = sensitivity_k on which delta is measured
     sweep_contexts: int = 200          # contexts of K = sensitivity_k the compute sweep runs on
     pareto: SlalomPareto = field(default_factory=SlalomPareto)
 

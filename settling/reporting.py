@@ -88,11 +88,13 @@ FIGURE_INDEX: dict[str, tuple[str | None, str, str]] = {
                            "accuracy, top-2 margin and per-item branches with a real sentence encoder (measured)",
                            "where the settled margin switches sign, and the bootstrap interval of the median switch"),
     # experiment=slalom (section 8, many modes)
-    "validity_vs_k": (None, "validity of every method against the number of obstacles K, Wilson 95% bars",
-                      "which methods keep validity as the number of modes grows"),
-    "validity_vs_compute": (None, "validity against network evaluations per context at the largest K",
-                            "the dashed curves: what more settling steps buy; coincident methods are offset"),
-    "examples": (None, "each method's path on a few evaluation contexts (solid: valid, dashed: invalid)",
+    "validity_vs_k": (None, "validity of every method against the number of obstacles K, Wilson 95% bars; "
+                            "the training K's shaded",
+                      "which methods keep validity beyond the K's they were trained on"),
+    "validity_vs_compute": (None, "validity against network evaluations per context at K = sensitivity_k; the "
+                                  "compute sweep (steps, starts, denoising steps) as curves",
+                            "where each curve flattens, and which lies above which at equal compute"),
+    "examples": (None, "each method's path on a few evaluation contexts of the largest K (solid: valid, dashed: invalid)",
                  "where the mean-seeking proposal cuts through obstacles and the settled paths do not"),
     # experiment=bench
     "bench": (None, "settle() throughput and peak memory against the batch size",

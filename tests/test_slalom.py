@@ -295,7 +295,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     assert set(saved["alignment"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_set_comp",
                                        "settle_mdn_set_comp_x8", "settle_ddpm_set_comp_x4"}
     assert saved["alignment"]["settle_mse_set_comp"]["all_steps"]["n_states"] == 3 * 10
-    assert saved["alignment"]["settle_mdn_set_comp_x8"]["all_steps"]["n_states"] == 3 * 8 * 10
+    assert saved["alignment"]["settle_mdn_set_comp_x8"]["all_steps"]["n_states"] == 1 * 8 * 10   # ceil(3 / 8) contexts
     assert saved["alignment"]["settle_mdn_set_comp_x8"]["step_size"]["L_p90"] > 0
     sweep = saved["compute_sweep"]
     assert [r["denoise_steps"] for r in sweep["ddpm_set"]] == [10, 50]
@@ -309,12 +309,14 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     # A second run reuses the trained models, also when only the evaluated K's change, and refuses them
     # once their config changes.
     models = tmp_path / "run" / "models"
+    some = ["mse", "mdn_sample", "settle_mdn_set_comp_x8", "ibc_set"]
     again = evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}",
-                                                           f"slalom.models_dir={models}", "slalom.ks=[3,2]"]),
-                     tmp_path / "run2")
+                                                           f"slalom.models_dir={models}", "slalom.ks=[3,2]",
+                                                           f"slalom.run=[{','.join(some)}]"]), tmp_path / "run2")
+    assert set(again["training"]) == {"mse", "mdn", "mdn_set", "comp_critic", "ibc_set"}
     assert all(t["reused"] for t in again["training"].values())
     for k in ("2", "3"):
-        for name in METHODS:
+        for name in some:
             a, b = again["per_k"][k]["methods"][name], saved["per_k"][k]["methods"][name]
             assert a.get("valid") == b.get("valid") and a.get("n/a") == b.get("n/a")
     from settling.checkpoints import CheckpointError

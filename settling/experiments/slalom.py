@@ -15,10 +15,11 @@ here knows one method from another beyond "is it a Settling method" for the swee
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 from settling import plots_slalom
 from settling.alignment import AlignmentRecorder, alignment_report, local_lipschitz
@@ -166,6 +167,8 @@ def train_models(s, task: SlalomTask, data: dict, models_dir: Path, operator) ->
 
             def settler(critic, m=m, mining=mining, components=components):
                 return build_method(mining, s.methods[mining], {**components, m: critic}, task.space, operator)
+            settler.record = {"method": mining, "spec": OmegaConf.to_container(s.methods[mining], resolve=True),
+                              "operator": asdict(operator)}
         model, res = load_or_train(m, s, data, models_dir / m, settler=settler)
         for p in model.parameters():
             p.requires_grad_(False)
@@ -324,8 +327,9 @@ def measure_alignment(methods: SlalomMethods, s, name: str) -> dict:
     of K = sensitivity_k; plus the step-size check: the learned energy's local Lipschitz constant L at
     the initial states, against the descent lemma's lr < 2 / L (the exact-gradient case)."""
     ctx, _ = evaluation_contexts(s, s.sensitivity_k)
-    ctx = ctx[torch.arange(min(s.alignment_contexts, len(ctx)))]
     method = methods.methods[name]
+    per_context = getattr(method, "starts", 1)          # a multi-start method: alignment_contexts paths in all
+    ctx = ctx[torch.arange(min(max(1, -(-s.alignment_contexts // per_context)), len(ctx)))]
     analytic = methods.components["analytic"]
     lam = method.cfg.lam_anchor
     total = analytic if lam == 0 else EnergySum([analytic, ProposalAnchor(lam)])

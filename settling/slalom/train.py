@@ -75,7 +75,9 @@ class Split:
         return Demonstrations(self.ctx, self.states, self.ci, length=self.length, code=self.code)
 
 
-def _cfg(s, method: str, model_kw: dict):
+def _cfg(s, method: str, model_kw: dict, mining: dict | None = None):
+    """The config a model's checkpoint records (and is reused under): its own block, the task, the
+    planner, the training data, and for a critic with hard negatives the mining method and operator."""
     m = s.models[method]
     trainer = {"steps": m.steps, "batch_size": m.batch_size, "lr": m.lr, "progress": s.progress,
                "log_every": 50, "eval_every": max(1, m.steps // 4), "figure_every": 10 ** 9,
@@ -83,11 +85,12 @@ def _cfg(s, method: str, model_kw: dict):
     return OmegaConf.create({"name": f"slalom_{method}", "seed": s.train_seed, "tensorboard": s.train_tensorboard,
                              "model": model_kw, "trainer": trainer, "method": m, "task": s.task, "planner": s.planner,
                              "data": {"train_contexts": s.train_contexts, "heldout_contexts": s.heldout_contexts,
-                                      "ks": list(s.train_ks), "train_seed": s.train_seed}})
+                                      "ks": list(s.train_ks), "train_seed": s.train_seed},
+                             **({"mining": mining} if mining else {})})
 
 
-def _fit(model, method, s, loss, evaluate, out_dir, extra_state=None):
-    cfg = _cfg(s, method, dict(model.hparams))
+def _fit(model, method, s, loss, evaluate, out_dir, extra_state=None, mining=None):
+    cfg = _cfg(s, method, dict(model.hparams), mining)
     torch.manual_seed(s.train_seed)
     result = fit(model, loss, cfg, Path(out_dir), evaluate=evaluate, figures=lambda: {}, extra_state=extra_state,
                  meta={"kind": model.kind, "method": method, "state_dim": model.state_dim})
@@ -227,7 +230,13 @@ def train_critic(name: str, s, data, out_dir, settler=None):
     def evaluate():
         return {"ranking_accuracy": ranking_accuracy(model, held), "last_mined_bad": hard["mined"]}
 
-    return _fit(model, name, s, loss, evaluate, out_dir, extra_state=hard)
+    return _fit(model, name, s, loss, evaluate, out_dir, extra_state=hard, mining=_mining_record(c, settler))
+
+
+def _mining_record(c, settler):
+    """What a critic's mined negatives depend on beyond its own block: ``settler.record`` (the mining
+    method's spec and operator), recorded in its checkpoint so a changed mining method is not reused."""
+    return getattr(settler, "record", None) if c.hard_negatives else None
 
 
 def load_or_train(method: str, s, data, out_dir, settler=None) -> tuple[torch.nn.Module, dict]:
@@ -243,7 +252,8 @@ def load_or_train(method: str, s, data, out_dir, settler=None) -> tuple[torch.nn
         payload = read_checkpoint(ckpt, model_cls.kind)      # a damaged or foreign file: one line
         if not payload.get("meta", {}).get("final"):
             raise CheckpointError(f"{ckpt} is an unfinished {method} run; delete it or point slalom.models_dir elsewhere")
-        probe = _cfg(s, method, payload["hparams"])
+        probe = _cfg(s, method, payload["hparams"], _mining_record(s.models[method], settler)
+                     if kind in CRITIC_TYPES else None)
         changed = _config_changes(payload["config"], OmegaConf.to_container(probe, resolve=True))
         if changed:
             raise CheckpointError(f"{ckpt} was trained with a different config ({'; '.join(changed)}); "
