@@ -261,6 +261,7 @@ class SlalomConfig:
     heldout_contexts: int = 200
     cache_dir: str = "data/cache"
     models_dir: Optional[str] = None   # reuse checkpoints trained there under the same config (None: <run>/models)
+    train_workers: int = 2             # models without a critic's dependencies train in this many processes at once
     progress: bool = True
     train_tensorboard: bool = True     # TensorBoard curves of every model's training, in <models_dir>/<model>/tb
     models: SlalomModels = field(default_factory=SlalomModels)     # what each learned model is and how it trains

@@ -102,3 +102,19 @@ def test_one_start_is_settling_from_one_sample():
     s0, _ = method.sampler.sample(ctx, torch.Generator().manual_seed(2))
     ref = Settling(method.space, method.sampler, energy, method.cfg).relax(s0, ctx, torch.Generator())
     torch.testing.assert_close(out.paths, ref.paths)
+
+
+def test_harness_reports_a_flat_model_beyond_its_slots_as_na_with_the_reason():
+    from settling.harness import run_methods
+    from settling.learning.models import MLPProposal
+    from settling.methods.samplers import ProposalOnly
+    from settling.tasks.slalom import SlalomTask
+    task = SlalomTask(T, PlannerConfig())
+    torch.manual_seed(0)
+    flat = ProposalOnly(task.space, MLPProposal(n_features=24, hidden=8, depth=1, **SPACE).eval())
+    sets = ProposalOnly(task.space, MLPProposal(n_features=24, hidden=8, depth=1, encoder="set", encoder_width=8,
+                                                **SPACE).eval())
+    ctx = make_slalom_contexts(range(3), 8, T)
+    rows, raw = run_methods(task, {"flat": flat, "set": sets}, ctx)
+    assert "6 obstacle slots" in rows["flat"]["n/a"] and "flat" not in raw
+    assert rows["set"]["n"] == 3 and "n/a" not in rows["set"]

@@ -74,6 +74,7 @@ def check_slalom_config(s) -> None:
         require(len(ks) > 0 and all(1 <= k <= s.task.k_max for k in ks), f"slalom.{key}",
                 f"a non-empty list of values in 1..slalom.task.k_max={s.task.k_max}", ks)
     require(s.reference_classes >= 1, "slalom.reference_classes", ">= 1", s.reference_classes)
+    require(s.train_workers >= 1, "slalom.train_workers", ">= 1", s.train_workers)
     require(s.planner.max_classes >= 1, "slalom.planner.max_classes", ">= 1", s.planner.max_classes)
     require(s.eval_n >= 1, "slalom.eval_n", ">= 1", s.eval_n)
     require(s.eval_n_crowded is None or s.eval_n_crowded >= 1, "slalom.eval_n_crowded", "null or >= 1", s.eval_n_crowded)
@@ -158,6 +159,7 @@ def train_models(s, task: SlalomTask, data: dict, models_dir: Path, operator) ->
                    if c in trainable and c not in needed and c != critic]
     needed.sort(key=lambda m: is_critic(s, m))
     models, training = {}, {}
+    fresh = train_in_parallel(s, [m for m in needed if not is_critic(s, m)], models_dir)
     for m in needed:
         log.info("slalom: %s: training (or reusing) in %s", m, models_dir / m)
         settler = None
@@ -170,11 +172,38 @@ def train_models(s, task: SlalomTask, data: dict, models_dir: Path, operator) ->
             settler.record = {"method": mining, "spec": OmegaConf.to_container(s.methods[mining], resolve=True),
                               "operator": asdict(operator)}
         model, res = load_or_train(m, s, data, models_dir / m, settler=settler)
+        res = fresh.get(m, res)                 # trained by a worker just now: its metrics, not "reused"
         for p in model.parameters():
             p.requires_grad_(False)
         models[m] = model
         training[m] = {k: res.get(k) for k in ("train_seconds", "steps", "heldout", "reused", "checkpoint")}
     return models, training
+
+
+def _train_worker(name: str, s_plain: dict, models_dir: str) -> dict:
+    """One model, in a worker process: one torch thread, no progress bar."""
+    torch.set_num_threads(1)
+    s = OmegaConf.create(s_plain)
+    data, _ = training_set(s, progress=False)
+    _, res = load_or_train(name, s, data, Path(models_dir) / name)
+    return res
+
+
+def train_in_parallel(s, names: list, models_dir: Path) -> dict:
+    """Train the models ``names`` that are not trained yet in ``slalom.train_workers`` processes at once
+    (each at one torch thread, as the serial path is too, so the weights do not depend on the number of
+    workers). Returns {name: train metrics} of those it trained; the caller then loads them."""
+    todo = [m for m in names if not (models_dir / m / "checkpoints" / "last.pt").exists()]
+    if s.train_workers <= 1 or len(todo) <= 1:
+        return {}
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+    plain = OmegaConf.to_container(s, resolve=True)
+    plain["progress"] = False
+    log.info("slalom: training %s in %d worker processes", ", ".join(todo), min(s.train_workers, len(todo)))
+    with ProcessPoolExecutor(max_workers=min(s.train_workers, len(todo)), mp_context=mp.get_context("spawn")) as pool:
+        futures = {m: pool.submit(_train_worker, m, plain, str(models_dir)) for m in todo}
+        return {m: f.result() for m, f in futures.items()}
 
 
 def evaluation_contexts(s, k: int):

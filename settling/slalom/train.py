@@ -81,7 +81,7 @@ def _cfg(s, method: str, model_kw: dict, mining: dict | None = None):
     m = s.models[method]
     trainer = {"steps": m.steps, "batch_size": m.batch_size, "lr": m.lr, "progress": s.progress,
                "log_every": 50, "eval_every": max(1, m.steps // 4), "figure_every": 10 ** 9,
-               "ckpt_every": max(1, m.steps // 4), "threads": None, "weight_decay": 0.0, "resume": False}
+               "ckpt_every": max(1, m.steps // 4), "threads": 1, "weight_decay": 0.0, "resume": False}
     return OmegaConf.create({"name": f"slalom_{method}", "seed": s.train_seed, "tensorboard": s.train_tensorboard,
                              "model": model_kw, "trainer": trainer, "method": m, "task": s.task, "planner": s.planner,
                              "data": {"train_contexts": s.train_contexts, "heldout_contexts": s.heldout_contexts,
