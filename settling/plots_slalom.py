@@ -75,9 +75,13 @@ def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
     xs = _spread(pts)
     for i, name in enumerate(names):
         if name in sweep and sweep[name]:
+            # every sweep point as a dot, and the method's frontier (the best validity at or below each
+            # compute) as the line: a sweep over starts and steps is not one monotone curve
             curve = sorted(sweep[name], key=lambda p: max(p["net_evals_per_context"], p["grad_evals_per_context"], 1))
-            ax.plot([max(p["net_evals_per_context"], p["grad_evals_per_context"], 1) for p in curve],
-                    [p["validity"] for p in curve], "--", color=f"C{i % 10}", lw=1, alpha=0.8)
+            cx = [max(p["net_evals_per_context"], p["grad_evals_per_context"], 1) for p in curve]
+            cy = np.maximum.accumulate([p["validity"] for p in curve])
+            ax.scatter(cx, [p["validity"] for p in curve], color=f"C{i % 10}", s=8, alpha=0.7, zorder=2)
+            ax.step(cx, cy, "--", where="post", color=f"C{i % 10}", lw=1, alpha=0.8)
         ax.scatter([xs[i]], [pts[i][1]], color=f"C{i % 10}", marker=MARKERS[i % len(MARKERS)], s=45, zorder=3,
                    edgecolors="k", linewidths=0.4, label=labels[name][0])
     shared = Counter((round(x, 6), round(y, 3)) for x, y in pts)
@@ -93,7 +97,7 @@ def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
     ax.set_ylabel(f"validity at K = {k}")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3, which="both")
-    ax.plot([], [], "--", color="0.4", lw=1, label="compute sweep (steps, starts or denoising steps)")
+    ax.plot([], [], "--", color="0.4", lw=1, label="compute sweep: its points, and the best validity up to each compute")
     ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     return fig

@@ -417,7 +417,8 @@ class DDPM(FreeStateModel):
         for i, t in enumerate(ts):
             t_prev = ts[i + 1] if i + 1 < len(ts) else 0
             ab, ab_prev = self.alpha_bar[t], self.alpha_bar[t_prev]
-            beta = (1 - ab / ab_prev).clamp(max=0.999)
+            # consecutive steps use the schedule's own beta_t (computed in float64), as the full sampler always did
+            beta = self.beta[t - 1] if t_prev == t - 1 else (1 - ab / ab_prev).clamp(max=0.999)
             tt = torch.full((h.shape[0],), t, dtype=torch.long)
             mean = (z - beta / (1 - ab).sqrt() * self.eps(z, tt, h)) / (1 - beta).sqrt()
             if t_prev > 0:
