@@ -272,7 +272,7 @@ class SlalomConfig:
     # experiment=slalom_full adds the flat-MLP versions of the baselines and of Settling.
     run: List[str] = field(default_factory=lambda: [
         "mse_set", "mdn_set_best", "mdn_set_sample", "ddpm_set", "ddpm_set_best_x8", "ibc_set",
-        "settle_mse_set_comp", "settle_mdn_set_comp_x8", "settle_ddpm_set_comp_x4",
+        "settle_mse_set_comp", "settle_mdn_set_comp_x8", "settle_mdn_set_comp_x16", "settle_ddpm_set_comp_x4",
         "settle_mse_set_analytic", "settle_mdn_set_analytic_x8"])
     draws: int = 4                     # repeated draws per context for the class coverage of stochastic methods
     sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2, 0.3])   # tie-break sensitivity

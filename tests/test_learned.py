@@ -298,7 +298,9 @@ def test_eval_config_composes_with_each_experiment(compose_cfg, experiment):
     cfg = compose_cfg("eval", [f"experiment={experiment}"])
     runner = instantiate(cfg.runner)
     assert callable(runner)
-    assert runner.func.__module__ == f"settling.experiments.{experiment}" and runner.func.__name__ == "run"
+    module = {"slalom_full": "slalom"}.get(experiment, experiment)     # a variant of the slalom experiment
+    assert runner.func.__module__ == f"settling.experiments.{module}" and runner.func.__name__ == "run"
+    assert cfg.name == experiment
 
 
 @pytest.mark.parametrize("name, cls", [("train_proposal", MLPProposal), ("train_critic", MLPCritic)])

@@ -254,7 +254,7 @@ TINY_OVERRIDES = [
     "slalom.methods.ibc_set.steps=3", "slalom.methods.ibc_set.samples=8", "slalom.models.ibc_set.negatives=8",
     "slalom.models.critic.candidates_per_context=16", "slalom.models.comp_critic.candidates_per_context=16",
     "slalom.models.comp_critic.hard_every=10", "slalom.models.comp_critic.hard_contexts=8",
-    *[f"slalom.methods.{m}.operator.steps=10" for m in ("settle_mse_set_comp", "settle_mdn_set_comp_x8",
+    *[f"slalom.methods.{m}.operator.steps=10" for m in ("settle_mse_set_comp", "settle_mdn_set_comp_x8", "settle_mdn_set_comp_x16",
                                                         "settle_mdn_set_comp_x4", "settle_ddpm_set_comp_x4")],
 ]
 # name -> (stochastic?, reads any K?) of every default method
@@ -264,7 +264,7 @@ METHODS = {"mse": (False, False), "mdn_best": (False, False), "mdn_sample": (Tru
            "mdn_set_sample": (True, True), "ddpm_set": (True, True), "ddpm_set_best_x8": (True, True),
            "ibc_set": (True, True), "settle_mse_set_comp": (True, True), "settle_mdn_set_comp_x8": (True, True),
            "settle_ddpm_set_comp_x4": (True, True), "settle_mdn_set_analytic_x8": (True, True),
-           "settle_mse_set_analytic": (True, True)}
+           "settle_mse_set_analytic": (True, True), "settle_mdn_set_comp_x16": (True, True)}
 
 
 def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
@@ -285,7 +285,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
             assert r["n"] == 6 and 0 <= r["wilson95"][0] <= r["validity"] <= r["wilson95"][1] <= 1
             assert r["net_evals_per_context"] >= 1
             if "multistart" in r:
-                assert r["multistart"]["starts"] in (4, 8) and "coverage" not in r
+                assert r["multistart"]["starts"] in (4, 8, 16) and "coverage" not in r
             elif stochastic:
                 assert r["coverage"]["draws"] == 2
     ms = saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]
@@ -293,7 +293,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     assert set(saved["sensitivity"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic",
                                          "settle_mse_set_comp", "settle_mse_set_analytic"}
     assert set(saved["alignment"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_set_comp",
-                                       "settle_mdn_set_comp_x8", "settle_ddpm_set_comp_x4"}
+                                       "settle_mdn_set_comp_x8", "settle_mdn_set_comp_x16", "settle_ddpm_set_comp_x4"}
     assert saved["alignment"]["settle_mse_set_comp"]["all_steps"]["n_states"] == 3 * 10
     assert saved["alignment"]["settle_mdn_set_comp_x8"]["all_steps"]["n_states"] == 1 * 8 * 10   # ceil(3 / 8) contexts
     assert saved["alignment"]["settle_mdn_set_comp_x8"]["step_size"]["L_p90"] > 0

@@ -21,6 +21,7 @@ defaults:
   - /method@slalom.methods.settle_mse_set_comp: settle_mse_set_comp
   - /method@slalom.methods.settle_mdn_set_comp_x4: settle_mdn_set_comp_x4
   - /method@slalom.methods.settle_mdn_set_comp_x8: settle_mdn_set_comp_x8
+  - /method@slalom.methods.settle_mdn_set_comp_x16: settle_mdn_set_comp_x16
   - /method@slalom.methods.settle_ddpm_set_comp_x4: settle_ddpm_set_comp_x4
   - /method@slalom.methods.settle_mdn_set_analytic_x8: settle_mdn_set_analytic_x8
   - /method@slalom.methods.settle_mse_set_analytic: settle_mse_set_analytic

@@ -41,10 +41,16 @@ log = get_logger(__name__)
 # The config blocks this experiment reads: metrics.json records these (and the common keys) only.
 CONFIG_BLOCKS = ("slalom", "operator", "figures")
 
-# Departures from the paper's form, each with its switch. Measured on a reduced run: default training
-# (3,000 contexts, every model at its default steps), evaluation on the first 200 contexts of each K
+# Departures from the paper's form, each with its switch. The first two were measured in the previous
+# revision with the flat models (now experiment=slalom_full) on a reduced run: default training (3,000
+# contexts, every model at its default steps), evaluation on the first 200 contexts of each K
 # (slalom.eval_n=200), methods mse, settle_mse_critic and settle_mse_analytic only, threads=1.
 NOTES = {
+    "multi_start": (
+        "The paper's Settling starts from one proposal. MultiStartSettling settles N samples of a mode-preserving "
+        "model and keeps the lowest final energy of the learned critic (no validity oracle); with N = 1 it is "
+        "single-start Settling from one sample. The paper's single-start form from the MSE proposal is reported "
+        "beside it (settle_mse_set_comp)."),
     "lam_anchor": (
         "The slalom operator has lam_anchor = 0 (configs/experiment/slalom.yaml), so its total energy has no "
         "anchor term at all; the paper's E_total has lam_p |s - pi(c)|^2. operator.lam_anchor=0.05 (the paper "
