@@ -15,12 +15,12 @@ from settling.tasks.slalom import (
     certificate_paths,
     class_init_paths,
     clearances,
+    geometry,
     homotopy_class,
     is_valid,
     make_slalom_contexts,
     path_length,
     plan_demonstrations,
-    geometry,
     shortest_classes,
     task_space,
 )
@@ -99,7 +99,7 @@ def test_early_stop_changes_no_path_that_keeps_moving():
     ctx = make_slalom_contexts(range(6), 3, t)
     space = task_space(t)
     from settling.operator import settle
-    from settling.tasks.slalom import START, GOAL, analytic_energy, settle_early_stop
+    from settling.tasks.slalom import GOAL, START, analytic_energy, settle_early_stop
     s0 = space.encode(class_init_paths(ctx, torch.zeros(6, dtype=torch.long), t.n_waypoints, p.init_offset))
     pin = space.pin(START, GOAL)
     s, _, ran = settle_early_stop(s0, ctx, analytic_energy(space, p), p, pin)
