@@ -78,7 +78,8 @@ class SetEncoder(nn.Module):
     obstacle in x order (0 at the ends), so a token knows its neighbours; the tokens are pooled by a
     masked mean and a masked max, both bounded whatever K is. Padding never enters, so the output
     depends neither on it nor on the order of the slots beyond the x order the gaps are read in.
-    (Attention pooling did the same job about 10x slower on a CPU: its small batched matmuls.)
+    (Attention pooling reached the same MDN likelihood with a forward and backward pass about 5x as
+    slow on a CPU: its small batched matmuls.)
     """
 
     def __init__(self, width: int = 64, depth: int = 2, activation: str = "silu"):
