@@ -373,9 +373,8 @@ def measure_alignment(methods: SlalomMethods, s, name: str) -> dict:
     out = method.variant(step_hook=rec)(ctx, methods.generator_for(s.sensitivity_k)(name))
     settled = out.info.get("settled", out.info)
     report = alignment_report(rec.finish(settled["state"], settled["context"]))
-    init, c = settled["init"][: s.alignment_contexts], settled["context"][torch.arange(min(s.alignment_contexts,
-                                                                                          len(settled["init"])))]
-    L = local_lipschitz(method.constraint, init, c, free=interior)
+    n = min(s.alignment_contexts, len(settled["init"]))
+    L = local_lipschitz(method.constraint, settled["init"][:n], settled["context"][torch.arange(n)], free=interior)
     p50, p90 = float(L.median()), float(L.quantile(0.9))
     report["step_size"] = {"lr": method.cfg.lr, "L_p50": p50, "L_p90": p90, "lr_times_L_p90": method.cfg.lr * p90,
                            "stable": method.cfg.lr * p90 < 2.0}

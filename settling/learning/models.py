@@ -101,12 +101,10 @@ class SetEncoder(nn.Module):
         order = key.argsort(1)
         xyr = torch.gather(o[..., :3], 1, order[..., None].expand(-1, -1, 3)) * self.in_scale
         m = torch.gather(real, 1, order).to(feats.dtype)
-        gap_prev = torch.cat((xyr.new_zeros(B, 1, 2), xyr[:, 1:, :2] - xyr[:, :-1, :2]), 1) * m[..., None]
-        has_prev = torch.cat((m.new_zeros(B, 1), m[:, :-1]), 1)[..., None]
-        gap_prev = gap_prev * has_prev
-        nxt = torch.cat((m[:, 1:], m.new_zeros(B, 1)), 1)[..., None]
-        gap_next = torch.cat((xyr[:, 1:, :2] - xyr[:, :-1, :2], xyr.new_zeros(B, 1, 2)), 1) * nxt * m[..., None]
-        h = self.token(torch.cat((xyr, gap_prev, gap_next), -1))                 # (B, K, width)
+        # gap j: obstacle j+1 minus obstacle j, 0 unless both are real; obstacle j's previous gap is j-1, next is j
+        gaps = (xyr[:, 1:, :2] - xyr[:, :-1, :2]) * (m[:, 1:] * m[:, :-1])[..., None]  # (B, K-1, 2)
+        end = xyr.new_zeros(B, 1, 2)
+        h = self.token(torch.cat((xyr, torch.cat((end, gaps), 1), torch.cat((gaps, end), 1)), -1))  # (B, K, width)
         mean = (h * m[..., None]).sum(1) / m.sum(1, keepdim=True)
         mx = h.masked_fill(m[..., None] <= 0, float("-inf")).amax(1)
         return torch.cat((mean, mx), 1)

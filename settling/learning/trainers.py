@@ -13,7 +13,7 @@ from typing import Callable
 
 import torch
 
-from settling.learning.loop import fit
+from settling.learning.loop import _option, fit  # _option: a key the paper task's model configs lack
 from settling.learning.losses import info_nce, squared_loss
 from settling.learning.models import DDPM, IBCEnergy, MDNProposal, MLPProposal
 from settling.tasks.base import Demonstrations
@@ -22,13 +22,8 @@ KINDS = ("mse", "mdn", "ddpm", "ibc")              # the names the slalom config
 DEMONSTRATION_KINDS = ("proposal", "mdn", "ddpm", "ibc")   # model.kind of each
 
 
-def _opt(m, key: str, default):
-    """``m.key``, or ``default`` where the model config has no such key (the paper task's configs)."""
-    return m.get(key, default) if hasattr(m, "get") else getattr(m, key, default)
-
-
 def build_model(kind: str, m, space_kw: dict) -> torch.nn.Module:
-    enc = {"encoder": _opt(m, "encoder", "flat"), "encoder_width": _opt(m, "encoder_width", 64)}
+    enc = {"encoder": _option(m, "encoder", "flat"), "encoder_width": _option(m, "encoder_width", 64)}
     if kind == "mse":
         return MLPProposal(hidden=m.hidden, depth=m.depth, **enc, **space_kw)
     if kind == "mdn":
@@ -82,7 +77,7 @@ def objective(model, tr: Demonstrations, ho: Demonstrations, m):
         return loss, evaluate
     nce_kw = dict(negatives=m.negatives, langevin_fraction=m.langevin_fraction, langevin_steps=m.langevin_steps,
                   langevin_step_size=m.langevin_step_size, langevin_noise=m.langevin_noise,
-                  near_fraction=_opt(m, "near_fraction", 0.0), near_sigma=_opt(m, "near_sigma", 0.1))
+                  near_fraction=_option(m, "near_fraction", 0.0), near_sigma=_option(m, "near_sigma", 0.1))
 
     def loss(gen):
         i = torch.randint(0, len(tr), (m.batch_size,), generator=gen)

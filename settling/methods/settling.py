@@ -156,9 +156,11 @@ class Settling(Method):
         _, g = energy_and_grad(self.constraint, s, context.with_anchor(s), self.cfg.grad)
         return torch.linalg.vector_norm(g.masked_fill(mask, 0.0), dim=1) < self.cfg.tie_break_tol
 
-    def net_evals(self) -> float:
-        """Network evaluations per context: the proposal's, plus one per step on a learned energy."""
-        proposal = float(getattr(self.proposal, "net_evals", 1.0 if is_learned(self.proposal) else 0.0))
+    def net_evals(self, proposal_evals: Optional[float] = None) -> float:
+        """Network evaluations per context: the proposal's (``proposal_evals`` when the initial states
+        came from elsewhere), plus one per step on a learned energy."""
+        proposal = float(getattr(self.proposal, "net_evals", 1.0 if is_learned(self.proposal) else 0.0)
+                         if proposal_evals is None else proposal_evals)
         steps = self.cfg.steps if self.energy is not None else 0
         return proposal + (steps if is_learned(self.constraint) else 0)
 
@@ -198,10 +200,8 @@ class Settling(Method):
         if stats is not None:
             info["energy"] = stats.energy
         steps = cfg.steps if self.energy is not None else 0
-        net = self.net_evals()
-        if proposal_evals is not None:
-            net = net - float(getattr(self.proposal, "net_evals", 1.0 if is_learned(self.proposal) else 0.0)) + proposal_evals
-        return MethodOutput(self.space.decode(state), diverged, net_evals=net, grad_evals=steps, info=info)
+        return MethodOutput(self.space.decode(state), diverged, net_evals=self.net_evals(proposal_evals),
+                            grad_evals=steps, info=info)
 
 
 class MultiStartSettling(Method):
@@ -260,7 +260,7 @@ class MultiStartSettling(Method):
         state = out.info["state"][rows]
         info = {"state": state, "start": s0[rows], "energy": final.reshape(B, N), "picked": pick,
                 "all_paths": paths, "all_diverged": out.diverged.reshape(B, N), "context": context,
-                "all_starts": s0, "settled": out.info}
+                "settled": out.info}
         per_start = out.net_evals + (1.0 if is_learned(self.settling.constraint) else 0.0)
         return MethodOutput(out.paths[rows], out.diverged[rows], net_evals=N * per_start,
                             grad_evals=N * out.grad_evals, info=info)
