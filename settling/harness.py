@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 import sys
@@ -55,11 +56,12 @@ def run_methods(task, methods: Mapping[str, Callable], contexts, *,
     return rows, raw
 
 
-def method_generator(name: str, names, *, k: int = 0, draw: int = 0) -> torch.Generator:
-    """The seeded generator of method ``name`` (one of ``names``) for draw ``draw`` at K = ``k``:
-    every stochastic choice of (method, K, draw) has its own stream."""
-    tag = sorted(names).index(name)
-    return torch.Generator().manual_seed(1_000_003 * draw + 1009 * k + tag)
+def method_generator(name: str, *, k: int = 0, draw: int = 0) -> torch.Generator:
+    """The seeded generator of method ``name`` for draw ``draw`` at K = ``k``: every stochastic choice
+    of (method, K, draw) has its own stream, a function of the method's name alone (sha256 of
+    ``name/k/draw``), so adding or removing a method changes no other method's numbers."""
+    digest = hashlib.sha256(f"{name}/{k}/{draw}".encode()).digest()
+    return torch.Generator().manual_seed(int.from_bytes(digest[:8], "little") & (2 ** 63 - 1))
 
 
 def cost(out, seconds: float, n: int) -> dict:

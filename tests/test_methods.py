@@ -82,7 +82,7 @@ def test_every_registered_method_runs_on_every_task_it_declares(task_name):
     assert set(SPECS) - (set_based if task_name == "geometric" else set()) <= set(methods)
     assert set_based and (task_name == "geometric") == (not set_based & set(methods))
     assert ("denoise" in methods) == (task_name == "geometric")
-    rows, raw = run_methods(task, methods, ctx, generator=lambda n: method_generator(n, methods))
+    rows, raw = run_methods(task, methods, ctx, generator=lambda n: method_generator(n))
     for name, row in rows.items():
         out = raw[name]["output"]
         assert isinstance(out, MethodOutput)
@@ -123,3 +123,16 @@ def test_a_method_spec_naming_an_unknown_component_is_a_config_error():
     spec = OmegaConf.create({"_target_": "settling.methods.settling.Settling", "proposal": "mse", "constraint": "nope"})
     with pytest.raises(ConfigError, match="methods.bad.constraint"):
         build_method("bad", spec, components(task, kw), task.space, op)
+
+
+def test_method_streams_depend_on_the_method_name_alone():
+    """A method's generator is a function of (name, K, draw) only: listing another method beside it
+    (or renaming one) moves no other method's draws. Checked against sha256 computed here."""
+    import hashlib
+    digest = hashlib.sha256(b"mdn_sample/6/1").digest()
+    expected = torch.Generator().manual_seed(int.from_bytes(digest[:8], "little") & (2 ** 63 - 1))
+    assert torch.equal(torch.rand(4, generator=method_generator("mdn_sample", k=6, draw=1)),
+                       torch.rand(4, generator=expected))
+    draws = {(n, k, d): torch.rand(2, generator=method_generator(n, k=k, draw=d)) for n in ("a", "b")
+             for k in (2, 6) for d in (0, 1)}
+    assert len({tuple(v.tolist()) for v in draws.values()}) == len(draws)

@@ -147,7 +147,7 @@ def run(cfg, out_dir: Path) -> dict:
     rows, raw = grid_rows(grid, ctx)
     samplers_loaded, samplers_meta = load_samplers(cfg)
     samplers = sampler_methods(cfg, grid, samplers_loaded)
-    gen = lambda name: method_generator(name, cfg.learned.samplers)  # noqa: E731
+    gen = lambda name: method_generator(name)  # noqa: E731
     sampler_rows, sampler_raw = run_methods(grid.task, samplers, ctx, generator=gen)
     timing["grid_s"] = time.perf_counter() - t0
     metrics = {"experiment": "learned", "checkpoints": {"proposal": cfg.proposal_ckpt, "critic": cfg.critic_ckpt},

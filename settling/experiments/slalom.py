@@ -114,7 +114,7 @@ class SlalomMethods:
         self.labels = {name: label(name, s.methods[name]) for name in s.methods}
 
     def generator_for(self, k: int, draw: int = 0):
-        return lambda name: method_generator(name, self.specs, k=k, draw=draw)
+        return lambda name: method_generator(name, k=k, draw=draw)
 
     def settlers(self) -> dict:
         """The single-start Settling methods (the paper's form)."""
