@@ -1,7 +1,7 @@
 # Evaluation entry point: python eval/evaluate.py experiment=<name> [overrides]
-# Every key is checked against settling.config.EvalSchema: a typo is an error.
+# Each experiment (configs/experiment/) composes its own schema (settling.experiments.<name>.Config):
+# only the keys it reads exist, every one is typed and checked, and a typo is an error.
 defaults:
-  - eval_schema
   - _self_
   - experiment: paper
 
@@ -14,6 +14,5 @@ hydra:
   job:
     config:
       override_dirname:   # multirun job folders are named after their overrides, less the paths
-        exclude_keys: [data.cache_dir, slalom.cache_dir, slalom.models_dir, proposal_ckpt, critic_ckpt, mdn_ckpt,
-                       ddpm_ckpt, ibc_ckpt, hydra.run.dir, hydra.sweep.dir]
+        exclude_keys: [task.data.cache_dir, models_dir, hydra.run.dir, hydra.sweep.dir]
     chdir: false

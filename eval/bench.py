@@ -3,9 +3,9 @@ import sys
 
 import hydra
 
-from settling.cli import fail, preflight, run_task
-from settling.config import CONFIG_DIR, register_configs
-from settling.harness import check_common, evaluate
+from settling.cli import fail, preflight, register_configs, run_task
+from settling.config import CONFIG_DIR
+from settling.harness import evaluate
 
 register_configs()
 
@@ -19,5 +19,5 @@ if __name__ == "__main__":
     if any(a.lstrip("+~").startswith("experiment=") for a in sys.argv[1:]):
         fail("eval/bench.py always runs experiment=bench; for another experiment use eval/evaluate.py experiment=<name>")
     sys.argv.insert(1, "experiment=bench")
-    preflight(CONFIG_DIR, "eval", check=check_common)
+    preflight(CONFIG_DIR, "eval")
     main()

@@ -1,9 +1,9 @@
-"""Evaluate: ``python eval/evaluate.py experiment=paper [overrides]``. See README.md."""
+"""Evaluate: ``python eval/evaluate.py experiment=<name> [overrides]`` (``--help`` lists the keys). See README.md."""
 import hydra
 
-from settling.cli import preflight, run_task
-from settling.config import CONFIG_DIR, register_configs
-from settling.harness import check_common, evaluate
+from settling.cli import preflight, register_configs, run_task
+from settling.config import CONFIG_DIR
+from settling.harness import evaluate
 
 register_configs()
 
@@ -15,5 +15,5 @@ def main(cfg):
 
 
 if __name__ == "__main__":
-    preflight(CONFIG_DIR, "eval", check=check_common)
+    preflight(CONFIG_DIR, "eval")
     main()

@@ -1,20 +1,21 @@
-"""Glue between Hydra entry points and plain functions: one-line errors, run directories.
+"""Glue between the Hydra entry points and plain functions: one-line errors, help, run directories.
 
-``preflight`` composes the config once with the compose API before ``@hydra.main`` runs, so an
-unknown key (``+key=value`` included), a badly typed value or a bad value is reported as one line
-naming the key, with a non-zero exit, instead of a multi-line Hydra report or a deep traceback.
-``run_task`` does the same for errors raised while the task runs (a bad checkpoint or data cache, a
-model that cannot be built from ``model.*``, an unwritable directory, an interrupt), and ``guard``
-for plain (non-Hydra) entry points such as ``eval/main.py``.
+``preflight`` composes the config once with the compose API before ``@hydra.main`` runs and builds the
+experiment's typed config (``settling.config.build``), so an unknown key (``+key=value`` included, with
+the nearest real keys suggested), a badly typed value or a bad value is reported as one line naming the
+key, with a non-zero exit, before anything runs. ``--help`` prints the chosen experiment's keys with
+their defaults and descriptions. ``run_task`` does the same for errors raised while the task runs (a bad
+checkpoint or data cache, an unwritable directory, an interrupt), and ``guard`` for plain (non-Hydra)
+entry points such as ``eval/main.py``.
 
 Exit status: 2 for bad input, 1 for a training run that cannot go on, 130 for an interrupt.
 """
 from __future__ import annotations
 
-import dataclasses
-import difflib
 import errno
+import importlib
 import os
+import pkgutil
 import re
 import sys
 import tempfile
@@ -25,15 +26,26 @@ from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
-from hydra.errors import InstantiationException
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import OmegaConf
 
-from settling.config import CONFIG_DIR, register_configs
+import settling.experiments
+from settling.config import CONFIG_DIR, describe, plain, suggest
 from settling.errors import CheckpointError, ConfigError, DataError, Interrupted, TrainingError
+from settling.harness import experiment_module, typed
 
-HYDRA_FLAGS = {"-m", "--multirun", "-h", "--help", "--hydra-help", "-c", "--cfg", "--info", "--version",
+HYDRA_FLAGS = {"-m", "--multirun", "--hydra-help", "-c", "--cfg", "--info", "--version",
                "--shell-completion", "-sc", "-cd", "--config-dir", "-cp", "--config-path", "-cn", "--config-name"}
 INPUT_ERRORS = (ConfigError, CheckpointError, DataError)
+
+
+def register_configs() -> None:
+    """Store every experiment module's ``Config`` as ``schema/<module>``: an experiment file composes its
+    schema first, so only the keys it reads exist and every one is typed."""
+    cs = ConfigStore.instance()
+    for info in pkgutil.iter_modules(settling.experiments.__path__):
+        module = importlib.import_module(f"settling.experiments.{info.name}")
+        if hasattr(module, "Config"):
+            cs.store(group="schema", name=info.name, node=module.Config)
 
 
 def fail(message: str, code: int = 2):
@@ -45,13 +57,29 @@ def _options(config_dir: str, group: str) -> list[str]:
     return sorted(f.stem for f in Path(config_dir, group).glob("*.yaml"))
 
 
-def _one_line(err: BaseException, config_dir: str | None = None) -> str:
+def _leaf_keys(node, prefix: str = "") -> list[str]:
+    out = []
+    for k, v in (node.items() if isinstance(node, dict) else []):
+        key = f"{prefix}{k}"
+        out += _leaf_keys(v, f"{key}.") if isinstance(v, dict) and v else [key]
+    return out
+
+
+def _one_line(err: BaseException, config_dir: str | None = None, cfg=None) -> str:
     """The first line of each error in the chain (at most three); for an unknown group option
-    (``experiment=nope``), the options there are."""
-    missing = re.search(r"Could not find '([\w/]+)/([^']+)'", str(err))
+    (``experiment=nope``), the options there are; for an unknown key, the real keys it may mean."""
+    text = str(err)
+    missing = re.search(r"Could not find '([\w/]+)/([^']+)'", text)
     if missing and config_dir and Path(config_dir, missing.group(1)).is_dir():
         group, name = missing.groups()
         return f"{group}={name} does not exist; choose one of: {', '.join(_options(config_dir, group))}"
+    unknown = re.search(r"Could not override '([^']+)'", text) or re.search(r"Key '([^']+)' is not in struct", text)
+    if unknown and cfg is not None:
+        key = unknown.group(1)
+        leaves = _leaf_keys(plain(cfg))
+        same = [k for k in leaves if k.split(".")[-1] == key.split(".")[-1] and k != key]
+        hint = f" (did you mean {' or '.join(repr(k) for k in same[:3])}?)" if same else suggest(key, leaves)
+        return f"unknown config key {key!r}{hint}; run with --help to list this experiment's keys"
     parts = []
     while err is not None and len(parts) < 3:
         line = next((ln.strip() for ln in str(err).splitlines() if ln.strip()), type(err).__name__)
@@ -59,91 +87,6 @@ def _one_line(err: BaseException, config_dir: str | None = None) -> str:
             parts.append(line)
         err = err.__cause__ or err.__context__
     return " ".join(parts)
-
-
-# --- keys the schema does not know (``+key=value`` adds them past Hydra's struct check) ------------
-def schema_for(config_name: str, config_dir: str | None = None):
-    """The structured schema (a DictConfig) that the primary config ``config_name`` is checked
-    against: the first ConfigStore node its ``defaults`` list names (``eval_schema``,
-    ``train_critic_schema``, ``train_demonstration_schema``, ...), else ``<config_name>_schema``;
-    None if there is none."""
-    register_configs()
-    cs = ConfigStore.instance()
-    names = []
-    try:
-        defaults = OmegaConf.load(Path(config_dir or CONFIG_DIR) / f"{config_name}.yaml").get("defaults") or []
-        names = [d for d in defaults if isinstance(d, str) and d != "_self_"]
-    except Exception:   # no such file (a config from the store only): fall back to the naming convention
-        pass
-    for name in [*names, f"{config_name}_schema"]:
-        try:
-            return cs.load(f"{name}.yaml").node
-        except Exception:
-            continue
-    return None
-
-
-def unknown_keys(cfg, schema) -> list[tuple[str, list[str]]]:
-    """[(dotted key, [close schema keys])] for every key of ``cfg`` its schema does not declare.
-    Only dataclass-typed nodes are checked; free-form ones (``Any``, dicts: ``runner``, ``model``)
-    are left to what reads them."""
-    out = []
-
-    def walk(node, ref, prefix):
-        for key in node:
-            path = f"{prefix}{key}"
-            if key not in ref:
-                out.append((path, difflib.get_close_matches(str(key), [str(k) for k in ref], n=1, cutoff=0.6)))
-                continue
-            child, ref_child = node[key], ref._get_node(key)
-            if (isinstance(child, dict) and isinstance(ref_child, DictConfig) and not ref_child._is_none()
-                    and dataclasses.is_dataclass(OmegaConf.get_type(ref_child))):
-                walk(child, ref_child, f"{path}.")
-
-    walk(OmegaConf.to_container(cfg, resolve=False) if isinstance(cfg, DictConfig) else cfg, schema, "")
-    return out
-
-
-def check_known_keys(cfg, config_name: str, config_dir: str | None = None) -> None:
-    """ConfigError naming every key of ``cfg`` that the schema of ``config_name`` does not declare."""
-    schema = schema_for(config_name, config_dir)
-    if schema is None:
-        return
-    bad = unknown_keys(cfg, schema)
-    if bad:
-        parts = [f"{k!r}" + (f" (did you mean {'.'.join(k.split('.')[:-1] + [close[0]])!r}?)" if close else "")
-                 for k, close in bad]
-        raise ConfigError(f"unknown config key{'s' if len(bad) > 1 else ''} {', '.join(parts)}: not in the "
-                          f"{config_name} schema (settling/config.py); a '+' override cannot add keys")
-
-
-# --- one line for errors raised while building or running the task ---------------------------------
-def instantiate_message(err: InstantiationException, cfg=None) -> str:
-    """``Error in call to target 'X': ValueError('activation must be ...') full_key: model`` ->
-    ``model.activation must be ...``: the innermost cause, prefixed with the key it is about."""
-    cause = err.__cause__ or err.__context__
-    if isinstance(cause, INPUT_ERRORS):
-        return str(cause)
-    text = str(err)
-    m = re.search(r"full_key:\s*(\S+)", text)
-    node = m.group(1) if m else None
-    msg = " ".join(str(cause).split()) if cause is not None else next(
-        (ln.strip() for ln in text.splitlines() if ln.strip()), type(err).__name__)
-    if node is None:
-        return msg
-    keys = []
-    try:
-        sub = OmegaConf.select(cfg, node) if cfg is not None else None
-        keys = [str(k) for k in sub.keys()] if isinstance(sub, DictConfig) else []
-    except Exception:
-        pass
-    first = re.split(r"\W+", msg.strip(), maxsplit=1)[0] if msg.strip() else ""
-    if first in keys:
-        return f"{node}.{msg}"
-    named = [k for k in keys if not k.startswith("_") and re.search(rf"\b{re.escape(k)}\b", msg)]
-    if len(named) == 1:
-        return f"{node}.{named[0]}: {msg}"
-    return f"{node}: {msg}"
 
 
 def os_message(err: OSError) -> str:
@@ -159,7 +102,7 @@ def os_message(err: OSError) -> str:
     return f"{target}: {what}"
 
 
-def _report(err: BaseException, cfg=None):
+def _report(err: BaseException):
     """fail() with one line for the errors the entry points translate; re-raise anything else."""
     if isinstance(err, Interrupted):
         fail(str(err), code=130)
@@ -167,8 +110,6 @@ def _report(err: BaseException, cfg=None):
         fail(str(err), code=1)
     if isinstance(err, INPUT_ERRORS):
         fail(str(err))
-    if isinstance(err, InstantiationException):
-        fail(instantiate_message(err, cfg))
     if isinstance(err, KeyboardInterrupt):
         fail("interrupted", code=130)
     if isinstance(err, OSError):
@@ -181,7 +122,7 @@ def guard(main: Callable, *args, **kwargs):
     Ctrl-C become one ``error:`` line instead of a traceback."""
     try:
         return main(*args, **kwargs)
-    except (Interrupted, TrainingError, *INPUT_ERRORS, InstantiationException, KeyboardInterrupt, OSError) as err:
+    except (Interrupted, TrainingError, *INPUT_ERRORS, KeyboardInterrupt, OSError) as err:
         _report(err)
 
 
@@ -195,40 +136,55 @@ def _writable_dir(path: str) -> None:
         fail(f"cannot write the run directory {path} ({err.strerror or err}); pass a writable hydra.run.dir")
 
 
-def preflight(config_dir: str, config_name: str, check: Callable | None = None, argv=None) -> None:
-    """Compose ``config_name`` with the command line's overrides; exit with one line on error."""
+def help_text(cfg) -> str:
+    """The chosen experiment's keys, their values and their one-line descriptions."""
+    module = experiment_module(cfg)
+    lines = [(module.__doc__ or "").strip().splitlines()[0], "",
+             "Override any key as key=value. The keys, their values here, and what each one is:", ""]
+    lines += describe(module.Config, values=plain(cfg))
+    return "\n".join(lines)
+
+
+def preflight(config_dir: str, config_name: str, argv=None) -> None:
+    """Compose ``config_name`` with the command line's overrides and build its typed config; exit with one
+    line on error; ``--help`` / ``-h``: print the keys of the chosen experiment and exit."""
     register_configs()
     argv = sys.argv[1:] if argv is None else argv
     if any(a.split("=")[0] in HYDRA_FLAGS for a in argv):
         return  # multirun sweeps and Hydra's own flags: Hydra parses them; run_task checks the keys
-    overrides = [a for a in argv if not a.lstrip("+~").startswith("hydra")]
+    want_help = any(a in ("-h", "--help") for a in argv)
+    overrides = [a for a in argv if not a.lstrip("+~").startswith("hydra") and a not in ("-h", "--help")]
     GlobalHydra.instance().clear()
+    cfg = None
     try:
         with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
+            # first with the group choices alone (experiment=..., model=...): the keys an unknown one may mean
+            groups = [o for o in overrides if "=" in o and "." not in o.split("=")[0] and not o.startswith(("+", "~"))]
+            cfg = compose(config_name=config_name, overrides=groups)
             cfg = compose(config_name=config_name, overrides=overrides)
-        check_known_keys(cfg, config_name, config_dir)
-        if check is not None:
-            check(cfg)
+        if want_help:
+            print(help_text(cfg))
+            raise SystemExit(0)
+        typed(cfg)
     except ValueError as err:  # our own checks raise ValueError (ConfigError) with the key in front
         fail(str(err))
+    except SystemExit:
+        raise
     except Exception as err:  # Hydra / OmegaConf composition errors
-        fail(_one_line(err, config_dir))
+        fail(_one_line(err, config_dir, cfg))
     finally:
         GlobalHydra.instance().clear()
     run_dirs = [a.split("=", 1)[1] for a in argv if a.lstrip("+").startswith("hydra.run.dir=")]
     if run_dirs and run_dirs[-1]:   # the last one wins, as in Hydra
-        run_dir = run_dirs[-1]
-        _writable_dir(os.path.expanduser(run_dir))
+        _writable_dir(os.path.expanduser(run_dirs[-1]))
 
 
 def run_task(task: Callable, cfg):
     """Call ``task(cfg, out_dir)`` inside a Hydra job. Errors about the user's input (an unknown key,
-    a bad value, a missing or mismatched checkpoint or data cache, a model ``model.*`` cannot build,
-    an unwritable directory), a training run that went non-finite, and Ctrl-C become one line."""
-    hc = HydraConfig.get()
-    out_dir = hc.runtime.output_dir
+    a bad value, a missing or mismatched checkpoint or data cache, an unwritable directory), a training
+    run that went non-finite, and Ctrl-C become one line."""
+    out_dir = HydraConfig.get().runtime.output_dir
     try:
-        check_known_keys(cfg, hc.job.config_name)
-        return task(cfg, out_dir)
-    except (Interrupted, TrainingError, *INPUT_ERRORS, InstantiationException, KeyboardInterrupt, OSError) as err:
-        _report(err, cfg)
+        return task(OmegaConf.create(plain(cfg)), out_dir)
+    except (Interrupted, TrainingError, *INPUT_ERRORS, KeyboardInterrupt, OSError) as err:
+        _report(err)

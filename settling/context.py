@@ -3,7 +3,8 @@
 A context is a frozen dataclass of per-sample tensors (first dimension B, including ``seeds``)
 plus plain constants, and an optional ``anchor`` (B, D) read by ``ProposalAnchor``. Subclassing
 ``BatchedContext`` gives it ``len``, slicing over the batch (``settle`` chunks large batches with
-it) and ``with_anchor``.
+it), ``with_anchor``, and the ``dtype`` and ``device`` of its first floating-point field (what a
+method casts its states to). Learned models read a context through ``features()`` (B, F).
 """
 from __future__ import annotations
 
@@ -23,3 +24,22 @@ class BatchedContext:
 
     def with_anchor(self, anchor: torch.Tensor):
         return replace(self, anchor=anchor)
+
+    def _first_float(self) -> torch.Tensor:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, torch.Tensor) and v.is_floating_point():
+                return v
+        raise TypeError(f"{type(self).__name__} has no floating-point tensor field")
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self._first_float().dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self._first_float().device
+
+    def features(self) -> torch.Tensor:
+        """(B, F) what a learned model reads of these contexts."""
+        raise NotImplementedError(f"{type(self).__name__} has no features for a learned model")

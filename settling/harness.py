@@ -2,33 +2,29 @@
 
 - ``run_methods(task, methods, contexts)``: each method is ``method(contexts, generator) ->
   MethodOutput``; every one is scored by the task's one validity rule and metrics.
-- ``evaluate(cfg)``: what ``eval/evaluate.py`` calls. It checks the config, calls the experiment's
-  runner ``runner(cfg, out_dir) -> metrics``, and writes ``metrics.json`` into the run directory.
+- ``evaluate(cfg, out_dir)``: what ``eval/evaluate.py`` calls. It builds the experiment's typed config
+  (``settling.config.build``: every value checked before anything runs), calls the experiment's
+  ``run(cfg, out_dir) -> metrics``, and writes ``metrics.json`` with exactly the config that ran.
 """
 from __future__ import annotations
 
 import hashlib
-import math
+import importlib
 import re
-import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Optional
 
 import torch
-from hydra.utils import instantiate
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from omegaconf import DictConfig, OmegaConf
 
+from settling.config import build, plain, to_dict
 from settling.errors import ConfigError, Unsupported, require
 from settling.io import write_json
 from settling.logs import get_logger
-from settling.methods.settling import validate_operator_config
-from settling.resources import require_memory
-from settling.tasks.geometric import GeometricContext, GeometricTask, make_contexts
 
 log = get_logger(__name__)
+DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
 def run_methods(task, methods: Mapping[str, Callable], contexts, *,
@@ -77,88 +73,63 @@ def score(task, method, contexts, generator=None) -> dict:
     return task.summarise(task.score(out, contexts), contexts)
 
 
-def contexts_from_cfg(cfg, *, jitter=None, n=None) -> GeometricContext:
-    n = cfg.contexts.n if n is None else n
-    seeds = range(cfg.contexts.first_seed, cfg.contexts.first_seed + n)
-    return make_contexts(seeds, cfg.contexts.jitter if jitter is None else jitter,
-                         dtype=torch_dtype(cfg.dtype), device=cfg.device)
+@dataclass
+class RunConfig:
+    """What every evaluation shares: which experiment, where it runs, and how it logs."""
+
+    name: str = "run"                # the run's name (its directory runs/<name>/<time>)
+    runner: str = ""                 # the experiment's module (settling.experiments.<name>)
+    device: str = "cpu"              # 'cpu', 'cuda' or 'cuda:N'
+    dtype: str = "float64"           # 'float64' or 'float32': the dtype of contexts and settled states
+    threads: Optional[int] = None    # torch threads for the evaluation (null: torch's default)
+    tensorboard: bool = True         # TensorBoard events in <run>/tb
+
+    def __post_init__(self):
+        require(self.dtype in DTYPES, "dtype", f"one of {sorted(DTYPES)}", self.dtype)
+        require(self.device == "cpu" or re.fullmatch(r"cuda(:\d+)?", self.device) is not None, "device",
+                "'cpu', 'cuda' or 'cuda:N'", self.device)
+        if self.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ConfigError(f"device={self.device} but no CUDA device is available")
+        require(self.threads is None or self.threads >= 1, "threads", "null (torch's default) or >= 1", self.threads)
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return DTYPES[self.dtype]
 
 
-def task_from_cfg(cfg, state: Optional[str] = None) -> GeometricTask:
-    """The paper's task on the config's state space, dtype and device."""
-    return GeometricTask(cfg.operator.state if state is None else state, dtype=torch_dtype(cfg.dtype), device=cfg.device)
-
-
-def torch_dtype(name: str) -> torch.dtype:
-    try:
-        return {"float64": torch.float64, "float32": torch.float32}[name]
-    except KeyError:
-        raise ConfigError(f"dtype must be 'float64' or 'float32', got {name!r}") from None
-
-
-MAX_SEED = 2 ** 63 - 1
-STREAM_OFFSET_MAX = 30000       # the largest method-stream offset (the tie-break, i + 30000)
-# Per context, the paper experiment keeps its methods' paths and the denoising baseline's noise stream
-# (steps x N x 2 float64, 64 KB at the defaults), which dominates.
-BYTES_PER_CONTEXT = 100 * 40 * 2 * 8 + 6 * (120 + 1) * 16 + 6 * 40 * 2 * 8
-
-
-def check_common(cfg) -> None:
-    """Value checks shared by experiments; each names the offending key."""
-    c = cfg.contexts
-    require(c.n >= 1, "contexts.n", ">= 1 (the context set is empty otherwise)", c.n)
-    require(c.first_seed >= 0, "contexts.first_seed", ">= 0", c.first_seed)
-    require(c.first_seed + c.n - 1 + STREAM_OFFSET_MAX <= MAX_SEED, "contexts.first_seed",
-            f"at most {MAX_SEED - STREAM_OFFSET_MAX - c.n + 1} (its method streams i + 30000 must fit in int64)",
-            c.first_seed)
-    require(math.isfinite(c.jitter) and 0 <= c.jitter <= 1, "contexts.jitter",
-            "in [0, 1] (beyond 1 the obstacles leave the band |y| <= 1 the paths live in)", c.jitter)
-    if c.jitter > 0.25:
-        log.warning("contexts.jitter=%g is outside what the paper's operator was validated on (0 .. 0.20)", c.jitter)
-    require_memory("contexts.n", c.n, c.n * BYTES_PER_CONTEXT)
-    require(cfg.device == "cpu" or re.fullmatch(r"cuda(:\d+)?", cfg.device) is not None, "device",
-            "'cpu', 'cuda' or 'cuda:N'", cfg.device)
-    if cfg.device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"device={cfg.device} but no CUDA device is available")
-    require(cfg.threads is None or cfg.threads >= 1, "threads", "null (torch's default) or >= 1", cfg.threads)
-    if "figures" in cfg:   # checked before anything runs: a bad format used to fail only when the first figure was saved
-        supported = sorted(FigureCanvasAgg(Figure()).get_supported_filetypes())
-        bad = [f for f in cfg.figures.formats if f not in supported]
-        require(not bad, "figures.formats", f"a list of {supported}", list(cfg.figures.formats))
-    torch_dtype(cfg.dtype)
-    validate_operator_config(cfg.operator)
-    if cfg.runner is None:
+def experiment_module(cfg):
+    """The module of the experiment ``cfg`` selects (it has ``Config`` and ``run``)."""
+    runner = plain(cfg).get("runner") if hasattr(cfg, "get") else getattr(cfg, "runner", None)
+    if not runner:
         raise ConfigError("no experiment selected: pass experiment=<name> (e.g. experiment=paper)")
+    try:
+        return importlib.import_module(runner)
+    except ImportError as err:
+        raise ConfigError(f"runner {runner!r} is not an importable experiment module ({err})") from None
 
 
-COMMON_BLOCKS = ("name", "runner", "device", "dtype", "threads", "tensorboard")
+def typed(cfg):
+    """The experiment's typed config: every value checked, nothing run."""
+    return build(experiment_module(cfg).Config, cfg)
 
 
-def recorded_config(cfg: DictConfig, runner) -> dict:
-    """The resolved config of what ran: the common keys and the blocks the experiment's module
-    declares in ``CONFIG_BLOCKS`` (all of it when the module declares none)."""
-    full = OmegaConf.to_container(cfg, resolve=True)
-    func = getattr(runner, "func", runner)
-    blocks = getattr(sys.modules.get(func.__module__), "CONFIG_BLOCKS", None)
-    if blocks is None:
-        return full
-    return {k: full[k] for k in (*COMMON_BLOCKS, *blocks) if k in full}
-
-
-def evaluate(cfg: DictConfig, out_dir: str | Path) -> dict:
+def evaluate(cfg, out_dir: str | Path) -> dict:
     """Run the configured experiment into ``out_dir``; returns its metrics."""
     out_dir = Path(out_dir)
+    module = experiment_module(cfg)
+    spec = build(module.Config, cfg)
     out_dir.mkdir(parents=True, exist_ok=True)
-    check_common(cfg)
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
-    runner = instantiate(cfg.runner)
-    t0 = time.perf_counter()
-    metrics = runner(cfg, out_dir)
+    before = torch.get_num_threads()
+    if spec.threads:
+        torch.set_num_threads(int(spec.threads))
+    try:
+        t0 = time.perf_counter()
+        metrics = module.run(spec, out_dir)
+    finally:
+        torch.set_num_threads(before)
     metrics.setdefault("timing", {})["total_s"] = time.perf_counter() - t0
-    metrics["config"] = recorded_config(cfg, runner)
+    metrics["config"] = to_dict(spec)
     write_json(out_dir / "metrics.json", metrics)
-    log.info("%s: done in %.0f s; metrics.json, table.md and figures/ are in %s%s", cfg.name,
-             metrics["timing"]["total_s"], out_dir,
-             f"; {metrics['headline']}" if metrics.get("headline") else "")
+    log.info("%s: done in %.0f s; metrics.json, table.md and figures/ are in %s%s", spec.name,
+             metrics["timing"]["total_s"], out_dir, f"; {metrics['headline']}" if metrics.get("headline") else "")
     return metrics

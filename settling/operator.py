@@ -11,16 +11,75 @@ The energy is any callable ``E(state (B, D), context) -> (B,)``; analytic energi
 critics are interchangeable. ``settle`` returns the final state and a ``SettleStats`` of
 per-sample tensors. Nothing in the loop synchronises with the host, and recording the
 trajectory is off unless asked for.
+
+``OperatorConfig`` is the one config type of the operator, shared by every caller (``Settling``,
+the slalom planner, the sensor and semantic tasks, the figures); it checks its own values.
+``seeded_tie_break`` is the released tie-break stream: context seed i draws from default_rng(i + offset).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable, Optional
 
+import numpy as np
 import torch
 
 from settling.energies.base import energy_and_grad
+from settling.errors import require
 from settling.states import Pin
+
+TIE_BREAKS = ("seeded", "generator")
+TIE_BREAK_WHERE = ("all", "symmetric")
+
+
+@dataclass
+class OperatorConfig:
+    """The settling operator's knobs, with the paper's released values as defaults."""
+
+    steps: int = 120               # gradient steps of the relaxation
+    lr: float = 0.025              # step size
+    sigma: float = 0.30            # std of the one-time tie-break on the free coordinates
+    clip: Optional[float] = 2.0    # per-sample global-norm gradient clip (null: off)
+    lam_anchor: float = 0.05       # weight of the anchor term lam |s - a|^2 (0: none)
+    anchor_to: str = "init"        # 'init': anchor to the tie-broken state (released); 'proposal': to pi(c)
+    grad: str = "auto"             # 'auto' (the energy's analytic gradient when it has one) or 'autograd'
+    tol: float = 1e-3              # converged: final gradient norm below tol
+    tie_break: str = "seeded"      # 'seeded' (context seed i -> default_rng(i + offset)) or 'generator'
+    tie_break_offset: int = 30000  # the seeded stream of context seed i is default_rng(i + tie_break_offset)
+    # Where the tie-break goes. 'all' (the released code): on every context. 'symmetric' (the paper's
+    # Algorithm 1 and eq. (5): epsilon "only when an initialization lies at an exactly symmetric saddle"): only
+    # on contexts whose proposal is a stationary point of the constraint energy, |grad E(pi(c))| < tie_break_tol
+    # (pinned coordinates excluded); every other context starts at pi(c) exactly.
+    tie_break_where: str = "all"
+    tie_break_tol: float = 1e-6
+
+    def __post_init__(self):
+        check_settle_args(self.steps, self.lr, self.clip, self.tol)
+        for key in ("lr", "sigma", "lam_anchor", "tol"):
+            require(math.isfinite(getattr(self, key)), key, "finite", getattr(self, key))
+        require(self.clip is None or math.isfinite(self.clip), "clip", "finite or null", self.clip)
+        require(self.sigma >= 0, "sigma", ">= 0", self.sigma)
+        require(self.lam_anchor >= 0, "lam_anchor", ">= 0", self.lam_anchor)
+        require(self.anchor_to in ("init", "proposal"), "anchor_to", "'init' or 'proposal'", self.anchor_to)
+        require(self.grad in ("auto", "autograd"), "grad", "'auto' or 'autograd'", self.grad)
+        require(self.tie_break in TIE_BREAKS, "tie_break", f"one of {TIE_BREAKS}", self.tie_break)
+        require(self.tie_break_where in TIE_BREAK_WHERE, "tie_break_where", f"one of {TIE_BREAK_WHERE}",
+                self.tie_break_where)
+        require(self.tie_break_tol >= 0, "tie_break_tol", ">= 0", self.tie_break_tol)
+
+
+def seeded_tie_break(seeds, sigma: float, interior: torch.Tensor, *, offset: int = 30000,
+                     dtype=torch.float64, device=None) -> torch.Tensor:
+    """The released one-time tie-break: for context seed i, the interior coordinates get
+    ``default_rng(i + offset).normal(0, sigma, n_interior)``; pinned coordinates get 0."""
+    if sigma < 0:
+        raise ValueError(f"tie-break sigma must be >= 0, got {sigma}")
+    interior = interior.cpu().numpy().astype(bool)
+    eps = np.zeros((len(seeds), interior.size))
+    for b, seed in enumerate(seeds):
+        eps[b, interior] = np.random.default_rng(int(seed) + offset).normal(0.0, sigma, int(interior.sum()))
+    return torch.as_tensor(eps, dtype=dtype, device=device)
 
 
 @dataclass
@@ -44,14 +103,12 @@ class SettleStats:
 
 
 def check_settle_args(steps, lr, clip, tol):
-    if int(steps) != steps or steps < 0:
-        raise ValueError(f"steps must be a non-negative integer, got {steps}")
-    if not lr > 0:
-        raise ValueError(f"step size lr must be > 0, got {lr}")
-    if clip is not None and not clip > 0:
-        raise ValueError(f"clip must be > 0 or None, got {clip}")
-    if not tol >= 0:
-        raise ValueError(f"tol must be >= 0, got {tol}")
+    """ConfigError (a ValueError) naming the first bad argument of ``settle``."""
+    require(isinstance(steps, (int, np.integer)) and not isinstance(steps, bool) and steps >= 0, "steps",
+            "a non-negative integer", steps)
+    require(lr > 0, "lr", "> 0 (the step size)", lr)
+    require(clip is None or clip > 0, "clip", "> 0 or null", clip)
+    require(tol >= 0, "tol", ">= 0", tol)
 
 
 def settle(

@@ -8,13 +8,21 @@ Both parameterisations of the paper's geometric task are *linear* maps from the 
   clamped cubic spline through them (zero end slopes, as ``scipy.interpolate.CubicSpline`` with
   ``bc_type='clamped'``), sampled at the N waypoint x. The waypoint x are fixed.
 
+- ``Euclidean``: the state is the answer itself (a fused reading, a vector of logits); nothing is
+  pinned and ``decode`` is the identity.
+
 Energies that live on waypoints use ``decode`` for the forward map and ``pullback`` (the
 transposed Jacobian) to bring a waypoint gradient back to the state, so an analytic gradient
 costs one small matmul per step.
+
+A space owns its ``pin``: the coordinates the task holds fixed (a path's start and goal), or None.
+``spec()`` is the plain dict a learned model is built from and a checkpoint records;
+``make_state_space(**spec)`` rebuilds the same space.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 import torch
@@ -70,7 +78,7 @@ class Pin:
 
 
 class StateSpace(nn.Module):
-    """A linear map from a flat state (B, D) to waypoints (B, N, 2).
+    """A linear map from a flat state (B, D) to waypoints (B, N, 2), with the task's pinned coordinates.
 
     The operator's hot path uses the column form: ``decode_xy`` gives x and y, each (B, N) or
     broadcastable to it, and ``pullback_xy`` takes their gradients. When ``fixed_x`` is True the
@@ -80,6 +88,14 @@ class StateSpace(nn.Module):
     dim: int
     n_waypoints: int
     fixed_x: bool = False
+    pin: Optional[Pin] = None
+
+    def interior(self) -> torch.Tensor:
+        """(D,) bool: the coordinates the operator may move (all of them when nothing is pinned)."""
+        return torch.ones(self.dim, dtype=torch.bool) if self.pin is None else ~self.pin.mask
+
+    def spec(self) -> dict:
+        raise NotImplementedError
 
     def decode_xy(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
@@ -100,18 +116,28 @@ class StateSpace(nn.Module):
         """The state whose decoded path is closest (least squares) to ``waypoints``."""
         raise NotImplementedError
 
-    def pin(self, start, goal) -> Pin:
-        """The coordinates that hold the path's start and goal."""
-        raise NotImplementedError
 
 
 class Waypoints(StateSpace):
-    """State = the waypoint array itself, (N, 2) flattened row-major: D = 2N."""
+    """State = the waypoint array itself, (N, 2) flattened row-major: D = 2N. With ``start`` and
+    ``goal`` the first and last waypoints are pinned to them."""
 
-    def __init__(self, n_waypoints: int = 40):
+    def __init__(self, n_waypoints: int = 40, start=None, goal=None):
         super().__init__()
         self.n_waypoints = n_waypoints
         self.dim = 2 * n_waypoints
+        self.ends = None if start is None else (tuple(map(float, start)), tuple(map(float, goal)))
+        if self.ends is not None:
+            mask = torch.zeros(n_waypoints, 2, dtype=torch.bool)
+            mask[0] = mask[-1] = True
+            values = torch.zeros(n_waypoints, 2, dtype=torch.float64)
+            values[0] = torch.as_tensor(self.ends[0], dtype=torch.float64)
+            values[-1] = torch.as_tensor(self.ends[1], dtype=torch.float64)
+            self.pin = Pin(mask.reshape(-1), values.reshape(-1))
+
+    def spec(self) -> dict:
+        ends = {} if self.ends is None else {"start": list(self.ends[0]), "goal": list(self.ends[1])}
+        return {"kind": "waypoints", "n_waypoints": self.n_waypoints, **ends}
 
     def decode_xy(self, state):
         wp = state.reshape(state.shape[0], self.n_waypoints, 2)
@@ -129,25 +155,26 @@ class Waypoints(StateSpace):
     def encode(self, waypoints):
         return waypoints.reshape(waypoints.shape[0], self.dim)
 
-    def pin(self, start, goal):
-        mask = torch.zeros(self.n_waypoints, 2, dtype=torch.bool)
-        mask[0] = mask[-1] = True
-        values = torch.zeros(self.n_waypoints, 2, dtype=torch.float64)
-        values[0] = torch.as_tensor(start, dtype=torch.float64)
-        values[-1] = torch.as_tensor(goal, dtype=torch.float64)
-        return Pin(mask.reshape(-1), values.reshape(-1))
-
 
 class SplineHeights(StateSpace):
-    """State = control-point heights; path y = basis @ heights at fixed x (clamped cubic spline)."""
+    """State = control-point heights; path y = basis @ heights at fixed x (clamped cubic spline).
+    With ``start`` and ``goal`` the first and last heights are pinned to their y."""
 
     fixed_x = True
 
-    def __init__(self, knots=PAPER_KNOTS, n_waypoints: int = 40, x_range=(-1.0, 1.0)):
+    def __init__(self, knots=PAPER_KNOTS, n_waypoints: int = 40, x_range=(-1.0, 1.0), start=None, goal=None):
         super().__init__()
         self.knots = tuple(float(k) for k in knots)
         self.n_waypoints = n_waypoints
+        self.x_range = (float(x_range[0]), float(x_range[1]))
         self.dim = len(self.knots)
+        self.ends = None if start is None else (tuple(map(float, start)), tuple(map(float, goal)))
+        if self.ends is not None:
+            mask = torch.zeros(self.dim, dtype=torch.bool)
+            mask[0] = mask[-1] = True
+            values = torch.zeros(self.dim, dtype=torch.float64)
+            values[0], values[-1] = self.ends[0][1], self.ends[1][1]
+            self.pin = Pin(mask, values)
         x = np.linspace(x_range[0], x_range[1], n_waypoints)
         self.register_buffer("x", torch.from_numpy(x), persistent=False)     # (N,)
         basis = clamped_cubic_spline_basis(np.array(self.knots), x)
@@ -164,24 +191,48 @@ class SplineHeights(StateSpace):
     def encode(self, waypoints):
         return waypoints[..., 1] @ self.basis_pinv.T                            # (B, N) @ (N, K)
 
-    def pin(self, start, goal):
-        mask = torch.zeros(self.dim, dtype=torch.bool)
-        mask[0] = mask[-1] = True
-        values = torch.zeros(self.dim, dtype=torch.float64)
-        values[0], values[-1] = float(start[1]), float(goal[1])
-        return Pin(mask, values)
+    def spec(self) -> dict:
+        ends = {} if self.ends is None else {"start": list(self.ends[0]), "goal": list(self.ends[1])}
+        return {"kind": "spline", "knots": list(self.knots), "n_waypoints": self.n_waypoints,
+                "x_range": list(self.x_range), **ends}
+
+
+class Euclidean(StateSpace):
+    """State = the answer itself, (B, D): nothing pinned, ``decode`` is the identity (no path)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.dim = self.n_waypoints = int(dim)
+
+    def decode(self, state):
+        return state
+
+    def encode(self, answer):
+        return answer
+
+    def spec(self) -> dict:
+        return {"kind": "euclidean", "dim": self.dim}
 
 
 def uniform_knots(n_knots: int, x_range=(-1.0, 1.0)) -> tuple:
     return tuple(float(k) for k in np.linspace(x_range[0], x_range[1], n_knots))
 
 
-def make_state_space(kind: str, n_waypoints: int = 40, n_knots: int | None = None) -> StateSpace:
-    """'spline': the paper's 7 knots, or ``n_knots`` uniform knots; 'waypoints': the (N, 2) array."""
+STATE_KINDS = ("spline", "waypoints")
+
+
+def make_state_space(kind: str, n_waypoints: int = 40, n_knots: int | None = None, *, knots=None,
+                     x_range=(-1.0, 1.0), start=None, goal=None, dim: int | None = None) -> StateSpace:
+    """'spline': the paper's 7 knots, ``knots`` given, or ``n_knots`` uniform knots; 'waypoints': the (N, 2)
+    array; 'euclidean': a plain ``dim``-vector. ``start`` and ``goal`` pin a path's ends."""
     if kind == "spline":
         if n_knots is not None and n_knots < 3:
             raise ValueError(f"a spline state needs at least 3 knots, got {n_knots}")
-        return SplineHeights(knots=PAPER_KNOTS if n_knots is None else uniform_knots(n_knots), n_waypoints=n_waypoints)
+        if knots is None:
+            knots = PAPER_KNOTS if n_knots is None else uniform_knots(n_knots, x_range)
+        return SplineHeights(knots=knots, n_waypoints=n_waypoints, x_range=x_range, start=start, goal=goal)
     if kind == "waypoints":
-        return Waypoints(n_waypoints)
+        return Waypoints(n_waypoints, start=start, goal=goal)
+    if kind == "euclidean":
+        return Euclidean(dim)
     raise ValueError(f"unknown state parameterisation {kind!r}; expected 'spline' or 'waypoints'")

@@ -3,6 +3,9 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+import torch
+
 
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
     """Wilson score interval for k successes in n trials (95% by default)."""
@@ -14,3 +17,11 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
     # Exact ends at k = 0 and k = n (the formula gives them up to rounding).
     return (0.0 if k == 0 else max(0.0, centre - half)), (1.0 if k == n else min(1.0, centre + half))
+
+
+def quantiles(x: torch.Tensor, qs=(50, 90)) -> dict:
+    """{'p50': ..., 'p90': ...} of the finite entries of ``x`` (None where there are none)."""
+    x = x[torch.isfinite(x)].double().cpu().numpy()
+    if x.size == 0:
+        return {f"p{q}": None for q in qs}
+    return {f"p{q}": float(np.percentile(x, q)) for q in qs}

@@ -1,33 +1,24 @@
-"""Train any model: ``python train/train.py model=<proposal|critic|mdn|ddpm|ibc> [overrides]``.
+"""Train any model on any task: ``python train/train.py task=<task> model=<model> [overrides]``.
 
-``model=NAME`` picks the config ``configs/train_NAME.yaml``; every other argument is a Hydra
-override of it. ``train/proposal.py`` and ``train/critic.py`` are this with the model fixed.
+``task`` is a file of ``configs/task/``, ``model`` one of ``configs/model/``; ``trainer.*`` sets the loop
+(``--help`` lists every key). The run lands in ``runs/train/<task>_<model>/<time>/``; its
+``checkpoints/last.pt`` carries the model's config, so an evaluation loads it with
+``models.<name>.checkpoint=<that run directory>``.
 """
-import sys
-
 import hydra
 
-from settling.cli import fail, preflight, run_task
-from settling.config import CONFIG_DIR, register_configs
-from settling.training import check_train_config, train
+from settling.cli import preflight, register_configs, run_task
+from settling.config import CONFIG_DIR
+from settling.harness import evaluate
 
-MODELS = ("proposal", "critic", "mdn", "ddpm", "ibc")
 register_configs()
 
 
-def pick_model(argv: list[str]) -> str:
-    """Remove ``model=NAME`` from ``argv`` and return the config name it selects."""
-    chosen = [a for a in argv if a.startswith("model=")]
-    if len(chosen) != 1:
-        fail(f"pass exactly one model=<{'|'.join(MODELS)}>, got {chosen or 'none'}")
-    name = chosen[0].split("=", 1)[1]
-    if name not in MODELS:
-        fail(f"model must be one of {', '.join(MODELS)}, got {name!r}")
-    argv.remove(chosen[0])
-    return f"train_{name}"
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="train")
+def main(cfg):
+    return run_task(evaluate, cfg)
 
 
 if __name__ == "__main__":
-    config_name = pick_model(sys.argv)
-    preflight(CONFIG_DIR, config_name, check=check_train_config)
-    hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name=config_name)(lambda cfg: run_task(train, cfg))()
+    preflight(CONFIG_DIR, "train")
+    main()

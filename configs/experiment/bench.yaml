@@ -1,11 +1,16 @@
 # @package _global_
 # Benchmark: python eval/bench.py  (== eval/evaluate.py experiment=bench)
-# Sized for about 2-3 minutes on a loaded 2-core machine (the output states its wall time and load).
+# Sized for about 1-3 minutes on a loaded 2-core machine (the output states its wall time and load).
+# Schema: settling.experiments.bench.BenchExperimentConfig.
+defaults:
+  - /schema@_global_: bench
+  - /task@task: geometric
+  - /operator@operator: paper
+  - _self_
+
 name: bench
+runner: settling.experiments.bench
 threads: 1            # one torch thread: on a shared 2-core machine two threads oversubscribe the cores
-runner:
-  _target_: settling.experiments.bench.run
-  _partial_: true
 bench:
   batch_sizes: [100, 1000, 10000]   # add 100000 for the large-batch point (about 1 min more here)
   steps: 120

@@ -1,22 +1,34 @@
 # @package _global_
-# The learned test: python eval/evaluate.py experiment=learned proposal_ckpt=PATH critic_ckpt=PATH
-#   [mdn_ckpt=PATH ddpm_ckpt=PATH ibc_ckpt=PATH]   (the mode-preserving samplers, when trained)
-# The samplers are the same method files (configs/method/) that the slalom experiment runs.
+# The learned test on the paper's task: python eval/evaluate.py experiment=learned [train_seed=S]
+# Trains (or reuses, models_dir=DIR; or loads, models.<name>.checkpoint=PATH) the MLP proposal `mse`, the
+# critic `critic` and the samplers' models, then runs the grid and the samplers on the same contexts.
+# Schema: settling.experiments.learned.LearnedConfig.
 defaults:
-  - /method@learned.samplers.mdn_best: mdn_best
-  - /method@learned.samplers.mdn_sample: mdn_sample
-  - /method@learned.samplers.ddpm: ddpm
-  - /method@learned.samplers.ibc: ibc
-  - /method@learned.samplers.settle_mdn_critic: settle_mdn_critic
+  - /schema@_global_: learned
+  - /task@task: geometric
+  - /operator@operator: paper
+  - /model@models.mse.model: mlp_proposal
+  - /model@models.critic.model: mlp_critic
+  - /model@models.mdn.model: mdn
+  - /model@models.ddpm.model: ddpm
+  - /model@models.ibc.model: ibc
+  - /method@methods.mdn_best: mdn_best
+  - /method@methods.mdn_sample: mdn_sample
+  - /method@methods.ddpm: ddpm
+  - /method@methods.ibc: ibc
+  - /method@methods.settle_mdn_critic: settle_mdn_critic
+  - _self_
 
 name: learned
-runner:
-  _target_: settling.experiments.learned.run
-  _partial_: true
-proposal_ckpt: null
-critic_ckpt: null
-learned:
-  samplers:
-    settle_mdn_critic:
-      operator:
-        lr: ${operator.lr}    # the paper task's critic settles at the operator's own step size
+runner: settling.experiments.learned
+samplers: [mdn_best, mdn_sample, ddpm, ibc, settle_mdn_critic]
+models:                       # how each model trains (settling.learning.loop.TrainerConfig)
+  mse: {trainer: {steps: 1500, batch_size: 256}}
+  critic: {trainer: {steps: 1500, batch_size: 512}}
+  mdn: {trainer: {steps: 1500, batch_size: 256}}
+  ddpm: {trainer: {steps: 3000, batch_size: 256}}
+  ibc: {trainer: {steps: 1000, batch_size: 128}}
+methods:
+  settle_mdn_critic:
+    operator:
+      lr: ${operator.lr}      # the paper task's critic settles at the operator's own step size

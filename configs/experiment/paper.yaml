@@ -1,9 +1,14 @@
 # @package _global_
 # Evidence I and IV: Table 2, the 1,200-run sweep, the ablations, every figure.
+# Schema: settling.experiments.paper.PaperConfig (python eval/evaluate.py experiment=paper --help).
+defaults:
+  - /schema@_global_: paper
+  - /task@task: geometric
+  - /operator@operator: paper
+  - _self_
+
 name: paper
-runner:
-  _target_: settling.experiments.paper.run
-  _partial_: true
+runner: settling.experiments.paper
 contexts:
   first_seed: 0
   n: 100

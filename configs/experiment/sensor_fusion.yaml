@@ -1,10 +1,12 @@
 # @package _global_
 # Illustration III, measured: the pitchfork of two-sensor fusion in the separation (settling.tasks.sensor).
+# Schema: settling.experiments.sensor_fusion.SensorFusionConfig.
+defaults:
+  - /schema@_global_: sensor_fusion
+  - /task@task: sensor
+  - /operator@operator: sensor
+  - _self_
+
 name: sensor_fusion
-runner:
-  _target_: settling.experiments.sensor_fusion.run
-  _partial_: true
+runner: settling.experiments.sensor_fusion
 threads: 1          # tiny tensors: one thread is fastest
-sensor:
-  sigma: 1.0
-  dim: 1

@@ -1,42 +1,68 @@
 # @package _global_
-# The many-mode slalom follow-up: python eval/evaluate.py experiment=slalom [slalom.<key>=...]
-# Trains every learned model the methods need into <run>/models (or reuses slalom.models_dir),
-# then runs every method of slalom.run on the same contexts, scored by the task's rule.
-# A method is one file of configs/method/, listed here under the name the report uses.
+# The many-mode slalom follow-up: python eval/evaluate.py experiment=slalom [key=value ...]
+# Trains every learned model the methods of `run` need into <run>/models (or reuses models_dir), then runs
+# every method on the same contexts, scored by the task's rule. A method is one file of configs/method/,
+# a model one of configs/model/, each listed here under the name the report uses.
+# Schema: settling.experiments.slalom.SlalomExperimentConfig (--help lists every key).
 defaults:
-  - /method@slalom.methods.mse: mse
-  - /method@slalom.methods.mdn_best: mdn_best
-  - /method@slalom.methods.mdn_sample: mdn_sample
-  - /method@slalom.methods.ddpm: ddpm
-  - /method@slalom.methods.ibc: ibc
-  - /method@slalom.methods.settle_mse_critic: settle_mse_critic
-  - /method@slalom.methods.settle_mdn_critic: settle_mdn_critic
-  - /method@slalom.methods.settle_mse_analytic: settle_mse_analytic
-  - /method@slalom.methods.mse_set: mse_set
-  - /method@slalom.methods.mdn_set_best: mdn_set_best
-  - /method@slalom.methods.mdn_set_sample: mdn_set_sample
-  - /method@slalom.methods.ddpm_set: ddpm_set
-  - /method@slalom.methods.ibc_set: ibc_set
-  - /method@slalom.methods.ddpm_set_best_x8: ddpm_set_best_x8
-  - /method@slalom.methods.settle_mse_set_comp: settle_mse_set_comp
-  - /method@slalom.methods.settle_mdn_set_comp_x4: settle_mdn_set_comp_x4
-  - /method@slalom.methods.settle_mdn_set_comp_x8: settle_mdn_set_comp_x8
-  - /method@slalom.methods.settle_mdn_set_comp_x16: settle_mdn_set_comp_x16
-  - /method@slalom.methods.settle_ddpm_set_comp_x4: settle_ddpm_set_comp_x4
-  - /method@slalom.methods.settle_mdn_set_analytic_x8: settle_mdn_set_analytic_x8
-  - /method@slalom.methods.settle_mse_set_analytic: settle_mse_set_analytic
+  - /schema@_global_: slalom
+  - /task@task: slalom
+  - /operator@operator: slalom
+  - /model@models.mse.model: mlp_proposal
+  - /model@models.mse_set.model: mlp_proposal
+  - /model@models.critic.model: mlp_critic
+  - /model@models.comp_critic.model: comp_critic
+  - /model@models.mdn.model: mdn
+  - /model@models.mdn_set.model: mdn
+  - /model@models.ddpm.model: ddpm
+  - /model@models.ddpm_set.model: ddpm
+  - /model@models.ibc.model: ibc
+  - /model@models.ibc_set.model: ibc
+  - /method@methods.mse: mse
+  - /method@methods.mdn_best: mdn_best
+  - /method@methods.mdn_sample: mdn_sample
+  - /method@methods.ddpm: ddpm
+  - /method@methods.ibc: ibc
+  - /method@methods.settle_mse_critic: settle_mse_critic
+  - /method@methods.settle_mdn_critic: settle_mdn_critic
+  - /method@methods.settle_mse_analytic: settle_mse_analytic
+  - /method@methods.mse_set: mse_set
+  - /method@methods.mdn_set_best: mdn_set_best
+  - /method@methods.mdn_set_sample: mdn_set_sample
+  - /method@methods.ddpm_set: ddpm_set
+  - /method@methods.ibc_set: ibc_set
+  - /method@methods.ddpm_set_best_x8: ddpm_set_best_x8
+  - /method@methods.settle_mse_set_comp: settle_mse_set_comp
+  - /method@methods.settle_mdn_set_comp_x4: settle_mdn_set_comp_x4
+  - /method@methods.settle_mdn_set_comp_x8: settle_mdn_set_comp_x8
+  - /method@methods.settle_mdn_set_comp_x16: settle_mdn_set_comp_x16
+  - /method@methods.settle_ddpm_set_comp_x4: settle_ddpm_set_comp_x4
+  - /method@methods.settle_mdn_set_analytic_x8: settle_mdn_set_analytic_x8
+  - /method@methods.settle_mse_set_analytic: settle_mse_set_analytic
+  - _self_
 
 name: slalom
-runner:
-  _target_: settling.experiments.slalom.run
-  _partial_: true
-# The one operator config, at the slalom settings: a stiff barrier (stable below lr ~0.006), no
-# anchor, the tie-break drawn from each (method, K, draw)'s own generator.
-operator:
-  steps: 200
-  lr: 0.004
-  sigma: 0.1
-  clip: 5.0
-  lam_anchor: 0.0
-  anchor_to: proposal
-  tie_break: generator
+runner: settling.experiments.slalom
+# Every learned model here reads the obstacles through the same set encoder (a fair comparison, and
+# defined for any K): the baselines, then Settling on the compositional critic (single start, the paper's
+# form, and multi-start), then the same starts on the analytic energy (the ceiling).
+# experiment=slalom_full adds the flat-MLP versions of the baselines and of Settling.
+run: [mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_set_best_x8, ibc_set, settle_mse_set_comp,
+      settle_mdn_set_comp_x8, settle_mdn_set_comp_x16, settle_ddpm_set_comp_x4, settle_mse_set_analytic,
+      settle_mdn_set_analytic_x8]
+models:          # each model's sizes (configs/model/) and training (settling.learning.loop.TrainerConfig)
+  mse: {model: {hidden: 128, depth: 3}, trainer: {steps: 5000}}
+  mse_set: {model: {hidden: 128, depth: 3, encoder: set}, trainer: {steps: 5000}}
+  critic:
+    model: {hidden: 256, depth: 3}
+    trainer: {steps: 15000}
+    mining: {method: settle_mse_critic, every: 500, contexts: 2048, slot: random}
+  comp_critic:
+    trainer: {steps: 4000, batch_size: 128}
+    mining: {method: settle_mdn_set_comp_x4, every: 1000, contexts: 256, slot: random}
+  mdn: {model: {components: 8, hidden: 128, depth: 3}, trainer: {steps: 8000}}
+  mdn_set: {model: {components: 8, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  ddpm: {model: {diffusion_steps: 200, hidden: 256, depth: 3}, trainer: {steps: 15000}}
+  ddpm_set: {model: {diffusion_steps: 200, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 15000}}
+  ibc: {model: {near_fraction: 0.25}, trainer: {steps: 2000, batch_size: 128}}
+  ibc_set: {model: {near_fraction: 0.25, encoder: set}, trainer: {steps: 2000, batch_size: 128}}

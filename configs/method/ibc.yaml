@@ -4,7 +4,7 @@ label: IBC
 model: ibc
 inference: langevin      # 'langevin' or 'dfo' (derivative-free iterative resampling)
 samples: 32
-steps: 30
+langevin_steps: 30
 step_size: 0.01
 noise: 0.1
 dfo_iters: 3

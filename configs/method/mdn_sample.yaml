@@ -1,4 +1,4 @@
 # One draw from the mixture density network.
-_target_: settling.methods.samplers.MDNSample
+_target_: settling.methods.samplers.Sample
 label: MDN, sample
 model: mdn

@@ -1,4 +1,4 @@
 # One draw from the set-encoder MDN.
-_target_: settling.methods.samplers.MDNSample
+_target_: settling.methods.samplers.Sample
 label: MDN, sample (set)
 model: mdn_set

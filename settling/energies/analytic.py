@@ -105,14 +105,18 @@ class ObstacleBarrier(WaypointEnergy):
 class Endpoint(WaypointEnergy):
     """weight * (|s[0] - start|^2 + |s[-1] - goal|^2)."""
 
+    def __init__(self, space: StateSpace, weight: float, start, goal):
+        super().__init__(space, weight)
+        self.start, self.goal = tuple(map(float, start)), tuple(map(float, goal))
+
     def xy_energy(self, x, y, context):
         x = x.expand_as(y)
-        (sx, sy), (gx_, gy_) = context.start, context.goal
+        (sx, sy), (gx_, gy_) = self.start, self.goal
         return self.weight * ((x[:, 0] - sx) ** 2 + (y[:, 0] - sy) ** 2 + (x[:, -1] - gx_) ** 2 + (y[:, -1] - gy_) ** 2)
 
     def xy_energy_and_grad(self, x, y, context, need_gx=True):
         x = x.expand_as(y)
-        (sx, sy), (tx, ty) = context.start, context.goal
+        (sx, sy), (tx, ty) = self.start, self.goal
         ex0, ey0, ex1, ey1 = x[:, 0] - sx, y[:, 0] - sy, x[:, -1] - tx, y[:, -1] - ty
         energy = self.weight * (ex0 * ex0 + ey0 * ey0 + ex1 * ex1 + ey1 * ey1)
         gy = torch.zeros_like(y)

@@ -24,33 +24,65 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import List
 
 import numpy as np
 import torch
 from scipy.ndimage import gaussian_filter1d
 
-from settling import plots
-from settling.errors import ConfigError
-from settling.experiments.paper import run_sweep, table_methods
-from settling.harness import contexts_from_cfg, run_methods, task_from_cfg, torch_dtype
+from settling.errors import require
+from settling.experiments.paper import ContextsConfig, SweepConfig, contexts, paper_task, run_sweep, settling_method, \
+    table_methods
+from settling.harness import RunConfig, run_methods
 from settling.io import write_json
 from settling.logs import get_logger
-from settling.methods.settling import OperatorConfig, Settling, operator_config
-from settling.operator import settle
+from settling.operator import OperatorConfig, settle
 from settling.progress import progress
-from settling.reporting import Reporter
-from settling.states import SplineHeights
-from settling.tasks.geometric import ConditionalMean, analytic_constraint, make_contexts, waypoint_x
-
-# The config blocks this experiment reads: metrics.json records these (and the common keys) only.
-CONFIG_BLOCKS = ("bench", "contexts", "operator", "sweep", "figures")
+from settling.reporting import bench as bench_report
+from settling.reporting.reporter import FiguresConfig, Reporter
+from settling.tasks import paths
+from settling.tasks.geometric.core import make_contexts, waypoint_x
+from settling.tasks.geometric.task import GeometricConfig, GeometricTask
 
 log = get_logger(__name__)
 
+
+@dataclass
+class BenchConfig:
+    """What the benchmark measures and how often."""
+
+    batch_sizes: List[int] = field(default_factory=lambda: [100, 1000, 10000])   # settle() throughput at these
+    steps: int = 120                 # settling steps per timed pass
+    repeats: int = 3                 # timed passes per point after one warm-up: best and median
+    loop_contexts: int = 10          # contexts per point the Python-loop reference runs, extrapolated to contexts.n
+
+    def __post_init__(self):
+        require(self.repeats >= 1, "repeats", ">= 1", self.repeats)
+        require(self.steps >= 1, "steps", ">= 1", self.steps)
+        require(len(self.batch_sizes) > 0 and min(self.batch_sizes) >= 1, "batch_sizes", "a non-empty list of values >= 1",
+                list(self.batch_sizes))
+        require(self.loop_contexts >= 0, "loop_contexts", ">= 0", self.loop_contexts)
+
+
+@dataclass
+class BenchExperimentConfig(RunConfig):
+    name: str = "bench"
+    runner: str = "settling.experiments.bench"
+    task: GeometricConfig = field(default_factory=GeometricConfig)
+    contexts: ContextsConfig = field(default_factory=ContextsConfig)
+    operator: OperatorConfig = field(default_factory=OperatorConfig)
+    sweep: SweepConfig = field(default_factory=SweepConfig)
+    figures: FiguresConfig = field(default_factory=FiguresConfig)
+    bench: BenchConfig = field(default_factory=BenchConfig)
+
+
+Config = BenchExperimentConfig
+
 # --- the loop reference: one context at a time, numpy, as released (docs/protocol.md) -------------
 X = waypoint_x(40)
-START, GOAL = np.array([-1.0, 0.0]), np.array([1.0, 0.0])
+START, GOAL = np.array(paths.START), np.array(paths.GOAL)
 
 
 def _obstacle_energy(s, centres, lam):
@@ -140,7 +172,7 @@ def loop_reference(cfg, n_contexts: int) -> dict:
     """Table 2 (denoise, descent, settling; the mean needs no compute) and the sweep, one context
     at a time. With ``n_contexts`` < ``contexts.n`` the time is extrapolated linearly to
     ``contexts.n`` contexts (each context costs the same) and flagged."""
-    basis = SplineHeights().basis.numpy()
+    basis = GeometricTask().space.basis.numpy()
     seeds = list(range(cfg.contexts.first_seed, cfg.contexts.first_seed + n_contexts))
     t0 = time.perf_counter()
     counts = {}
@@ -169,9 +201,10 @@ def batched_reference(cfg, repeats: int) -> dict:
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        table, _ = run_methods(task_from_cfg(cfg), table_methods(cfg), contexts_from_cfg(cfg))
+        task = paper_task(cfg)
+        table, _ = run_methods(task, table_methods(cfg, task), contexts(cfg))
         t1 = time.perf_counter()
-        sweep = run_sweep(cfg)
+        sweep = run_sweep(cfg, lambda sigma: settling_method(cfg, task, sigma=sigma))
         t2 = time.perf_counter()
         times.append((t1 - t0, t2 - t1, t2 - t0))
     best = min(times, key=lambda t: t[2])
@@ -193,18 +226,19 @@ def _rss_kib(field: str) -> int | None:
 
 def _settle_inputs(batch: int, dtype: torch.dtype, jitter: float, device: str, op):
     """The analytic operator's inputs for ``batch`` protocol contexts (seeds 0..batch-1)."""
-    space = SplineHeights().to(device=device, dtype=dtype)
-    method = Settling(space, ConditionalMean(space), analytic_constraint(space, op), op)
+    task = GeometricTask(dtype=dtype, device=device)
+    task.space.to(dtype=dtype)
+    method = Settling(task.space, task.mean_proposal(), task.analytic_energy(), op)
+    space, pin = task.space, task.space.pin
     ctx = make_contexts(range(batch), jitter, dtype=dtype, device=device)
-    pin = space.pin(ctx.start, ctx.goal)
-    eps = method.tie_break(ctx, ~pin.mask)           # the operator's own seeded stream, sigma = operator.sigma
+    eps = method.tie_break(ctx, space.interior())    # the operator's own seeded stream, sigma = operator.sigma
     h0 = torch.zeros(batch, space.dim, dtype=dtype, device=device)
     ctx = ctx.with_anchor(h0 + eps)
     return lambda steps: settle(h0, ctx, method.energy, steps=steps, lr=op.lr, tie_break=eps, clip=op.clip, pin=pin)
 
 
 def throughput(cfg, batch: int, dtype: torch.dtype, steps: int, repeats: int, memory: bool = True) -> dict:
-    run = _settle_inputs(batch, dtype, cfg.contexts.jitter, cfg.device, operator_config(cfg))
+    run = _settle_inputs(batch, dtype, cfg.contexts.jitter, cfg.device, cfg.operator)
     run(steps)                                          # warm-up: allocator, caches
     times = []
     for _ in range(repeats):
@@ -253,10 +287,6 @@ def _peak_memory_child(args: str) -> None:
     print(json.dumps({"peak_rss_mib": peak / 1024, "settle_peak_over_inputs_mib": (peak - base) / 1024}))
 
 
-def _mib(v) -> str:
-    return "n/a" if v is None else f"{v:.0f} MiB"
-
-
 def _load() -> list | None:
     try:
         return [round(v, 2) for v in os.getloadavg()]
@@ -266,14 +296,12 @@ def _load() -> list | None:
 
 def run(cfg, out_dir: Path) -> dict:
     b = cfg.bench
-    if b.repeats < 1 or b.steps < 1 or not b.batch_sizes or min(b.batch_sizes) < 1:
-        raise ConfigError("bench.repeats, bench.steps and every bench.batch_sizes entry must be >= 1")
     t_start = time.perf_counter()
     result = {"experiment": "bench", "threads": torch.get_num_threads(), "device": cfg.device,
               "torch": torch.__version__, "cpus": os.cpu_count(), "load_avg_start": _load()}
     log.info(f"batched harness: Table 2 + 1,200-run sweep, best of {b.repeats} ...")
     result["batched"] = batched_reference(cfg, b.repeats)
-    dtype = torch_dtype(cfg.dtype)
+    dtype = cfg.torch_dtype
     points = [(int(batch), dtype) for batch in b.batch_sizes]
     if dtype == torch.float64:     # float32 at the largest batch only: what halving the width buys
         points.append((int(max(b.batch_sizes)), torch.float32))
@@ -296,26 +324,7 @@ def run(cfg, out_dir: Path) -> dict:
     result["load_avg_end"] = _load()
     write_json(Path(out_dir) / "bench.json", result)
     reporter = Reporter(out_dir, cfg)
-    bt = result["batched"]
-    lines = ["| What | Value |", "|---|---|",
-             f"| Table 2 + sweep, batched (best of {b.repeats}) | {bt['total_s']:.2f} s (median {bt['total_s_median']:.2f} s) |"]
-    if "loop" in result:
-        lp = result["loop"]
-        flag = (f" ({lp['n_contexts']} contexts per point, measured {lp['measured_s']:.1f} s, extrapolated to "
-                f"{lp['extrapolated_to']})") if lp["extrapolated"] else ""
-        lines.append(f"| Table 2 + sweep, Python loop{flag} | {lp['total_s']:.1f} s |")
-        lines.append(f"| Speed-up{' (against the extrapolated loop)' if lp['extrapolated'] else ''} | "
-                     f"{result['speedup_table_plus_sweep']:.0f}x |")
-    for t in result["throughput"]:
-        lines.append(f"| settle, batch {t['batch']}, {t['dtype']}, {t['steps']} steps | {t['context_steps_per_s']:.3g} "
-                     f"context-steps/s (median {t['context_steps_per_s_median']:.3g}); peak RSS {_mib(t['peak_rss_mib'])}, "
-                     f"settle's own {_mib(t['settle_peak_over_inputs_mib'])} |")
-    load = lambda v: "n/a" if v is None else ", ".join(f"{x:.2f}" for x in v)      # noqa: E731
-    lines.append(f"| This benchmark's wall time | {result['wall_s']:.0f} s on {result['threads']} torch thread(s), "
-                 f"{result['cpus']} CPUs; load average (1, 5, 15 min) {load(result['load_avg_start'])} at the start, "
-                 f"{load(result['load_avg_end'])} at the end |")
-    reporter.section("Benchmark", lines)
-    reporter.figure("bench", plots.bench(result["throughput"]))
+    bench_report.report(reporter, result, b)
     reporter.close()
     return result
 

@@ -1,4 +1,4 @@
-"""The one training loop: ``fit(model, batch_loss, cfg, out_dir, ...)``, for every model and task.
+"""The one training loop: ``fit(model, batch_loss, trainer, out_dir, ...)``, for every model and task.
 
 Adam, a progress bar, TensorBoard scalars and figures, atomic ``checkpoints/last.pt`` (model,
 optimiser, step, sampler and caller state, so ``trainer.resume=true`` continues bit-identically),
@@ -16,11 +16,10 @@ from pathlib import Path
 from typing import Callable, Optional
 
 import torch
-from omegaconf import OmegaConf
 
-from settling.checkpoints import CheckpointError, read_checkpoint, save_checkpoint
-from settling.errors import ConfigError, Interrupted, TrainingError, require
+from settling.errors import CheckpointError, ConfigError, Interrupted, TrainingError, require
 from settling.io import write_json
+from settling.learning.checkpoints import read_checkpoint, save_checkpoint
 from settling.logs import get_logger
 from settling.progress import progress
 
@@ -29,31 +28,41 @@ log = get_logger(__name__)
 
 @dataclass
 class TrainerConfig:
-    steps: int = 1500
-    batch_size: int = 256
-    lr: float = 1e-3
+    """How a model is trained: Adam on ``batch_size`` draws for ``steps`` steps, and how it is logged."""
+
+    steps: int = 1500            # training steps (Adam updates)
+    batch_size: int = 256        # draws per step
+    lr: float = 1e-3             # Adam's step size
     weight_decay: float = 0.0
-    log_every: int = 50
-    eval_every: int = 250
-    figure_every: int = 750
-    ckpt_every: int = 250
-    resume: bool = False
+    log_every: int = 50          # steps between two TensorBoard points of the loss
+    eval_every: int = 250        # steps between two held-out scores
+    figure_every: int = 750      # steps between two TensorBoard figures (where the task draws any)
+    ckpt_every: int = 250        # steps between two checkpoints
+    resume: bool = False         # continue the run in the same directory from its checkpoint
     overwrite: bool = False      # replace an existing run in the same directory (else refused)
-    progress: bool = True
+    progress: bool = True        # a progress bar
+    tensorboard: bool = True     # TensorBoard curves of the training, in <run>/tb
     # One thread by default: the result then does not depend on the machine's core count (another thread
     # count picks other BLAS kernels, so other bits), and on a shared 2-core machine one thread trained
     # 3-20x faster than two. null: torch's default. The caller's thread count is restored afterwards.
     threads: Optional[int] = 1
 
+    def __post_init__(self):
+        for key in ("steps", "batch_size", "log_every", "eval_every", "figure_every", "ckpt_every"):
+            require(isinstance(getattr(self, key), int) and getattr(self, key) >= 1, key, "an integer >= 1",
+                    getattr(self, key))
+        require(self.lr > 0, "lr", "> 0", self.lr)
+        require(self.weight_decay >= 0, "weight_decay", ">= 0", self.weight_decay)
+        require(self.threads is None or self.threads >= 1, "threads", "null or >= 1", self.threads)
+        require(not (self.resume and self.overwrite), "resume",
+                "false when overwrite=true (they contradict each other: pass one of them)", self.resume)
 
-def check_trainer_config(t) -> None:
-    for key in ("steps", "batch_size", "log_every", "eval_every", "figure_every", "ckpt_every"):
-        require(getattr(t, key) >= 1, f"trainer.{key}", ">= 1", getattr(t, key))
-    require(t.lr > 0, "trainer.lr", "> 0", t.lr)
 
-
-RESUMABLE_KEYS = {"steps", "resume", "overwrite", "progress", "threads", "log_every", "eval_every", "figure_every",
-                  "ckpt_every"}
+# What may change between a run and its resume, and what does not change the weights (so is not part of a
+# model's reuse key): the number of steps only for resume, the rest for both.
+LOGGING_KEYS = ("resume", "overwrite", "progress", "threads", "log_every", "eval_every", "figure_every", "ckpt_every",
+                "tensorboard")
+RESUMABLE_KEYS = {"steps", *LOGGING_KEYS}
 
 
 def _config_changes(old: dict, new: dict) -> list[str]:
@@ -77,17 +86,12 @@ def _writer(out_dir: Path, enabled: bool):
     return SummaryWriter(str(out_dir / "tb"))
 
 
-def _option(t, key: str, default):
-    """``t.key`` for a trainer config that may predate ``key`` (a plain DictConfig, a dataclass)."""
-    return t.get(key, default) if hasattr(t, "get") else getattr(t, key, default)
-
-
 class _RunLock:
     """Holds ``out_dir/checkpoints/.lock`` (flock) for the whole run: a second training into the same
     directory is refused with one line instead of racing on its checkpoint."""
 
-    def __init__(self, out_dir: Path):
-        self.out_dir, self.path, self.fh = out_dir, out_dir / "checkpoints" / ".lock", None
+    def __init__(self, out_dir: Path, dir_key: str = "hydra.run.dir"):
+        self.out_dir, self.path, self.fh, self.dir_key = out_dir, out_dir / "checkpoints" / ".lock", None, dir_key
 
     def __enter__(self):
         import os
@@ -104,7 +108,7 @@ class _RunLock:
             owner = self.fh.read().strip()
             self.fh.close()
             raise TrainingError(f"another training (pid {owner or '?'}) is running in {self.out_dir} and holds "
-                                f"{self.path}; wait for it to finish or choose another hydra.run.dir") from None
+                                f"{self.path}; wait for it to finish or choose another {self.dir_key}") from None
         self.fh.seek(0)
         self.fh.truncate()
         self.fh.write(f"{os.getpid()}\n")
@@ -124,23 +128,26 @@ def _checkpoint_step(ckpt: Path):
         return None
 
 
-def fit(model, batch_loss, cfg, out_dir: Path, **kw) -> dict:
-    """``_fit`` at ``cfg.trainer.threads`` torch threads, restoring the caller's thread count after."""
+def fit(model, batch_loss, trainer: TrainerConfig, out_dir: Path, **kw) -> dict:
+    """``_fit`` at ``trainer.threads`` torch threads, restoring the caller's thread count after."""
     before = torch.get_num_threads()
     try:
-        if cfg.trainer.threads:
-            torch.set_num_threads(int(cfg.trainer.threads))
-        return _fit(model, batch_loss, cfg, out_dir, **kw)
+        if trainer.threads:
+            torch.set_num_threads(int(trainer.threads))
+        return _fit(model, batch_loss, trainer, out_dir, **kw)
     finally:
         torch.set_num_threads(before)
 
 
-def _fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable, figures: Callable,
-        meta: dict, extra_state: Optional[dict] = None) -> dict:
+def _fit(model, batch_loss: Callable, t: TrainerConfig, out_dir: Path, *, seed: int, name: str, record: dict,
+         model_config: dict, evaluate: Callable, figures: Callable, meta: dict,
+         extra_state: Optional[dict] = None, dir_key: str = "hydra.run.dir") -> dict:
     """Generic loop. ``batch_loss(gen) -> (loss, logs)`` (a log value that is a tensor of several numbers becomes a
     TensorBoard histogram); ``evaluate() -> logs``; ``figures() -> {name: Figure}``.
 
     ``extra_state``: the caller's mutable loop state (a dict); it is checkpointed and, on resume, updated in place.
+    ``record`` is what the model depends on (the checkpoint's ``config``, compared on resume and reuse);
+    ``model_config`` rebuilds it; ``name`` names it in messages.
 
     Refuses (one line each): an existing checkpoint without ``trainer.resume`` or ``trainer.overwrite``;
     a resume whose ``trainer.steps`` is below the checkpoint's step (a resume at exactly that step
@@ -148,34 +155,32 @@ def _fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable,
     non-finite loss or gradient stops with ``TrainingError`` saying which checkpoint, if any, is
     kept. SIGINT finishes the current step, saves a checkpoint and raises ``Interrupted``.
     """
-    t = cfg.trainer
-    check_trainer_config(t)
-    resume, overwrite = bool(t.resume), bool(_option(t, "overwrite", False))
-    if resume and overwrite:
-        raise ConfigError("trainer.resume=true and trainer.overwrite=true contradict each other: pass one of them")
+    resume, overwrite = bool(t.resume), bool(t.overwrite)
     out_dir = Path(out_dir)
     ckpt = out_dir / "checkpoints" / "last.pt"
     metrics_path = out_dir / "train_metrics.json"
-    with _RunLock(out_dir):
+    resume_hint = (f"resume with trainer.resume=true hydra.run.dir={out_dir}" if dir_key == "hydra.run.dir" else
+                   f"rerun the same command to resume it (the unfinished run in {out_dir} is continued)")
+    with _RunLock(out_dir, dir_key):
         if not resume and (ckpt.exists() or metrics_path.exists()):
             if not overwrite:
                 what = ckpt if ckpt.exists() else metrics_path
                 at = _checkpoint_step(ckpt) if ckpt.exists() else None
                 raise ConfigError(f"{what} already exists{'' if at is None else f' (step {at})'}; pass trainer.resume=true "
-                                  f"to continue that run, trainer.overwrite=true to replace it, or another hydra.run.dir")
-            log.info("%s: trainer.overwrite=true, replacing the run in %s", model.kind, out_dir)
+                                  f"to continue that run, trainer.overwrite=true to replace it, or another {dir_key}")
+            log.info("%s: trainer.overwrite=true, replacing the run in %s", name, out_dir)
             if metrics_path.exists():
                 metrics_path.unlink()   # a stale train_metrics.json must not outlive its checkpoint
-        torch.manual_seed(cfg.seed)
-        gen = torch.Generator().manual_seed(cfg.seed)
+        torch.manual_seed(seed)
+        gen = torch.Generator().manual_seed(seed)
         opt = torch.optim.Adam(model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
         step, saved, last_loss = 0, None, None   # saved: the step of the checkpoint on disk from this run
-        config = OmegaConf.to_container(cfg, resolve=True)
+        config = record
         if resume:
             if not ckpt.exists():
                 raise ConfigError(f"trainer.resume=true but there is no checkpoint at {ckpt}; "
                                   f"point hydra.run.dir at the run to continue")
-            payload = read_checkpoint(ckpt, model.kind)
+            payload = read_checkpoint(ckpt)
             changed = _config_changes(payload["config"], config)
             if changed:
                 raise ConfigError(f"trainer.resume=true but {ckpt} was trained with a different config: "
@@ -194,7 +199,7 @@ def _fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable,
                 except ValueError:
                     done = None
                 if isinstance(done, dict) and done.get("steps") == tr["step"]:
-                    log.info("%s: already trained to step %s (%s); %s left as it is", model.kind, tr["step"], ckpt,
+                    log.info("%s: already trained to step %s (%s); %s left as it is", name, tr["step"], ckpt,
                              metrics_path)
                     return done
             model.load_state_dict(payload["state_dict"])
@@ -209,7 +214,7 @@ def _fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable,
 
         def save(final=False):
             nonlocal saved
-            save_checkpoint(ckpt, model, config, {**meta, "step": step, "final": final},
+            save_checkpoint(ckpt, model, model_config, config, {**meta, "step": step, "final": final},
                             {"optimizer": opt.state_dict(), "generator": gen.get_state(),
                              "torch_rng": torch.get_rng_state(), "step": step, "extra": extra_state, "loss": last_loss})
             saved = step
@@ -221,10 +226,10 @@ def _fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable,
                 return f"this run wrote no checkpoint yet; {ckpt} still holds the run trainer.overwrite=true was to replace"
             return f"no checkpoint was written (the first was due at step {first_due})"
 
-        writer = _writer(out_dir, cfg.tensorboard)
+        writer = _writer(out_dir, t.tensorboard)
         history, loss = {}, None
         t0 = time.perf_counter()
-        bar = progress(total=t.steps, initial=step, desc=f"train {model.kind}", disable=not t.progress, leave=False)
+        bar = progress(total=t.steps, initial=step, desc=f"train {name}", disable=not t.progress, leave=False)
         interrupts = []
 
         def on_sigint(signum, frame):
@@ -238,17 +243,17 @@ def _fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable,
             while step < t.steps:
                 if interrupts:   # at a step boundary: the state is exactly that of `step` steps
                     save()
-                    raise Interrupted(f"{model.kind} training interrupted at step {step}; checkpoint saved at {ckpt}; "
-                                      f"resume with trainer.resume=true hydra.run.dir={out_dir}")
+                    raise Interrupted(f"{name} training interrupted at step {step}; checkpoint saved at {ckpt}; "
+                                      f"{resume_hint}")
                 model.train()
                 loss, logs = batch_loss(gen)
                 if not torch.isfinite(loss):
-                    raise TrainingError(f"{model.kind} loss became {loss.item()} at step {step}; stopped; {kept()}")
+                    raise TrainingError(f"{name} loss became {loss.item()} at step {step}; stopped; {kept()}")
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), float("inf"))
                 if not torch.isfinite(gnorm):
-                    raise TrainingError(f"{model.kind} gradient became non-finite at step {step}; stopped; {kept()}")
+                    raise TrainingError(f"{name} gradient became non-finite at step {step}; stopped; {kept()}")
                 opt.step()
                 step += 1
                 last_loss = float(loss.item())
@@ -275,8 +280,7 @@ def _fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable,
                 if step % t.ckpt_every == 0 or step == t.steps:
                     save(final=step == t.steps)
         except KeyboardInterrupt:
-            raise Interrupted(f"{model.kind} training interrupted during step {step + 1}; {kept()}; "
-                              f"resume with trainer.resume=true hydra.run.dir={out_dir}") from None
+            raise Interrupted(f"{name} training interrupted during step {step + 1}; {kept()}; {resume_hint}") from None
         finally:
             if main:
                 signal.signal(signal.SIGINT, previous)
@@ -287,11 +291,9 @@ def _fit(model, batch_loss: Callable, cfg, out_dir: Path, *, evaluate: Callable,
             model.eval()
             history = evaluate()
         seconds = time.perf_counter() - t0
-        result = {"kind": model.kind, "steps": step, "train_seconds": seconds, "final_loss": last_loss,
-                  "heldout": history, "checkpoint": str(ckpt), **{k: v for k, v in meta.items() if k != "data_spec"}}
+        result = {"model": name, "class": type(model).__name__, "steps": step, "final_loss": last_loss,
+                  "heldout": history, "checkpoint": str(ckpt), **meta, "timing": {"train_s": seconds}}
         write_json(metrics_path, result)
-    log.info("%s: %d steps in %.1f s, held-out %s; checkpoint %s", model.kind, step, seconds, history, ckpt)
+    log.info("%s: %d steps in %.1f s, held-out %s; checkpoint %s", name, step, seconds, history, ckpt)
     return result
 
-
-# --- proposal ------------------------------------------------------------------------------------

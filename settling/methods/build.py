@@ -8,13 +8,15 @@ A spec (one file under ``configs/method/``) names its class and the components i
     constraint: critic
     operator: {lr: 0.03}   # overrides of the experiment's one operator config
 
-``build_method(spec, components, space, operator)`` resolves the named components, merges the
-operator overrides, and calls the class with ``space`` and the rest of the spec as keywords.
+``check_method`` validates a spec before anything is trained (the class imports, the components it
+names exist, the operator overrides are valid, the keywords fit the class); ``build_method`` then
+resolves the named components, merges the operator overrides and calls the class with ``space``
+and the rest of the spec as keywords. Errors name ``<key>.<field>`` as the user typed it.
 """
 from __future__ import annotations
 
 import inspect
-from dataclasses import replace
+from dataclasses import fields, replace
 from typing import Mapping
 
 from hydra.utils import get_class
@@ -26,42 +28,80 @@ COMPONENT_KEYS = ("model", "proposal", "constraint")   # spec keys whose values 
 META_KEYS = ("_target_", "label")
 
 
-def _plain(spec) -> dict:
+def plain(spec) -> dict:
     return OmegaConf.to_container(spec, resolve=True) if isinstance(spec, DictConfig) else dict(spec)
 
 
 def components_needed(spec) -> list[str]:
     """The component names a spec refers to (a null constraint refers to none)."""
-    spec = _plain(spec)
+    spec = plain(spec)
     return [spec[k] for k in COMPONENT_KEYS if spec.get(k) is not None]
 
 
-def build_method(name: str, spec, components: Mapping[str, object], space, operator):
-    """The method of ``spec``; errors name ``methods.<name>``."""
-    spec = _plain(spec)
+def _class(spec: dict, key: str):
     if "_target_" not in spec:
-        raise ConfigError(f"methods.{name} needs a _target_ (the method's class)")
+        raise ConfigError(f"{key} needs a _target_ (the method's class)")
     try:
-        cls = get_class(spec["_target_"])
+        return get_class(spec["_target_"])
     except Exception as err:  # Hydra wraps the import error
-        raise ConfigError(f"methods.{name}._target_ {spec['_target_']!r} cannot be imported: {err}") from None
+        raise ConfigError(f"{key}._target_ {spec['_target_']!r} cannot be imported: "
+                          f"{' '.join(str(err).split())[:200]}") from None
+
+
+def _operator(spec: dict, operator, key: str):
+    overrides = spec.get("operator") or {}
+    unknown = sorted(set(overrides) - {f.name for f in fields(operator)})
+    if unknown:
+        raise ConfigError(f"{key}.operator has unknown keys {unknown}; the operator's keys are "
+                          f"{[f.name for f in fields(operator)]}")
+    try:
+        return replace(operator, **overrides)
+    except ConfigError as err:
+        raise ConfigError(f"{key}.operator.{err}") from None
+
+
+def check_method(spec, components, operator, key: str) -> None:
+    """ConfigError naming ``<key>.<field>`` for a spec that cannot be built; ``components`` are the names
+    that will exist (trained models, 'analytic', 'mean')."""
+    spec = plain(spec)
+    cls = _class(spec, key)
+    for k in COMPONENT_KEYS:
+        if spec.get(k) is not None and spec[k] not in components:
+            raise ConfigError(f"{key}.{k} must name one of {sorted(components)}, got {spec[k]!r}")
     kwargs = {k: v for k, v in spec.items() if k not in META_KEYS}
-    for key in COMPONENT_KEYS:
-        if key in kwargs and kwargs[key] is not None:
-            if kwargs[key] not in components:
-                raise ConfigError(f"methods.{name}.{key} must name one of {sorted(components)}, got {kwargs[key]!r}")
-            kwargs[key] = components[kwargs[key]]
+    params = inspect.signature(cls).parameters
+    if "operator" in kwargs or "cfg" in params:
+        kwargs.pop("operator", None)
+        kwargs["cfg"] = _operator(spec, operator, key)
+    try:
+        inspect.signature(cls).bind(None, **kwargs)
+    except TypeError as err:
+        raise ConfigError(f"{key}: {err} (the keywords of {cls.__name__} are "
+                          f"{[p for p in params if p not in ('self', 'space')]})") from None
+    for name in ("starts", "sample_steps", "steps", "samples", "langevin_steps", "dfo_iters"):
+        v = kwargs.get(name)
+        if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+            raise ConfigError(f"{key}.{name} must be an integer >= 1, got {v!r}")
+
+
+def build_method(spec, components: Mapping[str, object], space, operator, key: str):
+    """The method of ``spec``; errors name ``<key>.<field>``."""
+    spec = plain(spec)
+    cls = _class(spec, key)
+    kwargs = {k: v for k, v in spec.items() if k not in META_KEYS}
+    for k in COMPONENT_KEYS:
+        if kwargs.get(k) is not None:
+            if kwargs[k] not in components:
+                raise ConfigError(f"{key}.{k} must name one of {sorted(components)}, got {kwargs[k]!r}")
+            kwargs[k] = components[kwargs[k]]
     if "operator" in kwargs or "cfg" in inspect.signature(cls).parameters:
-        overrides = kwargs.pop("operator", None) or {}
-        unknown = sorted(set(overrides) - set(operator.__dataclass_fields__))
-        if unknown:
-            raise ConfigError(f"methods.{name}.operator has unknown keys {unknown}")
-        kwargs["cfg"] = replace(operator, **overrides)
+        kwargs.pop("operator", None)
+        kwargs["cfg"] = _operator(spec, operator, key)
     try:
         return cls(space, **kwargs)
-    except TypeError as err:
-        raise ConfigError(f"methods.{name}: {err}") from None
+    except (TypeError, ConfigError) as err:
+        raise ConfigError(f"{key}: {err}") from None
 
 
 def label(name: str, spec) -> str:
-    return _plain(spec).get("label", name)
+    return plain(spec).get("label", name)

@@ -1,9 +1,10 @@
-"""Learned point estimators and samplers as methods: the MSE proposal alone, an MDN (its best
-component or a sample), a conditional DDPM and an IBC energy with sampling inference.
+"""Learned point estimators and samplers as methods: the MSE proposal alone, an MDN's best component,
+one draw of any sampler (an MDN, a DDPM, a flow-matching policy), and IBC with sampling inference.
 
-Each wraps a trained model whose ``sample``/``best`` returns (states (B, D), network evaluations
-per context) and decodes the states on the task's ``space``. Stochastic ones draw everything from
-the generator the harness hands them.
+Each wraps a trained model whose ``sample``/``best`` returns (states (B, D), network evaluations per
+context) and decodes the states on the task's ``space``. Stochastic ones draw everything from the
+generator the harness hands them. ``Sample`` passes its keywords to ``model.sample`` (``steps``: the
+denoising or integration steps), so a new sampler needs no method class of its own.
 """
 from __future__ import annotations
 
@@ -11,21 +12,22 @@ from typing import Optional
 
 import torch
 
-from settling.methods.base import Method, MethodOutput, no_divergence
+from settling.errors import ConfigError
+from settling.methods.base import Method, MethodOutput, nonfinite_rows
 
 
-class _ModelMethod(Method):
+class ModelMethod(Method):
     def __init__(self, space, model):
         self.space, self.model = space, model
 
     def output(self, states: torch.Tensor, net_evals: float, grad_evals: float = 0.0) -> MethodOutput:
         states = states.double()
         paths = self.space.decode(states)
-        return MethodOutput(paths, no_divergence(paths), net_evals=net_evals, grad_evals=grad_evals,
+        return MethodOutput(paths, nonfinite_rows(paths), net_evals=net_evals, grad_evals=grad_evals,
                             info={"state": states})
 
 
-class ProposalOnly(_ModelMethod):
+class ProposalOnly(ModelMethod):
     """A point-estimate proposal pi(c) on its own: one network evaluation."""
 
     def __call__(self, contexts, generator: Optional[torch.Generator] = None) -> MethodOutput:
@@ -33,7 +35,7 @@ class ProposalOnly(_ModelMethod):
             return self.output(self.model(contexts).double(), 1)
 
 
-class MDNBest(_ModelMethod):
+class MDNBest(ModelMethod):
     """The mean of the MDN's most probable component."""
 
     def __call__(self, contexts, generator=None) -> MethodOutput:
@@ -41,46 +43,46 @@ class MDNBest(_ModelMethod):
             return self.output(*self.model.best(contexts))
 
 
-class MDNSample(_ModelMethod):
-    """One draw from the MDN's mixture."""
+class Sample(ModelMethod):
+    """One draw of ``model.sample(contexts, generator, **sample_kw)``: an MDN, a DDPM (``steps``: denoising
+    steps, respaced from the model's diffusion steps; null: all), a flow-matching policy (``steps``:
+    Euler steps)."""
 
     stochastic = True
 
-    def __call__(self, contexts, generator=None) -> MethodOutput:
-        with torch.no_grad():
-            return self.output(*self.model.sample(contexts, generator))
-
-
-class DDPMSample(_ModelMethod):
-    """Ancestral sampling of the conditional DDPM: one network evaluation per denoising step;
-    ``steps`` respaces the model's diffusion steps to fewer (None: all of them)."""
-
-    stochastic = True
-
-    def __init__(self, space, model, *, steps: Optional[int] = None):
+    def __init__(self, space, model, **sample_kw):
         super().__init__(space, model)
-        self.steps = steps
+        if not hasattr(model, "sample"):
+            raise ConfigError(f"a Sample method needs a sampler model (an MDN, a DDPM, a flow), got {type(model).__name__}")
+        self.sample_kw = {k: v for k, v in sample_kw.items() if v is not None}
 
-    def variant(self, *, steps: Optional[int] = None) -> "DDPMSample":
-        return DDPMSample(self.space, self.model, steps=steps)
+    def variant(self, **knobs) -> "Sample":
+        return Sample(self.space, self.model, **{**self.sample_kw, **knobs})
+
+    def compute_curve(self, sweep) -> list:
+        """Over its sampling steps (a DDPM: up to its diffusion steps), where the model has steps at all."""
+        if "steps" not in self.sample_kw:
+            return []
+        most = getattr(self.model, "max_steps", None)
+        return [({"steps": n}, self.variant(steps=n)) for n in sweep.sample_steps if most is None or n <= most]
 
     def __call__(self, contexts, generator=None) -> MethodOutput:
         with torch.no_grad():
-            return self.output(*self.model.sample(contexts, generator, steps=self.steps))
+            return self.output(*self.model.sample(contexts, generator, **self.sample_kw))
 
 
-class IBCSample(_ModelMethod):
+class IBCSample(ModelMethod):
     """Implicit BC: ``samples`` uniform draws refined by Langevin (``inference='langevin'``) or by
     derivative-free resampling (``'dfo'``), the lowest-energy one kept."""
 
     stochastic = True
 
-    def __init__(self, space, model, *, inference: str = "langevin", samples: int = 32, steps: int = 30,
+    def __init__(self, space, model, *, inference: str = "langevin", samples: int = 32, langevin_steps: int = 30,
                  step_size: float = 0.01, noise: float = 0.1, dfo_iters: int = 3):
         super().__init__(space, model)
         if inference not in ("langevin", "dfo"):
-            raise ValueError(f"ibc inference must be 'langevin' or 'dfo', got {inference!r}")
-        self.kw = dict(method=inference, samples=samples, steps=steps, step_size=step_size, noise=noise,
+            raise ConfigError(f"inference must be 'langevin' or 'dfo', got {inference!r}")
+        self.kw = dict(method=inference, samples=samples, steps=langevin_steps, step_size=step_size, noise=noise,
                        dfo_iters=dfo_iters)
 
     def __call__(self, contexts, generator=None) -> MethodOutput:

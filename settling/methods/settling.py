@@ -1,9 +1,9 @@
 """Settling as a method: proposal -> one-time tie-break -> ``settle`` on E = constraint + anchor.
 
-``Settling`` is task-agnostic. It is handed a state space, a proposal ``pi(c) -> (B, D)``, a
-constraint energy (analytic or learned, or ``None``) and one ``OperatorConfig``; the paper's
-E_total adds the anchor lam_anchor |s - a|^2. The tie-break is drawn once, before the descent,
-from one of two streams:
+``Settling`` is task-agnostic. It is handed a state space (which knows the task's pinned
+coordinates), a proposal ``pi(c) -> (B, D)``, a constraint energy (analytic or learned, or ``None``)
+and one ``OperatorConfig``; the paper's E_total adds the anchor lam_anchor |s - a|^2. The tie-break
+is drawn once, before the descent, from one of two streams:
 
 - ``seeded`` (the paper's protocol): for context seed i, the interior coordinates get
   ``numpy.random.default_rng(i + tie_break_offset).normal(0, sigma)``, so a context's result does
@@ -13,97 +13,16 @@ from one of two streams:
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Callable, Optional
 
-import numpy as np
 import torch
 
 from settling.energies.base import EnergySum, ProposalAnchor, energy_and_grad
-from settling.errors import ConfigError, require
-from settling.logs import get_logger
+from settling.errors import ConfigError
 from settling.methods.base import Method, MethodOutput
-from settling.operator import check_settle_args, settle
+from settling.operator import OperatorConfig, seeded_tie_break, settle
 from settling.states import StateSpace
-
-TIE_BREAKS = ("seeded", "generator")
-TIE_BREAK_WHERE = ("all", "symmetric")
-# The ranges the experiments here ran the operator in; a value outside is legal, and warned about.
-VALIDATED = {"lr": (1e-4, 0.05), "sigma": (0.0, 0.5), "steps": (0, 5000), "clip": (0.1, 10.0)}
-log = get_logger(__name__)
-_warned: set = set()          # each out-of-range value is warned about once per process
-
-
-@dataclass
-class OperatorConfig:
-    """The settling operator's knobs, with the released protocol's values as defaults."""
-
-    state: str = "spline"          # 'spline' (7 control-point heights) or 'waypoints' (40 x 2)
-    steps: int = 120
-    lr: float = 0.025
-    sigma: float = 0.30            # one-time tie-break std on the interior coordinates
-    clip: Optional[float] = 2.0    # per-sample global-norm gradient clip (None: off)
-    lam_obs: float = 80.0
-    lam_anchor: float = 0.05
-    lam_smooth: float = 0.0
-    anchor_to: str = "init"        # 'init': anchor to the tie-broken state (released); 'proposal': to pi(c)
-    grad: str = "auto"             # 'auto' (analytic when available) or 'autograd'
-    tol: float = 1e-3              # convergence: final gradient norm below tol
-    tie_break: str = "seeded"      # 'seeded' (context seed i -> default_rng(i + offset)) or 'generator'
-    tie_break_offset: int = 30000  # the seeded tie-break stream for context seed i is default_rng(i + offset)
-    # Where the tie-break goes. 'all' (the released code): on every context. 'symmetric' (the paper's
-    # Algorithm 1 and eq. (5): epsilon "only when an initialization lies at an exactly symmetric saddle"): only
-    # on contexts whose proposal is a stationary point of the constraint energy, |grad E(pi(c))| < tie_break_tol
-    # (pinned coordinates excluded); every other context starts at pi(c) exactly.
-    tie_break_where: str = "all"
-    tie_break_tol: float = 1e-6
-
-
-def operator_config(cfg) -> OperatorConfig:
-    """The typed OperatorConfig of a config's ``operator`` block."""
-    from omegaconf import OmegaConf
-    return OperatorConfig(**OmegaConf.to_container(cfg.operator, resolve=True))
-
-
-def validate_operator_config(cfg, prefix: str = "operator") -> None:
-    """Check every operator value; each error names ``<prefix>.<key>``."""
-    try:
-        check_settle_args(cfg.steps, cfg.lr, cfg.clip, cfg.tol)
-    except ValueError as err:
-        raise ConfigError(f"{prefix}.{err}") from None
-    require(cfg.state in ("spline", "waypoints"), f"{prefix}.state", "'spline' or 'waypoints'", cfg.state)
-    for key in ("lr", "sigma", "lam_obs", "lam_anchor", "lam_smooth", "tol"):
-        require(math.isfinite(getattr(cfg, key)), f"{prefix}.{key}", "finite", getattr(cfg, key))
-    require(cfg.clip is None or math.isfinite(cfg.clip), f"{prefix}.clip", "finite or null", cfg.clip)
-    require(cfg.sigma >= 0, f"{prefix}.sigma", ">= 0", cfg.sigma)
-    require(cfg.anchor_to in ("init", "proposal"), f"{prefix}.anchor_to", "'init' or 'proposal'", cfg.anchor_to)
-    require(cfg.grad in ("auto", "autograd"), f"{prefix}.grad", "'auto' or 'autograd'", cfg.grad)
-    require(cfg.tie_break in TIE_BREAKS, f"{prefix}.tie_break", f"one of {TIE_BREAKS}", cfg.tie_break)
-    require(cfg.tie_break_where in TIE_BREAK_WHERE, f"{prefix}.tie_break_where", f"one of {TIE_BREAK_WHERE}",
-            cfg.tie_break_where)
-    require(cfg.tie_break_tol >= 0, f"{prefix}.tie_break_tol", ">= 0", cfg.tie_break_tol)
-    for key in ("lam_obs", "lam_anchor", "lam_smooth"):
-        require(getattr(cfg, key) >= 0, f"{prefix}.{key}", ">= 0", getattr(cfg, key))
-    for key, (lo, hi) in VALIDATED.items():
-        v = getattr(cfg, key)
-        if v is not None and not lo <= v <= hi and (prefix, key, v) not in _warned:
-            _warned.add((prefix, key, v))
-            log.warning("%s.%s=%g is outside what this operator was validated for [%g, %g]; expect instability",
-                        prefix, key, v, lo, hi)
-
-
-def seeded_tie_break(seeds, sigma: float, interior: torch.Tensor, *, offset: int = 30000,
-                     dtype=torch.float64, device=None) -> torch.Tensor:
-    """The released one-time tie-break: for context seed i, the interior coordinates get
-    ``default_rng(i + offset).normal(0, sigma, n_interior)``; pinned coordinates get 0."""
-    if sigma < 0:
-        raise ValueError(f"tie-break sigma must be >= 0, got {sigma}")
-    interior = interior.cpu().numpy().astype(bool)
-    eps = np.zeros((len(seeds), interior.size))
-    for b, seed in enumerate(seeds):
-        eps[b, interior] = np.random.default_rng(int(seed) + offset).normal(0.0, sigma, int(interior.sum()))
-    return torch.as_tensor(eps, dtype=dtype, device=device)
 
 
 def is_learned(module) -> bool:
@@ -118,9 +37,10 @@ class Settling(Method):
     passes through unchanged (the 'energy = none' row of the learned grid).
     """
 
-    def __init__(self, space: StateSpace, proposal: Callable, constraint: Optional[Callable], cfg,
+    def __init__(self, space: StateSpace, proposal: Callable, constraint: Optional[Callable], cfg: OperatorConfig,
                  *, record: bool = False, step_hook: Optional[Callable] = None):
-        validate_operator_config(cfg)
+        if not isinstance(cfg, OperatorConfig):
+            raise TypeError(f"Settling takes an OperatorConfig, got {type(cfg).__name__}")
         self.space, self.proposal, self.constraint, self.cfg = space, proposal, constraint, cfg
         self.record, self.step_hook = record, step_hook
         terms = [] if constraint is None else [constraint]
@@ -134,27 +54,37 @@ class Settling(Method):
         return Settling(self.space, self.proposal, self.constraint, replace(self.cfg, **operator),
                         record=record, step_hook=step_hook)
 
+    def compute_curve(self, sweep) -> list:
+        """Over its settling steps: ``settle_fractions`` x the operator's steps."""
+        steps = sorted({max(1, int(round(self.cfg.steps * f))) for f in sweep.settle_fractions})
+        return [({"steps": n}, self.variant(steps=n)) for n in steps]
+
     def tie_break(self, context, interior: torch.Tensor, generator=None) -> torch.Tensor:
         """(B, D) one-time tie-break, zero on the pinned coordinates."""
-        cfg, dtype = self.cfg, context.centres.dtype
+        cfg, dtype = self.cfg, context.dtype
+        if cfg.tie_break == "seeded" and cfg.sigma == 0:       # the same zeros the stream would give, undrawn
+            return torch.zeros(len(context), self.space.dim, dtype=dtype, device=context.device)
         if cfg.tie_break == "seeded":
             return seeded_tie_break(context.seeds.tolist(), cfg.sigma, interior, offset=cfg.tie_break_offset,
-                                    dtype=dtype, device=context.centres.device)
+                                    dtype=dtype, device=context.device)
         if generator is None:
             raise ConfigError("operator.tie_break=generator needs the harness to pass the method a generator")
         noise = torch.randn(len(context), self.space.dim, generator=generator, dtype=torch.float64)
         return (cfg.sigma * noise * interior.to(torch.float64)).to(dtype)
 
-    def at_saddle(self, s0: torch.Tensor, context, pin) -> torch.Tensor:
+    def at_saddle(self, s0: torch.Tensor, context) -> torch.Tensor:
         """(B,) bool: the proposal is a stationary point of the constraint energy, |grad E(pi(c))| <
         ``tie_break_tol`` over the free coordinates (the test of ``tie_break_where='symmetric'``). With no
         constraint the energy is the anchor alone, stationary at the proposal, so every context passes."""
         if self.constraint is None:
             return torch.ones(len(s0), dtype=torch.bool, device=s0.device)
-        mask = pin.mask.to(s0.device)
-        s = torch.where(mask, pin.values.to(s0), s0)
+        pin, s = self.space.pin, s0
+        if pin is not None:
+            s = torch.where(pin.mask.to(s0.device), pin.values.to(s0), s0)
         _, g = energy_and_grad(self.constraint, s, context.with_anchor(s), self.cfg.grad)
-        return torch.linalg.vector_norm(g.masked_fill(mask, 0.0), dim=1) < self.cfg.tie_break_tol
+        if pin is not None:
+            g = g.masked_fill(pin.mask.to(s0.device), 0.0)
+        return torch.linalg.vector_norm(g, dim=1) < self.cfg.tie_break_tol
 
     def net_evals(self, proposal_evals: Optional[float] = None) -> float:
         """Network evaluations per context: the proposal's (``proposal_evals`` when the initial states
@@ -169,24 +99,23 @@ class Settling(Method):
         """``tie_break`` (B, D) replaces the configured stream; only the released figures' own
         diagnostics use it (the dynamics and ambiguity figures draw from one shared stream)."""
         with torch.no_grad():
-            s0 = self.proposal(context).to(context.centres.dtype)                # (B, D)
+            s0 = self.proposal(context).to(context.dtype)                        # (B, D)
         return self.relax(s0, context, generator, tie_break=tie_break)
 
     def relax(self, s0: torch.Tensor, context, generator: Optional[torch.Generator] = None, *,
               tie_break: Optional[torch.Tensor] = None, proposal_evals: Optional[float] = None) -> MethodOutput:
         """The tie-break and the descent from given initial states ``s0`` (B, D); ``proposal_evals``
         (per context) replaces the proposal's in the count of network evaluations."""
-        cfg = self.cfg
-        pin = self.space.pin(context.start, context.goal)
-        eps = self.tie_break(context, ~pin.mask, generator) if tie_break is None else tie_break
+        cfg, pin = self.cfg, self.space.pin
+        eps = self.tie_break(context, self.space.interior(), generator) if tie_break is None else tie_break
         saddle = None
         if cfg.tie_break_where == "symmetric":
-            saddle = self.at_saddle(s0, context, pin)                          # (B,)
+            saddle = self.at_saddle(s0, context)                               # (B,)
             eps = eps * saddle.to(eps.dtype)[:, None]
         init = s0 + eps
         ctx = context.with_anchor(init if cfg.anchor_to == "init" else s0)
         if self.energy is None:
-            state = torch.where(pin.mask.to(s0.device), pin.values.to(s0), init)
+            state = init if pin is None else torch.where(pin.mask.to(s0.device), pin.values.to(s0), init)
             stats = None
             diverged = ~torch.isfinite(state).all(1)
         else:
@@ -222,8 +151,8 @@ class MultiStartSettling(Method):
 
     def __init__(self, space: StateSpace, proposal, constraint, cfg, *, starts: int = 8,
                  sample_steps: Optional[int] = None, step_hook: Optional[Callable] = None):
-        if int(starts) < 1:
-            raise ConfigError(f"starts must be >= 1, got {starts}")
+        if not isinstance(starts, int) or isinstance(starts, bool) or starts < 1:
+            raise ConfigError(f"starts must be an integer >= 1, got {starts!r}")
         if not hasattr(proposal, "sample"):
             raise ConfigError(f"a multi-start proposal must be a sampler (an MDN or a DDPM), got {type(proposal).__name__}")
         if constraint is None:
@@ -243,13 +172,27 @@ class MultiStartSettling(Method):
                                   sample_steps=self.sample_steps if sample_steps is None else sample_steps,
                                   step_hook=step_hook)
 
+    def compute_curve(self, sweep) -> list:
+        """Over its starts at its steps, its steps at its starts, and the small (starts, steps) pairs; best-of-N
+        selection (no steps) over its starts only. Sorted by network evaluations by the caller."""
+        if self.cfg.steps == 0:
+            return [({"starts": n}, self.variant(starts=n)) for n in sweep.starts]
+        steps = self.cfg.steps
+        points = [({"starts": n, "steps": steps}, self.variant(starts=n)) for n in sweep.starts]
+        for f in sweep.settle_fractions:
+            n_steps = max(1, int(round(steps * f)))
+            if n_steps != steps:
+                points.append(({"starts": self.starts, "steps": n_steps}, self.variant(steps=n_steps)))
+        points += [({"starts": n, "steps": s}, self.variant(starts=n, steps=s)) for n, s in sweep.small]
+        return points
+
     def __call__(self, context, generator: Optional[torch.Generator] = None) -> MethodOutput:
         B, N = len(context), self.starts
-        rep = context[torch.arange(B, device=context.centres.device).repeat_interleave(N)]
+        rep = context[torch.arange(B, device=context.device).repeat_interleave(N)]
         kw = {} if self.sample_steps is None else {"steps": int(self.sample_steps)}
         with torch.no_grad():
             s0, sampler_evals = self.sampler.sample(rep, generator, **kw)
-        s0 = s0.to(context.centres.dtype)
+        s0 = s0.to(context.dtype)
         out = self.settling.relax(s0, rep, generator, proposal_evals=float(sampler_evals))
         stats = out.info["stats"]
         final = stats.energy[:, -1].clone()

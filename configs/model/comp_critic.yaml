@@ -1,0 +1,13 @@
+# A compositional critic: one obstacle potential summed over the obstacles, plus a path-quality term
+# (settling.models.critic.CompositionalCritic); reads circular obstacles, any number of them.
+_target_: settling.models.critic.CompositionalCritic
+hidden: 32
+depth: 2
+activation: silu
+reach: 0.1             # an obstacle acts on waypoints within this edge distance
+scale: 0.05
+quality_hidden: 32
+max_radius: 0.15
+margin: 1.0
+energy_reg: 0.01
+grad_reg: 0.0

@@ -1,0 +1,15 @@
+# Implicit BC: an energy trained with InfoNCE (settling.models.ibc.IBCEnergy).
+_target_: settling.models.ibc.IBCEnergy
+hidden: 128
+depth: 3
+activation: silu
+box_pad: 0.1
+encoder: flat
+encoder_width: 64
+negatives: 32             # per positive: uniform in the training box ...
+langevin_fraction: 0.5    # ... this share refined by Langevin on the current energy ...
+langevin_steps: 3
+langevin_step_size: 0.01
+langevin_noise: 0.1
+near_fraction: 0.0        # ... and this share the positive + N(0, near_sigma^2) (standardised)
+near_sigma: 0.1

@@ -1,0 +1,5 @@
+# K circular obstacles between start and goal (settling.tasks.slalom.task.SlalomConfig): the family, its
+# analytic energy, the planner that makes the demonstrations, and the data of the learned models.
+_target_: settling.tasks.slalom.task.SlalomTask
+k_max: 10
+train_ks: [2, 3, 4, 5, 6]

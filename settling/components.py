@@ -1,0 +1,157 @@
+"""The learned components of an experiment, and the methods built on them.
+
+An experiment names its models (``models: {name: ModelSpec}``) and its methods (``methods: {name: spec}``,
+files of ``configs/method/``); a method names the components it is handed (a model, or the task's
+``analytic`` energy or ``mean`` proposal). ``Components``:
+
+- checks every method spec and every model spec before anything is trained (``check``);
+- works out which models the chosen methods need, critics after the models their mining method uses;
+- trains or reuses each one through the one ``load_or_train`` (optionally several at once, in worker
+  processes), with its hard-negative miner built from its mining method on the current critic;
+- builds the methods on the trained models (``methods``).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+from typing import Mapping
+
+from settling.config import join
+from settling.errors import ConfigError
+from settling.learning.train import ModelSpec, load_or_train, model_class, reuse_record
+from settling.learning.workers import train_in_workers
+from settling.logs import get_logger
+from settling.methods.build import build_method, check_method, components_needed, plain
+
+log = get_logger(__name__)
+
+
+class Components:
+    """The task's analytic parts, the experiment's models (trained on demand) and its method specs."""
+
+    def __init__(self, task, operator, models: Mapping[str, ModelSpec], methods: Mapping[str, dict], *,
+                 models_dir, seed: int, models_key: str = "models", methods_key: str = "methods",
+                 dir_key: str = "models_dir"):
+        self.task, self.operator, self.specs, self.method_specs = task, operator, dict(models), dict(methods)
+        self.models_dir, self.seed = Path(models_dir), int(seed)
+        self.models_key, self.methods_key, self.dir_key = models_key, methods_key, dir_key
+        self.fixed = {k: v for k, v in (("analytic", task.analytic_energy()), ("mean", task.mean_proposal()))
+                      if v is not None}
+        self.trained: dict = {}
+        self.training: dict = {}
+
+    def key(self, name: str) -> str:
+        """How the user's config spells model ``name`` (``models.<name>``; a lone model: the top level)."""
+        return join(self.models_key, name) if self.models_key else ""
+
+    def names(self) -> set:
+        return {*self.fixed, *self.specs}
+
+    def mining_spec(self, name: str):
+        """The mining method's spec of model ``name`` (a name in ``methods`` or an inline spec), or None."""
+        m = self.specs[name].mining.method
+        if m is None:
+            return None
+        if isinstance(m, str):
+            if m not in self.method_specs:
+                raise ConfigError(f"{join(self.key(name), 'mining.method')} must name one of the methods "
+                                  f"{sorted(self.method_specs)} or be a method spec, got {m!r}")
+            return self.method_specs[m]
+        return m
+
+    def check(self, run, models=()) -> None:
+        """ConfigError naming the first bad method or model spec among those ``run`` (and ``models``) need."""
+        for name in run:
+            if name not in self.method_specs:
+                raise ConfigError(f"run lists {name!r}, which is not one of the methods {sorted(self.method_specs)}")
+            check_method(self.method_specs[name], self.names(), self.operator, join(self.methods_key, name))
+        for name in self.needed(run, models):
+            model_class(self.specs[name], self.key(name))
+            spec = self.mining_spec(name)
+            if spec is not None:
+                check_method(spec, self.names(), self.operator, join(self.key(name), "mining.method"))
+
+    def needed(self, run, models=()) -> list[str]:
+        """The models ``models`` and those the methods of ``run`` need, each after the models its own mining
+        method uses."""
+        order: list[str] = []
+
+        def visit(name, chain=()):
+            if name in order or name in self.fixed:
+                return
+            if name in chain:
+                raise ConfigError(f"{self.key(name)}: its mining method needs itself through {list(chain)}")
+            spec = self.mining_spec(name)
+            for dep in ([] if spec is None else components_needed(spec)):
+                if dep != name:
+                    visit(dep, (*chain, name))
+            order.append(name)
+
+        for name in models:
+            if name not in self.specs:
+                raise ConfigError(f"{self.models_key} has no model {name!r}; it has {sorted(self.specs)}")
+            visit(name)
+        for method in run:
+            for c in components_needed(self.method_specs[method]):
+                if c not in self.names():
+                    raise ConfigError(f"{join(self.methods_key, method)} needs {c!r}, which is not one of the models "
+                                      f"{sorted(self.specs)}")
+                visit(c)
+        return order
+
+    # --- training -----------------------------------------------------------------------------------
+    def record(self, name: str) -> dict:
+        spec = self.specs[name]
+        return reuse_record(spec, self.task, self.seed, {**spec.model, **self.task.model_kwargs()},
+                            self.mining_record(name))
+
+    def mining_record(self, name: str):
+        spec = self.mining_spec(name)
+        if spec is None:
+            return None
+        uses = [c for c in components_needed(spec) if c in self.specs and c != name]
+        return {"spec": plain(spec), "operator": asdict(self.operator), "uses": {c: self.record(c) for c in uses}}
+
+    def miner(self, name: str):
+        """critic -> mine(contexts, generator): settle training contexts on the current critic with the
+        mining method, and say which settled states are bad (the task's rule)."""
+        spec = self.mining_spec(name)
+        key = join(self.key(name), "mining.method")
+
+        def for_critic(critic):
+            method = build_method(spec, {**self.fixed, **self.trained, name: critic}, self.task.space, self.operator, key)
+
+            def mine(contexts, gen):
+                critic.eval()
+                states = method(contexts, gen).info["state"]
+                critic.train()
+                return states, self.task.mined_bad(states, contexts)
+            return mine
+        return for_critic
+
+    def train(self, run, *, models=(), workers: int = 1) -> dict:
+        """Train (or reuse) ``models`` and every model ``run`` needs; returns {name: model}. Models that need
+        no other trained model are trained ``workers`` at a time in worker processes."""
+        order = self.needed(run, models)
+        todo = [n for n in order if self.mining_spec(n) is None and not self.specs[n].checkpoint
+                and not (self.models_dir / n / "checkpoints" / "last.pt").exists()]
+        fresh = train_in_workers(self, todo, workers) if workers > 1 and len(todo) > 1 else {}
+        for name in order:
+            spec = self.specs[name]
+            miner = self.miner(name) if self.mining_spec(name) is not None else None
+            log.info("%s: training (or reusing) in %s", name, self.models_dir / name)
+            model, result = load_or_train(name, spec, self.task, self.models_dir, seed=self.seed,
+                                          key=self.key(name), miner=miner,
+                                          mining=self.mining_record(name), dir_key=self.dir_key)
+            result = fresh.get(name, result)           # trained by a worker just now: its metrics, not "reused"
+            for p in model.parameters():
+                p.requires_grad_(False)
+            self.trained[name] = model
+            self.training[name] = {k: result.get(k) for k in ("steps", "heldout", "reused", "checkpoint", "loaded",
+                                                              "timing")}
+        return self.trained
+
+    def methods(self, run) -> dict:
+        comps = {**self.fixed, **self.trained}
+        return {name: build_method(self.method_specs[name], comps, self.task.space, self.operator,
+                                   join(self.methods_key, name)) for name in run}

@@ -1,0 +1,102 @@
+"""The learned experiment's report: the learned grid beside the paper's rows, the mode-preserving samplers,
+the held-out contexts, the learned sweep and the gradient alignment of Lemma 2 (tables and TensorBoard)."""
+from __future__ import annotations
+
+from settling.alignment import alignment_values
+from settling.reporting import paper as paper_report
+from settling.reporting.paper import PAPER_TABLE
+from settling.reporting.reporter import Reporter
+
+PROPOSALS = ("mean", "mlp")
+ENERGIES = ("none", "analytic", "critic")
+
+# Measured with the default operator, seeds 0-99 (jitter 0.08) and held-out seeds 1000-1099 (jitter 0.20).
+NOTES = {
+    "critic_loss": (
+        "The critic's loss is the paper's margin hinge plus two terms the paper's loss does not have: "
+        "critic.energy_reg * mean(E+^2 + E-^2) (0.01) and critic.grad_reg * mean |grad E(s+)|^2 (0.1). "
+        "critic.grad_reg=0 critic.energy_reg=0 is the paper's loss alone. MLP proposal + critic, training seeds "
+        "0, 1, 2: default loss 100/100 on every seed (held out 100/100); the paper's plain hinge 99, 89, 100/100 "
+        "(held out 100, 92, 100); grad_reg=0 with energy_reg=0.01 left on (the README's earlier 'plain' run) "
+        "89, 88, 90/100 (held out 83, 82, 84); energy_reg=0 with grad_reg=0.1 (seed 0) 100/100 (held out 100). "
+        "Held-out ranking accuracy: 0.983 (default, seed 0), 0.982, 0.973, 0.990 (plain hinge). So the paper's "
+        "plain loss succeeds on seeds 0 and 2 and fails 11/100 on seed 1; the energy penalty alone is no better "
+        "than it on any seed (88-90), and the gradient penalty is what makes all three seeds reach 100/100."),
+}
+
+
+
+
+def report(rep: Reporter, metrics: dict, labels: dict, sweep: bool) -> None:
+    """Every table of ``experiment=learned`` from its metrics (``labels``: {sampler method: label})."""
+    base, rows = metrics["table"], metrics["grid"]
+    table_rows = [(PAPER_TABLE[k]["label"], base[k], PAPER_TABLE[k]) for k in base]
+    words = {"none": "proposal alone", "analytic": "settle on analytic energy", "critic": "settle on critic"}
+    for p in PROPOSALS:
+        for e in ENERGIES:
+            paper = PAPER_TABLE["settling"] if (p, e) == ("mean", "analytic") else \
+                PAPER_TABLE["mean"] if (p, e) == ("mean", "none") else None
+            table_rows.append((f"{p} proposal, {words[e]}", rows[p][e], paper))
+    paper_report.table(rep, "Learned grid (same contexts, same validity rule)", table_rows)
+    samplers, h = metrics["samplers"], metrics["heldout"]
+    if samplers:
+        rep.section("Mode-preserving samplers on the same contexts",
+                    ["| Method | Success | Held-out | Smoothness | Clearance | Net evals / ctx |", "|---|---|---|---|---|---|"] +
+                    [f"| {labels[n]} | {r['successes']}/{r['n']} | {h['samplers'][n]['successes']}/{h['samplers'][n]['n']} | "
+                     f"{r['smoothness']:.5f} | {r['clearance']:.3f} | {r['net_evals_per_context']:.0f} |"
+                     for n, r in samplers.items()])
+    rep.section(f"Held-out contexts (seeds {h['first_seed']}.., jitter {h['jitter']})",
+                ["| Method | Success |", "|---|---|"] +
+                [f"| {k} | {h[k]['successes']}/{h[k]['n']} |" for k in ("mean.analytic", "mlp.critic", "mlp.none")])
+    if sweep:
+        paper_report.sweep(rep, metrics["sweep_learned"])
+    rep.section("Gradient alignment (mlp proposal + critic vs analytic energy)", alignment_lines(metrics["alignment"]))
+    rep.scalars("grid", {f"{p}.{e}": rows[p][e] for p in PROPOSALS for e in ENERGIES})
+    rep.scalars("heldout", {k: v for k, v in h.items() if isinstance(v, dict) and "n" in v})
+    if samplers:
+        rep.scalars("samplers", samplers)
+    for r in metrics.get("sweep_learned", []):
+        rep.scalar(f"sweep_learned/{r['sweep']}_success_rate", r["successes"] / r["n"],
+                   int(round(100 * (r["jitter"] if r["sweep"] == "jitter" else r["sigma"]))))
+
+
+def headline(metrics: dict) -> str:
+    r, h, rows = metrics["grid"]["mlp"]["critic"], metrics["heldout"]["mlp.critic"], metrics["grid"]
+    return (f"learned Settling (MLP proposal + critic) {r['successes']}/{r['n']}, held out "
+            f"{h['successes']}/{h['n']}; the MLP proposal alone {rows['mlp']['none']['successes']}/{r['n']}")
+
+
+def log_alignment(reporter, rec: dict, report: dict, tol: float) -> None:
+    """delta_raw, delta_cal and the cosine as TensorBoard histograms by region, and their medians and
+    the lemma counts as scalars."""
+    for region, values in alignment_values(rec, report["alpha"], tol=tol).items():
+        for name, v in values.items():
+            reporter.histogram(f"alignment/{region}/{name}", v)
+        block = report[region]
+        for name in ("delta_raw", "delta_cal", "cosine"):
+            if block.get(name, {}).get("median") is not None:
+                reporter.scalar(f"alignment/{region}/{name}_median", block[name]["median"])
+        for name in ("conditions_held", "guaranteed_decrease_when_held"):
+            if block["lemma"].get(name) is not None:
+                reporter.scalar(f"alignment/{region}/{name}", block["lemma"][name])
+
+
+def alignment_lines(a: dict) -> list[str]:
+    def q(d):
+        return "n/a" if d["median"] is None else f"{d['median']:.3g} [{d['p10']:.3g}, {d['p90']:.3g}]"
+
+    lines = [f"alpha (least-squares scale) = {a['alpha']:.4g}; statistics are median [p10, p90] over states with |g| > {a['tol']}",
+             "", "| Steps | States | Excluded | delta_raw | delta_cal | cosine | frac delta_cal<1 | "
+             "descent when lemma holds (by the guaranteed amount) | descent otherwise |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name in ("all_steps", "constraint_active", "constraint_inactive"):
+        b = a[name]
+        lem = b["lemma"]
+        fmt = (lambda v: "n/a" if v is None else f"{v:.3f}")
+        lines.append(f"| {name} | {b['n_states']} | {fmt(b['excluded_fraction'])} | {q(b['delta_raw'])} | "
+                     f"{q(b['delta_cal'])} | {q(b['cosine'])} | {fmt(b['frac_delta_cal_lt_1'])} | "
+                     f"{fmt(lem['descent_when_held'])} ({fmt(lem.get('guaranteed_decrease_when_held'))}; "
+                     f"n={lem['conditions_held']}) | "
+                     f"{fmt(lem['descent_when_failed'])} (n={lem['conditions_failed']}) |")
+    return lines
+
