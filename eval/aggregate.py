@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from settling.aggregate import aggregate, summary_lines
+from settling.reporting.aggregate import aggregate, summary_lines
 from settling.cli import fail, guard
 from settling.io import write_json
 

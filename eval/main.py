@@ -1,12 +1,13 @@
-"""The main job: reproduce the paper, train the learned proposal and critic, evaluate the grid.
+"""The main job: reproduce the paper, then train and evaluate the learned test for several training seeds.
 
-    python eval/main.py [--seeds 0 1 2] [--out runs/main/<timestamp>] [--no-figures]
+    python eval/main.py [--seeds 0 1 2] [--out runs/main/<timestamp>] [--no-figures] [--no-samplers]
 
-Runs, in order, with the default configs: experiment=paper; for each seed, the MLP proposal, the
-critic, and (unless --no-samplers) the MDN, DDPM and IBC (seed=S); experiment=learned on those
-checkpoints; then one comparison table (analytic and learned rows, with delta), printed and
-written to summary.md. Each phase prints one line with the time elapsed and an estimate of what
-is left; the per-run tables are in each run's table.md.
+Runs, in order, with the default configs: experiment=paper; for each seed, experiment=learned with
+train_seed=S (which trains the MLP proposal, the critic and, unless --no-samplers, the MDN, DDPM and IBC
+into its own models/ folder); then one comparison table (analytic and learned rows, mean and range over
+the seeds, with delta), printed and written to summary.md. Each phase prints one line with the time
+elapsed and an estimate of what is left; everything is logged to main.log; the per-run tables are in
+each run's table.md.
 """
 import argparse
 import logging
@@ -16,12 +17,13 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from settling.aggregate import aggregate, summary_lines
-from settling.cli import guard
-from settling.config import CONFIG_DIR, register_configs
+from settling.cli import guard, register_configs
+from settling.config import CONFIG_DIR
 from settling.harness import evaluate
 from settling.io import write_json
-from settling.training import train, train_critic, train_proposal
+from settling.reporting.aggregate import aggregate, summary_lines
+
+log = logging.getLogger("settling.main")
 
 
 def _compose(name, overrides):
@@ -42,7 +44,7 @@ class Phases:
         elapsed = time.perf_counter() - self.t0
         eta = "" if self.i == 0 else f", about {elapsed / self.i * (self.n - self.i) / 60:.0f} min left"
         self.i += 1
-        print(f"[{self.i}/{self.n}] {what} ({elapsed / 60:.1f} min elapsed{eta})", flush=True)
+        log.warning("[%d/%d] %s (%.1f min elapsed%s)", self.i, self.n, what, elapsed / 60, eta)
 
 
 def main(argv=None):
@@ -53,39 +55,31 @@ def main(argv=None):
     ap.add_argument("--no-samplers", action="store_true",
                     help="skip training and evaluating the MDN, DDPM and IBC baselines (faster)")
     args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    logging.basicConfig(level=logging.WARNING, format="%(message)s",
+                        handlers=[logging.StreamHandler(), logging.FileHandler(args.out / "main.log")])
+    logging.getLogger("settling").setLevel(logging.INFO)
+    # The per-run tables go to each run's table.md; here only the phases, the progress and the summary.
+    logging.getLogger("settling.reporting").setLevel(logging.WARNING)
     register_configs()
     fig = ["figures.enabled=false"] if args.no_figures else []
-    samplers_on = () if args.no_samplers else ("mdn", "ddpm", "ibc")
-    phases = Phases(1 + len(args.seeds) * (3 + len(samplers_on)))
-    # The per-run tables go to each run's table.md and log; here only the phases and the summary.
-    logging.getLogger("settling.reporting").setLevel(logging.WARNING)
+    samplers = ["samplers=[]"] if args.no_samplers else []
+    phases = Phases(1 + len(args.seeds))
     phases.start(f"paper reproduction -> {args.out / 'paper'}")
     paper = evaluate(_compose("eval", ["experiment=paper", *fig]), args.out / "paper")
     learned = []
     for i, seed in enumerate(args.seeds):
-        p_dir, c_dir = args.out / f"proposal_s{seed}", args.out / f"critic_s{seed}"
-        phases.start(f"seed {seed}: train the MLP proposal -> {p_dir}")
-        train_proposal(_compose("train_proposal", [f"seed={seed}"]), p_dir)
-        phases.start(f"seed {seed}: train the critic -> {c_dir}")
-        train_critic(_compose("train_critic", [f"seed={seed}"]), c_dir)
-        samplers = []
-        for name in samplers_on:
-            s_dir = args.out / f"{name}_s{seed}"
-            phases.start(f"seed {seed}: train the {name.upper()} -> {s_dir}")
-            train(_compose(f"train_{name}", [f"seed={seed}"]), s_dir)
-            samplers.append(f"{name}_ckpt={s_dir}/checkpoints/last.pt")
-        phases.start(f"seed {seed}: the learned grid -> {args.out / f'learned_s{seed}'}")
-        learned.append(evaluate(_compose("eval", ["experiment=learned", f"proposal_ckpt={p_dir}/checkpoints/last.pt",
-                                                  f"critic_ckpt={c_dir}/checkpoints/last.pt", *samplers,
-                                                  *(fig if i == 0 else ["figures.enabled=false"])]),
-                                args.out / f"learned_s{seed}"))
+        run = args.out / f"learned_s{seed}"
+        phases.start(f"seed {seed}: train the models and evaluate the learned grid -> {run}")
+        learned.append(evaluate(_compose("eval", ["experiment=learned", f"train_seed={seed}", *samplers,
+                                                  *(fig if i == 0 else ["figures.enabled=false"])]), run))
     agg = aggregate(learned, names=[str(args.out / f"learned_s{seed}") for seed in args.seeds])
-    agg["wall_seconds"] = time.perf_counter() - phases.t0
+    agg["timing"] = {"wall_s": time.perf_counter() - phases.t0}
     write_json(args.out / "summary.json", agg)
     text = "\n".join(["## Settling: analytic reproduction and learned test", "", *summary_lines(paper, agg)])
     (args.out / "summary.md").write_text(text + "\n")
-    print("\n" + text + f"\n\nAll outputs under {args.out} ({agg['wall_seconds']:.0f} s). "
-          f"TensorBoard: tensorboard --logdir {args.out}")
+    log.warning("\n%s\n\nAll outputs under %s (%.0f s). TensorBoard: tensorboard --logdir %s", text, args.out,
+                agg["timing"]["wall_s"], args.out)
 
 
 if __name__ == "__main__":

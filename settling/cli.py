@@ -26,6 +26,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.config_store import ConfigStore
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.utils import get_class
 from omegaconf import OmegaConf
 
 import settling.experiments
@@ -38,14 +39,19 @@ HYDRA_FLAGS = {"-m", "--multirun", "--hydra-help", "-c", "--cfg", "--info", "--v
 INPUT_ERRORS = (ConfigError, CheckpointError, DataError)
 
 
-def register_configs() -> None:
-    """Store every experiment module's ``Config`` as ``schema/<module>``: an experiment file composes its
-    schema first, so only the keys it reads exist and every one is typed."""
+def register_configs(config_dir: str = CONFIG_DIR) -> None:
+    """Store every experiment module's ``Config`` as ``schema/<module>`` (an experiment file composes its
+    schema first, so only the keys it reads exist and every one is typed), and every task's config class
+    as ``task_schema/<name>`` (each ``configs/task/<name>.yaml`` composes the one of its ``_target_``)."""
     cs = ConfigStore.instance()
     for info in pkgutil.iter_modules(settling.experiments.__path__):
         module = importlib.import_module(f"settling.experiments.{info.name}")
         if hasattr(module, "Config"):
             cs.store(group="schema", name=info.name, node=module.Config)
+    for path in sorted(Path(config_dir, "task").glob("*.yaml")):
+        target = OmegaConf.load(path).get("_target_")
+        if target:
+            cs.store(group="task_schema", name=path.stem, node=get_class(target).Config)
 
 
 def fail(message: str, code: int = 2):
@@ -159,14 +165,14 @@ def preflight(config_dir: str, config_name: str, argv=None) -> None:
     try:
         with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
             # first with the group choices alone (experiment=..., model=...): the keys an unknown one may mean
-            groups = [o for o in overrides if "=" in o and "." not in o.split("=")[0] and not o.startswith(("+", "~"))]
+            groups = [o for o in overrides if "=" in o and Path(config_dir, o.split("=")[0]).is_dir()]
             cfg = compose(config_name=config_name, overrides=groups)
             cfg = compose(config_name=config_name, overrides=overrides)
         if want_help:
             print(help_text(cfg))
             raise SystemExit(0)
         typed(cfg)
-    except ValueError as err:  # our own checks raise ValueError (ConfigError) with the key in front
+    except INPUT_ERRORS as err:  # our own checks name the key in front
         fail(str(err))
     except SystemExit:
         raise

@@ -16,9 +16,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Mapping
 
+import torch
+
 from settling.config import join
 from settling.errors import ConfigError
-from settling.learning.train import ModelSpec, load_or_train, model_class, reuse_record
+from settling.learning.train import ModelSpec, build_model, load_or_train, reuse_record
 from settling.learning.workers import train_in_workers
 from settling.logs import get_logger
 from settling.methods.build import build_method, check_method, components_needed, plain
@@ -66,7 +68,8 @@ class Components:
                 raise ConfigError(f"run lists {name!r}, which is not one of the methods {sorted(self.method_specs)}")
             check_method(self.method_specs[name], self.names(), self.operator, join(self.methods_key, name))
         for name in self.needed(run, models):
-            model_class(self.specs[name], self.key(name))
+            with torch.random.fork_rng():            # building a model draws its initial weights
+                build_model(self.specs[name], self.task, self.key(name))
             spec = self.mining_spec(name)
             if spec is not None:
                 check_method(spec, self.names(), self.operator, join(self.key(name), "mining.method"))
@@ -148,7 +151,7 @@ class Components:
                 p.requires_grad_(False)
             self.trained[name] = model
             self.training[name] = {k: result.get(k) for k in ("steps", "heldout", "reused", "checkpoint", "loaded",
-                                                              "timing")}
+                                                              "record", "timing")}
         return self.trained
 
     def methods(self, run) -> dict:

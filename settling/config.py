@@ -43,8 +43,8 @@ _join = join
 
 
 def suggest(key: str, known) -> str:
-    close = difflib.get_close_matches(str(key), [str(k) for k in known], n=2, cutoff=0.6)
-    return f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+    close = difflib.get_close_matches(str(key), [str(k) for k in known], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def _type_name(t) -> str:

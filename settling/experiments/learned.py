@@ -30,7 +30,7 @@ from settling.reporting import learned as learned_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.geometric import plots_learned
 from settling.tasks.geometric.core import NOMINAL_CENTRES, custom_contexts, make_contexts
-from settling.tasks.geometric.task import GeometricLearningConfig, GeometricTask
+from settling.tasks.geometric.task import GeometricConfig, GeometricTask
 
 PROPOSALS, ENERGIES = learned_report.PROPOSALS, learned_report.ENERGIES
 
@@ -52,7 +52,7 @@ class HeldoutConfig:
 class LearnedConfig(RunConfig):
     name: str = "learned"
     runner: str = "settling.experiments.learned"
-    task: GeometricLearningConfig = field(default_factory=GeometricLearningConfig)
+    task: GeometricConfig = field(default_factory=GeometricConfig)
     contexts: ContextsConfig = field(default_factory=ContextsConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     sweep: SweepConfig = field(default_factory=SweepConfig)        # the learned sweep (MLP proposal + critic)

@@ -50,7 +50,9 @@ from settling.tasks.semantic.task import (
     SemanticTask,
     TwoStageSettling,
     ZeroState,
+    bootstrap_median,
     curie_weiss_branch,
+    flip_points,
     pitchfork_reference,
 )
 
@@ -219,27 +221,6 @@ def commitment_pitchfork(cfg) -> dict:
 def data_path(sc) -> Path:
     p = Path(sc.data)
     return p if p.is_absolute() else REPO_ROOT / p
-
-
-def flip_points(m: np.ndarray, lam: np.ndarray) -> np.ndarray:
-    """(I,) first lambda where m_i(lambda) (> 0: ground truth ahead of the hard distractor) turns <= 0,
-    interpolated linearly between grid points; 0 when already <= 0 at lambda = 0, nan when it never flips."""
-    out = np.full(m.shape[0], np.nan)
-    for i, row in enumerate(m):
-        neg = np.flatnonzero(row <= 0)
-        if len(neg) == 0:
-            continue
-        j = int(neg[0])
-        out[i] = lam[0] if j == 0 else lam[j - 1] + (lam[j] - lam[j - 1]) * row[j - 1] / (row[j - 1] - row[j])
-    return out
-
-
-def bootstrap_median(x: np.ndarray, n: int, seed: int) -> list:
-    """95% percentile interval of the median of ``x`` over ``n`` resamples (default_rng(seed))."""
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(x), size=(n, len(x)))
-    med = np.median(x[idx], axis=1)
-    return [float(np.percentile(med, 2.5)), float(np.percentile(med, 97.5))]
 
 
 def embedding_measurement(cfg, model) -> dict:

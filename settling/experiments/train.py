@@ -56,9 +56,10 @@ def build_task(cfg: dict, *, dtype, device, progress: bool = True, key: str = "t
 def run(cfg: TrainConfig, out_dir: Path) -> dict:
     task = build_task(cfg.task, dtype=cfg.torch_dtype, device=cfg.device)
     spec = ModelSpec(model=cfg.model, trainer=cfg.trainer, mining=cfg.mining)
-    comps = Components(task, cfg.operator, {"model": spec}, {}, models_dir=Path(out_dir), seed=cfg.seed,
+    name = cfg.model["_target_"].rsplit(".", 1)[-1]
+    comps = Components(task, cfg.operator, {name: spec}, {}, models_dir=Path(out_dir), seed=cfg.seed,
                        models_key="", dir_key="hydra.run.dir")
-    miner = comps.miner("model") if spec.mining.method is not None else None
-    _, result = train_model("model", spec, task, out_dir, seed=cfg.seed, key="", miner=miner,
-                            mining=comps.mining_record("model"))
+    miner = comps.miner(name) if spec.mining.method is not None else None
+    _, result = train_model(name, spec, task, out_dir, seed=cfg.seed, key="", miner=miner,
+                            mining=comps.mining_record(name))
     return result

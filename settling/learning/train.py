@@ -16,6 +16,7 @@ a different record is refused with the keys that differ.
 """
 from __future__ import annotations
 
+import inspect
 import json
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -24,7 +25,7 @@ from typing import Any, Callable, Optional
 import torch
 from hydra.utils import get_class, instantiate
 
-from settling.config import join
+from settling.config import join, suggest
 from settling.errors import CheckpointError, ConfigError
 from settling.learning.checkpoints import load_model, read_checkpoint
 from settling.learning.loop import LOGGING_KEYS, TrainerConfig, _config_changes, fit
@@ -60,6 +61,13 @@ def build_model(spec: ModelSpec, task, key: str):
     """(model, its resolved config): the spec's model built with the task's ``model_kwargs``. A bad size or
     an unknown key is one ConfigError naming ``<key>.model.<name>``."""
     cfg = {**spec.model, **task.model_kwargs()}
+    params = inspect.signature(model_class(spec, key)).parameters
+    if not any(p.kind == p.VAR_KEYWORD for p in params.values()):
+        known = [p for p in params if p not in ("self", "space", "features")]
+        for k in spec.model:
+            if k != "_target_" and k not in params:
+                raise ConfigError(f"unknown config key {join(key, 'model', k)!r}{suggest(k, known)}; "
+                                  f"{spec.model['_target_'].rsplit('.', 1)[-1]} takes {known}")
     try:
         return instantiate(cfg), cfg
     except Exception as err:
@@ -121,7 +129,8 @@ def load_or_train(name: str, spec: ModelSpec, task, models_dir, *, seed: int, ke
     cls = model_class(spec, key)
     if spec.checkpoint:
         model, payload = load_model(spec.checkpoint, cls, space=task.space.spec())
-        return model, {"checkpoint": str(spec.checkpoint), "loaded": True, "meta": payload["meta"]}
+        return model, {"checkpoint": str(spec.checkpoint), "loaded": True, "record": payload["config"],
+                       "steps": payload["meta"].get("step")}
     out_dir = Path(models_dir) / name
     ckpt = out_dir / "checkpoints" / "last.pt"
     if ckpt.exists():
@@ -141,5 +150,7 @@ def load_or_train(name: str, spec: ModelSpec, task, models_dir, *, seed: int, ke
             done = json.loads(metrics.read_text()) if metrics.exists() else {}
         except ValueError:
             done = {}
-        return model, {**done, "reused": True}
-    return train_model(name, spec, task, out_dir, seed=seed, key=key, miner=miner, mining=mining, dir_key=dir_key)
+        return model, {**done, "reused": True, "record": record}
+    model, result = train_model(name, spec, task, out_dir, seed=seed, key=key, miner=miner, mining=mining,
+                                dir_key=dir_key)
+    return model, {**result, "record": reuse_record(spec, task, seed, {**spec.model, **task.model_kwargs()}, mining)}

@@ -41,12 +41,13 @@ _warned: set = set()
 
 @dataclass
 class GeometricConfig:
-    """The paper's task: its state space and its analytic energy's weights."""
+    """The paper's task: its state space, its analytic energy's weights, and its learned models' data."""
 
     _target_: str = "settling.tasks.geometric.task.GeometricTask"
     state: str = "spline"          # 'spline' (the 7 released control-point heights) or 'waypoints' (40 x 2)
     lam_obs: float = 80.0          # weight of the obstacle barrier (radius 0.30)
     lam_smooth: float = 0.0        # weight of the smoothness term in the constraint energy (0: none)
+    data: DataConfig = field(default_factory=DataConfig)    # the learned models' training data
 
     def __post_init__(self):
         require(self.state in STATE_KINDS, "state", f"one of {STATE_KINDS}", self.state)
@@ -55,18 +56,11 @@ class GeometricConfig:
                     getattr(self, key))
 
 
-@dataclass
-class GeometricLearningConfig(GeometricConfig):
-    """The task with the training data of its learned models."""
-
-    data: DataConfig = field(default_factory=DataConfig)
-
-
 class GeometricTask(Task):
     """The paper's A-to-B task around two obstacles."""
 
     name = "geometric"
-    Config = GeometricLearningConfig
+    Config = GeometricConfig
 
     def __init__(self, cfg: GeometricConfig = None, *, dtype=torch.float64, device="cpu", progress: bool = True):
         self.cfg = cfg = GeometricConfig() if cfg is None else cfg
@@ -104,19 +98,14 @@ class GeometricTask(Task):
                             key, name, v, lo, hi)
 
     # --- learning ---------------------------------------------------------------------------------
-    def _data(self) -> DataConfig:
-        data = getattr(self.cfg, "data", None)
-        require(data is not None, "task.data", "set for a task whose models are trained", data)
-        return data
-
     def model_kwargs(self) -> dict:
         return {"space": self.space.spec(), "features": {"dim": 2}}
 
     def training_data(self, kind: str):
         if kind == "demonstrations":
-            return demonstrations(self._data(), self.space)
+            return demonstrations(self.cfg.data, self.space)
         if kind == "critic_pairs":
-            return critic_pairs(self._data(), self.space)
+            return critic_pairs(self.cfg.data, self.space)
         return super().training_data(kind)
 
     def mined_bad(self, states, contexts):

@@ -3,27 +3,21 @@
 ``aggregate(runs, names)`` pools the metrics of several learned runs (mean, min, max per row), but
 only runs that can be pooled: every run must be an ``experiment=learned`` evaluation under the same
 config (contexts, operator, experiment keys: the ``config`` block of metrics.json, except the
-checkpoint paths and the keys in ``EVAL_IGNORED`` that do not change a result), of checkpoints
-trained under the same config except their seed, and no checkpoint may be counted twice (the same
-proposal or critic path, or the same training config and seed, hence the same weights). Otherwise
-it raises ``ConfigError`` naming the runs and the key that differs. Context counts and ranges are
+keys in ``EVAL_IGNORED``, the training seed among them), whose models were trained under the same
+record except their seed, and no seed may be counted twice (the same record and seed is the same
+model). Otherwise it raises ``ConfigError`` naming the runs and the key that differs. Context counts and ranges are
 read from the runs, never assumed.
 """
 from __future__ import annotations
 
-import os
-
 from settling.errors import ConfigError
-from settling.tasks.geometric import PAPER_TABLE
+from settling.reporting.paper import PAPER_TABLE
 
-# Evaluation keys that do not change a result: where the checkpoints lie (also every other top-level
-# ``*_ckpt``), where and how it ran, outputs.
-EVAL_IGNORED = ("proposal_ckpt", "critic_ckpt", "device", "threads", "tensorboard", "figures",
-                "slalom.progress", "slalom.train_tensorboard")
-# Training keys that do not change the weights (the seed is compared on its own: it is what varies).
-TRAIN_IGNORED = ("seed", "tensorboard", "data.cache_dir", "trainer.progress", "trainer.threads", "trainer.resume",
-                 "trainer.overwrite", "trainer.log_every", "trainer.eval_every", "trainer.figure_every",
-                 "trainer.ckpt_every")
+# Evaluation keys that do not change a result, or that vary by design: the training seed (compared on its
+# own), where the models lie or come from, where and how it ran, outputs.
+EVAL_IGNORED = ("train_seed", "models_dir", "device", "threads", "tensorboard", "figures", "task.data.cache_dir")
+# Record keys compared on their own: the seed is what varies between the pooled runs.
+TRAIN_IGNORED = ("seed",)
 GRID_METRICS = ("successes", "smoothness", "clearance")
 HELDOUT_ROWS = ("mean.analytic", "mlp.critic", "mlp.none")
 PAPER_CONTEXTS = {"first_seed": 0, "n": 100, "jitter": 0.08}   # the contexts the paper's own counts are over
@@ -41,9 +35,9 @@ def _flatten(d, prefix: str = "") -> dict:
 
 
 def _drop(flat: dict, ignored) -> dict:
-    """``flat`` without the ignored keys (and what lies under them) and without top-level ``*_ckpt`` paths."""
+    """``flat`` without the ignored keys (and what lies under them) and without the models' checkpoint paths."""
     return {k: v for k, v in flat.items()
-            if not any(k == i or k.startswith(i + ".") for i in ignored) and not ("." not in k and k.endswith("_ckpt"))}
+            if not any(k == i or k.startswith(i + ".") for i in ignored) and not k.endswith(".checkpoint")}
 
 
 def _differences(a: dict, b: dict) -> list[str]:
@@ -74,12 +68,13 @@ def _limit(items: list[str], n: int = 4) -> str:
 
 
 def check_poolable(runs: list[dict], names: list[str]) -> None:
-    """ConfigError unless ``runs`` are learned evaluations under one config, of distinct checkpoints."""
+    """ConfigError unless ``runs`` are learned evaluations under one config whose models differ only in
+    their training seed, each seed counted once."""
     for r, name in zip(runs, names):
         if not isinstance(r, dict) or r.get("experiment") != "learned":
             got = r.get("experiment") if isinstance(r, dict) else type(r).__name__
             raise ConfigError(f"{name} is from experiment={got}, not learned")
-        for key in ("config", "checkpoints", "training.proposal_config", "training.critic_config"):
+        for key in ("config", "training.mse.record", "training.critic.record"):
             _pick(r, name, *key.split("."))
     ref = _drop(_flatten(runs[0]["config"]), EVAL_IGNORED)
     for r, name in zip(runs[1:], names[1:]):
@@ -87,29 +82,21 @@ def check_poolable(runs: list[dict], names: list[str]) -> None:
         if diff:
             raise ConfigError(f"cannot aggregate {names[0]} and {name}: they were evaluated under different "
                               f"configs: {_limit(diff)}")
-    for role in ("proposal", "critic"):
-        ref = _drop(_flatten(runs[0]["training"][f"{role}_config"]), TRAIN_IGNORED)
-        for r, name in zip(runs[1:], names[1:]):
-            diff = _differences(ref, _drop(_flatten(r["training"][f"{role}_config"]), TRAIN_IGNORED))
-            if diff:
-                raise ConfigError(f"cannot aggregate {names[0]} and {name}: their {role}s were trained under "
-                                  f"different configs (not only the seed): {_limit(diff)}")
-    for role in ("proposal", "critic"):
-        seen_path, seen_seed = {}, {}
+    for role in ("mse", "critic"):
+        ref = _drop(_flatten(runs[0]["training"][role]["record"]), TRAIN_IGNORED)
+        seen = {}
         for r, name in zip(runs, names):
-            path = r["checkpoints"].get(role)
-            norm = os.path.normpath(str(path)) if path else None
-            if norm is not None and norm in seen_path:
-                raise ConfigError(f"cannot aggregate: {seen_path[norm]} and {name} evaluate the same {role} "
-                                  f"checkpoint ({path}); each training seed may be counted once")
-            seed = r["training"][f"{role}_config"].get("seed")
-            if seed in seen_seed:
-                raise ConfigError(f"cannot aggregate: {seen_seed[seed]} and {name} evaluate {role}s trained with the "
-                                  f"same config and seed ({seed}), i.e. the same model; each training seed may be "
+            record = r["training"][role]["record"]
+            diff = _differences(ref, _drop(_flatten(record), TRAIN_IGNORED))
+            if diff:
+                raise ConfigError(f"cannot aggregate {names[0]} and {name}: their {role} models were trained under "
+                                  f"different records (not only the seed): {_limit(diff)}")
+            seed = record.get("seed")
+            if seed in seen:
+                raise ConfigError(f"cannot aggregate: {seen[seed]} and {name} evaluate {role} models trained with the "
+                                  f"same record and seed ({seed}), i.e. the same model; each training seed may be "
                                   f"counted once")
-            if norm is not None:
-                seen_path[norm] = name
-            seen_seed[seed] = name
+            seen[seed] = name
 
 
 def _same(values: list, names: list[str], what: str):
