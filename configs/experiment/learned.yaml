@@ -12,22 +12,25 @@ defaults:
   - /model@models.mdn.model: mdn
   - /model@models.ddpm.model: ddpm
   - /model@models.ibc.model: ibc
+  - /model@models.flow.model: flow
   - /method@methods.mdn_best: mdn_best
   - /method@methods.mdn_sample: mdn_sample
   - /method@methods.ddpm: ddpm
   - /method@methods.ibc: ibc
   - /method@methods.settle_mdn_critic: settle_mdn_critic
+  - /method@methods.flow: flow
   - _self_
 
 name: learned
 runner: settling.experiments.learned
-samplers: [mdn_best, mdn_sample, ddpm, ibc, settle_mdn_critic]
+samplers: [mdn_best, mdn_sample, ddpm, ibc, flow, settle_mdn_critic]
 models:                       # how each model trains (settling.learning.loop.TrainerConfig)
   mse: {trainer: {steps: 1500, batch_size: 256}}
   critic: {trainer: {steps: 1500, batch_size: 512}}
   mdn: {trainer: {steps: 1500, batch_size: 256}}
   ddpm: {trainer: {steps: 3000, batch_size: 256}}
   ibc: {trainer: {steps: 1000, batch_size: 128}}
+  flow: {trainer: {steps: 3000, batch_size: 256}}
 methods:
   settle_mdn_critic:
     operator:

@@ -18,6 +18,7 @@ defaults:
   - /model@models.ddpm_set.model: ddpm
   - /model@models.ibc.model: ibc
   - /model@models.ibc_set.model: ibc
+  - /model@models.flow_set.model: flow
   - /method@methods.mse: mse
   - /method@methods.mdn_best: mdn_best
   - /method@methods.mdn_sample: mdn_sample
@@ -31,6 +32,7 @@ defaults:
   - /method@methods.mdn_set_sample: mdn_set_sample
   - /method@methods.ddpm_set: ddpm_set
   - /method@methods.ibc_set: ibc_set
+  - /method@methods.flow_set: flow_set
   - /method@methods.ddpm_set_best_x8: ddpm_set_best_x8
   - /method@methods.settle_mse_set_comp: settle_mse_set_comp
   - /method@methods.settle_mdn_set_comp_x4: settle_mdn_set_comp_x4
@@ -47,7 +49,7 @@ runner: settling.experiments.slalom
 # defined for any K): the baselines, then Settling on the compositional critic (single start, the paper's
 # form, and multi-start), then the same starts on the analytic energy (the ceiling).
 # experiment=slalom_full adds the flat-MLP versions of the baselines and of Settling.
-run: [mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_set_best_x8, ibc_set, settle_mse_set_comp,
+run: [mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_set_best_x8, flow_set, ibc_set, settle_mse_set_comp,
       settle_mdn_set_comp_x8, settle_mdn_set_comp_x16, settle_ddpm_set_comp_x4, settle_mse_set_analytic,
       settle_mdn_set_analytic_x8]
 models:          # each model's sizes (configs/model/) and training (settling.learning.loop.TrainerConfig)
@@ -66,3 +68,4 @@ models:          # each model's sizes (configs/model/) and training (settling.le
   ddpm_set: {model: {diffusion_steps: 200, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 15000}}
   ibc: {model: {near_fraction: 0.25}, trainer: {steps: 2000, batch_size: 128}}
   ibc_set: {model: {near_fraction: 0.25, encoder: set}, trainer: {steps: 2000, batch_size: 128}}
+  flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
