@@ -3,7 +3,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from settling.config import CONFIG_DIR, register_configs
+from settling.cli import register_configs
+from settling.config import CONFIG_DIR
 
 
 @pytest.fixture

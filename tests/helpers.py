@@ -4,7 +4,8 @@ from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from settling.config import CONFIG_DIR, register_configs
+from settling.cli import register_configs
+from settling.config import CONFIG_DIR
 
 
 def compose(name: str, overrides=()):
