@@ -53,6 +53,10 @@ class OperatorConfig:
     # (pinned coordinates excluded); every other context starts at pi(c) exactly.
     tie_break_where: str = "all"
     tie_break_tol: float = 1e-6
+    # The stopping rule: every check_every steps, a path whose free-coordinate gradient norm is below stop_tol
+    # stops (the others go on, up to the cap `steps`). null: every path runs all `steps`.
+    stop_tol: Optional[float] = None
+    check_every: int = 10
 
     def __post_init__(self):
         check_settle_args(self.steps, self.lr, self.clip, self.tol)
@@ -67,6 +71,10 @@ class OperatorConfig:
         require(self.tie_break_where in TIE_BREAK_WHERE, "tie_break_where", f"one of {TIE_BREAK_WHERE}",
                 self.tie_break_where)
         require(self.tie_break_tol >= 0, "tie_break_tol", ">= 0", self.tie_break_tol)
+        require(self.stop_tol is None or (math.isfinite(self.stop_tol) and self.stop_tol > 0), "stop_tol",
+                "null or > 0", self.stop_tol)
+        require(isinstance(self.check_every, int) and self.check_every >= 1, "check_every", "an integer >= 1",
+                self.check_every)
 
 
 def seeded_tie_break(seeds, sigma: float, interior: torch.Tensor, *, offset: int = 30000,
@@ -92,14 +100,16 @@ class SettleStats:
     diverged: torch.Tensor               # (B,) bool: any NaN or inf in the state, energy or gradient
     final_grad_norm: torch.Tensor        # (B,) gradient norm at s(K)
     trajectory: Optional[torch.Tensor] = None  # (K+1, B, D) when ``record=True``
+    steps_used: Optional[torch.Tensor] = None  # (B,) int64 steps each path ran (with a stopping rule; else all K)
+    stopped: Optional[torch.Tensor] = None     # (B,) bool: stopped by the tolerance before the cap
 
     @staticmethod
     def cat(parts: list["SettleStats"]) -> "SettleStats":
         """Join the stats of consecutive batch chunks."""
-        return SettleStats(*(torch.cat([getattr(p, f) for p in parts]) for f in
-                             ("energy", "grad_norm", "converged", "diverged", "final_grad_norm")),
-                           trajectory=None if parts[0].trajectory is None else
-                           torch.cat([p.trajectory for p in parts], dim=1))
+        def join(f, dim=0):
+            return None if getattr(parts[0], f) is None else torch.cat([getattr(p, f) for p in parts], dim=dim)
+        return SettleStats(*(join(f) for f in ("energy", "grad_norm", "converged", "diverged", "final_grad_norm")),
+                           trajectory=join("trajectory", 1), steps_used=join("steps_used"), stopped=join("stopped"))
 
 
 def check_settle_args(steps, lr, clip, tol):
@@ -127,6 +137,8 @@ def settle(
     tol: float = 1e-3,
     step_hook: Optional[Callable] = None,
     chunk: Optional[int] = 1024,
+    stop_tol: Optional[float] = None,
+    check_every: int = 10,
 ) -> tuple[torch.Tensor, SettleStats]:
     """Relax ``state0`` (B, D) on ``energy`` for ``steps`` gradient steps of size ``lr``.
 
@@ -142,10 +154,21 @@ def settle(
     batches (``context`` must support slicing, ``context[i:j]``). The results agree with one
     whole-batch run to rounding error, not always bit for bit: BLAS picks its kernel by matrix
     shape. The same call is always bit-identical on CPU.
+
+    ``stop_tol``: the stopping rule. The paths run in rounds of ``check_every`` steps; after each round a
+    path whose pinned gradient norm is below ``stop_tol`` stops and the others go on, up to ``steps`` in
+    all (the cap). A stopped path keeps its state, so its energy and gradient-norm histories are held at
+    their last values; ``stats.steps_used`` says how many steps each path ran.
     """
     check_settle_args(steps, lr, clip, tol)
     if state0.ndim != 2:
         raise ValueError(f"state0 must be (B, D), got shape {tuple(state0.shape)}")
+    if stop_tol is not None:
+        if step_hook is not None or record:
+            raise ValueError("the stopping rule (stop_tol) runs the paths in rounds; it takes no step_hook or record")
+        return _settle_until(state0, context, energy, steps=steps, lr=lr, tie_break=tie_break, clip=clip, pin=pin,
+                             project=project, grad=grad, tol=tol, chunk=chunk, stop_tol=stop_tol,
+                             check_every=check_every)
     B, D = state0.shape
     if chunk is not None and B > chunk and step_hook is None:
         parts = [settle(state0[i:i + chunk], None if context is None else context[i:i + chunk], energy,
@@ -196,4 +219,42 @@ def settle(
             & torch.isfinite(s).all(1) & torch.isfinite(final_gn))
     stats = SettleStats(energy=energies.T, grad_norm=grad_norms.T, converged=(final_gn < tol) & ~bad,
                         diverged=bad, final_grad_norm=final_gn, trajectory=traj)
+    return s, stats
+
+
+def _settle_until(state0, context, energy, *, steps, lr, tie_break, clip, pin, project, grad, tol, chunk, stop_tol,
+                  check_every) -> tuple[torch.Tensor, SettleStats]:
+    """``settle`` in rounds of ``check_every`` steps on the paths still moving (see ``settle``'s ``stop_tol``)."""
+    B = state0.shape[0]
+    s = state0.detach().clone()
+    energies = s.new_empty(B, steps + 1)
+    grad_norms = s.new_zeros(B, steps)
+    final_gn = s.new_zeros(B)
+    diverged = torch.zeros(B, dtype=torch.bool, device=s.device)
+    ran = torch.zeros(B, dtype=torch.long, device=s.device)
+    active = torch.arange(B, device=s.device)
+    done = 0
+    while done < steps and len(active):
+        n = min(check_every, steps - done)
+        eps = None if tie_break is None or done else tie_break[active]          # the tie-break is one-time
+        out, st = settle(s[active], None if context is None else context[active], energy, steps=n, lr=lr,
+                         tie_break=eps, clip=clip, pin=pin, project=project, grad=grad, tol=tol, chunk=chunk)
+        s[active] = out
+        energies[active, done:done + n + 1] = st.energy
+        grad_norms[active, done:done + n] = st.grad_norm
+        final_gn[active] = st.final_grad_norm
+        diverged[active] |= st.diverged
+        ran[active] += n
+        done += n
+        active = active[(st.final_grad_norm >= stop_tol) & ~st.diverged]
+    if steps == 0:                                  # nothing ran: the energy and gradient at the start
+        out, st = settle(s, context, energy, steps=0, lr=lr, tie_break=tie_break, clip=clip, pin=pin, grad=grad,
+                         tol=tol, chunk=chunk)
+        s, energies, final_gn, diverged = out, st.energy, st.final_grad_norm, st.diverged
+    k = torch.arange(steps + 1, device=s.device)
+    held = k[None] > ran[:, None]                   # after a path stopped: its last values
+    energies = torch.where(held, energies.gather(1, ran[:, None]), energies)
+    grad_norms = torch.where(held[:, 1:], final_gn[:, None], grad_norms)
+    stats = SettleStats(energy=energies, grad_norm=grad_norms, converged=(final_gn < tol) & ~diverged,
+                        diverged=diverged, final_grad_norm=final_gn, steps_used=ran, stopped=(ran < steps) & ~diverged)
     return s, stats

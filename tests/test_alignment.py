@@ -17,7 +17,8 @@ from settling.alignment import (
 from settling.energies import EnergySum, ObstacleBarrier, ProposalAnchor
 from settling.operator import settle
 from settling.states import Pin, make_state_space
-from settling.tasks.geometric import ENERGY_RADIUS, conditional_mean_path, make_contexts
+from settling.tasks.geometric.core import ENERGY_RADIUS, conditional_mean_path, make_contexts
+from settling.tasks.paths import GOAL, START
 
 F64 = torch.float64
 
@@ -149,12 +150,12 @@ def test_segment_constant_is_a_lower_bound_unless_the_jumps_are_sampled():
 
 
 def _barrier_setup(n=8, seed=4, scale=0.05):
-    space = make_state_space("spline")
+    space = make_state_space("spline", start=START, goal=GOAL)
     barrier = ObstacleBarrier(space, 80.0, radius=ENERGY_RADIUS)
     ctx = make_contexts(range(n), 0.08)
     mean = space.encode(torch.as_tensor(conditional_mean_path())[None]).expand(n, -1)
     gen = torch.Generator().manual_seed(seed)
-    interior = (~space.pin(ctx.start, ctx.goal).mask).to(F64)
+    interior = space.interior().to(F64)
     s = mean + 0.3 * torch.randn(mean.shape, generator=gen, dtype=F64) * interior
     step = scale * torch.randn(mean.shape, generator=gen, dtype=F64) * interior
     return space, barrier, ctx, s, step, interior
@@ -305,7 +306,7 @@ def test_recorder_on_the_analytic_operator_meets_the_guarantee_wherever_it_appli
     space, barrier, ctx, s, _, interior = _barrier_setup(n=10, seed=7)
     energy = EnergySum([barrier, ProposalAnchor(0.05)])
     ctx = ctx.with_anchor(s)
-    pin = space.pin(ctx.start, ctx.goal)
+    pin = space.pin
     rec = AlignmentRecorder(energy, barrier, interior, 0.025)
     out, _ = settle(s, ctx, energy, steps=60, lr=0.025, clip=2.0, pin=pin, step_hook=rec)
     r = rec.finish(out, ctx)

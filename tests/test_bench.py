@@ -16,8 +16,10 @@ def tiny(compose_cfg):
 
 
 def test_bench_reports_duration_load_and_extrapolation(tiny, tmp_path):
+    before = torch.get_num_threads()
     result = evaluate(tiny, tmp_path)
-    assert result["threads"] == 1 == torch.get_num_threads()          # bench.yaml pins one thread
+    assert result["threads"] == 1                                     # bench.yaml pins one thread for the run ...
+    assert torch.get_num_threads() == before                          # ... and evaluate restores the caller's after
     saved = json.loads((tmp_path / "bench.json").read_text())
     assert saved["wall_s"] > 0 and len(saved["load_avg_start"]) == 3 and len(saved["load_avg_end"]) == 3
     loop = saved["loop"]

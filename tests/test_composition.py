@@ -4,12 +4,21 @@ import pytest
 import torch
 
 from settling.errors import Unsupported
-from settling.learning.models import DDPM, CompositionalCritic, FlatEncoder, MDNProposal, SetEncoder
-from settling.methods.settling import MultiStartSettling, OperatorConfig, Settling
-from settling.tasks.slalom import PlannerConfig, SlalomTaskConfig, analytic_energy, make_slalom_contexts, task_space
+from settling.methods.settling import MultiStartSettling, Settling
+from settling.models.base import FlatEncoder, SetEncoder
+from settling.models.critic import CompositionalCritic
+from settling.models.ddpm import DDPM
+from settling.models.mdn import MDN
+from settling.operator import OperatorConfig
+from settling.tasks.slalom.core import make_slalom_contexts, task_space
+from settling.tasks.slalom.planner import EnergyConfig, analytic_energy
+from settling.tasks.slalom.task import SlalomConfig, SlalomTask
 
-T = SlalomTaskConfig()
-SPACE = dict(state="spline", n_waypoints=T.n_waypoints, n_knots=T.n_knots)
+T = SlalomConfig()
+# What every learned model of the task is built with: its state space (15 spline knots, 64 waypoints,
+# start and goal pinned) and its features (4 per obstacle slot, 6 slots: the largest training K).
+KW = SlalomTask(T).model_kwargs()
+assert KW["features"]["dim"] == 24
 
 
 def _shuffled_and_padded(ctx, perm, pad):
@@ -28,7 +37,7 @@ def test_set_encoder_ignores_order_and_padding():
 
 
 def test_flat_encoder_pads_fewer_slots_and_refuses_more_obstacles():
-    enc = FlatEncoder(4 * 6)
+    enc = FlatEncoder(4 * 6, token_dim=4)
     few = make_slalom_contexts(range(3), 2, T).features()
     assert torch.equal(enc(few)[:, :8], few) and (enc(few)[:, 8:] == 0).all()
     with pytest.raises(Unsupported, match="6 obstacle slots"):
@@ -38,7 +47,7 @@ def test_flat_encoder_pads_fewer_slots_and_refuses_more_obstacles():
 def test_compositional_critic_is_a_sum_over_obstacles_in_any_order():
     """E(s, c) - psi(s) is the sum of one-obstacle energies; order and padding do not matter; any K works."""
     torch.manual_seed(0)
-    critic = CompositionalCritic(hidden=16, **SPACE).double()
+    critic = CompositionalCritic(**KW, hidden=16).double()
     for k in (3, 10):
         ctx = make_slalom_contexts(range(3), k, T)
         s = torch.randn(3, T.n_knots, dtype=torch.float64) * 0.1
@@ -53,7 +62,7 @@ def test_compositional_critic_is_a_sum_over_obstacles_in_any_order():
 
 def test_compositional_critic_gradient_matches_central_differences(central_differences):
     torch.manual_seed(1)
-    critic = CompositionalCritic(hidden=16, **SPACE).double()
+    critic = CompositionalCritic(**KW, hidden=16).double()
     ctx = make_slalom_contexts([5], 4, T)
     s = 0.1 * torch.randn(1, T.n_knots, dtype=torch.float64)
     _, g = critic.energy_and_grad(s, ctx)
@@ -62,7 +71,7 @@ def test_compositional_critic_gradient_matches_central_differences(central_diffe
 
 def test_ddpm_respacing_at_every_step_is_the_full_sampler():
     torch.manual_seed(0)
-    model = DDPM(n_features=24, steps=20, hidden=32, depth=2, encoder="set", encoder_width=16, **SPACE).eval()
+    model = DDPM(**KW, diffusion_steps=20, hidden=32, depth=2, encoder="set", encoder_width=16).eval()
     ctx = make_slalom_contexts(range(3), 4, T)
     full, n_full = model.sample(ctx, torch.Generator().manual_seed(3))
     again, n_again = model.sample(ctx, torch.Generator().manual_seed(3), steps=20)
@@ -75,10 +84,10 @@ def test_ddpm_respacing_at_every_step_is_the_full_sampler():
 
 def _multistart(starts, steps=40):
     torch.manual_seed(0)
-    mdn = MDNProposal(n_features=24, components=4, hidden=32, depth=2, encoder="set", encoder_width=16, **SPACE).eval()
+    mdn = MDN(**KW, components=4, hidden=32, depth=2, encoder="set", encoder_width=16).eval()
     space = task_space(T)
-    energy = analytic_energy(space, PlannerConfig())
-    cfg = OperatorConfig(state="spline", steps=steps, lr=0.004, sigma=0.0, clip=5.0, lam_anchor=0.0,
+    energy = analytic_energy(space, EnergyConfig())
+    cfg = OperatorConfig(steps=steps, lr=0.004, sigma=0.0, clip=5.0, lam_anchor=0.0,
                          tie_break="generator")
     return MultiStartSettling(space, mdn, energy, cfg, starts=starts), energy
 
@@ -106,14 +115,13 @@ def test_one_start_is_settling_from_one_sample():
 
 def test_harness_reports_a_flat_model_beyond_its_slots_as_na_with_the_reason():
     from settling.harness import run_methods
-    from settling.learning.models import MLPProposal
     from settling.methods.samplers import ProposalOnly
-    from settling.tasks.slalom import SlalomTask
-    task = SlalomTask(T, PlannerConfig())
+    from settling.models.proposal import MLPProposal
+    task = SlalomTask(T)
     torch.manual_seed(0)
-    flat = ProposalOnly(task.space, MLPProposal(n_features=24, hidden=8, depth=1, **SPACE).eval())
-    sets = ProposalOnly(task.space, MLPProposal(n_features=24, hidden=8, depth=1, encoder="set", encoder_width=8,
-                                                **SPACE).eval())
+    flat = ProposalOnly(task.space, MLPProposal(**task.model_kwargs(), hidden=8, depth=1).eval())
+    sets = ProposalOnly(task.space, MLPProposal(**task.model_kwargs(), hidden=8, depth=1, encoder="set",
+                                                encoder_width=8).eval())
     ctx = make_slalom_contexts(range(3), 8, T)
     rows, raw = run_methods(task, {"flat": flat, "set": sets}, ctx)
     assert "6 obstacle slots" in rows["flat"]["n/a"] and "flat" not in raw

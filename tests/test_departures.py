@@ -5,22 +5,24 @@ paper's mode does what it says on a tiny case. The measured effect of each is in
 differ") and in the affected experiment's ``metrics.json`` ``notes``.
 """
 from dataclasses import replace
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 
+from settling.config import build
 from settling.energies.base import ProposalAnchor
 from settling.errors import ConfigError
-from settling.methods.settling import OperatorConfig, Settling
-from settling.tasks.geometric import NOMINAL_CENTRES, GeometricTask, custom_contexts, make_contexts
+from settling.methods.settling import Settling
+from settling.operator import OperatorConfig
+from settling.tasks.geometric.core import NOMINAL_CENTRES, custom_contexts, make_contexts
+from settling.tasks.geometric.task import GeometricConfig, GeometricTask
 
 
 def _paper_settling(**operator) -> Settling:
     op = replace(OperatorConfig(), **operator)
-    task = GeometricTask("spline")
-    return Settling(task.space, task.mean_proposal(), task.analytic_energy(op), op)
+    task = GeometricTask(GeometricConfig(state="spline"))
+    return Settling(task.space, task.mean_proposal(), task.analytic_energy(), op)
 
 
 def _jittered(n=12):
@@ -47,7 +49,7 @@ def test_symmetric_tie_break_skips_asymmetric_contexts():
     ctx = _jittered()
     sym = _paper_settling(tie_break_where="symmetric")(ctx)
     assert not sym.info["tie_broken"].any()                                # every jittered context is asymmetric
-    proposal = GeometricTask("spline").mean_proposal()(ctx).to(torch.float64)
+    proposal = GeometricTask(GeometricConfig(state="spline")).mean_proposal()(ctx).to(torch.float64)
     assert torch.equal(sym.info["init"], proposal)                         # it starts at pi(c) exactly
     no_eps = _paper_settling(sigma=0.0)(ctx)                               # the same as drawing no tie-break at all
     assert torch.equal(sym.info["state"], no_eps.info["state"])
@@ -86,7 +88,7 @@ class _Quadratic(torch.nn.Module):
 
 def test_symmetric_test_uses_the_gradient_of_any_energy():
     """Stationary at the proposal 0 only where t_b = 0 (up to the tolerance)."""
-    task = GeometricTask("spline")
+    task = GeometricTask(GeometricConfig(state="spline"))
     ctx = _jittered(4)
     target = torch.zeros(4, task.space.dim, dtype=torch.float64)
     target[1, 2], target[3, 4] = 0.3, 1e-9                                  # |grad| = 0.6 and 2e-9
@@ -106,18 +108,23 @@ def test_symmetric_test_uses_the_gradient_of_any_energy():
 
 
 def test_bad_tie_break_where_names_the_key():
-    with pytest.raises(ConfigError, match="operator.tie_break_where"):
+    # OperatorConfig checks itself and names the field; building it from a config names the full key.
+    with pytest.raises(ConfigError, match="tie_break_where"):
         _paper_settling(tie_break_where="sometimes")
-    with pytest.raises(ConfigError, match="operator.tie_break_tol"):
+    with pytest.raises(ConfigError, match="tie_break_tol"):
         _paper_settling(tie_break_where="symmetric", tie_break_tol=-1.0)
+    with pytest.raises(ConfigError, match="operator.tie_break_where"):
+        build(OperatorConfig, {"tie_break_where": "sometimes"}, "operator")
+    with pytest.raises(ConfigError, match="operator.tie_break_tol"):
+        build(OperatorConfig, {"tie_break_where": "symmetric", "tie_break_tol": -1.0}, "operator")
 
 
 # --- the existing switches do what they say -------------------------------------------------------------
 def test_clip_null_applies_the_raw_gradient():
     seen = []
     op = replace(OperatorConfig(), clip=None, steps=5)
-    task = GeometricTask("spline")
-    m = Settling(task.space, task.mean_proposal(), task.analytic_energy(op), op,
+    task = GeometricTask(GeometricConfig(state="spline"))
+    m = Settling(task.space, task.mean_proposal(), task.analytic_energy(), op,
                  step_hook=lambda k, s, g, applied, c: seen.append((g.clone(), applied.clone())))
     m(_jittered(4))
     assert all(torch.equal(g, a) for g, a in seen)
@@ -127,7 +134,7 @@ def test_clip_null_applies_the_raw_gradient():
 def test_anchor_to_proposal_anchors_to_pi_not_to_the_tie_broken_start():
     ctx = _jittered(4)
     out = _paper_settling(anchor_to="proposal")(ctx)
-    proposal = GeometricTask("spline").mean_proposal()(ctx).to(torch.float64)
+    proposal = GeometricTask(GeometricConfig(state="spline")).mean_proposal()(ctx).to(torch.float64)
     assert torch.equal(out.info["context"].anchor, proposal)
     assert torch.equal(_paper_settling()(ctx).info["context"].anchor, out.info["init"])
     assert not torch.equal(out.info["init"], proposal)
@@ -140,80 +147,77 @@ def test_lam_anchor_adds_the_anchor_term_and_zero_drops_it():
 
 
 def test_truly_plain_margin_loss_is_the_mean_hinge():
-    from settling.learning.losses import CriticLossConfig, regularised_margin_loss
-    from settling.learning.models import MLPCritic
-    torch.manual_seed(0)
-    model = MLPCritic(hidden=16, depth=2)
+    from settling.models.critic import MLPCritic
+    from settling.tasks.base import Batch
+    kw = GeometricTask().model_kwargs()
+
+    def critic(**loss):
+        torch.manual_seed(0)                      # the same weights for both losses
+        return MLPCritic(**kw, hidden=16, depth=2, **loss)
+
+    model = critic(energy_reg=0.0, grad_reg=0.0)
     D = model.state_dim
-    sp, sn = torch.randn(8, D), torch.randn(8, D)
-    feats = torch.randn(8, model.hparams["n_features"])
-    plain = CriticLossConfig(energy_reg=0.0, grad_reg=0.0)
-    loss, hinge, ep, en = regularised_margin_loss(model, sp.clone(), sn, feats, plain)
-    assert torch.equal(loss, torch.relu(ep - en + plain.margin).mean())
-    default, _, _, _ = regularised_margin_loss(model, sp.clone(), sn, feats, CriticLossConfig())
+    gen = torch.Generator().manual_seed(1)
+    sp, sn = torch.randn(8, D, generator=gen), torch.randn(8, D, generator=gen)
+    feats = torch.randn(8, kw["features"]["dim"], generator=gen)
+    loss, logs = model.loss(Batch(feats, positives=sp.clone(), negatives=sn), torch.Generator())
+    ep, en = logs["energies/positives"], logs["energies/negatives"]
+    assert torch.equal(loss, torch.relu(ep - en + model.margin).mean())
+    default, _ = critic().loss(Batch(feats, positives=sp.clone(), negatives=sn), torch.Generator())
     assert not torch.equal(default, loss)                                  # energy_reg and grad_reg both add
 
 
 # --- slalom critic: negatives='quality' (default) vs the paper's 'invalid_only' ------------------------
-TINY = ["experiment=slalom", "slalom.task.k_max=3", "slalom.ks=[2,3]", "slalom.train_ks=[2,3]", "slalom.sensitivity_k=3",
-        "slalom.train_contexts=16", "slalom.heldout_contexts=4", "slalom.planner.steps=60", "slalom.progress=false",
-        "slalom.train_tensorboard=false", "slalom.models.critic.candidates_per_context=32"]
+TINY = ["experiment=slalom", "task.k_max=3", "eval.ks=[2,3]", "task.train_ks=[2,3]", "sensitivity_k=3",
+        "task.data.contexts=16", "task.data.heldout=4", "task.planner.operator.steps=60", "progress=false",
+        "models.critic.trainer.tensorboard=false", "task.pairs.candidates_per_context=32"]
 
 
 @pytest.fixture(scope="module")
 def tiny_slalom(tmp_path_factory):
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
+    from helpers import compose
 
-    from settling.config import CONFIG_DIR, register_configs
-    from settling.slalom.data import training_set
-    register_configs()
-    GlobalHydra.instance().clear()
+    from settling.harness import typed
+    from settling.tasks.slalom.task import SlalomTask
     cache = tmp_path_factory.mktemp("cache")
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        cfg = compose(config_name="eval", overrides=TINY + [f"slalom.cache_dir={cache}"])
-    GlobalHydra.instance().clear()
-    data, _ = training_set(cfg.slalom, progress=False)
+    cfg = typed(compose("eval", TINY + [f"task.data.cache_dir={cache}"]))
+    data, _ = SlalomTask(cfg.task, progress=False).training_set()
     return cfg, data
 
 
-def _pairs(cfg, data, **critic):
-    from omegaconf import OmegaConf
-
-    from settling.slalom.train import Split, critic_pairs
-    s = cfg.slalom.copy()
-    for k, v in critic.items():
-        OmegaConf.update(s, f"models.critic.{k}", v)
-    return critic_pairs(Split(data, "train"), s, np.random.default_rng(5), s.models.critic), s
+def _pairs(cfg, data, **pairs):
+    from settling.tasks.slalom.data import Split
+    from settling.tasks.slalom.pairs import critic_pairs
+    t = replace(cfg.task, pairs=replace(cfg.task.pairs, **pairs))
+    return critic_pairs(Split(data, "train"), t, np.random.default_rng(5), t.pairs, t.planner.init_offset), t
 
 
 def test_quality_negatives_default_is_bit_identical(tiny_slalom):
     cfg, data = tiny_slalom
-    assert cfg.slalom.models.critic.negatives == "quality"
+    assert cfg.task.pairs.negatives == "quality"
     a, _ = _pairs(cfg, data)
     b, _ = _pairs(cfg, data, negatives="quality")
-    for key in ("features", "contexts", "positives", "negatives"):
-        assert torch.equal(a[key], b[key])
+    for key in ("features", "positives", "negatives"):
+        assert torch.equal(getattr(a, key), getattr(b, key))
+    assert torch.equal(a.contexts.seeds, b.contexts.seeds) and torch.equal(a.contexts.centres, b.contexts.centres)
 
 
-def _negative_validity(pairs, data, s):
+def _negative_validity(pairs, t):
     """(C, Q) bool: which negatives pass the validity rule in their own context."""
-    from settling.slalom.train import Split
-    from settling.tasks.slalom import is_valid, task_space
-    split = Split(data, "train")
-    space = task_space(s.task)
-    C, Q, D = pairs["negatives"].shape
-    ctx = split.ctx[pairs["contexts"].repeat_interleave(Q)]
-    wp = space.decode(pairs["negatives"].double().reshape(C * Q, D))
-    return is_valid(wp, ctx, s.task.clearance).reshape(C, Q)
+    from settling.tasks.slalom.core import is_valid, task_space
+    space = task_space(t)
+    C, Q, D = pairs.negatives.shape
+    ctx = pairs.contexts[torch.arange(C).repeat_interleave(Q)]
+    wp = space.decode(pairs.negatives.double().reshape(C * Q, D))
+    return is_valid(wp, ctx, t.clearance).reshape(C, Q)
 
 
 def test_invalid_only_negatives_all_fail_the_validity_rule(tiny_slalom):
     cfg, data = tiny_slalom
-    quality, s = _pairs(cfg, data)
+    quality, t = _pairs(cfg, data)
     paper, _ = _pairs(cfg, data, negatives="invalid_only")
-    assert not _negative_validity(paper, data, s).any()           # s- not in V(c), every one
-    assert _negative_validity(quality, data, s).any()             # the default also uses valid-but-long negatives
+    assert not _negative_validity(paper, t).any()                 # s- not in V(c), every one
+    assert _negative_validity(quality, t).any()                   # the default also uses valid-but-long negatives
 
 
 def test_bad_negatives_value_names_the_key(tiny_slalom):
@@ -226,29 +230,37 @@ def test_bad_negatives_value_names_the_key(tiny_slalom):
 def test_mining_counts_long_valid_paths_only_in_quality_mode(tiny_slalom, tmp_path, mode, expect_all):
     """A stub settler that always returns a valid detour far above every obstacle (about twice the
     shortest length): 'quality' mines every one as a negative, 'invalid_only' none."""
-    from omegaconf import OmegaConf
-
-    from settling.slalom.train import Split, train_critic
-    from settling.tasks.slalom import is_valid, path_length, task_space
+    from settling.learning.loop import TrainerConfig
+    from settling.learning.train import train_model
+    from settling.tasks.base import MiningConfig
+    from settling.tasks.paths import path_length
+    from settling.tasks.slalom.core import is_valid
+    from settling.tasks.slalom.data import Split
+    from settling.tasks.slalom.task import SlalomTask
     cfg, data = tiny_slalom
-    s = cfg.slalom.copy()
-    for k, v in dict(negatives=mode, steps=2, hard_every=1, hard_contexts=6, batch_size=16, hidden=16).items():
-        OmegaConf.update(s, f"models.critic.{k}", v)
-    space = task_space(s.task)
-    x = torch.linspace(-1, 1, s.task.n_waypoints, dtype=torch.float64)
+    t = replace(cfg.task, pairs=replace(cfg.task.pairs, negatives=mode))
+    task = SlalomTask(t, progress=False)
+    space = task.space
+    critic = cfg.models["critic"]
+    spec = replace(critic, model={**critic.model, "hidden": 16},
+                   trainer=replace(critic.trainer, steps=2, batch_size=16, progress=False, tensorboard=False),
+                   mining=MiningConfig(method="stub", every=1, contexts=6))
+    x = torch.linspace(-1, 1, t.n_waypoints, dtype=torch.float64)
     detour = torch.stack((x, 0.9 * (1 - x.pow(8))), -1)
     tr = Split(data, "train")
 
-    def settler(critic):
-        def run(ctx, gen):
-            wp = detour.expand(len(ctx), -1, -1)
-            return SimpleNamespace(info={"state": space.encode(wp)})
-        return run
+    def miner(model):
+        """What ``Components.miner`` builds, with the stub in place of the mining method: the settled
+        states, and which of them the task's rule calls bad."""
+        def mine(ctx, gen):
+            states = space.encode(detour.expand(len(ctx), -1, -1))
+            return states, task.mined_bad(states, ctx)
+        return mine
 
     one = tr.ctx[torch.arange(len(tr.ctx))]
     wp = space.decode(space.encode(detour.expand(len(one), -1, -1)))
-    assert is_valid(wp, one, s.task.clearance).all()                          # the stub's paths are valid ...
-    assert (path_length(wp) > s.models.critic.positive_length_ratio * tr.shortest).all()   # ... and long
-    _, result = train_critic("critic", s, data, tmp_path / mode, settler=settler)
+    assert is_valid(wp, one, t.clearance).all()                               # the stub's paths are valid ...
+    assert (path_length(wp) > t.pairs.positive_length_ratio * tr.shortest).all()   # ... and long
+    _, result = train_model("critic", spec, task, tmp_path / mode, seed=cfg.train_seed, miner=miner)
     mined = result["heldout"]["last_mined_bad"]
     assert (mined == 6) if expect_all else (mined == 0)

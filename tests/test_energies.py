@@ -13,9 +13,10 @@ from settling.energies import (
     Smoothness,
 )
 from settling.energies.base import energy_and_grad
-from settling.methods.baselines import gaussian_smoothing_matrix
+from settling.tasks.geometric.baselines import gaussian_smoothing_matrix
 from settling.states import SplineHeights, Waypoints
-from settling.tasks.geometric import make_contexts
+from settling.tasks.geometric.core import make_contexts
+from settling.tasks.paths import GOAL, START
 
 
 def _state_near_obstacles(space, B=6, seed=0):
@@ -31,7 +32,7 @@ def _state_near_obstacles(space, B=6, seed=0):
 @pytest.mark.parametrize("make", [
     lambda sp: ObstacleBarrier(sp, 80.0),
     lambda sp: Smoothness(sp, 2.0),
-    lambda sp: Endpoint(sp, 50.0),
+    lambda sp: Endpoint(sp, 50.0, START, GOAL),
     lambda sp: EnergySum([ObstacleBarrier(sp, 80.0), ProposalAnchor(0.05), Smoothness(sp, 0.3)], [1.0, 2.0, 1.0]),
 ], ids=["barrier", "smoothness", "endpoint", "sum"])
 def test_analytic_gradient_equals_central_differences(space, make, central_differences):

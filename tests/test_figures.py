@@ -12,9 +12,13 @@ import pytest  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from settling import plots, plots_domains, plots_slalom  # noqa: E402
-from settling.reporting import FIGURE_INDEX, Reporter  # noqa: E402
-from settling.tasks.geometric import NOMINAL_CENTRES, custom_contexts, make_contexts  # noqa: E402
+from settling.reporting import figures as report_figures  # noqa: E402
+from settling.reporting.figure_index import FIGURE_INDEX  # noqa: E402
+from settling.reporting.reporter import Reporter  # noqa: E402
+from settling.tasks.geometric import plots, plots_learned  # noqa: E402
+from settling.tasks.geometric.core import NOMINAL_CENTRES, custom_contexts, make_contexts  # noqa: E402
+from settling.tasks.semantic import plots as semantic_plots  # noqa: E402
+from settling.tasks.slalom import plots as slalom_plots  # noqa: E402
 
 X = np.linspace(-1.0, 1.0, 40)
 
@@ -97,7 +101,7 @@ def test_context_grid_shows_every_path_whole_and_marks_failures():
     straight = torch.stack([_path(0 * X)] * 2)                                         # invalid on both
     high = torch.stack([_around(1.4)] * 2)                                             # valid, leaves |y| <= 1
     paths = {"mean+none": straight, "mlp+none": straight + 1e-4, "mean+analytic": high, "mlp+analytic": high}
-    fig = plots.context_grid(ctx, paths)
+    fig = plots_learned.context_grid(ctx, paths)
     axes = fig.axes
     assert len(axes) == 2
     for ax in axes:
@@ -126,7 +130,7 @@ def test_context_grid_shows_every_path_whole_and_marks_failures():
 
 def test_context_grid_with_plain_labels_still_works():
     ctx = make_contexts([0], 0.08)
-    fig = plots.context_grid(ctx, {"mlp proposal": torch.stack([_around(0.6)])})
+    fig = plots_learned.context_grid(ctx, {"mlp proposal": torch.stack([_around(0.6)])})
     assert "1/1 valid" in fig.axes[0].get_title()
     plt.close(fig)
 
@@ -139,7 +143,7 @@ def test_landscape_colour_bars_are_labelled():
     from settling.states import SplineHeights
     space = SplineHeights()
     energies = {"a": lambda s, c: s.pow(2).sum(1), "b": lambda s, c: s.sum(1)}
-    fig = plots.landscape_slices(energies, _nominal(), space, n=11)
+    fig = plots_learned.landscape_slices(energies, _nominal(), space, n=11)
     labels = _colourbar_labels(fig)
     assert len(labels) == 2 and all(labels)
     # the axes name the knots actually sliced
@@ -162,7 +166,7 @@ def _semantic_b():
 
 
 def test_semantic_embedding_middle_label_and_right_legend_off_the_curves():
-    fig = plots_domains.semantic_embedding(_semantic_b())
+    fig = semantic_plots.semantic_embedding(_semantic_b())
     ax_a, ax_m, ax_i = fig.axes[:3]
     assert ax_m.get_ylabel()
     fig.canvas.draw()
@@ -173,7 +177,7 @@ def test_semantic_embedding_middle_label_and_right_legend_off_the_curves():
 
 
 def _slalom_ctx():
-    from settling.tasks.slalom import SlalomContext
+    from settling.tasks.slalom.core import SlalomContext
     centres = torch.tensor([[[-0.5, 0.0], [0.0, 0.0], [0.5, 0.0], [0.0, 100.0]]] * 2, dtype=torch.float64)
     radii = torch.tensor([[0.1, 0.1, 0.1, 0.0]] * 2, dtype=torch.float64)
     mask = torch.tensor([[1.0, 1.0, 1.0, 0.0]] * 2, dtype=torch.float64)
@@ -184,7 +188,7 @@ def test_slalom_examples_legend_says_solid_valid_dashed_invalid_and_states_k():
     ctx = _slalom_ctx()
     straight = torch.stack([_path(0 * X)] * 2)                                         # through all three
     over = torch.stack([_path(0.45 * np.sin(np.pi * (X + 1) / 2))] * 2)                # above all three
-    fig = plots_slalom.examples(ctx, {"a": straight, "b": over}, {"a": ("straight",), "b": ("over",)})
+    fig = slalom_plots.examples(ctx, {"a": straight, "b": over}, {"a": ("straight",), "b": ("over",)})
     texts = _legend_texts(fig)
     assert "valid path" in texts and "invalid path" in texts
     assert "K = 3" in fig._suptitle.get_text()
@@ -195,7 +199,7 @@ def test_slalom_examples_legend_says_solid_valid_dashed_invalid_and_states_k():
                 styles.setdefault(ax.get_ylabel().split("\n")[0] if ax.get_ylabel() else None, set()).add(ln.get_linestyle())
     assert styles["straight"] == {"--"} and styles["over"] == {"-"}
     plt.close(fig)
-    fig = plots_slalom.examples(ctx, {"a": straight}, {"a": ("straight",)}, k=7)
+    fig = slalom_plots.examples(ctx, {"a": straight}, {"a": ("straight",)}, k=7)
     assert "K = 7" in fig._suptitle.get_text()
     plt.close(fig)
 
@@ -205,7 +209,7 @@ def test_validity_vs_compute_separates_methods_on_the_same_point():
     row = {"methods": {"a": dict(same), "b": dict(same), "c": dict(same),
                        "d": {"net_evals_per_context": 30, "grad_evals_per_context": 30, "validity": 0.9}}}
     labels = {k: (f"method {k}",) for k in "abcd"}
-    fig = plots_slalom.pareto(row, {}, labels, 3)
+    fig = slalom_plots.pareto(row, {}, labels, 3)
     ax = fig.axes[0]
     offsets = [c.get_offsets()[0] for c in ax.collections]
     xs = [float(o[0]) for o in offsets[:3]]
@@ -221,7 +225,7 @@ def test_validity_vs_compute_separates_methods_on_the_same_point():
 def test_bench_figure_one_colour_per_dtype():
     rows = [{"dtype": d, "batch": b, "steps": 120, "context_steps_per_s": 1e6, "context_steps_per_s_median": 9e5,
              "settle_peak_over_inputs_mib": 1.0, "peak_rss_mib": 300.0} for d in ("float64", "float32") for b in (100, 1000)]
-    fig = plots.bench(rows)
+    fig = report_figures.bench(rows)
     lines = {ln.get_label(): ln.get_color() for ln in fig.axes[0].get_lines()}
     assert lines["float64, best pass"] == lines["float64, median pass"] != lines["float32, best pass"]
     assert "120 steps" in fig._suptitle.get_text()
@@ -252,10 +256,11 @@ def test_reporter_without_figures_writes_no_index(tmp_path):
 
 
 def test_every_figure_an_experiment_saves_is_in_the_index():
-    """Read the experiments' source for the names they save; each must have an index entry."""
-    root = Path(__file__).resolve().parents[1] / "settling" / "experiments"
+    """Read the experiments' source, and the report modules they save figures through, for the names they
+    save; each must have an index entry."""
+    root = Path(__file__).resolve().parents[1] / "settling"
     names = set()
-    for src in root.glob("*.py"):
+    for src in [*(root / "experiments").glob("*.py"), *(root / "reporting").glob("*.py")]:
         text = src.read_text()
         names |= set(re.findall(r"""\.figure\(\s*["'](\w+)["']""", text))
         names |= set(re.findall(r"""["'](\w+)["']\s*:\s*plots\w*\.""", text))

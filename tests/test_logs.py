@@ -2,11 +2,12 @@
 import logging
 import logging.config
 import os
+import re
 
 import yaml
 
 from settling.logs import get_logger
-from settling.reporting import Reporter
+from settling.reporting.reporter import Reporter
 
 
 def _bare_root(monkeypatch):
@@ -62,5 +63,6 @@ def test_hydra_job_logging_captures_package_messages(tmp_path):
             h.close()
         root.handlers[:], _ = saved
         root.setLevel(saved[1])
-    assert log.count("## Table 2") == 1 and "[settling.reporting][INFO]" in log
+    # the Reporter logs under the settling.reporting package (its module's logger, settling.reporting.reporter)
+    assert log.count("## Table 2") == 1 and re.search(r"\[settling\.reporting(\.\w+)*\]\[INFO\] - ## Table 2", log)
     assert log.count("batched harness ...") == 1

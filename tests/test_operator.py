@@ -5,7 +5,7 @@ import torch
 from settling.energies import Energy, EnergySum, ObstacleBarrier, ProposalAnchor
 from settling.operator import settle
 from settling.states import Pin, SplineHeights
-from settling.tasks.geometric import make_contexts, path_metrics
+from settling.tasks.geometric.core import make_contexts, path_metrics
 
 
 class Bowl(Energy):

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from settling.experiments.paper import run_sweep, table_methods
-from settling.harness import contexts_from_cfg, evaluate, run_methods, task_from_cfg
+from settling.experiments.paper import contexts, paper_task, run_sweep, settling_method, table_methods
+from settling.harness import evaluate, run_methods, typed
 
 PAPER = {"mean": (0, 0.00000), "denoise": (100, 0.02631), "descent": (0, 0.03022),
          "descent_exact": (5, 0.0007), "settling": (99, 0.00092)}
@@ -15,21 +15,14 @@ PAPER = {"mean": (0, 0.00000), "denoise": (100, 0.02631), "descent": (0, 0.03022
 
 @pytest.fixture(scope="module")
 def paper_cfg():
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    from settling.config import CONFIG_DIR, register_configs
-    register_configs()
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        cfg = compose(config_name="eval", overrides=["experiment=paper"])
-    GlobalHydra.instance().clear()
-    return cfg
+    from helpers import compose
+    return typed(compose("eval", ["experiment=paper"]))
 
 
 @pytest.fixture(scope="module")
 def table(paper_cfg):
-    rows, raw = run_methods(task_from_cfg(paper_cfg), table_methods(paper_cfg), contexts_from_cfg(paper_cfg))
+    task = paper_task(paper_cfg)
+    rows, raw = run_methods(task, table_methods(paper_cfg, task), contexts(paper_cfg))
     return {**rows, "_raw": raw}
 
 
@@ -49,7 +42,8 @@ def test_single_settling_failure_is_seed_25(table):
 
 
 def test_sweep_counts(paper_cfg):
-    rows = run_sweep(paper_cfg)
+    task = paper_task(paper_cfg)
+    rows = run_sweep(paper_cfg, lambda sigma: settling_method(paper_cfg, task, sigma=sigma))
     jitter = [r["successes"] for r in rows if r["sweep"] == "jitter"]
     sigma = [r["successes"] for r in rows if r["sweep"] == "sigma"]
     assert jitter == [100, 100, 99, 99, 97, 98]

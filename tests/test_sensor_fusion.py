@@ -17,7 +17,8 @@ from scipy.stats import norm
 
 from settling.errors import ConfigError
 from settling.harness import evaluate
-from settling.tasks.sensor import (
+from settling.energies.base import EnergySum, ProposalAnchor
+from settling.tasks.sensor.task import (
     EvidenceMixtureEnergy,
     branch_amplitude,
     critical_separation,
@@ -31,7 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize("dim, lam", [(1, 0.0), (3, 0.0), (3, 0.4)])
 def test_analytic_gradient_matches_central_differences_and_autograd(dim, lam, central_differences):
     ctx = sensor_contexts(np.linspace(0.5, 4.0, 6), 0.8, dim=dim, seed=3)
-    energy = EvidenceMixtureEnergy(lam)
+    # the anchor is the operator's lam_anchor term (anchored to the proposal), added to the evidence energy
+    energy = EvidenceMixtureEnergy() if lam == 0 else EnergySum([EvidenceMixtureEnergy(), ProposalAnchor(lam)])
     ctx = ctx.with_anchor(ctx.mean() + 0.1)
     s = ctx.mean() + torch.as_tensor(np.random.default_rng(0).normal(0, 1.0, (6, dim)))
     e, g = energy.energy_and_grad(s, ctx)
@@ -72,16 +74,16 @@ def test_brentq_branch_is_the_density_mode(sigma, sep):
 
 
 def run_cfg(compose_cfg, tmp_path, *overrides, figures=False):
-    cfg = compose_cfg("eval", ["experiment=sensor_fusion", "sensor.separation_n=41", "sensor.refine_n=21",
-                               "sensor.steps=1000", "sensor.refine_steps=4000", f"figures.enabled={figures}",
+    cfg = compose_cfg("eval", ["experiment=sensor_fusion", "sweep.separation_n=41", "sweep.refine_n=21",
+                               "operator.steps=1000", "sweep.refine_steps=4000", f"figures.enabled={figures}",
                                "tensorboard=false", *overrides])
     return evaluate(cfg, tmp_path)
 
 
 @pytest.mark.parametrize("overrides, sigma, kappa", [
-    (("sensor.lr=1.5",), 1.0, 1.0),
-    (("sensor.sigma=0.5", "sensor.lr=0.375", "sensor.separation_max=2.0"), 0.5, 1.0),
-    (("sensor.dim=3", "sensor.lam_anchor=0.3", "sensor.centre=0.7", "sensor.lr=0.93"), 1.0, 1.6),
+    (("operator.lr=1.5",), 1.0, 1.0),
+    (("task.sigma=0.5", "operator.lr=0.375", "sweep.separation_max=2.0"), 0.5, 1.0),
+    (("task.dim=3", "operator.lam_anchor=0.3", "task.centre=0.7", "operator.lr=0.93"), 1.0, 1.6),
 ], ids=["sigma1", "sigma0.5", "dim3_anchor"])
 def test_pitchfork_at_two_sigma_with_square_root_onset(compose_cfg, tmp_path, overrides, sigma, kappa):
     m = run_cfg(compose_cfg, tmp_path, *overrides)
@@ -106,13 +108,13 @@ def test_pitchfork_at_two_sigma_with_square_root_onset(compose_cfg, tmp_path, ov
 
 def test_tie_break_alone_selects_the_branch(compose_cfg, tmp_path):
     """Without the one-time tie-break the mean is an exact fixed point even above Delta_c."""
-    m = run_cfg(compose_cfg, tmp_path, "sensor.tie_break=0", "sensor.refine_n=4")
+    m = run_cfg(compose_cfg, tmp_path, "operator.sigma=0", "sweep.refine_n=4")
     assert max(m["sweep"]["amplitude"]) == 0.0
     assert m["critical"]["measured"] is None
 
 
 def test_outputs_and_determinism(compose_cfg, tmp_path):
-    fast = ("sensor.lr=1.5", "sensor.refine_steps=1000", "sensor.figure_steps=30")
+    fast = ("operator.lr=1.5", "sweep.refine_steps=1000", "figures.figure_steps=30")
     a = run_cfg(compose_cfg, tmp_path / "a", *fast, figures=True)
     b = run_cfg(compose_cfg, tmp_path / "b", *fast)
     for key in ("critical", "branch_fit", "sweep", "refinement", "energy"):
@@ -124,8 +126,8 @@ def test_outputs_and_determinism(compose_cfg, tmp_path):
     assert (tmp_path / "a" / "figures" / "sensor_fusion.pdf").exists()
 
 
-@pytest.mark.parametrize("override, key", [("sensor.sigma=-1", "sensor.sigma"), ("sensor.lr=2.5", "sensor.lr"),
-                                           ("sensor.separation_n=2", "sensor.separation_n")])
+@pytest.mark.parametrize("override, key", [("task.sigma=-1", "task.sigma"), ("operator.lr=2.5", "operator.lr"),
+                                           ("sweep.separation_n=2", "sweep.separation_n")])
 def test_bad_sensor_values_name_the_key(compose_cfg, tmp_path, override, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         run_cfg(compose_cfg, tmp_path, override)
@@ -133,7 +135,7 @@ def test_bad_sensor_values_name_the_key(compose_cfg, tmp_path, override, key):
 
 def test_cli_reports_a_bad_sensor_value_in_one_line(tmp_path):
     r = subprocess.run([sys.executable, str(ROOT / "eval" / "evaluate.py"), "experiment=sensor_fusion",
-                        "sensor.sigma=-1", f"hydra.run.dir={tmp_path}"],
+                        "task.sigma=-1", f"hydra.run.dir={tmp_path}"],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-    assert r.returncode != 0 and len(lines) == 1 and "sensor.sigma must be > 0, got -1" in lines[0], r.stderr
+    assert r.returncode != 0 and len(lines) == 1 and "task.sigma must be > 0, got -1" in lines[0], r.stderr

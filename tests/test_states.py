@@ -49,6 +49,7 @@ def test_encode_inverts_decode():
 
 
 def test_spline_pins_endpoints_to_start_and_goal_heights():
-    pin = SplineHeights().pin((-1.0, 0.0), (1.0, 0.0))
+    pin = SplineHeights(start=(-1.0, 0.0), goal=(1.0, 0.0)).pin
+    assert SplineHeights().pin is None
     assert pin.mask.tolist() == [True, False, False, False, False, False, True]
     assert pin.values[pin.mask].tolist() == [0.0, 0.0]

@@ -11,7 +11,7 @@ from omegaconf import OmegaConf  # noqa: E402
 
 event_accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
 
-from settling.reporting import Reporter  # noqa: E402
+from settling.reporting.reporter import Reporter  # noqa: E402
 
 
 def _read(log_dir):

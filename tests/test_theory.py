@@ -15,7 +15,7 @@ from scipy.optimize import minimize
 
 from settling.energies import Energy
 from settling.operator import settle
-from settling.tasks.geometric import conditional_mean_path, designated_modes, is_valid, make_contexts
+from settling.tasks.geometric.core import conditional_mean_path, designated_modes, is_valid, make_contexts
 
 
 # --- Theorem 1: the squared-loss minimiser of a two-mode mixture -----------------------------------

@@ -9,7 +9,13 @@ from settling.alignment.lemma import (
     lemma_counts,
     relative_error,
 )
-from settling.alignment.lipschitz import barrier_crossings, hessian, local_lipschitz, segment_lipschitz
+from settling.alignment.lipschitz import (
+    barrier_crossings,
+    find_barriers,
+    hessian,
+    local_lipschitz,
+    segment_lipschitz,
+)
 
 __all__ = ["AlignmentRecorder", "alignment_report", "alignment_values", "cosine", "fit_scale", "lemma_counts",
-           "relative_error", "barrier_crossings", "hessian", "local_lipschitz", "segment_lipschitz"]
+           "relative_error", "barrier_crossings", "find_barriers", "hessian", "local_lipschitz", "segment_lipschitz"]

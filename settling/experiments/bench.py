@@ -38,6 +38,7 @@ from settling.experiments.paper import ContextsConfig, SweepConfig, contexts, pa
 from settling.harness import RunConfig, run_methods
 from settling.io import write_json
 from settling.logs import get_logger
+from settling.methods.settling import Settling
 from settling.operator import OperatorConfig, settle
 from settling.progress import progress
 from settling.reporting import bench as bench_report

@@ -119,9 +119,10 @@ class Settling(Method):
             stats = None
             diverged = ~torch.isfinite(state).all(1)
         else:
+            stop = cfg.stop_tol if self.step_hook is None and not self.record else None   # diagnostics: every step
             state, stats = settle(s0, ctx, self.energy, steps=cfg.steps, lr=cfg.lr, tie_break=eps,
                                   clip=cfg.clip, pin=pin, grad=cfg.grad, record=self.record, tol=cfg.tol,
-                                  step_hook=self.step_hook)
+                                  step_hook=self.step_hook, stop_tol=stop, check_every=cfg.check_every)
             diverged = stats.diverged
         info = {"state": state, "init": init, "stats": stats, "context": ctx}
         if saddle is not None:

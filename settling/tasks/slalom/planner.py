@@ -33,29 +33,26 @@ class EnergyConfig:
 
 
 def _planner_operator() -> OperatorConfig:
-    # stable: the tension's largest curvature is ~130 lam_len on the spline, so lr 0.006 is below 2 / L
-    return OperatorConfig(steps=400, lr=0.006, sigma=0.0, clip=5.0, lam_anchor=0.0)
+    # stable: the tension's largest curvature is ~130 lam_len on the spline, so lr 0.006 is below 2 / L. Every
+    # 100 steps, the paths whose gradient norm is below 1e-4 stop; the rest go on, up to 400.
+    return OperatorConfig(steps=400, lr=0.006, sigma=0.0, clip=5.0, lam_anchor=0.0, stop_tol=1e-4, check_every=100)
 
 
 @dataclass
 class PlannerConfig:
     """How the planner settles the analytic energy from one initialisation per homotopy class."""
 
-    operator: OperatorConfig = field(default_factory=_planner_operator)   # steps, lr, clip (no tie-break, no anchor)
+    operator: OperatorConfig = field(default_factory=_planner_operator)   # steps, lr, clip, the stopping rule
     init_offset: float = 0.08     # class initialisations pass each obstacle at radius + init_offset
     chunk: int = 4096             # contexts x classes settled per batch
     # Which classes are settled: the max_classes whose initialisation polyline is shortest (all of them
     # when 2^K <= max_classes), found by an exact k-best dynamic programme over the obstacles, never by
     # listing 2^K classes. A class whose polyline passes through another obstacle is skipped.
     max_classes: int = 16
-    # Early stop: every check_every steps, paths whose gradient norm is below stop_tol stop moving.
-    check_every: int = 100
-    stop_tol: float = 1e-4
 
     def __post_init__(self):
-        for key in ("chunk", "max_classes", "check_every"):
+        for key in ("chunk", "max_classes"):
             require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
-        require(self.stop_tol >= 0, "stop_tol", ">= 0", self.stop_tol)
         require(self.init_offset > 0, "init_offset", "> 0", self.init_offset)
 
 
@@ -128,26 +125,6 @@ def planner_classes(ctx: SlalomContext, p) -> tuple[torch.Tensor, torch.Tensor]:
     return idx[order], codes[order]
 
 
-def settle_early_stop(s0, ctx, energy, p, pin):
-    """``settle`` for ``p.operator.steps`` steps, in rounds of ``p.check_every``: after each round the paths
-    whose gradient norm fell below ``p.stop_tol`` stop; the rest go on. Returns (states, diverged, steps run
-    per path)."""
-    op = p.operator
-    s, diverged = s0.clone(), torch.zeros(len(s0), dtype=torch.bool)
-    ran = torch.zeros(len(s0), dtype=torch.long)
-    active = torch.arange(len(s0))
-    done = 0
-    while done < op.steps and len(active):
-        n = min(p.check_every, op.steps - done)
-        out, stats = settle(s[active], ctx[active], energy, steps=n, lr=op.lr, clip=op.clip, pin=pin, grad=op.grad)
-        s[active] = out
-        diverged[active] |= stats.diverged.cpu()
-        ran[active] += n
-        done += n
-        active = active[(stats.final_grad_norm.cpu() >= p.stop_tol) & ~stats.diverged.cpu()]
-    return s, diverged, ran
-
-
 def plan_demonstrations(ctx: SlalomContext, t, e: EnergyConfig, p: PlannerConfig, *, progress: bool = False) -> dict:
     """Settle the analytic energy from the initialisation of each class of ``planner_classes`` of every
     context, and keep each result that is valid and still in the class it started in (so kept classes
@@ -168,8 +145,11 @@ def plan_demonstrations(ctx: SlalomContext, t, e: EnergyConfig, p: PlannerConfig
         ci, cc = idx[i:i + p.chunk], code[i:i + p.chunk]
         sub = ctx[ci.to(ctx.centres.device)]
         s0 = space.encode(class_init_paths(sub, cc, t.n_waypoints, p.init_offset))
-        s, diverged, ran = settle_early_stop(s0, sub, energy, p, pin)
-        steps_run += int(ran.sum())
+        op = p.operator
+        s, stats = settle(s0, sub, energy, steps=op.steps, lr=op.lr, clip=op.clip, pin=pin, grad=op.grad,
+                          stop_tol=op.stop_tol, check_every=op.check_every)
+        diverged = stats.diverged
+        steps_run += int(stats.steps_used.sum())
         wp = space.decode(s)
         keep = (is_valid(wp, sub, t.clearance) & (homotopy_class(wp, sub).cpu() == cc) & ~diverged).cpu()
         out["states"].append(s[keep].cpu())
