@@ -11,3 +11,5 @@ max_radius: 0.15
 margin: 1.0
 energy_reg: 0.01
 grad_reg: 0.0
+dsm_weight: 0.0       # + dsm_weight * denoising score matching around the positives (0: off)
+dsm_sigmas: [0.05]    # its noise scales (each positive gets one, in turn)

@@ -30,6 +30,7 @@ from settling.errors import CheckpointError, ConfigError
 from settling.learning.checkpoints import load_model, read_checkpoint
 from settling.learning.loop import LOGGING_KEYS, TrainerConfig, _config_changes, fit
 from settling.logs import get_logger
+from settling.resources import require_memory
 from settling.tasks.base import MiningConfig
 
 log = get_logger(__name__)
@@ -69,19 +70,25 @@ def build_model(spec: ModelSpec, task, key: str):
                 raise ConfigError(f"unknown config key {join(key, 'model', k)!r}{suggest(k, known)}; "
                                   f"{spec.model['_target_'].rsplit('.', 1)[-1]} takes {known}")
     try:
-        return instantiate(cfg), cfg
+        model = instantiate(cfg)
     except Exception as err:
         cause = err.__cause__ or err
         text = " ".join(str(cause).split())
         if isinstance(cause, ConfigError):
             raise ConfigError(f"{join(key, 'model', text)}") from None
         raise ConfigError(f"{join(key, 'model')}: {text[:300]}") from None
+    # Activations of one batch: (batch x hidden) float32 per layer, forward and backward, a few copies.
+    width = int(cfg.get("hidden", 128)) * max(1, int(cfg.get("depth", 3)))
+    batch = spec.trainer.batch_size
+    require_memory(join(key, "trainer.batch_size"), batch, batch * width * 4 * 8)
+    return model, cfg
 
 
 def reuse_record(spec: ModelSpec, task, seed: int, model_cfg: dict, mining: Optional[dict] = None) -> dict:
     """Everything a trained model depends on, and nothing that only changes how its training is logged."""
     trainer = {k: v for k, v in asdict(spec.trainer).items() if k not in LOGGING_KEYS}
-    return {"model": model_cfg, "trainer": trainer, "seed": int(seed), "task": task.record(),
+    data = get_class(model_cfg["_target_"]).data
+    return {"model": model_cfg, "trainer": trainer, "seed": int(seed), "task": task.record(data),
             "mining": None if spec.mining.method is None else {**asdict(spec.mining), **(mining or {})}}
 
 

@@ -4,10 +4,14 @@
 - ``CompositionalCritic``: E(s, c) = sum_k phi(path in the frame of obstacle k) + psi(path), one shared
   obstacle potential summed over the obstacles plus a path-quality term, for any number of obstacles.
 
-Both own their loss: the paper's hinge max(0, E(s+) - E(s-) + margin), plus two regularisers the paper's
-loss does not have, ``energy_reg`` mean(E+^2 + E-^2) (pins the arbitrary offset) and ``grad_reg``
-mean |grad_s E(s+)|^2 (flattens the valid basins, so that minima sit inside them). Their gradient
-comes from autograd (the ``Energy`` base class), so the operator needs nothing else.
+Both own their loss: the paper's hinge max(0, E(s+) - E(s-) + margin), plus terms the paper's loss does
+not have: ``energy_reg`` mean(E+^2 + E-^2) (pins the arbitrary offset), ``grad_reg`` mean |grad_s E(s+)|^2
+(flattens the valid basins, so that minima sit inside them), and ``dsm_weight`` x a denoising
+score-matching term that shapes the basins around the positives: for s~ = s+ + eps, eps ~ N(0, sigma^2)
+on the free coordinates and sigma drawn from ``dsm_sigmas``, mean |sigma grad E(s~) - eps / sigma|^2, so
+that -grad E points back to the valid paths (Vincent 2011; as the composable potentials of
+potential-based diffusion planning are trained). Their gradient comes from autograd (the ``Energy``
+base class), so the operator needs nothing else.
 """
 from __future__ import annotations
 
@@ -43,11 +47,26 @@ class MarginCritic(Energy, Model):
 
     data = "critic_pairs"
 
-    def _loss_settings(self, margin: float, energy_reg: float, grad_reg: float) -> None:
+    def _loss_settings(self, space, margin: float, energy_reg: float, grad_reg: float, dsm_weight: float,
+                       dsm_sigmas) -> None:
         require(margin > 0, "margin", "> 0", margin)
-        for key, v in (("energy_reg", energy_reg), ("grad_reg", grad_reg)):
+        for key, v in (("energy_reg", energy_reg), ("grad_reg", grad_reg), ("dsm_weight", dsm_weight)):
             require(math.isfinite(v) and v >= 0, key, "finite and >= 0", v)
+        require(len(dsm_sigmas) >= 1 and all(sg > 0 for sg in dsm_sigmas), "dsm_sigmas", "a non-empty list of values > 0",
+                list(dsm_sigmas))
         self.margin, self.energy_reg, self.grad_reg = float(margin), float(energy_reg), float(grad_reg)
+        self.dsm_weight, self.dsm_sigmas = float(dsm_weight), [float(sg) for sg in dsm_sigmas]
+        self.register_buffer("free", space.interior().float(), persistent=False)
+
+    def denoising_score(self, positives, feats, generator) -> torch.Tensor:
+        """mean |sigma grad E(s+ + eps) - eps / sigma|^2 over the free coordinates, sigma cycling over
+        ``dsm_sigmas`` across the batch."""
+        B = positives.shape[0]
+        sig = torch.tensor(self.dsm_sigmas)[torch.arange(B) % len(self.dsm_sigmas)][:, None]    # (B, 1)
+        eps = torch.randn(positives.shape, generator=generator) * sig * self.free
+        noisy = (positives.detach() + eps).requires_grad_(True)
+        (g,) = torch.autograd.grad(self(noisy, feats).sum(), noisy, create_graph=True)
+        return ((sig * g - eps / sig) * self.free).pow(2).sum(1).mean()
 
     def loss(self, batch, generator):
         """mean hinge + energy_reg * mean(E+^2 + E-^2) + grad_reg * mean |grad E(s+)|^2, and its logs."""
@@ -62,11 +81,17 @@ class MarginCritic(Energy, Model):
         if self.grad_reg > 0:
             (g,) = torch.autograd.grad(e_pos.sum(), sp, create_graph=True)
             total = total + self.grad_reg * g.pow(2).sum(1).mean()
+        dsm = None
+        if self.dsm_weight > 0:
+            dsm = self.denoising_score(batch.positives, feats, generator)
+            total = total + self.dsm_weight * dsm
         with torch.no_grad():
             logs = {**batch.logs, "margin_violation_rate": float((hinge > 0).float().mean()),
                     "energy_gap": float((e_neg - e_pos).mean()),
                     "energy_pos": float(e_pos.mean()), "energy_neg": float(e_neg.mean()),
                     "energies/positives": e_pos.detach(), "energies/negatives": e_neg.detach()}
+            if dsm is not None:
+                logs["denoising_score"] = float(dsm)
         return total, logs
 
     def score(self, heldout) -> dict:
@@ -82,12 +107,14 @@ class MLPCritic(MarginCritic):
     """E_theta(s, c): an MLP with smooth activations on [s, features(c)] -> (B,) energy."""
 
     def __init__(self, space: dict, features: dict, hidden: int = 128, depth: int = 3, activation: str = "silu",
-                 margin: float = 1.0, energy_reg: float = 0.01, grad_reg: float = 0.1):
+                 margin: float = 1.0, energy_reg: float = 0.01, grad_reg: float = 0.1, dsm_weight: float = 0.0,
+                 dsm_sigmas=(0.05,)):
         super().__init__()
         _smooth(activation)
         check_sizes(hidden=hidden, depth=depth)
-        self._loss_settings(margin, energy_reg, grad_reg)
-        self.state_dim = make_state_space(**space).dim
+        states = make_state_space(**space)
+        self._loss_settings(states, margin, energy_reg, grad_reg, dsm_weight, dsm_sigmas)
+        self.state_dim = states.dim
         self.encoder = FlatEncoder(features["dim"], features.get("token_dim"))
         self.net = mlp(self.state_dim + features["dim"], 1, hidden, depth, activation)
 
@@ -114,7 +141,8 @@ class CompositionalCritic(MarginCritic):
 
     def __init__(self, space: dict, features: dict, hidden: int = 32, depth: int = 2, activation: str = "silu",
                  reach: float = 0.1, scale: float = 0.05, quality_hidden: int = 32, max_radius: float = 0.15,
-                 margin: float = 1.0, energy_reg: float = 0.01, grad_reg: float = 0.0):
+                 margin: float = 1.0, energy_reg: float = 0.01, grad_reg: float = 0.0, dsm_weight: float = 0.0,
+                 dsm_sigmas=(0.05,)):
         super().__init__()
         _smooth(activation)
         check_sizes(hidden=hidden, depth=depth, quality_hidden=quality_hidden)
@@ -122,8 +150,8 @@ class CompositionalCritic(MarginCritic):
                 "4 (circular obstacles [x, y, r, mask]) for a compositional critic", features.get("token_dim"))
         for key, v in (("reach", reach), ("scale", scale), ("max_radius", max_radius)):
             require(v > 0, key, "> 0", v)
-        self._loss_settings(margin, energy_reg, grad_reg)
         self.space = make_state_space(**space)
+        self._loss_settings(self.space, margin, energy_reg, grad_reg, dsm_weight, dsm_sigmas)
         self.state_dim = self.space.dim
         self.reach, self.scale = float(reach), float(scale)
         self.phi = mlp(4, 1, hidden, depth, activation)

@@ -109,8 +109,8 @@ class Task:
         """(B,) bool: the settled ``states`` in ``contexts`` that a critic should learn to avoid."""
         raise ConfigError(f"the {self.name} task has no rule for mined states")
 
-    def record(self) -> dict:
-        """What of the task a trained model depends on (its reuse key): the task's config."""
+    def record(self, kind: str) -> dict:
+        """What of the task a model trained on its ``kind`` data depends on (part of its reuse key)."""
         return {}
 
     def training_figures(self, model) -> dict:

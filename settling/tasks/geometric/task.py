@@ -111,8 +111,10 @@ class GeometricTask(Task):
     def mined_bad(self, states, contexts):
         return ~is_valid(self.space.decode(states), contexts)
 
-    def record(self) -> dict:
-        return asdict(self.cfg)
+    def record(self, kind: str) -> dict:
+        cfg = asdict(self.cfg)
+        cfg["data"] = {k: v for k, v in cfg["data"].items() if k != "cache_dir"}
+        return cfg
 
     def training_figures(self, model) -> dict:
         return plots_learned.training_figures(self, model)

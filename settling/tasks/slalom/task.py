@@ -126,8 +126,14 @@ class SlalomTask(Task):
             bad = bad | (paths.path_length(wp) > self.t.pairs.positive_length_ratio * contexts.reference_length)
         return bad
 
-    def record(self) -> dict:
+    def record(self, kind: str) -> dict:
+        """The task's config, less where its data is cached and what only the evaluation reads; a model fitted to
+        demonstrations does not depend on how the critic's pairs are drawn."""
         cfg = asdict(self.t)
         cfg["data"] = {k: v for k, v in cfg["data"].items() if k != "cache_dir"}
+        cfg.pop("reference_classes")
+        cfg.pop("_target_")
+        if kind != "critic_pairs":
+            cfg.pop("pairs")
         return cfg
 
