@@ -40,6 +40,14 @@ class BatchedContext:
     def device(self) -> torch.device:
         return self._first_float().device
 
+    def to(self, dtype=None, device=None):
+        """The same contexts with every floating-point tensor in ``dtype`` and every tensor on ``device``."""
+        def move(v):
+            if not isinstance(v, torch.Tensor):
+                return v
+            return v.to(device=device, dtype=dtype if dtype is not None and v.is_floating_point() else None)
+        return replace(self, **{f.name: move(getattr(self, f.name)) for f in fields(self)})
+
     def features(self) -> torch.Tensor:
         """(B, F) what a learned model reads of these contexts."""
         raise NotImplementedError(f"{type(self).__name__} has no features for a learned model")

@@ -45,9 +45,10 @@ def test_an_unknown_experiment_lists_the_valid_ones():
 
 
 def test_training_help_shows_the_config_and_not_the_eval_groups():
-    r = subprocess.run([sys.executable, str(ROOT / "train" / "proposal.py"), "--help"], capture_output=True,
+    r = subprocess.run([sys.executable, str(ROOT / "train" / "train.py"), "--help"], capture_output=True,
                        text=True, cwd=ROOT, timeout=300)
-    assert r.returncode == 0 and "trainer:" in r.stdout
+    # the training config's keys, one per line (key = value  # what it is)
+    assert r.returncode == 0 and "trainer.steps = " in r.stdout and "model = " in r.stdout
     assert "experiment:" not in r.stdout and "Configuration groups" not in r.stdout
 
 
@@ -58,9 +59,10 @@ def test_the_one_training_entry_point_refuses_an_unknown_model():
 
 
 def test_multirun_job_folders_are_named_after_their_overrides(tmp_path):
-    r = subprocess.run([sys.executable, str(ROOT / "train" / "proposal.py"), "-m", "seed=0,1", "trainer.steps=2",
-                        "trainer.progress=false", "tensorboard=false", "data.n_contexts=8", "data.heldout_contexts=2",
-                        f"data.cache_dir={tmp_path / 'cache'}", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+    r = subprocess.run([sys.executable, str(ROOT / "train" / "train.py"), "-m", "task=geometric", "model=mlp_proposal",
+                        "seed=0,1", "trainer.steps=2", "trainer.progress=false", "trainer.tensorboard=false",
+                        "task.data.n_contexts=8", "task.data.heldout_contexts=2",
+                        f"task.data.cache_dir={tmp_path / 'cache'}", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     jobs = sorted(p.name for p in (tmp_path / "sweep").iterdir() if p.is_dir())

@@ -18,9 +18,8 @@ import torch
 from helpers import compose, tensors_equal
 from hydra.utils import instantiate
 
-import settling.checkpoints
-import settling.learning.losses
-import settling.training
+import settling.learning.checkpoints
+import settling.models.critic
 from settling.alignment import (
     alignment_report,
     cosine,
@@ -28,36 +27,58 @@ from settling.alignment import (
     local_lipschitz,
     relative_error,
 )
-from settling.checkpoints import CheckpointError, load_model, save_checkpoint
-from settling.data import (
-    TRAIN_SPAWN_KEY,
-    DataConfig,
-    load_or_build,
-    training_contexts,
-    training_rng,
-)
-from settling.errors import ConfigError, TrainingError
-from settling.harness import evaluate
-from settling.learning.losses import margin_loss, ranking_accuracy
-from settling.learning.models import MLPCritic, MLPProposal
-from settling.states import make_state_space
-from settling.tasks.geometric import (
+from settling.errors import CheckpointError, ConfigError, TrainingError
+from settling.experiments import train as train_experiment
+from settling.harness import evaluate, experiment_module, typed
+from settling.learning.checkpoints import load_model, save_checkpoint
+from settling.models.critic import MLPCritic, margin_loss, ranking_accuracy
+from settling.models.proposal import MLPProposal
+from settling.tasks.base import TRAIN_SPAWN_KEY, training_rng
+from settling.tasks.geometric.core import (
     ConditionalMean,
     GeometricContext,
     is_valid,
     make_contexts,
 )
-from settling.training import train_critic, train_proposal
+from settling.tasks.geometric.data import DataConfig, load_or_build, training_contexts
+from settling.tasks.geometric.task import GeometricConfig, GeometricTask
 
 ROOT = Path(__file__).resolve().parents[1]
 RADIUS, CLEARANCE = 0.25, 0.02        # the protocol: obstacle radius and the validity margin
 SPLINE_DIM, WAYPOINTS_DIM = 7, 80     # the paper's 7 spline knots; 40 waypoints x 2
-QUIET = ["tensorboard=false", "trainer.progress=false"]
-SMALL_DATA = ["data.n_contexts=200", "data.heldout_contexts=50", "data.candidates_per_context=24"]
+QUIET = ["trainer.tensorboard=false", "trainer.progress=false"]
+SMALL_DATA = ["task.data.n_contexts=200", "task.data.heldout_contexts=50", "task.data.candidates_per_context=24"]
+MODELS = {"proposal": "mlp_proposal", "critic": "mlp_critic"}
+# A critic's hard negatives: Settling from the conditional mean on the critic being trained (named by its class).
+MINING = ("mining.method={_target_:settling.methods.settling.Settling,proposal:mean,constraint:MLPCritic,"
+          "operator:{tie_break:generator}}")
 
 
-def _tiny(name, cache, *extra):
-    return compose(name, [*QUIET, *SMALL_DATA, f"data.cache_dir={cache}", "model.hidden=32", *extra])
+def _tiny(kind, cache, *extra):
+    """The training config of ``python train/train.py task=geometric model=<kind's model>`` at a tiny size."""
+    return compose("train", ["task=geometric", f"model={MODELS[kind]}", *QUIET, *SMALL_DATA,
+                             f"task.data.cache_dir={cache}", "model.hidden=32", *extra])
+
+
+def train(cfg, out_dir) -> dict:
+    """What ``python train/train.py`` runs into its run directory: the typed config, then the one trainer."""
+    return train_experiment.run(typed(cfg), Path(out_dir))
+
+
+def _task(cfg) -> GeometricTask:
+    spec = typed(cfg)
+    return train_experiment.build_task(spec.task, dtype=spec.torch_dtype, device=spec.device)
+
+
+def _untrained(cfg):
+    """The model of a training config as training starts: built after torch.manual_seed(seed)."""
+    task, spec = _task(cfg), typed(cfg)
+    torch.manual_seed(spec.seed)
+    return instantiate({**spec.model, **task.model_kwargs()}).eval()
+
+
+def _space(state):
+    return GeometricTask(GeometricConfig(state=state)).space
 
 
 def _min_clearance(waypoints, centres):
@@ -81,10 +102,10 @@ def cache(tmp_path_factory):
 def trained(tmp_path_factory, cache):
     """A proposal and a critic trained briefly (200 steps each), shared by the tests below."""
     out = tmp_path_factory.mktemp("trained")
-    p_cfg = _tiny("train_proposal", cache, "trainer.steps=200", "trainer.batch_size=64")
-    c_cfg = _tiny("train_critic", cache, "trainer.steps=200", "trainer.batch_size=128")
-    p_res = train_proposal(p_cfg, out / "proposal")
-    c_res = train_critic(c_cfg, out / "critic")
+    p_cfg = _tiny("proposal", cache, "trainer.steps=200", "trainer.batch_size=64")
+    c_cfg = _tiny("critic", cache, "trainer.steps=200", "trainer.batch_size=128")
+    p_res = train(p_cfg, out / "proposal")
+    c_res = train(c_cfg, out / "critic")
     return {"proposal_cfg": p_cfg, "critic_cfg": c_cfg, "proposal": p_res, "critic": c_res,
             "proposal_ckpt": out / "proposal" / "checkpoints" / "last.pt",
             "critic_ckpt": out / "critic" / "checkpoints" / "last.pt"}
@@ -108,10 +129,10 @@ def test_margin_loss_on_hand_computed_pairs():
 @pytest.mark.parametrize("state", ["spline", "waypoints"])
 @pytest.mark.parametrize("positive_margin", [0.0, 0.03])
 def test_critic_labels_agree_with_validity_rule(tmp_path, state, positive_margin):
-    cfg = DataConfig(state=state, n_contexts=40, heldout_contexts=10, candidates_per_context=24,
+    cfg = DataConfig(n_contexts=40, heldout_contexts=10, candidates_per_context=24,
                      positive_margin=positive_margin, cache_dir=str(tmp_path))
-    data = load_or_build(cfg, "critic")
-    space = make_state_space(state)
+    space = _space(state)
+    data = load_or_build(cfg, space, "critic")
     for split in ("train", "heldout"):
         d = data[split]
         C, P, D = d["positives"].shape
@@ -141,7 +162,7 @@ def test_training_contexts_are_disjoint_from_evaluation(tmp_path):
 
     train = training_contexts(cfg, cfg.n_contexts)
     held = training_contexts(cfg, cfg.heldout_contexts, offset=cfg.n_contexts)
-    critic_data = load_or_build(cfg, "critic")
+    critic_data = load_or_build(cfg, _space("spline"), "critic")
     layouts = torch.cat((train.centres, held.centres, critic_data["train"]["centres"].double(),
                          critic_data["heldout"]["centres"].double())).flatten(1)          # (M, 4)
     for jitter in (0.08, cfg.jitter):
@@ -158,16 +179,18 @@ def test_training_contexts_are_disjoint_from_evaluation(tmp_path):
 # --- 4. a briefly trained proposal heads for the conditional mean, and is invalid there ------------
 def test_trained_proposal_moves_toward_conditional_mean_and_fails_alone(trained):
     cfg = trained["proposal_cfg"]
-    data = load_or_build(cfg.data, "proposal")
-    torch.manual_seed(cfg.seed)
-    untrained = instantiate(cfg.model, state=cfg.data.state).eval()
-    model, _ = load_model(trained["proposal_ckpt"], "proposal", state=cfg.data.state)
+    task = _task(cfg)
+    data = load_or_build(task.cfg.data, task.space, "proposal")
+    untrained = _untrained(cfg)
+    model, _ = load_model(trained["proposal_ckpt"], MLPProposal, space=task.space.spec())
     feats = data["heldout"]["features"].float()
     target_mean = data["train"]["targets"].float().mean(0)
     with torch.no_grad():
         d_untrained = float((untrained(feats) - target_mean).norm(dim=1).mean())
         d_trained = float((model(feats) - target_mean).norm(dim=1).mean())
-    assert trained["proposal"]["heldout"]["dist_to_conditional_mean"] < 0.5 * d_untrained
+    # (the mean training demonstration: on this task, where both modes are the same in every context, the
+    # conditional mean)
+    assert trained["proposal"]["heldout"]["dist_to_mean_demonstration"] < 0.5 * d_untrained
     assert d_trained < 0.5 * d_untrained
 
     # Against the analytic conditional mean (all spline heights 0), on the paper's contexts.
@@ -199,15 +222,16 @@ def _pairwise_accuracy(model, split):
 
 def test_trained_critic_ranks_heldout_pairs_above_chance(trained):
     cfg = trained["critic_cfg"]
-    held = load_or_build(cfg.data, "critic")["heldout"]
-    model, _ = load_model(trained["critic_ckpt"], "critic", state=cfg.data.state)
-    torch.manual_seed(cfg.seed)
-    untrained = instantiate(cfg.model, state=cfg.data.state).eval()
+    task = _task(cfg)
+    held = load_or_build(task.cfg.data, task.space, "critic")["heldout"]
+    model, _ = load_model(trained["critic_ckpt"], MLPCritic, space=task.space.spec())
+    untrained = _untrained(cfg)
     acc = _pairwise_accuracy(model, held)
     acc0 = _pairwise_accuracy(untrained, held)
     assert acc > 0.75
     assert acc0 < acc and abs(acc0 - 0.5) < 0.2
-    assert ranking_accuracy(model, held) == pytest.approx(acc, abs=1e-12)
+    _, held_pairs = task.training_data("critic_pairs")          # the held-out pairs the trainer scores on
+    assert ranking_accuracy(model, held_pairs) == pytest.approx(acc, abs=1e-12)
     assert trained["critic"]["heldout"]["ranking_accuracy"] == pytest.approx(acc, abs=1e-12)
 
 
@@ -296,18 +320,21 @@ def test_local_lipschitz_of_a_quadratic_is_its_top_eigenvalue(free, eigs):
 @pytest.mark.parametrize("experiment", sorted(p.stem for p in (ROOT / "configs" / "experiment").glob("*.yaml")))
 def test_eval_config_composes_with_each_experiment(compose_cfg, experiment):
     cfg = compose_cfg("eval", [f"experiment={experiment}"])
-    runner = instantiate(cfg.runner)
-    assert callable(runner)
+    runner = experiment_module(cfg)
+    assert callable(runner.run)
     module = {"slalom_full": "slalom"}.get(experiment, experiment)     # a variant of the slalom experiment
-    assert runner.func.__module__ == f"settling.experiments.{module}" and runner.func.__name__ == "run"
-    assert cfg.name == experiment
+    assert runner.__name__ == f"settling.experiments.{module}"
+    spec = typed(cfg)                                                    # the whole typed config builds
+    assert isinstance(spec, runner.Config)
+    assert cfg.name == experiment == spec.name
 
 
-@pytest.mark.parametrize("name, cls", [("train_proposal", MLPProposal), ("train_critic", MLPCritic)])
+@pytest.mark.parametrize("name, cls", [("mlp_proposal", MLPProposal), ("mlp_critic", MLPCritic)])
 @pytest.mark.parametrize("state, dim", [("spline", SPLINE_DIM), ("waypoints", WAYPOINTS_DIM)])
 def test_train_configs_compose_and_build_the_model(compose_cfg, name, cls, state, dim):
-    cfg = compose_cfg(name, [f"data.state={state}"])
-    model = instantiate(cfg.model, state=cfg.data.state)
+    cfg = compose_cfg("train", ["task=geometric", f"model={name}", f"task.state={state}"])
+    task = _task(cfg)
+    model = instantiate({**cfg.model, **task.model_kwargs()})
     assert type(model) is cls and model.state_dim == dim
     feats = torch.tensor([[0.05, -0.03], [0.0, 0.0]])
     if cls is MLPProposal:
@@ -324,29 +351,30 @@ def test_train_configs_compose_and_build_the_model(compose_cfg, name, cls, state
 # --- 8. checkpoint validation and atomic writes ----------------------------------------------------
 def test_checkpoint_errors_name_the_problem(tmp_path, trained, cache):
     good = trained["proposal_ckpt"]
-    model, payload = load_model(good, "proposal", state="spline")          # the positive control
+    spline = _space("spline").spec()
+    model, payload = load_model(good, MLPProposal, space=spline)          # the positive control
     assert payload["meta"]["step"] == 200 and payload["meta"]["final"] is True
 
-    for kind in ("proposal", "critic"):
-        with pytest.raises(CheckpointError, match=f"python train/{kind}.py"):
-            load_model(tmp_path / "missing.pt", kind)
+    for cls in (MLPProposal, MLPCritic):
+        with pytest.raises(CheckpointError, match="python train/train.py"):
+            load_model(tmp_path / "missing.pt", cls)
     junk = tmp_path / "junk.pt"
     junk.write_bytes(np.random.default_rng(0).bytes(512))
     with pytest.raises(CheckpointError):
-        load_model(junk, "proposal")
+        load_model(junk, MLPProposal)
     plain = tmp_path / "plain.pt"
     torch.save({"weights": torch.zeros(3)}, plain)
     with pytest.raises(CheckpointError, match="not a settling checkpoint"):
-        load_model(plain, "proposal")
-    with pytest.raises(CheckpointError, match="proposal"):
-        load_model(good, "critic")
+        load_model(plain, MLPProposal)
+    with pytest.raises(CheckpointError, match="holds a MLPProposal, but a MLPCritic was expected"):
+        load_model(good, MLPCritic)
 
     wp_dir = tmp_path / "wp"
-    train_proposal(_tiny("train_proposal", cache, "data.state=waypoints", "trainer.steps=2", "trainer.batch_size=8"), wp_dir)
+    train(_tiny("proposal", cache, "task.state=waypoints", "trainer.steps=2", "trainer.batch_size=8"), wp_dir)
     wp_ckpt = wp_dir / "checkpoints" / "last.pt"
-    assert load_model(wp_ckpt, "proposal", state="waypoints")[0].state_dim == WAYPOINTS_DIM
+    assert load_model(wp_ckpt, MLPProposal, space=_space("waypoints").spec())[0].state_dim == WAYPOINTS_DIM
     with pytest.raises(CheckpointError, match="waypoints"):
-        load_model(wp_ckpt, "proposal", state="spline")
+        load_model(wp_ckpt, MLPProposal, space=spline)
 
     tampered = torch.load(good, weights_only=False)
     key = next(k for k, v in tampered["state_dict"].items() if v.ndim == 2)
@@ -354,14 +382,15 @@ def test_checkpoint_errors_name_the_problem(tmp_path, trained, cache):
     bad = tmp_path / "tampered.pt"
     torch.save(tampered, bad)
     with pytest.raises(CheckpointError, match="state_dict") as err:
-        load_model(bad, "proposal")
+        load_model(bad, MLPProposal)
     assert key in str(err.value)                                 # the message names the offending tensor
 
 
 def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
     path = tmp_path / "checkpoints" / "last.pt"
-    model = MLPProposal(hidden=8)
-    save_checkpoint(path, model, {"seed": 0}, {"step": 1})
+    model_cfg = {"_target_": "settling.models.proposal.MLPProposal", **GeometricTask().model_kwargs(), "hidden": 8}
+    model = instantiate(model_cfg)
+    save_checkpoint(path, model, model_cfg, {"seed": 0}, {"step": 1})
     assert sorted(p.name for p in path.parent.iterdir()) == ["last.pt"]     # no temp file left behind
     before = path.read_bytes()
 
@@ -370,34 +399,34 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
             fh.write(before[: len(before) // 3])
         raise OSError("disk full (simulated)")
 
-    monkeypatch.setattr(settling.checkpoints.torch, "save", partial_save)
+    monkeypatch.setattr(settling.learning.checkpoints.torch, "save", partial_save)
     with torch.no_grad():
         for p in model.parameters():
             p.add_(1.0)
     with pytest.raises(OSError, match="simulated"):
-        save_checkpoint(path, model, {"seed": 0}, {"step": 2})
+        save_checkpoint(path, model, model_cfg, {"seed": 0}, {"step": 2})
     monkeypatch.undo()
     assert path.read_bytes() == before
-    assert load_model(path, "proposal")[1]["meta"]["step"] == 1
+    assert load_model(path, MLPProposal)[1]["meta"]["step"] == 1
 
 
 # --- 9. a non-finite loss stops training and keeps the last good checkpoint ------------------------
 def test_nan_loss_stops_training_and_keeps_last_good_checkpoint(tmp_path, cache, monkeypatch):
-    real, calls = settling.learning.losses.margin_loss, {"n": 0}
+    real, calls = settling.models.critic.margin_loss, {"n": 0}
 
     def nan_after_25(e_pos, e_neg, margin):
         calls["n"] += 1
         out = real(e_pos, e_neg, margin)
         return out * float("nan") if calls["n"] > 25 else out    # batch 26 (after 25 steps) goes NaN
 
-    monkeypatch.setattr(settling.learning.losses, "margin_loss", nan_after_25)
-    cfg = _tiny("train_critic", cache, "trainer.steps=40", "trainer.ckpt_every=10", "trainer.batch_size=32")
+    monkeypatch.setattr(settling.models.critic, "margin_loss", nan_after_25)
+    cfg = _tiny("critic", cache, "trainer.steps=40", "trainer.ckpt_every=10", "trainer.batch_size=32")
     with pytest.raises(TrainingError) as err:
-        train_critic(cfg, tmp_path)
+        train(cfg, tmp_path)
     msg = str(err.value)
     assert "nan" in msg.lower() and "step 25" in msg and "step 20" in msg and "last.pt" in msg
     ckpt = tmp_path / "checkpoints" / "last.pt"
-    model, payload = load_model(ckpt, "critic", state="spline")
+    model, payload = load_model(ckpt, MLPCritic, space=_space("spline").spec())
     assert payload["meta"]["step"] == 20 and payload["meta"]["final"] is False
     assert all(torch.isfinite(p).all() for p in model.parameters())
     assert not (tmp_path / "train_metrics.json").exists()
@@ -414,14 +443,14 @@ def test_critic_resume_is_bit_identical(tmp_path, cache, monkeypatch, interrupti
     N = 24
     extra = ["trainer.batch_size=32", "trainer.eval_every=5", "trainer.ckpt_every=6"]
     if hard_negatives:   # mining settles the critic; the mined pool is part of the state to restore
-        extra += ["critic.hard_negatives=true", "critic.hard_every=5", "critic.hard_contexts=16", "operator.steps=8"]
-    train_critic(_tiny("train_critic", cache, f"trainer.steps={N}", *extra), tmp_path / "full")
+        extra += [MINING, "mining.every=5", "mining.contexts=16", "operator.steps=8"]
+    train(_tiny("critic", cache, f"trainer.steps={N}", *extra), tmp_path / "full")
 
     run = tmp_path / "interrupted"
     if interruption == "stopped":
-        train_critic(_tiny("train_critic", cache, f"trainer.steps={N // 2}", *extra), run)
+        train(_tiny("critic", cache, f"trainer.steps={N // 2}", *extra), run)
     else:   # killed mid-run: checkpoint at step 12, then three more steps lost
-        real, calls = settling.learning.losses.margin_loss, {"n": 0}
+        real, calls = settling.models.critic.margin_loss, {"n": 0}
 
         def crash_at_16(*args):
             calls["n"] += 1
@@ -429,12 +458,12 @@ def test_critic_resume_is_bit_identical(tmp_path, cache, monkeypatch, interrupti
                 raise _Crash
             return real(*args)
 
-        monkeypatch.setattr(settling.learning.losses, "margin_loss", crash_at_16)
+        monkeypatch.setattr(settling.models.critic, "margin_loss", crash_at_16)
         with pytest.raises(_Crash):
-            train_critic(_tiny("train_critic", cache, f"trainer.steps={N}", *extra), run)
+            train(_tiny("critic", cache, f"trainer.steps={N}", *extra), run)
         monkeypatch.undo()
     assert torch.load(run / "checkpoints" / "last.pt", weights_only=False)["meta"]["step"] == N // 2
-    res = train_critic(_tiny("train_critic", cache, f"trainer.steps={N}", "trainer.resume=true", *extra), run)
+    res = train(_tiny("critic", cache, f"trainer.steps={N}", "trainer.resume=true", *extra), run)
     assert res["steps"] == N
 
     a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)
@@ -443,9 +472,10 @@ def test_critic_resume_is_bit_identical(tmp_path, cache, monkeypatch, interrupti
     for k in a["state_dict"]:
         assert torch.equal(a["state_dict"][k], b["state_dict"][k]), k
     assert tensors_equal(a["trainer"], b["trainer"])           # optimiser moments, samplers, mined pool
+    if hard_negatives:
+        assert a["trainer"]["extra"]["states"] is not None      # the pool was mined (and restored)
     # The runs did train: the final weights differ from a fresh model's with the same seed.
-    torch.manual_seed(0)
-    fresh = instantiate(_tiny("train_critic", cache).model, state="spline").state_dict()
+    fresh = _untrained(_tiny("critic", cache)).state_dict()
     assert not all(torch.equal(fresh[k], a["state_dict"][k]) for k in fresh)
 
 
@@ -453,11 +483,15 @@ def test_critic_resume_is_bit_identical(tmp_path, cache, monkeypatch, interrupti
 ROW_FIELDS = {"successes", "n", "success_rate", "collision_rate", "smoothness", "clearance", "failed_seeds"}
 
 
+def _learned(trained, *extra):
+    """experiment=learned on the two trained checkpoints, without the samplers (they need models of their own)."""
+    return ["experiment=learned", f"models.mse.checkpoint={trained['proposal_ckpt']}",
+            f"models.critic.checkpoint={trained['critic_ckpt']}", "samplers=[]", "figures.enabled=false", *extra]
+
+
 def test_learned_experiment_end_to_end(trained, compose_cfg, tmp_path):
-    cfg = compose_cfg("eval", ["experiment=learned", f"proposal_ckpt={trained['proposal_ckpt']}",
-                               f"critic_ckpt={trained['critic_ckpt']}", "figures.enabled=false", "tensorboard=false",
-                               "contexts.n=10", "learned.heldout_n=10", "learned.lipschitz_iters=3",
-                               "sweep.jitters=[0.08]", "sweep.sigmas=[0.3]"])
+    cfg = compose_cfg("eval", _learned(trained, "tensorboard=false", "contexts.n=10", "heldout.n=10",
+                                       "lipschitz_iters=3", "sweep.jitters=[0.08]", "sweep.sigmas=[0.3]"))
     evaluate(cfg, tmp_path)
     m = json.loads((tmp_path / "metrics.json").read_text())
     for p in ("mean", "mlp"):
@@ -476,49 +510,55 @@ def test_learned_experiment_end_to_end(trained, compose_cfg, tmp_path):
         assert {"n_states", "delta_raw", "delta_cal", "cosine", "lemma"} <= set(m["alignment"][block])
     assert m["alignment"]["all_steps"]["n_states"] == 10 * cfg.operator.steps
     assert {"mean.analytic", "mlp.critic", "mlp.none"} <= set(m["heldout"])
+    # The checkpoints were loaded, not trained.
+    assert {n: m["training"][n]["loaded"] for n in ("mse", "critic")} == {"mse": True, "critic": True}
 
 
-def test_learned_experiment_without_checkpoints_says_how_to_train(compose_cfg, tmp_path):
-    with pytest.raises(ConfigError, match="proposal_ckpt") as err:
-        evaluate(compose_cfg("eval", ["experiment=learned", "figures.enabled=false"]), tmp_path / "api")
-    assert "python train/proposal.py" in str(err.value)
-    r = subprocess.run([sys.executable, str(ROOT / "eval" / "evaluate.py"), "experiment=learned",
-                        f"hydra.run.dir={tmp_path / 'cli'}"], capture_output=True, text=True, cwd=ROOT, timeout=300)
+def test_learned_experiment_with_a_missing_checkpoint_says_how_to_train(compose_cfg, tmp_path):
+    missing = tmp_path / "nowhere" / "last.pt"
+    with pytest.raises(CheckpointError, match="checkpoint not found") as err:
+        evaluate(compose_cfg("eval", ["experiment=learned", "figures.enabled=false", "samplers=[]",
+                                      f"models.mse.checkpoint={missing}"]), tmp_path / "api")
+    assert str(missing) in str(err.value) and "python train/train.py" in str(err.value)
+    r = subprocess.run([sys.executable, str(ROOT / "eval" / "evaluate.py"), "experiment=learned", "samplers=[]",
+                        f"models.mse.checkpoint={missing}", f"hydra.run.dir={tmp_path / 'cli'}"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode != 0
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1, r.stderr
-    assert lines[0].startswith("error:") and "proposal_ckpt" in lines[0] and "python train/proposal.py" in lines[0]
+    assert lines[0].startswith("error:") and str(missing) in lines[0] and "python train/train.py" in lines[0]
 
 
 # --- 12. a Hydra multirun of the critic trainer ----------------------------------------------------
 def test_critic_multirun_sweep(tmp_path):
     sweep = tmp_path / "sweep"
-    r = subprocess.run([sys.executable, str(ROOT / "train" / "critic.py"), "-m", "critic.margin=0.5,1", "seed=0",
-                        "trainer.steps=5", "data.n_contexts=20", "data.heldout_contexts=5", "tensorboard=false",
-                        "trainer.progress=false", "trainer.threads=1", f"data.cache_dir={tmp_path / 'cache'}",
-                        f"hydra.sweep.dir={sweep}"],
+    r = subprocess.run([sys.executable, str(ROOT / "train" / "train.py"), "-m", "task=geometric", "model=mlp_critic",
+                        "model.margin=0.5,1", "seed=0", "trainer.steps=5", "task.data.n_contexts=20",
+                        "task.data.heldout_contexts=5", "trainer.tensorboard=false", "trainer.progress=false",
+                        "trainer.threads=1", f"task.data.cache_dir={tmp_path / 'cache'}", f"hydra.sweep.dir={sweep}"],
                        capture_output=True, text=True, cwd=ROOT, timeout=300,
                        env={**os.environ, "HYDRA_FULL_ERROR": "1"})
     assert r.returncode == 0, r.stderr[-2000:]
     runs = sorted(p for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
-    assert len(runs) == 2 and all(p.name.startswith("critic.margin=") for p in runs)   # named after the overrides
+    assert len(runs) == 2 and all(p.name.startswith("model.margin=") for p in runs)   # named after the overrides
     margins = set()
     for run in runs:
-        _, payload = load_model(run / "checkpoints" / "last.pt", "critic")
+        _, payload = load_model(run / "checkpoints" / "last.pt", MLPCritic)
         assert payload["meta"]["step"] == 5
-        margins.add(payload["config"]["critic"]["margin"])
+        margins.add(payload["config"]["model"]["margin"])
     assert margins == {0.5, 1.0}
 
 
 def test_resume_refuses_a_changed_config_and_a_checkpoint_of_the_other_kind(tmp_path, cache):
     run = tmp_path / "run"
-    train_critic(_tiny("train_critic", cache, "trainer.steps=4"), run)
-    with pytest.raises(ConfigError, match="critic.margin"):
-        train_critic(_tiny("train_critic", cache, "trainer.steps=8", "trainer.resume=true", "critic.margin=2.0"), run)
-    with pytest.raises(CheckpointError, match="proposal was expected"):
-        train_proposal(_tiny("train_proposal", cache, "trainer.steps=8", "trainer.resume=true"), run)
+    train(_tiny("critic", cache, "trainer.steps=4"), run)
+    with pytest.raises(ConfigError, match=r"model\.margin"):
+        train(_tiny("critic", cache, "trainer.steps=8", "trainer.resume=true", "model.margin=2.0"), run)
+    # A proposal resumed from the critic's checkpoint: refused, naming the model's class as what differs.
+    with pytest.raises(ConfigError, match=r"model\._target_"):
+        train(_tiny("proposal", cache, "trainer.steps=8", "trainer.resume=true"), run)
     # Only the budget changed: resume is allowed.
-    assert train_critic(_tiny("train_critic", cache, "trainer.steps=8", "trainer.resume=true"), run)["steps"] == 8
+    assert train(_tiny("critic", cache, "trainer.steps=8", "trainer.resume=true"), run)["steps"] == 8
 
 
 def _event_tags(tb_dir):
@@ -531,16 +571,15 @@ def _event_tags(tb_dir):
 def test_tensorboard_holds_the_data_of_training_and_evaluation(trained, cache, compose_cfg, tmp_path):
     """The event files hold the numbers, not only pictures: read them back."""
     run = tmp_path / "critic"
-    train_critic(_tiny("train_critic", cache, "trainer.steps=6", "trainer.log_every=3", "trainer.figure_every=6",
-                       "trainer.batch_size=32", "tensorboard=true"), run)
+    train(_tiny("critic", cache, "trainer.steps=6", "trainer.log_every=3", "trainer.figure_every=6",
+                "trainer.batch_size=32", "trainer.tensorboard=true"), run)
     tags = _event_tags(run / "tb")
     assert {"train/loss", "train/margin_violation_rate", "heldout/ranking_accuracy"} <= set(tags["scalars"])
     assert {"train/energies/positives", "train/energies/negatives"} <= set(tags["histograms"])
     assert any(t.startswith("figures/") for t in tags["images"])
 
-    cfg = compose_cfg("eval", ["experiment=learned", f"proposal_ckpt={trained['proposal_ckpt']}",
-                               f"critic_ckpt={trained['critic_ckpt']}", "figures.enabled=false", "tensorboard=true",
-                               "contexts.n=5", "learned.heldout_n=5", "sweep.jitters=[0.08]", "sweep.sigmas=[0.3]"])
+    cfg = compose_cfg("eval", _learned(trained, "tensorboard=true", "contexts.n=5", "heldout.n=5",
+                                       "sweep.jitters=[0.08]", "sweep.sigmas=[0.3]"))
     evaluate(cfg, tmp_path / "eval")
     tags = _event_tags(tmp_path / "eval" / "tb")
     scalars, hists = set(tags["scalars"]), set(tags["histograms"])

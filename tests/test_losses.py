@@ -17,21 +17,35 @@ dLoss/da:
     gradient: 0.2 * mean(2 a |s+|^2) = 0.2 * (10 + 2) / 2 = 1.2      (needs create_graph)
     total 3.375
 """
-from types import SimpleNamespace
-
 import pytest
 import torch
 
-from settling.learning.losses import regularised_margin_loss
+from settling.models.critic import MarginCritic, margin_loss
+from settling.tasks.base import Batch
 
 
-class HalfSquare(torch.nn.Module):
-    def __init__(self):
+class HalfSquare(MarginCritic):
+    """The model above, trained by the critics' own loss (``MarginCritic.loss``)."""
+
+    def __init__(self, margin=1.0, energy_reg=0.1, grad_reg=0.2):
         super().__init__()
         self.a = torch.nn.Parameter(torch.tensor(1.0, dtype=torch.float64))
+        # Set directly (not through the config check, which refuses margin 0): the loss is the subject here.
+        self.margin, self.energy_reg, self.grad_reg = float(margin), float(energy_reg), float(grad_reg)
+        self.dsm_weight, self.dsm_sigmas = 0.0, [0.05]      # the denoising score-matching term: off (not worked above)
 
     def forward(self, s, feats):
         return 0.5 * self.a * s.pow(2).sum(1) + feats[:, 0]
+
+
+def regularised_margin_loss(model, sp, sn, feats):
+    """(loss, hinge, E(s+), E(s-)) of ``model.loss`` on these pairs; the hinge is recomputed from the energies
+    the loss logs, and checked against the violation rate it logs."""
+    loss, logs = model.loss(Batch(feats, positives=sp, negatives=sn), torch.Generator().manual_seed(0))
+    e_pos, e_neg = logs["energies/positives"], logs["energies/negatives"]
+    hinge = margin_loss(e_pos, e_neg, model.margin)
+    assert logs["margin_violation_rate"] == pytest.approx(float((hinge > 0).double().mean()))
+    return loss, hinge, e_pos, e_neg
 
 
 def _pairs():
@@ -42,10 +56,9 @@ def _pairs():
 
 
 def _loss(margin=1.0, energy_reg=0.1, grad_reg=0.2):
-    model = HalfSquare()
+    model = HalfSquare(margin, energy_reg, grad_reg)
     sp, sn, feats = _pairs()
-    lc = SimpleNamespace(margin=margin, energy_reg=energy_reg, grad_reg=grad_reg)
-    return model, regularised_margin_loss(model, sp, sn, feats, lc)
+    return model, regularised_margin_loss(model, sp, sn, feats)
 
 
 def test_regularised_margin_loss_hand_values():
@@ -83,10 +96,9 @@ def test_margin_moves_the_hinge():
 def test_gradient_penalty_reads_the_positives_only():
     """Moving the negatives changes E(s-) but not the gradient term: with the hinge inactive on
     both pairs (margin 0 and E(s-) raised), the loss is exactly 0.2 * 3 = 0.6."""
-    model = HalfSquare()
+    model = HalfSquare(margin=0.0, energy_reg=0.0, grad_reg=0.2)
     sp, sn, feats = _pairs()
     sn = sn + 10.0                                       # E(s-) >= 50 > E(s+): hinge 0 everywhere
-    lc = SimpleNamespace(margin=0.0, energy_reg=0.0, grad_reg=0.2)
-    loss, hinge, _, _ = regularised_margin_loss(model, sp, sn, feats, lc)
+    loss, hinge, _, _ = regularised_margin_loss(model, sp, sn, feats)
     assert hinge.abs().max() == 0
     assert loss.item() == pytest.approx(0.6, abs=1e-12)

@@ -5,6 +5,7 @@ and the paper's baselines. The learned components are untrained networks of the 
 this checks the plumbing (shapes, finiteness, the task's scoring, the cost accounting), not
 quality, which the experiments measure.
 """
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -14,56 +15,71 @@ from omegaconf import OmegaConf
 from settling.config import CONFIG_DIR
 from settling.experiments.paper import baseline_methods
 from settling.harness import method_generator, run_methods
-from settling.learning.models import DDPM, CompositionalCritic, IBCEnergy, MDNProposal, MLPCritic, MLPProposal
 from settling.methods.base import MethodOutput
 from settling.methods.build import build_method, components_needed
-from settling.methods.settling import OperatorConfig, Settling
-from settling.tasks.geometric import GeometricTask
-from settling.tasks.slalom import PlannerConfig, SlalomTask, SlalomTaskConfig, n_knots
+from settling.methods.settling import Settling
+from settling.models.critic import CompositionalCritic, MLPCritic
+from settling.models.ddpm import DDPM
+from settling.models.flow import FlowMatching
+from settling.models.ibc import IBCEnergy
+from settling.models.mdn import MDN
+from settling.models.proposal import MLPProposal
+from settling.operator import OperatorConfig
+from settling.tasks.geometric.task import GeometricConfig, GeometricTask
+from settling.tasks.slalom.task import SlalomConfig, SlalomTask
 
 SPECS = {p.stem: OmegaConf.load(p) for p in sorted(Path(CONFIG_DIR, "method").glob("*.yaml"))}
-TINY_SLALOM = SlalomTaskConfig(k_max=3)
+TINY_SLALOM = SlalomConfig(k_max=3, train_ks=[2, 3])     # flat models read 3 obstacle slots (4 x 3 features)
 
 
 def make_task(name):
     if name == "geometric":
-        task = GeometricTask("spline")
-        return task, task.contexts(range(4), 0.08), dict(state="spline", n_features=2, n_waypoints=40), OperatorConfig(steps=5)
-    task = SlalomTask(TINY_SLALOM, PlannerConfig())
+        task = GeometricTask(GeometricConfig(state="spline"))
+        return task, task.contexts(range(4), 0.08), OperatorConfig(steps=5)
+    task = SlalomTask(TINY_SLALOM)
     ctx = task.contexts(range(4), 3)
-    ctx = type(ctx)(**{**ctx.__dict__, "reference_length": torch.full((4,), 2.0, dtype=torch.float64)})
-    kw = dict(state="spline", n_features=4 * TINY_SLALOM.k_max, n_waypoints=TINY_SLALOM.n_waypoints,
-              n_knots=n_knots(TINY_SLALOM))
-    return task, ctx, kw, OperatorConfig(steps=5, lr=0.004, sigma=0.1, lam_anchor=0.0, anchor_to="proposal",
-                                         tie_break="generator")
+    ctx = replace(ctx, reference_length=torch.full((4,), 2.0, dtype=torch.float64))
+    return task, ctx, OperatorConfig(steps=5, lr=0.004, sigma=0.1, lam_anchor=0.0, anchor_to="proposal",
+                                     tie_break="generator")
 
 
-def components(task, kw):
+def components(task):
     torch.manual_seed(0)
+    kw = task.model_kwargs()
     small = dict(hidden=8, depth=1, **kw)
-    models = {"mse": MLPProposal(**small), "critic": MLPCritic(**small), "mdn": MDNProposal(components=2, **small),
-              "ddpm": DDPM(steps=50, **small), "ibc": IBCEnergy(**small)}
-    if kw["n_features"] % 4 == 0 and kw["n_features"] > 2:     # slalom: the obstacle-set models too
+    models = {"mse": MLPProposal(**small), "critic": MLPCritic(**small), "mdn": MDN(components=2, **small),
+              "ddpm": DDPM(diffusion_steps=50, **small), "ibc": IBCEnergy(**small), "flow": FlowMatching(**small)}
+    if kw["features"].get("token_dim"):                         # slalom: the obstacle-set models too
         sets = dict(encoder="set", encoder_width=8, **small)
-        models.update({"mse_set": MLPProposal(**sets), "mdn_set": MDNProposal(components=2, **sets),
-                       "ddpm_set": DDPM(steps=50, **sets), "ibc_set": IBCEnergy(**sets),
-                       "comp_critic": CompositionalCritic(**small)})
-    demos = models["mse"](torch.zeros(6, kw["n_features"], dtype=torch.float64)).double() \
+        models.update({"mse_set": MLPProposal(**sets), "mdn_set": MDN(components=2, **sets),
+                       "ddpm_set": DDPM(diffusion_steps=50, **sets), "ibc_set": IBCEnergy(**sets),
+                       "flow_set": FlowMatching(**sets), "comp_critic": CompositionalCritic(**small)})
+    n_features = kw["features"]["dim"]
+    demos = models["mse"](torch.zeros(6, n_features, dtype=torch.float64)).double() \
         + 0.1 * torch.randn(6, models["mse"].state_dim, dtype=torch.float64)
     for m in models:
         if hasattr(models[m], "set_normaliser"):
             models[m].set_normaliser(demos)
     for m in models.values():
         m.eval()
-    return {"analytic": task.analytic_energy(OperatorConfig()), "mean": task.mean_proposal(), **models}
+    return {"analytic": task.analytic_energy(), "mean": task.mean_proposal(), **models}
 
 
-def registered(task_name, task, kw, op):
-    comps = components(task, kw)
+def tiny(spec, op):
+    """The spec with its own operator steps capped at the tiny operator's (a plumbing check: some method
+    files settle for thousands of steps)."""
+    spec = OmegaConf.to_container(spec, resolve=True)
+    if "steps" in (spec.get("operator") or {}):
+        spec["operator"]["steps"] = min(spec["operator"]["steps"], op.steps)
+    return spec
+
+
+def registered(task_name, task, op):
+    comps = components(task)
     methods = {}
     for name, spec in SPECS.items():
         if all(comps.get(c) is not None for c in components_needed(spec)):
-            m = build_method(name, spec, comps, task.space, op)
+            m = build_method(tiny(spec, op), comps, task.space, op, f"methods.{name}")
             if m.tasks is None or task_name in m.tasks:
                 methods[name] = m
     if task_name == "geometric":
@@ -73,8 +89,8 @@ def registered(task_name, task, kw, op):
 
 @pytest.mark.parametrize("task_name", ["geometric", "slalom"])
 def test_every_registered_method_runs_on_every_task_it_declares(task_name):
-    task, ctx, kw, op = make_task(task_name)
-    methods, _ = registered(task_name, task, kw, op)
+    task, ctx, op = make_task(task_name)
+    methods, _ = registered(task_name, task, op)
     # Every method file runs on both path tasks, except those whose models read the obstacles as a set
     # (slalom's context layout) or compose over them; the paper's baselines only on the paper's task.
     set_based = {n for n, spec in SPECS.items() if any(c.endswith("_set") or c == "comp_critic"
@@ -96,8 +112,8 @@ def test_every_registered_method_runs_on_every_task_it_declares(task_name):
 def test_settling_counts_its_network_evaluations(task_name):
     """A learned energy costs one network evaluation per step, plus the proposal's one; the final
     gradient at s(K), computed only for the convergence statistic, is not counted."""
-    task, ctx, kw, op = make_task(task_name)
-    comps = components(task, kw)
+    task, ctx, op = make_task(task_name)
+    comps = components(task)
     calls = {"critic": 0}
     critic = comps["critic"]
     critic.register_forward_hook(lambda *a: calls.__setitem__("critic", calls["critic"] + 1))
@@ -111,18 +127,18 @@ def test_settling_counts_its_network_evaluations(task_name):
 
 def test_a_generator_tie_break_without_a_generator_names_the_setting():
     from settling.errors import ConfigError
-    task, ctx, kw, op = make_task("slalom")
-    comps = components(task, kw)
+    task, ctx, op = make_task("slalom")
+    comps = components(task)
     with pytest.raises(ConfigError, match="tie_break=generator"):
         Settling(task.space, comps["mse"], comps["analytic"], op)(ctx)
 
 
 def test_a_method_spec_naming_an_unknown_component_is_a_config_error():
     from settling.errors import ConfigError
-    task, ctx, kw, op = make_task("geometric")
+    task, ctx, op = make_task("geometric")
     spec = OmegaConf.create({"_target_": "settling.methods.settling.Settling", "proposal": "mse", "constraint": "nope"})
     with pytest.raises(ConfigError, match="methods.bad.constraint"):
-        build_method("bad", spec, components(task, kw), task.space, op)
+        build_method(spec, components(task), task.space, op, "methods.bad")
 
 
 def test_method_streams_depend_on_the_method_name_alone():

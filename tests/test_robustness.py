@@ -20,28 +20,42 @@ import pytest
 import torch
 from helpers import compose, tensors_equal
 
-import settling.checkpoints
+import settling.learning.checkpoints
 from settling import cache as data_cache
-from settling.aggregate import aggregate, summary_lines
-from settling.checkpoints import CheckpointError, load_model, save_checkpoint
-from settling.data import DataConfig, load_or_build
-from settling.errors import ConfigError, DataError, Interrupted, TrainingError
-from settling.harness import evaluate
+from settling.errors import CheckpointError, ConfigError, DataError, Interrupted, TrainingError
+from settling.experiments import train as train_experiment
+from settling.harness import evaluate, typed
 from settling.io import write_json
-from settling.training import train_critic, train_proposal
-
-MLPProposal = settling.checkpoints.MODEL_CLASSES["MLPProposal"]
+from settling.learning.checkpoints import load_model, save_checkpoint
+from settling.models.proposal import MLPProposal
+from settling.reporting.aggregate import aggregate, summary_lines
+from settling.tasks.geometric.data import DataConfig, load_or_build
+from settling.tasks.geometric.task import GeometricTask
 
 ROOT = Path(__file__).resolve().parents[1]
-QUIET = ["tensorboard=false", "trainer.progress=false", "trainer.threads=1"]
-SMALL = ["data.n_contexts=64", "data.heldout_contexts=16", "data.candidates_per_context=24", "model.hidden=16",
-         "trainer.batch_size=32"]
-LEARNED_EVAL = ["experiment=learned", "figures.enabled=false", "tensorboard=false", "learned.heldout_n=5",
-                "learned.lipschitz_iters=2", "learned.sweep=false", "threads=1"]
+TRAIN = ["task=geometric"]           # python train/train.py task=geometric model=<model>
+QUIET = ["trainer.tensorboard=false", "trainer.progress=false", "trainer.threads=1"]
+SMALL = ["task.data.n_contexts=64", "task.data.heldout_contexts=16", "task.data.candidates_per_context=24",
+         "model.hidden=16", "trainer.batch_size=32"]
+LEARNED_EVAL = ["experiment=learned", "figures.enabled=false", "tensorboard=false", "heldout.n=5",
+                "lipschitz_iters=2", "sweep.enabled=false", "threads=1", "samplers=[]"]
+MODELS = {"proposal": "mlp_proposal", "critic": "mlp_critic"}
+SPACE = GeometricTask().space          # the paper task's state space (spline heights)
+TINY_PROPOSAL = {"_target_": "settling.models.proposal.MLPProposal", **GeometricTask().model_kwargs(), "hidden": 8}
 
 
-def _train_cfg(name, cache, *extra):
-    return compose(name, [*QUIET, *SMALL, f"data.cache_dir={cache}", *extra])
+def _train_cfg(kind, cache, *extra):
+    return compose("train", [*TRAIN, f"model={MODELS[kind]}", *QUIET, *SMALL, f"task.data.cache_dir={cache}", *extra])
+
+
+def train(cfg, out_dir) -> dict:
+    """What ``python train/train.py`` runs into its run directory: the typed config, then the one trainer."""
+    return train_experiment.run(typed(cfg), Path(out_dir))
+
+
+def _tiny_proposal():
+    from hydra.utils import instantiate
+    return instantiate(TINY_PROPOSAL)
 
 
 def _strict_json(text):
@@ -105,14 +119,14 @@ def runs(tmp_path_factory, cache):
     out = tmp_path_factory.mktemp("runs")
     ck = {}
     for seed in (0, 1):
-        for kind, trainer in (("proposal", train_proposal), ("critic", train_critic)):
+        for kind in ("proposal", "critic"):
             d = out / f"{kind}_s{seed}"
-            trainer(_train_cfg(f"train_{kind}", cache, f"seed={seed}", "trainer.steps=20"), d)
+            train(_train_cfg(kind, cache, f"seed={seed}", "trainer.steps=20"), d)
             ck[kind, seed] = d / "checkpoints" / "last.pt"
 
     def learned(name, seed, *extra):
-        cfg = compose("eval", [*LEARNED_EVAL, f"proposal_ckpt={ck['proposal', seed]}",
-                                f"critic_ckpt={ck['critic', seed]}", *extra])
+        cfg = compose("eval", [*LEARNED_EVAL, f"models.mse.checkpoint={ck['proposal', seed]}",
+                                f"models.critic.checkpoint={ck['critic', seed]}", *extra])
         in_memory[name] = evaluate(cfg, out / name)
         return out / name
 
@@ -157,17 +171,19 @@ def test_aggregate_cli_refuses_runs_over_different_contexts(runs, tmp_path):
 
 
 def test_aggregate_refuses_the_same_checkpoints_twice(runs, tmp_path):
-    with pytest.raises(ConfigError, match="same proposal checkpoint"):
+    with pytest.raises(ConfigError, match=r"mse models trained with the same record and seed \(0\)"):
         aggregate([_metrics(runs["a0"]), _metrics(runs["a0_again"])], names=["a0", "a0_again"])
-    # The same training config and seed under other paths is the same model: refused too.
+    # The same training record and seed under other paths is the same model: refused too.
     moved = _metrics(runs["a0"])
-    moved["checkpoints"] = {"proposal": "/elsewhere/proposal.pt", "critic": "/elsewhere/critic.pt"}
-    with pytest.raises(ConfigError, match=r"same config and seed \(0\)"):
+    for name, path in (("mse", "/elsewhere/proposal.pt"), ("critic", "/elsewhere/critic.pt")):
+        moved["config"]["models"][name]["checkpoint"] = path
+        moved["training"][name]["checkpoint"] = path
+    with pytest.raises(ConfigError, match=r"same record and seed \(0\)"):
         aggregate([_metrics(runs["a0"]), moved], names=["a0", "copy"])
-    # A training config that differs in more than the seed is not "another training seed".
+    # A training record that differs in more than the seed is not "another training seed".
     other = _metrics(runs["a1"])
-    other["training"]["critic_config"]["critic"]["margin"] = 2.0
-    with pytest.raises(ConfigError, match="critic.margin"):
+    other["training"]["critic"]["record"]["model"]["margin"] = 2.0
+    with pytest.raises(ConfigError, match=r"critic models .* model\.margin"):
         aggregate([_metrics(runs["a0"]), other], names=["a0", "a1"])
 
 
@@ -210,7 +226,7 @@ def _scale(d):
 @pytest.mark.parametrize("damage", ["half_rows", "scaled_targets", "truncated", "empty", "random_bytes", "old_format"])
 def test_a_damaged_data_cache_is_named_and_rebuilt(tmp_path, capfd, damage):
     cfg = _small_data(tmp_path)
-    fresh = load_or_build(cfg, "proposal")
+    fresh = load_or_build(cfg, SPACE, "proposal")
     f = _cache_file(tmp_path, "proposal")
     good = f.read_bytes()
     if damage in ("half_rows", "scaled_targets", "old_format"):
@@ -226,27 +242,27 @@ def test_a_damaged_data_cache_is_named_and_rebuilt(tmp_path, capfd, damage):
         f.write_bytes({"truncated": good[: len(good) // 2], "empty": b"",
                        "random_bytes": np.random.default_rng(0).bytes(4096)}[damage])
     capfd.readouterr()
-    data = load_or_build(cfg, "proposal")
+    data = load_or_build(cfg, SPACE, "proposal")
     err = capfd.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("warning:") and str(f) in lines[0] and "rebuilding" in lines[0], err
     assert tensors_equal(data["train"], fresh["train"]) and tensors_equal(data["heldout"], fresh["heldout"])
     assert f.read_bytes() == good                               # rebuilt bit for bit: the builder is deterministic
-    load_or_build(cfg, "proposal")
+    load_or_build(cfg, SPACE, "proposal")
     assert capfd.readouterr().err == ""                         # now valid: no warning
 
 
 def test_a_cache_file_of_another_spec_is_detected(tmp_path, capfd):
     a, b = _small_data(tmp_path), _small_data(tmp_path)
     b.n_contexts = 20
-    load_or_build(a, "proposal")
+    load_or_build(a, SPACE, "proposal")
     fa = _cache_file(tmp_path, "proposal")
     shutil.copy(fa, tmp_path / "a.bak")
-    fresh_b = load_or_build(b, "proposal")
+    fresh_b = load_or_build(b, SPACE, "proposal")
     fb = next(p for p in tmp_path.glob("proposal-*.pt") if p != fa)
     shutil.copy(tmp_path / "a.bak", fb)                         # b's name, a's contents
     capfd.readouterr()
-    again = load_or_build(b, "proposal")
+    again = load_or_build(b, SPACE, "proposal")
     err = capfd.readouterr().err
     assert str(fb) in err and "n_contexts=40, expected 20" in err
     assert tensors_equal(again["train"], fresh_b["train"])
@@ -264,74 +280,78 @@ def test_refusing_mode_says_how_to_rebuild(tmp_path):
 
 def test_an_unwritable_cache_directory_is_one_line(tmp_path, readonly_dir):
     cfg = _small_data(readonly_dir / "cache")
-    with pytest.raises(DataError, match="data.cache_dir") as err:
-        load_or_build(cfg, "proposal")
+    with pytest.raises(DataError, match=r"task\.data\.cache_dir") as err:
+        load_or_build(cfg, SPACE, "proposal")
     assert str(readonly_dir / "cache") in str(err.value)
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     with pytest.raises(DataError, match=str(blocker)):
-        load_or_build(_small_data(blocker / "cache"), "critic")
-    r = _run("train/proposal.py", *QUIET, *SMALL, "trainer.steps=2", f"data.cache_dir={readonly_dir / 'cache'}",
+        load_or_build(_small_data(blocker / "cache"), SPACE, "critic")
+    r = _run("train/train.py", *TRAIN, *QUIET, *SMALL, "trainer.steps=2", f"task.data.cache_dir={readonly_dir / 'cache'}",
              f"hydra.run.dir={tmp_path / 'run'}")
-    _one_error_line(r, str(readonly_dir), "data.cache_dir", code=2)
+    _one_error_line(r, str(readonly_dir), "task.data.cache_dir", code=2)
 
 
 def test_slalom_demonstrations_use_the_checked_cache(tmp_path, capfd):
-    from settling.slalom.data import evaluation_set
-    cfg = compose("eval", ["experiment=slalom", "slalom.task.k_max=3", "slalom.ks=[2,3]", "slalom.eval_n=3",
-                            "slalom.planner.steps=20", "slalom.progress=false", f"slalom.cache_dir={tmp_path}"])
-    ctx, demos = evaluation_set(cfg.slalom, 2)
+    from settling.tasks.slalom.data import evaluation_set
+    cfg = compose("eval", ["experiment=slalom", "task.k_max=3", "task.train_ks=[2,3]", "eval.ks=[2,3]", "eval.n=3",
+                            "sensitivity_k=2", "task.planner.operator.steps=20", "progress=false",
+                            f"task.data.cache_dir={tmp_path}"])
+    spec = typed(cfg)
+    first = spec.eval.first_seed + 2 * spec.eval.seed_stride      # the evaluation seeds of K = 2
+    seeds = list(range(first, first + spec.eval.n))
+    ctx, demos = evaluation_set(spec.task, 2, seeds, progress=False)
     (f,) = tmp_path.glob("slalom-eval-*.pt")
     good = f.read_bytes()
     d = torch.load(f, weights_only=False)
     d["demos"]["length"] = d["demos"]["length"] * 0.5          # shorter "shortest paths": would skew every ratio
     torch.save(d, f)
     capfd.readouterr()
-    ctx2, demos2 = evaluation_set(cfg.slalom, 2)
+    ctx2, demos2 = evaluation_set(spec.task, 2, seeds, progress=False)
     err = capfd.readouterr().err
     assert str(f) in err and "checksum" in err
     assert tensors_equal(demos2, demos) and f.read_bytes() == good
     f.write_bytes(good[:100])
     capfd.readouterr()
-    evaluation_set(cfg.slalom, 2)
+    evaluation_set(spec.task, 2, seeds, progress=False)
     assert "unreadable" in capfd.readouterr().err and f.read_bytes() == good
 
 
 # --- items 3, 4, 5, 7 and SIGINT: training runs -------------------------------------------------------
 def test_rerun_into_an_existing_run_is_refused_unless_asked(tmp_path, cache):
     run = tmp_path / "run"
-    train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=30"), run)
+    train(_train_cfg("proposal", cache, "trainer.steps=30"), run)
     ckpt = run / "checkpoints" / "last.pt"
     before, metrics_before = ckpt.read_bytes(), (run / "train_metrics.json").read_text()
     with pytest.raises(ConfigError, match=r"already exists \(step 30\)") as err:
-        train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=5"), run)
+        train(_train_cfg("proposal", cache, "trainer.steps=5"), run)
     assert "trainer.overwrite=true" in str(err.value) and "trainer.resume=true" in str(err.value)
     assert ckpt.read_bytes() == before and (run / "train_metrics.json").read_text() == metrics_before
     with pytest.raises(ConfigError, match="contradict"):
-        train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=5", "trainer.resume=true",
+        train(_train_cfg("proposal", cache, "trainer.steps=5", "trainer.resume=true",
                                   "trainer.overwrite=true"), run)
-    res = train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=5", "trainer.overwrite=true"), run)
+    res = train(_train_cfg("proposal", cache, "trainer.steps=5", "trainer.overwrite=true"), run)
     assert res["steps"] == 5 and torch.load(ckpt, weights_only=False)["meta"]["step"] == 5
     # overwrite is not a training setting: the overwritten run resumes under overwrite=false.
-    assert train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=8", "trainer.resume=true"), run)["steps"] == 8
+    assert train(_train_cfg("proposal", cache, "trainer.steps=8", "trainer.resume=true"), run)["steps"] == 8
 
 
 def test_resume_below_the_checkpoint_step_is_refused_and_leaves_the_metrics(tmp_path, cache):
     run = tmp_path / "run"
-    train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=30"), run)
+    train(_train_cfg("proposal", cache, "trainer.steps=30"), run)
     metrics = run / "train_metrics.json"
     ckpt = run / "checkpoints" / "last.pt"
     before, ck_before = metrics.read_text(), ckpt.read_bytes()
     assert _strict_json(before)["heldout"] and _strict_json(before)["final_loss"] is not None
     with pytest.raises(ConfigError, match=r"trainer.steps=10 is below .* \(30\)"):
-        train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=10", "trainer.resume=true"), run)
+        train(_train_cfg("proposal", cache, "trainer.steps=10", "trainer.resume=true"), run)
     assert metrics.read_text() == before and ckpt.read_bytes() == ck_before
     # Exactly at the checkpoint's step: already done, the metrics are returned as they are.
-    res = train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=30", "trainer.resume=true"), run)
+    res = train(_train_cfg("proposal", cache, "trainer.steps=30", "trainer.resume=true"), run)
     assert res == json.loads(before) and metrics.read_text() == before and ckpt.read_bytes() == ck_before
     # ... and if the metrics file was lost, it is rebuilt from the checkpoint, not written empty.
     metrics.unlink()
-    res = train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=30", "trainer.resume=true"), run)
+    res = train(_train_cfg("proposal", cache, "trainer.steps=30", "trainer.resume=true"), run)
     assert res["steps"] == 30 and res["heldout"] == json.loads(before)["heldout"]
     assert res["final_loss"] == json.loads(before)["final_loss"]
 
@@ -344,9 +364,9 @@ def test_a_second_training_in_the_same_directory_is_refused(tmp_path, cache):
     with open(lock, "a+") as held:                           # another training holds the run
         fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
         with pytest.raises(TrainingError, match="another training .* is running in"):
-            train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=3"), run)
+            train(_train_cfg("proposal", cache, "trainer.steps=3"), run)
     assert not (run / "checkpoints" / "last.pt").exists()
-    assert train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=3"), run)["steps"] == 3
+    assert train(_train_cfg("proposal", cache, "trainer.steps=3"), run)["steps"] == 3
 
 
 def test_concurrent_checkpoint_writers_do_not_share_a_temp_file(tmp_path, monkeypatch):
@@ -356,14 +376,14 @@ def test_concurrent_checkpoint_writers_do_not_share_a_temp_file(tmp_path, monkey
     def replace_after_a_rival(src, dst):
         calls["n"] += 1
         if calls["n"] == 1:   # another process writes and publishes its checkpoint while we are about to
-            save_checkpoint(path, MLPProposal(hidden=8), {"seed": 1}, {"step": 2})
+            save_checkpoint(path, _tiny_proposal(), TINY_PROPOSAL, {"seed": 1}, {"step": 2})
         return real_replace(src, dst)
 
-    monkeypatch.setattr(settling.checkpoints.os, "replace", replace_after_a_rival)
-    save_checkpoint(path, MLPProposal(hidden=8), {"seed": 0}, {"step": 1})
+    monkeypatch.setattr(settling.learning.checkpoints.os, "replace", replace_after_a_rival)
+    save_checkpoint(path, _tiny_proposal(), TINY_PROPOSAL, {"seed": 0}, {"step": 1})
     monkeypatch.undo()
     assert calls["n"] == 2
-    assert load_model(path, "proposal")[1]["meta"]["step"] == 1   # ours, published last
+    assert load_model(path, MLPProposal)[1]["meta"]["step"] == 1   # ours, published last
     assert sorted(p.name for p in path.parent.iterdir()) == ["last.pt"]
 
 
@@ -385,7 +405,7 @@ def _patch_training_forward(monkeypatch, on_call):
 def test_nan_before_any_checkpoint_says_none_was_written(tmp_path, cache, monkeypatch):
     _patch_training_forward(monkeypatch, lambda n, out: out * float("nan") if n >= 3 else out)
     with pytest.raises(TrainingError) as err:
-        train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=40", "trainer.ckpt_every=10"), tmp_path)
+        train(_train_cfg("proposal", cache, "trainer.steps=40", "trainer.ckpt_every=10"), tmp_path)
     msg = str(err.value)
     assert "step 2" in msg and "no checkpoint was written" in msg and "step 10" in msg and "none" not in msg
     assert not (tmp_path / "checkpoints" / "last.pt").exists()
@@ -393,7 +413,7 @@ def test_nan_before_any_checkpoint_says_none_was_written(tmp_path, cache, monkey
 
 def test_sigint_saves_a_checkpoint_that_resumes_bit_identically(tmp_path, cache, monkeypatch):
     N, extra = 16, ["trainer.steps=16", "trainer.ckpt_every=5", "trainer.eval_every=4"]
-    train_proposal(_train_cfg("train_proposal", cache, *extra), tmp_path / "full")
+    train(_train_cfg("proposal", cache, *extra), tmp_path / "full")
 
     def ctrl_c_during_step_7(n, out):
         if n == 7:
@@ -404,7 +424,7 @@ def test_sigint_saves_a_checkpoint_that_resumes_bit_identically(tmp_path, cache,
     run = tmp_path / "interrupted"
     handler = signal.getsignal(signal.SIGINT)
     try:
-        train_proposal(_train_cfg("train_proposal", cache, *extra), run)
+        train(_train_cfg("proposal", cache, *extra), run)
     except KeyboardInterrupt:   # (a bare KeyboardInterrupt would also end the pytest session)
         pytest.fail("SIGINT escaped from training as a bare KeyboardInterrupt")
     except Interrupted as err:
@@ -414,18 +434,19 @@ def test_sigint_saves_a_checkpoint_that_resumes_bit_identically(tmp_path, cache,
     monkeypatch.undo()
     assert signal.getsignal(signal.SIGINT) is handler          # the caller's handler is restored
     assert torch.load(run / "checkpoints" / "last.pt", weights_only=False)["meta"]["step"] == 7
-    assert train_proposal(_train_cfg("train_proposal", cache, *extra, "trainer.resume=true"), run)["steps"] == N
+    assert train(_train_cfg("proposal", cache, *extra, "trainer.resume=true"), run)["steps"] == N
     a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)
     b = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
     assert tensors_equal(a["state_dict"], b["state_dict"]) and tensors_equal(a["trainer"], b["trainer"])
-    fresh = train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=7"), tmp_path / "seven")["steps"]
+    fresh = train(_train_cfg("proposal", cache, "trainer.steps=7"), tmp_path / "seven")["steps"]
     assert fresh == 7 and not tensors_equal(
         torch.load(tmp_path / "seven" / "checkpoints" / "last.pt", weights_only=False)["state_dict"], a["state_dict"])
 
 
 def test_sigint_on_the_command_line_is_one_line(tmp_path, cache):
     run = tmp_path / "run"
-    p = subprocess.Popen([sys.executable, str(ROOT / "train" / "proposal.py"), *QUIET, *SMALL, f"data.cache_dir={cache}",
+    p = subprocess.Popen([sys.executable, str(ROOT / "train" / "train.py"), *TRAIN, *QUIET, *SMALL,
+                          f"task.data.cache_dir={cache}",
                           "trainer.steps=100000000", "trainer.ckpt_every=20", f"hydra.run.dir={run}"],
                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ckpt = run / "checkpoints" / "last.pt"
@@ -446,8 +467,8 @@ def test_sigint_on_the_command_line_is_one_line(tmp_path, cache):
     ("eval/evaluate.py", "+contxts.n=3", "contxts"),
     ("eval/evaluate.py", "+foo=1", "foo"),
     ("eval/evaluate.py", "+operator.stepz=3", "operator.stepz"),
-    ("train/proposal.py", "+foo=1", "foo"),
-    ("train/critic.py", "+trainer.stepz=3", "trainer.stepz"),
+    ("train/train.py", "+foo=1", "foo"),
+    ("train/train.py", "+trainer.stepz=3", "trainer.stepz"),
 ])
 def test_plus_keys_outside_the_schema_are_errors(script, arg, needle):
     line = _one_error_line(_run(script, arg), needle, code=2)
@@ -455,25 +476,28 @@ def test_plus_keys_outside_the_schema_are_errors(script, arg, needle):
 
 
 def test_unknown_key_check_accepts_every_shipped_config():
-    from settling.cli import check_known_keys
+    # The typed config (settling.config.build) is the unknown-key check: every shipped config passes it.
     for path in sorted((ROOT / "configs" / "experiment").glob("*.yaml")):
-        check_known_keys(compose("eval", [f"experiment={path.stem}"]), "eval")
-    for name in ("train_proposal", "train_critic"):
-        check_known_keys(compose(name, []), name)
+        typed(compose("eval", [f"experiment={path.stem}"]))
+    for model in sorted(p.stem for p in (ROOT / "configs" / "model").glob("*.yaml")):   # every model and task file
+        typed(compose("train", ["task=geometric", f"model={model}"]))
+    for task in sorted(p.stem for p in (ROOT / "configs" / "task").glob("*.yaml")):
+        typed(compose("train", [f"task={task}"]))
     with pytest.raises(ConfigError, match="did you mean 'contexts'"):
-        check_known_keys(compose("eval", ["+contxts.n=3"]), "eval")
+        typed(compose("eval", ["+contxts.n=3"]))
 
 
 @pytest.mark.parametrize("arg, needle", [("model.activation=foo", "model.activation"), ("+model.foo=1", "model.foo")])
 def test_a_model_that_cannot_be_built_is_one_line(tmp_path, cache, arg, needle):
-    r = _run("train/proposal.py", *QUIET, *SMALL, f"data.cache_dir={cache}", "trainer.steps=2",
+    r = _run("train/train.py", *TRAIN, *QUIET, *SMALL, f"task.data.cache_dir={cache}", "trainer.steps=2",
              f"hydra.run.dir={tmp_path / 'run'}", arg)
     _one_error_line(r, needle, code=2)
 
 
 def test_unwritable_output_directories_are_one_line(tmp_path, cache, readonly_dir):
     target = readonly_dir / "run"
-    r = _run("train/proposal.py", *QUIET, *SMALL, f"data.cache_dir={cache}", "trainer.steps=2", f"hydra.run.dir={target}")
+    r = _run("train/train.py", *TRAIN, *QUIET, *SMALL, f"task.data.cache_dir={cache}", "trainer.steps=2",
+             f"hydra.run.dir={target}")
     _one_error_line(r, str(target), code=2)
     r = _run("eval/main.py", "--no-figures", "--out", readonly_dir / "main")
     _one_error_line(r, str(readonly_dir / "main"), code=2)
@@ -481,32 +505,33 @@ def test_unwritable_output_directories_are_one_line(tmp_path, cache, readonly_di
     run = tmp_path / "run"
     run.mkdir()
     (run / "checkpoints").write_text("not a directory")
-    r = _run("train/proposal.py", *QUIET, *SMALL, f"data.cache_dir={cache}", "trainer.steps=2", f"hydra.run.dir={run}")
+    r = _run("train/train.py", *TRAIN, *QUIET, *SMALL, f"task.data.cache_dir={cache}", "trainer.steps=2",
+             f"hydra.run.dir={run}")
     _one_error_line(r, str(run / "checkpoints"), code=2)
 
 
 # --- checkpoints ------------------------------------------------------------------------------------
 def test_damaged_checkpoints_are_refused(tmp_path, cache):
     run = tmp_path / "p"
-    train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=3"), run)
+    train(_train_cfg("proposal", cache, "trainer.steps=3"), run)
     good = run / "checkpoints" / "last.pt"
-    load_model(good, "proposal")                                 # the positive control
+    load_model(good, MLPProposal)                                # the positive control
     payload = torch.load(good, weights_only=False)
-    no_kind = {k: v for k, v in payload.items() if k != "kind"}
-    torch.save(no_kind, tmp_path / "no_kind.pt")
-    with pytest.raises(CheckpointError, match="'kind'") as err:
-        load_model(tmp_path / "no_kind.pt", "proposal")
-    assert "python train/proposal.py" in str(err.value)
+    no_model = {k: v for k, v in payload.items() if k != "model"}   # the entry that rebuilds the model
+    torch.save(no_model, tmp_path / "no_model.pt")
+    with pytest.raises(CheckpointError, match="'model'") as err:
+        load_model(tmp_path / "no_model.pt", MLPProposal)
+    assert "python train/train.py" in str(err.value)
     nan = dict(payload, state_dict={k: torch.full_like(v, float("nan")) for k, v in payload["state_dict"].items()})
     torch.save(nan, tmp_path / "nan.pt")
     with pytest.raises(CheckpointError, match="non-finite"):
-        load_model(tmp_path / "nan.pt", "proposal")
+        load_model(tmp_path / "nan.pt", MLPProposal)
     one_inf = {k: v.clone() for k, v in payload["state_dict"].items()}
     last = list(one_inf)[-1]
     one_inf[last].view(-1)[0] = float("inf")
     torch.save(dict(payload, state_dict=one_inf), tmp_path / "inf.pt")
     with pytest.raises(CheckpointError, match=last):
-        load_model(tmp_path / "inf.pt", "proposal")
+        load_model(tmp_path / "inf.pt", MLPProposal)
 
 
 # --- strict JSON ------------------------------------------------------------------------------------
@@ -535,7 +560,7 @@ def test_train_metrics_are_strict_json(tmp_path, cache, monkeypatch):
         return out if self.training else out * float("nan")
 
     monkeypatch.setattr(MLPProposal, "forward", nan_when_evaluated)
-    res = train_proposal(_train_cfg("train_proposal", cache, "trainer.steps=2"), tmp_path)
+    res = train(_train_cfg("proposal", cache, "trainer.steps=2"), tmp_path)
     assert math.isnan(res["heldout"]["mse"])
     m = _strict_json((tmp_path / "train_metrics.json").read_text())
     assert m["heldout"]["mse"] is None and m["final_loss"] is not None

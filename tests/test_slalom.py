@@ -1,6 +1,7 @@
 """The slalom follow-up: task generator, demonstrations, baselines' losses, the report's statistics."""
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,9 +10,8 @@ import torch
 from settling.energies.analytic import ObstacleBarrier, Tension
 from settling.errors import ConfigError
 from settling.stats import wilson_interval
-from settling.tasks.slalom import (
-    PlannerConfig,
-    SlalomTaskConfig,
+from settling.tasks.paths import path_length
+from settling.tasks.slalom.core import (
     certificate_paths,
     class_init_paths,
     clearances,
@@ -19,13 +19,12 @@ from settling.tasks.slalom import (
     homotopy_class,
     is_valid,
     make_slalom_contexts,
-    path_length,
-    plan_demonstrations,
-    shortest_classes,
     task_space,
 )
+from settling.tasks.slalom.planner import PlannerConfig, plan_demonstrations, shortest_classes
+from settling.tasks.slalom.task import SlalomConfig as SlalomTaskConfig
 
-TINY = SlalomTaskConfig(k_max=3)
+TINY = SlalomTaskConfig(k_max=3, train_ks=[2, 3])
 
 
 @pytest.mark.parametrize("k", [2, 3, 4, 5, 6, 8, 10])
@@ -58,7 +57,7 @@ def test_too_many_obstacles_for_the_x_range_is_refused():
     t = SlalomTaskConfig(crowded_min_dx=0.3)
     with pytest.raises(ValueError, match="crowded_min_dx=0.3 apart do not fit"):
         make_slalom_contexts([0], 10, t)
-    with pytest.raises(ValueError, match="outside 1..slalom.task.k_max=10"):
+    with pytest.raises(ValueError, match="outside 1..task.k_max=10"):
         make_slalom_contexts([0], 11, t)
 
 
@@ -95,19 +94,24 @@ def test_k_best_classes_match_brute_force_enumeration(k, m):
 def test_early_stop_changes_no_path_that_keeps_moving():
     """Settling in rounds (paths below stop_tol freeze) equals one uninterrupted run for the paths that never
     froze, and a frozen path's gradient norm is below stop_tol."""
-    t, p = SlalomTaskConfig(), PlannerConfig(steps=200, check_every=50, stop_tol=1e-4)
+    t = SlalomTaskConfig()
+    p = PlannerConfig(operator=replace(PlannerConfig().operator, steps=200, check_every=50, stop_tol=1e-4))
+    op = p.operator
     ctx = make_slalom_contexts(range(6), 3, t)
     space = task_space(t)
     from settling.operator import settle
-    from settling.tasks.slalom import GOAL, START, analytic_energy, settle_early_stop
+    from settling.tasks.slalom.planner import analytic_energy
     s0 = space.encode(class_init_paths(ctx, torch.zeros(6, dtype=torch.long), t.n_waypoints, p.init_offset))
-    pin = space.pin(START, GOAL)
-    s, _, ran = settle_early_stop(s0, ctx, analytic_energy(space, p), p, pin)
-    full, stats = settle(s0, ctx, analytic_energy(space, p), steps=p.steps, lr=p.lr, clip=p.clip, pin=pin)
-    went_on = ran == p.steps
+    pin = space.pin
+    energy = analytic_energy(space, t.energy)
+    s, early = settle(s0, ctx, energy, steps=op.steps, lr=op.lr, clip=op.clip, pin=pin, stop_tol=op.stop_tol,
+                      check_every=op.check_every)                  # what the planner runs
+    ran = early.steps_used
+    full, stats = settle(s0, ctx, energy, steps=op.steps, lr=op.lr, clip=op.clip, pin=pin)
+    went_on = ran == op.steps
     assert torch.equal(s[went_on], full[went_on])
-    _, g = analytic_energy(space, p).energy_and_grad(s[~went_on], ctx[~went_on])
-    assert (torch.linalg.vector_norm(g.masked_fill(pin.mask, 0), dim=1) < p.stop_tol).all()
+    _, g = energy.energy_and_grad(s[~went_on], ctx[~went_on])
+    assert (torch.linalg.vector_norm(g.masked_fill(pin.mask, 0), dim=1) < op.stop_tol).all()
 
 
 def test_generator_reports_an_impossible_layout():
@@ -176,7 +180,7 @@ def test_tension_closed_form_and_gradient(central_differences):
 def test_demonstration_classes_are_distinct_and_valid():
     t = SlalomTaskConfig()
     ctx = make_slalom_contexts(range(12), 4, t)
-    d = plan_demonstrations(ctx, t, PlannerConfig())
+    d = plan_demonstrations(ctx, t, t.energy, t.planner)
     assert (d["n_demos"] >= 1).all()
     wp = task_space(t).decode(d["states"])
     sub = ctx[d["context"]]
@@ -188,10 +192,16 @@ def test_demonstration_classes_are_distinct_and_valid():
     assert torch.allclose(d["length"], path_length(wp).float().double(), atol=1e-5)
 
 
+def _mdn_kwargs(n_knots):
+    """An MDN's space and features on slalom: n_knots spline heights, 3 obstacle slots (12 features)."""
+    from settling.tasks.slalom.task import SlalomTask
+    return SlalomTask(SlalomTaskConfig(k_max=3, train_ks=[3], n_knots=n_knots)).model_kwargs()
+
+
 def test_mdn_loss_is_finite_for_extreme_inputs():
-    from settling.learning.models import MDNProposal
+    from settling.models.mdn import MDN
     torch.manual_seed(0)
-    mdn = MDNProposal(n_features=12, components=4, hidden=16, depth=2, n_knots=9)
+    mdn = MDN(**_mdn_kwargs(9), components=4, hidden=16, depth=2)
     with torch.no_grad():
         for p in mdn.net.parameters():
             p.mul_(50.0)                                            # huge logits, means and log-scales
@@ -206,11 +216,11 @@ def test_mdn_loss_is_finite_for_extreme_inputs():
 def test_mdn_log_likelihood_matches_scipy():
     from scipy.stats import multivariate_normal
 
-    from settling.learning.models import MDNProposal
+    from settling.models.mdn import MDN
     torch.manual_seed(1)
-    mdn = MDNProposal(n_features=12, components=3, hidden=16, depth=1, n_knots=7).double()
+    mdn = MDN(**_mdn_kwargs(7), components=3, hidden=16, depth=1).double()
     feats, z = torch.randn(2, 12, dtype=torch.float64), torch.randn(2, mdn.n_free, dtype=torch.float64)
-    log_pi, mu, sigma = (t.detach() for t in mdn.params(feats))
+    log_pi, mu, sigma = (t.detach() for t in mdn.params(mdn.encode(feats)))
     for b in range(2):
         dens = sum(math.exp(log_pi[b, j]) * multivariate_normal(mu[b, j].detach().numpy(),
                                                                  np.diag(sigma[b, j].detach().numpy() ** 2)).pdf(z[b].numpy())
@@ -227,35 +237,38 @@ def test_wilson_interval_matches_scipy_for_known_counts():
 
 
 def test_report_row_counts_and_intervals():
-    from settling.tasks.slalom import PlannerConfig, SlalomTask
+    from settling.tasks.slalom.task import SlalomTask
     valid = torch.tensor([True] * 7 + [False] * 3)
     sc = {"valid": valid, "length_ratio": torch.linspace(1.0, 1.9, 10, dtype=torch.float64),
-          "smoothness": torch.ones(10, dtype=torch.float64), "diverged": torch.zeros(10, dtype=torch.bool)}
-    r = SlalomTask(TINY, PlannerConfig()).summarise(sc, None)
+          "smoothness": torch.ones(10, dtype=torch.float64), "diverged": torch.zeros(10, dtype=torch.bool),
+          "collision_intensity": torch.zeros(10, dtype=torch.float64)}
+    r = SlalomTask(TINY).summarise(sc, None)
     assert (r["valid"], r["n"], r["validity"]) == (7, 10, 0.7)
     assert r["wilson95"] == list(wilson_interval(7, 10))
     assert r["length_ratio_valid"]["p50"] == pytest.approx(1.3)   # the median of the 7 valid ones: 1.0 .. 1.6
     assert r["length_within_5pct"] == pytest.approx(1 / 7)
 
 
+MODELS = ("mse", "mse_set", "critic", "comp_critic", "mdn", "mdn_set", "ddpm", "ddpm_set", "ibc", "ibc_set",
+          "flow_set")
 TINY_OVERRIDES = [
-    "experiment=slalom_full", "slalom.task.k_max=3", "slalom.train_ks=[2]", "slalom.ks=[2,3]", "slalom.sensitivity_k=2",
-    "slalom.eval_n=6", "slalom.reference_classes=8",
-    "slalom.train_contexts=24", "slalom.heldout_contexts=6", "slalom.draws=2", "slalom.sigmas=[0.0,0.1]",
-    "operator.steps=10", "slalom.planner.steps=60", "slalom.alignment_contexts=3", "slalom.progress=false",
-    "slalom.train_tensorboard=false", "tensorboard=false", "figures.formats=[png]",
-    "slalom.sweep_contexts=4", "slalom.pareto.ddpm_steps=[10,50]", "slalom.pareto.starts=[1,2]",
-    "slalom.pareto.settle_fractions=[0.5,1.0]", "slalom.pareto.small=[[1,2]]",
-    *[f"slalom.models.{m}.steps=20" for m in ("mse", "critic", "mdn", "ddpm", "mse_set", "mdn_set", "ddpm_set",
-                                             "comp_critic")],
-    "slalom.models.ddpm.diffusion_steps=50", "slalom.models.ddpm_set.diffusion_steps=50",
-    "slalom.models.ibc.steps=10", "slalom.models.ibc_set.steps=10",
-    "slalom.methods.ibc.steps=3", "slalom.methods.ibc.samples=8", "slalom.models.ibc.negatives=8",
-    "slalom.methods.ibc_set.steps=3", "slalom.methods.ibc_set.samples=8", "slalom.models.ibc_set.negatives=8",
-    "slalom.models.critic.candidates_per_context=16", "slalom.models.comp_critic.candidates_per_context=16",
-    "slalom.models.comp_critic.hard_every=10", "slalom.models.comp_critic.hard_contexts=8",
-    *[f"slalom.methods.{m}.operator.steps=10" for m in ("settle_mse_set_comp", "settle_mdn_set_comp_x8", "settle_mdn_set_comp_x16",
-                                                        "settle_mdn_set_comp_x4", "settle_ddpm_set_comp_x4")],
+    "experiment=slalom_full", "task.k_max=3", "task.train_ks=[2]", "eval.ks=[2,3]", "sensitivity_k=2",
+    "eval.n=6", "task.reference_classes=8",
+    "task.data.contexts=24", "task.data.heldout=6", "draws=2", "sigmas=[0.0,0.1]",
+    "operator.steps=10", "task.planner.operator.steps=60", "alignment_contexts=3", "progress=false",
+    *[f"models.{m}.trainer.tensorboard=false" for m in MODELS], "tensorboard=false", "figures.formats=[png]",
+    "sweep_contexts=4", "compute_sweep.sample_steps=[10,50]", "compute_sweep.starts=[1,2]",
+    "compute_sweep.settle_fractions=[0.5,1.0]", "compute_sweep.small=[[1,2]]",
+    *[f"models.{m}.trainer.steps=20" for m in ("mse", "critic", "mdn", "ddpm", "mse_set", "mdn_set", "ddpm_set",
+                                               "comp_critic", "flow_set")],
+    "models.ddpm.model.diffusion_steps=50", "models.ddpm_set.model.diffusion_steps=50",
+    "models.ibc.trainer.steps=10", "models.ibc_set.trainer.steps=10",
+    "methods.ibc.langevin_steps=3", "methods.ibc.samples=8", "models.ibc.model.negatives=8",
+    "methods.ibc_set.langevin_steps=3", "methods.ibc_set.samples=8", "models.ibc_set.model.negatives=8",
+    "task.pairs.candidates_per_context=16",
+    "models.comp_critic.mining.every=10", "models.comp_critic.mining.contexts=8",
+    *[f"methods.{m}.operator.steps=10" for m in ("settle_mse_set_comp", "settle_mdn_set_comp_x8", "settle_mdn_set_comp_x16",
+                                                 "settle_mdn_set_comp_x4", "settle_ddpm_set_comp_x4")],
 ]
 # name -> (stochastic?, reads any K?) of every default method
 METHODS = {"mse": (False, False), "mdn_best": (False, False), "mdn_sample": (True, False), "ddpm": (True, False),
@@ -264,15 +277,16 @@ METHODS = {"mse": (False, False), "mdn_best": (False, False), "mdn_sample": (Tru
            "mdn_set_sample": (True, True), "ddpm_set": (True, True), "ddpm_set_best_x8": (True, True),
            "ibc_set": (True, True), "settle_mse_set_comp": (True, True), "settle_mdn_set_comp_x8": (True, True),
            "settle_ddpm_set_comp_x4": (True, True), "settle_mdn_set_analytic_x8": (True, True),
-           "settle_mse_set_analytic": (True, True), "settle_mdn_set_comp_x16": (True, True)}
+           "settle_mse_set_analytic": (True, True), "settle_mdn_set_comp_x16": (True, True),
+           "flow_set": (True, True)}
 
 
 def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     """Trained on K = 2 only, evaluated on K = 2 and 3: the flat models are n/a at K = 3, with the reason;
     the set-encoder and compositional ones run at both."""
     from settling.harness import evaluate
-    cfg = compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}"])
-    assert set(cfg.slalom.run) == set(METHODS)
+    cfg = compose_cfg("eval", TINY_OVERRIDES + [f"task.data.cache_dir={tmp_path / 'cache'}"])
+    assert set(cfg.run) == set(METHODS)
     metrics = evaluate(cfg, tmp_path / "run")
     saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
     for k in ("2", "3"):
@@ -294,11 +308,17 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
                                          "settle_mse_set_comp", "settle_mse_set_analytic"}
     assert set(saved["alignment"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_set_comp",
                                        "settle_mdn_set_comp_x8", "settle_mdn_set_comp_x16", "settle_ddpm_set_comp_x4"}
-    assert saved["alignment"]["settle_mse_set_comp"]["all_steps"]["n_states"] == 3 * 10
-    assert saved["alignment"]["settle_mdn_set_comp_x8"]["all_steps"]["n_states"] == 1 * 8 * 10   # ceil(3 / 8) contexts
-    assert saved["alignment"]["settle_mdn_set_comp_x8"]["step_size"]["L_p90"] > 0
+    single, multi = saved["alignment"]["settle_mse_set_comp"], saved["alignment"]["settle_mdn_set_comp_x8"]
+    assert (single["paths"], single["steps"], single["lemma"]["steps"]) == (3, 10, 3 * 10)
+    assert (multi["paths"], multi["lemma"]["steps"]) == (1 * 8, 1 * 8 * 10)          # ceil(3 / 8) contexts x 8 starts
+    assert multi["lemma"]["eta_L"]["max"] > 0 and isinstance(multi["lemma"]["stable"], bool)
+    by_term = multi["by_term"]
+    assert set(by_term) == {"constraint_vs_barrier", "quality_vs_tension", "total_vs_analytic"}
+    assert sum(by_term["total_vs_analytic"][r]["states"] for r in ("colliding", "margin", "free")) <= 8 * 11
+    assert "by_term" in saved["alignment"]["settle_mse_critic"] and \
+        set(saved["alignment"]["settle_mse_critic"]["by_term"]) == {"total_vs_analytic"}      # a flat critic: no parts
     sweep = saved["compute_sweep"]
-    assert [r["denoise_steps"] for r in sweep["ddpm_set"]] == [10, 50]
+    assert [r["steps"] for r in sweep["ddpm_set"]] == [10, 50]
     assert [r["starts"] for r in sweep["ddpm_set_best_x8"]] == [1, 2]
     for fig in ("validity_vs_k", "validity_vs_compute", "examples"):
         assert (tmp_path / "run" / "figures" / f"{fig}.png").exists()
@@ -310,23 +330,23 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     # once their config changes.
     models = tmp_path / "run" / "models"
     some = ["mse", "mdn_sample", "settle_mdn_set_comp_x8", "ibc_set"]
-    again = evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}",
-                                                           f"slalom.models_dir={models}", "slalom.ks=[3,2]",
-                                                           f"slalom.run=[{','.join(some)}]"]), tmp_path / "run2")
+    again = evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"task.data.cache_dir={tmp_path / 'cache'}",
+                                                           f"models_dir={models}", "eval.ks=[3,2]",
+                                                           f"run=[{','.join(some)}]"]), tmp_path / "run2")
     assert set(again["training"]) == {"mse", "mdn", "mdn_set", "comp_critic", "ibc_set"}
     assert all(t["reused"] for t in again["training"].values())
     for k in ("2", "3"):
         for name in some:
             a, b = again["per_k"][k]["methods"][name], saved["per_k"][k]["methods"][name]
             assert a.get("valid") == b.get("valid") and a.get("n/a") == b.get("n/a")
-    from settling.checkpoints import CheckpointError
-    with pytest.raises(CheckpointError, match="different config"):
-        evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"slalom.cache_dir={tmp_path / 'cache'}", f"slalom.models_dir={models}",
-                                                       "slalom.models.mse.hidden=32"]), tmp_path / "run3")
+    from settling.errors import CheckpointError
+    with pytest.raises(CheckpointError, match="trained under another record"):
+        evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"task.data.cache_dir={tmp_path / 'cache'}", f"models_dir={models}",
+                                                       "models.mse.model.hidden=32"]), tmp_path / "run3")
 
 
 def test_bad_slalom_config_names_the_key(compose_cfg, tmp_path):
     from settling.harness import evaluate
-    cfg = compose_cfg("eval", ["experiment=slalom", "slalom.run=[mse,nonsense]"])
-    with pytest.raises(ConfigError, match="slalom.run"):
+    cfg = compose_cfg("eval", ["experiment=slalom", "run=[mse,nonsense]"])
+    with pytest.raises(ConfigError, match="run lists 'nonsense'"):
         evaluate(cfg, tmp_path)

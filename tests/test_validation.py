@@ -6,16 +6,19 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from settling.errors import ConfigError
-from settling.harness import check_common
-from settling.training import check_train_config
+from settling.experiments.train import build_task
+from settling.harness import typed
+from settling.learning.train import ModelSpec, build_model
+from settling.tasks.geometric.task import GeometricTask
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("override, key", [
-    ("operator.state=foo", "operator.state"),
+    ("task.state=foo", "task.state"),
     ("device=gpu0", "device"),
     ("threads=-1", "threads"),
     ("contexts.jitter=nan", "contexts.jitter"),
@@ -23,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
     ("contexts.first_seed=9223372036854775000", "contexts.first_seed"),
     ("operator.sigma=nan", "operator.sigma"),
     ("operator.sigma=inf", "operator.sigma"),
-    ("operator.lam_obs=inf", "operator.lam_obs"),
+    ("task.lam_obs=inf", "task.lam_obs"),
     ("operator.tie_break=sometimes", "operator.tie_break"),
     ("contexts.n=1000000000", "contexts.n"),
     ("figures.formats=[png,xyz]", "figures.formats"),
@@ -31,23 +34,38 @@ REPO = Path(__file__).resolve().parents[1]
 def test_bad_eval_values_name_their_key(compose_cfg, override, key):
     cfg = compose_cfg("eval", ["experiment=paper", override])
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-        check_common(cfg)
+        typed(cfg)
 
 
-@pytest.mark.parametrize("name, override, key", [
-    ("train_critic", "model.hidden=0", "model.hidden"),
-    ("train_proposal", "model.depth=-1", "model.depth"),
-    ("train_critic", "trainer.batch_size=50000000", "trainer.batch_size"),
-    ("train_proposal", "data.n_contexts=100000000", "data.n_contexts"),
-    ("train_mdn", "model.components=0", "model.components"),
+def check_train_config(cfg) -> None:
+    """What ``train/train.py`` checks before it trains: the typed config, the task's config (its class's
+    Config) and the model built from its config (sizes, and the memory a batch needs)."""
+    spec = typed(cfg)
+    task = build_task(spec.task, dtype=spec.torch_dtype, device=spec.device)
+    with torch.random.fork_rng():
+        build_model(ModelSpec(model=spec.model, trainer=spec.trainer, mining=spec.mining), task, "")
+
+
+@pytest.mark.parametrize("model, override, key", [
+    ("mlp_critic", "model.hidden=0", "model.hidden"),
+    ("mlp_proposal", "model.depth=-1", "model.depth"),
+    ("mlp_critic", "trainer.batch_size=50000000", "trainer.batch_size"),
+    ("mlp_proposal", "task.data.n_contexts=100000000", "task.data.n_contexts"),
+    ("mdn", "model.components=0", "model.components"),
 ])
-def test_bad_train_values_name_their_key(compose_cfg, name, override, key):
+def test_bad_train_values_name_their_key(compose_cfg, model, override, key):
+    check_train_config(compose_cfg("train", [f"model={model}"]))          # the positive control
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
-        check_train_config(compose_cfg(name, [override]))
+        check_train_config(compose_cfg("train", [f"model={model}", override]))
 
 
 def test_a_legal_value_outside_the_validated_range_is_warned_about_once(compose_cfg, caplog):
     cfg = compose_cfg("eval", ["experiment=paper", "operator.lr=123.0"])
+
+    def check_common(cfg):      # the typed config, then the paper task's check of its operator's ranges
+        spec = typed(cfg)
+        GeometricTask(spec.task).check_operator(spec.operator)
+
     with caplog.at_level(logging.WARNING):
         check_common(cfg)
         check_common(cfg)
@@ -63,12 +81,11 @@ def test_zero_settling_steps_returns_the_tie_broken_proposal(compose_cfg, tmp_pa
 
 
 def test_slalom_models_dir_that_is_a_file_is_refused_before_any_planning(compose_cfg, tmp_path):
-    from settling.experiments.slalom import check_slalom_config
     f = tmp_path / "not_a_dir"
     f.write_text("x")
-    cfg = compose_cfg("eval", ["experiment=slalom", f"slalom.models_dir={f}"])
-    with pytest.raises(ConfigError, match="slalom.models_dir"):
-        check_slalom_config(cfg.slalom)
+    cfg = compose_cfg("eval", ["experiment=slalom", f"models_dir={f}"])
+    with pytest.raises(ConfigError, match="models_dir"):
+        typed(cfg)
 
 
 def test_bench_refuses_another_experiment():

@@ -36,6 +36,9 @@ defaults:
   - /method@methods.ddpm_set_best_x8: ddpm_set_best_x8
   - /method@methods.settle_mse_set_comp: settle_mse_set_comp
   - /method@methods.settle_mdn_set_comp_x4: settle_mdn_set_comp_x4
+  - /method@methods.settle_mdn_set_comp_x4_conv: settle_mdn_set_comp_x4_conv
+  - /method@methods.settle_mdn_set_comp_conv: settle_mdn_set_comp_conv
+  - /method@methods.settle_mse_set_comp_conv: settle_mse_set_comp_conv
   - /method@methods.settle_mdn_set_comp_x8: settle_mdn_set_comp_x8
   - /method@methods.settle_mdn_set_comp_x16: settle_mdn_set_comp_x16
   - /method@methods.settle_ddpm_set_comp_x4: settle_ddpm_set_comp_x4

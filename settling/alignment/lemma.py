@@ -59,13 +59,14 @@ def fit_scale(g_learned: torch.Tensor, g: torch.Tensor) -> float:
 class AlignmentRecorder:
     """A ``settle`` step hook that records, per step and sample, what the lemma check needs.
 
-    At every step: the analytic energy and gradient, the energy at s+ = s - lr * applied (``E_plus``,
-    the lemma's s+; the operator's next state when nothing projects it), ``L_start`` (the constant at
+    At every step: the analytic energy and gradient, the step the operator applied, ``L_start`` (the constant at
     the state alone, exact Hessian eigenvalues when at most ``exact_max_dim`` coordinates are free)
     and ``L_pointwise`` (the earlier estimate: ``lipschitz_iters`` steps of power iteration at the
     state, kept for comparison).
 
-    ``finish`` adds ``L``, the segment constant (``segment_lipschitz`` over the step actually taken,
+    ``finish`` adds ``E_plus``, the analytic energy at the state the operator actually moved to (the next
+    recorded state, and the final state after the last step: a broken operator shows), and ``L``, the segment
+    constant (``segment_lipschitz`` over the step actually taken,
     with the points on both sides of every barrier crossing when ``crossings`` is set and the energy
     has ``ObstacleBarrier`` terms). It is expensive, and only the states where the lemma's conditions
     hold with ``L_start`` can hold with it (L >= L_start), so by default (``segment='candidates'``) it
@@ -85,7 +86,7 @@ class AlignmentRecorder:
         self.pointwise, self.segment, self.chunk = pointwise, segment, chunk
         self.barriers = find_barriers(analytic_energy) if crossings else []
         self.context = None
-        keys = ["g_learned", "g", "applied_scale", "E_analytic", "E_plus", "E_constraint", "L_start", "state", "step"]
+        keys = ["g_learned", "g", "applied_scale", "E_analytic", "E_constraint", "L_start", "state", "step"]
         self.rows = {k: [] for k in keys + (["L_pointwise"] if pointwise else [])}
 
     def __call__(self, k, s, g_learned, applied, context):
@@ -101,7 +102,6 @@ class AlignmentRecorder:
         step = self.lr * applied.detach()                          # s+ = s - step, as the operator computes it
         self.rows["state"].append(s.detach().clone())
         self.rows["step"].append(step)
-        self.rows["E_plus"].append(energy_and_grad(self.analytic, s - step, context)[0].detach())
         self.rows["E_constraint"].append(self.constraint(s, context).detach())
         self.rows["L_start"].append(local_lipschitz(self.analytic, s, context, iters=self.segment_iters,
                                                     free=self.free, seed=k, exact_max_dim=self.exact_max_dim))
@@ -113,7 +113,8 @@ class AlignmentRecorder:
         """Stack to (K, B, ...), add the analytic energy after the last step and the segment constant."""
         out = {k: torch.stack(v) for k, v in self.rows.items()}
         e_final = energy_and_grad(self.analytic, final_state, context)[0].detach()
-        out["E_analytic_next"] = torch.cat((out["E_analytic"][1:], e_final[None]))
+        # E at the state the operator actually moved to: the next recorded state (the final one after the last step)
+        out["E_analytic_next"] = out["E_plus"] = torch.cat((out["E_analytic"][1:], e_final[None]))
         out["lr"], out["segment_points"], out["segment_tol"] = self.lr, self.points, tol
         K, B, D = out["state"].shape
         L0 = out["L_start"].flatten()

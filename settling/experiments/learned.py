@@ -68,6 +68,9 @@ class LearnedConfig(RunConfig):
 
     def __post_init__(self):
         super().__post_init__()
+        require(self.device == "cpu", "device", "'cpu' (the learned models and their samplers run on the CPU here)",
+                self.device)
+        require(self.train_seed >= 0, "train_seed", ">= 0", self.train_seed)
         for name in ("mse", "critic"):
             require(name in self.models, "models", f"a mapping with the grid's models 'mse' and 'critic'",
                     sorted(self.models))

@@ -21,10 +21,10 @@ from typing import Any, Dict, List, Optional
 
 import torch
 
-from settling.alignment import AlignmentRecorder, alignment_report, local_lipschitz
+from settling.alignment.terms import descent_lemma, term_alignment
 from settling.components import Components
-from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import ConfigError, require
+from settling.experiments.analysis import class_coverage, multistart_diagnostics, validity_along_run
 from settling.harness import RunConfig, cost, method_generator, run_methods
 from settling.learning.train import ModelSpec
 from settling.logs import get_logger
@@ -36,7 +36,7 @@ from settling.reporting import slalom as slalom_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.stats import quantiles
 from settling.tasks.slalom import plots
-from settling.tasks.slalom.core import check_k, homotopy_class, is_valid
+from settling.tasks.slalom.core import check_k
 from settling.tasks.slalom.task import SlalomConfig, SlalomTask
 
 log = get_logger(__name__)
@@ -80,13 +80,18 @@ class SlalomExperimentConfig(RunConfig):
     sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2, 0.3])   # tie-break sensitivity
     sensitivity_k: int = 6           # the K of the sensitivity, the compute sweep and the alignment
     examples: int = 4                # contexts drawn in the example figure
-    alignment_contexts: int = 100    # paths (contexts x starts) of K = sensitivity_k on which delta is measured
-    sweep_contexts: int = 200        # contexts of K = sensitivity_k the compute sweep runs on
+    alignment_contexts: int = 64     # paths (contexts x starts) of K = sensitivity_k on which the lemma is checked
+    alignment_steps: int = 400       # ... along this many steps of each (the stopping rule off)
+    sweep_contexts: int = 200        # contexts of K = sensitivity_k the compute and steps sweeps run on
+    steps_sweep: List[int] = field(default_factory=lambda: [12, 25, 50, 100, 200, 400])   # validity against steps
     compute_sweep: ComputeSweep = field(default_factory=ComputeSweep)
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
     def __post_init__(self):
         super().__post_init__()
+        require(self.device == "cpu", "device", "'cpu' (the slalom models, samplers and their generators run on the "
+                "CPU here; contexts and settling would not all follow a GPU)", self.device)
+        require(self.train_seed >= 0, "train_seed", ">= 0", self.train_seed)
         require(len(self.run) > 0, "run", "a non-empty list of methods", list(self.run))
         for k in self.eval.ks:
             try:
@@ -96,9 +101,11 @@ class SlalomExperimentConfig(RunConfig):
         require(self.sensitivity_k in self.eval.ks, "sensitivity_k", f"one of eval.ks {list(self.eval.ks)}",
                 self.sensitivity_k)
         require(self.train_workers >= 1, "train_workers", ">= 1", self.train_workers)
-        for key in ("draws", "examples", "alignment_contexts", "sweep_contexts"):
+        for key in ("draws", "examples", "alignment_contexts", "alignment_steps", "sweep_contexts"):
             require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
+        require(len(self.steps_sweep) > 0 and all(isinstance(n, int) and n >= 1 for n in self.steps_sweep),
+                "steps_sweep", "a non-empty list of integers >= 1", list(self.steps_sweep))
         require(self.models_dir is None or not Path(self.models_dir).expanduser().exists()
                 or Path(self.models_dir).expanduser().is_dir(), "models_dir", "a directory (or a path to create)",
                 self.models_dir)
@@ -143,35 +150,6 @@ class Slalom:
                 for n, m in self.methods.items()}
 
 
-def coverage(s: Slalom, name: str, ctx, k: int, first: dict, demo_classes: float) -> dict:
-    """Distinct valid homotopy classes reached per context over ``draws`` draws (draw 0 included)."""
-    method = s.methods[name]
-    codes, valid = [first["code"]], [first["valid"]]
-    for d in range(1, s.cfg.draws):
-        sc = s.task.score(method(ctx, method_generator(name, k=k, draw=d)), ctx)
-        codes.append(sc["code"])
-        valid.append(sc["valid"])
-    codes, valid = torch.stack(codes, 1), torch.stack(valid, 1)                     # (B, draws)
-    distinct = torch.tensor([len(set(c[v].tolist())) for c, v in zip(codes, valid)], dtype=torch.float64)
-    return {"draws": s.cfg.draws, "classes_mean": float(distinct.mean()), "demo_classes_mean": demo_classes,
-            "validity_over_draws": float(valid.double().mean())}
-
-
-def multistart_diagnostics(task, raw: dict, ctx) -> dict:
-    """What the lowest-energy selection of a multi-start method left on the table: the share of contexts
-    where any start settled valid (the oracle's validity), and how many distinct valid classes the
-    starts reached."""
-    paths, div = raw["info"]["all_paths"], raw["info"]["all_diverged"]                # (B, N, W, 2), (B, N)
-    B, N = div.shape
-    rep = ctx[torch.arange(B).repeat_interleave(N)]
-    flat = paths.reshape(B * N, *paths.shape[2:])
-    valid = (is_valid(flat, rep, task.t.clearance).reshape(B, N) & ~div)
-    codes = homotopy_class(flat, rep).reshape(B, N)
-    distinct = [len(set(c[v].tolist())) for c, v in zip(codes, valid)]
-    return {"starts": N, "oracle_validity": float(valid.any(1).double().mean()),
-            "valid_starts_mean": float(valid.double().mean()), "valid_classes_mean": float(sum(distinct) / B)}
-
-
 def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
     ctx, demos = s.contexts(k)
     row = {"contexts": len(ctx), "first_seed": int(ctx.seeds[0]), "demo_classes_mean": float(demos["n_demos"].double().mean()),
@@ -182,8 +160,10 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
         if "n/a" not in r:
             if "all_paths" in raw[name]["info"]:            # a multi-start method: its starts are its draws
                 r["multistart"] = multistart_diagnostics(s.task, raw[name], ctx)
+                r["any_of_n"] = r["multistart"]["oracle_validity"]
             elif s.methods[name].stochastic and s.cfg.draws > 1:
-                r["coverage"] = coverage(s, name, ctx, k, raw[name], row["demo_classes_mean"])
+                draws = [method_generator(name, k=k, draw=d) for d in range(1, s.cfg.draws)]
+                r["coverage"] = class_coverage(s.task, s.methods[name], ctx, draws, raw[name], row["demo_classes_mean"])
             if k == max(s.cfg.eval.ks):
                 examples[name] = raw[name]["waypoints"][: s.cfg.examples]
         row["methods"][name] = r
@@ -233,34 +213,49 @@ def compute_sweep(s: Slalom) -> dict:
     return out
 
 
-def measure_alignment(s: Slalom, name: str) -> dict:
-    """delta of the learned total energy's gradient against the analytic energy's, along the run of the
-    Settling method ``name`` (every start of a multi-start method), on ``alignment_contexts`` contexts
-    of K = sensitivity_k; plus the step-size check: the learned energy's local Lipschitz constant L at
-    the initial states, against the descent lemma's lr < 2 / L (the exact-gradient case)."""
-    k = s.cfg.sensitivity_k
+def measure_settling(s: Slalom, name: str) -> dict:
+    """Along the runs of the learned Settling method ``name`` (every start of a multi-start one) on paths of
+    ``alignment_contexts`` contexts x starts at K = sensitivity_k, recorded without the stopping rule up to
+    ``alignment_steps``: Lemma 2 on the energy actually descended (``lemma``), and the learned energy's
+    gradient against the analytic one's, term by term, on colliding, margin and free states (``by_term``)."""
+    k, cfg = s.cfg.sensitivity_k, s.cfg
     ctx, _ = s.contexts(k)
     method = s.methods[name]
-    per_context = getattr(method, "starts", 1)          # a multi-start method: alignment_contexts paths in all
-    ctx = ctx[torch.arange(min(max(1, -(-s.cfg.alignment_contexts // per_context)), len(ctx)))]
-    analytic = s.task.analytic_energy()
-    lam = method.cfg.lam_anchor
-    total = analytic if lam == 0 else EnergySum([analytic, ProposalAnchor(lam)])
-    interior = s.task.space.interior().double()
-    rec = AlignmentRecorder(total, analytic.terms[0], interior, method.cfg.lr, lipschitz_iters=10)
-    out = method.variant(step_hook=rec)(ctx, method_generator(name, k=k))
-    settled = out.info.get("settled", out.info)
-    report = alignment_report(rec.finish(settled["state"], settled["context"]))
-    n = min(s.cfg.alignment_contexts, len(settled["init"]))
-    L = local_lipschitz(method.constraint, settled["init"][:n], settled["context"][torch.arange(n)], free=interior)
-    p50, p90 = float(L.median()), float(L.quantile(0.9))
-    lr = method.cfg.lr
-    report["step_size"] = {"lr": lr, "L_p50": p50, "L_p90": p90, "lr_times_L_p90": lr * p90, "stable": lr * p90 < 2.0}
-    if lr * p90 >= 2.0:
-        log.warning("slalom: %s: lr=%g but the learned energy's local Lipschitz constant is L=%.0f (p90) at its "
-                    "starts: lr L = %.2f >= 2, so descent is not guaranteed (the lemma needs lr < 2 / L = %.2g)",
-                    name, lr, p90, lr * p90, 2.0 / p90)
-    return report
+    per_context = getattr(method, "starts", 1)
+    ctx = ctx[torch.arange(min(max(1, -(-cfg.alignment_contexts // per_context)), len(ctx)))]
+    steps = min(method.cfg.steps, cfg.alignment_steps)
+    out = method.variant(steps=steps, stop_tol=None, record=True)(ctx, method_generator(name, k=k))
+    stats = out.info["stats"]
+    paths_ctx = out.info["settled"]["context"] if "settled" in out.info else out.info["context"]
+    energy = method.settling.energy if isinstance(method, MultiStartSettling) else method.energy
+    free = s.task.space.interior().double()
+    every = max(1, steps // 100)
+    lemma = descent_lemma(energy, stats.trajectory, paths_ctx, lr=method.cfg.lr, clip=method.cfg.clip, free=free,
+                          every=every)
+    states = stats.trajectory[::every].flatten(0, 1)                        # (T' M, D) the recorded states
+    rep = paths_ctx[torch.arange(stats.trajectory.shape[1]).repeat(stats.trajectory[::every].shape[0])]
+    clear = s.task.clearances(states, rep)
+    t = s.cfg.task
+    regions = {"colliding": clear < t.clearance, "margin": (clear >= t.clearance) & (clear < t.energy.margin),
+               "free": clear >= t.energy.margin, "active": clear < t.energy.margin}
+    analytic = s.task.analytic_terms()
+    learned = method.constraint.terms()
+    pairs = {"constraint_vs_barrier": ("constraint", "constraint"), "quality_vs_tension": ("quality", "quality"),
+             "total_vs_analytic": ("total", "total")}
+    pairs = {p: ab for p, ab in pairs.items() if ab[0] in learned}
+    return {"lemma": lemma, "by_term": term_alignment(learned, analytic, pairs, states, rep, free, regions),
+            "steps": steps, "paths": int(stats.trajectory.shape[1]),
+            "regions": {r: int(m.sum()) for r, m in regions.items()}}
+
+
+def steps_sweep(s: Slalom) -> dict:
+    """Validity against settling steps (``steps_sweep``) and to convergence at K = sensitivity_k, on the compute
+    sweep's contexts, for every learned Settling method with a stopping rule."""
+    k = s.cfg.sensitivity_k
+    ctx, _ = s.contexts(k)
+    ctx = ctx[torch.arange(min(s.cfg.sweep_contexts, len(ctx)))]
+    return {name: validity_along_run(s.task, m, ctx, method_generator(name, k=k), list(s.cfg.steps_sweep))
+            for name, m in s.learned_settlers().items() if m.cfg.stop_tol is not None}
 
 
 def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
@@ -287,7 +282,10 @@ def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
         metrics[key] = fn(s)
         timing[f"{key}_s"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    metrics["alignment"] = {name: measure_alignment(s, name) for name in s.learned_settlers()}
+    metrics["validity_vs_steps"] = steps_sweep(s)
+    timing["validity_vs_steps_s"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    metrics["alignment"] = {name: measure_settling(s, name) for name in s.learned_settlers()}
     timing["alignment_s"] = time.perf_counter() - t1
     timing["evaluation_s"] = time.perf_counter() - t_eval
     rep = Reporter(out_dir, cfg)

@@ -16,7 +16,7 @@ from hydra.utils import get_class
 
 from settling.components import Components
 from settling.config import build
-from settling.errors import ConfigError
+from settling.errors import ConfigError, require
 from settling.harness import RunConfig
 from settling.learning.loop import TrainerConfig
 from settling.learning.train import ModelSpec, train_model
@@ -37,6 +37,7 @@ class TrainConfig(RunConfig):
 
     def __post_init__(self):
         super().__post_init__()
+        require(self.seed >= 0, "seed", ">= 0", self.seed)
         if not isinstance(self.task, dict) or "_target_" not in self.task:
             raise ConfigError(f"task must be a task config with a _target_ (configs/task/), got {self.task!r}")
 

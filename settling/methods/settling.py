@@ -86,12 +86,14 @@ class Settling(Method):
             g = g.masked_fill(pin.mask.to(s0.device), 0.0)
         return torch.linalg.vector_norm(g, dim=1) < self.cfg.tie_break_tol
 
-    def net_evals(self, proposal_evals: Optional[float] = None) -> float:
+    def net_evals(self, proposal_evals: Optional[float] = None, steps: Optional[float] = None) -> float:
         """Network evaluations per context: the proposal's (``proposal_evals`` when the initial states
-        came from elsewhere), plus one per step on a learned energy."""
+        came from elsewhere), plus one per step run on a learned energy (``steps``: the mean steps the paths
+        ran, with the stopping rule; else the operator's)."""
         proposal = float(getattr(self.proposal, "net_evals", 1.0 if is_learned(self.proposal) else 0.0)
                          if proposal_evals is None else proposal_evals)
-        steps = self.cfg.steps if self.energy is not None else 0
+        if steps is None:
+            steps = self.cfg.steps if self.energy is not None else 0
         return proposal + (steps if is_learned(self.constraint) else 0)
 
     def __call__(self, context, generator: Optional[torch.Generator] = None, *,
@@ -130,7 +132,9 @@ class Settling(Method):
         if stats is not None:
             info["energy"] = stats.energy
         steps = cfg.steps if self.energy is not None else 0
-        return MethodOutput(self.space.decode(state), diverged, net_evals=self.net_evals(proposal_evals),
+        if stats is not None and stats.steps_used is not None:   # the stopping rule: the steps actually run
+            steps = float(stats.steps_used.double().mean())
+        return MethodOutput(self.space.decode(state), diverged, net_evals=self.net_evals(proposal_evals, steps),
                             grad_evals=steps, info=info)
 
 
@@ -151,7 +155,7 @@ class MultiStartSettling(Method):
     stochastic = True
 
     def __init__(self, space: StateSpace, proposal, constraint, cfg, *, starts: int = 8,
-                 sample_steps: Optional[int] = None, step_hook: Optional[Callable] = None):
+                 sample_steps: Optional[int] = None, step_hook: Optional[Callable] = None, record: bool = False):
         if not isinstance(starts, int) or isinstance(starts, bool) or starts < 1:
             raise ConfigError(f"starts must be an integer >= 1, got {starts!r}")
         if not hasattr(proposal, "sample"):
@@ -159,7 +163,7 @@ class MultiStartSettling(Method):
         if constraint is None:
             raise ConfigError("multi-start Settling selects by the energy: it needs a constraint")
         self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
-        self.settling = Settling(space, proposal, constraint, cfg, step_hook=step_hook)
+        self.settling = Settling(space, proposal, constraint, cfg, step_hook=step_hook, record=record)
         self.cfg = self.settling.cfg
 
     @property
@@ -167,11 +171,11 @@ class MultiStartSettling(Method):
         return self.settling.constraint
 
     def variant(self, *, starts: Optional[int] = None, sample_steps: Optional[int] = None,
-                step_hook: Optional[Callable] = None, **operator):
+                step_hook: Optional[Callable] = None, record: bool = False, **operator):
         return MultiStartSettling(self.space, self.sampler, self.settling.constraint, replace(self.cfg, **operator),
                                   starts=self.starts if starts is None else starts,
                                   sample_steps=self.sample_steps if sample_steps is None else sample_steps,
-                                  step_hook=step_hook)
+                                  step_hook=step_hook, record=record)
 
     def compute_curve(self, sweep) -> list:
         """Over its starts at its steps, its steps at its starts, and the small (starts, steps) pairs; best-of-N
@@ -204,7 +208,7 @@ class MultiStartSettling(Method):
         state = out.info["state"][rows]
         info = {"state": state, "start": s0[rows], "energy": final.reshape(B, N), "picked": pick,
                 "all_paths": paths, "all_diverged": out.diverged.reshape(B, N), "context": context,
-                "settled": out.info}
+                "settled": out.info, "stats": stats}
         per_start = out.net_evals + (1.0 if is_learned(self.settling.constraint) else 0.0)
         return MethodOutput(out.paths[rows], out.diverged[rows], net_evals=N * per_start,
                             grad_evals=N * out.grad_evals, info=info)

@@ -97,6 +97,21 @@ class MarginCritic(Energy, Model):
     def score(self, heldout) -> dict:
         return {"ranking_accuracy": ranking_accuracy(self, heldout)}
 
+    def terms(self) -> dict:
+        """{name: energy} of the parts its gradient can be compared by (the alignment by term)."""
+        return {"total": self}
+
+
+class Part(Energy):
+    """One named part of a critic's energy, as an energy of its own."""
+
+    def __init__(self, critic, part: str):
+        super().__init__()
+        self.critic, self.part = critic, part
+
+    def forward(self, state, context):
+        return self.critic.part_energy(state, context, self.part)
+
 
 def _smooth(activation: str) -> None:
     require(activation != "relu", "activation", "smooth (silu, softplus, tanh, gelu): the critic is descended",
@@ -216,3 +231,14 @@ class CompositionalCritic(MarginCritic):
         wp = self.space.decode(state.to(self.space.basis.dtype if hasattr(self.space, "basis") else state.dtype))
         wp = wp.to(dtype)
         return (self.obstacle_energy(wp, feats) + self.quality(wp)).to(state.dtype)
+
+    def part_energy(self, state, context, part: str) -> torch.Tensor:
+        """The obstacle potentials ('constraint') or the path-quality term ('quality') alone."""
+        dtype = self.tension_weight.dtype
+        wp = self.space.decode(state.to(self.space.basis.dtype if hasattr(self.space, "basis") else state.dtype))
+        wp = wp.to(dtype)
+        e = self.obstacle_energy(wp, features_of(context).to(dtype)) if part == "constraint" else self.quality(wp)
+        return e.to(state.dtype)
+
+    def terms(self) -> dict:
+        return {"constraint": Part(self, "constraint"), "quality": Part(self, "quality"), "total": self}

@@ -2,7 +2,6 @@
 gradient alignment and the training, as tables (table.md, the log) and TensorBoard scalars."""
 from __future__ import annotations
 
-from settling.reporting.learned import alignment_lines
 from settling.reporting.reporter import Reporter, fmt
 
 
@@ -98,16 +97,36 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
                   f"{r['net_evals_per_context']:.0f} | {r['validity']:.3f} | "
                   f"{fmt(r['p50'])} | {fmt(r['p90'])} | {r['timing']['wall_ms_per_context']:.3f} |" for r in rows]
     rep.section(f"Compute sweep (K = {cfg.sensitivity_k}, first {cfg.sweep_contexts} contexts)", lines)
+    if metrics.get("validity_vs_steps"):
+        lines = ["| Method | Steps | Valid | Length p50 | Length p90 | Steps used (p50, max) |", "|---|---|---|---|---|---|"]
+        for name, rows in metrics["validity_vs_steps"].items():
+            lines += [f"| {labels[name]} | {r['steps']} | {r['validity']:.3f} | {fmt(r.get('p50'))} | {fmt(r.get('p90'))} | "
+                      + (f"{r['steps_used']['p50']:.0f}, {r['steps_used']['max']}" if "steps_used" in r else "") + " |"
+                      for r in rows]
+        rep.section(f"Validity against settling steps (K = {cfg.sensitivity_k}, first {cfg.sweep_contexts} contexts)",
+                    lines)
     for name, a in metrics.get("alignment", {}).items():
-        st = a["step_size"]
-        rep.section(f"Gradient alignment of {labels[name]}: learned total energy vs analytic energy "
-                    f"(K = {cfg.sensitivity_k})", alignment_lines(a) + [
-                        "", f"Step size: lr = {st['lr']:g}; the learned energy's local Lipschitz constant at the initial "
-                        f"states is L = {st['L_p50']:.3g} (median), {st['L_p90']:.3g} (p90): lr L = {st['lr_times_L_p90']:.2f} "
-                        f"({'below' if st['stable'] else 'NOT below'} the lemma's 2)."])
+        rep.section(f"Lemma 2 and the alignment by term of {labels[name]} (K = {cfg.sensitivity_k})", alignment_lines(a))
     lines = ["| Model | Steps | Seconds | Held-out | Reused |", "|---|---|---|---|---|"]
     for m, t in metrics["training"].items():
         held = ", ".join(f"{k} {v:.4g}" for k, v in (t.get("heldout") or {}).items())
         lines.append(f"| {m} | {t.get('steps')} | {fmt((t.get('timing') or {}).get('train_s'), '.1f')} | {held} | "
                      f"{bool(t.get('reused'))} |")
     rep.section("Training", lines)
+
+
+def alignment_lines(a: dict) -> list[str]:
+    """The lemma on the descended energy, and the cosine of the learned terms against the analytic ones."""
+    lem = a["lemma"]
+    q = lambda d: "n/a" if d["median"] is None else f"{d['median']:.3g} [p90 {d['p90']:.3g}, max {d['max']:.3g}]"  # noqa: E731
+    lines = [f"{a['paths']} paths x {a['steps']} steps (every {lem['every']}th step checked, {lem['steps']} steps); "
+             f"eta L: {q(lem['eta_L'])}; stable (max eta L < 2): {lem['stable']}; the conditions held on "
+             f"{lem['conditions_held']} steps, which decreased by the promised amount on "
+             f"{lem['guaranteed_decrease_when_held']}; the energy decreased on {lem['decreased']:.3f} of all steps.", "",
+             "| Gradients compared | Region | States | cosine (median [p10, p90]) |", "|---|---|---|---|"]
+    for pair, regions in a["by_term"].items():
+        for region, b in regions.items():
+            c = b["cosine"]
+            cos = "n/a" if c["median"] is None else f"{c['median']:.3f} [{c['p10']:.3f}, {c['p90']:.3f}]"
+            lines.append(f"| {pair} | {region} | {b['states']} | {cos} |")
+    return lines

@@ -67,8 +67,10 @@ class SlalomTask(Task):
         return make_slalom_contexts(seeds, k, self.t, dtype=self.dtype, device=self.device)
 
     def evaluation_set(self, k: int, seeds) -> tuple[SlalomContext, dict]:
-        """The contexts ``seeds`` with K = k, carrying their shortest reference demonstration, and the demos."""
-        return evaluation_set(self.t, k, [int(s) for s in seeds], progress=self.progress)
+        """The contexts ``seeds`` with K = k, carrying their shortest reference demonstration, and the demos;
+        in the task's dtype and on its device."""
+        ctx, demos = evaluation_set(self.t, k, [int(s) for s in seeds], progress=self.progress)
+        return ctx.to(dtype=self.dtype, device=self.device), demos
 
     def score(self, output, contexts) -> dict:
         wp = output.paths
@@ -94,6 +96,16 @@ class SlalomTask(Task):
 
     def analytic_energy(self):
         return analytic_energy(self.space, self.t.energy)
+
+    def analytic_terms(self) -> dict:
+        """The analytic energy's parts, each weighted as in the sum: the barrier, the tension, and their total."""
+        total = self.analytic_energy()
+        return {"constraint": total.terms[0], "quality": total.terms[1], "total": total}
+
+    def clearances(self, states, contexts) -> torch.Tensor:
+        """(B,) each state's path's smallest distance to an obstacle edge."""
+        wp = self.space.decode(states)
+        return paths.clearances(wp, contexts.centres, contexts.radii, contexts.mask).flatten(1).amin(1)
 
     # --- learning ---------------------------------------------------------------------------------
     def training_set(self) -> tuple[dict, object]:

@@ -1,0 +1,14 @@
+# Multi-start learned Settling settled to convergence: 16 draws of the set-encoder MDN, each relaxed on the
+# compositional critic until its gradient norm is below stop_tol (checked every 25 steps, at most 2000
+# steps), the lowest critic energy kept (no validity oracle).
+_target_: settling.methods.settling.MultiStartSettling
+label: learned Settling (16 MDN-set starts, settled to convergence + comp. critic)
+proposal: mdn_set
+constraint: comp_critic
+starts: 16
+operator:
+  lr: 0.002
+  steps: 2000            # the cap
+  stop_tol: 0.01         # stop once |grad E| < 0.01 (the step is then below lr x 0.01 = 2e-5)
+  check_every: 25
+  sigma: 0.0

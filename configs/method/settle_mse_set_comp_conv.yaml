@@ -1,0 +1,11 @@
+# Single-start learned Settling, the paper's form, settled to convergence: the set-encoder MSE proposal, a
+# one-time tie-break, descent on the compositional critic until |grad E| < stop_tol (at most 2000 steps).
+_target_: settling.methods.settling.Settling
+label: learned Settling, single start (MSE set + comp. critic, to convergence)
+proposal: mse_set
+constraint: comp_critic
+operator:
+  lr: 0.002
+  steps: 2000
+  stop_tol: 0.01
+  check_every: 25

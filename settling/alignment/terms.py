@@ -1,0 +1,92 @@
+"""Lemma 2 applied to the energy Settling actually descends, and the learned energy's terms against the
+analytic ones, read off a recorded run.
+
+``descent_lemma`` takes a run's trajectory on a learned energy E and checks, step by step, the inexact-
+gradient descent lemma on E itself in float64: the step applied was s+ = s - eta g~ with eta = lr x the
+clip factor and g~ the gradient the run computed (in the critic's own float32); g is E's gradient in
+float64, delta = |g~ - g| / |g|, L the largest |eigenvalue| of E's Hessian over the step (``points``
+evenly spaced points of the segment, exact for small state dimensions). The lemma promises
+E(s) - E(s+) >= eta [(1 - delta) - L eta (1 + delta)^2 / 2] |g|^2 when eta < 2 (1 - delta) / (L (1 + delta)^2).
+
+``term_alignment`` compares gradients term by term (a learned constraint part against the analytic
+barrier, a learned quality part against the analytic tension, the totals) on given states, split into
+regions (colliding, margin, free): the cosine and the relative error of each pair, median and spread.
+"""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+
+from settling.alignment.lemma import cosine, relative_error
+from settling.alignment.lipschitz import segment_lipschitz
+from settling.energies.base import energy_and_grad
+
+
+def _quantiles(x: torch.Tensor) -> dict:
+    x = x[torch.isfinite(x)].double().cpu().numpy()
+    if x.size == 0:
+        return {"median": None, "p10": None, "p90": None, "max": None, "n": 0}
+    return {"median": float(np.median(x)), "p10": float(np.percentile(x, 10)), "p90": float(np.percentile(x, 90)),
+            "max": float(x.max()), "n": int(x.size)}
+
+
+def float64(energy):
+    """A float64 copy of an energy (a learned critic keeps its weights in float32)."""
+    return copy.deepcopy(energy).double()
+
+
+def descent_lemma(energy, trajectory: torch.Tensor, context, *, lr: float, clip, free: torch.Tensor, points: int = 3,
+                  every: int = 1, rtol: float = 1e-12) -> dict:
+    """Lemma 2 on ``energy`` along ``trajectory`` (T+1, M, D) of M paths in ``context`` (M contexts): every
+    ``every``-th step. Returns eta L (max, p90), delta, and how many steps met the conditions and decreased
+    by the promised amount; ``stable`` when the largest eta L is below 2 (the exact-gradient condition)."""
+    e64 = float64(energy)
+    T = trajectory.shape[0] - 1
+    ks = torch.arange(0, T, every)
+    s = trajectory[ks].double().flatten(0, 1)                                     # (len(ks) M, D)
+    s_next = trajectory[ks + 1].double().flatten(0, 1)
+    M = trajectory.shape[1]
+    ctx = context[torch.arange(M).repeat(len(ks))]
+    f = free.to(s).bool()
+    e0, g = energy_and_grad(e64, s, ctx)
+    e1, _ = energy_and_grad(e64, s_next, ctx)
+    g = g * f
+    _, g32 = energy_and_grad(energy, s, ctx)                                      # what the run computed
+    g32 = g32.double() * f
+    gn32 = torch.linalg.vector_norm(g32, dim=1)
+    scale = torch.ones_like(gn32) if clip is None else torch.clamp(clip / gn32, max=1.0)
+    eta = lr * scale                                                              # s+ = s - eta g~
+    L = segment_lipschitz(e64, s, s - s_next, ctx, points=points, free=f.to(s.dtype))
+    delta = relative_error(g32, g)
+    gn = torch.linalg.vector_norm(g, dim=1)
+    bound = 2 * (1 - delta) / (L * (1 + delta) ** 2)
+    held = (delta < 1) & (eta < bound) & (gn > 0)
+    promised = eta * ((1 - delta) - L * eta * (1 + delta) ** 2 / 2) * gn ** 2
+    guaranteed = (e0 - e1) >= promised - rtol * (1 + e0.abs())
+    etaL = eta * L
+    return {"steps": int(len(s)), "every": int(every), "points": int(points),
+            "eta_L": _quantiles(etaL), "delta": _quantiles(delta), "L": _quantiles(L),
+            "conditions_held": int(held.sum()), "guaranteed_decrease_when_held": int((held & guaranteed).sum()),
+            "decreased_when_held": int((held & (e1 < e0)).sum()), "decreased": float((e1 < e0).double().mean()),
+            "stable": bool(etaL.max() < 2.0) if len(etaL) else None}
+
+
+def term_alignment(learned: dict, analytic: dict, pairs: dict, states: torch.Tensor, context, free: torch.Tensor,
+                   regions: dict) -> dict:
+    """{pair: {region: {cosine, relative_error}}} for the gradients of learned term ``pairs[pair][0]`` against
+    analytic term ``pairs[pair][1]`` on ``states`` (M, D), each region a (M,) mask; ``learned`` and ``analytic``
+    map term names to energies."""
+    grads = {}
+    for name, energy in {**{f"learned.{k}": v for k, v in learned.items()},
+                         **{f"analytic.{k}": v for k, v in analytic.items()}}.items():
+        grads[name] = energy_and_grad(energy, states, context)[1].double() * free.to(states).double()
+    out = {}
+    for pair, (a, b) in pairs.items():
+        ga, gb = grads[f"learned.{a}"], grads[f"analytic.{b}"]
+        keep = torch.linalg.vector_norm(gb, dim=1) > 0
+        out[pair] = {region: {"cosine": _quantiles(cosine(ga, gb)[m & keep]), "relative_error":
+                              _quantiles(relative_error(ga, gb)[m & keep]), "states": int((m & keep).sum())}
+                     for region, m in regions.items()}
+    return out

@@ -1,0 +1,68 @@
+"""Analyses of Settling runs that the learned experiments share: validity along a run's steps, the class
+coverage of repeated draws, and what a multi-start selection left on the table."""
+from __future__ import annotations
+
+import torch
+
+from settling.methods.base import MethodOutput, nonfinite_rows
+from settling.stats import quantiles
+
+
+def validity_along_run(task, method, ctx, generator, steps: list[int]) -> list[dict]:
+    """Validity and length at each number of settling steps of ``steps``, read off one run of ``method`` (a
+    Settling or a multi-start Settling) to the largest of them without its stopping rule: the state after n
+    steps of a longer run is the state of an n-step run, and a multi-start method picks, at each point, the
+    start of lowest energy there. Then the method as it is configured (its stopping rule: 'converged')."""
+    run = method.variant(steps=max(steps), stop_tol=None, record=True)
+    out = run(ctx, generator)
+    stats = out.info["stats"]
+    B, M = len(ctx), stats.energy.shape[0]
+    N = M // B                                                          # starts per context (1: single start)
+    rows = []
+    for n in sorted(steps):
+        state, energy = stats.trajectory[n], stats.energy[:, n].clone()  # (M, D), (M,)
+        energy[nonfinite_rows(state) | ~torch.isfinite(energy)] = float("inf")
+        pick = torch.arange(B) * N + energy.reshape(B, N).argmin(1)
+        paths = method.space.decode(state[pick])
+        rows.append(_row(task, MethodOutput(paths, nonfinite_rows(paths)), ctx, steps=n))
+    conv = method(ctx, generator)
+    used = conv.info["stats"].steps_used
+    rows.append(_row(task, conv, ctx, steps="converged",
+                     steps_used=None if used is None else {"p50": float(used.double().median()), "max": int(used.max())}))
+    return rows
+
+
+def _row(task, out, ctx, **extra) -> dict:
+    sc = task.score(out, ctx)
+    v = sc["valid"]
+    lengths = quantiles(sc["length_ratio"][v]) if "length_ratio" in sc else {}
+    return {**{k: x for k, x in extra.items() if x is not None}, "validity": float(v.double().mean()), **lengths}
+
+
+def class_coverage(task, method, ctx, draws: list, first: dict, demo_classes: float) -> dict:
+    """Distinct valid homotopy classes reached per context over the draws (``draws``: generators of draw 1, 2,
+    ...; draw 0 is ``first``, the per-context metrics of the main run)."""
+    codes, valid = [first["code"]], [first["valid"]]
+    for gen in draws:
+        sc = task.score(method(ctx, gen), ctx)
+        codes.append(sc["code"])
+        valid.append(sc["valid"])
+    codes, valid = torch.stack(codes, 1), torch.stack(valid, 1)                     # (B, draws)
+    distinct = torch.tensor([len(set(c[v].tolist())) for c, v in zip(codes, valid)], dtype=torch.float64)
+    return {"draws": len(draws) + 1, "classes_mean": float(distinct.mean()), "demo_classes_mean": demo_classes,
+            "validity_over_draws": float(valid.double().mean())}
+
+
+def multistart_diagnostics(task, raw: dict, ctx) -> dict:
+    """What the lowest-energy selection of a multi-start method left on the table: the share of contexts
+    where any start settled valid (the oracle's validity, the anchors' any-of-N success), and how many
+    distinct valid classes the starts reached."""
+    paths, div = raw["info"]["all_paths"], raw["info"]["all_diverged"]                # (B, N, W, 2), (B, N)
+    B, N = div.shape
+    rep = ctx[torch.arange(B).repeat_interleave(N)]
+    flat = paths.reshape(B * N, *paths.shape[2:])
+    sc = task.score(MethodOutput(flat, div.reshape(-1)), rep)
+    valid, codes = sc["valid"].reshape(B, N), sc["code"].reshape(B, N)
+    distinct = [len(set(c[v].tolist())) for c, v in zip(codes, valid)]
+    return {"starts": N, "oracle_validity": float(valid.any(1).double().mean()),
+            "valid_starts_mean": float(valid.double().mean()), "valid_classes_mean": float(sum(distinct) / B)}

@@ -1,0 +1,129 @@
+"""Settling to convergence and the measurements of learned basins, against closed forms:
+
+- the operator's stopping rule on a quadratic: gradient descent on E = a/2 |x|^2 shrinks |g| by (1 - lr a)
+  per step, so each path stops at the first round boundary where a |x0| (1 - lr a)^k < tol, with exactly
+  the state of a plain k-step run;
+- the denoising score-matching term of a critic equals its definition for an energy with a known gradient;
+- Lemma 2 on a quadratic: L = a, so eta L = lr a; below 2 every step decreases by the promised amount,
+  above 2 the energy grows and the run is not stable;
+- validity read off one long run equals the validity of separate runs of each length;
+- the recorder's descent check reads the state the operator actually moved to, so a broken operator fails it.
+"""
+import math
+
+import torch
+
+from settling.alignment import AlignmentRecorder, alignment_report
+from settling.alignment.terms import descent_lemma
+from settling.energies.base import Energy
+from settling.experiments.analysis import validity_along_run
+from settling.methods.settling import MultiStartSettling, Settling
+from settling.models.critic import MarginCritic
+from settling.operator import OperatorConfig, settle
+from settling.states import Euclidean
+from settling.tasks.geometric.task import GeometricTask
+
+
+class Quadratic(Energy):
+    def __init__(self, a: float):
+        super().__init__()
+        self.a = a
+
+    def forward(self, state, context):
+        return 0.5 * self.a * state.pow(2).sum(1)
+
+
+class Ctx:
+    """A minimal context: B rows, sliceable."""
+
+    def __init__(self, n):
+        self.seeds = torch.arange(n)
+
+    def __len__(self):
+        return len(self.seeds)
+
+    def __getitem__(self, idx):
+        out = Ctx(0)
+        out.seeds = self.seeds[idx]
+        return out
+
+
+def test_stopping_rule_stops_each_path_at_the_closed_form_round():
+    a, lr, tol, every = 2.0, 0.1, 1e-3, 5
+    x0 = torch.tensor([[1.0, 0.0], [0.01, 0.0], [5.0, 5.0]], dtype=torch.float64)
+    s, st = settle(x0, Ctx(3), Quadratic(a), steps=200, lr=lr, stop_tol=tol, check_every=every)
+    for b in range(3):
+        g0 = a * float(x0[b].norm())
+        k = next(n for n in range(0, 201, every) if n and g0 * (1 - lr * a) ** n < tol)
+        assert int(st.steps_used[b]) == k and bool(st.stopped[b])
+        plain, _ = settle(x0[b:b + 1], Ctx(1), Quadratic(a), steps=k, lr=lr)
+        assert torch.equal(s[b], plain[0])
+        assert torch.all(st.energy[b, k:] == st.energy[b, k])          # held at its last value after stopping
+    capped, st = settle(x0, Ctx(3), Quadratic(a), steps=10, lr=lr, stop_tol=1e-12, check_every=every)
+    assert st.steps_used.tolist() == [10, 10, 10] and not st.stopped.any()
+
+
+def test_denoising_score_term_matches_its_definition():
+    class Known(MarginCritic):
+        def __init__(self):
+            super().__init__()
+            self._loss_settings(Euclidean(3), 1.0, 0.0, 0.0, 1.0, (0.1, 0.3))
+            self.c = torch.nn.Parameter(torch.tensor([0.5, -1.0, 2.0]))
+
+        def forward(self, state, context):
+            return 0.5 * (state - self.c).pow(2).sum(1)                 # grad E = s - c
+
+    m = Known()
+    p = torch.randn(4, 3, generator=torch.Generator().manual_seed(1))
+    value = m.denoising_score(p, None, torch.Generator().manual_seed(7))
+    gen = torch.Generator().manual_seed(7)
+    sig = torch.tensor([0.1, 0.3, 0.1, 0.3])[:, None]
+    eps = torch.randn(p.shape, generator=gen) * sig
+    expected = (sig * (p + eps - m.c) - eps / sig).pow(2).sum(1).mean()
+    assert torch.allclose(value, expected)
+
+
+def test_descent_lemma_on_a_quadratic_is_exact():
+    a = 4.0
+    x0 = torch.randn(6, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    free = torch.ones(3)
+    for lr, stable in ((0.3, True), (0.6, False)):                       # lr a = 1.2 < 2; 2.4 > 2
+        traj = [x0]
+        for _ in range(5):
+            traj.append(traj[-1] - lr * a * traj[-1])
+        rep = descent_lemma(Quadratic(a), torch.stack(traj), Ctx(6), lr=lr, clip=None, free=free)
+        assert math.isclose(rep["eta_L"]["max"], lr * a, rel_tol=1e-9) and rep["stable"] is stable
+        if stable:
+            assert rep["conditions_held"] == rep["guaranteed_decrease_when_held"] == 30
+        else:
+            assert rep["conditions_held"] == 0 and rep["decreased"] == 0.0
+
+
+def test_validity_along_one_run_equals_separate_runs():
+    task = GeometricTask()
+    ctx = task.contexts(range(30), jitter=0.08)
+    op = OperatorConfig(steps=40, stop_tol=1e-3, check_every=10)
+    single = Settling(task.space, task.mean_proposal(), task.analytic_energy(), op)
+    rows = validity_along_run(task, single, ctx, None, [5, 20, 40])
+    for r in rows[:-1]:
+        sep = task.score(single.variant(steps=r["steps"], stop_tol=None)(ctx), ctx)["valid"]
+        assert r["validity"] == float(sep.double().mean())
+    assert rows[-1]["steps"] == "converged" and rows[-1]["steps_used"]["max"] <= 40
+
+
+def test_recorder_decrease_check_catches_a_broken_operator():
+    task = GeometricTask()
+    ctx = task.contexts(range(8), jitter=0.08)
+    energy = task.analytic_energy()
+    free = task.space.interior().double()
+    s0 = task.mean_proposal()(ctx) + 0.3 * torch.randn(8, task.space.dim, generator=torch.Generator().manual_seed(0),
+                                                     dtype=torch.float64) * free
+    reports = []
+    for broken in (False, True):
+        rec = AlignmentRecorder(energy, energy, free, 1e-3, pointwise=False)
+        kick = (lambda s: s + 0.05 * free) if broken else None      # moves the state off the step it reports
+        s, _ = settle(s0, ctx, energy, steps=20, lr=1e-3, pin=task.space.pin, step_hook=rec, project=kick)
+        reports.append(alignment_report(rec.finish(s, ctx))["all_steps"]["lemma"])
+    ok, bad = reports
+    assert ok["conditions_held"] > 0 and ok["guaranteed_decrease_when_held"] == ok["conditions_held"]
+    assert bad["guaranteed_decrease_when_held"] < bad["conditions_held"]
