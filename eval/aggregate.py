@@ -2,7 +2,7 @@
 
 Each RUN_DIR is an ``experiment=learned`` run directory (it holds metrics.json). Runs are pooled
 only when they were evaluated under the same config, of distinct checkpoints trained under the same
-config except the seed (``settling.aggregate``); otherwise one ``error:`` line names what differs.
+config except the seed (``settling.reporting.aggregate``); otherwise one ``error:`` line names what differs.
 Writes ``aggregate.json`` and ``aggregate.md`` into ``--out`` (default: the first run's parent).
 """
 import argparse

@@ -8,7 +8,7 @@ from settling.reporting.reporter import Reporter, fmt
 # Departures from the paper's form, each with its switch. The first two were measured in the previous
 # revision with the flat models (now experiment=slalom_full) on a reduced run: default training (3,000
 # contexts, every model at its default steps), evaluation on the first 200 contexts of each K
-# (slalom.eval_n=200), methods mse, settle_mse_critic and settle_mse_analytic only, threads=1.
+# (eval.n=200), methods mse, settle_mse_critic and settle_mse_analytic only, threads=1.
 NOTES = {
     "multi_start": (
         "The paper's Settling starts from one proposal. MultiStartSettling settles N samples of a mode-preserving "
@@ -28,7 +28,7 @@ NOTES = {
         "inflated demonstrations 5% longer, long noisy demonstrations, and mined settled paths more than 5% "
         "longer than the shortest demonstration), and its positives are only demonstrations of classes within "
         "1.05 x the shortest. The paper's margin loss takes s+ in V(c) and s- not in V(c): this is a path-quality "
-        "term it does not have. slalom.models.critic.negatives=invalid_only is the paper's labelling (negatives, "
+        "term it does not have. task.pairs.negatives=invalid_only is the paper's labelling (negatives, "
         "mined ones included, fail the validity rule; every demonstration may be a positive; positive_margin "
         "still applies). Retrained critic (one training seed), learned Settling (MSE + critic) valid 95, 77, 37, "
         "47, 38/200 for K = 2..6 against 81, 81, 70, 79, 64/200 with the quality negatives (K = 6: 19% [0.14, "
