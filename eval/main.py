@@ -66,13 +66,14 @@ def main(argv=None):
     samplers = ["samplers=[]"] if args.no_samplers else []
     phases = Phases(1 + len(args.seeds))
     phases.start(f"paper reproduction -> {args.out / 'paper'}")
-    paper = evaluate(_compose("eval", ["experiment=paper", *fig]), args.out / "paper")
+    over = ["experiment=paper", *fig]
+    paper = evaluate(_compose("eval", over), args.out / "paper", overrides=over)
     learned = []
     for i, seed in enumerate(args.seeds):
         run = args.out / f"learned_s{seed}"
         phases.start(f"seed {seed}: train the models and evaluate the learned grid -> {run}")
-        learned.append(evaluate(_compose("eval", ["experiment=learned", f"train_seed={seed}", *samplers,
-                                                  *(fig if i == 0 else ["figures.enabled=false"])]), run))
+        over = ["experiment=learned", f"train_seed={seed}", *samplers, *(fig if i == 0 else ["figures.enabled=false"])]
+        learned.append(evaluate(_compose("eval", over), run, overrides=over))
     agg = aggregate(learned, names=[str(args.out / f"learned_s{seed}") for seed in args.seeds])
     agg["timing"] = {"wall_s": time.perf_counter() - phases.t0}
     write_json(args.out / "summary.json", agg)

@@ -189,8 +189,8 @@ def run_task(task: Callable, cfg):
     """Call ``task(cfg, out_dir)`` inside a Hydra job. Errors about the user's input (an unknown key,
     a bad value, a missing or mismatched checkpoint or data cache, an unwritable directory), a training
     run that went non-finite, and Ctrl-C become one line."""
-    out_dir = HydraConfig.get().runtime.output_dir
+    hc = HydraConfig.get()
     try:
-        return task(OmegaConf.create(plain(cfg)), out_dir)
+        return task(OmegaConf.create(plain(cfg)), hc.runtime.output_dir, overrides=list(hc.overrides.task))
     except (Interrupted, TrainingError, *INPUT_ERRORS, KeyboardInterrupt, OSError) as err:
         _report(err)

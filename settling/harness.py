@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import os
 import re
+import sys
 import time
+from datetime import datetime
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Optional
@@ -121,12 +124,43 @@ def typed(cfg):
     return build(experiment_module(cfg).Config, cfg)
 
 
-def evaluate(cfg, out_dir: str | Path) -> dict:
-    """Run the configured experiment into ``out_dir``; returns its metrics."""
+def _load() -> Optional[list]:
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def run_record(command: Optional[str], overrides) -> dict:
+    """What a run was: the command line and its overrides, when, and on what (the load says how busy)."""
+    return {"command": command or " ".join(["python", *sys.argv]), "overrides": list(overrides or []),
+            "cpus": os.cpu_count(), "torch": torch.__version__,
+            "timing": {"date": datetime.now().isoformat(timespec="seconds"), "load_avg_start": _load()}}
+
+
+def link_latest(out_dir: Path) -> None:
+    """``<out_dir>/../latest`` -> ``out_dir``, for runs under a ``runs/`` folder (a missing link is no error)."""
+    if "runs" not in out_dir.resolve().parts:
+        return
+    link = out_dir.parent / "latest"
+    try:
+        if link.is_symlink() or not link.exists():
+            tmp = out_dir.parent / f".latest.{os.getpid()}"
+            tmp.unlink(missing_ok=True)
+            tmp.symlink_to(out_dir.name)
+            os.replace(tmp, link)
+    except OSError:
+        pass
+
+
+def evaluate(cfg, out_dir: str | Path, *, command: Optional[str] = None, overrides=None) -> dict:
+    """Run the configured experiment into ``out_dir``; returns its metrics. ``command`` and ``overrides``
+    (default: this process's command line) open its ``table.md`` and are recorded in ``metrics.json``."""
     out_dir = Path(out_dir)
     module = experiment_module(cfg)
     spec = build(module.Config, cfg)
     out_dir.mkdir(parents=True, exist_ok=True)
+    record = run_record(command, overrides)
     before = torch.get_num_threads()
     if spec.threads:
         torch.set_num_threads(int(spec.threads))
@@ -136,8 +170,17 @@ def evaluate(cfg, out_dir: str | Path) -> dict:
     finally:
         torch.set_num_threads(before)
     metrics.setdefault("timing", {})["total_s"] = time.perf_counter() - t0
+    record["timing"]["load_avg_end"] = _load()
+    metrics["run"] = record
     metrics["config"] = to_dict(spec)
     write_json(out_dir / "metrics.json", metrics)
+    table = out_dir / "table.md"
+    head = (f"# {spec.name}\n\nRun: `{record['command']}`" +
+            (f"\n\nOverrides: `{' '.join(record['overrides'])}`" if record["overrides"] else "") +
+            f"\n\n{record['timing']['date']}, load average {record['timing']['load_avg_start']} -> "
+            f"{record['timing']['load_avg_end']}, {metrics['timing']['total_s']:.0f} s.\n\n")
+    table.write_text(head + (table.read_text() if table.exists() else ""))
+    link_latest(out_dir)
     log.info("%s: done in %.0f s; metrics.json, table.md and figures/ are in %s%s", spec.name,
              metrics["timing"]["total_s"], out_dir, f"; {metrics['headline']}" if metrics.get("headline") else "")
     return metrics
