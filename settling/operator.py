@@ -57,6 +57,11 @@ class OperatorConfig:
     # stops (the others go on, up to the cap `steps`). null: every path runs all `steps`.
     stop_tol: Optional[float] = None
     check_every: int = 10
+    # Backtracking (Armijo): each path's step is halved, at most max_halvings times, until the energy falls by at
+    # least armijo x the step x <g, applied>; the lemma's step-size condition then holds wherever E is smooth.
+    line_search: bool = False
+    armijo: float = 1e-4
+    max_halvings: int = 10
 
     def __post_init__(self):
         check_settle_args(self.steps, self.lr, self.clip, self.tol)
@@ -75,6 +80,9 @@ class OperatorConfig:
                 "null or > 0", self.stop_tol)
         require(isinstance(self.check_every, int) and self.check_every >= 1, "check_every", "an integer >= 1",
                 self.check_every)
+        require(0 < self.armijo < 1, "armijo", "in (0, 1)", self.armijo)
+        require(isinstance(self.max_halvings, int) and self.max_halvings >= 1, "max_halvings", "an integer >= 1",
+                self.max_halvings)
 
 
 def seeded_tie_break(seeds, sigma: float, interior: torch.Tensor, *, offset: int = 30000,
@@ -139,6 +147,9 @@ def settle(
     chunk: Optional[int] = 1024,
     stop_tol: Optional[float] = None,
     check_every: int = 10,
+    line_search: bool = False,
+    armijo: float = 1e-4,
+    max_halvings: int = 10,
 ) -> tuple[torch.Tensor, SettleStats]:
     """Relax ``state0`` (B, D) on ``energy`` for ``steps`` gradient steps of size ``lr``.
 
@@ -155,6 +166,9 @@ def settle(
     whole-batch run to rounding error, not always bit for bit: BLAS picks its kernel by matrix
     shape. The same call is always bit-identical on CPU.
 
+    ``line_search``: backtracking (Armijo). Each path's step lr * applied is halved, at most ``max_halvings``
+    times, until E(s+) <= E(s) - armijo * (its step) * <g, applied>; the step hook sees the step taken.
+
     ``stop_tol``: the stopping rule. The paths run in rounds of ``check_every`` steps; after each round a
     path whose pinned gradient norm is below ``stop_tol`` stops and the others go on, up to ``steps`` in
     all (the cap). A stopped path keeps its state, so its energy and gradient-norm histories are held at
@@ -168,12 +182,14 @@ def settle(
             raise ValueError("the stopping rule (stop_tol) runs the paths in rounds; it takes no step_hook or record")
         return _settle_until(state0, context, energy, steps=steps, lr=lr, tie_break=tie_break, clip=clip, pin=pin,
                              project=project, grad=grad, tol=tol, chunk=chunk, stop_tol=stop_tol,
-                             check_every=check_every)
+                             check_every=check_every, line_search=line_search, armijo=armijo,
+                             max_halvings=max_halvings)
     B, D = state0.shape
     if chunk is not None and B > chunk and step_hook is None:
         parts = [settle(state0[i:i + chunk], None if context is None else context[i:i + chunk], energy,
                         steps=steps, lr=lr, tie_break=None if tie_break is None else tie_break[i:i + chunk],
-                        clip=clip, pin=pin, project=project, grad=grad, record=record, tol=tol, chunk=None)
+                        clip=clip, pin=pin, project=project, grad=grad, record=record, tol=tol, chunk=None,
+                        line_search=line_search, armijo=armijo, max_halvings=max_halvings)
                  for i in range(0, B, chunk)]
         return torch.cat([p[0] for p in parts]), SettleStats.cat([p[1] for p in parts])
     s = state0.detach().clone()
@@ -200,6 +216,8 @@ def settle(
         energies[k] = e
         grad_norms[k] = gn
         applied = g if clip is None else g * torch.clamp(clip / gn, max=1.0).unsqueeze(1)  # rescale where |g| > clip
+        if line_search:
+            applied = applied * backtrack(energy, s, e, g, applied, context, lr, armijo, max_halvings)[:, None]
         if step_hook is not None:
             step_hook(k, s, g, applied, context)
         s = s - lr * applied
@@ -222,8 +240,26 @@ def settle(
     return s, stats
 
 
+def backtrack(energy, s, e, g, applied, context, lr, armijo, max_halvings) -> torch.Tensor:
+    """(B,) the factor t in {1, 1/2, ...} of each path's step: the first with E(s - t lr applied) <= E(s) -
+    armijo t lr <g, applied>, else the smallest tried. Only the paths still failing are evaluated again."""
+    t = torch.ones(len(s), dtype=s.dtype, device=s.device)
+    slope = (g * applied).sum(1)                                       # (B,) >= 0
+    todo = torch.arange(len(s), device=s.device)
+    with torch.no_grad():
+        for _ in range(max_halvings):
+            trial = s[todo] - (t[todo] * lr)[:, None] * applied[todo]
+            sub = None if context is None else context[todo]
+            ok = energy(trial, sub) <= e[todo] - armijo * t[todo] * lr * slope[todo]
+            todo = todo[~ok]
+            if not len(todo):
+                break
+            t[todo] = t[todo] / 2
+    return t
+
+
 def _settle_until(state0, context, energy, *, steps, lr, tie_break, clip, pin, project, grad, tol, chunk, stop_tol,
-                  check_every) -> tuple[torch.Tensor, SettleStats]:
+                  check_every, line_search=False, armijo=1e-4, max_halvings=10) -> tuple[torch.Tensor, SettleStats]:
     """``settle`` in rounds of ``check_every`` steps on the paths still moving (see ``settle``'s ``stop_tol``)."""
     B = state0.shape[0]
     s = state0.detach().clone()
@@ -238,7 +274,8 @@ def _settle_until(state0, context, energy, *, steps, lr, tie_break, clip, pin, p
         n = min(check_every, steps - done)
         eps = None if tie_break is None or done else tie_break[active]          # the tie-break is one-time
         out, st = settle(s[active], None if context is None else context[active], energy, steps=n, lr=lr,
-                         tie_break=eps, clip=clip, pin=pin, project=project, grad=grad, tol=tol, chunk=chunk)
+                         tie_break=eps, clip=clip, pin=pin, project=project, grad=grad, tol=tol, chunk=chunk,
+                         line_search=line_search, armijo=armijo, max_halvings=max_halvings)
         s[active] = out
         energies[active, done:done + n + 1] = st.energy
         grad_norms[active, done:done + n] = st.grad_norm

@@ -91,7 +91,7 @@ def test_descent_lemma_on_a_quadratic_is_exact():
         traj = [x0]
         for _ in range(5):
             traj.append(traj[-1] - lr * a * traj[-1])
-        rep = descent_lemma(Quadratic(a), torch.stack(traj), Ctx(6), lr=lr, clip=None, free=free)
+        rep = descent_lemma(Quadratic(a), torch.stack(traj), Ctx(6), free=free)
         assert math.isclose(rep["eta_L"]["max"], lr * a, rel_tol=1e-9) and rep["stable"] is stable
         if stable:
             assert rep["conditions_held"] == rep["guaranteed_decrease_when_held"] == 30
@@ -127,3 +127,14 @@ def test_recorder_decrease_check_catches_a_broken_operator():
     ok, bad = reports
     assert ok["conditions_held"] > 0 and ok["guaranteed_decrease_when_held"] == ok["conditions_held"]
     assert bad["guaranteed_decrease_when_held"] < bad["conditions_held"]
+
+
+def test_backtracking_makes_a_too_long_step_descend():
+    """lr a = 3 > 2: fixed steps diverge on E = a/2 |x|^2; with backtracking each accepted step t lr satisfies
+    Armijo's condition, which on this quadratic means t lr a <= 2 (1 - armijo): the energy falls every step."""
+    a, lr = 3.0, 1.0
+    x0 = torch.tensor([[1.0, -2.0]], dtype=torch.float64)
+    _, fixed = settle(x0, Ctx(1), Quadratic(a), steps=10, lr=lr)
+    assert fixed.energy[0, -1] > fixed.energy[0, 0]
+    _, ls = settle(x0, Ctx(1), Quadratic(a), steps=10, lr=lr, line_search=True, armijo=1e-4)
+    assert torch.all(torch.diff(ls.energy[0]) < 0) and ls.energy[0, -1] < 1e-6 * ls.energy[0, 0]

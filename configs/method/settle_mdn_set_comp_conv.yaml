@@ -11,4 +11,5 @@ operator:
   steps: 2000            # the cap
   stop_tol: 0.01         # stop once |grad E| < 0.01 (the step is then below lr x 0.01 = 2e-5)
   check_every: 25
+  line_search: true       # backtracking: the step halves until the energy falls (Armijo)
   sigma: 0.0

@@ -10,4 +10,5 @@ operator:
   steps: 400
   stop_tol: 0.01
   check_every: 25
+  line_search: true       # backtracking: the step halves until the energy falls (Armijo)
   sigma: 0.0

@@ -9,3 +9,4 @@ operator:
   steps: 2000
   stop_tol: 0.01
   check_every: 25
+  line_search: true       # backtracking: the step halves until the energy falls (Armijo)

@@ -2,8 +2,9 @@
 analytic ones, read off a recorded run.
 
 ``descent_lemma`` takes a run's trajectory on a learned energy E and checks, step by step, the inexact-
-gradient descent lemma on E itself in float64: the step applied was s+ = s - eta g~ with eta = lr x the
-clip factor and g~ the gradient the run computed (in the critic's own float32); g is E's gradient in
+gradient descent lemma on E itself in float64: the step applied was s+ = s - eta g~ with eta read off the
+trajectory (lr x the clip factor, or what a line search accepted) and g~ the gradient the run computed (in
+the critic's own float32); g is E's gradient in
 float64, delta = |g~ - g| / |g|, L the largest |eigenvalue| of E's Hessian over the step (``points``
 evenly spaced points of the segment, exact for small state dimensions). The lemma promises
 E(s) - E(s+) >= eta [(1 - delta) - L eta (1 + delta)^2 / 2] |g|^2 when eta < 2 (1 - delta) / (L (1 + delta)^2).
@@ -37,7 +38,7 @@ def float64(energy):
     return copy.deepcopy(energy).double()
 
 
-def descent_lemma(energy, trajectory: torch.Tensor, context, *, lr: float, clip, free: torch.Tensor, points: int = 3,
+def descent_lemma(energy, trajectory: torch.Tensor, context, *, free: torch.Tensor, points: int = 3,
                   every: int = 1, rtol: float = 1e-12) -> dict:
     """Lemma 2 on ``energy`` along ``trajectory`` (T+1, M, D) of M paths in ``context`` (M contexts): every
     ``every``-th step. Returns eta L (max, p90), delta, and how many steps met the conditions and decreased
@@ -56,8 +57,8 @@ def descent_lemma(energy, trajectory: torch.Tensor, context, *, lr: float, clip,
     _, g32 = energy_and_grad(energy, s, ctx)                                      # what the run computed
     g32 = g32.double() * f
     gn32 = torch.linalg.vector_norm(g32, dim=1)
-    scale = torch.ones_like(gn32) if clip is None else torch.clamp(clip / gn32, max=1.0)
-    eta = lr * scale                                                              # s+ = s - eta g~
+    # s+ = s - eta g~: the step taken along g~ (lr x the clip factor, or what a line search accepted)
+    eta = ((s - s_next) * g32).sum(1) / gn32.pow(2).clamp_min(1e-300)
     L = segment_lipschitz(e64, s, s - s_next, ctx, points=points, free=f.to(s.dtype))
     delta = relative_error(g32, g)
     gn = torch.linalg.vector_norm(g, dim=1)

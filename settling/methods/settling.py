@@ -124,7 +124,8 @@ class Settling(Method):
             stop = cfg.stop_tol if self.step_hook is None and not self.record else None   # diagnostics: every step
             state, stats = settle(s0, ctx, self.energy, steps=cfg.steps, lr=cfg.lr, tie_break=eps,
                                   clip=cfg.clip, pin=pin, grad=cfg.grad, record=self.record, tol=cfg.tol,
-                                  step_hook=self.step_hook, stop_tol=stop, check_every=cfg.check_every)
+                                  step_hook=self.step_hook, stop_tol=stop, check_every=cfg.check_every,
+                                  line_search=cfg.line_search, armijo=cfg.armijo, max_halvings=cfg.max_halvings)
             diverged = stats.diverged
         info = {"state": state, "init": init, "stats": stats, "context": ctx}
         if saddle is not None:

@@ -66,9 +66,10 @@ class SlalomGeometry:
         check_geometry(self)
 
 
-def geometry(t, k: int) -> tuple:
-    """(x_range, min_dx, radius_range) a layout with k obstacles is drawn with."""
-    if k >= t.crowded_from:
+def geometry(t, k: int, crowded: bool = False) -> tuple:
+    """(x_range, min_dx, radius_range) a layout with k obstacles is drawn with (``crowded``: the crowded
+    geometry whatever k is)."""
+    if crowded or k >= t.crowded_from:
         return list(t.crowded_x_range), float(t.crowded_min_dx), list(t.crowded_radius_range)
     return list(t.x_range), float(t.min_dx), list(t.radius_range)
 
@@ -131,9 +132,9 @@ class SlalomContext(BatchedContext):
         return self[torch.zeros(n, dtype=torch.long)]
 
 
-def _sample_layout(rng: np.random.Generator, k: int, t) -> tuple[np.ndarray, np.ndarray]:
+def _sample_layout(rng: np.random.Generator, k: int, t, crowded: bool = False) -> tuple[np.ndarray, np.ndarray]:
     # Sorted uniform draws on a range shortened by the required spacing, then spread: spacing >= min_dx.
-    x_range, min_dx, radius_range = geometry(t, k)
+    x_range, min_dx, radius_range = geometry(t, k, crowded)
     slack = (x_range[1] - x_range[0]) - (k - 1) * min_dx
     cx = x_range[0] + np.sort(rng.uniform(0.0, slack, k)) + min_dx * np.arange(k)
     cy = rng.uniform(*t.y_range, k)
@@ -186,14 +187,15 @@ def _build(layouts: list, seeds, t, dtype, device) -> SlalomContext:
 
 
 def sample_contexts(rngs: Sequence[np.random.Generator], ks: Sequence[int], seeds, t, *, dtype=torch.float64,
-                    device=None) -> SlalomContext:
-    """One context per (rng, K): rejection-sample non-overlapping obstacles until a certificate is valid."""
+                    device=None, crowded: Optional[Sequence[bool]] = None) -> SlalomContext:
+    """One context per (rng, K): rejection-sample non-overlapping obstacles until a certificate is valid
+    (``crowded[i]``: context i uses the crowded geometry whatever its K)."""
     space = task_space(t)
     layouts = []
-    for rng, k in zip(rngs, ks):
+    for i, (rng, k) in enumerate(zip(rngs, ks)):
         check_k(t, int(k))
         for _ in range(t.max_tries):
-            c, r = _sample_layout(rng, int(k), t)
+            c, r = _sample_layout(rng, int(k), t, bool(crowded[i]) if crowded is not None else False)
             if _overlaps(c, r, t.min_gap):
                 continue
             one = _build([(c, r)], [0], t, torch.float64, None)

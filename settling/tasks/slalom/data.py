@@ -34,11 +34,13 @@ class DataConfig:
     contexts: int = 3000           # training contexts, K uniform over task.train_ks
     heldout: int = 200             # held-out contexts from the same stream (the models' held-out scores)
     cache_dir: str = "data/cache"  # where training and evaluation sets are cached
+    crowded: float = 0.0           # share of training contexts drawn with the crowded geometry (K stays in train_ks)
 
     def __post_init__(self):
         require(self.seed >= 0, "seed", ">= 0", self.seed)
         require(self.contexts >= 1, "contexts", ">= 1", self.contexts)
         require(self.heldout >= 1, "heldout", ">= 1", self.heldout)
+        require(0 <= self.crowded <= 1, "crowded", "in [0, 1]", self.crowded)
 
 
 def geometry_record(t) -> dict:
@@ -68,15 +70,17 @@ def training_set(t, *, progress: bool = True) -> tuple[dict, Path]:
     demonstrations."""
     d = t.data
     spec = {"geometry": geometry_record(t), "energy": asdict(t.energy), "planner": asdict(t.planner),
-            "ks": list(t.train_ks), "seed": d.seed, "n": d.contexts, "heldout": d.heldout}
+            "ks": list(t.train_ks), "seed": d.seed, "n": d.contexts, "heldout": d.heldout,
+            **({"crowded": d.crowded} if d.crowded else {})}
 
     def build():
         rng = training_rng(d.seed)
         n = d.contexts + d.heldout
         ks = rng.choice(np.asarray(list(t.train_ks)), n)
+        crowded = rng.random(n) < d.crowded if d.crowded else None      # drawn only when asked for: streams unchanged
         # One child generator per context, so a context does not depend on how many tries the others took.
         children = rng.spawn(n)
-        ctx = sample_contexts(children, ks.tolist(), -(1 + np.arange(n)), t)
+        ctx = sample_contexts(children, ks.tolist(), -(1 + np.arange(n)), t, crowded=crowded)
         demos = plan_demonstrations(ctx, t, t.energy, t.planner, progress=progress)
         return {"contexts": context_tensors(ctx), "demos": demos, "n_train": d.contexts}
 
