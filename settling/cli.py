@@ -30,7 +30,7 @@ from hydra.utils import get_class
 from omegaconf import OmegaConf
 
 import settling.experiments
-from settling.config import CONFIG_DIR, describe, plain, suggest
+from settling.config import CONFIG_DIR, describe, plain, suggest, yaml_comments
 from settling.errors import CheckpointError, ConfigError, DataError, Interrupted, TrainingError
 from settling.harness import experiment_module, typed
 
@@ -142,12 +142,28 @@ def _writable_dir(path: str) -> None:
         fail(f"cannot write the run directory {path} ({err.strerror or err}); pass a writable hydra.run.dir")
 
 
+def config_notes(config_dir: str = CONFIG_DIR):
+    """notes_for(key, value): the one-line comments of the config file a model or method entry came from (the
+    model file of its ``_target_``, the method file of its name)."""
+    by_target = {}
+    for path in Path(config_dir, "model").glob("*.yaml"):
+        by_target.setdefault(OmegaConf.load(path).get("_target_"), yaml_comments(path))
+
+    def notes_for(key: str, value) -> dict:
+        name = key.rsplit(".", 1)[-1]
+        if key.startswith("methods") or (isinstance(value, dict) and "label" in value):
+            return yaml_comments(Path(config_dir, "method", f"{name}.yaml"))
+        target = value.get("_target_") if isinstance(value, dict) else None
+        return by_target.get(target, {})
+    return notes_for
+
+
 def help_text(cfg) -> str:
     """The chosen experiment's keys, their values and their one-line descriptions."""
     module = experiment_module(cfg)
     lines = [(module.__doc__ or "").strip().splitlines()[0], "",
              "Override any key as key=value. The keys, their values here, and what each one is:", ""]
-    lines += describe(module.Config, values=plain(cfg))
+    lines += describe(module.Config, values=plain(cfg), notes_for=config_notes())
     return "\n".join(lines)
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import inspect
+import json
 import re
 import typing
 from pathlib import Path
@@ -147,20 +148,58 @@ def field_comments(cls) -> dict:
     return out
 
 
-def describe(cls, prefix: str = "", values: Optional[dict] = None) -> list[str]:
-    """``key = value  # description`` for every leaf key of the dataclass ``cls`` (its defaults, or ``values``)."""
+def _scalar(v) -> str:
+    """A value as it is typed on the command line (YAML: null, true, [1, 2])."""
+    v = to_dict(v)
+    if isinstance(v, (list, dict)):
+        return json.dumps(v)
+    return "null" if v is None else str(v).lower() if isinstance(v, bool) else str(v)
+
+
+_YAML_COMMENT = re.compile(r"^\s*(\w+)\s*:[^#]*#\s*(.+)$")
+
+
+def yaml_comments(path) -> dict:
+    """{key: the comment on its line} of a YAML config file."""
+    try:
+        return {m.group(1): m.group(2).strip() for m in map(_YAML_COMMENT.match, Path(path).read_text().splitlines()) if m}
+    except OSError:
+        return {}
+
+
+def _leaves(prefix: str, value, notes: dict) -> list[str]:
+    if isinstance(value, dict) and value:
+        return [ln for k, v in value.items() for ln in _leaves(join(prefix, k), v, notes)]
+    note = notes.get(prefix.rsplit(".", 1)[-1], "")
+    return [f"  {prefix} = {_scalar(value)}" + (f"    # {note}" if note else "")]
+
+
+def describe(cls, prefix: str = "", values: Optional[dict] = None, notes_for=None) -> list[str]:
+    """``key = value  # description`` for every leaf key of the dataclass ``cls`` (its defaults, or ``values``).
+    A mapping field lists its entries' keys; ``notes_for(key, value) -> {leaf: description}`` describes the
+    entries of a free-form mapping (a model's or a method's config)."""
     lines, notes = [], field_comments(cls)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
-        key = _join(prefix, f.name)
+        key = join(prefix, f.name)
         v = values.get(f.name) if isinstance(values, dict) and f.name in values else (
             f.default if f.default is not dataclasses.MISSING else
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
         t = hints.get(f.name)
-        sub = t if dataclasses.is_dataclass(t) else None
-        if sub is not None:
-            lines += describe(sub, key, to_dict(v) if v is not None else None)
+        if dataclasses.is_dataclass(t):
+            lines += describe(t, key, to_dict(v) if v is not None else None, notes_for)
+            continue
+        args = typing.get_args(t)
+        if typing.get_origin(t) is dict and len(args) == 2 and isinstance(v, dict):
+            for name, entry in v.items():
+                if dataclasses.is_dataclass(args[1]):
+                    lines += describe(args[1], join(key, name), to_dict(entry), notes_for)
+                else:
+                    lines += _leaves(join(key, name), to_dict(entry), notes_for(key, entry) if notes_for else {})
+            continue
+        if isinstance(v, dict) and v and notes_for is not None:           # a free-form config: a model's
+            lines += _leaves(key, to_dict(v), notes_for(key, v))
             continue
         note = notes.get(f.name, "")
-        lines.append(f"  {key} = {to_dict(v)!r}" + (f"    # {note}" if note else ""))
+        lines.append(f"  {key} = {_scalar(v)}" + (f"    # {note}" if note else ""))
     return lines

@@ -51,17 +51,17 @@ class OperatorConfig:
     # Algorithm 1 and eq. (5): epsilon "only when an initialization lies at an exactly symmetric saddle"): only
     # on contexts whose proposal is a stationary point of the constraint energy, |grad E(pi(c))| < tie_break_tol
     # (pinned coordinates excluded); every other context starts at pi(c) exactly.
-    tie_break_where: str = "all"
-    tie_break_tol: float = 1e-6
+    tie_break_where: str = "all"   # 'all' (released) or 'symmetric' (only at a stationary proposal, the paper's rule)
+    tie_break_tol: float = 1e-6    # 'symmetric': |grad E(pi(c))| below this is a stationary proposal
     # The stopping rule: every check_every steps, a path whose free-coordinate gradient norm is below stop_tol
     # stops (the others go on, up to the cap `steps`). null: every path runs all `steps`.
-    stop_tol: Optional[float] = None
-    check_every: int = 10
+    stop_tol: Optional[float] = None   # stop a path once |grad E| < stop_tol (null: run all steps; steps is the cap)
+    check_every: int = 10          # steps between two checks of the stopping rule
     # Backtracking (Armijo): each path's step is halved, at most max_halvings times, until the energy falls by at
     # least armijo x the step x <g, applied>; the lemma's step-size condition then holds wherever E is smooth.
-    line_search: bool = False
-    armijo: float = 1e-4
-    max_halvings: int = 10
+    line_search: bool = False      # backtracking (Armijo) on each path's step
+    armijo: float = 1e-4           # the sufficient-decrease constant of the line search
+    max_halvings: int = 10         # the most times a step is halved
 
     def __post_init__(self):
         check_settle_args(self.steps, self.lr, self.clip, self.tol)

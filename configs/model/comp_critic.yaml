@@ -1,9 +1,9 @@
 # A compositional critic: one obstacle potential summed over the obstacles, plus a path-quality term
 # (settling.models.critic.CompositionalCritic); reads circular obstacles, any number of them.
 _target_: settling.models.critic.CompositionalCritic
-hidden: 32
-depth: 2
-activation: silu
+hidden: 32             # width of each hidden layer
+depth: 2               # number of hidden layers
+activation: silu       # silu, softplus, tanh or gelu
 reach: 0.1             # an obstacle acts on waypoints within this edge distance
 scale: 0.05
 quality_hidden: 32

@@ -1,7 +1,7 @@
 # An MLP energy critic E(s, c) trained with the margin loss (settling.models.critic.MLPCritic).
 _target_: settling.models.critic.MLPCritic
-hidden: 128
-depth: 3
+hidden: 128            # width of each hidden layer
+depth: 3               # number of hidden layers
 activation: silu       # smooth: the operator descends its gradient
 margin: 1.0            # the hinge max(0, E(s+) - E(s-) + margin)
 energy_reg: 0.01       # + energy_reg * mean(E+^2 + E-^2)

@@ -39,9 +39,9 @@ PROPOSALS, ENERGIES = learned_report.PROPOSALS, learned_report.ENERGIES
 class HeldoutConfig:
     """Held-out evaluation contexts, never used in training, at a wider jitter."""
 
-    first_seed: int = 1000
-    n: int = 100
-    jitter: float = 0.20
+    first_seed: int = 1000   # the first held-out context seed
+    n: int = 100   # held-out contexts
+    jitter: float = 0.20   # their jitter, wider than the evaluation's
 
     def __post_init__(self):
         require(self.first_seed >= 0, "first_seed", ">= 0", self.first_seed)

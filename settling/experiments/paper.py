@@ -69,9 +69,9 @@ class ContextsConfig:
 class SweepConfig:
     """The 1,200-run sensitivity sweep: jitter at a fixed sigma, then sigma at a fixed jitter."""
 
-    enabled: bool = True
-    jitters: List[float] = field(default_factory=lambda: [0.0, 0.04, 0.08, 0.12, 0.16, 0.20])
-    sigmas: List[float] = field(default_factory=lambda: [0.05, 0.10, 0.20, 0.30, 0.40, 0.50])
+    enabled: bool = True   # run the sweep
+    jitters: List[float] = field(default_factory=lambda: [0.0, 0.04, 0.08, 0.12, 0.16, 0.20])   # the jitters of the jitter sweep
+    sigmas: List[float] = field(default_factory=lambda: [0.05, 0.10, 0.20, 0.30, 0.40, 0.50])   # the tie-break sigmas of the sigma sweep
     jitter_sigma: float = 0.30   # sigma held fixed during the jitter sweep
     sigma_jitter: float = 0.08   # jitter held fixed during the sigma sweep
 
@@ -86,14 +86,14 @@ class PaperFigures(FiguresConfig):
 
     animation: bool = True          # settling_animation.gif
     dynamics_lr: float = 0.006      # the dynamics snapshots and the animation (docs/protocol.md)
-    dynamics_sigma: float = 0.025
-    dynamics_seed: int = 42
-    dynamics_steps: int = 120
-    snapshots: List[int] = field(default_factory=lambda: [0, 10, 30, 60, 120])
+    dynamics_sigma: float = 0.025   # the dynamics figure's tie-break sigma
+    dynamics_seed: int = 42   # its tie-break stream default_rng(seed)
+    dynamics_steps: int = 120   # its settling steps
+    snapshots: List[int] = field(default_factory=lambda: [0, 10, 30, 60, 120])   # the steps it draws
     ambiguity_n: int = 30           # the ambiguity sweep: alphas in linspace(0, ambiguity_max, ambiguity_n)
-    ambiguity_max: float = 0.5
-    ambiguity_steps: int = 100
-    ambiguity_seed: int = 17
+    ambiguity_max: float = 0.5   # the largest offset alpha
+    ambiguity_steps: int = 100   # settling steps per alpha
+    ambiguity_seed: int = 17   # the released diagnostic's one shared stream
     commitment_seeds: int = 100     # context seeds per alpha of the commitment probability
     commit_threshold: float = 0.15  # |y at the middle waypoint| above this counts as committed
 

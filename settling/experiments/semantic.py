@@ -72,17 +72,17 @@ class SemanticSettings:
     seed: int = 0                    # the synthetic population; row i's tie-break is default_rng(i + seed)
     commit_threshold: float = 0.9    # committed: largest weight above this
     lambda_c: float = 0.72           # (a1) the paper's illustrative transition point
-    m0: float = 0.2
-    beta: float = 1.0
-    lambda_n: int = 51
-    alphas: List[float] = field(default_factory=lambda: [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0])
+    m0: float = 0.2   # (a1) the reference's offset
+    beta: float = 1.0   # (a1) the reference's prefactor
+    lambda_n: int = 51   # (a1) lambda grid points on [0, 1]
+    alphas: List[float] = field(default_factory=lambda: [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0])   # (a3) the commitment strengths of the risk-commitment curve
     synthetic_n: int = 400           # (a3) instances of the synthetic risk-commitment population
     embedding: str = "auto"          # (b) 'auto': run it when the extra is installed; 'required'; 'off'
     data: str = "data/semantic/items.json"   # relative paths are read from the repository root
     max_items: Optional[int] = None  # the first max_items items (null: all)
     ambiguity_n: int = 41            # lambda grid linspace(0, 1, ambiguity_n)
-    bootstrap: int = 2000
-    bootstrap_seed: int = 0
+    bootstrap: int = 2000   # (b) bootstrap resamples of the items
+    bootstrap_seed: int = 0   # (b) their stream
 
     def __post_init__(self):
         require(self.alpha >= 0, "alpha", ">= 0", self.alpha)

@@ -40,7 +40,7 @@ class SensorSweep:
     """The separations swept, and the refinement that fits the onset."""
 
     separation_max: float = 4.0      # Delta over linspace(0, separation_max, separation_n)
-    separation_n: int = 161
+    separation_n: int = 161   # separations in the coarse sweep
     amplitude_threshold: float = 1e-2  # |s* - mean| above this counts as a selected branch
     refine_n: int = 41               # the onset fit sweep: linspace(lo, lo + refine_span sigma) above the zoomed bracket
     refine_span: float = 0.02        # in units of sigma; the onset is fitted only this close to Delta_c

@@ -47,8 +47,8 @@ class EvalSets:
     """The evaluation contexts: K = k uses seeds first_seed + k * seed_stride + (0 .. n - 1)."""
 
     ks: List[int] = field(default_factory=lambda: [2, 3, 4, 5, 6, 8, 10])  # the K's methods are evaluated on
-    first_seed: int = 0
-    seed_stride: int = 100000
+    first_seed: int = 0   # the first evaluation seed
+    seed_stride: int = 100000   # K = k's seeds start at first_seed + k x seed_stride
     n: int = 500                     # contexts per K
     n_crowded: Optional[int] = 300   # contexts per K for K >= task.crowded_from (null: n)
 

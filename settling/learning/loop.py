@@ -33,7 +33,7 @@ class TrainerConfig:
     steps: int = 1500            # training steps (Adam updates)
     batch_size: int = 256        # draws per step
     lr: float = 1e-3             # Adam's step size
-    weight_decay: float = 0.0
+    weight_decay: float = 0.0   # Adam's weight decay
     log_every: int = 50          # steps between two TensorBoard points of the loss
     eval_every: int = 250        # steps between two held-out scores
     figure_every: int = 750      # steps between two TensorBoard figures (where the task draws any)
@@ -45,7 +45,7 @@ class TrainerConfig:
     # One thread by default: the result then does not depend on the machine's core count (another thread
     # count picks other BLAS kernels, so other bits), and on a shared 2-core machine one thread trained
     # 3-20x faster than two. null: torch's default. The caller's thread count is restored afterwards.
-    threads: Optional[int] = 1
+    threads: Optional[int] = 1   # torch threads while training (null: torch's default)
 
     def __post_init__(self):
         for key in ("steps", "batch_size", "log_every", "eval_every", "figure_every", "ckpt_every"):

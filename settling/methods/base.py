@@ -27,7 +27,7 @@ class ComputeSweep:
     starts: List[int] = field(default_factory=lambda: [1, 2, 4, 8])            # multi-start and best-of-N starts
     settle_fractions: List[float] = field(default_factory=lambda: [0.125, 0.25, 0.5, 1.0])   # x the operator's steps
     # (starts, steps) of multi-start Settling at small budgets, to compare at <= 1/5 of DDPM's evaluations
-    small: List[List[int]] = field(default_factory=lambda: [[1, 4], [1, 8], [2, 4]])
+    small: List[List[int]] = field(default_factory=lambda: [[1, 4], [1, 8], [2, 4]])   # multi-start (starts, steps) pairs at small budgets
 
     def __post_init__(self):
         for key in ("sample_steps", "starts"):

@@ -43,16 +43,16 @@ class DataConfig:
     """The paper task's training data: the stream, the proposal's demonstrations, the critic's pairs."""
 
     seed: int = 0                       # the training stream (its spawn key keeps it apart from evaluation seeds)
-    n_contexts: int = 2000
+    n_contexts: int = 2000   # training contexts
     heldout_contexts: int = 200         # held out from the same training stream, for the held-out scores
     jitter: float = 0.25                # wider than the evaluation's 0.08
     samples_per_context: int = 4        # demonstrations: draws from both designated modes per context ...
     mode_noise: float = 0.02            # ... plus noise of this std
     candidates_per_context: int = 48    # critic pairs: candidates per context, labelled by the validity rule
-    positives_per_context: int = 8
-    negatives_per_context: int = 8
+    positives_per_context: int = 8   # critic pairs: positives kept per context
+    negatives_per_context: int = 8   # critic pairs: negatives kept per context
     positive_margin: float = 0.02       # positives need clearance >= 0.02 + this (0: the plain rule)
-    noise_scales: List[float] = field(default_factory=lambda: [0.05, 0.15, 0.3])
+    noise_scales: List[float] = field(default_factory=lambda: [0.05, 0.15, 0.3])   # noise stds of the critic's candidates
     cache_dir: str = "data/cache"       # where the generated data is cached
 
     def __post_init__(self):

@@ -43,7 +43,7 @@ _warned: set = set()
 class GeometricConfig:
     """The paper's task: its state space, its analytic energy's weights, and its learned models' data."""
 
-    _target_: str = "settling.tasks.geometric.task.GeometricTask"
+    _target_: str = "settling.tasks.geometric.task.GeometricTask"   # the task's class
     state: str = "spline"          # 'spline' (the 7 released control-point heights) or 'waypoints' (40 x 2)
     lam_obs: float = 80.0          # weight of the obstacle barrier (radius 0.30)
     lam_smooth: float = 0.0        # weight of the smoothness term in the constraint energy (0: none)

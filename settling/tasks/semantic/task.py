@@ -150,7 +150,7 @@ class TwoStageSettling(Method):
 class SemanticConfig:
     """Candidate readings scored by similarity, weighted by softmax(theta) at ``temperature`` T."""
 
-    _target_: str = "settling.tasks.semantic.task.SemanticTask"
+    _target_: str = "settling.tasks.semantic.task.SemanticTask"   # the task's class
     temperature: float = 0.05        # T in the calibrated state softmax(similarity / T)
 
     def __post_init__(self):

@@ -104,7 +104,7 @@ class MeanReading(torch.nn.Module):
 class SensorConfig:
     """Two sensors with isotropic Gaussian noise of std ``sigma`` on a ``dim``-dimensional quantity."""
 
-    _target_: str = "settling.tasks.sensor.task.SensorTask"
+    _target_: str = "settling.tasks.sensor.task.SensorTask"   # the task's class
     sigma: float = 1.0               # sensor noise std
     dim: int = 1                     # dimension of the fused state
     centre: float = 0.0              # every coordinate of the mean (z1 + z2) / 2

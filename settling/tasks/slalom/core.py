@@ -45,22 +45,22 @@ class SlalomGeometry:
     """The slalom family: how many obstacles, where, how large, and the state space the paths live in."""
 
     k_max: int = 10                           # the most obstacles a context may have
-    n_waypoints: int = 64
+    n_waypoints: int = 64   # waypoints a path is decoded to
     n_knots: int = 15                         # spline control points (uniform in x), whatever K is
     state: str = "spline"                     # 'spline' or 'waypoints'
     x_range: List[float] = field(default_factory=lambda: [-0.7, 0.7])     # obstacle centre x
     y_range: List[float] = field(default_factory=lambda: [-0.15, 0.15])   # obstacle centre y
-    radius_range: List[float] = field(default_factory=lambda: [0.07, 0.13])
+    radius_range: List[float] = field(default_factory=lambda: [0.07, 0.13])   # obstacle radii
     min_gap: float = 0.01                     # obstacles never overlap: edge-to-edge distance >= min_gap
     min_dx: float = 0.2                       # consecutive obstacle centres are at least this far apart in x
     certificate_pad: float = 0.08             # the certificate path passes this far beyond the outermost edge
     clearance: float = 0.02                   # validity: every waypoint >= radius + clearance from every centre
     max_tries: int = 1000                     # rejection sampling attempts per context before giving up
     # Layouts with K >= crowded_from use this geometry instead of x_range, min_dx and radius_range.
-    crowded_from: int = 7
-    crowded_x_range: List[float] = field(default_factory=lambda: [-0.78, 0.78])
-    crowded_min_dx: float = 0.16
-    crowded_radius_range: List[float] = field(default_factory=lambda: [0.07, 0.10])
+    crowded_from: int = 7   # K from which layouts use the crowded geometry below
+    crowded_x_range: List[float] = field(default_factory=lambda: [-0.78, 0.78])   # crowded layouts: centre x
+    crowded_min_dx: float = 0.16   # crowded layouts: spacing in x
+    crowded_radius_range: List[float] = field(default_factory=lambda: [0.07, 0.10])   # crowded layouts: radii
 
     def __post_init__(self):
         check_geometry(self)

@@ -28,14 +28,14 @@ class PairsConfig:
     inflate: List[float] = field(default_factory=lambda: [1.2, 2.0])   # inflation factors away from y = 0
     pos_noise: float = 0.005               # std of the noise added to positives
     noise_scales: List[float] = field(default_factory=lambda: [0.03, 0.1, 0.2])   # of the noisy candidates
-    candidates_per_context: int = 48
-    positives_per_context: int = 8
-    negatives_per_context: int = 16
+    candidates_per_context: int = 48   # candidates drawn per context
+    positives_per_context: int = 8   # positives kept per context
+    negatives_per_context: int = 16   # negatives kept per context
     # 'quality': negatives are invalid states AND valid but longer ones (longer-class, inflated, mined-long
     # demonstrations), positives only short-class demonstrations (a path-quality term the paper's loss lacks);
     # 'invalid_only': the paper's s- not in V(c): negatives fail the validity rule (also when mined), and every
     # valid demonstration of any class may be a positive (positive_margin still applies).
-    negatives: str = "quality"
+    negatives: str = "quality"   # 'quality' (invalid or longer) or 'invalid_only' (the paper's)
 
     def __post_init__(self):
         require(self.negatives in ("quality", "invalid_only"), "negatives", "'quality' or 'invalid_only'",

@@ -23,8 +23,8 @@ from settling.tasks.slalom.core import SlalomContext, class_init_paths, homotopy
 class EnergyConfig:
     """The analytic energy E = lam_obs * barrier(radius + margin) + lam_len * tension."""
 
-    lam_obs: float = 30.0
-    lam_len: float = 1.0
+    lam_obs: float = 30.0   # weight of the obstacle barrier
+    lam_len: float = 1.0   # weight of the tension (the smooth stand-in for length)
     margin: float = 0.05          # the barrier acts out to radius + margin (validity needs radius + 0.02)
 
     def __post_init__(self):
@@ -48,7 +48,7 @@ class PlannerConfig:
     # Which classes are settled: the max_classes whose initialisation polyline is shortest (all of them
     # when 2^K <= max_classes), found by an exact k-best dynamic programme over the obstacles, never by
     # listing 2^K classes. A class whose polyline passes through another obstacle is skipped.
-    max_classes: int = 16
+    max_classes: int = 16   # classes settled per training context (the shortest ones)
 
     def __post_init__(self):
         for key in ("chunk", "max_classes"):

@@ -35,7 +35,7 @@ PAIRS_SPAWN_KEY = 0xC217      # the critic pairs' stream, apart from the context
 class SlalomConfig(SlalomGeometry):
     """The slalom family (its geometry), its analytic energy, the planner, and the data of its learned models."""
 
-    _target_: str = "settling.tasks.slalom.task.SlalomTask"
+    _target_: str = "settling.tasks.slalom.task.SlalomTask"   # the task's class
     energy: EnergyConfig = field(default_factory=EnergyConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     train_ks: List[int] = field(default_factory=lambda: [2, 3, 4, 5, 6])   # the K's models are trained on

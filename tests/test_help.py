@@ -1,0 +1,62 @@
+"""Config discoverability: every key of every experiment's schema has a one-line description that --help
+prints, the help of an experiment lists only its own keys (with its models' and methods' keys), and an
+unknown key suggests the real one."""
+import dataclasses
+import importlib
+import pkgutil
+import subprocess
+import sys
+import typing
+from pathlib import Path
+
+import settling.experiments
+from settling.cli import help_text
+from settling.config import field_comments
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _schemas():
+    for info in pkgutil.iter_modules(settling.experiments.__path__):
+        module = importlib.import_module(f"settling.experiments.{info.name}")
+        if hasattr(module, "Config"):
+            yield info.name, module.Config
+
+
+def _undescribed(cls, seen):
+    if cls in seen:
+        return []
+    seen.add(cls)
+    notes, hints, out = field_comments(cls), typing.get_type_hints(cls), []
+    for f in dataclasses.fields(cls):
+        t = hints[f.name]
+        inner = [t, *typing.get_args(t)]
+        nested = [a for a in inner if dataclasses.is_dataclass(a)]
+        for a in nested:
+            out += _undescribed(a, seen)
+        if not nested and f.name not in notes:
+            out.append(f"{cls.__name__}.{f.name}")
+    return out
+
+
+def test_every_config_field_has_a_description():
+    seen, missing = set(), []
+    for _, schema in _schemas():
+        missing += _undescribed(schema, seen)
+    assert not missing, missing
+
+
+def test_help_lists_the_experiments_own_keys_with_descriptions(compose_cfg):
+    slalom = help_text(compose_cfg("eval", ["experiment=slalom"]))
+    assert "models.mdn_set.model.components = 8    # mixture components" in slalom
+    assert "methods.settle_mdn_set_comp_x16.starts = 16" in slalom
+    assert "contexts.jitter" not in slalom and "sweep.jitters" not in slalom      # the paper task's keys
+    paper = help_text(compose_cfg("eval", ["experiment=paper"]))
+    assert "operator.lr = 0.025    # step size" in paper and "models." not in paper
+
+
+def test_unknown_key_suggests_the_real_one():
+    out = subprocess.run([sys.executable, str(ROOT / "train" / "train.py"), "model=mlp_critic", "hidden=64"],
+                         capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert out.returncode == 2
+    assert "did you mean 'model.hidden'?" in out.stderr and out.stderr.count("\n") == 1
