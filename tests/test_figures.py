@@ -96,42 +96,41 @@ def test_dynamics_snapshots_label_axes_and_name_the_settings():
     plt.close(fig)
 
 
-def test_context_grid_shows_every_path_whole_and_marks_failures():
+def test_context_grid_is_small_multiples_one_row_per_method():
     ctx = make_contexts([0, 1], 0.08)
     straight = torch.stack([_path(0 * X)] * 2)                                         # invalid on both
     high = torch.stack([_around(1.4)] * 2)                                             # valid, leaves |y| <= 1
-    paths = {"mean+none": straight, "mlp+none": straight + 1e-4, "mean+analytic": high, "mlp+analytic": high}
+    paths = {"MSE proposal alone": straight, "learned Settling (MSE + critic)": high}
     fig = plots_learned.context_grid(ctx, paths)
-    axes = fig.axes
-    assert len(axes) == 2
-    for ax in axes:
-        lo, hi = ax.get_ylim()
-        assert hi > 1.4 and lo < -1.4                            # the high path (max y 1.4) is not clipped
-        # one x per invalid path: the two straight paths
-        crosses = [ln for ln in ax.get_lines() if ln.get_marker() == "x"]
-        assert len(crosses) == 2
-        # ... placed at the waypoint closest to an obstacle
-        for ln in crosses:
-            px, py = ln.get_xdata()[0], ln.get_ydata()[0]
-            d = np.linalg.norm(np.asarray(ctx.centres[axes.index(ax)]) - [px, py], axis=1).min()
-            d_all = np.linalg.norm(np.asarray(ctx.centres[axes.index(ax)])[None] - np.stack((X, 0 * X), 1)[:, None],
-                                   axis=-1).min()
-            assert d == pytest.approx(d_all, abs=2e-4)
-        assert "2/4 valid" in ax.get_title()
-    # mean+X and mlp+X are told apart by width and dash, not only hidden under each other
-    lines = {ln.get_label(): ln for ln in fig.legends[0].get_lines()}
-    assert lines["mean+none"].get_color() == lines["mlp+none"].get_color()
-    assert lines["mean+none"].get_linewidth() > 2 * lines["mlp+none"].get_linewidth()
-    assert lines["mean+none"].get_linestyle() != lines["mlp+none"].get_linestyle()
-    assert lines["mean+none"].get_color() != lines["mean+analytic"].get_color()
+    axes = np.asarray(fig.axes).reshape(2, 2)                                          # rows: methods; columns: contexts
+    assert [axes[r, 0].get_ylabel().split("\n")[0] for r in range(2)] == list(paths)
+    assert "0/2 valid" in axes[0, 0].get_ylabel() and "2/2 valid" in axes[1, 0].get_ylabel()
+    assert [a.get_title() for a in axes[0]] == ["context seed 0", "context seed 1"]
+    for r, (label, wp) in enumerate(paths.items()):
+        for b in range(2):
+            ax = axes[r, b]
+            lo, hi = ax.get_ylim()
+            assert hi > 1.4 and lo < -1.4                        # the high path (max y 1.4) is not clipped
+            crosses = [ln for ln in ax.get_lines() if ln.get_marker() == "x"]
+            texts = [t.get_text() for t in ax.texts]
+            if r == 0:                                           # the straight path: an x at its worst waypoint
+                (ln,) = crosses
+                px, py = ln.get_xdata()[0], ln.get_ydata()[0]
+                d = np.linalg.norm(np.asarray(ctx.centres[b]) - [px, py], axis=1).min()
+                d_all = np.linalg.norm(np.asarray(ctx.centres[b])[None] - np.stack((X, 0 * X), 1)[:, None],
+                                       axis=-1).min()
+                assert d == pytest.approx(d_all, abs=2e-4)
+                assert texts == ["invalid"]
+            else:
+                assert not crosses and texts == ["valid"]
     assert any("invalid path" in t for t in _legend_texts(fig))
     plt.close(fig)
 
 
-def test_context_grid_with_plain_labels_still_works():
+def test_context_grid_with_one_method():
     ctx = make_contexts([0], 0.08)
     fig = plots_learned.context_grid(ctx, {"mlp proposal": torch.stack([_around(0.6)])})
-    assert "1/1 valid" in fig.axes[0].get_title()
+    assert "1/1 valid" in fig.axes[0].get_ylabel()
     plt.close(fig)
 
 
@@ -267,3 +266,19 @@ def test_every_figure_an_experiment_saves_is_in_the_index():
     assert {"operators", "grid_trajectories", "examples", "bench"} <= names
     missing = sorted(n for n in names if n not in FIGURE_INDEX)
     assert not missing, missing
+
+
+def test_alignment_figure_counts_the_steps_below_the_diagonal():
+    """The lemma panel's title says how many of the delta_cal < 1 steps have their applied step within the
+    bound (below the diagonal), counted independently here."""
+    from settling.reporting.figures import alignment_histograms
+    g = torch.tensor([[[1.0, 0.0]], [[1.0, 0.0]], [[1.0, 0.0]], [[0.0, 1.0]]], dtype=torch.float64)   # (T=4, B=1, D)
+    gl = torch.tensor([[[1.1, 0.0]], [[1.0, 0.1]], [[0.9, 0.0]], [[0.0, -1.0]]], dtype=torch.float64)  # last: delta 2
+    L = torch.tensor([[1.0], [100.0], [1.0], [1.0]], dtype=torch.float64)
+    rec = {"g": g, "g_learned": gl, "E_constraint": torch.ones(4, 1, dtype=torch.float64), "lr": 0.1,
+           "applied_scale": torch.ones(4, 1, dtype=torch.float64), "L": L,
+           "E_analytic": torch.ones(4, 1, dtype=torch.float64), "E_analytic_next": torch.zeros(4, 1, dtype=torch.float64)}
+    fig = alignment_histograms(rec, {"tol": 1e-9, "alpha": 1.0})
+    # steps 0-2 have delta < 1; their bounds 2(1-d)/(L(1+d)^2) are ~1.4, ~0.016 and ~1.7 against the applied 0.1
+    assert fig.axes[3].get_title().startswith("2 of 3 steps with delta_cal < 1 lie below the diagonal")
+    plt.close(fig)

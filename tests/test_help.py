@@ -60,3 +60,13 @@ def test_unknown_key_suggests_the_real_one():
                          capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert out.returncode == 2
     assert "did you mean 'model.hidden'?" in out.stderr and out.stderr.count("\n") == 1
+
+
+def test_the_learned_grid_names_its_methods_by_their_config_labels():
+    """One label per method: the grid's MSE rows are the methods of configs/method/ and carry their labels."""
+    import yaml
+    from settling.reporting.learned import GRID_LABELS
+    method_dir = Path(__file__).resolve().parents[1] / "configs" / "method"
+    for key, name in (("mlp.none", "mse"), ("mlp.analytic", "settle_mse_analytic"), ("mlp.critic", "settle_mse_critic")):
+        assert GRID_LABELS[key] == yaml.safe_load((method_dir / f"{name}.yaml").read_text())["label"]
+    assert len(set(GRID_LABELS.values())) == len(GRID_LABELS)

@@ -17,6 +17,7 @@ import pytest
 import torch
 from helpers import compose, tensors_equal
 from hydra.utils import instantiate
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 import settling.learning.checkpoints
 import settling.models.critic
@@ -562,7 +563,6 @@ def test_resume_refuses_a_changed_config_and_a_checkpoint_of_the_other_kind(tmp_
 
 
 def _event_tags(tb_dir):
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
     acc = EventAccumulator(str(tb_dir), size_guidance={"histograms": 0, "images": 0, "scalars": 0})
     acc.Reload()
     return acc.Tags()
@@ -583,8 +583,11 @@ def test_tensorboard_holds_the_data_of_training_and_evaluation(trained, cache, c
     evaluate(cfg, tmp_path / "eval")
     tags = _event_tags(tmp_path / "eval" / "tb")
     scalars, hists = set(tags["scalars"]), set(tags["histograms"])
-    assert "grid/mlp.critic/success_rate" in scalars and "heldout/mlp.critic/success_rate" in scalars
-    assert any(t.startswith("sweep_learned/") for t in scalars)
-    assert "alignment/constraint_active/delta_cal_median" in scalars
+    # Sweeps are curves over the swept value; single-point results live in the tables, not as scalars.
+    assert scalars == {"sweep/learned Settling (MSE + critic)/success_vs_jitter_x100",
+                       "sweep/learned Settling (MSE + critic)/success_vs_sigma_x100"}
+    acc = EventAccumulator(str(tmp_path / "eval" / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    assert [e.step for e in acc.Scalars("sweep/learned Settling (MSE + critic)/success_vs_jitter_x100")] == [8]
     for region in ("all_steps", "constraint_active", "constraint_inactive"):
         assert {f"alignment/{region}/{k}" for k in ("delta_raw", "delta_cal", "cosine")} <= hists

@@ -72,3 +72,34 @@ def test_all_non_finite_histogram_is_skipped(tmp_path):
     rep.scalar("keep", 1.0)
     rep.close()
     assert "empty" not in _read(tmp_path / "tb").Tags()["histograms"]
+
+
+def test_a_sweep_is_one_curve_over_its_swept_value(tmp_path):
+    rep = Reporter(tmp_path, None)
+    rep.curve("sweep/success_vs_sigma_x100", [(0.0, 1.0), (0.1, 0.99), (0.45, 0.94)], scale=100)
+    with pytest.raises(Exception, match="distinct steps"):
+        rep.curve("bad", [(0.101, 1.0), (0.104, 0.5)], scale=100)            # two values round to one step
+    rep.close()
+    events = _read(tmp_path / "tb").Scalars("sweep/success_vs_sigma_x100")
+    assert [(e.step, round(e.value, 6)) for e in events] == [(0, 1.0), (10, 0.99), (45, 0.94)]
+
+
+def test_slalom_sweeps_are_curves_per_method_labelled_once(tmp_path):
+    from settling.reporting.slalom import curves
+    row = lambda v: {"validity": v}                                         # noqa: E731
+    metrics = {"per_k": {2: {"methods": {"a": row(1.0), "b": {"n/a": "flat"}}},
+                         6: {"methods": {"a": row(0.9), "b": row(0.5)}}},
+               "sensitivity": {"a": [{"sigma": 0.0, "validity": 0.9}, {"sigma": 0.2, "validity": 0.8}]},
+               "validity_vs_steps": {"a": [{"steps": 12, "validity": 0.95}, {"steps": 400, "validity": 0.9}]},
+               "compute_sweep": {"a": [{"starts": 1, "steps": 12, "validity": 0.3}, {"starts": 8, "steps": 12, "validity": 0.9},
+                                       {"starts": 16, "steps": 25, "validity": 0.95}]}}
+    rep = Reporter(tmp_path, None)
+    curves(rep, metrics, {"a": "method A", "b": "method B"})
+    rep.close()
+    acc = _read(tmp_path / "tb")
+    steps = lambda tag: [e.step for e in acc.Scalars(tag)]                  # noqa: E731
+    assert steps("validity_vs_K/method A") == [2, 6] and steps("validity_vs_K/method B") == [6]
+    assert steps("validity_vs_sigma_x100/method A") == [0, 20]
+    assert steps("validity_vs_settling_steps/method A") == [12, 400]
+    assert steps("compute_sweep/validity_vs_starts/method A (steps 12)") == [1, 8]
+    assert not any("(steps 25)" in t for t in acc.Tags()["scalars"])       # one point is not a curve

@@ -27,6 +27,7 @@ from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.reporting import figures as report_figures
 from settling.reporting import learned as learned_report
+from settling.reporting.notes import run_notes
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.geometric import plots_learned
 from settling.tasks.geometric.core import NOMINAL_CENTRES, custom_contexts, make_contexts
@@ -115,13 +116,14 @@ def measure_alignment(cfg, grid: Grid, ctx) -> tuple[dict, dict]:
     return alignment_report(rec, tol=cfg.alignment_tol), rec
 
 
-def draw(cfg, grid, ctx, raw, sampler_raw, rec, metrics, rep) -> None:
+def draw(cfg, grid, ctx, raw, sampler_raw, rec, metrics, rep, labels) -> None:
     show = ctx[torch.arange(min(6, len(ctx)))]
     rep.figure("grid_trajectories", plots_learned.context_grid(
-        show, {f"{p}+{e}": raw[f"{p}.{e}"]["waypoints"][: len(show)] for p in PROPOSALS for e in ENERGIES}))
+        show, {learned_report.GRID_LABELS[f"{p}.{e}"]: raw[f"{p}.{e}"]["waypoints"][: len(show)]
+               for p in PROPOSALS for e in ENERGIES}))
     if sampler_raw:
         rep.figure("sampler_trajectories", plots_learned.context_grid(
-            show, {n: r["waypoints"][: len(show)] for n, r in sampler_raw.items()}))
+            show, {labels[n]: r["waypoints"][: len(show)] for n, r in sampler_raw.items()}))
     nominal = custom_contexts([NOMINAL_CENTRES], dtype=torch.float64)
     rep.figure("landscapes", plots_learned.landscape_slices(
         {f"analytic barrier (lam {cfg.task.lam_obs:g})": grid.energies["analytic"],
@@ -151,7 +153,7 @@ def run(cfg: LearnedConfig, out_dir: Path) -> dict:
     timing["grid_s"] = time.perf_counter() - t0
     metrics = {"experiment": "learned", "training": comps.training, "table": baselines, "grid": rows,
                "samplers": sampler_rows, "proposal_distance_to_conditional_mean": proposal_distance(grid, ctx),
-               "timing": timing, "notes": learned_report.NOTES}
+               "timing": timing, "notes": run_notes(cfg, learned_report.NOTES)}
     t0 = time.perf_counter()
     h = cfg.heldout
     held = make_contexts(range(h.first_seed, h.first_seed + h.n), h.jitter, dtype=cfg.torch_dtype, device=cfg.device)
@@ -168,11 +170,13 @@ def run(cfg: LearnedConfig, out_dir: Path) -> dict:
     metrics["alignment"], rec = measure_alignment(cfg, grid, ctx)
     timing["alignment_s"] = time.perf_counter() - t0
     rep = Reporter(out_dir, cfg)
-    learned_report.report(rep, metrics, {n: label(n, cfg.methods[n]) for n in cfg.samplers}, cfg.sweep.enabled)
+    labels = {n: label(n, cfg.methods[n]) for n in cfg.samplers}
+    metrics["labels"] = {**learned_report.GRID_LABELS, **labels}
+    learned_report.report(rep, metrics, labels, cfg.sweep.enabled)
     learned_report.log_alignment(rep, rec, metrics["alignment"], cfg.alignment_tol)
     if cfg.figures.enabled:
         t0 = time.perf_counter()
-        draw(cfg, grid, ctx, raw, sampler_raw, rec, metrics, rep)
+        draw(cfg, grid, ctx, raw, sampler_raw, rec, metrics, rep, labels)
         timing["figures_s"] = time.perf_counter() - t0
     critic = cfg.models["critic"].model
     rep.hparams({"critic_margin": critic.get("margin", 1.0), "train_seed": cfg.train_seed},

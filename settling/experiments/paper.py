@@ -20,6 +20,7 @@ from settling.harness import RunConfig, run_methods, score
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.reporting import paper as paper_report
+from settling.reporting.notes import run_notes
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.resources import require_memory
 from settling.stats import wilson_interval
@@ -295,7 +296,7 @@ def run(cfg: PaperConfig, out_dir: Path) -> dict:
     timing["methods_s"] = {name: r["seconds"] for name, r in raw.items()}
     s = raw["settling"]["info"]["stats"]
     table["settling"]["converged"] = None if s is None else int(s.converged.sum())   # None: operator.steps=0
-    metrics = {"experiment": "paper", "table": table, "timing": timing, "notes": paper_report.NOTES}
+    metrics = {"experiment": "paper", "table": table, "timing": timing, "notes": run_notes(cfg, paper_report.NOTES)}
     if cfg.sweep.enabled:
         t0 = time.perf_counter()
         metrics["sweep"] = run_sweep(cfg, lambda sigma: settling_method(cfg, task, sigma=sigma))

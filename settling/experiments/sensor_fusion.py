@@ -8,6 +8,7 @@ tie-break and relaxes the evidence-mixture energy. Measured against the closed f
 """
 from __future__ import annotations
 
+from settling.reporting.notes import Note, run_notes
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -87,8 +88,10 @@ class SensorFusionConfig(RunConfig):
 
 Config = SensorFusionConfig
 # Measured at the defaults (sigma = 1, 161 separations, 3000 steps of lr 1, tie-break std 1e-3, seed 0).
+SENSOR_DEFAULTS = {"task.sigma": 1.0, "task.seed": 0, "sweep.separation_n": 161, "sweep.separation_max": 4.0,
+                   "operator.steps": 3000, "operator.lr": 1.0, "operator.sigma": 1e-3, "operator.tol": 1e-8}
 NOTES = {
-    "brentq_agreement": (
+    "brentq_agreement": Note((
         "reference.max_abs_error (6.4e-15) leaves out the sweep points within one grid step (0.025) of Delta_c; "
         "over all 161 points the largest error is reference.max_abs_error_all = 9.6e-4. It comes from one point, "
         "Delta = Delta_c = 2 sigma exactly (Delta_c -/+ one step agree to 1.1e-15). There the mean is the only "
@@ -99,7 +102,7 @@ NOTES = {
         "while it is still 9.6e-4 from the mean (more steps do not close this: reaching 1e-14 would take about "
         "1e28). The same holds in the refinement window: branch_fit.fine_max_abs_error (1.3e-4) is its "
         "Delta = Delta_c point, still at its tie-break 1.257e-4 after 20,000 steps, and that point is inside the "
-        "onset fit."),
+        "onset fit."), SENSOR_DEFAULTS),
 }
 
 
@@ -247,7 +250,7 @@ def energy_map(cfg, sep: np.ndarray) -> dict:
 def run(cfg: SensorFusionConfig, out_dir: Path) -> dict:
     timing = {}
     t0 = time.perf_counter()
-    metrics = {"experiment": "sensor_fusion", **run_sweep(cfg), "timing": timing, "notes": NOTES}
+    metrics = {"experiment": "sensor_fusion", **run_sweep(cfg), "timing": timing, "notes": run_notes(cfg, NOTES)}
     timing["sweep_s"] = time.perf_counter() - t0
     reporter = Reporter(out_dir, cfg)
     sensor_report.report(reporter, metrics, cfg)

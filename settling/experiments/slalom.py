@@ -272,7 +272,7 @@ def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
     metrics = {"experiment": "slalom", "training_set": {"path": str(data_path), "contexts": int(len(d["n_demos"])),
                                                         "demos": int(len(d["states"])),
                                                         "demos_per_context": float(d["n_demos"].double().mean())},
-               "training": s.components.training, "per_k": {}, "timing": timing, "notes": slalom_report.NOTES}
+               "training": s.components.training, "per_k": {}, "timing": timing, "notes": slalom_report.notes(cfg)}
     examples = {}
     for k in cfg.eval.ks:
         metrics["per_k"][str(k)] = evaluate_k(s, k, examples)

@@ -57,7 +57,8 @@ def alignment_histograms(rec: dict, report: dict) -> plt.Figure:
     alpha = report["alpha"]
     series = {"delta_raw": relative_error(gl, g), "delta_cal": relative_error(gl, g, alpha) if alpha > 0 else None,
               "cosine": cosine(gl, g)}
-    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    fig, axes = plt.subplots(2, 2, figsize=(10, 8.5))
+    axes = axes.reshape(-1)
     for ax, (name, v) in zip(axes, series.items()):
         if v is None:
             ax.set_title(f"{name}: alpha <= 0, undefined", fontsize=10)
@@ -87,14 +88,20 @@ def alignment_histograms(rec: dict, report: dict) -> plt.Figure:
         for m, colour, label in ((ok & decreased, "tab:green", "analytic energy decreased"),
                                  (ok & ~decreased, "tab:red", "increased")):
             ax.scatter(_np(bound[m]), _np(applied[m]), s=4, alpha=0.5, color=colour, label=f"{label} (n={int(m.sum())})")
+        below = int((ok & (applied < bound)).sum())
         if ok.any():
-            lo, hi = float(bound[ok].min()), float(max(bound[ok].max(), applied[ok].max()))
+            lo = float(min(bound[ok].min(), applied[ok].min()))
+            hi = float(max(bound[ok].max(), applied[ok].max()))
             ax.plot([lo, hi], [lo, hi], "k:", lw=1, label="applied step = bound")
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ax.set_xlim(lo / 1.5, hi * 1.5)
+            ax.set_ylim(lo / 1.5, hi * 1.5)
+            ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("Lemma 2 step bound 2(1-d)/(L(1+d)^2)")
         ax.set_ylabel("applied step lr * clip / alpha")
-        ax.set_title("steps with delta_cal < 1 (below the line: lemma holds)", fontsize=9)
+        ax.set_title(f"{below} of {int(ok.sum())} steps with delta_cal < 1 lie below the diagonal\n"
+                     "(step within the bound: the lemma applies there)", fontsize=9)
         ax.legend(fontsize=7)
     fig.tight_layout()
     return fig

@@ -4,15 +4,32 @@ from __future__ import annotations
 
 from settling.alignment import alignment_values
 from settling.reporting import paper as paper_report
+from settling.reporting.notes import Note
 from settling.reporting.paper import PAPER_TABLE
 from settling.reporting.reporter import Reporter
 
 PROPOSALS = ("mean", "mlp")
 ENERGIES = ("none", "analytic", "critic")
+# The one name of each grid row, used by table.md, summary.md, the figures, TensorBoard and the aggregate.
+# The "mlp" rows are the methods configs/method/{mse, settle_mse_analytic, settle_mse_critic}.yaml, and carry
+# those files' labels (tests/test_help.py checks that they agree).
+GRID_LABELS = {
+    "mean.none": "mean proposal alone (the paper's mean-seeking aggregate)",
+    "mean.analytic": "analytic Settling (mean + analytic energy; the paper's Settling)",
+    "mean.critic": "learned critic, mean proposal",
+    "mlp.none": "MSE proposal alone",
+    "mlp.analytic": "analytic Settling (MSE + analytic energy)",
+    "mlp.critic": "learned Settling (MSE + critic)",
+}
 
-# Measured with the default operator, seeds 0-99 (jitter 0.08) and held-out seeds 1000-1099 (jitter 0.20).
+# Measured with the default operator, seeds 0-99 (jitter 0.08) and held-out seeds 1000-1099 (jitter 0.20),
+# the default critic and its training.
+CRITIC_DEFAULTS = {"contexts.first_seed": 0, "contexts.n": 100, "contexts.jitter": 0.08, "heldout.first_seed": 1000,
+                   "heldout.jitter": 0.2, "models.critic.model.hidden": 128, "models.critic.model.depth": 3,
+                   "models.critic.model.margin": 1.0, "models.critic.model.dsm_weight": 0.0,
+                   "models.critic.trainer.steps": 1500, "models.critic.trainer.batch_size": 512}
 NOTES = {
-    "critic_loss": (
+    "critic_loss": Note((
         "The critic's loss is the paper's margin hinge plus two terms the paper's loss does not have: "
         "critic.energy_reg * mean(E+^2 + E-^2) (0.01) and critic.grad_reg * mean |grad E(s+)|^2 (0.1). "
         "critic.grad_reg=0 critic.energy_reg=0 is the paper's loss alone. MLP proposal + critic, training seeds "
@@ -21,7 +38,7 @@ NOTES = {
         "89, 88, 90/100 (held out 83, 82, 84); energy_reg=0 with grad_reg=0.1 (seed 0) 100/100 (held out 100). "
         "Held-out ranking accuracy: 0.983 (default, seed 0), 0.982, 0.973, 0.990 (plain hinge). So the paper's "
         "plain loss succeeds on seeds 0 and 2 and fails 11/100 on seed 1; the energy penalty alone is no better "
-        "than it on any seed (88-90), and the gradient penalty is what makes all three seeds reach 100/100."),
+        "than it on any seed (88-90), and the gradient penalty is what makes all three seeds reach 100/100."), CRITIC_DEFAULTS),
 }
 
 
@@ -31,12 +48,11 @@ def report(rep: Reporter, metrics: dict, labels: dict, sweep: bool) -> None:
     """Every table of ``experiment=learned`` from its metrics (``labels``: {sampler method: label})."""
     base, rows = metrics["table"], metrics["grid"]
     table_rows = [(PAPER_TABLE[k]["label"], base[k], PAPER_TABLE[k]) for k in base]
-    words = {"none": "proposal alone", "analytic": "settle on analytic energy", "critic": "settle on critic"}
     for p in PROPOSALS:
         for e in ENERGIES:
             paper = PAPER_TABLE["settling"] if (p, e) == ("mean", "analytic") else \
                 PAPER_TABLE["mean"] if (p, e) == ("mean", "none") else None
-            table_rows.append((f"{p} proposal, {words[e]}", rows[p][e], paper))
+            table_rows.append((GRID_LABELS[f"{p}.{e}"], rows[p][e], paper))
     paper_report.table(rep, "Learned grid (same contexts, same validity rule)", table_rows)
     samplers, h = metrics["samplers"], metrics["heldout"]
     if samplers:
@@ -47,38 +63,26 @@ def report(rep: Reporter, metrics: dict, labels: dict, sweep: bool) -> None:
                      for n, r in samplers.items()])
     rep.section(f"Held-out contexts (seeds {h['first_seed']}.., jitter {h['jitter']})",
                 ["| Method | Success |", "|---|---|"] +
-                [f"| {k} | {h[k]['successes']}/{h[k]['n']} |" for k in ("mean.analytic", "mlp.critic", "mlp.none")])
+                [f"| {GRID_LABELS[k]} | {h[k]['successes']}/{h[k]['n']} |" for k in ("mean.analytic", "mlp.critic", "mlp.none")])
     if sweep:
         paper_report.sweep(rep, metrics["sweep_learned"])
     rep.section("Gradient alignment (mlp proposal + critic vs analytic energy)", alignment_lines(metrics["alignment"]))
-    rep.scalars("grid", {f"{p}.{e}": rows[p][e] for p in PROPOSALS for e in ENERGIES})
-    rep.scalars("heldout", {k: v for k, v in h.items() if isinstance(v, dict) and "n" in v})
-    if samplers:
-        rep.scalars("samplers", samplers)
-    for r in metrics.get("sweep_learned", []):
-        rep.scalar(f"sweep_learned/{r['sweep']}_success_rate", r["successes"] / r["n"],
-                   int(round(100 * (r["jitter"] if r["sweep"] == "jitter" else r["sigma"]))))
+    if sweep:
+        paper_report.sweep_curves(rep, metrics["sweep_learned"], f"sweep/{GRID_LABELS['mlp.critic']}")
 
 
 def headline(metrics: dict) -> str:
     r, h, rows = metrics["grid"]["mlp"]["critic"], metrics["heldout"]["mlp.critic"], metrics["grid"]
-    return (f"learned Settling (MLP proposal + critic) {r['successes']}/{r['n']}, held out "
-            f"{h['successes']}/{h['n']}; the MLP proposal alone {rows['mlp']['none']['successes']}/{r['n']}")
+    return (f"{GRID_LABELS['mlp.critic']} {r['successes']}/{r['n']}, held out "
+            f"{h['successes']}/{h['n']}; {GRID_LABELS['mlp.none']} {rows['mlp']['none']['successes']}/{r['n']}")
 
 
 def log_alignment(reporter, rec: dict, report: dict, tol: float) -> None:
-    """delta_raw, delta_cal and the cosine as TensorBoard histograms by region, and their medians and
-    the lemma counts as scalars."""
+    """delta_raw, delta_cal and the cosine as TensorBoard histograms by region (their medians are in the
+    alignment table, logged as text)."""
     for region, values in alignment_values(rec, report["alpha"], tol=tol).items():
         for name, v in values.items():
             reporter.histogram(f"alignment/{region}/{name}", v)
-        block = report[region]
-        for name in ("delta_raw", "delta_cal", "cosine"):
-            if block.get(name, {}).get("median") is not None:
-                reporter.scalar(f"alignment/{region}/{name}_median", block[name]["median"])
-        for name in ("conditions_held", "guaranteed_decrease_when_held"):
-            if block["lemma"].get(name) is not None:
-                reporter.scalar(f"alignment/{region}/{name}", block["lemma"][name])
 
 
 def alignment_lines(a: dict) -> list[str]:

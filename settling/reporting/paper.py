@@ -5,6 +5,7 @@ The paper's printed numbers live here and are only ever shown beside ours, never
 """
 from __future__ import annotations
 
+from settling.reporting.notes import Note
 from settling.reporting.reporter import Reporter, fmt
 
 # The paper's printed numbers (Table 2, section 7.1.3), shown next to ours; never used to compute.
@@ -18,36 +19,41 @@ PAPER_TABLE = {
 }
 PAPER_SWEEP = {"jitter": [100, 100, 99, 99, 97, 98], "sigma": [100, 100, 100, 99, 94, 94]}
 
+# The config the notes' numbers were measured at (the defaults of experiment=paper).
+PAPER_DEFAULTS = {"contexts.first_seed": 0, "contexts.n": 100, "contexts.jitter": 0.08, "operator.clip": 2.0,
+                  "operator.anchor_to": "init", "operator.tie_break_where": "all", "operator.lr": 0.025,
+                  "operator.steps": 120, "operator.sigma": 0.3, "operator.lam_anchor": 0.05}
+
 NOTES = {
-    "clearance": (
+    "clearance": Note((
         "The paper's clearance column is reproduced when each method's path is measured against the "
         "NOMINAL obstacle centres (-0.4, 0) and (0.4, 0) instead of the jittered ones it was evaluated on: "
         "that gives -0.2346, 0.0452, -0.1778 and 0.0277 against the printed -0.235, 0.045, -0.178 and 0.027 "
         "(the last rounds to 0.028, not 0.027). The success counts, which use the jittered centres, match "
         "exactly, so the released metric code most likely reads the nominal centres. We report clearance "
         "against the contexts' own (jittered) centres, the quantity the paper defines, as `clearance`, and "
-        "the nominal-centre variant as `clearance_nominal_centres`."),
-    "clearance_q05": (
+        "the nominal-centre variant as `clearance_nominal_centres`."), PAPER_DEFAULTS),
+    "clearance_q05": Note((
         "The paper says the 5th-percentile clearance of the jitter sweep stays above 0.0347. We measure "
         "0.0400, 0.0389, 0.0364, 0.0370, 0.0350 and 0.0342 for jitter 0 .. 0.20: the claim holds up to jitter "
         "0.16 and fails at 0.20 by 0.0005, with every numpy percentile method (0.0339 .. 0.0342). "
-        "The median (about 0.0495) matches."),
-    "descent_exact": (
+        "The median (about 0.0495) matches."), PAPER_DEFAULTS),
+    "descent_exact": Note((
         "Direct descent with the exact smoothness gradient instead of the released shifted stencil; "
-        "the released protocol (docs/protocol.md) states 5/100 and roughness 0.0007 for it."),
-    "clip": (
+        "the released protocol (docs/protocol.md) states 5/100 and roughness 0.0007 for it."), PAPER_DEFAULTS),
+    "clip": Note((
         "The operator clips each context's gradient to global norm 2.0 (the released protocol); the paper's "
         "Algorithm 1 has no clip. operator.clip=null restores it: Settling 99/100 (the failure is seed 0, not 25), "
         "smoothness 0.00317 (vs 0.00092), clearance 0.049; jitter sweep 100/100/99/100/100/99 (paper "
         "100/100/99/99/97/98), sigma sweep 99/100/100/99/100/100 (paper 100/100/100/99/94/94); the jitter "
-        "sweep's 5th-percentile clearance falls to 0.030-0.035 (0.034-0.040 with the clip)."),
-    "anchor_to": (
+        "sweep's 5th-percentile clearance falls to 0.030-0.035 (0.034-0.040 with the clip)."), PAPER_DEFAULTS),
+    "anchor_to": Note((
         "The anchor pulls toward the tie-broken start pi(c) + eps (released code, operator.anchor_to=init); "
         "the paper's E_total anchors to pi(c). operator.anchor_to=proposal: Settling 99/100 (seed 25), "
         "smoothness 0.00084, clearance 0.048; jitter sweep unchanged (100/100/99/99/97/98); sigma sweep "
         "100/100/100/99/93/90 against the paper's 100/100/100/99/94/94 (in addition to the default's "
-        "failures, seed 23 fails at sigma 0.4, and seeds 20, 23, 37 and 42 at sigma 0.5)."),
-    "tie_break_where": (
+        "failures, seed 23 fails at sigma 0.4, and seeds 20, 23, 37 and 42 at sigma 0.5)."), PAPER_DEFAULTS),
+    "tie_break_where": Note((
         "The released code adds the tie-break eps to every context; the paper adds it only where the initial "
         "state sits at an exactly symmetric saddle. operator.tie_break_where=symmetric applies eps only to "
         "contexts whose proposal is a stationary point of the constraint energy, |grad E(pi(c))| < "
@@ -59,7 +65,7 @@ NOTES = {
         "The paper's sigma sweep (94/100 at sigma 0.4 and 0.5) therefore only exists under the released "
         "every-context rule. With all three paper forms together (clip=null, anchor_to=proposal, "
         "tie_break_where=symmetric): 100/100, smoothness 0.00447; jitter sweep 99 (seed 73)/100/100/100/100/100, "
-        "sigma sweep 100 everywhere."),
+        "sigma sweep 100 everywhere."), PAPER_DEFAULTS),
 }
 
 
@@ -93,6 +99,14 @@ def sweep(rep, rows, paper: dict | None = None, title: str = "Robustness sweep (
                      f"{r['clearance_median']:.4f} | {r['clearance_q05']:.4f} |")
     rep.section(title, lines)
 
+def sweep_curves(rep, rows, prefix: str) -> None:
+    """The robustness sweep as two TensorBoard curves, the swept value (x 100) on the step axis:
+    ``<prefix>/success_vs_jitter_x100`` and ``<prefix>/success_vs_sigma_x100``."""
+    for name in ("jitter", "sigma"):
+        pts = [(r[name], r["successes"] / r["n"]) for r in rows if r["sweep"] == name]
+        rep.curve(f"{prefix}/success_vs_{name}_x100", pts, scale=100)
+
+
 def ablations(rep, ab: dict) -> None:
     lines = ["| Ablation | Success |", "|---|---|",
              f"| Frozen dynamics (proposal only) | {ab['frozen']['successes']}/{ab['frozen']['n']} |",
@@ -110,7 +124,8 @@ def report(rep: Reporter, metrics: dict) -> None:
         sweep(rep, metrics["sweep"], PAPER_SWEEP)
     if "ablations" in metrics:
         ablations(rep, metrics["ablations"])
-    rep.scalars("table", {k: {f: v[f] for f in ("success_rate", "smoothness", "clearance")} for k, v in t.items()})
+    if "sweep" in metrics:
+        sweep_curves(rep, metrics["sweep"], f"sweep/{PAPER_TABLE['settling']['label']}")
 
 
 def headline(metrics: dict) -> str:

@@ -99,6 +99,17 @@ class Reporter:
         if self.writer is not None:
             self.writer.add_scalar(tag, float(value), step)
 
+    def curve(self, tag: str, points, scale: float = 1.0) -> None:
+        """One TensorBoard curve: ``points`` = [(x, y), ...], each y logged at step round(x * scale), so a
+        sweep reads as a line over its swept value (name the scale in ``tag`` when it is not 1)."""
+        if self.writer is None:
+            return
+        steps = [int(round(float(x) * scale)) for x, _ in points]
+        require(len(set(steps)) == len(steps), "curve", f"distinct steps for {tag!r} at scale {scale:g}", steps)
+        for step, (_, y) in zip(steps, points):
+            if y is not None:
+                self.writer.add_scalar(tag, float(y), step)
+
     def histogram(self, tag: str, values, step: int = 0, bins="tensorflow") -> int:
         """The distribution of ``values`` (tensor, array or list; any shape) as a TensorBoard histogram.
         Non-finite entries are dropped; returns how many values were written (0: nothing written)."""

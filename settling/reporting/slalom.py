@@ -1,41 +1,31 @@
 """The slalom experiment's report: per K, validity against K, the sensitivity, the compute sweep, the
-gradient alignment and the training, as tables (table.md, the log) and TensorBoard scalars."""
+gradient alignment and the training, as tables (table.md, the log), and each sweep as a TensorBoard curve."""
 from __future__ import annotations
 
 from settling.reporting.reporter import Reporter, fmt
 
 
-# Departures from the paper's form, each with its switch. The first two were measured in the previous
-# revision with the flat models (now experiment=slalom_full) on a reduced run: default training (3,000
-# contexts, every model at its default steps), evaluation on the first 200 contexts of each K
-# (eval.n=200), methods mse, settle_mse_critic and settle_mse_analytic only, threads=1.
-NOTES = {
-    "multi_start": (
-        "The paper's Settling starts from one proposal. MultiStartSettling settles N samples of a mode-preserving "
-        "model and keeps the lowest final energy of the learned critic (no validity oracle); with N = 1 it is "
-        "single-start Settling from one sample. The paper's single-start form from the MSE proposal is reported "
-        "beside it (settle_mse_set_comp)."),
-    "lam_anchor": (
-        "The slalom operator has lam_anchor = 0 (configs/experiment/slalom.yaml), so its total energy has no "
-        "anchor term at all; the paper's E_total has lam_p |s - pi(c)|^2. operator.lam_anchor=0.05 (the paper "
-        "task's weight; anchor_to=proposal as configured), evaluated with the same trained models (the critic's "
-        "hard negatives were mined at lam_anchor = 0): learned Settling (MSE + critic) valid 77, 75, 61, 73, "
-        "58/200 for K = 2..6 against 81, 81, 70, 79, 64/200 without the anchor (K = 6: 29% vs 32%, length p50 "
-        "1.013 vs 1.014); analytic Settling unchanged at every K (191, 169, 146, 89, 58/200; "
-        "length quantiles equal to 3 digits)."),
-    "critic_negatives": (
-        "The critic's negatives include valid paths that are only longer (longer-class demonstrations, "
-        "inflated demonstrations 5% longer, long noisy demonstrations, and mined settled paths more than 5% "
-        "longer than the shortest demonstration), and its positives are only demonstrations of classes within "
-        "1.05 x the shortest. The paper's margin loss takes s+ in V(c) and s- not in V(c): this is a path-quality "
-        "term it does not have. task.pairs.negatives=invalid_only is the paper's labelling (negatives, "
-        "mined ones included, fail the validity rule; every demonstration may be a positive; positive_margin "
-        "still applies). Retrained critic (one training seed), learned Settling (MSE + critic) valid 95, 77, 37, "
-        "47, 38/200 for K = 2..6 against 81, 81, 70, 79, 64/200 with the quality negatives (K = 6: 19% [0.14, "
-        "0.25] vs 32% [0.26, 0.39]); K = 6 length / shortest p50 1.021, p90 1.049 (vs 1.014, 1.038), within 5% "
-        "of the shortest 0.92 (vs 0.94). Held-out ranking accuracy 0.961 (vs 0.968); at the end of training "
-        "1,387 of 2,048 mined settled paths were invalid (quality: 1,261 invalid or long)."),
-}
+def notes(cfg) -> dict:
+    """What this run departs from in the paper's form, read off its config (docs/departures.md gives the
+    measured effect of each switch)."""
+    op, pairs = cfg.operator, cfg.task.pairs
+    anchor = ("no anchor term (the paper's E_total has lam_p |s - pi(c)|^2)" if op.lam_anchor == 0 else
+              f"the anchor lam_anchor = {op.lam_anchor:g} |s - {op.anchor_to}|^2")
+    negatives = {
+        "quality": "negatives are invalid paths and valid but longer ones, positives only short-class "
+                   "demonstrations: a path-quality term the paper's margin loss does not have",
+        "invalid_only": "negatives fail the validity rule and any valid demonstration may be a positive (the "
+                        "paper's labelling)"}[pairs.negatives]
+    multi = [n for n in cfg.run if "starts" in cfg.methods[n] and int(cfg.methods[n]["starts"]) > 1]
+    return {
+        "operator": f"operator.lam_anchor = {op.lam_anchor:g}: the total energy has {anchor}; operator.clip = "
+                    f"{op.clip}: each context's gradient is clipped to this norm (the paper's Algorithm 1 has no clip).",
+        "critic_pairs": f"task.pairs.negatives = {pairs.negatives!r}: {negatives}.",
+        "multi_start": ("The paper's Settling starts from one proposal. " + (
+            f"{', '.join(multi)} settle several draws of a mode-preserving model and keep the lowest final energy of "
+            "the learned critic (no validity oracle)." if multi else "This run has no multi-start method.")),
+    }
+
 
 def counts(rows: dict) -> str:
     return ", ".join(f"{n} n/a" if "n/a" in r else f"{n} {r['valid']}/{r['n']}" for n, r in rows.items())
@@ -68,8 +58,6 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
             lines += [f"| {labels[n]} | {d['starts']} | {row['methods'][n]['validity']:.3f} | {d['oracle_validity']:.3f} | "
                       f"{d['valid_starts_mean']:.3f} | {d['valid_classes_mean']:.2f} |" for n, d in multi.items()]
         rep.section(f"Slalom K = {k}", lines)
-        rep.scalars(f"slalom_k{k}", {n: {"validity": r["validity"], "length_p50": r["length_ratio_valid"]["p50"] or float("nan")}
-                                     for n, r in row["methods"].items() if "n/a" not in r})
     ks = list(metrics["per_k"])
     names = list(metrics["per_k"][ks[0]]["methods"])
     lines = [f"Trained on K = {', '.join(map(str, cfg.task.train_ks))}. Each cell: valid / contexts, and length / shortest "
@@ -107,12 +95,39 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
                     lines)
     for name, a in metrics.get("alignment", {}).items():
         rep.section(f"Lemma 2 and the alignment by term of {labels[name]} (K = {cfg.sensitivity_k})", alignment_lines(a))
+    curves(rep, metrics, labels)
     lines = ["| Model | Steps | Seconds | Held-out | Reused |", "|---|---|---|---|---|"]
     for m, t in metrics["training"].items():
         held = ", ".join(f"{k} {v:.4g}" for k, v in (t.get("heldout") or {}).items())
         lines.append(f"| {m} | {t.get('steps')} | {fmt((t.get('timing') or {}).get('train_s'), '.1f')} | {held} | "
                      f"{bool(t.get('reused'))} |")
     rep.section("Training", lines)
+
+
+def curves(rep: Reporter, metrics: dict, labels: dict) -> None:
+    """Every sweep as one TensorBoard curve per method, the swept value on the step axis: validity against
+    K, against the tie-break sigma (x 100), against settling steps, and against the compute sweep's
+    settings (starts, or sampling steps)."""
+    names = list(next(iter(metrics["per_k"].values()))["methods"])
+    for name in names:
+        pts = [(int(k), row["methods"][name]["validity"]) for k, row in metrics["per_k"].items()
+               if "n/a" not in row["methods"][name]]
+        rep.curve(f"validity_vs_K/{labels[name]}", pts)
+    for name, rows in metrics["sensitivity"].items():
+        rep.curve(f"validity_vs_sigma_x100/{labels[name]}", [(r["sigma"], r["validity"]) for r in rows], scale=100)
+    for name, rows in (metrics.get("validity_vs_steps") or {}).items():
+        rep.curve(f"validity_vs_settling_steps/{labels[name]}", [(r["steps"], r["validity"]) for r in rows])
+    for name, rows in metrics["compute_sweep"].items():
+        for axis in ("starts", "steps"):
+            fixed = "steps" if axis == "starts" else "starts"
+            groups = {}
+            for r in rows:
+                if r.get(axis) is not None:
+                    groups.setdefault(r.get(fixed), []).append((r[axis], r["validity"]))
+            for value, pts in groups.items():
+                if len(pts) > 1 and len({x for x, _ in pts}) == len(pts):
+                    tail = "" if value is None else f" ({fixed} {value})"
+                    rep.curve(f"compute_sweep/validity_vs_{axis}/{labels[name]}{tail}", pts)
 
 
 def alignment_lines(a: dict) -> list[str]:

@@ -19,56 +19,45 @@ from settling.tasks.geometric.data import training_contexts  # noqa: E402
 from settling.tasks.geometric.plots import _describe_context, _legend_below, _np, draw_scene, scene_handles  # noqa: E402
 
 
-def _grid_styles(labels) -> dict:
-    """Line style per label of ``context_grid``. Labels ``"proposal+energy"`` get one colour per energy
-    and one style per proposal: the first proposal thick, solid and pale underneath, later ones thin
-    and dashed on top, so that two nearly equal paths (the MLP proposal is close to the mean) both
-    show. Any other label gets its own colour."""
-    labels = list(labels)
-    parts = [lab.split("+", 1) for lab in labels]
-    if not labels or any(len(p) != 2 for p in parts):
-        return {lab: dict(color=f"C{i}", lw=1.2, ls="-", alpha=1.0, zorder=3) for i, lab in enumerate(labels)}
-    proposals = list(dict.fromkeys(p for p, _ in parts))
-    energies = list(dict.fromkeys(e for _, e in parts))
-    looks = [dict(lw=3.2, ls="-", alpha=0.45), dict(lw=1.2, ls="--", alpha=1.0), dict(lw=1.0, ls=":", alpha=1.0)]
-    return {lab: dict(color=f"C{energies.index(e)}", zorder=3 + proposals.index(p),
-                      **looks[min(proposals.index(p), len(looks) - 1)]) for lab, (p, e) in zip(labels, parts)}
-
-
 def context_grid(ctx, paths: dict, max_contexts: int = 6, *, title: str | None = None) -> plt.Figure:
-    """Up to ``max_contexts`` contexts side by side, each with every labelled path overlaid. An
-    invalid path (the validity rule of ``tasks.geometric``) gets an x at its waypoint closest to an
-    obstacle; the axes grow to show every path whole."""
+    """Small multiples: one row per labelled method, one column per context (up to ``max_contexts``).
+    Each panel shows one path on its scene; an invalid path (the validity rule of ``tasks.geometric``)
+    gets an x at its waypoint closest to an obstacle and the panel says "invalid". All panels share
+    axes that show every path whole."""
     n = min(len(ctx), max_contexts)
-    styles = _grid_styles(paths)
-    fig, axes = plt.subplots(1, n, figsize=(2.9 * n, 3.2), squeeze=False)
+    labels = list(paths)
+    rows = len(labels)
+    fig, axes = plt.subplots(rows, n, figsize=(2.3 * n + 1.2, 2.0 * rows + 0.9), squeeze=False,
+                             sharex=True, sharey=True)
     shown = ctx[torch.arange(n, device=ctx.centres.device)]
     like = dict(dtype=ctx.centres.dtype, device=ctx.centres.device)
-    valid = {label: _np(is_valid(torch.as_tensor(_np(wp[:n]), **like), shown)) for label, wp in paths.items()}
     ymax = max([1.0] + [float(np.abs(_np(wp[:n])[..., 1]).max()) + 0.08 for wp in paths.values()])
-    for b, ax in enumerate(axes[0]):
-        ok = sum(bool(v[b]) for v in valid.values())
-        draw_scene(ax, ctx.centres[b], title=f"context seed {int(ctx.seeds[b])}: {ok}/{len(paths)} valid")
-        centres = _np(ctx.centres[b]).reshape(-1, 2)
-        for label, wp in paths.items():
-            wp = _np(wp[b])
-            st = styles[label]
-            ax.plot(wp[:, 0], wp[:, 1], **st)
-            if not valid[label][b]:
+    for r, label in enumerate(labels):
+        wps = _np(paths[label][:n])
+        valid = _np(is_valid(torch.as_tensor(wps, **like), shown))
+        colour = f"C{r % 10}"
+        for b in range(n):
+            ax = axes[r, b]
+            draw_scene(ax, ctx.centres[b], title=f"context seed {int(ctx.seeds[b])}" if r == 0 else None)
+            wp = wps[b]
+            ax.plot(wp[:, 0], wp[:, 1], color=colour, lw=1.4, zorder=3)
+            if not valid[b]:
+                centres = _np(ctx.centres[b]).reshape(-1, 2)
                 k = int((np.linalg.norm(wp[:, None, :] - centres[None], axis=-1).min(1)).argmin())
-                ax.plot(wp[k, 0], wp[k, 1], "x", color=st["color"], ms=9, mew=2.2, zorder=10)
-        ax.set_ylim(-ymax, ymax)
-        if b:
+                ax.plot(wp[k, 0], wp[k, 1], "x", color="k", ms=8, mew=2.0, zorder=10)
+            ax.text(0.03, 0.04, "valid" if valid[b] else "invalid", transform=ax.transAxes, fontsize=7,
+                    color="tab:green" if valid[b] else "tab:red")
+            ax.set_ylim(-ymax, ymax)
+            ax.set_xlabel("")
             ax.set_ylabel("")
-    handles = [Line2D([], [], **{k: v for k, v in st.items() if k != "zorder"}, label=label)
-               for label, st in styles.items()]
-    handles += [Line2D([], [], ls="none", marker="x", color="k", ms=8, mew=2, label="invalid path (at its worst waypoint)"),
-                *scene_handles()]
-    _legend_below(fig, handles, ncol=min(len(handles), 6))
-    rows = -(-len(handles) // min(len(handles), 6))
+            ax.tick_params(labelsize=6)
+        axes[r, 0].set_ylabel(f"{label}\n({int(valid.sum())}/{n} valid)", fontsize=8)
+    handles = [Line2D([], [], ls="none", marker="x", color="k", ms=8, mew=2, label="invalid path (at its worst waypoint)"),
+               *scene_handles()]
+    _legend_below(fig, handles, ncol=3)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.045 * rows + 0.02, 1, 1))
+    fig.tight_layout(rect=(0, 0.8 / (2.0 * rows + 0.9) + 0.03, 1, 1))
     return fig
 
 
