@@ -154,7 +154,7 @@ def test_aggregate_pools_matching_runs_and_prints_n_from_the_data(runs, tmp_path
     text = "\n".join(summary_lines(_metrics(runs["paper5"]), agg))
     assert "over 2 training seed(s)" in text and "5 contexts (seeds 0-4, jitter 0.08)" in text
     assert "/100" not in text                                  # nothing is out of a fixed 100
-    assert "| MLP proposal + critic (learned Settling) |" in text and "/5 |" in text
+    assert "| learned Settling (MSE + critic) |" in text and "/5 |" in text
     assert "Paper column is left empty" in text               # these are not the paper's 100 contexts
     # eval/main.py aggregates the metrics evaluate() returns, before any JSON round trip: the same result.
     mem = aggregate([runs["in_memory"]["a0"], runs["in_memory"]["a1"]], names=["a0", "a1"])

@@ -11,6 +11,7 @@ read from the runs, never assumed.
 from __future__ import annotations
 
 from settling.errors import ConfigError
+from settling.reporting.learned import GRID_LABELS
 from settling.reporting.paper import PAPER_TABLE
 
 # Evaluation keys that do not change a result, or that vary by design: the training seed (compared on its
@@ -159,6 +160,7 @@ def aggregate(runs: list[dict], names: list[str] | None = None) -> dict:
     # The mode-preserving samplers, where every run evaluated the same ones.
     common = set.intersection(*[set(r.get("samplers") or {}) for r in runs]) if runs else set()
     out["samplers"] = {}
+    out["labels"] = {k: v for r in runs for k, v in (r.get("labels") or {}).items()}
     for k in sorted(common):
         out["samplers"][k] = {
             "successes": _stats([r["samplers"][k]["successes"] for r in runs]),
@@ -227,8 +229,8 @@ def summary_lines(paper: dict | None, agg: dict) -> list[str]:
                          f"{row['smoothness']:.5f} | | | |")
     g = agg["grid"]
     al = agg["alignment"]["constraint_active"]
-    for key, label in (("mlp.none", "MLP proposal alone"), ("mlp.analytic", "MLP proposal + analytic energy"),
-                       ("mean.critic", "mean proposal + critic"), ("mlp.critic", "MLP proposal + critic (learned Settling)")):
+    for key in ("mlp.none", "mlp.analytic", "mean.critic", "mlp.critic"):
+        label = GRID_LABELS[key]
         held = agg["heldout"].get(key)
         delta = rng(al["delta_cal_median"], "{:.3f}") if key == "mlp.critic" else ""   # measured on mlp + critic
         cos = rng(al["cosine_median"], "{:.3f}") if key == "mlp.critic" else ""
@@ -237,7 +239,7 @@ def summary_lines(paper: dict | None, agg: dict) -> list[str]:
                      f"{'' if held is None else rng(held) + '/' + str(held['n'])} | {delta} | {cos} |")
     for key, row in (agg.get("samplers") or {}).items():
         held = row["heldout"]
-        lines.append(f"| {key} ({rng(row['net_evals_per_context'], '{:.0f}')} net evals / context) | "
+        lines.append(f"| {agg.get('labels', {}).get(key, key)} ({rng(row['net_evals_per_context'], '{:.0f}')} net evals / context) | "
                      f"{rng(row['successes'])}/{row['n']} | | {rng(row['smoothness'], '{:.5f}')} | "
                      f"{'' if held is None else rng(held) + '/' + str(agg['heldout_contexts'].get('n', ''))} | | |")
     if "sweep_learned_successes" in agg:
