@@ -182,14 +182,15 @@ class SplineHeights(StateSpace):
         # Least-squares encoding as one fixed matrix: a LAPACK solve per call is not bit-reproducible.
         self.register_buffer("basis_pinv", torch.from_numpy(np.linalg.pinv(basis)), persistent=False)  # (K, N)
 
+    # The basis follows the state's dtype (a no-op when they agree), so one space serves float64 and float32.
     def decode_xy(self, state):
-        return self.x, state @ self.basis.T                                    # (N,), (B, N)
+        return self.x.to(state.dtype), state @ self.basis.to(state.dtype).T    # (N,), (B, N)
 
     def pullback_xy(self, grad_x, grad_y):
-        return grad_y @ self.basis                                              # (B, K): x is fixed
+        return grad_y @ self.basis.to(grad_y.dtype)                             # (B, K): x is fixed
 
     def encode(self, waypoints):
-        return waypoints[..., 1] @ self.basis_pinv.T                            # (B, N) @ (N, K)
+        return waypoints[..., 1] @ self.basis_pinv.to(waypoints.dtype).T        # (B, N) @ (N, K)
 
     def spec(self) -> dict:
         ends = {} if self.ends is None else {"start": list(self.ends[0]), "goal": list(self.ends[1])}

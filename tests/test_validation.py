@@ -92,3 +92,17 @@ def test_bench_refuses_another_experiment():
     r = subprocess.run([sys.executable, str(REPO / "eval" / "bench.py"), "experiment=paper"], capture_output=True,
                        text=True, cwd=REPO, timeout=120)
     assert r.returncode != 0 and r.stderr.strip().count("\n") == 0 and "experiment=bench" in r.stderr
+
+
+def test_float32_runs_the_paper_task_in_float32(compose_cfg, tmp_path):
+    """dtype reaches the contexts, the state space and the settling: the same counts (the task is not
+    that sensitive), but measured quantities differ in their low bits, and the run records float32."""
+    from settling.harness import evaluate
+    runs = {d: evaluate(compose_cfg("eval", ["experiment=paper", f"dtype={d}", "sweep.enabled=false", "ablations=false",
+                                             "figures.enabled=false", "tensorboard=false", "contexts.n=20"]),
+                        tmp_path / d) for d in ("float64", "float32")}
+    a, b = (runs[d]["table"] for d in ("float64", "float32"))
+    assert runs["float32"]["config"]["dtype"] == "float32"
+    assert a["settling"]["successes"] == b["settling"]["successes"]
+    assert a["settling"]["smoothness"] != b["settling"]["smoothness"]
+    assert a["settling"]["smoothness"] == pytest.approx(b["settling"]["smoothness"], rel=0.05)   # 0.5% apart

@@ -155,7 +155,9 @@ def load_or_train(name: str, spec: ModelSpec, task, models_dir, *, seed: int, ke
         metrics = out_dir / "train_metrics.json"
         try:
             done = json.loads(metrics.read_text()) if metrics.exists() else {}
-        except ValueError:
+        except ValueError as err:
+            log.warning("%s: %s is unreadable (%s); the model is reused, its training record is left out",
+                        name, metrics, err)
             done = {}
         return model, {**done, "reused": True, "record": record}
     model, result = train_model(name, spec, task, out_dir, seed=seed, key=key, miner=miner, mining=mining,

@@ -64,7 +64,7 @@ class GeometricTask(Task):
 
     def __init__(self, cfg: GeometricConfig = None, *, dtype=torch.float64, device="cpu", progress: bool = True):
         self.cfg = cfg = GeometricConfig() if cfg is None else cfg
-        self.space = make_state_space(cfg.state, N_WAYPOINTS, start=START, goal=GOAL).to(device=device)
+        self.space = make_state_space(cfg.state, N_WAYPOINTS, start=START, goal=GOAL).to(dtype=dtype, device=device)
         self.dtype, self.device = dtype, device
 
     def contexts(self, seeds, jitter: float = 0.08) -> GeometricContext:

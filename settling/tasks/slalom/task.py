@@ -59,7 +59,7 @@ class SlalomTask(Task):
 
     def __init__(self, cfg: SlalomConfig = None, *, dtype=torch.float64, device="cpu", progress: bool = True):
         self.t = self.cfg = SlalomConfig() if cfg is None else cfg
-        self.space = task_space(self.t).to(device=device)
+        self.space = task_space(self.t).to(dtype=dtype, device=device)
         self.dtype, self.device, self.progress = dtype, device, progress
         self._training = None
 
