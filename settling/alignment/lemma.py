@@ -262,7 +262,10 @@ def alignment_report(rec: dict, *, tol: float = 1e-6, alpha: float | None = None
             r = L / ref
             seg = lt1 & computed                  # where the segment constant was computed
             out["L_ratio"] = {
-                # on those delta_cal < 1 states: how much larger the segment constant is than the one at s
+                # the population: delta_cal < 1 states whose segment constant was computed (with the default
+                # segment='candidates', those that pass the lemma's conditions with L at s), not every delta_cal < 1 state
+                "states": int(seg.sum()), "delta_cal_lt_1_states": int(lt1.sum()),
+                # on those states: how much larger the segment constant is than the one at s
                 "segment_over_pointwise_exact": _quantiles(r[seg]),
                 "segment_over_pointwise_exact_max": float(r[seg].max()) if seg.any() else None,
                 "frac_segment_gt_pointwise_exact": frac(L > ref, seg),

@@ -1,0 +1,75 @@
+"""The time table of one or more runs, generated from their metrics.json (never typed by hand).
+
+    python eval/timings.py RUN_DIR [RUN_DIR ...] [--out FILE]
+
+Every metrics.json under each RUN_DIR (a main job's folder holds several) gives one row per phase it
+timed, the seconds each model trained, and its total, with the date, the load average (1 min) at the
+start and the end, the thread count and the torch build it ran with. The README's time table is this
+script's output for the runs it names.
+"""
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from settling.cli import guard
+from settling.errors import ConfigError
+
+
+def _rows(metrics_file: Path, root: Path) -> list[str]:
+    try:
+        m = json.loads(metrics_file.read_text())
+    except ValueError as err:
+        raise ConfigError(f"{metrics_file} is not readable JSON ({err})") from None
+    run, timing = m.get("run") or {}, m.get("timing") or {}
+    when = run.get("timing") or {}
+    name = str(metrics_file.parent.relative_to(root)) if metrics_file.parent != root else root.name
+    label = f"`{name}` ({m.get('experiment', '?')})"
+    load = f"{when.get('load_avg_start', '?')} -> {when.get('load_avg_end', '?')}"
+    tail = f"{when.get('date', '?')} | {load} | {(m.get('config') or {}).get('threads', '?')} | {run.get('torch', '?')} |"
+    out = []
+    for model, t in (m.get("training") or {}).items():
+        s = (t.get("timing") or {}).get("train_s")
+        if s is not None and not t.get("reused"):
+            out.append(f"| {label} | train {model} ({t.get('steps')} steps) | {s:.1f} | {tail}")
+    for key, s in timing.items():
+        if key.endswith("_s") and key != "total_s" and isinstance(s, (int, float)):
+            out.append(f"| {label} | {key[:-2].replace('_', ' ')} | {s:.1f} | {tail}")
+    if isinstance(timing.get("total_s"), (int, float)):
+        out.append(f"| {label} | **total** | **{timing['total_s']:.1f}** | {tail}")
+    return out
+
+
+def table(dirs) -> list[str]:
+    lines = ["| Run | Phase | Seconds | Date | Load avg (start -> end) | Threads | torch |",
+             "|---|---|---|---|---|---|---|"]
+    for d in map(Path, dirs):
+        if not d.is_dir():
+            raise ConfigError(f"{d} is not a run directory")
+        files = sorted(d.rglob("metrics.json"), key=lambda f: f.stat().st_mtime)
+        files = [f for f in files if "models" not in f.relative_to(d).parts]
+        if not files:
+            raise ConfigError(f"{d} holds no metrics.json (is it a run directory?)")
+        for f in files:
+            lines += _rows(f, d)
+        summary = d / "summary.json"
+        if summary.exists():
+            wall = (json.loads(summary.read_text()).get("timing") or {}).get("wall_s")
+            if wall is not None:
+                lines.append(f"| `{d.name}` (main job) | **wall, everything** | **{wall:.1f}** | | | | |")
+    return lines
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="the time table of runs, from their metrics.json")
+    ap.add_argument("runs", nargs="+", help="run directories (a main job's folder, or single runs)")
+    ap.add_argument("--out", type=Path, help="also write the table here")
+    args = ap.parse_args(argv)
+    text = "\n".join(table(args.runs)) + "\n"
+    sys.stdout.write(text)
+    if args.out:
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    guard(main)
