@@ -97,6 +97,13 @@ def test_descent_lemma_on_a_quadratic_is_exact():
             assert rep["conditions_held"] == rep["guaranteed_decrease_when_held"] == 30
         else:
             assert rep["conditions_held"] == 0 and rep["decreased"] == 0.0
+    # the clip's share: the states whose gradient norm a |x| exceeds the clip, counted independently
+    traj = torch.stack([x0 * 0.5 ** t for t in range(6)])
+    clip = 2.0
+    expected = float((a * torch.linalg.vector_norm(traj[:-1], dim=-1) > clip).double().mean())
+    assert 0 < expected < 1
+    assert descent_lemma(Quadratic(a), traj, Ctx(6), free=free, clip=clip)["clip_active"] == expected
+    assert descent_lemma(Quadratic(a), traj, Ctx(6), free=free)["clip_active"] is None
 
 
 def test_validity_along_one_run_equals_separate_runs():

@@ -39,10 +39,11 @@ def float64(energy):
 
 
 def descent_lemma(energy, trajectory: torch.Tensor, context, *, free: torch.Tensor, points: int = 3,
-                  every: int = 1, rtol: float = 1e-12) -> dict:
+                  every: int = 1, rtol: float = 1e-12, clip: float | None = None) -> dict:
     """Lemma 2 on ``energy`` along ``trajectory`` (T+1, M, D) of M paths in ``context`` (M contexts): every
     ``every``-th step. Returns eta L (max, p90), delta, and how many steps met the conditions and decreased
-    by the promised amount; ``stable`` when the largest eta L is below 2 (the exact-gradient condition)."""
+    by the promised amount; ``stable`` when the largest eta L is below 2 (the exact-gradient condition).
+    With the operator's ``clip``: ``clip_active``, the share of checked steps whose gradient norm exceeded it."""
     e64 = float64(energy)
     T = trajectory.shape[0] - 1
     ks = torch.arange(0, T, every)
@@ -71,7 +72,8 @@ def descent_lemma(energy, trajectory: torch.Tensor, context, *, free: torch.Tens
             "eta_L": _quantiles(etaL), "delta": _quantiles(delta), "L": _quantiles(L),
             "conditions_held": int(held.sum()), "guaranteed_decrease_when_held": int((held & guaranteed).sum()),
             "decreased_when_held": int((held & (e1 < e0)).sum()), "decreased": float((e1 < e0).double().mean()),
-            "stable": bool(etaL.max() < 2.0) if len(etaL) else None}
+            "stable": bool(etaL.max() < 2.0) if len(etaL) else None,
+            "clip_active": None if clip is None or not len(s) else float((gn32 > clip).double().mean())}
 
 
 def term_alignment(learned: dict, analytic: dict, pairs: dict, states: torch.Tensor, context, free: torch.Tensor,

@@ -230,7 +230,7 @@ def measure_settling(s: Slalom, name: str) -> dict:
     energy = method.settling.energy if isinstance(method, MultiStartSettling) else method.energy
     free = s.task.space.interior().double()
     every = max(1, steps // 100)
-    lemma = descent_lemma(energy, stats.trajectory, paths_ctx, free=free, every=every)
+    lemma = descent_lemma(energy, stats.trajectory, paths_ctx, free=free, every=every, clip=method.cfg.clip)
     states = stats.trajectory[::every].flatten(0, 1)                        # (T' M, D) the recorded states
     rep = paths_ctx[torch.arange(stats.trajectory.shape[1]).repeat(stats.trajectory[::every].shape[0])]
     clear = s.task.clearances(states, rep)

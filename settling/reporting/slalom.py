@@ -137,7 +137,9 @@ def alignment_lines(a: dict) -> list[str]:
     lines = [f"{a['paths']} paths x {a['steps']} steps (every {lem['every']}th step checked, {lem['steps']} steps); "
              f"eta L: {q(lem['eta_L'])}; stable (max eta L < 2): {lem['stable']}; the conditions held on "
              f"{lem['conditions_held']} steps, which decreased by the promised amount on "
-             f"{lem['guaranteed_decrease_when_held']}; the energy decreased on {lem['decreased']:.3f} of all steps.", "",
+             f"{lem['guaranteed_decrease_when_held']}; the energy decreased on {lem['decreased']:.3f} of all steps" +
+             ("" if lem.get("clip_active") is None else f"; the gradient clip was active on {lem['clip_active']:.3f} of them") +
+             ".", "",
              "| Gradients compared | Region | States | cosine (median [p10, p90]) |", "|---|---|---|---|"]
     for pair, regions in a["by_term"].items():
         for region, b in regions.items():
