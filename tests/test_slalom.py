@@ -300,8 +300,11 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
             assert r["net_evals_per_context"] >= 1
             if "multistart" in r:
                 assert r["multistart"]["starts"] in (4, 8, 16) and "coverage" not in r
+                assert r["any_of_n"] == r["multistart"]["anchors"]["any_of_n"] == r["multistart"]["oracle_validity"]
             elif stochastic:
-                assert r["coverage"]["draws"] == 2
+                assert r["coverage"]["draws"] == r["coverage"]["anchors"]["n"] == 2
+                assert r["coverage"]["anchors"]["free_fraction"] == r["coverage"]["validity_over_draws"]
+                assert r["validity"] <= 2 * r["any_of_n"] and r["any_of_n"] >= r["validity"]
     ms = saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]
     assert ms["multistart"]["starts"] == 8 and ms["validity"] <= ms["multistart"]["oracle_validity"]
     assert set(saved["sensitivity"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic",
@@ -350,3 +353,15 @@ def test_bad_slalom_config_names_the_key(compose_cfg, tmp_path):
     cfg = compose_cfg("eval", ["experiment=slalom", "run=[mse,nonsense]"])
     with pytest.raises(ConfigError, match="run lists 'nonsense'"):
         evaluate(cfg, tmp_path)
+
+
+def test_anchors_metrics_on_known_samples():
+    from settling.experiments.analysis import anchors_metrics
+    valid = torch.tensor([[True, False], [False, False], [False, True]])
+    collision = torch.tensor([[0.0, 0.5], [0.25, 0.25], [1.0, 0.0]], dtype=torch.float64)
+    paths = torch.zeros(3, 2, 4, 2, dtype=torch.float64)
+    paths[0, 1, :, 1] = 2.0                                   # context 0: y differs by 2 between the samples
+    m = anchors_metrics(valid, collision, paths)
+    assert m["n"] == 2 and m["any_of_n"] == pytest.approx(2 / 3) and m["free_fraction"] == pytest.approx(2 / 6)
+    assert m["collision_intensity"] == pytest.approx(2.0 / 6)
+    assert m["waypoint_variance"] == pytest.approx((1.0 + 0 + 0) / 3)   # var of {0, 2} is 1 at every waypoint

@@ -39,18 +39,34 @@ def _row(task, out, ctx, **extra) -> dict:
     return {**{k: x for k, x in extra.items() if x is not None}, "validity": float(v.double().mean()), **lengths}
 
 
+def anchors_metrics(valid, collision, paths) -> dict:
+    """The metrics of the planning anchors over N samples per context (``valid``, ``collision``: (B, N);
+    ``paths``: (B, N, W, 2)): solved when any sample is valid (any-of-N), the share of samples that are
+    valid ("free"), collision intensity (the share of waypoints in collision, over all samples) and
+    waypoint variance (diversity: the variance over the N samples of each waypoint, summed over x and y,
+    averaged over waypoints and contexts)."""
+    return {"n": int(valid.shape[1]), "any_of_n": float(valid.any(1).double().mean()),
+            "free_fraction": float(valid.double().mean()), "collision_intensity": float(collision.double().mean()),
+            "waypoint_variance": float(paths.double().var(1, unbiased=False).sum(-1).mean())}
+
+
 def class_coverage(task, method, ctx, draws: list, first: dict, demo_classes: float) -> dict:
     """Distinct valid homotopy classes reached per context over the draws (``draws``: generators of draw 1, 2,
-    ...; draw 0 is ``first``, the per-context metrics of the main run)."""
+    ...; draw 0 is ``first``, the per-context metrics of the main run), and the anchors' metrics over them."""
     codes, valid = [first["code"]], [first["valid"]]
+    collision, paths = [first["collision_intensity"]], [first["waypoints"]]
     for gen in draws:
-        sc = task.score(method(ctx, gen), ctx)
+        out = method(ctx, gen)
+        sc = task.score(out, ctx)
         codes.append(sc["code"])
         valid.append(sc["valid"])
+        collision.append(sc["collision_intensity"])
+        paths.append(out.paths)
     codes, valid = torch.stack(codes, 1), torch.stack(valid, 1)                     # (B, draws)
     distinct = torch.tensor([len(set(c[v].tolist())) for c, v in zip(codes, valid)], dtype=torch.float64)
     return {"draws": len(draws) + 1, "classes_mean": float(distinct.mean()), "demo_classes_mean": demo_classes,
-            "validity_over_draws": float(valid.double().mean())}
+            "validity_over_draws": float(valid.double().mean()),
+            "anchors": anchors_metrics(valid, torch.stack(collision, 1), torch.stack(paths, 1))}
 
 
 def multistart_diagnostics(task, raw: dict, ctx) -> dict:
@@ -65,4 +81,5 @@ def multistart_diagnostics(task, raw: dict, ctx) -> dict:
     valid, codes = sc["valid"].reshape(B, N), sc["code"].reshape(B, N)
     distinct = [len(set(c[v].tolist())) for c, v in zip(codes, valid)]
     return {"starts": N, "oracle_validity": float(valid.any(1).double().mean()),
-            "valid_starts_mean": float(valid.double().mean()), "valid_classes_mean": float(sum(distinct) / B)}
+            "valid_starts_mean": float(valid.double().mean()), "valid_classes_mean": float(sum(distinct) / B),
+            "anchors": anchors_metrics(valid, sc["collision_intensity"].reshape(B, N), paths)}

@@ -164,6 +164,7 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
             elif s.methods[name].stochastic and s.cfg.draws > 1:
                 draws = [method_generator(name, k=k, draw=d) for d in range(1, s.cfg.draws)]
                 r["coverage"] = class_coverage(s.task, s.methods[name], ctx, draws, raw[name], row["demo_classes_mean"])
+                r["any_of_n"] = r["coverage"]["anchors"]["any_of_n"]
             if k == max(s.cfg.eval.ks):
                 examples[name] = raw[name]["waypoints"][: s.cfg.examples]
         row["methods"][name] = r

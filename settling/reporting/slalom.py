@@ -57,6 +57,17 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
                       "|---|---|---|---|---|---|"]
             lines += [f"| {labels[n]} | {d['starts']} | {row['methods'][n]['validity']:.3f} | {d['oracle_validity']:.3f} | "
                       f"{d['valid_starts_mean']:.3f} | {d['valid_classes_mean']:.2f} |" for n, d in multi.items()]
+        anchors = {n: (r.get("multistart") or r.get("coverage") or {}).get("anchors") for n, r in row["methods"].items()
+                   if "n/a" not in r}
+        anchors = {n: a for n, a in anchors.items() if a}
+        if anchors:
+            lines += ["", "The planning anchors' metrics over N samples per context (a multi-start method's starts, "
+                      "before its selection; a sampler's repeated draws): solved when any sample is valid, the share "
+                      "of valid samples, the share of waypoints in collision, and the waypoint variance (diversity).", "",
+                      "| Method | N | Any of N valid | Valid samples | Collision intensity | Waypoint variance |",
+                      "|---|---|---|---|---|---|"]
+            lines += [f"| {labels[n]} | {a['n']} | {a['any_of_n']:.3f} | {a['free_fraction']:.3f} | "
+                      f"{a['collision_intensity']:.4f} | {a['waypoint_variance']:.4f} |" for n, a in anchors.items()]
         rep.section(f"Slalom K = {k}", lines)
     ks = list(metrics["per_k"])
     names = list(metrics["per_k"][ks[0]]["methods"])
