@@ -19,6 +19,7 @@ defaults:
   - /model@models.ibc.model: ibc
   - /model@models.ibc_set.model: ibc
   - /model@models.flow_set.model: flow
+  - /model@models.potential_set.model: potential_diffusion
   - /method@methods.mse: mse
   - /method@methods.mdn_best: mdn_best
   - /method@methods.mdn_sample: mdn_sample
@@ -33,6 +34,8 @@ defaults:
   - /method@methods.ddpm_set: ddpm_set
   - /method@methods.ibc_set: ibc_set
   - /method@methods.flow_set: flow_set
+  - /method@methods.potential_set: potential_set
+  - /method@methods.ddpm_set_guided: ddpm_set_guided
   - /method@methods.ddpm_set_best_x8: ddpm_set_best_x8
   - /method@methods.settle_mse_set_comp: settle_mse_set_comp
   - /method@methods.settle_mdn_set_comp_x4: settle_mdn_set_comp_x4
@@ -72,3 +75,4 @@ models:          # each model's sizes (configs/model/) and training (settling.le
   ibc: {model: {near_fraction: 0.25}, trainer: {steps: 2000, batch_size: 128}}
   ibc_set: {model: {near_fraction: 0.25, encoder: set}, trainer: {steps: 2000, batch_size: 128}}
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  potential_set: {trainer: {steps: 8000}}

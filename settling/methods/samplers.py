@@ -71,6 +71,39 @@ class Sample(ModelMethod):
             return self.output(*self.model.sample(contexts, generator, **self.sample_kw))
 
 
+class GuidedSample(Sample):
+    """A DDPM draw guided by a learned energy in its last denoising steps (Motion Planning Diffusion's cost
+    guidance, Carvalho et al.): each of the last ``guide_last`` posterior means moves by
+    -guide_scale * beta_t * grad_z E(state(z), c), E the ``constraint`` (the learned critic)."""
+
+    def __init__(self, space, model, constraint, *, guide_scale: float = 1.0, guide_last: int = 5, **sample_kw):
+        super().__init__(space, model, **sample_kw)
+        if not hasattr(model, "timesteps"):
+            raise ConfigError(f"a GuidedSample method needs a DDPM, got {type(model).__name__}")
+        if not guide_scale >= 0 or not (isinstance(guide_last, int) and guide_last >= 0):
+            raise ConfigError(f"guide_scale must be >= 0 and guide_last an integer >= 0, got {guide_scale!r}, {guide_last!r}")
+        self.constraint, self.guide_scale, self.guide_last = constraint, float(guide_scale), guide_last
+
+    def variant(self, **knobs) -> "GuidedSample":
+        return GuidedSample(self.space, self.model, self.constraint, guide_scale=self.guide_scale,
+                            guide_last=self.guide_last, **{**self.sample_kw, **knobs})
+
+    def __call__(self, contexts, generator=None) -> MethodOutput:
+        calls = {"n": 0}
+
+        def guide(z):
+            with torch.enable_grad():
+                z = z.detach().requires_grad_(True)
+                e = self.constraint(self.model.full_state(z), contexts).sum()
+                calls["n"] += 1
+                return torch.autograd.grad(e, z)[0].to(z.dtype)
+
+        with torch.no_grad():
+            states, evals = self.model.sample(contexts, generator, guide=guide, guide_scale=self.guide_scale,
+                                              guide_last=self.guide_last, **self.sample_kw)
+        return self.output(states, evals + calls["n"], grad_evals=calls["n"])
+
+
 class IBCSample(ModelMethod):
     """Implicit BC: ``samples`` uniform draws refined by Langevin (``inference='langevin'``) or by
     derivative-free resampling (``'dfo'``), the lowest-energy one kept."""

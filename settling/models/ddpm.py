@@ -66,8 +66,12 @@ class DDPM(FreeStateModel):
         return sorted({int(round(float(x))) for x in torch.linspace(1, self.T, steps)}, reverse=True)
 
     @torch.no_grad()
-    def sample(self, context, generator: torch.Generator, steps: int | None = None):
-        """Ancestral sampling over ``timesteps(steps)``; returns (states, network evaluations per context)."""
+    def sample(self, context, generator: torch.Generator, steps: int | None = None, guide=None,
+               guide_scale: float = 0.0, guide_last: int = 0):
+        """Ancestral sampling over ``timesteps(steps)``; returns (states, network evaluations per context).
+
+        ``guide(z) -> d cost / d z`` (standardised coordinates) guides the last ``guide_last`` denoising steps
+        as Motion Planning Diffusion does: the posterior mean moves by -guide_scale * beta_t * guide(mean)."""
         h = self.feats(context)
         ts = self.timesteps(steps)
         z = torch.randn(h.shape[0], self.n_free, generator=generator)
@@ -78,6 +82,8 @@ class DDPM(FreeStateModel):
             beta = self.beta[t - 1] if t_prev == t - 1 else (1 - ab / ab_prev).clamp(max=0.999)
             tt = torch.full((h.shape[0],), t, dtype=torch.long)
             mean = (z - beta / (1 - ab).sqrt() * self.eps(z, tt, h)) / (1 - beta).sqrt()
+            if guide is not None and i >= len(ts) - guide_last:
+                mean = mean - guide_scale * beta * guide(mean)
             if t_prev > 0:
                 var = beta * (1 - ab_prev) / (1 - ab)                     # the posterior variance
                 z = mean + var.sqrt() * torch.randn(z.shape, generator=generator)
