@@ -98,3 +98,43 @@ def test_both_peers_train_and_run_through_the_slalom_experiment(compose_cfg, tmp
     assert rows["potential_set"]["net_evals_per_context"] == 10
     assert rows["ddpm_set_guided"]["grad_evals_per_context"] == 5 and rows["ddpm_set_guided"]["net_evals_per_context"] == 15
     assert set(m["training"]) == {"potential_set", "ddpm_set", "comp_critic", "mdn_set"}
+
+
+def _ibc(**kw):
+    from settling.models.ibc import IBCEnergy
+    torch.manual_seed(0)
+    return IBCEnergy(**TASK.model_kwargs(), hidden=8, depth=1, encoder="set", **kw)
+
+
+def test_ibc_released_langevin_step_is_clipped_and_polynomial():
+    """With no noise, each step is z - clip(step_t 0.5 dE/dz, +-0.1 x half the box), step_t = 1e-1 -> 1e-5."""
+    m = _ibc(langevin="ibc")
+    m.lo.fill_(-3.0)
+    m.hi.fill_(3.0)
+    bowl = lambda z, feats: 50.0 * z.pow(2).sum(-1)                          # noqa: E731  dE/dz = 100 z
+    m.energy = bowl
+    z0 = torch.full((2, 1, m.n_free), 2.0)
+    z1 = m.langevin(z0, None, steps=1, step_size=None, noise=0.0, generator=torch.Generator())
+    assert torch.allclose(z1, z0 - 0.3)                     # 0.1 x 0.5 x 100 x 2 = 10, clipped to 0.1 x 3
+    small = torch.full((2, 1, m.n_free), 1e-3)
+    z3 = m.langevin(small, None, steps=3, step_size=None, noise=0.0, generator=torch.Generator())
+    expect = small.clone()
+    for i in range(3):
+        step = (1e-1 - 1e-5) * (1 - i / 2) ** 2 + 1e-5
+        expect = expect - step * 0.5 * 100 * expect
+    assert torch.allclose(z3, expect)
+
+
+def test_ibc_gradient_penalty_is_zero_below_its_margin_and_counted_above():
+    from types import SimpleNamespace
+    m = _ibc(grad_margin=1e6, negatives=4, langevin_fraction=0.0)
+    ctx = _ctx(seeds=range(8))
+    states = torch.randn(8, TASK.space.dim, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    m.set_normaliser(states)
+    batch = SimpleNamespace(features=ctx.features().float(), states=states)
+    loss_far, logs_far = m.loss(batch, torch.Generator().manual_seed(1))
+    assert logs_far["grad_penalty"] == 0.0
+    m.grad_margin = 0.0                                      # every counter-example's |dE/dz|_inf is above 0
+    loss, logs = m.loss(batch, torch.Generator().manual_seed(1))
+    assert logs["grad_penalty"] > 0
+    assert float(loss.detach()) == pytest.approx(float(loss_far.detach()) + logs["grad_penalty"], rel=1e-5)

@@ -13,3 +13,5 @@ langevin_step_size: 0.01
 langevin_noise: 0.1
 near_fraction: 0.0        # ... and this share the positive + N(0, near_sigma^2) (standardised)
 near_sigma: 0.1
+langevin: linear          # the Langevin of training and inference: linear (this project's) or ibc (the released recipe)
+grad_margin: null         # IBC's gradient penalty at the counter-examples (null: off)
