@@ -23,6 +23,7 @@ from settling.models.ddpm import DDPM
 from settling.models.flow import FlowMatching
 from settling.models.ibc import IBCEnergy
 from settling.models.mdn import MDN
+from settling.models.potential import PotentialDiffusion
 from settling.models.proposal import MLPProposal
 from settling.operator import OperatorConfig
 from settling.tasks.geometric.task import GeometricConfig, GeometricTask
@@ -53,7 +54,10 @@ def components(task):
         sets = dict(encoder="set", encoder_width=8, **small)
         models.update({"mse_set": MLPProposal(**sets), "mdn_set": MDN(components=2, **sets),
                        "ddpm_set": DDPM(diffusion_steps=50, **sets), "ibc_set": IBCEnergy(**sets),
-                       "flow_set": FlowMatching(**sets), "comp_critic": CompositionalCritic(**small)})
+                       "flow_set": FlowMatching(**sets), "comp_critic": CompositionalCritic(**small),
+                       "ibc_langevin_set": IBCEnergy(langevin="ibc", grad_margin=1.0, **sets),
+                       "ibc_dfo_set": IBCEnergy(**sets),
+                       "potential_set": PotentialDiffusion(diffusion_steps=50, prior_hidden=8, **small)})
     n_features = kw["features"]["dim"]
     demos = models["mse"](torch.zeros(6, n_features, dtype=torch.float64)).double() \
         + 0.1 * torch.randn(6, models["mse"].state_dim, dtype=torch.float64)

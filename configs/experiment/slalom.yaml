@@ -18,8 +18,8 @@ defaults:
   - /model@models.ddpm_set.model: ddpm
   - /model@models.ibc.model: ibc
   - /model@models.ibc_set.model: ibc
-  - /model@models.ibc_set_langevin.model: ibc
-  - /model@models.ibc_set_dfo.model: ibc
+  - /model@models.ibc_langevin_set.model: ibc
+  - /model@models.ibc_dfo_set.model: ibc
   - /model@models.flow_set.model: flow
   - /model@models.potential_set.model: potential_diffusion
   - /method@methods.mse: mse
@@ -35,8 +35,8 @@ defaults:
   - /method@methods.mdn_set_sample: mdn_set_sample
   - /method@methods.ddpm_set: ddpm_set
   - /method@methods.ibc_set: ibc_set
-  - /method@methods.ibc_set_langevin: ibc_set_langevin
-  - /method@methods.ibc_set_dfo: ibc_set_dfo
+  - /method@methods.ibc_langevin_set: ibc_langevin_set
+  - /method@methods.ibc_dfo_set: ibc_dfo_set
   - /method@methods.flow_set: flow_set
   - /method@methods.potential_set: potential_set
   - /method@methods.ddpm_set_guided: ddpm_set_guided
@@ -80,11 +80,11 @@ models:          # each model's sizes (configs/model/) and training (settling.le
   ibc_set: {model: {near_fraction: 0.25, encoder: set}, trainer: {steps: 2000, batch_size: 128}}
   # IBC's released recipes: 8 counter-examples, all made by 100 steps of its Langevin, with its gradient
   # penalty (margin 1); and 256 uniform counter-examples for its derivative-free inference. Batch 512, lr 1e-3.
-  ibc_set_langevin:
+  ibc_langevin_set:
     model: {encoder: set, negatives: 8, langevin_fraction: 1.0, langevin_steps: 100, langevin_noise: 1.0,
             langevin: ibc, grad_margin: 1.0, box_pad: 0.05}
     trainer: {steps: 2000, batch_size: 512, lr: 1.0e-3}
-  ibc_set_dfo:
+  ibc_dfo_set:
     model: {encoder: set, negatives: 256, langevin_fraction: 0.0, box_pad: 0.05}
     trainer: {steps: 2000, batch_size: 512, lr: 1.0e-3}
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}

@@ -2,7 +2,7 @@
 # candidates, 100 Langevin steps (polynomial step 1e-1 -> 1e-5, step clip, unit noise), the lowest energy kept.
 _target_: settling.methods.samplers.IBCSample
 label: IBC (set), released Langevin recipe
-model: ibc_set_langevin
+model: ibc_langevin_set
 inference: langevin
 samples: 512
 langevin_steps: 100

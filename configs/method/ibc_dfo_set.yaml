@@ -2,7 +2,7 @@
 # resampling by energy plus shrinking noise (0.33, halved each round), the lowest energy kept.
 _target_: settling.methods.samplers.IBCSample
 label: IBC (set), released DFO recipe
-model: ibc_set_dfo
+model: ibc_dfo_set
 inference: dfo
 samples: 16384
 dfo_iters: 3
