@@ -138,3 +138,21 @@ def test_ibc_gradient_penalty_is_zero_below_its_margin_and_counted_above():
     loss, logs = m.loss(batch, torch.Generator().manual_seed(1))
     assert logs["grad_penalty"] > 0
     assert float(loss.detach()) == pytest.approx(float(loss_far.detach()) + logs["grad_penalty"], rel=1e-5)
+
+
+def test_denoising_diagnosis_traces_each_chain(compose_cfg, tmp_path):
+    from test_slalom_robustness import TINY
+
+    from settling.harness import evaluate
+    cfg = compose_cfg("eval", [*TINY, f"task.data.cache_dir={tmp_path / 'cache'}", "run=[ddpm_set]",
+                               "models.ddpm_set.model.diffusion_steps=20", "models.ddpm_set.trainer.steps=10",
+                               "models.ddpm_set.trainer.tensorboard=false", "methods.ddpm_set.steps=10",
+                               "denoising_diagnosis=[ddpm_set]", "denoising_steps=[5,20,50]"])
+    d = evaluate(cfg, tmp_path / "run")["denoising"]["ddpm_set"]
+    assert set(d["trace"]) == {"5", "20"}                                  # 50 > the model's 20 diffusion steps
+    for n, rows in d["trace"].items():
+        assert len(rows) == int(n) + 1 and rows[0]["t"] == 20 and rows[-1]["t"] == 0
+        assert rows[-1]["x0_hat_validity"] == rows[-1]["z_t_validity"]     # at t = 0 both are the sample
+    assert len(d["eps_mse_by_t"]) == 10 and d["eps_mse_by_t"][-1]["t_to"] == 20
+    with pytest.raises(Exception, match="denoising_diagnosis"):
+        evaluate(compose_cfg("eval", [*TINY, "run=[ddpm_set]", "denoising_diagnosis=[mse_set]"]), tmp_path / "bad")

@@ -59,8 +59,8 @@ runner: settling.experiments.slalom
 # defined for any K): the baselines, then Settling on the compositional critic (single start, the paper's
 # form, and multi-start), then the same starts on the analytic energy (the ceiling).
 # experiment=slalom_full adds the flat-MLP versions of the baselines and of Settling.
-run: [mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_set_best_x8, flow_set, ibc_set, settle_mse_set_comp,
-      settle_mdn_set_comp_x8, settle_mdn_set_comp_x16, settle_ddpm_set_comp_x4, settle_mse_set_analytic,
+run: [mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_set_best_x8, ddpm_set_guided, potential_set, flow_set,
+      ibc_set, settle_mse_set_comp_conv, settle_mdn_set_comp_conv, settle_mdn_set_comp_x16, settle_mse_set_analytic,
       settle_mdn_set_analytic_x8]
 models:          # each model's sizes (configs/model/) and training (settling.learning.loop.TrainerConfig)
   mse: {model: {hidden: 128, depth: 3}, trainer: {steps: 5000}}
@@ -69,9 +69,11 @@ models:          # each model's sizes (configs/model/) and training (settling.le
     model: {hidden: 256, depth: 3}
     trainer: {steps: 15000}
     mining: {method: settle_mse_critic, every: 500, contexts: 2048, slot: random}
-  comp_critic:
+  comp_critic:   # the margin loss + a denoising score-matching term (its basins), negatives mined where the 4-start
+                 # converged runs end (chosen over 4 trials on validation seeds: docs/slalom.md)
+    model: {dsm_weight: 0.3, dsm_sigmas: [0.05]}
     trainer: {steps: 4000, batch_size: 128}
-    mining: {method: settle_mdn_set_comp_x4, every: 1000, contexts: 256, slot: random}
+    mining: {method: settle_mdn_set_comp_x4_conv, every: 500, contexts: 256, slot: random}
   mdn: {model: {components: 8, hidden: 128, depth: 3}, trainer: {steps: 8000}}
   mdn_set: {model: {components: 8, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}
   ddpm: {model: {diffusion_steps: 200, hidden: 256, depth: 3}, trainer: {steps: 15000}}

@@ -83,3 +83,31 @@ def multistart_diagnostics(task, raw: dict, ctx) -> dict:
     return {"starts": N, "oracle_validity": float(valid.any(1).double().mean()),
             "valid_starts_mean": float(valid.double().mean()), "valid_classes_mean": float(sum(distinct) / B),
             "anchors": anchors_metrics(valid, sc["collision_intensity"].reshape(B, N), paths)}
+
+
+def denoising_trace(task, model, ctx, generator, steps) -> list[dict]:
+    """Along one DDPM chain of ``steps`` denoising steps: the validity of the state predicted for t = 0 from
+    z_t and of z_t itself, and the final sample's. If the prediction is valid more often mid-chain than the
+    final sample, the last steps lose it."""
+    trace = []
+    final, _ = model.sample(ctx, generator, steps=steps, trace=trace)
+    rows = []
+    for t, x0_hat, zt in trace + [(0, final, final)]:
+        valid = {n: task.score(MethodOutput(task.space.decode(x.double()), nonfinite_rows(x)), ctx)["valid"]
+                 for n, x in (("x0_hat", x0_hat), ("z_t", zt))}
+        rows.append({"t": int(t), "x0_hat_validity": float(valid["x0_hat"].double().mean()),
+                     "z_t_validity": float(valid["z_t"].double().mean())})
+    return rows
+
+
+def denoising_diagnosis(task, methods: dict, ctx, steps_list, heldout, generator_of) -> dict:
+    """For each DDPM sampling method: ``denoising_trace`` at each number of denoising steps in ``steps_list``
+    (up to the model's diffusion steps), and its held-out epsilon error along t."""
+    out = {}
+    for name, method in methods.items():
+        model = method.model
+        out[name] = {"trace": {str(n): denoising_trace(task, model, ctx, generator_of(name), n)
+                               for n in steps_list if n <= model.T},
+                     "eps_mse_by_t": model.eps_error_by_t(heldout)}
+    return out
+

@@ -24,7 +24,8 @@ import torch
 from settling.alignment.terms import descent_lemma, term_alignment
 from settling.components import Components
 from settling.errors import ConfigError, require
-from settling.experiments.analysis import class_coverage, multistart_diagnostics, validity_along_run
+from settling.experiments.analysis import (class_coverage, denoising_diagnosis, multistart_diagnostics,
+                                           validity_along_run)
 from settling.harness import RunConfig, cost, method_generator, run_methods
 from settling.learning.train import ModelSpec
 from settling.logs import get_logger
@@ -85,6 +86,8 @@ class SlalomExperimentConfig(RunConfig):
     sweep_contexts: int = 200        # contexts of K = sensitivity_k the compute and steps sweeps run on
     steps_sweep: List[int] = field(default_factory=lambda: [12, 25, 50, 100, 200, 400])   # validity against steps
     compute_sweep: ComputeSweep = field(default_factory=ComputeSweep)
+    denoising_diagnosis: List[str] = field(default_factory=list)   # DDPM methods of run traced along their chain
+    denoising_steps: List[int] = field(default_factory=lambda: [10, 50, 200])   # ... at these denoising steps
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
     def __post_init__(self):
@@ -106,6 +109,10 @@ class SlalomExperimentConfig(RunConfig):
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
         require(len(self.steps_sweep) > 0 and all(isinstance(n, int) and n >= 1 for n in self.steps_sweep),
                 "steps_sweep", "a non-empty list of integers >= 1", list(self.steps_sweep))
+        bad = [n for n in self.denoising_diagnosis if n not in self.run]
+        require(not bad, "denoising_diagnosis", f"methods of run {list(self.run)}", bad)
+        require(all(isinstance(n, int) and n >= 1 for n in self.denoising_steps), "denoising_steps",
+                "a list of integers >= 1", list(self.denoising_steps))
         require(self.models_dir is None or not Path(self.models_dir).expanduser().exists()
                 or Path(self.models_dir).expanduser().is_dir(), "models_dir", "a directory (or a path to create)",
                 self.models_dir)
@@ -287,6 +294,12 @@ def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
     t1 = time.perf_counter()
     metrics["alignment"] = {name: measure_settling(s, name) for name in s.learned_settlers()}
     timing["alignment_s"] = time.perf_counter() - t1
+    if cfg.denoising_diagnosis:
+        ctx, _ = s.contexts(cfg.sensitivity_k)
+        metrics["denoising"] = denoising_diagnosis(
+            s.task, {n: s.methods[n] for n in cfg.denoising_diagnosis}, ctx[torch.arange(min(cfg.sweep_contexts, len(ctx)))],
+            cfg.denoising_steps, s.task.training_data("demonstrations")[1],
+            lambda n: method_generator(n, k=cfg.sensitivity_k))
     timing["evaluation_s"] = time.perf_counter() - t_eval
     rep = Reporter(out_dir, cfg)
     slalom_report.report(rep, metrics, s.labels, cfg)

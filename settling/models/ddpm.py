@@ -56,6 +56,21 @@ class DDPM(FreeStateModel):
             b = heldout.everything()
             return {"eps_mse": float(self.eps_loss(b.features, self.to_z(b.states), torch.Generator().manual_seed(0)))}
 
+    def eps_error_by_t(self, heldout, buckets: int = 10) -> list[dict]:
+        """The held-out epsilon-MSE in ``buckets`` equal ranges of t (where along the chain the model errs)."""
+        b = heldout.everything()
+        feats, z0 = self.encode(b.features), self.to_z(b.states)
+        gen, out = torch.Generator().manual_seed(0), []
+        edges = torch.linspace(1, self.T + 1, buckets + 1).long()
+        with torch.no_grad():
+            for lo, hi in zip(edges[:-1].tolist(), edges[1:].tolist()):
+                t = torch.randint(lo, max(hi, lo + 1), (z0.shape[0],), generator=gen)
+                noise = torch.randn(z0.shape, generator=gen)
+                ab = self.alpha_bar[t][:, None]
+                err = (self.eps(ab.sqrt() * z0 + (1 - ab).sqrt() * noise, t, feats) - noise).pow(2).sum(1).mean()
+                out.append({"t_from": lo, "t_to": hi - 1, "eps_mse": float(err)})
+        return out
+
     def timesteps(self, steps: int | None = None) -> list[int]:
         """The denoising timesteps, descending: all T, or ``steps`` of them spread evenly over 1..T
         (respacing, Nichol & Dhariwal 2021: the same model, fewer network evaluations)."""
@@ -67,11 +82,12 @@ class DDPM(FreeStateModel):
 
     @torch.no_grad()
     def sample(self, context, generator: torch.Generator, steps: int | None = None, guide=None,
-               guide_scale: float = 0.0, guide_last: int = 0):
+               guide_scale: float = 0.0, guide_last: int = 0, trace: list | None = None):
         """Ancestral sampling over ``timesteps(steps)``; returns (states, network evaluations per context).
 
         ``guide(z) -> d cost / d z`` (standardised coordinates) guides the last ``guide_last`` denoising steps
-        as Motion Planning Diffusion does: the posterior mean moves by -guide_scale * beta_t * guide(mean)."""
+        as Motion Planning Diffusion does: the posterior mean moves by -guide_scale * beta_t * guide(mean).
+        ``trace`` (a list) receives (t, the state predicted for t = 0 from z_t, the state z_t) at every step."""
         h = self.feats(context)
         ts = self.timesteps(steps)
         z = torch.randn(h.shape[0], self.n_free, generator=generator)
@@ -81,7 +97,10 @@ class DDPM(FreeStateModel):
             # consecutive steps use the schedule's own beta_t (computed in float64), as the full sampler always did
             beta = self.beta[t - 1] if t_prev == t - 1 else (1 - ab / ab_prev).clamp(max=0.999)
             tt = torch.full((h.shape[0],), t, dtype=torch.long)
-            mean = (z - beta / (1 - ab).sqrt() * self.eps(z, tt, h)) / (1 - beta).sqrt()
+            eps = self.eps(z, tt, h)
+            if trace is not None:
+                trace.append((t, self.full_state((z - (1 - ab).sqrt() * eps) / ab.sqrt()), self.full_state(z)))
+            mean = (z - beta / (1 - ab).sqrt() * eps) / (1 - beta).sqrt()
             if guide is not None and i >= len(ts) - guide_last:
                 mean = mean - guide_scale * beta * guide(mean)
             if t_prev > 0:

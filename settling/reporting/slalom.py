@@ -106,6 +106,16 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
                     lines)
     for name, a in metrics.get("alignment", {}).items():
         rep.section(f"Lemma 2 and the alignment by term of {labels[name]} (K = {cfg.sensitivity_k})", alignment_lines(a))
+    for name, d in (metrics.get("denoising") or {}).items():
+        lines = ["Along one chain per context: the share of contexts whose predicted x0 (from z_t) is valid, "
+                 "and whose z_t itself is; the last row (t = 0) is the sample.", ""]
+        for n, rows in d["trace"].items():
+            picks = [r for i, r in enumerate(rows) if i % max(1, len(rows) // 10) == 0 or i == len(rows) - 1]
+            lines += [f"{n} denoising steps: " + ", ".join(f"t={r['t']}: {r['x0_hat_validity']:.3f} "
+                                                           f"({r['z_t_validity']:.3f})" for r in picks), ""]
+        lines.append("Held-out epsilon-MSE by t: " + ", ".join(f"{r['t_from']}-{r['t_to']}: {r['eps_mse']:.3f}"
+                                                             for r in d["eps_mse_by_t"]))
+        rep.section(f"Denoising diagnosis of {labels[name]} (K = {cfg.sensitivity_k})", lines)
     curves(rep, metrics, labels)
     lines = ["| Model | Steps | Seconds | Held-out | Reused |", "|---|---|---|---|---|"]
     for m, t in metrics["training"].items():
