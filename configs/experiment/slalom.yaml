@@ -35,11 +35,11 @@ defaults:
   - /method@methods.mdn_set_sample: mdn_set_sample
   - /method@methods.ddpm_set: ddpm_set
   - /method@methods.ibc_set: ibc_set
-  - /method@methods.ibc_langevin_set: ibc_langevin_set
-  - /method@methods.ibc_dfo_set: ibc_dfo_set
+  - /method@methods.ibc_langevin: ibc_langevin
+  - /method@methods.ibc_dfo: ibc_dfo
   - /method@methods.flow_set: flow_set
-  - /method@methods.potential_set: potential_set
-  - /method@methods.ddpm_set_guided: ddpm_set_guided
+  - /method@methods.potential_diffusion: potential_diffusion
+  - /method@methods.ddpm_guided: ddpm_guided
   - /method@methods.ddpm_set_best_x8: ddpm_set_best_x8
   - /method@methods.settle_mse_set_comp: settle_mse_set_comp
   - /method@methods.settle_mdn_set_comp_x4: settle_mdn_set_comp_x4
@@ -59,7 +59,7 @@ runner: settling.experiments.slalom
 # defined for any K): the baselines, then Settling on the compositional critic (single start, the paper's
 # form, and multi-start), then the same starts on the analytic energy (the ceiling).
 # experiment=slalom_full adds the flat-MLP versions of the baselines and of Settling.
-run: [mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_set_best_x8, ddpm_set_guided, potential_set, flow_set,
+run: [mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_set_best_x8, ddpm_guided, potential_diffusion, flow_set,
       ibc_set, settle_mse_set_comp_conv, settle_mdn_set_comp_conv, settle_mdn_set_comp_x16, settle_mse_set_analytic,
       settle_mdn_set_analytic_x8]
 models:          # each model's sizes (configs/model/) and training (settling.learning.loop.TrainerConfig)

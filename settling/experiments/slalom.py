@@ -30,7 +30,7 @@ from settling.harness import RunConfig, cost, method_generator, run_methods
 from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep
-from settling.methods.build import components_needed, label
+from settling.methods.build import components_needed, label, trials
 from settling.methods.settling import MultiStartSettling, Settling, is_learned
 from settling.operator import OperatorConfig
 from settling.reporting import slalom as slalom_report
@@ -164,6 +164,7 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
     t1 = time.perf_counter()
     rows, raw = run_methods(s.task, s.methods, ctx, generator=lambda name: method_generator(name, k=k))
     for name, r in rows.items():
+        r["trials"] = trials(s.cfg.methods[name])
         if "n/a" not in r:
             if "all_paths" in raw[name]["info"]:            # a multi-start method: its starts are its draws
                 r["multistart"] = multistart_diagnostics(s.task, raw[name], ctx)

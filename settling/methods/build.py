@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 from settling.errors import ConfigError
 
 COMPONENT_KEYS = ("model", "proposal", "constraint")   # spec keys whose values name components
-META_KEYS = ("_target_", "label")
+META_KEYS = ("_target_", "label", "trials")   # what the report reads; not passed to the class
 
 
 def plain(spec) -> dict:
@@ -105,3 +105,9 @@ def build_method(spec, components: Mapping[str, object], space, operator, key: s
 
 def label(name: str, spec) -> str:
     return plain(spec).get("label", name)
+
+
+def trials(spec):
+    """How many configs of the method (its learned models and settings) were tried on validation seeds before
+    this one was chosen (null: not stated)."""
+    return plain(spec).get("trials")

@@ -36,20 +36,23 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
     for k, row in metrics["per_k"].items():
         lines = [f"{row['contexts']} contexts (seeds {row['first_seed']}..), {row['demo_classes_mean']:.1f} valid demonstration "
                  f"classes per context, shortest demonstration median length {row['shortest_demo_length_median']:.3f}.", "",
-                 "| Method | Valid | Wilson 95% | Length / shortest (median, p90) | Within 5% | Smoothness | "
-                 "Classes over draws | Net evals / ctx | Grad evals / ctx | ms / ctx |",
-                 "|---|---|---|---|---|---|---|---|---|---|"]
+                 "| Method | Valid | Wilson 95% | Any of N | Length / shortest (median, p90) | Within 5% | Smoothness | "
+                 "Classes over draws | Net evals / ctx | Grad evals / ctx | ms / ctx | Trials |",
+                 "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, r in row["methods"].items():
             if "n/a" in r:
-                lines.append(f"| {labels[name]} | n/a: {r['n/a']} |" + " |" * 9)
+                lines.append(f"| {labels[name]} | n/a: {r['n/a']} |" + " |" * 10 + f" {r.get('trials') or ''} |")
                 continue
             cov = r.get("coverage")
             lr = r["length_ratio_valid"]
-            lines.append(f"| {labels[name]} | {r['valid']}/{r['n']} | [{r['wilson95'][0]:.3f}, {r['wilson95'][1]:.3f}] | "
+            anchors = (r.get("multistart") or cov or {}).get("anchors")
+            any_n = "" if anchors is None else f"{anchors['any_of_n']:.3f} (N = {anchors['n']})"
+            lines.append(f"| {labels[name]} | {r['valid']}/{r['n']} | [{r['wilson95'][0]:.3f}, {r['wilson95'][1]:.3f}] | {any_n} | "
                          f"{fmt(lr['p50'])}, {fmt(lr['p90'])} | {fmt(r['length_within_5pct'], '.2f')} | "
                          f"{fmt(r['smoothness_valid_mean'], '.2e')} | "
                          f"{'' if cov is None else format(cov['classes_mean'], '.2f') + ' of ' + format(cov['demo_classes_mean'], '.1f')} | "
-                         f"{r['net_evals_per_context']:.0f} | {r['grad_evals_per_context']:.0f} | {r['timing']['wall_ms_per_context']:.3f} |")
+                         f"{r['net_evals_per_context']:.0f} | {r['grad_evals_per_context']:.0f} | {r['timing']['wall_ms_per_context']:.3f} | "
+                         f"{r.get('trials') or ''} |")
         multi = {n: r["multistart"] for n, r in row["methods"].items() if "multistart" in r}
         if multi:
             lines += ["", "Multi-start: the selected start against an oracle that may take any valid start.", "",
