@@ -282,3 +282,17 @@ def test_alignment_figure_counts_the_steps_below_the_diagonal():
     # steps 0-2 have delta < 1; their bounds 2(1-d)/(L(1+d)^2) are ~1.4, ~0.016 and ~1.7 against the applied 0.1
     assert fig.axes[3].get_title().startswith("2 of 3 steps with delta_cal < 1 lie below the diagonal")
     plt.close(fig)
+
+
+def test_validity_against_steps_marks_the_converged_run():
+    from settling.tasks.slalom import plots as slalom_plots
+    rows = {"a": [{"steps": 12, "validity": 0.9}, {"steps": 100, "validity": 0.92},
+                  {"steps": "converged", "validity": 0.93, "steps_used": {"p50": 150.0, "max": 2000}}],
+            "b": [{"steps": 12, "validity": 0.5}, {"steps": 100, "validity": 0.4}]}
+    fig = slalom_plots.validity_vs_steps(rows, {"a": ("method A",), "b": ("method B",)}, 6)
+    ax = fig.axes[0]
+    stars = [ln for ln in ax.get_lines() if ln.get_marker() == "*"]
+    assert len(stars) == 1 and stars[0].get_ydata()[0] == 0.93 and stars[0].get_xdata()[0] > 100
+    assert [t.get_text() for t in ax.texts] == ["150 steps (median)"]
+    assert ax.get_ylabel() == "validity at K = 6"
+    plt.close(fig)

@@ -75,6 +75,9 @@ FIGURE_INDEX: dict[str, tuple[str | None, str, str]] = {
     "validity_vs_compute": (None, "validity against network evaluations per context at K = sensitivity_k; the "
                                   "compute sweep (steps, starts, denoising steps) as curves",
                             "where each curve flattens, and which lies above which at equal compute"),
+    "validity_vs_steps": (None, "validity against the number of settling steps at K = sensitivity_k, and each "
+                                "method run to convergence by its stopping rule (star)",
+                          "whether validity holds or falls as the path settles further: the critic's equilibria"),
     "examples": (None, "each method's path on a few evaluation contexts of the largest K (solid: valid, dashed: invalid)",
                  "where the mean-seeking proposal cuts through obstacles and the settled paths do not"),
     # experiment=bench

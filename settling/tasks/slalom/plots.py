@@ -105,6 +105,35 @@ def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
     return fig
 
 
+def validity_vs_steps(rows_by_method: dict, labels: dict, k: int) -> plt.Figure:
+    """Validity against the number of settling steps (log axis), each method's converged run (its stopping
+    rule) as a separate marker at the right, annotated with the median steps it used."""
+    fig, ax = plt.subplots(figsize=(8, 3.8))
+    xs_all = [r["steps"] for rows in rows_by_method.values() for r in rows if r["steps"] != "converged"]
+    right = max(xs_all) * 2.2 if xs_all else 1.0
+    for i, (name, rows) in enumerate(rows_by_method.items()):
+        fixed = [(r["steps"], r["validity"]) for r in rows if r["steps"] != "converged"]
+        conv = [r for r in rows if r["steps"] == "converged"]
+        colour = f"C{i % 10}"
+        if fixed:
+            ax.plot(*zip(*fixed), marker=MARKERS[i % len(MARKERS)], ms=4, color=colour, label=labels[name][0])
+        for r in conv:
+            used = (r.get("steps_used") or {}).get("p50")
+            ax.plot([right], [r["validity"]], marker="*", ms=11, color=colour, ls="none")
+            if used is not None:
+                ax.annotate(f"{used:.0f} steps (median)", (right, r["validity"]), textcoords="offset points",
+                            xytext=(6, -3), fontsize=7, color=colour)
+    ax.set_xscale("log")
+    ax.axvline(right / 1.5, color="0.7", lw=0.8, ls=":")
+    ax.set_xlabel("settling steps (star: run to convergence by the stopping rule)")
+    ax.set_ylabel(f"validity at K = {k}")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    return fig
+
+
 def draw_slalom(ax, centres, radii, mask, clearance=0.02, title=None) -> None:
     for (cx, cy), r, m in zip(_np(centres), _np(radii), _np(mask)):
         if m > 0:
