@@ -158,11 +158,31 @@ def config_notes(config_dir: str = CONFIG_DIR):
     return notes_for
 
 
-def help_text(cfg) -> str:
-    """The chosen experiment's keys, their values and their one-line descriptions."""
+def group_choices(config_dir: str, config_name: str, overrides) -> list[str]:
+    """'group = choice    # one of ...' for each config group the primary config picks (experiment, task,
+    model, ...), the command line's choice first."""
+    defaults = OmegaConf.to_container(OmegaConf.load(Path(config_dir, f"{config_name}.yaml"))).get("defaults") or []
+    picked = {o.split("=", 1)[0]: o.split("=", 1)[1] for o in overrides if "=" in o}
+    lines = []
+    for entry in defaults:
+        if not isinstance(entry, dict):
+            continue
+        (group, choice), = entry.items()
+        if group.startswith(("/", "override")) or not Path(config_dir, group).is_dir():
+            continue
+        options = sorted(p.stem for p in Path(config_dir, group).glob("*.yaml"))
+        lines.append(f"  {group} = {picked.get(group, choice)}    # one of {', '.join(options)}")
+    return lines
+
+
+def help_text(cfg, groups=()) -> str:
+    """The chosen experiment's keys, their values and their one-line descriptions (after ``groups``, the
+    config groups and their choices)."""
     module = experiment_module(cfg)
-    lines = [(module.__doc__ or "").strip().splitlines()[0], "",
-             "Override any key as key=value. The keys, their values here, and what each one is:", ""]
+    lines = [(module.__doc__ or "").strip().splitlines()[0], ""]
+    if groups:
+        lines += ["Config groups (pick one with group=name):", "", *groups, ""]
+    lines += ["Override any key as key=value. The keys, their values here, and what each one is:", ""]
     lines += describe(module.Config, values=plain(cfg), notes_for=config_notes())
     return "\n".join(lines)
 
@@ -185,7 +205,7 @@ def preflight(config_dir: str, config_name: str, argv=None) -> None:
             cfg = compose(config_name=config_name, overrides=groups)
             cfg = compose(config_name=config_name, overrides=overrides)
         if want_help:
-            print(help_text(cfg))
+            print(help_text(cfg, group_choices(config_dir, config_name, groups)))
             raise SystemExit(0)
         typed(cfg)
     except INPUT_ERRORS as err:  # our own checks name the key in front
