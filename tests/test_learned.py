@@ -580,7 +580,11 @@ def test_tensorboard_holds_the_data_of_training_and_evaluation(trained, cache, c
 
     cfg = compose_cfg("eval", _learned(trained, "tensorboard=true", "contexts.n=5", "heldout.n=5",
                                        "sweep.jitters=[0.08]", "sweep.sigmas=[0.3]"))
-    evaluate(cfg, tmp_path / "eval")
+    m = evaluate(cfg, tmp_path / "eval")
+    # Lemma 2 on the descended energy (every step of 5 paths) and the alignment by region, kept apart
+    d = m["descended"]
+    assert d["lemma"]["steps"] == d["paths"] * d["steps"] == 5 * cfg.operator.steps
+    assert set(d["by_term"]["constraint_vs_barrier"]) == {"colliding", "margin", "free", "active"}
     tags = _event_tags(tmp_path / "eval" / "tb")
     scalars, hists = set(tags["scalars"]), set(tags["histograms"])
     # Sweeps are curves over the swept value; single-point results live in the tables, not as scalars.

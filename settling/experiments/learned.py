@@ -16,6 +16,7 @@ from typing import Any, Dict, List, Optional
 import torch
 
 from settling.alignment import AlignmentRecorder, alignment_report
+from settling.alignment.terms import descent_lemma, term_alignment
 from settling.components import Components
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import require
@@ -30,7 +31,8 @@ from settling.reporting import learned as learned_report
 from settling.reporting.notes import run_notes
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.geometric import plots_learned
-from settling.tasks.geometric.core import NOMINAL_CENTRES, custom_contexts, make_contexts
+from settling.tasks.geometric.core import (CLEARANCE, ENERGY_RADIUS, NOMINAL_CENTRES, RADIUS, clearances, custom_contexts,
+                                          make_contexts)
 from settling.tasks.geometric.task import GeometricConfig, GeometricTask
 
 PROPOSALS, ENERGIES = learned_report.PROPOSALS, learned_report.ENERGIES
@@ -116,6 +118,25 @@ def measure_alignment(cfg, grid: Grid, ctx) -> tuple[dict, dict]:
     return alignment_report(rec, tol=cfg.alignment_tol), rec
 
 
+def measure_descended(grid: Grid, ctx) -> dict:
+    """The two measurements apart, as on slalom: Lemma 2 on the energy learned Settling descends (critic +
+    anchor: delta = 0, eta and L read off each step actually taken, float64), and the critic's gradient
+    against the analytic barrier's on colliding, margin and free states along the same runs."""
+    m = grid.method("mlp", "critic").variant(record=True)
+    out = m(ctx)
+    traj, actx = out.info["stats"].trajectory, out.info["context"]
+    free = grid.space.interior().double()
+    lemma = descent_lemma(m.energy, traj, actx, free=free, clip=m.cfg.clip)
+    states = traj.flatten(0, 1)                                                    # ((T+1) B, D)
+    rep = actx[torch.arange(traj.shape[1]).repeat(traj.shape[0])]
+    clear = clearances(grid.space.decode(states), rep).amin(-1).amin(-1)
+    regions = {"colliding": clear < CLEARANCE, "margin": (clear >= CLEARANCE) & (clear < ENERGY_RADIUS - RADIUS),
+               "free": clear >= ENERGY_RADIUS - RADIUS, "active": clear < ENERGY_RADIUS - RADIUS}
+    by_term = term_alignment({"total": grid.energies["critic"]}, {"total": grid.energies["analytic"]},
+                             {"constraint_vs_barrier": ("total", "total")}, states, rep, free, regions)
+    return {"lemma": lemma, "by_term": by_term, "paths": int(traj.shape[1]), "steps": int(traj.shape[0] - 1)}
+
+
 def draw(cfg, grid, ctx, raw, sampler_raw, rec, metrics, rep, labels) -> None:
     show = ctx[torch.arange(min(6, len(ctx)))]
     rep.figure("grid_trajectories", plots_learned.context_grid(
@@ -168,6 +189,7 @@ def run(cfg: LearnedConfig, out_dir: Path) -> dict:
         timing["sweep_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     metrics["alignment"], rec = measure_alignment(cfg, grid, ctx)
+    metrics["descended"] = measure_descended(grid, ctx)
     timing["alignment_s"] = time.perf_counter() - t0
     rep = Reporter(out_dir, cfg)
     labels = {n: label(n, cfg.methods[n]) for n in cfg.samplers}

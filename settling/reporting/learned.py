@@ -7,6 +7,7 @@ from settling.reporting import paper as paper_report
 from settling.reporting.notes import Note
 from settling.reporting.paper import PAPER_TABLE
 from settling.reporting.reporter import Reporter
+from settling.reporting.slalom import alignment_lines as descended_lines
 
 PROPOSALS = ("mean", "mlp")
 ENERGIES = ("none", "analytic", "critic")
@@ -67,6 +68,9 @@ def report(rep: Reporter, metrics: dict, labels: dict, sweep: bool) -> None:
     if sweep:
         paper_report.sweep(rep, metrics["sweep_learned"])
     rep.section("Gradient alignment (mlp proposal + critic vs analytic energy)", alignment_lines(metrics["alignment"]))
+    if "descended" in metrics:
+        rep.section("Lemma 2 on the energy learned Settling descends, and the critic against the barrier by region",
+                    descended_lines(metrics["descended"]))
     if sweep:
         paper_report.sweep_curves(rep, metrics["sweep_learned"], f"sweep/{GRID_LABELS['mlp.critic']}")
 
