@@ -249,8 +249,8 @@ def test_report_row_counts_and_intervals():
     assert r["length_within_5pct"] == pytest.approx(1 / 7)
 
 
-MODELS = ("mse", "mse_set", "critic", "comp_critic", "mdn", "mdn_set", "ddpm", "ddpm_set", "ibc", "ibc_set",
-          "flow_set")
+MODELS = ("mse", "mse_set", "critic", "comp_critic", "mdn", "mdn_set", "mdn_best_set", "mdn_sample_set", "ddpm",
+          "ddpm_set", "ibc", "ibc_set", "flow_set")
 TINY_OVERRIDES = [
     "experiment=slalom_full", "task.k_max=3", "task.train_ks=[2]", "eval.ks=[2,3]", "sensitivity_k=2",
     "eval.n=6", "task.reference_classes=8",
@@ -260,7 +260,7 @@ TINY_OVERRIDES = [
     "sweep_contexts=4", "compute_sweep.sample_steps=[10,50]", "compute_sweep.starts=[1,2]",
     "compute_sweep.settle_fractions=[0.5,1.0]", "compute_sweep.small=[[1,2]]",
     *[f"models.{m}.trainer.steps=20" for m in ("mse", "critic", "mdn", "ddpm", "mse_set", "mdn_set", "ddpm_set",
-                                               "comp_critic", "flow_set")],
+                                               "mdn_best_set", "mdn_sample_set", "comp_critic", "flow_set")],
     "models.ddpm.model.diffusion_steps=50", "models.ddpm_set.model.diffusion_steps=50",
     "models.ibc.trainer.steps=10", "models.ibc_set.trainer.steps=10",
     "methods.ibc.langevin_steps=3", "methods.ibc.samples=8", "models.ibc.model.negatives=8",

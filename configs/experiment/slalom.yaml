@@ -14,6 +14,8 @@ defaults:
   - /model@models.comp_critic.model: comp_critic
   - /model@models.mdn.model: mdn
   - /model@models.mdn_set.model: mdn
+  - /model@models.mdn_best_set.model: mdn
+  - /model@models.mdn_sample_set.model: mdn
   - /model@models.ddpm.model: ddpm
   - /model@models.ddpm_set.model: ddpm
   - /model@models.ibc.model: ibc
@@ -75,9 +77,12 @@ models:          # each model's sizes (configs/model/) and training (settling.le
     trainer: {steps: 4000, batch_size: 128}
     mining: {method: settle_mdn_set_comp_x4_conv, every: 500, contexts: 256, slot: random}
   mdn: {model: {components: 8, hidden: 128, depth: 3}, trainer: {steps: 8000}}
-  mdn_set: {model: {components: 8, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  mdn_set: {model: {components: 8, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}  # Settling's starts
+  # The baselines' own MDNs, each its rows' winner of 5 trials on validation seeds (docs/slalom.md):
+  mdn_best_set: {model: {components: 16, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  mdn_sample_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
   ddpm: {model: {diffusion_steps: 200, hidden: 256, depth: 3}, trainer: {steps: 15000}}
-  ddpm_set: {model: {diffusion_steps: 200, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 15000}}
+  ddpm_set: {model: {diffusion_steps: 200, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 15000}}  # 3 trials
   ibc: {model: {near_fraction: 0.25}, trainer: {steps: 2000, batch_size: 128}}
   ibc_set: {model: {near_fraction: 0.25, encoder: set}, trainer: {steps: 2000, batch_size: 128}}
   # IBC's released recipes: 8 counter-examples, all made by 100 steps of its Langevin, with its gradient
@@ -89,5 +94,5 @@ models:          # each model's sizes (configs/model/) and training (settling.le
   ibc_dfo_set:
     model: {encoder: set, negatives: 256, langevin_fraction: 0.0, box_pad: 0.05}
     trainer: {steps: 2000, batch_size: 512, lr: 1.0e-3}
-  flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 16000}}  # 4 trials
   potential_set: {trainer: {steps: 8000}}

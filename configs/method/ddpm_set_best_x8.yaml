@@ -3,6 +3,7 @@
 _target_: settling.methods.settling.MultiStartSettling
 label: DDPM (set), best of 8 by the comp. critic
 proposal: ddpm_set
+trials: 3
 constraint: comp_critic
 starts: 8
 sample_steps: 50

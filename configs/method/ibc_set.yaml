@@ -2,6 +2,7 @@
 _target_: settling.methods.samplers.IBCSample
 label: IBC (set)
 model: ibc_set
+trials: 1
 inference: langevin
 samples: 32
 langevin_steps: 30

@@ -1,4 +1,5 @@
 # One draw from the set-encoder MDN.
 _target_: settling.methods.samplers.Sample
 label: MDN, sample (set)
-model: mdn_set
+model: mdn_sample_set  # 256 wide: the winner of 5 trials
+trials: 5

@@ -2,3 +2,4 @@
 _target_: settling.methods.samplers.ProposalOnly
 label: MSE proposal alone (set)
 model: mse_set
+trials: 5              # the default won (every trial 0/200 valid)

@@ -2,4 +2,5 @@
 _target_: settling.methods.samplers.Sample
 label: potential-based diffusion (per-obstacle potentials)
 model: potential_set
+trials: 1              # defaults only: the other trials did not finish
 steps: 50              # denoising steps (null: the whole chain)

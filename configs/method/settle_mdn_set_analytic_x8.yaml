@@ -4,6 +4,7 @@ _target_: settling.methods.settling.MultiStartSettling
 label: analytic Settling (8 MDN-set starts + analytic energy)
 proposal: mdn_set
 constraint: analytic
+trials: 1              # the proposal's defaults; the energy is known
 starts: 8
 operator:
   sigma: 0.0

@@ -7,6 +7,7 @@ _target_: settling.methods.settling.MultiStartSettling
 label: learned Settling (16 MDN-set starts x 12 steps + comp. critic)
 proposal: mdn_set
 constraint: comp_critic
+trials: 5              # the critic's: 5 configs on validation seeds
 starts: 16
 operator:
   lr: 0.002

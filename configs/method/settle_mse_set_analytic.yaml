@@ -3,3 +3,4 @@ _target_: settling.methods.settling.Settling
 label: analytic Settling (MSE set + analytic energy)
 proposal: mse_set
 constraint: analytic
+trials: 1              # the proposal's defaults; the energy is known

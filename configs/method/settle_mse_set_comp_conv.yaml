@@ -4,6 +4,7 @@ _target_: settling.methods.settling.Settling
 label: learned Settling, single start (MSE set + comp. critic, to convergence)
 proposal: mse_set
 constraint: comp_critic
+trials: 5              # the critic's: 5 configs on validation seeds
 operator:
   lr: 0.002
   steps: 2000
