@@ -1,6 +1,6 @@
 """The time table of one or more runs, generated from their metrics.json (never typed by hand).
 
-    python eval/timings.py RUN_DIR [RUN_DIR ...] [--out FILE]
+    python eval/timings.py RUN_DIR [RUN_DIR ...] [--totals] [--out FILE]
 
 Every metrics.json under each RUN_DIR (a main job's folder holds several) gives one row per phase it
 timed, the seconds each model trained, and its total, with the date, the load average (1 min) at the
@@ -16,6 +16,13 @@ from settling.cli import guard
 from settling.errors import ConfigError
 
 
+def _one_minute(load) -> str:
+    """The 1-minute load average, from a number or an os.getloadavg() triple."""
+    if isinstance(load, (list, tuple)):
+        load = load[0] if load else None
+    return "?" if load is None else f"{load:g}"
+
+
 def _rows(metrics_file: Path, root: Path) -> list[str]:
     try:
         m = json.loads(metrics_file.read_text())
@@ -25,8 +32,9 @@ def _rows(metrics_file: Path, root: Path) -> list[str]:
     when = run.get("timing") or {}
     name = str(metrics_file.parent.relative_to(root)) if metrics_file.parent != root else root.name
     label = f"`{name}` ({m.get('experiment', '?')})"
-    load = f"{when.get('load_avg_start', '?')} -> {when.get('load_avg_end', '?')}"
-    tail = f"{when.get('date', '?')} | {load} | {(m.get('config') or {}).get('threads', '?')} | {run.get('torch', '?')} |"
+    load = f"{_one_minute(when.get('load_avg_start'))} -> {_one_minute(when.get('load_avg_end'))}"
+    threads = (m.get("config") or {}).get("threads")
+    tail = f"{when.get('date', '?')} | {load} | {'torch default' if threads is None else threads} | {run.get('torch', '?')} |"
     out = []
     for model, t in (m.get("training") or {}).items():
         s = (t.get("timing") or {}).get("train_s")
@@ -40,7 +48,7 @@ def _rows(metrics_file: Path, root: Path) -> list[str]:
     return out
 
 
-def table(dirs) -> list[str]:
+def table(dirs, totals_only: bool = False) -> list[str]:
     lines = ["| Run | Phase | Seconds | Date | Load avg (start -> end) | Threads | torch |",
              "|---|---|---|---|---|---|---|"]
     for d in map(Path, dirs):
@@ -51,7 +59,7 @@ def table(dirs) -> list[str]:
         if not files:
             raise ConfigError(f"{d} holds no metrics.json (is it a run directory?)")
         for f in files:
-            lines += _rows(f, d)
+            lines += [r for r in _rows(f, d) if not totals_only or "**total**" in r]
         summary = d / "summary.json"
         if summary.exists():
             wall = (json.loads(summary.read_text()).get("timing") or {}).get("wall_s")
@@ -64,8 +72,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description="the time table of runs, from their metrics.json")
     ap.add_argument("runs", nargs="+", help="run directories (a main job's folder, or single runs)")
     ap.add_argument("--out", type=Path, help="also write the table here")
+    ap.add_argument("--totals", action="store_true", help="one row per run: its total (and a main job's wall time)")
     args = ap.parse_args(argv)
-    text = "\n".join(table(args.runs)) + "\n"
+    text = "\n".join(table(args.runs, args.totals)) + "\n"
     sys.stdout.write(text)
     if args.out:
         args.out.write_text(text)

@@ -38,6 +38,17 @@ def test_the_table_comes_from_the_runs(tmp_path):
     assert "train critic" not in r.stdout                                            # reused: it did not train here
     assert "| `main` (main job) | **wall, everything** | **55.5** |" in r.stdout
     assert (tmp_path / "t.md").read_text() == r.stdout
+    short = _run(main, "--totals").stdout.splitlines()
+    assert len(short) == 2 + 3 and all("total" in r or "wall" in r for r in short[2:])   # header, 2 totals, wall
+
+
+def test_a_load_triple_shows_its_one_minute_value(tmp_path):
+    _metrics(tmp_path / "r", "paper", 1.0)
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    m["run"]["timing"].update(load_avg_start=[1.25, 0.5, 0.1], load_avg_end=[2.0, 1.0, 0.5])
+    m["config"]["threads"] = None
+    (tmp_path / "r" / "metrics.json").write_text(json.dumps(m))
+    assert "| 1.25 -> 2 | torch default |" in _run(tmp_path / "r").stdout
 
 
 def test_a_folder_without_runs_is_one_line(tmp_path):
