@@ -19,7 +19,7 @@ from hydra.core.global_hydra import GlobalHydra
 
 from settling.cli import guard, register_configs
 from settling.config import CONFIG_DIR
-from settling.harness import evaluate
+from settling.harness import evaluate, link_latest
 from settling.io import write_json
 from settling.reporting.aggregate import aggregate, summary_lines
 
@@ -67,18 +67,19 @@ def main(argv=None):
     phases = Phases(1 + len(args.seeds))
     phases.start(f"paper reproduction -> {args.out / 'paper'}")
     over = ["experiment=paper", *fig]
-    paper = evaluate(_compose("eval", over), args.out / "paper", overrides=over)
+    paper = evaluate(_compose("eval", over), args.out / "paper", overrides=over, latest=False)
     learned = []
     for i, seed in enumerate(args.seeds):
         run = args.out / f"learned_s{seed}"
         phases.start(f"seed {seed}: train the models and evaluate the learned grid -> {run}")
         over = ["experiment=learned", f"train_seed={seed}", *samplers, *(fig if i == 0 else ["figures.enabled=false"])]
-        learned.append(evaluate(_compose("eval", over), run, overrides=over))
+        learned.append(evaluate(_compose("eval", over), run, overrides=over, latest=False))
     agg = aggregate(learned, names=[str(args.out / f"learned_s{seed}") for seed in args.seeds])
     agg["timing"] = {"wall_s": time.perf_counter() - phases.t0}
     write_json(args.out / "summary.json", agg)
     text = "\n".join(["## Settling: analytic reproduction and learned test", "", *summary_lines(paper, agg)])
     (args.out / "summary.md").write_text(text + "\n")
+    link_latest(args.out)   # runs/main/latest: the job, not one of its parts
     log.warning("\n%s\n\nAll outputs under %s (%.0f s). TensorBoard: tensorboard --logdir %s", text, args.out,
                 agg["timing"]["wall_s"], args.out)
 

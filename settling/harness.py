@@ -153,9 +153,10 @@ def link_latest(out_dir: Path) -> None:
         pass
 
 
-def evaluate(cfg, out_dir: str | Path, *, command: Optional[str] = None, overrides=None) -> dict:
+def evaluate(cfg, out_dir: str | Path, *, command: Optional[str] = None, overrides=None, latest: bool = True) -> dict:
     """Run the configured experiment into ``out_dir``; returns its metrics. ``command`` and ``overrides``
-    (default: this process's command line) open its ``table.md`` and are recorded in ``metrics.json``."""
+    (default: this process's command line) open its ``table.md`` and are recorded in ``metrics.json``;
+    ``latest`` points ``<out_dir>/../latest`` at it (off for the parts of a larger job)."""
     out_dir = Path(out_dir)
     module = experiment_module(cfg)
     spec = build(module.Config, cfg)
@@ -180,7 +181,8 @@ def evaluate(cfg, out_dir: str | Path, *, command: Optional[str] = None, overrid
             f"\n\n{record['timing']['date']}, load average {record['timing']['load_avg_start']} -> "
             f"{record['timing']['load_avg_end']}, {metrics['timing']['total_s']:.0f} s.\n\n")
     table.write_text(head + (table.read_text() if table.exists() else ""))
-    link_latest(out_dir)
+    if latest:
+        link_latest(out_dir)
     log.info("%s: done in %.0f s; metrics.json, table.md and figures/ are in %s%s", spec.name,
              metrics["timing"]["total_s"], out_dir, f"; {metrics['headline']}" if metrics.get("headline") else "")
     return metrics

@@ -580,3 +580,19 @@ def test_aggregate_reports_the_samplers_every_run_evaluated(runs):
     assert agg["samplers"]["ddpm"]["successes"]["values"] == [4, 2] and agg["samplers"]["ddpm"]["n"] == 5
     text = "\n".join(summary_lines(None, agg))
     assert "| ddpm (50 net evals / context) | 3 [2, 4]/5 |" in text and "mdn_best" not in text
+
+
+def test_latest_points_at_the_newest_run_and_not_at_a_part_of_a_job(tmp_path):
+    """runs/<name>/latest follows the newest run; a main job's parts (latest=False) leave it alone."""
+    cfg = compose("eval", ["experiment=paper", "figures.enabled=false", "tensorboard=false"])
+    runs = tmp_path / "runs" / "paper"
+    evaluate(cfg, runs / "a")
+    assert (runs / "latest").resolve() == (runs / "a").resolve()
+    evaluate(cfg, runs / "b")
+    assert (runs / "latest").resolve() == (runs / "b").resolve()
+    job = tmp_path / "runs" / "main" / "t"
+    evaluate(cfg, job / "paper", latest=False)
+    assert not (job / "latest").exists() and not (job / "latest").is_symlink()
+    (tmp_path / "elsewhere").mkdir()
+    evaluate(cfg, tmp_path / "elsewhere" / "c")         # outside a runs/ folder: no link is made
+    assert not (tmp_path / "elsewhere" / "latest").exists()
