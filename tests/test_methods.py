@@ -53,6 +53,7 @@ def components(task):
     if kw["features"].get("token_dim"):                         # slalom: the obstacle-set models too
         sets = dict(encoder="set", encoder_width=8, **small)
         models.update({"mse_set": MLPProposal(**sets), "mdn_set": MDN(components=2, **sets),
+                       "mdn_best_set": MDN(components=2, **sets), "mdn_sample_set": MDN(components=2, **sets),
                        "ddpm_set": DDPM(diffusion_steps=50, **sets), "ibc_set": IBCEnergy(**sets),
                        "flow_set": FlowMatching(**sets), "comp_critic": CompositionalCritic(**small),
                        "ibc_langevin_set": IBCEnergy(langevin="ibc", grad_margin=1.0, **sets),

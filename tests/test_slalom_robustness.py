@@ -143,10 +143,10 @@ def test_kill_9_of_the_main_process_leaves_no_worker_training(tmp_path):
     """Two models train in two worker processes; SIGKILL of the main process ends both within seconds."""
     args = [sys.executable, str(ROOT / "eval" / "evaluate.py"), *TINY, f"task.data.cache_dir={tmp_path / 'cache'}",
             "run=[mse_set,mdn_set_best]", "train_workers=2", "models.mse_set.trainer.steps=100000000",
-            "models.mdn_set.trainer.steps=100000000", f"hydra.run.dir={tmp_path / 'run'}"]
+            "models.mdn_best_set.trainer.steps=100000000", f"hydra.run.dir={tmp_path / 'run'}"]
     p = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        ckpts = [tmp_path / "run" / "models" / m / "checkpoints" / "last.pt" for m in ("mse_set", "mdn_set")]
+        ckpts = [tmp_path / "run" / "models" / m / "checkpoints" / "last.pt" for m in ("mse_set", "mdn_best_set")]
         deadline = time.monotonic() + 300        # a safety net only: the test waits for both workers' checkpoints
         while not all(c.exists() for c in ckpts) and p.poll() is None and time.monotonic() < deadline:
             time.sleep(0.2)
