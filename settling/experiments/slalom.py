@@ -27,6 +27,7 @@ from settling.errors import ConfigError, require
 from settling.experiments.analysis import (class_coverage, denoising_diagnosis, multistart_diagnostics,
                                            validity_along_run)
 from settling.harness import RunConfig, cost, method_generator, run_methods
+from settling.io import write_json
 from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep
@@ -302,6 +303,7 @@ def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
             cfg.denoising_steps, s.task.training_data("demonstrations")[1],
             lambda n: method_generator(n, k=cfg.sensitivity_k))
     timing["evaluation_s"] = time.perf_counter() - t_eval
+    write_json(Path(out_dir) / "metrics.json", metrics)   # provisional: an hour of numbers outlives a reporting error
     rep = Reporter(out_dir, cfg)
     slalom_report.report(rep, metrics, s.labels, cfg)
     if cfg.figures.enabled:

@@ -140,7 +140,11 @@ def curves(rep: Reporter, metrics: dict, labels: dict) -> None:
     for name, rows in metrics["sensitivity"].items():
         rep.curve(f"validity_vs_sigma_x100/{labels[name]}", [(r["sigma"], r["validity"]) for r in rows], scale=100)
     for name, rows in (metrics.get("validity_vs_steps") or {}).items():
-        rep.curve(f"validity_vs_settling_steps/{labels[name]}", [(r["steps"], r["validity"]) for r in rows])
+        fixed = [r for r in rows if r["steps"] != "converged"]
+        rep.curve(f"validity_vs_settling_steps/{labels[name]}", [(r["steps"], r["validity"]) for r in fixed])
+        for r in rows:
+            if r["steps"] == "converged":   # its own tag, at the median steps the stopping rule used
+                rep.scalar(f"validity_converged/{labels[name]}", r["validity"], int((r.get("steps_used") or {}).get("p50") or 0))
     for name, rows in metrics["compute_sweep"].items():
         for axis in ("starts", "steps"):
             fixed = "steps" if axis == "starts" else "starts"
