@@ -1,8 +1,8 @@
 """The switches that restore the paper's form where the released code (or our learned setup) departs from it.
 
 For each switch: its default gives bit-for-bit what setting today's behaviour explicitly gives, and the
-paper's mode does what it says on a tiny case. The measured effect of each is in the README ("Where we
-differ") and in the affected experiment's ``metrics.json`` ``notes``.
+paper's mode does what it says on a tiny case. The measured effect of each is in docs/departures.md and in
+the affected experiment's ``metrics.json`` ``notes``.
 """
 from dataclasses import replace
 
