@@ -12,7 +12,6 @@ files of ``configs/method/``); a method names the components it is handed (a mod
 """
 from __future__ import annotations
 
-from dataclasses import asdict
 from pathlib import Path
 from typing import Mapping
 
@@ -24,6 +23,7 @@ from settling.learning.train import ModelSpec, build_model, load_or_train, reuse
 from settling.learning.workers import train_in_workers
 from settling.logs import get_logger
 from settling.methods.build import build_method, check_method, components_needed, plain
+from settling.operator import operator_record
 
 log = get_logger(__name__)
 
@@ -113,7 +113,7 @@ class Components:
         if spec is None:
             return None
         uses = [c for c in components_needed(spec) if c in self.specs and c != name]
-        return {"spec": plain(spec), "operator": asdict(self.operator), "uses": {c: self.record(c) for c in uses}}
+        return {"spec": plain(spec), "operator": operator_record(self.operator), "uses": {c: self.record(c) for c in uses}}
 
     def miner(self, name: str):
         """critic -> mine(contexts, generator): settle training contexts on the current critic with the

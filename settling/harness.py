@@ -66,14 +66,17 @@ def method_generator(name: str, *, k: int = 0, draw: int = 0) -> torch.Generator
 def cost(out, seconds: float, n: int) -> dict:
     """What a method's run cost, per context: network and gradient evaluations (deterministic), and
     wall time under ``timing`` (the one key that differs between two runs of the same config). A run with
-    the operator's stopping rule adds the steps its paths used (p50, max) and what stopped them."""
+    the operator's stopping rule adds the steps its paths used (p50, max) and what stopped them (the
+    tolerance, a stalled line search, or the cap)."""
     row = {"net_evals_per_context": out.net_evals, "grad_evals_per_context": out.grad_evals,
            "timing": {"wall_s": seconds, "wall_ms_per_context": 1e3 * seconds / n}}
     stats = out.info.get("stats") if isinstance(out.info, dict) else None
     if getattr(stats, "steps_used", None) is not None:
         used = stats.steps_used.double()
         row["steps_used"] = {"p50": float(used.median()), "max": int(used.max())}
-        row["stopped_by"] = {"tolerance": float(stats.stopped.double().mean()),
+        stall = stats.stalled if stats.stalled is not None else torch.zeros_like(stats.stopped)
+        row["stopped_by"] = {"tolerance": float((stats.stopped & ~stall).double().mean()),
+                             "stall": float((stats.stopped & stall).double().mean()),
                              "cap": float((~stats.stopped & ~stats.diverged).double().mean())}
     return row
 

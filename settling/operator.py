@@ -19,7 +19,7 @@ the slalom planner, the sensor and semantic tasks, the figures); it checks its o
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Callable, Optional
 
 import numpy as np
@@ -62,6 +62,9 @@ class OperatorConfig:
     line_search: bool = False      # backtracking (Armijo) on each path's step
     armijo: float = 1e-4           # the sufficient-decrease constant of the line search
     max_halvings: int = 10         # the most times a step is halved
+    # With line_search and stop_tol: a path whose step at the end of a round found no sufficient decrease at any
+    # halving also stops (its energy, in the critic's float32, cannot resolve a descent there: a stall).
+    stop_on_stall: bool = False    # stop a path whose line search stalls (see above)
 
     def __post_init__(self):
         check_settle_args(self.steps, self.lr, self.clip, self.tol)
@@ -83,6 +86,18 @@ class OperatorConfig:
         require(0 < self.armijo < 1, "armijo", "in (0, 1)", self.armijo)
         require(isinstance(self.max_halvings, int) and self.max_halvings >= 1, "max_halvings", "an integer >= 1",
                 self.max_halvings)
+
+
+# Options added after models were first trained, each with the value that reproduces the behaviour from
+# before it: a reuse record (what a trained model depends on) leaves an option out at that value, so adding
+# one stales no trained model, while turning it on does.
+NEUTRAL = {"stop_on_stall": False}
+
+
+def operator_record(op) -> dict:
+    """The operator config (an OperatorConfig or its dict) as a reuse record: less the options at NEUTRAL."""
+    d = asdict(op) if not isinstance(op, dict) else dict(op)
+    return {k: v for k, v in d.items() if not (k in NEUTRAL and v == NEUTRAL[k])}
 
 
 def seeded_tie_break(seeds, sigma: float, interior: torch.Tensor, *, offset: int = 30000,
@@ -109,7 +124,8 @@ class SettleStats:
     final_grad_norm: torch.Tensor        # (B,) gradient norm at s(K)
     trajectory: Optional[torch.Tensor] = None  # (K+1, B, D) when ``record=True``
     steps_used: Optional[torch.Tensor] = None  # (B,) int64 steps each path ran (with a stopping rule; else all K)
-    stopped: Optional[torch.Tensor] = None     # (B,) bool: stopped by the tolerance before the cap
+    stopped: Optional[torch.Tensor] = None     # (B,) bool: stopped by the tolerance (or a stall) before the cap
+    stalled: Optional[torch.Tensor] = None     # (B,) bool: the last step's line search failed at every halving
 
     @staticmethod
     def cat(parts: list["SettleStats"]) -> "SettleStats":
@@ -117,7 +133,8 @@ class SettleStats:
         def join(f, dim=0):
             return None if getattr(parts[0], f) is None else torch.cat([getattr(p, f) for p in parts], dim=dim)
         return SettleStats(*(join(f) for f in ("energy", "grad_norm", "converged", "diverged", "final_grad_norm")),
-                           trajectory=join("trajectory", 1), steps_used=join("steps_used"), stopped=join("stopped"))
+                           trajectory=join("trajectory", 1), steps_used=join("steps_used"), stopped=join("stopped"),
+                           stalled=join("stalled"))
 
 
 def check_settle_args(steps, lr, clip, tol):
@@ -150,6 +167,7 @@ def settle(
     line_search: bool = False,
     armijo: float = 1e-4,
     max_halvings: int = 10,
+    stop_on_stall: bool = False,
 ) -> tuple[torch.Tensor, SettleStats]:
     """Relax ``state0`` (B, D) on ``energy`` for ``steps`` gradient steps of size ``lr``.
 
@@ -168,11 +186,14 @@ def settle(
 
     ``line_search``: backtracking (Armijo). Each path's step lr * applied is halved, at most ``max_halvings``
     times, until E(s+) <= E(s) - armijo * (its step) * <g, applied>; the step hook sees the step taken.
+    ``stats.stalled`` marks the paths whose last step failed that test at every halving.
 
     ``stop_tol``: the stopping rule. The paths run in rounds of ``check_every`` steps; after each round a
     path whose pinned gradient norm is below ``stop_tol`` stops and the others go on, up to ``steps`` in
     all (the cap). A stopped path keeps its state, so its energy and gradient-norm histories are held at
-    their last values; ``stats.steps_used`` says how many steps each path ran.
+    their last values; ``stats.steps_used`` says how many steps each path ran. ``stop_on_stall`` (with
+    ``line_search``) also stops a path whose last step of a round stalled (``stats.stalled``): no halving
+    gave a decrease the energy resolves, so the path had stopped moving.
     """
     check_settle_args(steps, lr, clip, tol)
     if state0.ndim != 2:
@@ -183,7 +204,7 @@ def settle(
         return _settle_until(state0, context, energy, steps=steps, lr=lr, tie_break=tie_break, clip=clip, pin=pin,
                              project=project, grad=grad, tol=tol, chunk=chunk, stop_tol=stop_tol,
                              check_every=check_every, line_search=line_search, armijo=armijo,
-                             max_halvings=max_halvings)
+                             max_halvings=max_halvings, stop_on_stall=stop_on_stall)
     B, D = state0.shape
     if chunk is not None and B > chunk and step_hook is None:
         parts = [settle(state0[i:i + chunk], None if context is None else context[i:i + chunk], energy,
@@ -205,6 +226,7 @@ def settle(
     energies = s.new_empty(steps + 1, B)     # step-major so each step writes one contiguous row
     grad_norms = s.new_empty(steps, B)
     traj = s.new_empty(steps + 1, B, D) if record else None
+    stalled = torch.zeros(B, dtype=torch.bool, device=s.device) if line_search else None
 
     for k in range(steps):
         if record:
@@ -217,7 +239,8 @@ def settle(
         grad_norms[k] = gn
         applied = g if clip is None else g * torch.clamp(clip / gn, max=1.0).unsqueeze(1)  # rescale where |g| > clip
         if line_search:
-            applied = applied * backtrack(energy, s, e, g, applied, context, lr, armijo, max_halvings)[:, None]
+            t, stalled = backtrack(energy, s, e, g, applied, context, lr, armijo, max_halvings)
+            applied = applied * t[:, None]
         if step_hook is not None:
             step_hook(k, s, g, applied, context)
         s = s - lr * applied
@@ -236,13 +259,14 @@ def settle(
     bad = ~(torch.isfinite(energies).all(0) & torch.isfinite(grad_norms).all(0)
             & torch.isfinite(s).all(1) & torch.isfinite(final_gn))
     stats = SettleStats(energy=energies.T, grad_norm=grad_norms.T, converged=(final_gn < tol) & ~bad,
-                        diverged=bad, final_grad_norm=final_gn, trajectory=traj)
+                        diverged=bad, final_grad_norm=final_gn, trajectory=traj, stalled=stalled)
     return s, stats
 
 
-def backtrack(energy, s, e, g, applied, context, lr, armijo, max_halvings) -> torch.Tensor:
+def backtrack(energy, s, e, g, applied, context, lr, armijo, max_halvings) -> tuple[torch.Tensor, torch.Tensor]:
     """(B,) the factor t in {1, 1/2, ...} of each path's step: the first with E(s - t lr applied) <= E(s) -
-    armijo t lr <g, applied>, else the smallest tried. Only the paths still failing are evaluated again."""
+    armijo t lr <g, applied>, else the smallest tried; and (B,) bool, the paths for which no t passed.
+    Only the paths still failing are evaluated again."""
     t = torch.ones(len(s), dtype=s.dtype, device=s.device)
     slope = (g * applied).sum(1)                                       # (B,) >= 0
     todo = torch.arange(len(s), device=s.device)
@@ -255,11 +279,14 @@ def backtrack(energy, s, e, g, applied, context, lr, armijo, max_halvings) -> to
             if not len(todo):
                 break
             t[todo] = t[todo] / 2
-    return t
+    failed = torch.zeros(len(s), dtype=torch.bool, device=s.device)
+    failed[todo] = True
+    return t, failed
 
 
 def _settle_until(state0, context, energy, *, steps, lr, tie_break, clip, pin, project, grad, tol, chunk, stop_tol,
-                  check_every, line_search=False, armijo=1e-4, max_halvings=10) -> tuple[torch.Tensor, SettleStats]:
+                  check_every, line_search=False, armijo=1e-4, max_halvings=10,
+                  stop_on_stall=False) -> tuple[torch.Tensor, SettleStats]:
     """``settle`` in rounds of ``check_every`` steps on the paths still moving (see ``settle``'s ``stop_tol``)."""
     B = state0.shape[0]
     s = state0.detach().clone()
@@ -268,6 +295,7 @@ def _settle_until(state0, context, energy, *, steps, lr, tie_break, clip, pin, p
     final_gn = s.new_zeros(B)
     diverged = torch.zeros(B, dtype=torch.bool, device=s.device)
     ran = torch.zeros(B, dtype=torch.long, device=s.device)
+    stalled = torch.zeros(B, dtype=torch.bool, device=s.device)
     active = torch.arange(B, device=s.device)
     done = 0
     while done < steps and len(active):
@@ -283,7 +311,11 @@ def _settle_until(state0, context, energy, *, steps, lr, tie_break, clip, pin, p
         diverged[active] |= st.diverged
         ran[active] += n
         done += n
-        active = active[(st.final_grad_norm >= stop_tol) & ~st.diverged]
+        moving = (st.final_grad_norm >= stop_tol) & ~st.diverged
+        if stop_on_stall and st.stalled is not None:
+            stalled[active] = moving & st.stalled
+            moving = moving & ~st.stalled
+        active = active[moving]
     if steps == 0:                                  # nothing ran: the energy and gradient at the start
         out, st = settle(s, context, energy, steps=0, lr=lr, tie_break=tie_break, clip=clip, pin=pin, grad=grad,
                          tol=tol, chunk=chunk)
@@ -293,5 +325,6 @@ def _settle_until(state0, context, energy, *, steps, lr, tie_break, clip, pin, p
     energies = torch.where(held, energies.gather(1, ran[:, None]), energies)
     grad_norms = torch.where(held[:, 1:], final_gn[:, None], grad_norms)
     stats = SettleStats(energy=energies, grad_norm=grad_norms, converged=(final_gn < tol) & ~diverged,
-                        diverged=diverged, final_grad_norm=final_gn, steps_used=ran, stopped=(ran < steps) & ~diverged)
+                        diverged=diverged, final_grad_norm=final_gn, steps_used=ran, stopped=(ran < steps) & ~diverged,
+                        stalled=stalled & (ran < steps))
     return s, stats

@@ -145,3 +145,37 @@ def test_backtracking_makes_a_too_long_step_descend():
     assert fixed.energy[0, -1] > fixed.energy[0, 0]
     _, ls = settle(x0, Ctx(1), Quadratic(a), steps=10, lr=lr, line_search=True, armijo=1e-4)
     assert torch.all(torch.diff(ls.energy[0]) < 0) and ls.energy[0, -1] < 1e-6 * ls.energy[0, 0]
+
+
+class Float32Quadratic(Quadratic):
+    """a/2 |x|^2 evaluated in float32, as the learned critics are: a decrease below float32's resolution of E
+    (about 6e-8 E) cannot be seen, though the gradient a x is far from 0."""
+
+    def forward(self, state, context):
+        return super().forward(state.float(), context).to(state.dtype)
+
+
+def test_a_stalled_line_search_stops_the_path_only_when_asked():
+    """At x = (1, 1), a = 2, lr = 1e-9: a full step lowers E = 2 by lr |g|^2 = 8e-9, under float32's spacing
+    at 2 (2.4e-7), so Armijo's test fails at every halving; |g| = 2.8 never reaches stop_tol. Without
+    stop_on_stall the path runs to the cap; with it, it stops at the first round boundary, marked stalled.
+    On a resolvable descent (lr = 0.1) nothing stalls and the tolerance stops the path as before."""
+    x0 = torch.tensor([[1.0, 1.0]], dtype=torch.float64)
+    kw = dict(steps=40, lr=1e-9, stop_tol=1e-3, check_every=5, line_search=True)
+    _, run_on = settle(x0, Ctx(1), Float32Quadratic(2.0), **kw)
+    assert run_on.steps_used.tolist() == [40] and not run_on.stopped.any()
+    _, stop = settle(x0, Ctx(1), Float32Quadratic(2.0), stop_on_stall=True, **kw)
+    assert stop.steps_used.tolist() == [5] and bool(stop.stopped[0]) and bool(stop.stalled[0])
+    ok_kw = {**kw, "lr": 0.1, "steps": 400}
+    _, fine = settle(x0, Ctx(1), Quadratic(2.0), stop_on_stall=True, **ok_kw)
+    _, before = settle(x0, Ctx(1), Quadratic(2.0), **ok_kw)
+    assert bool(fine.stopped[0]) and not fine.stalled.any() and torch.equal(fine.steps_used, before.steps_used)
+
+
+def test_an_option_at_its_neutral_value_leaves_the_reuse_record_alone():
+    """A trained model's reuse record holds the operator's config; stop_on_stall (added later) is left out at
+    False, the behaviour from before it, and is in the record when it is on."""
+    from settling.operator import operator_record
+    off, on = operator_record(OperatorConfig()), operator_record(OperatorConfig(stop_on_stall=True))
+    assert "stop_on_stall" not in off and on["stop_on_stall"] is True
+    assert {k: v for k, v in on.items() if k != "stop_on_stall"} == off

@@ -125,7 +125,8 @@ class Settling(Method):
             state, stats = settle(s0, ctx, self.energy, steps=cfg.steps, lr=cfg.lr, tie_break=eps,
                                   clip=cfg.clip, pin=pin, grad=cfg.grad, record=self.record, tol=cfg.tol,
                                   step_hook=self.step_hook, stop_tol=stop, check_every=cfg.check_every,
-                                  line_search=cfg.line_search, armijo=cfg.armijo, max_halvings=cfg.max_halvings)
+                                  line_search=cfg.line_search, armijo=cfg.armijo, max_halvings=cfg.max_halvings,
+                                  stop_on_stall=cfg.stop_on_stall)
             diverged = stats.diverged
         info = {"state": state, "init": init, "stats": stats, "context": ctx}
         if saddle is not None:

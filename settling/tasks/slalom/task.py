@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from settling.errors import require
+from settling.operator import operator_record
 from settling.stats import quantiles, wilson_interval
 from settling.tasks import paths
 from settling.tasks.base import Task
@@ -145,6 +146,7 @@ class SlalomTask(Task):
         cfg["data"] = {k: v for k, v in cfg["data"].items() if k != "cache_dir"}
         cfg.pop("reference_classes")
         cfg.pop("_target_")
+        cfg["planner"]["operator"] = operator_record(cfg["planner"]["operator"])
         if kind != "critic_pairs":
             cfg.pop("pairs")
         return cfg
