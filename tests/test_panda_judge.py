@@ -1,0 +1,97 @@
+"""The Panda task's problems and validity judge, against facts independent of the code:
+
+- the parser reads the MoveIt files as written (start, goal, primitive types, sizes and poses, checked
+  against the numbers in the fixture files themselves);
+- the split holds out exactly 50 of each family's problems, disjoint from the training ones;
+- interpolation inserts the closed-form number of configurations, no joint step above the resolution;
+- the judge (PyBullet on the Panda's meshes): an empty scene is free; a box around the hand collides;
+  a path out of the URDF's joint limits is invalid; the cage goal really touches its cube, and only the
+  goal rule clears it, up to the goal's own depth;
+- on table_pick 58 the straight line from start to goal is free at 0.02 rad.
+"""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from settling.tasks.panda import problems as P
+
+pytest.importorskip("pybullet")
+from settling.tasks.panda.judge import Judge, interpolate  # noqa: E402
+
+FIX = Path(__file__).parent / "fixtures" / "panda" / "problems"
+
+
+def fixture(family, index):
+    folder = FIX / f"{family}_panda"
+    return P.parse((folder / f"scene{index:04d}.yaml").read_text(), (folder / f"request{index:04d}.yaml").read_text(),
+                   family, index)
+
+
+def test_parser_reads_the_files_as_written():
+    cage = fixture("cage", 1)
+    assert cage.start == (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+    text = (FIX / "cage_panda" / "request0001.yaml").read_text()
+    assert f"position: {cage.goal[0]!r}" in text and f"position: {cage.goal[6]!r}" in text
+    cube = next(o for o in cage.obstacles if o.name == "Cube1")
+    assert cube.kind == "box" and cube.dims == (0.07, 0.07, 0.07)
+    assert repr(cube.position[0]) in (FIX / "cage_panda" / "scene0001.yaml").read_text()
+    kinds = {o.kind for o in fixture("table_pick", 58).obstacles}
+    assert kinds <= {"box", "cylinder"} and len(cage.obstacles) == 8
+
+
+def test_split_holds_out_half_of_every_family_disjointly():
+    fake = {f: [P.Problem(f, i, (), (0.0,) * 7, (0.0,) * 7) for i in range(1, 101)] for f in P.FAMILIES}
+    train, test = P.split(fake)
+    for f in P.FAMILIES:
+        assert len(test[f]) == 50 and len(train[f]) == 50
+        assert not {p.index for p in test[f]} & {p.index for p in train[f]}
+    assert P.split(fake)[1] == test                      # the same permutation every time
+
+
+def test_interpolation_closed_form():
+    w = np.array([[0.0] * 7, [0.1, 0, 0, 0, 0, 0, -0.05], [0.1, 0.1, 0, 0, 0, 0, -0.05]])
+    q = interpolate(w, 0.02)
+    assert len(q) == 1 + 5 + 5 and np.allclose(q[0], w[0]) and np.allclose(q[5], w[1]) and np.allclose(q[-1], w[2])
+    assert np.abs(np.diff(q, axis=0)).max() <= 0.02 + 1e-12
+    with pytest.raises(ValueError, match="waypoints must be"):
+        interpolate(np.zeros((3, 6)), 0.02)
+
+
+def test_judge_on_built_scenes_and_limits():
+    home = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+    empty = P.Problem("none", 1, (), home, home)
+    with Judge() as judge:
+        judge.set_scene(empty)
+        assert judge.check(np.array([home])).valid
+        beyond = np.array([home, [*home[:3], 0.2, *home[4:]]])           # joint 4's URDF upper limit is 0
+        v = judge.check(beyond)
+        assert not v.in_limits and not v.valid
+        import pybullet as p
+        judge.contacts(home)                                                     # puts the arm at home
+        hand = p.getLinkState(judge.robot, 8, computeForwardKinematics=True, physicsClientId=judge.cid)[0]
+        box = P.Primitive("around_hand", "box", (0.3, 0.3, 0.3), tuple(hand), (0.0, 0.0, 0.0, 1.0))
+        judge.set_scene(P.Problem("none", 2, (box,), home, (0.0, 0.0, 0.0, -1.5, 0.0, 1.5, 0.0)))
+        assert judge.excess(home) > 0 and not judge.check(np.array([home])).valid
+
+
+def test_goal_contact_rule_on_the_cage_grasp():
+    cage = fixture("cage", 1)
+    with Judge(goal_slack=0.0) as judge:
+        judge.set_scene(cage)
+        touching = judge.contacts(cage.goal)
+        assert touching and {judge.bodies[b] for _, b in touching} == {"Cube1"}    # the finger on the target
+        assert judge.excess(cage.goal) == 0 and judge.check(np.array([cage.goal])).valid
+        pair, depth = next(iter(touching.items()))
+        judge.allowed = {pair: depth - 0.002}                    # allow 2 mm less than the goal's own depth
+        assert judge.excess(cage.goal) == pytest.approx(0.002)
+        judge.allowed = {}
+        assert not judge.check(np.array([cage.goal])).valid   # without the rule the goal is a collision
+
+
+def test_a_free_straight_line():
+    prob = fixture("table_pick", 58)
+    with Judge(resolution=0.02) as judge:
+        judge.set_scene(prob)
+        v = judge.check(np.array([prob.start, prob.goal]))
+    assert v.valid and v.checked > 50
