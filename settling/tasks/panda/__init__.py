@@ -1,5 +1,7 @@
 """The Panda on the MotionBenchMaker problems (the paper's decisive learned follow-up; in progress).
 
-So far: the problems (``problems.py``: fetched, checked, parsed and split) and the validity judge
-(``judge.py``: PyBullet on the robot's real meshes). The task, its energies and its methods follow.
+So far: the problems (``problems.py``: fetched, checked, parsed and split), the validity judge
+(``judge.py``: PyBullet on the robot's real meshes) and the differentiable geometry (``kinematics.py``:
+forward kinematics of the sphere model, signed distances to the scene). The task, its energies and its
+methods follow.
 """

@@ -1,0 +1,102 @@
+"""The Panda's differentiable geometry: batched forward kinematics by ``pytorch-kinematics`` on the sphere
+model that ships with the problems (``panda_spherized.urdf``: the Panda's links and joints, each link's
+collision geometry a few spheres, 59 in all, with the fingers fixed), and the signed distance of every
+sphere to a scene's boxes and cylinders. The energies read only this; the judge reads only PyBullet.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Sequence
+
+import torch
+
+from settling.errors import ConfigError
+
+ARM = 7
+
+
+def _pk():
+    try:
+        import pytorch_kinematics
+    except ImportError:
+        raise ConfigError("the Panda task needs pytorch-kinematics: pip install -e '.[panda]'") from None
+    return pytorch_kinematics
+
+
+class SphereArm:
+    """``centres(q)`` (..., S, 3): the world positions of the sphere model's S spheres at arm angles q (..., 7);
+    ``radii`` (S,); ``links`` the link of each sphere."""
+
+    def __init__(self, urdf: Path, dtype=torch.float64):
+        text = Path(urdf).read_bytes()
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            self.chain = _pk().build_chain_from_urdf(text).to(dtype=dtype)     # its parser prints unknown tags
+        names = self.chain.get_joint_parameter_names()
+        if names[:ARM] != [f"panda_joint{i}" for i in range(1, ARM + 1)] or len(names) != ARM:
+            raise ConfigError(f"{urdf}: expected the 7 Panda arm joints as its only moving joints, got {names}")
+        links, offsets, radii = [], [], []
+        for link in ET.fromstring(text).findall("link"):
+            for col in link.findall("collision"):
+                sphere = col.find("geometry/sphere")
+                if sphere is None:
+                    continue
+                origin = col.find("origin")
+                xyz = [float(v) for v in origin.get("xyz").split()] if origin is not None else [0.0, 0.0, 0.0]
+                links.append(link.get("name"))
+                offsets.append(xyz)
+                radii.append(float(sphere.get("radius")))
+        if not radii:
+            raise ConfigError(f"{urdf} has no collision spheres")
+        self.links = links
+        self.link_names = sorted(set(links), key=links.index)
+        self.offsets = torch.tensor(offsets, dtype=dtype)                          # (S, 3) in each link's frame
+        self.radii = torch.tensor(radii, dtype=dtype)
+        self.index = torch.tensor([self.link_names.index(n) for n in links])     # (S,) -> link
+        self.dtype = dtype
+
+    def centres(self, q: torch.Tensor) -> torch.Tensor:
+        if q.shape[-1] != ARM:
+            raise ValueError(f"q must end in {ARM} joint angles, got shape {tuple(q.shape)}")
+        lead = q.shape[:-1]
+        poses = self.chain.forward_kinematics(q.reshape(-1, ARM).to(self.dtype))
+        m = torch.stack([poses[n].get_matrix() for n in self.link_names], 1)      # (N, L, 4, 4)
+        m = m[:, self.index]                                                       # (N, S, 4, 4)
+        c = (m[..., :3, :3] @ self.offsets[..., None]).squeeze(-1) + m[..., :3, 3]
+        return c.reshape(*lead, len(self.radii), 3)
+
+
+def _quat_matrix(quat: torch.Tensor) -> torch.Tensor:
+    """(P, 3, 3) rotations of unit quaternions (P, 4) given as (x, y, z, w)."""
+    x, y, z, w = quat.unbind(-1)
+    return torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+                        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+                        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1).reshape(-1, 3, 3)
+
+
+class Scene:
+    """A scene's primitives as tensors; ``distance(points)`` (..., P): the signed distance of each point to each
+    primitive (negative inside)."""
+
+    def __init__(self, primitives: Sequence, dtype=torch.float64):
+        if not primitives:
+            raise ValueError("a Scene needs at least one primitive")
+        self.position = torch.tensor([p.position for p in primitives], dtype=dtype)           # (P, 3)
+        q = torch.tensor([p.orientation for p in primitives], dtype=dtype)
+        self.rotation = _quat_matrix(q / q.norm(dim=-1, keepdim=True))                       # (P, 3, 3)
+        self.is_box = torch.tensor([p.kind == "box" for p in primitives])
+        half = []
+        for p in primitives:          # box: half sides; cylinder: (radius, radius, half height), read below
+            half.append([d / 2 for d in p.dims] if p.kind == "box" else [p.dims[1], p.dims[1], p.dims[0] / 2])
+        self.half = torch.tensor(half, dtype=dtype)
+
+    def distance(self, points: torch.Tensor) -> torch.Tensor:
+        local = torch.einsum("pji,...pj->...pi", self.rotation, points[..., None, :] - self.position)   # (..., P, 3)
+        box_q = local.abs() - self.half
+        box = box_q.clamp(min=0).norm(dim=-1) + box_q.amax(-1).clamp(max=0)
+        radial = torch.sqrt(local[..., 0] ** 2 + local[..., 1] ** 2 + 1e-18) - self.half[:, 0]
+        cyl_q = torch.stack((radial, local[..., 2].abs() - self.half[:, 2]), -1)
+        cyl = cyl_q.clamp(min=0).norm(dim=-1) + cyl_q.amax(-1).clamp(max=0)
+        return torch.where(self.is_box, box, cyl)

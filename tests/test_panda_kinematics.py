@@ -1,0 +1,117 @@
+"""The Panda's differentiable geometry against independent references:
+
+- forward kinematics (pytorch-kinematics on the sphere model's URDF) puts the hand, link 7 and link 4
+  where PyBullet puts them on its own Panda URDF, to 1e-6 m;
+- the signed distance to a rotated box and a rotated cylinder equals the distance to a dense sampling of
+  their surfaces (negative inside), to the sampling's spacing;
+- the sphere model is not exactly conservative (the meshes stick out of a few spheres by up to about
+  2 cm): on random configurations in the two fixture scenes, every configuration whose spheres clear
+  every primitive by 2 cm is free for the judge.
+"""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("pytorch_kinematics")
+pytest.importorskip("pybullet")
+from settling.tasks.panda import problems as P  # noqa: E402
+from settling.tasks.panda.judge import Judge  # noqa: E402
+from settling.tasks.panda.kinematics import Scene, SphereArm  # noqa: E402
+
+FIX = Path(__file__).parent / "fixtures" / "panda"
+
+
+def fixture(family, index):
+    folder = FIX / "problems" / f"{family}_panda"
+    return P.parse((folder / f"scene{index:04d}.yaml").read_text(), (folder / f"request{index:04d}.yaml").read_text(),
+                   family, index)
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return SphereArm(FIX / "panda_spherized.urdf")
+
+
+def test_forward_kinematics_matches_pybullet(arm):
+    import pybullet as p
+    rng = np.random.default_rng(1)
+    home = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+    with Judge() as judge:
+        judge.set_scene(P.Problem("none", 1, (), home, home))
+        qs = judge.lower + (judge.upper - judge.lower) * rng.random((20, 7))
+        poses = arm.chain.forward_kinematics(torch.tensor(qs))
+        for i, q in enumerate(qs):
+            judge.contacts(q)
+            for name, link in (("panda_hand", 8), ("panda_link7", 6), ("panda_link4", 3)):
+                ours = poses[name].get_matrix()[i, :3, 3].numpy()
+                theirs = p.getLinkState(judge.robot, link, computeForwardKinematics=True, physicsClientId=judge.cid)[4]
+                assert np.allclose(ours, theirs, atol=1e-6)
+    assert arm.centres(torch.tensor(qs)).shape == (20, len(arm.radii), 3) and len(arm.radii) == 59
+
+
+def surface_points(kind, dims, n=120):
+    """Dense points on a primitive's surface in its own frame."""
+    u = np.linspace(-1, 1, n)
+    a, b = np.meshgrid(u, u)
+    if kind == "box":
+        h = np.array(dims) / 2
+        faces = []
+        for axis in range(3):
+            for sign in (-1, 1):
+                pts = np.zeros((n * n, 3))
+                others = [k for k in range(3) if k != axis]
+                pts[:, axis] = sign * h[axis]
+                pts[:, others[0]] = a.ravel() * h[others[0]]
+                pts[:, others[1]] = b.ravel() * h[others[1]]
+                faces.append(pts)
+        return np.concatenate(faces)
+    height, radius = dims
+    t = np.linspace(0, 2 * math.pi, 4 * n, endpoint=False)
+    z = np.linspace(-height / 2, height / 2, n)
+    tt, zz = np.meshgrid(t, z)
+    side = np.stack((radius * np.cos(tt).ravel(), radius * np.sin(tt).ravel(), zz.ravel()), 1)
+    rr, t2 = np.meshgrid(np.linspace(0, radius, n), t)
+    caps = [np.stack((rr.ravel() * np.cos(t2).ravel(), rr.ravel() * np.sin(t2).ravel(), np.full(rr.size, s * height / 2)), 1)
+            for s in (-1, 1)]
+    return np.concatenate([side, *caps])
+
+
+@pytest.mark.parametrize("kind,dims", [("box", (0.3, 0.1, 0.2)), ("cylinder", (0.25, 0.06))])
+def test_signed_distance_equals_the_distance_to_the_surface(kind, dims):
+    quat = np.array([0.2, -0.4, 0.1, 0.85]); quat /= np.linalg.norm(quat)
+    prim = P.Primitive("x", kind, dims, (0.4, -0.2, 0.5), tuple(quat))
+    scene = Scene([prim])
+    rng = np.random.default_rng(0)
+    pts = np.array(prim.position) + rng.uniform(-0.3, 0.3, (200, 3))
+    d = scene.distance(torch.tensor(pts))[:, 0].numpy()
+    x, y, z, w = quat
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    surface = surface_points(kind, dims) @ R.T + np.array(prim.position)
+    brute = np.sqrt(((pts[:, None] - surface[None]) ** 2).sum(-1)).min(1)
+    local = (pts - prim.position) @ R
+    if kind == "box":
+        inside = np.all(np.abs(local) < np.array(dims) / 2, 1)
+    else:
+        inside = (np.hypot(local[:, 0], local[:, 1]) < dims[1]) & (np.abs(local[:, 2]) < dims[0] / 2)
+    assert inside.any() and (~inside).any()
+    assert np.allclose(np.abs(d), brute, atol=4e-3) and np.all((d < 0) == inside)
+
+
+def test_two_centimetres_of_sphere_clearance_is_free_for_the_judge(arm):
+    rng = np.random.default_rng(0)
+    checked = 0
+    with Judge() as judge:
+        for prob in (fixture("cage", 1), fixture("table_pick", 58)):
+            judge.set_scene(prob)
+            judge.allowed = {}
+            qs = judge.lower + (judge.upper - judge.lower) * rng.random((300, 7))
+            clear = (Scene(prob.obstacles).distance(arm.centres(torch.tensor(qs))) - arm.radii[:, None]).amin((-1, -2))
+            for q in qs[(clear > 0.02).numpy()]:
+                assert judge.excess(q) == 0
+                checked += 1
+    assert checked > 100
