@@ -76,27 +76,51 @@ def _quat_matrix(quat: torch.Tensor) -> torch.Tensor:
                         2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1).reshape(-1, 3, 3)
 
 
+def primitive_tensors(primitives: Sequence, pad_to: int, dtype=torch.float64) -> dict:
+    """One scene's primitives as tensors padded to ``pad_to``: position (P, 3), rotation (P, 3, 3), half (P, 3)
+    (a box's half sides; a cylinder's (radius, radius, half height)), is_box (P,) and real (P,) (False: padding,
+    a unit box far away)."""
+    n = len(primitives)
+    if n > pad_to:
+        raise ValueError(f"{n} primitives do not fit pad_to={pad_to}")
+    position = torch.full((pad_to, 3), 100.0, dtype=dtype)
+    quat = torch.tensor([[0.0, 0.0, 0.0, 1.0]] * pad_to, dtype=dtype)
+    half = torch.ones(pad_to, 3, dtype=dtype)
+    is_box = torch.ones(pad_to, dtype=torch.bool)
+    for i, p in enumerate(primitives):
+        position[i] = torch.tensor(p.position, dtype=dtype)
+        quat[i] = torch.tensor(p.orientation, dtype=dtype)
+        half[i] = torch.tensor([d / 2 for d in p.dims] if p.kind == "box" else [p.dims[1], p.dims[1], p.dims[0] / 2],
+                               dtype=dtype)
+        is_box[i] = p.kind == "box"
+    return {"position": position, "rotation": _quat_matrix(quat / quat.norm(dim=-1, keepdim=True)), "half": half,
+            "is_box": is_box, "real": torch.arange(pad_to) < n}
+
+
+def signed_distance(points: torch.Tensor, position, rotation, half, is_box) -> torch.Tensor:
+    """(B, ..., P): the signed distance (negative inside) of points (B, ..., 3) to each of a scene's primitives,
+    given per batch row as position (B, P, 3), rotation (B, P, 3, 3), half (B, P, 3), is_box (B, P)."""
+    B, P = position.shape[:2]
+    pts = points.reshape(B, -1, 1, 3)                                                   # (B, N, 1, 3)
+    local = torch.einsum("bpji,bnpj->bnpi", rotation, pts - position[:, None])          # (B, N, P, 3)
+    h = half[:, None]
+    box_q = local.abs() - h
+    box = box_q.clamp(min=0).norm(dim=-1) + box_q.amax(-1).clamp(max=0)
+    radial = torch.sqrt(local[..., 0] ** 2 + local[..., 1] ** 2 + 1e-18) - h[..., 0]
+    cyl_q = torch.stack((radial, local[..., 2].abs() - h[..., 2]), -1)
+    cyl = cyl_q.clamp(min=0).norm(dim=-1) + cyl_q.amax(-1).clamp(max=0)
+    return torch.where(is_box[:, None], box, cyl).reshape(*points.shape[:-1], P)
+
+
 class Scene:
-    """A scene's primitives as tensors; ``distance(points)`` (..., P): the signed distance of each point to each
-    primitive (negative inside)."""
+    """One scene's primitives; ``distance(points)`` (..., P): the signed distance of each point to each primitive."""
 
     def __init__(self, primitives: Sequence, dtype=torch.float64):
         if not primitives:
             raise ValueError("a Scene needs at least one primitive")
-        self.position = torch.tensor([p.position for p in primitives], dtype=dtype)           # (P, 3)
-        q = torch.tensor([p.orientation for p in primitives], dtype=dtype)
-        self.rotation = _quat_matrix(q / q.norm(dim=-1, keepdim=True))                       # (P, 3, 3)
-        self.is_box = torch.tensor([p.kind == "box" for p in primitives])
-        half = []
-        for p in primitives:          # box: half sides; cylinder: (radius, radius, half height), read below
-            half.append([d / 2 for d in p.dims] if p.kind == "box" else [p.dims[1], p.dims[1], p.dims[0] / 2])
-        self.half = torch.tensor(half, dtype=dtype)
+        self.t = primitive_tensors(primitives, len(primitives), dtype)
 
     def distance(self, points: torch.Tensor) -> torch.Tensor:
-        local = torch.einsum("pji,...pj->...pi", self.rotation, points[..., None, :] - self.position)   # (..., P, 3)
-        box_q = local.abs() - self.half
-        box = box_q.clamp(min=0).norm(dim=-1) + box_q.amax(-1).clamp(max=0)
-        radial = torch.sqrt(local[..., 0] ** 2 + local[..., 1] ** 2 + 1e-18) - self.half[:, 0]
-        cyl_q = torch.stack((radial, local[..., 2].abs() - self.half[:, 2]), -1)
-        cyl = cyl_q.clamp(min=0).norm(dim=-1) + cyl_q.amax(-1).clamp(max=0)
-        return torch.where(self.is_box, box, cyl)
+        t = self.t
+        return signed_distance(points[None], t["position"][None], t["rotation"][None], t["half"][None],
+                               t["is_box"][None])[0]
