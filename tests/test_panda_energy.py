@@ -24,9 +24,7 @@ UPPER = [2.9671, 1.8326, 2.9671, 0.0, 2.9671, 3.8223, 2.9671]
 
 
 def fixture(family, index):
-    folder = FIX / "problems" / f"{family}_panda"
-    return P.parse((folder / f"scene{index:04d}.yaml").read_text(), (folder / f"request{index:04d}.yaml").read_text(),
-                   family, index)
+    return P.load_problem(FIX, family, index)
 
 
 @pytest.fixture(scope="module")

@@ -19,23 +19,21 @@ from settling.tasks.panda import problems as P
 pytest.importorskip("pybullet")
 from settling.tasks.panda.judge import Judge, interpolate  # noqa: E402
 
-FIX = Path(__file__).parent / "fixtures" / "panda" / "problems"
+FIX = Path(__file__).parent / "fixtures" / "panda"
 
 
 def fixture(family, index):
-    folder = FIX / f"{family}_panda"
-    return P.parse((folder / f"scene{index:04d}.yaml").read_text(), (folder / f"request{index:04d}.yaml").read_text(),
-                   family, index)
+    return P.load_problem(FIX, family, index)
 
 
 def test_parser_reads_the_files_as_written():
     cage = fixture("cage", 1)
     assert cage.start == (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
-    text = (FIX / "cage_panda" / "request0001.yaml").read_text()
+    text = (FIX / "problems" / "cage_panda" / "request0001.yaml").read_text()
     assert f"position: {cage.goal[0]!r}" in text and f"position: {cage.goal[6]!r}" in text
     cube = next(o for o in cage.obstacles if o.name == "Cube1")
     assert cube.kind == "box" and cube.dims == (0.07, 0.07, 0.07)
-    assert repr(cube.position[0]) in (FIX / "cage_panda" / "scene0001.yaml").read_text()
+    assert repr(cube.position[0]) in (FIX / "problems" / "cage_panda" / "scene0001.yaml").read_text()
     kinds = {o.kind for o in fixture("table_pick", 58).obstacles}
     assert kinds <= {"box", "cylinder"} and len(cage.obstacles) == 8
 

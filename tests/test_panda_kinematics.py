@@ -25,9 +25,7 @@ FIX = Path(__file__).parent / "fixtures" / "panda"
 
 
 def fixture(family, index):
-    folder = FIX / "problems" / f"{family}_panda"
-    return P.parse((folder / f"scene{index:04d}.yaml").read_text(), (folder / f"request{index:04d}.yaml").read_text(),
-                   family, index)
+    return P.load_problem(FIX, family, index)
 
 
 @pytest.fixture(scope="module")

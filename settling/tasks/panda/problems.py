@@ -121,6 +121,13 @@ def parse(scene_yaml: str, request_yaml: str, family: str, index: int) -> Proble
                    tuple(float(goal[j]) for j in ARM_JOINTS))
 
 
+def load_problem(root, family: str, index: int) -> Problem:
+    """One problem from ``<root>/problems/<family>_panda/{scene,request}<index:04d>.yaml``."""
+    folder = Path(root) / "problems" / f"{family}_panda"
+    return parse((folder / f"scene{index:04d}.yaml").read_text(), (folder / f"request{index:04d}.yaml").read_text(),
+                 family, index)
+
+
 def load(root) -> Dict[str, List[Problem]]:
     """{family: its problems, by index} from a folder made by ``fetch``."""
     root = Path(root)
@@ -130,8 +137,7 @@ def load(root) -> Dict[str, List[Problem]]:
         scenes = sorted(folder.glob("scene*.yaml"))
         if not scenes:
             raise ConfigError(f"no scenes in {folder}; delete {root} to fetch the problems again")
-        out[family] = [parse(s.read_text(), (folder / s.name.replace("scene", "request")).read_text(), family,
-                             int(s.stem[len("scene"):])) for s in scenes]
+        out[family] = [load_problem(root, family, int(s.stem[len("scene"):])) for s in scenes]
     return out
 
 
