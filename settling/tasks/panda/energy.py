@@ -19,7 +19,8 @@ from typing import List, Sequence
 import torch
 
 from settling.energies.base import Energy
-from settling.tasks.panda.kinematics import ARM, SphereArm, primitive_tensors, signed_distance
+from settling.tasks.panda.kinematics import SphereArm, primitive_tensors, signed_distance
+from settling.tasks.panda.problems import ARM
 
 
 @dataclass

@@ -21,9 +21,8 @@ from typing import Dict, Sequence, Tuple
 import numpy as np
 
 from settling.errors import ConfigError, require
-from settling.tasks.panda.problems import Problem
+from settling.tasks.panda.problems import ARM, Problem
 
-ARM = 7
 FINGER_OPEN = 0.04
 
 
@@ -103,7 +102,6 @@ class Judge:
                                      baseOrientation=prim.orientation, physicsClientId=cid)
             self.bodies[body] = prim.name
         self.problem = problem
-        self.allowed = {}
         self.allowed = {pair: depth + self.goal_slack for pair, depth in self.contacts(problem.goal).items()}
 
     def contacts(self, q: Sequence[float]) -> Dict[Tuple[int, int], float]:

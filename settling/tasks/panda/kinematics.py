@@ -14,8 +14,7 @@ from typing import Sequence
 import torch
 
 from settling.errors import ConfigError
-
-ARM = 7
+from settling.tasks.panda.problems import ARM, ARM_JOINTS
 
 
 def _pk():
@@ -35,7 +34,7 @@ class SphereArm:
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
             self.chain = _pk().build_chain_from_urdf(text).to(dtype=dtype)     # its parser prints unknown tags
         names = self.chain.get_joint_parameter_names()
-        if names[:ARM] != [f"panda_joint{i}" for i in range(1, ARM + 1)] or len(names) != ARM:
+        if names != list(ARM_JOINTS):
             raise ConfigError(f"{urdf}: expected the 7 Panda arm joints as its only moving joints, got {names}")
         links, offsets, radii = [], [], []
         for link in ET.fromstring(text).findall("link"):

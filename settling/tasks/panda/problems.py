@@ -36,6 +36,7 @@ MEMBERS = {"problems.tar.bz2": "vamp_planner-0.6.4/resources/panda/problems.tar.
            "panda_spherized.urdf": "vamp_planner-0.6.4/resources/panda/panda_spherized.urdf"}
 FAMILIES = ("table_pick", "table_under_pick", "box", "bookshelf_small", "bookshelf_tall", "bookshelf_thin", "cage")
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+ARM = len(ARM_JOINTS)          # the arm's joints (the fingers are not planned)
 
 
 @dataclass(frozen=True)
