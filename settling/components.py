@@ -37,8 +37,7 @@ class Components:
         self.task, self.operator, self.specs, self.method_specs = task, operator, dict(models), dict(methods)
         self.models_dir, self.seed = Path(models_dir), int(seed)
         self.models_key, self.methods_key, self.dir_key = models_key, methods_key, dir_key
-        self.fixed = {k: v for k, v in (("analytic", task.analytic_energy()), ("mean", task.mean_proposal()))
-                      if v is not None}
+        self.fixed = task.fixed_components()
         self.trained: dict = {}
         self.training: dict = {}
 

@@ -16,7 +16,9 @@ How a model reads the features is its ``encoder``:
 - ``flat``: the feature vector as it is, into an MLP. A flat model is built for a fixed width; contexts
   with fewer token slots are zero-padded, ones with more real tokens are refused (``Unsupported``);
 - ``set``: the features as a set of tokens (``features.token_dim`` numbers each, the last a mask),
-  through ``SetEncoder``: permutation-invariant, masked, defined for any number of tokens.
+  through ``SetEncoder``: permutation-invariant, masked, defined for any number of tokens. A task whose
+  contexts also have numbers of their own (the Panda's start and goal) puts ``features.global_dim`` of
+  them first; they pass beside the pooled tokens.
 """
 from __future__ import annotations
 
@@ -114,17 +116,23 @@ class SetEncoder(nn.Module):
     """
 
     def __init__(self, width: int = 64, depth: int = 2, activation: str = "silu", *, token_dim: int = 4,
-                 token_scale=(1.0, 4.0, 8.0)):
+                 token_scale=(1.0, 4.0, 8.0), global_dim: int = 0):
         super().__init__()
-        self.token_dim = int(token_dim)
+        self.token_dim, self.global_dim = int(token_dim), int(global_dim)
         values = self.token_dim - 1
         require(len(token_scale) == values, "features.token_scale", f"{values} numbers (one per token value)",
                 list(token_scale))
         self.token = mlp(values + 4, width, width, depth, activation)
         self.register_buffer("in_scale", torch.tensor([float(v) for v in token_scale]), persistent=False)
-        self.out_dim = 2 * width
+        self.out_dim = 2 * width + self.global_dim
 
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
+        G = self.global_dim
+        if G:
+            return torch.cat((self.pool(feats[:, G:]), feats[:, :G]), 1)
+        return self.pool(feats)
+
+    def pool(self, feats: torch.Tensor) -> torch.Tensor:
         B, T = feats.shape[0], self.token_dim
         if feats.shape[1] % T:
             raise Unsupported(f"a set encoder reads {T} features per token; got {feats.shape[1]} features")
@@ -154,7 +162,8 @@ def make_encoder(kind: str, features: dict, width: int = 64) -> nn.Module:
         raise ConfigError("encoder=set needs a task whose contexts are sets of tokens (features.token_dim); "
                           "this task's features are a plain vector: use encoder=flat")
     check_sizes(encoder_width=width)
-    return SetEncoder(width, token_dim=features["token_dim"], token_scale=features["token_scale"])
+    return SetEncoder(width, token_dim=features["token_dim"], token_scale=features["token_scale"],
+                      global_dim=features.get("global_dim", 0))
 
 
 # --- the plumbing of the generative baselines -------------------------------------------------------

@@ -94,6 +94,11 @@ class Task:
     def mean_proposal(self):
         return None
 
+    def fixed_components(self) -> dict:
+        """{name: component} a method spec may name without a trained model: ``analytic`` (the analytic energy)
+        and ``mean`` (the analytic conditional mean), where the task has them; a task may add its own."""
+        return {k: v for k, v in (("analytic", self.analytic_energy()), ("mean", self.mean_proposal())) if v is not None}
+
     # --- what learning needs -----------------------------------------------------------------------
     def model_kwargs(self) -> dict:
         """The keyword arguments every learned model of this task is built with: ``space`` (the state

@@ -96,19 +96,33 @@ def primitive_tensors(primitives: Sequence, pad_to: int, dtype=torch.float64) ->
             "is_box": is_box, "real": torch.arange(pad_to) < n}
 
 
+def _local_distance(local: torch.Tensor, half: torch.Tensor, is_box: torch.Tensor) -> torch.Tensor:
+    """The signed distance of points given in a primitive's frame (..., 3) to it (a box of half sides ``half``, or
+    a cylinder of radius half[0] and half height half[2] along z), (...)."""
+    box_q = local.abs() - half
+    box = box_q.clamp(min=0).norm(dim=-1) + box_q.amax(-1).clamp(max=0)
+    radial = torch.sqrt(local[..., 0] ** 2 + local[..., 1] ** 2 + 1e-18) - half[..., 0]
+    cyl_q = torch.stack((radial, local[..., 2].abs() - half[..., 2]), -1)
+    cyl = cyl_q.clamp(min=0).norm(dim=-1) + cyl_q.amax(-1).clamp(max=0)
+    return torch.where(is_box, box, cyl)
+
+
 def signed_distance(points: torch.Tensor, position, rotation, half, is_box) -> torch.Tensor:
     """(B, ..., P): the signed distance (negative inside) of points (B, ..., 3) to each of a scene's primitives,
     given per batch row as position (B, P, 3), rotation (B, P, 3, 3), half (B, P, 3), is_box (B, P)."""
     B, P = position.shape[:2]
-    pts = points.reshape(B, -1, 1, 3)                                                   # (B, N, 1, 3)
-    local = torch.einsum("bpji,bnpj->bnpi", rotation, pts - position[:, None])          # (B, N, P, 3)
-    h = half[:, None]
-    box_q = local.abs() - h
-    box = box_q.clamp(min=0).norm(dim=-1) + box_q.amax(-1).clamp(max=0)
-    radial = torch.sqrt(local[..., 0] ** 2 + local[..., 1] ** 2 + 1e-18) - h[..., 0]
-    cyl_q = torch.stack((radial, local[..., 2].abs() - h[..., 2]), -1)
-    cyl = cyl_q.clamp(min=0).norm(dim=-1) + cyl_q.amax(-1).clamp(max=0)
-    return torch.where(is_box[:, None], box, cyl).reshape(*points.shape[:-1], P)
+    pts = points.reshape(B, -1, 3)                                                      # (B, N, 3)
+    # local = R^T (x - c) = x R - c R, the second part once per primitive
+    local = torch.einsum("bnj,bpji->bnpi", pts, rotation) - torch.einsum("bpj,bpji->bpi", position, rotation)[:, None]
+    d = _local_distance(local, half[:, None], is_box[:, None])
+    return d.reshape(*points.shape[:-1], P)
+
+
+def box_cylinder_distance(points: torch.Tensor, position, rotation, half, is_box) -> torch.Tensor:
+    """(A,): the signed distance of each point (A, 3) to its own primitive (position (A, 3), rotation (A, 3, 3),
+    half (A, 3), is_box (A,)): ``signed_distance`` pair by pair."""
+    local = torch.einsum("aj,aji->ai", points - position, rotation)
+    return _local_distance(local, half, is_box)
 
 
 class Scene:

@@ -59,10 +59,11 @@ class Problem:
     obstacles: Tuple[Primitive, ...]
     start: Tuple[float, ...]         # 7 arm joint angles (rad)
     goal: Tuple[float, ...]
+    copy: int = 0                    # 0: the benchmark's problem; k >= 1: its k-th perturbed training copy
 
     @property
     def id(self) -> str:
-        return f"{self.family}/{self.index:04d}"
+        return f"{self.family}/{self.index:04d}" + (f"~{self.copy}" if self.copy else "")
 
 
 def fetch(cache_dir) -> Path:

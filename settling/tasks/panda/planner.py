@@ -1,0 +1,172 @@
+"""A real planner for the Panda task: OMPL's RRT-Connect with path simplification, on the judge's collision
+checks (``ompl`` 2.0.1, its official Python bindings). It makes the training demonstrations and the reference row.
+
+Deterministic: a plan stops after a fixed number of collision checks (``max_checks``), not a time, and each run of
+``plan_many`` plans its problems in fresh processes, each seeded once (``ompl.util.RNG.setSeed``) and taking its
+share of the problems in a fixed order; so the same problems, seed and worker count give the same paths.
+
+A plan's simplified path has a few vertices; ``resample`` spreads the W waypoints of the state over it with every
+vertex kept (its segments get waypoints in proportion to their length), so the waypoint path is the planner's path.
+The judge checks it again before it is used.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from typing import List, Optional, Sequence
+
+import numpy as np
+
+from settling.errors import ConfigError, require
+from settling.tasks.panda.judge import Judge
+from settling.tasks.panda.problems import ARM, Problem
+
+
+@dataclass
+class PlannerConfig:
+    """RRT-Connect on the judge, then OMPL's simplification."""
+
+    max_checks: int = 40000          # collision checks one plan may spend before it gives up (about 4 s here)
+    simplify_checks: int = 4000      # ... and its simplification
+    resolution: float = 0.02         # joint-space step between the motion's checked configurations (rad, 2-norm)
+    workers: int = 2                 # processes planning at once
+
+    def __post_init__(self):
+        for key in ("max_checks", "simplify_checks", "workers"):
+            require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
+        require(self.resolution > 0, "resolution", "> 0", self.resolution)
+
+
+def _ompl():
+    try:
+        from ompl import base as ob, geometric as og, util as ou
+    except ImportError:
+        raise ConfigError("the Panda planner needs OMPL's bindings: pip install -e '.[panda]'") from None
+    return ob, og, ou
+
+
+def resample(vertices: np.ndarray, waypoints: int) -> np.ndarray:
+    """(W, 7) waypoints along the polyline ``vertices`` (V, 7), V <= W, every vertex kept: segment k gets waypoints
+    in proportion to its joint-space length (at least one step each)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    V = len(v)
+    if V > waypoints:
+        raise ValueError(f"a path of {V} vertices does not fit {waypoints} waypoints")
+    seg = np.linalg.norm(np.diff(v, axis=0), axis=1) + 1e-12
+    steps = np.ones(V - 1, dtype=int)
+    for _ in range(waypoints - V):                       # give each extra step to the segment with the longest step
+        steps[np.argmax(seg / steps)] += 1
+    out = [v[:1]]
+    for a, b, n in zip(v[:-1], v[1:], steps):
+        out.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
+    return np.concatenate(out)
+
+
+class Planner:
+    """RRT-Connect on one judge. ``plan(problem)`` -> the simplified path's vertices (V, 7) and the checks it took,
+    or (None, checks) when it found no exact solution within ``max_checks``."""
+
+    def __init__(self, cfg: PlannerConfig, judge: Optional[Judge] = None):
+        self.cfg = cfg
+        self.ob, self.og, self.ou = _ompl()
+        self.ou.setLogLevel(self.ou.LOG_ERROR)
+        self.judge = Judge() if judge is None else judge
+        self.space = self.ob.RealVectorStateSpace(ARM)
+        bounds = self.ob.RealVectorBounds(ARM)
+        for j in range(ARM):
+            bounds.setLow(j, float(self.judge.lower[j]))
+            bounds.setHigh(j, float(self.judge.upper[j]))
+        self.space.setBounds(bounds)
+        self.checks = 0
+
+    def _valid(self, state) -> bool:
+        self.checks += 1
+        return self.judge.excess([state[j] for j in range(ARM)]) <= 0
+
+    def plan(self, problem: Problem):
+        ob, og = self.ob, self.og
+        self.judge.set_scene(problem)
+        ss = og.SimpleSetup(self.space)
+        ss.setStateValidityChecker(self._valid)
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(self.cfg.resolution / self.space.getMaximumExtent())
+        ends = []
+        for q in (problem.start, problem.goal):
+            s = self.space.allocState()
+            for j in range(ARM):
+                s[j] = float(q[j])
+            ends.append(s)
+        ss.setStartAndGoalStates(ends[0], ends[1])
+        ss.setPlanner(og.RRTConnect(si))
+        self.checks = 0
+        budget = self.cfg.max_checks
+        ss.solve(ob.PlannerTerminationCondition(lambda: self.checks >= budget))
+        if not ss.haveExactSolutionPath():
+            return None, self.checks
+        path = ss.getSolutionPath()
+        used = self.checks
+        limit = used + self.cfg.simplify_checks
+        og.PathSimplifier(si).simplify(path, ob.PlannerTerminationCondition(lambda: self.checks >= limit))
+        vertices = np.array([[path.getState(k)[j] for j in range(ARM)] for k in range(path.getStateCount())])
+        return vertices, self.checks
+
+
+def _quiet_exit() -> None:
+    """At a worker's exit, stderr to /dev/null: the bindings list the objects they still hold when the interpreter
+    tears them down (nanobind's leak report), which says nothing about the plans."""
+    import atexit
+    import os
+
+    def mute():
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
+    atexit.register(mute)
+
+
+def _plan_share(args):
+    problems, repeats, cfg, waypoints, seed = args
+    _quiet_exit()
+    _, _, ou = _ompl()
+    ou.RNG.setSeed(int(seed))
+    planner = Planner(cfg)
+    out = []
+    for prob in problems:
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            vertices, checks = planner.plan(prob)
+            path, valid = None, False
+            if vertices is not None and len(vertices) <= waypoints:
+                path = resample(vertices, waypoints)
+                valid = planner.judge.check(path).valid
+            out.append({"path": path if valid else None, "found": vertices is not None, "checks": checks,
+                        "vertices": None if vertices is None else len(vertices), "seconds": time.perf_counter() - t0})
+    planner.judge.close()
+    return out
+
+
+def plan_many(problems: Sequence[Problem], cfg: PlannerConfig, *, waypoints: int, seed: int, repeats: int = 1,
+              progress=None) -> List[dict]:
+    """``repeats`` plans of each problem, in order: {'path' (W, 7) judged valid or None, 'found', 'checks',
+    'vertices', 'seconds'}. Worker w (fresh process, OMPL seeded ``seed + w``) plans problems w, w + n, ..."""
+    n = max(1, min(cfg.workers, len(problems)))
+    chunks = max(1, min(len(problems), 8 * n))        # small shares, so progress shows and the workers stay busy
+    shares = [(list(problems[c::chunks]), repeats, cfg, waypoints, seed + c) for c in range(chunks)]
+    results = [None] * chunks
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(n, maxtasksperchild=1) as pool:
+        for c, res in pool.imap_unordered(_indexed, list(enumerate(shares))):
+            results[c] = res
+            if progress is not None:
+                progress(sum(len(s[0]) for s, r in zip(shares, results) if r is not None), len(problems))
+    out = [None] * (len(problems) * repeats)
+    for c, res in enumerate(results):
+        for k, r in enumerate(res):
+            i, rep = divmod(k, repeats)
+            out[(c + i * chunks) * repeats + rep] = r
+    return out
+
+
+def _indexed(item):
+    c, share = item
+    return c, _plan_share(share)

@@ -1,0 +1,292 @@
+"""The Panda task for the harness: ``PandaTask`` and its config.
+
+A context is one MotionBenchMaker problem (``energy.PandaContext``); the state is a 16-waypoint joint-space path's
+deviation from the straight line between the problem's start and goal, (W - 2) x 7 numbers. A method's path is
+judged by PyBullet on the robot's meshes (``judge.Judge``), never by an energy. The test problems are 50 per
+family (``problems.split``); the training problems and their demonstrations come from the other 50
+(``data.training_set``).
+
+Fixed components a method may name: ``analytic`` (the sphere-model energy, ``energy.PathEnergy``) and
+``straight`` (the straight line, the proposal of a CHOMP-like baseline).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Optional
+
+import numpy as np
+import torch
+
+from settling.errors import require
+from settling.logs import get_logger
+from settling.stats import quantiles, wilson_interval
+from settling.states import Euclidean
+from settling.tasks.base import CriticPairs, Demonstrations, Task
+from settling.tasks.panda import problems as P
+from settling.tasks.panda.data import DataConfig, problem_from, training_set
+from settling.tasks.panda.energy import TOKEN, PandaContext, PathEnergy
+from settling.tasks.panda.judge import Judge
+from settling.tasks.panda.kinematics import SphereArm
+
+log = get_logger(__name__)
+PAIRS_SPAWN_KEY = 0xC218
+
+
+@dataclass
+class EnergyConfig:
+    """The analytic energy's weights (``energy.PathEnergy``)."""
+
+    margin: float = 0.03             # sphere clearance below which the collision hinge acts (m)
+    collision: float = 100.0
+    smooth: float = 1.0
+    limits: float = 100.0
+
+    def __post_init__(self):
+        for key in ("margin", "collision", "smooth", "limits"):
+            require(getattr(self, key) >= 0, key, ">= 0", getattr(self, key))
+
+
+@dataclass
+class PairsConfig:
+    """The critic's pairs: each training problem's demonstrations are the positives; the negatives are the
+    straight line and the demonstrations bent by smooth noise (sines of 1..3 half-periods along the path, each
+    joint's amplitude N(0, sigma)), one per sigma, ``per_sigma`` times."""
+
+    sigmas: list = field(default_factory=lambda: [0.15, 0.4])   # rad
+    per_sigma: int = 2
+
+    def __post_init__(self):
+        require(len(self.sigmas) >= 1 and all(s > 0 for s in self.sigmas), "sigmas", "a non-empty list of values > 0",
+                list(self.sigmas))
+        require(self.per_sigma >= 1, "per_sigma", ">= 1", self.per_sigma)
+
+
+@dataclass
+class PandaConfig:
+    """The problems, the state, the judge, the analytic energy, and the data of the learned models."""
+
+    _target_: str = "settling.tasks.panda.task.PandaTask"
+    cache_dir: str = "data/cache"    # where the problems and the training set are cached (<cache_dir>/panda)
+    waypoints: int = 16              # W, the start and the goal included
+    test_per_family: int = 50        # test problems per family (the rest are training problems)
+    split_seed: int = 0              # the permutation that picks them
+    test_limit: Optional[int] = None  # evaluate only the first n test problems of each family (null: all)
+    train_limit: Optional[int] = None  # train on only the first n training problems of each family (null: all)
+    resolution: float = 0.02         # the judge's largest joint step between checked configurations (rad)
+    goal_slack: float = 0.001        # how much deeper than at the goal a goal contact may be along the path (m)
+    energy: EnergyConfig = field(default_factory=EnergyConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    pairs: PairsConfig = field(default_factory=PairsConfig)
+
+    def __post_init__(self):
+        require(self.waypoints >= 3, "waypoints", ">= 3", self.waypoints)
+        require(0 < self.test_per_family < 100, "test_per_family", "in 1..99", self.test_per_family)
+        for key in ("test_limit", "train_limit"):
+            require(getattr(self, key) is None or getattr(self, key) >= 1, key, "null or >= 1", getattr(self, key))
+        require(self.resolution > 0, "resolution", "> 0", self.resolution)
+        require(self.goal_slack >= 0, "goal_slack", ">= 0", self.goal_slack)
+
+
+def smooth_noise(n: int, waypoints: int, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """(n, W - 2, 7): sum_k a_k sin(k pi t) over the free waypoints, k = 1..3, a_k ~ N(0, sigma) per joint."""
+    t = np.linspace(0, 1, waypoints)[1:-1]
+    basis = np.stack([np.sin(k * math.pi * t) for k in (1, 2, 3)])               # (3, W - 2)
+    return np.einsum("kw,nkj->nwj", basis, rng.normal(0, sigma, (n, 3, P.ARM)))
+
+
+class PandaTask(Task):
+    name = "panda"
+    Config = PandaConfig
+
+    def __init__(self, cfg: PandaConfig = None, *, dtype=torch.float64, device="cpu", progress: bool = True):
+        self.t = self.cfg = PandaConfig() if cfg is None else cfg
+        self.dtype, self.device, self.progress = dtype, device, progress
+        self.root = P.fetch(self.t.cache_dir)
+        everything = P.load(self.root)
+        train, test = P.split(everything, self.t.test_per_family, self.t.split_seed)
+        self.train_split = {f: ps[: self.t.train_limit] for f, ps in train.items()}
+        self.problems = {"test": [p for f in P.FAMILIES for p in test[f][: self.t.test_limit]], "train": None}
+        self.max_primitives = max(len(p.obstacles) for ps in everything.values() for p in ps)
+        self.space = Euclidean((self.t.waypoints - 2) * P.ARM)
+        self.arm = SphereArm(self.root / "panda_spherized.urdf", dtype)
+        self._judge = None
+        self._training = None
+
+    # --- contexts and the judge -------------------------------------------------------------------
+    @property
+    def judge(self) -> Judge:
+        if self._judge is None:
+            self._judge = Judge(self.t.resolution, self.t.goal_slack)
+        return self._judge
+
+    def context_of(self, split: str, indices=None) -> PandaContext:
+        probs = self.problems[split] if split == "test" else self.training_problems()
+        idx = list(range(len(probs))) if indices is None else [int(i) for i in indices]
+        ctx = PandaContext.of([probs[i] for i in idx], waypoints=self.t.waypoints, seeds=idx, dtype=self.dtype,
+                              pad=self.max_primitives, split=split)
+        return ctx.to(device=self.device)
+
+    def contexts(self, split: str = "test", indices=None) -> PandaContext:
+        return self.context_of(split, indices)
+
+    def problem(self, ctx: PandaContext, i: int) -> P.Problem:
+        probs = self.problems["test"] if ctx.split == "test" else self.training_problems()
+        return probs[int(ctx.seeds[i])]
+
+    def judge_paths(self, paths: torch.Tensor, ctx: PandaContext) -> dict:
+        """Per path (B, W, 7): 'valid' (the judge), 'in_limits', 'collision_intensity' (the share of its checked
+        configurations in collision)."""
+        q = paths.detach().cpu().double().numpy()
+        valid, limits, intensity = [], [], []
+        order = np.argsort(ctx.seeds.cpu().numpy(), kind="stable")           # one scene load per problem
+        out = {i: None for i in range(len(q))}
+        last = None
+        for i in order:
+            prob = self.problem(ctx, i)
+            if prob is not last:
+                self.judge.set_scene(prob)
+                last = prob
+            if not np.isfinite(q[i]).all():
+                out[i] = (False, False, 1.0)
+                continue
+            v = self.judge.check(q[i])
+            out[i] = (v.valid, v.in_limits, float(v.colliding.mean()))
+        for i in range(len(q)):
+            valid.append(out[i][0])
+            limits.append(out[i][1])
+            intensity.append(out[i][2])
+        return {"valid": torch.tensor(valid), "in_limits": torch.tensor(limits),
+                "collision_intensity": torch.tensor(intensity, dtype=torch.float64)}
+
+    def score(self, output, contexts) -> dict:
+        paths = contexts.path(output.paths)
+        judged = self.judge_paths(paths, contexts)
+        step = torch.diff(paths.double(), dim=1)
+        return {"valid": judged["valid"] & ~output.diverged.cpu(), "diverged": output.diverged.cpu(),
+                "in_limits": judged["in_limits"], "collision_intensity": judged["collision_intensity"],
+                "length": step.norm(dim=-1).sum(1).cpu(),
+                "smoothness": ((paths.shape[1] - 1) * step.pow(2).sum((1, 2))).cpu(),
+                "family": contexts.family.cpu()}
+
+    def summarise(self, per_context: dict, contexts) -> dict:
+        v = per_context["valid"]
+        n, k = int(v.numel()), int(v.sum())
+        lo, hi = wilson_interval(k, n)
+        return {"success": k / n, "valid": k, "n": n, "wilson95": [lo, hi],
+                "length_valid": quantiles(per_context["length"][v]),
+                "smoothness_valid_mean": float(per_context["smoothness"][v].mean()) if k else None,
+                "collision_intensity": float(per_context["collision_intensity"].mean()),
+                "out_of_limits": int((~per_context["in_limits"]).sum()),
+                "diverged": int(per_context["diverged"].sum())}
+
+    def analytic_energy(self):
+        e = self.t.energy
+        return PathEnergy(self.arm, self.judge.lower, self.judge.upper, margin=e.margin, collision=e.collision,
+                          smooth=e.smooth, limits=e.limits)
+
+    def fixed_components(self) -> dict:
+        return {**super().fixed_components(), "straight": StraightLine(self.space.dim)}
+
+    # --- learning ---------------------------------------------------------------------------------
+    def training_set(self):
+        """(data, path): the cached training problems and demonstrations (``data.training_set``)."""
+        if self._training is None:
+            bar = None
+            if self.progress:
+                from settling.progress import progress as progress_bar
+                bar = progress_bar(total=1, desc="panda: planning the training problems")
+
+            def tick(done, total):
+                if bar is not None:
+                    bar.total = total
+                    bar.n = done
+                    bar.refresh()
+            self._training = training_set(self.train_split, self.t.data, waypoints=self.t.waypoints,
+                                          cache_dir=self.t.cache_dir, progress=tick)
+            if bar is not None:
+                bar.close()
+        return self._training
+
+    def training_problems(self) -> list:
+        if self.problems["train"] is None:
+            data, _ = self.training_set()
+            self.problems["train"] = [problem_from(d) for d in data["problems"]]
+        return self.problems["train"]
+
+    def model_kwargs(self) -> dict:
+        scale = [1.0] * (TOKEN - 1)
+        return {"space": self.space.spec(),
+                "features": {"dim": 2 * P.ARM + TOKEN * self.max_primitives, "global_dim": 2 * P.ARM,
+                             "token_dim": TOKEN, "token_scale": scale,
+                             "robot": str(self.root / "panda_spherized.urdf")}}
+
+    def _split(self, which: str):
+        data, _ = self.training_set()
+        self.training_problems()
+        held = data["heldout"]
+        rows = torch.nonzero(held if which == "heldout" else ~held).flatten()
+        ctx = self.context_of("train", rows.tolist())
+        local = {int(r): i for i, r in enumerate(rows.tolist())}
+        keep = torch.tensor([int(p) in local for p in data["problem"]], dtype=torch.bool)
+        ci = torch.tensor([local[int(p)] for p in data["problem"][keep]], dtype=torch.int64)
+        full = ctx[ci]
+        states = full.state_of(data["paths"][keep].to(self.dtype))
+        return ctx, states, ci, data["paths"][keep]
+
+    def training_data(self, kind: str):
+        if kind == "demonstrations":
+            out = []
+            for which in ("train", "heldout"):
+                ctx, states, ci, paths = self._split(which)
+                step = torch.diff(paths, dim=1)
+                out.append(Demonstrations(ctx, states.float(), ci, length=step.norm(dim=-1).sum(1)))
+            return tuple(out)
+        if kind == "critic_pairs":
+            rng = np.random.default_rng(np.random.SeedSequence(self.t.data.seed, spawn_key=(PAIRS_SPAWN_KEY,)))
+            return tuple(self._pairs(which, rng) for which in ("train", "heldout"))
+        return super().training_data(kind)
+
+    def _pairs(self, which: str, rng) -> CriticPairs:
+        """One positive per context with a demonstration (its first), and the negatives of ``PairsConfig``."""
+        ctx, states, ci, _ = self._split(which)
+        first = {}
+        for m, c in enumerate(ci.tolist()):
+            first.setdefault(c, m)
+        cs = sorted(first)
+        pos = states[[first[c] for c in cs]]                                         # (C, D)
+        C, D = pos.shape
+        W = self.t.waypoints
+        negs = [torch.zeros(C, D, dtype=pos.dtype)]                                  # the straight line
+        for sigma in self.t.pairs.sigmas:
+            for _ in range(self.t.pairs.per_sigma):
+                noise = torch.tensor(smooth_noise(C, W, sigma, rng), dtype=pos.dtype).flatten(1)
+                negs.append(pos + noise)
+        sub = ctx[torch.tensor(cs)]
+        return CriticPairs(sub.features(), pos[:, None], torch.stack(negs, 1), sub,
+                           info={"contexts": C, "negatives": len(negs)})
+
+    def mined_bad(self, states, contexts) -> torch.Tensor:
+        """The judge's verdict: a settled path it rejects."""
+        return ~self.judge_paths(contexts.path(states), contexts)["valid"]
+
+    def record(self, kind: str) -> dict:
+        cfg = asdict(self.t)
+        for k in ("cache_dir", "test_limit", "_target_"):     # train_limit stays: it changes the training set
+            cfg.pop(k)
+        cfg["data"]["planner"].pop("workers")
+        if kind != "critic_pairs":
+            cfg.pop("pairs")
+            cfg.pop("energy")
+        return cfg
+
+
+class StraightLine(torch.nn.Module):
+    """The straight joint-space line from start to goal: the state 0 (no network)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, context) -> torch.Tensor:
+        return torch.zeros(len(context), self.dim, dtype=context.dtype, device=context.device)
