@@ -106,8 +106,8 @@ def primitives_from_features(feats: torch.Tensor) -> dict:
 
 def near_pairs(centres: torch.Tensor, radii: torch.Tensor, prims: dict, cutoff: float):
     """The (sphere, primitive) pairs whose clearance d - r is below ``cutoff``, and that clearance, with the
-    gradient through ``centres`` (B, M, S, 3). Returns (row (A,), clearance (A,)). Found in float32 without a graph
-    (with 1 mm to spare), then recomputed for those pairs alone in the centres' dtype."""
+    gradient through ``centres`` (B, M, S, 3). Returns (row (A,), sphere (A,), primitive (A,), clearance (A,)). Found in
+    float32 without a graph (with 1 mm to spare), then recomputed for those pairs alone in the centres' dtype."""
     B, M, S, _ = centres.shape
     with torch.no_grad():
         screen = {k: (v.float() if v.is_floating_point() else v) for k, v in prims.items()}
@@ -119,7 +119,7 @@ def near_pairs(centres: torch.Tensor, radii: torch.Tensor, prims: dict, cutoff: 
     pts = centres.reshape(B, M * S, 3)[b, ms]
     dist = box_cylinder_distance(pts, prims["position"][b, p], prims["rotation"][b, p], prims["half"][b, p],
                                  prims["is_box"][b, p])
-    return b, dist - radii.repeat(M)[ms].to(dist)
+    return b, ms % S, p, dist - radii.repeat(M)[ms].to(dist)
 
 
 class PathEnergy(Energy):
@@ -145,7 +145,7 @@ class PathEnergy(Energy):
 
     def collision_term(self, q: torch.Tensor, ctx) -> torch.Tensor:
         """(B,) the sum of squared hinges of every pair within the margin."""
-        row, clear = near_pairs(self.arm.centres(q[:, 1:-1]), self.arm.radii, self.prims(ctx), self.margin)
+        row, _, _, clear = near_pairs(self.arm.centres(q[:, 1:-1]), self.arm.radii, self.prims(ctx), self.margin)
         hinge = (self.margin - clear).clamp(min=0).pow(2)
         return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
 

@@ -52,9 +52,9 @@ def interpolate(waypoints: np.ndarray, resolution: float) -> np.ndarray:
 class Verdict:
     valid: bool
     in_limits: bool
-    colliding: np.ndarray            # (M,) bool per checked configuration
-    checked: int                     # configurations checked (waypoints and the ones between)
-    worst: float                     # deepest penetration beyond what is allowed (m; 0 when none)
+    colliding: np.ndarray            # (W,) bool: which of the path's own waypoints are in collision
+    checked: int                     # configurations checked (waypoints and the ones between, up to the first collision)
+    worst: float                     # deepest penetration beyond what is allowed among those checked (m; 0 when none)
 
 
 class Judge:
@@ -125,12 +125,22 @@ class Judge:
         return worst
 
     def check(self, waypoints) -> Verdict:
-        """The verdict on one path (W, 7) in the current scene."""
+        """The verdict on one path (W, 7) in the current scene: its waypoints first (collision intensity reads
+        them), then, when they are all free and every configuration is within the limits, the configurations
+        between them, up to the first collision."""
         if self.problem is None:
             raise RuntimeError("Judge.check before set_scene")
-        qs = interpolate(waypoints, self.resolution)
+        w = np.asarray(waypoints, dtype=np.float64)
+        qs = interpolate(w, self.resolution)
         in_limits = bool(np.all((qs >= self.lower - 1e-9) & (qs <= self.upper + 1e-9)))
-        excess = np.array([self.excess(q) for q in qs])
-        colliding = excess > 0
-        return Verdict(valid=in_limits and not colliding.any(), in_limits=in_limits, colliding=colliding,
-                       checked=len(qs), worst=float(excess.max()))
+        at_waypoints = np.array([self.excess(q) for q in w])
+        colliding = at_waypoints > 0
+        worst, checked = float(at_waypoints.max()), len(w)
+        if in_limits and not colliding.any():
+            for q in qs:
+                checked += 1
+                worst = max(worst, self.excess(q))
+                if worst > 0:
+                    break
+        return Verdict(valid=in_limits and worst <= 0, in_limits=in_limits, colliding=colliding, checked=checked,
+                       worst=worst)

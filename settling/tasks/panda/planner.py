@@ -1,9 +1,9 @@
 """A real planner for the Panda task: OMPL's RRT-Connect with path simplification, on the judge's collision
 checks (``ompl`` 2.0.1, its official Python bindings). It makes the training demonstrations and the reference row.
 
-Deterministic: a plan stops after a fixed number of collision checks (``max_checks``), not a time, and each run of
-``plan_many`` plans its problems in fresh processes, each seeded once (``ompl.util.RNG.setSeed``) and taking its
-share of the problems in a fixed order; so the same problems, seed and worker count give the same paths.
+Deterministic: a plan stops after a fixed number of collision checks (``max_checks``), not a time, and ``plan_many``
+plans each problem in its own forked process, seeded once (``ompl.util.RNG.setSeed``) by the problem's position (seed + i + 1);
+so the same problems and seed give the same paths, whatever the number of workers.
 
 A plan's simplified path has a few vertices; ``resample`` spreads the W waypoints of the state over it with every
 vertex kept (its segments get waypoints in proportion to their length), so the waypoint path is the planner's path.
@@ -112,61 +112,63 @@ class Planner:
         return vertices, self.checks
 
 
-def _quiet_exit() -> None:
-    """At a worker's exit, stderr to /dev/null: the bindings list the objects they still hold when the interpreter
-    tears them down (nanobind's leak report), which says nothing about the plans."""
-    import atexit
+def _plan_one(conn, problem: Problem, repeats: int, cfg: PlannerConfig, waypoints: int, seed: int) -> None:
+    """In a forked child: seed OMPL (before any of its generators exists), plan ``problem`` ``repeats`` times, send
+    the results, and leave without the interpreter's teardown (the bindings' leak report)."""
     import os
-
-    def mute():
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, 2)
-    atexit.register(mute)
-
-
-def _plan_share(args):
-    problems, repeats, cfg, waypoints, seed = args
-    _quiet_exit()
-    _, _, ou = _ompl()
-    ou.RNG.setSeed(int(seed))
-    planner = Planner(cfg)
-    out = []
-    for prob in problems:
+    try:
+        _, _, ou = _ompl()
+        ou.RNG.setSeed(int(seed))
+        planner = Planner(cfg)
+        out = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            vertices, checks = planner.plan(prob)
+            vertices, checks = planner.plan(problem)
             path, valid = None, False
             if vertices is not None and len(vertices) <= waypoints:
                 path = resample(vertices, waypoints)
                 valid = planner.judge.check(path).valid
             out.append({"path": path if valid else None, "found": vertices is not None, "checks": checks,
                         "vertices": None if vertices is None else len(vertices), "seconds": time.perf_counter() - t0})
-    planner.judge.close()
-    return out
+        conn.send(out)
+        conn.close()
+    finally:
+        os._exit(0)
 
 
 def plan_many(problems: Sequence[Problem], cfg: PlannerConfig, *, waypoints: int, seed: int, repeats: int = 1,
               progress=None) -> List[dict]:
     """``repeats`` plans of each problem, in order: {'path' (W, 7) judged valid or None, 'found', 'checks',
-    'vertices', 'seconds'}. Worker w (fresh process, OMPL seeded ``seed + w``) plans problems w, w + n, ..."""
-    n = max(1, min(cfg.workers, len(problems)))
-    chunks = max(1, min(len(problems), 8 * n))        # small shares, so progress shows and the workers stay busy
-    shares = [(list(problems[c::chunks]), repeats, cfg, waypoints, seed + c) for c in range(chunks)]
-    results = [None] * chunks
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(n, maxtasksperchild=1) as pool:
-        for c, res in pool.imap_unordered(_indexed, list(enumerate(shares))):
-            results[c] = res
+    'vertices', 'seconds'}. Problem i is planned in its own forked process with OMPL seeded ``seed + i + 1``,
+    ``cfg.workers`` at a time, so its plans depend on nothing else; a process that dies (a crash in the bindings)
+    costs its problem alone, recorded as not found with 'crashed': True."""
+    from multiprocessing.connection import wait
+    from settling.tasks.panda.judge import _pybullet
+    _pybullet()                                          # imported once here, not in every child
+    ctx = mp.get_context("fork")
+    out: List[Optional[dict]] = [None] * len(problems)
+    running, nxt, done = {}, 0, 0
+    while nxt < len(problems) or running:
+        while len(running) < cfg.workers and nxt < len(problems):
+            recv, send = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_plan_one, args=(send, problems[nxt], repeats, cfg, waypoints, seed + nxt + 1))
+            proc.start()
+            send.close()
+            running[nxt] = (proc, recv)
+            nxt += 1
+        wait([r for _, r in running.values()])
+        for i, (proc, recv) in list(running.items()):
+            try:
+                if not recv.poll():
+                    continue
+                out[i] = recv.recv()
+            except EOFError:                     # the child died before it sent anything
+                out[i] = [{"path": None, "found": False, "checks": 0, "vertices": None, "seconds": 0.0,
+                           "crashed": True}] * repeats
+            proc.join()
+            recv.close()
+            del running[i]
+            done += 1
             if progress is not None:
-                progress(sum(len(s[0]) for s, r in zip(shares, results) if r is not None), len(problems))
-    out = [None] * (len(problems) * repeats)
-    for c, res in enumerate(results):
-        for k, r in enumerate(res):
-            i, rep = divmod(k, repeats)
-            out[(c + i * chunks) * repeats + rep] = r
-    return out
-
-
-def _indexed(item):
-    c, share = item
-    return c, _plan_share(share)
+                progress(done, len(problems))
+    return [r for res in out for r in res]

@@ -12,6 +12,7 @@ Fixed components a method may name: ``analytic`` (the sphere-model energy, ``ene
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from dataclasses import asdict, dataclass, field
 from typing import Optional
 
@@ -99,17 +100,24 @@ class PandaTask(Task):
     name = "panda"
     Config = PandaConfig
 
-    def __init__(self, cfg: PandaConfig = None, *, dtype=torch.float64, device="cpu", progress: bool = True):
+    def __init__(self, cfg: PandaConfig = None, *, dtype=torch.float64, device="cpu", progress: bool = True,
+                 problems: Optional[tuple] = None, robot: Optional[Path] = None):
+        """``problems`` (train {family: problems}, test {family: problems}) and ``robot`` (the sphere URDF) replace
+        the benchmark's (fetched into ``cache_dir`` and split by ``split_seed``): a task on a few problems."""
         self.t = self.cfg = PandaConfig() if cfg is None else cfg
         self.dtype, self.device, self.progress = dtype, device, progress
-        self.root = P.fetch(self.t.cache_dir)
-        everything = P.load(self.root)
-        train, test = P.split(everything, self.t.test_per_family, self.t.split_seed)
+        if problems is None:
+            self.root = P.fetch(self.t.cache_dir)
+            robot = self.root / "panda_spherized.urdf"
+            train, test = P.split(P.load(self.root), self.t.test_per_family, self.t.split_seed)
+        else:
+            train, test = problems
+        self.robot = Path(robot)
         self.train_split = {f: ps[: self.t.train_limit] for f, ps in train.items()}
-        self.problems = {"test": [p for f in P.FAMILIES for p in test[f][: self.t.test_limit]], "train": None}
-        self.max_primitives = max(len(p.obstacles) for ps in everything.values() for p in ps)
+        self.problems = {"test": [p for f in P.FAMILIES for p in test.get(f, [])[: self.t.test_limit]], "train": None}
+        self.max_primitives = max(len(p.obstacles) for ps in (*train.values(), *test.values()) for p in ps)
         self.space = Euclidean((self.t.waypoints - 2) * P.ARM)
-        self.arm = SphereArm(self.root / "panda_spherized.urdf", dtype)
+        self.arm = SphereArm(self.robot, dtype)
         self._judge = None
         self._training = None
 
@@ -135,8 +143,8 @@ class PandaTask(Task):
         return probs[int(ctx.seeds[i])]
 
     def judge_paths(self, paths: torch.Tensor, ctx: PandaContext) -> dict:
-        """Per path (B, W, 7): 'valid' (the judge), 'in_limits', 'collision_intensity' (the share of its checked
-        configurations in collision)."""
+        """Per path (B, W, 7): 'valid' (the judge), 'in_limits', 'collision_intensity' (the share of its waypoints
+        in collision, the anchors' metric)."""
         q = paths.detach().cpu().double().numpy()
         valid, limits, intensity = [], [], []
         order = np.argsort(ctx.seeds.cpu().numpy(), kind="stable")           # one scene load per problem
@@ -219,7 +227,7 @@ class PandaTask(Task):
         return {"space": self.space.spec(),
                 "features": {"dim": 2 * P.ARM + TOKEN * self.max_primitives, "global_dim": 2 * P.ARM,
                              "token_dim": TOKEN, "token_scale": scale,
-                             "robot": str(self.root / "panda_spherized.urdf")}}
+                             "robot": str(self.robot)}}
 
     def _split(self, which: str):
         data, _ = self.training_set()
@@ -262,7 +270,7 @@ class PandaTask(Task):
             for _ in range(self.t.pairs.per_sigma):
                 noise = torch.tensor(smooth_noise(C, W, sigma, rng), dtype=pos.dtype).flatten(1)
                 negs.append(pos + noise)
-        sub = ctx[torch.tensor(cs)]
+        sub = ctx[torch.tensor(cs, dtype=torch.long)]
         return CriticPairs(sub.features(), pos[:, None], torch.stack(negs, 1), sub,
                            info={"contexts": C, "negatives": len(negs)})
 

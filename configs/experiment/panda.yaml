@@ -1,0 +1,46 @@
+# @package _global_
+# The decisive learned follow-up on a real robot: python eval/evaluate.py experiment=panda [key=value ...]
+# The 7-DoF Franka Panda on the MotionBenchMaker problems: plans the training demonstrations, trains every model
+# the methods of `run` need into <run>/models (or reuses models_dir), runs every method on the 350 test problems,
+# each path judged by PyBullet on the robot's meshes, and the planner as the reference.
+# Schema: settling.experiments.panda.PandaExperimentConfig (--help lists every key).
+defaults:
+  - /schema@_global_: panda
+  - /task@task: panda
+  - /operator@operator: panda
+  - /model@models.mse_set.model: mlp_proposal
+  - /model@models.mdn_set.model: mdn
+  - /model@models.ddpm_set.model: ddpm
+  - /model@models.flow_set.model: flow
+  - /model@models.prim_critic.model: panda_critic
+  - /method/panda@methods.straight: straight
+  - /method/panda@methods.settle_straight_analytic: settle_straight_analytic
+  - /method@methods.mse_set: mse_set
+  - /method@methods.mdn_set_best: mdn_set_best
+  - /method@methods.mdn_set_sample: mdn_set_sample
+  - /method@methods.ddpm_set: ddpm_set
+  - /method@methods.flow_set: flow_set
+  - /method/panda@methods.settle_mse_analytic: settle_mse_analytic
+  - /method/panda@methods.settle_mse_critic: settle_mse_critic
+  - /method/panda@methods.settle_mdn_critic_x8: settle_mdn_critic_x8
+  - /method/panda@methods.settle_mdn_analytic_x8: settle_mdn_analytic_x8
+  - _self_
+
+name: panda
+runner: settling.experiments.panda
+run: [straight, settle_straight_analytic, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, flow_set,
+      settle_mse_analytic, settle_mse_critic, settle_mdn_critic_x8, settle_mdn_analytic_x8]
+models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
+  mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 4000}}
+  mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 6000}}
+  ddpm_set: {model: {diffusion_steps: 100, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  prim_critic:
+    trainer: {steps: 1500, batch_size: 64}
+    mining: {method: settle_mse_critic, every: 500, contexts: 128, slot: random}
+methods:         # the shared method files, on this task's models; trials: configs tried on the Panda
+  mse_set: {trials: 1}
+  mdn_set_best: {model: mdn_set, trials: 1}
+  mdn_set_sample: {model: mdn_set, trials: 1}
+  ddpm_set: {trials: 1}
+  flow_set: {trials: 1}

@@ -1,0 +1,6 @@
+# Learned Settling, single start: the MSE proposal settled on the compositional critic.
+_target_: settling.methods.settling.Settling
+label: learned Settling (MSE + critic)
+proposal: mse_set
+constraint: prim_critic
+trials: 1

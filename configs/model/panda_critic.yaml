@@ -1,0 +1,14 @@
+# The Panda's compositional critic (settling.tasks.panda.critic.PrimitiveCritic): one learned potential of a
+# (sphere, primitive) clearance, summed over the arm's spheres at every waypoint and over the scene's primitives.
+_target_: settling.tasks.panda.critic.PrimitiveCritic
+hidden: 32             # width of the pair potential's hidden layers
+depth: 2               # number of hidden layers
+activation: silu       # silu, softplus, tanh or gelu
+reach: 0.08            # a primitive acts on spheres within this clearance (m)
+scale: 0.03            # the clearance's unit in the potential's input (m)
+quality_hidden: 32     # width of the path-quality and joint-range networks
+margin: 1.0
+energy_reg: 0.01
+grad_reg: 0.0
+dsm_weight: 0.0
+dsm_sigmas: [0.05]

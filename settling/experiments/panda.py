@@ -1,0 +1,249 @@
+"""The decisive learned follow-up (paper section 8) on a real robot: the 7-DoF Franka Panda on the MotionBenchMaker
+problems (``settling.tasks.panda``).
+
+``python eval/evaluate.py experiment=panda`` fetches the problems, plans the training demonstrations (RRT-Connect on
+the perturbed training problems), trains (or reuses, ``models_dir``) every learned model the methods of ``run``
+need, runs every method on the 350 test problems through the one harness, each path judged by PyBullet on the
+robot's meshes, and the planner itself as the reference; then the sensitivity to the tie-break and the number of
+starts, on a subset. Writes ``metrics.json`` (``overall[<method>]``, ``per_family[<family>][<method>]``),
+``paths/<method>.pt`` (``problem``: the ids, ``waypoints``: N x W x 7, float64), ``table.md`` and figures.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List
+
+import torch
+
+from settling.components import Components
+from settling.errors import require
+from settling.harness import RunConfig, cost, method_generator, run_methods
+from settling.io import write_json
+from settling.learning.train import ModelSpec
+from settling.logs import get_logger
+from settling.methods.base import ComputeSweep, MethodOutput
+from settling.methods.build import label, trials
+from settling.methods.settling import MultiStartSettling, Settling
+from settling.operator import OperatorConfig
+from settling.reporting import panda as panda_report
+from settling.reporting.reporter import FiguresConfig, Reporter
+from settling.tasks.panda import plots
+from settling.tasks.panda.planner import plan_many
+from settling.tasks.panda.problems import FAMILIES
+from settling.tasks.panda.task import PandaConfig, PandaTask
+
+log = get_logger(__name__)
+
+
+@dataclass
+class PandaExperimentConfig(RunConfig):
+    name: str = "panda"
+    runner: str = "settling.experiments.panda"
+    task: PandaConfig = field(default_factory=PandaConfig)
+    operator: OperatorConfig = field(default_factory=OperatorConfig)
+    models: Dict[str, ModelSpec] = field(default_factory=dict)     # every learned model a method may name
+    methods: Dict[str, Any] = field(default_factory=dict)          # method specs (configs/method/...)
+    run: List[str] = field(default_factory=list)                   # the methods evaluated, in the report's order
+    train_seed: int = 0              # the models' initial weights and batches
+    models_dir: Any = None           # reuse models trained there under the same record (null: <run>/models)
+    train_workers: int = 2           # models that need no other model train in this many processes at once
+    progress: bool = True
+    draws: int = 4                   # draws of a stochastic method for the anchors' any-of-N (multi-start: its starts)
+    reference: bool = True           # plan the test problems with the planner (the reference row)
+    sweep_per_family: int = 10       # test problems per family of the sensitivity and compute sweeps
+    sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2])   # tie-break sensitivity
+    compute_sweep: ComputeSweep = field(default_factory=lambda: ComputeSweep(small=[]))
+    examples: int = 2                # problems rendered per family shown (PNG and GIF)
+    figures: FiguresConfig = field(default_factory=FiguresConfig)
+
+    def __post_init__(self):
+        super().__post_init__()
+        require(self.device == "cpu", "device", "'cpu' (the judge, the planner and the models' generators run on "
+                "the CPU)", self.device)
+        require(len(self.run) > 0, "run", "a non-empty list of methods", list(self.run))
+        for key in ("draws", "sweep_per_family", "train_workers"):
+            require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
+        require(self.examples >= 0, "examples", ">= 0", self.examples)
+        require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
+
+
+Config = PandaExperimentConfig
+
+
+def per_family(task, per_ctx: dict, ctx) -> dict:
+    """{family: the task's row on that family's problems}."""
+    out = {}
+    for f, fam in enumerate(FAMILIES):
+        rows = torch.nonzero(per_ctx["family"] == f).flatten()
+        if len(rows):
+            sub = {k: v[rows] for k, v in per_ctx.items()}
+            out[fam] = task.summarise(sub, ctx[rows])
+    return out
+
+
+def any_of_n(task, ctx, states: torch.Tensor) -> dict:
+    """The anchors' metrics over N states per problem (B, N, D): solved when any one passes the judge."""
+    B, N, D = states.shape
+    rep = ctx[torch.arange(B).repeat_interleave(N)]
+    judged = task.judge_paths(rep.path(states.reshape(B * N, D)), rep)
+    valid = judged["valid"].reshape(B, N)
+    return {"n": N, "valid": valid, "any_of_n": float(valid.any(1).double().mean()),
+            "free_fraction": float(valid.double().mean()),
+            "collision_intensity": float(judged["collision_intensity"].mean())}
+
+
+def draws_of(method, ctx, name: str, first: torch.Tensor, n: int) -> torch.Tensor:
+    """(B, n, D): the first draw's states and n - 1 more, each from its own stream."""
+    more = [method(ctx, method_generator(name, draw=d)).info["state"] for d in range(1, n)]
+    return torch.stack([first, *more], 1)
+
+
+def reference(task, ctx, cfg) -> tuple[dict, dict, torch.Tensor]:
+    """The planner on the test problems: its row (success, seconds per problem), per family, and its paths."""
+    probs = [task.problem(ctx, i) for i in range(len(ctx))]
+    W = task.t.waypoints
+    t0 = time.perf_counter()
+    plans = plan_many(probs, task.t.data.planner, waypoints=W, seed=1_000_000, progress=None)
+    wall = time.perf_counter() - t0
+    line = ctx.straight()
+    paths = torch.stack([torch.as_tensor(p["path"], dtype=torch.float64) if p["path"] is not None else line[i]
+                         for i, p in enumerate(plans)])
+    found = torch.tensor([p["path"] is not None for p in plans])
+    out = MethodOutput(ctx.state_of(paths), torch.zeros(len(ctx), dtype=torch.bool))
+    per_ctx = task.score(out, ctx)
+    per_ctx["valid"] = per_ctx["valid"] & found
+    row = task.summarise(per_ctx, ctx)
+    seconds = torch.tensor([p["seconds"] for p in plans], dtype=torch.float64)
+    row.update({"found": int(found.sum()), "checks_median": float(torch.tensor([float(p["checks"]) for p in plans]).median()),
+                "timing": {"wall_s": wall, "seconds_per_problem": {"mean": float(seconds.mean()),
+                                                                  "p50": float(seconds.median()),
+                                                                  "max": float(seconds.max())}},
+                "workers": task.t.data.planner.workers})
+    return row, per_family(task, per_ctx, ctx), paths
+
+
+def sweep_contexts(task, ctx, n: int):
+    idx = [i for f in range(len(FAMILIES)) for i in torch.nonzero(ctx.family == f).flatten()[:n].tolist()]
+    return ctx[torch.tensor(idx)]
+
+
+def sensitivity(task, methods: dict, ctx, sigmas) -> dict:
+    """Success against the tie-break sigma, for every single-start Settling."""
+    out = {}
+    for name, m in methods.items():
+        if isinstance(m, Settling) and m.energy is not None:
+            out[name] = []
+            for s in sigmas:
+                sc = task.score(m.variant(sigma=s)(ctx, method_generator(name, draw=100)), ctx)
+                out[name].append({"sigma": s, "success": float(sc["valid"].double().mean())})
+    return out
+
+
+def compute_sweep(task, methods: dict, ctx, sweep) -> dict:
+    """Success against compute (each method over the knob it has: steps, starts, denoising steps), per family."""
+    out = {}
+    for name, m in methods.items():
+        rows = []
+        for point, variant in m.compute_curve(sweep):
+            t0 = time.perf_counter()
+            o = variant(ctx, method_generator(name))
+            sec = time.perf_counter() - t0
+            sc = task.score(o, ctx)
+            fam = {f: float(sc["valid"][sc["family"] == i].double().mean()) for i, f in enumerate(FAMILIES)
+                   if bool((sc["family"] == i).any())}
+            rows.append({**point, "net_evals_per_context": o.net_evals, "grad_evals_per_context": o.grad_evals,
+                         "success": float(sc["valid"].double().mean()), "per_family": fam,
+                         "timing": cost(o, sec, len(ctx))["timing"]})
+        if rows:
+            out[name] = sorted(rows, key=lambda r: r["net_evals_per_context"] + r["grad_evals_per_context"])
+    return out
+
+
+def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
+    out_dir = Path(out_dir)
+    timing = {}
+    t0 = time.perf_counter()
+    task = PandaTask(cfg.task, dtype=cfg.torch_dtype, progress=cfg.progress)
+    data, data_path = task.training_set()
+    timing["training_set_s"] = time.perf_counter() - t0
+    models_dir = Path(cfg.models_dir).expanduser() if cfg.models_dir else out_dir / "models"
+    comps = Components(task, cfg.operator, cfg.models, cfg.methods, models_dir=models_dir, seed=cfg.train_seed)
+    comps.check(cfg.run)
+    t0 = time.perf_counter()
+    comps.train(cfg.run, workers=cfg.train_workers)
+    methods = comps.methods(cfg.run)
+    timing["training_s"] = time.perf_counter() - t0
+    labels = {n: label(n, cfg.methods[n]) for n in cfg.run}
+
+    ctx = task.contexts("test")
+    ids = [task.problem(ctx, i).id for i in range(len(ctx))]
+    (out_dir / "paths").mkdir(parents=True, exist_ok=True)
+    metrics = {"experiment": "panda", "training": comps.training, "timing": timing,
+               "training_set": {"path": str(data_path), "problems": len(data["problems"]),
+                                "originals": sum(p["copy"] == 0 for p in data["problems"]),
+                                "heldout_problems": int(data["heldout"].sum()), "demonstrations": int(len(data["paths"])),
+                                **data["stats"]},
+               "test": {"problems": len(ctx), "per_family": {f: int((ctx.family == i).sum()) for i, f in enumerate(FAMILIES)}},
+               "overall": {}, "per_family": {f: {} for f in FAMILIES}}
+    t_eval = time.perf_counter()
+    examples = {}
+    for name, method in methods.items():
+        t1 = time.perf_counter()
+        rows, raw = run_methods(task, {name: method}, ctx, generator=lambda n: method_generator(n))
+        row, detail = rows[name], raw[name]
+        row["trials"] = trials(cfg.methods[name])
+        states = detail["output"].info["state"]
+        if "all_paths" in detail["info"]:                         # multi-start: its starts are its N
+            a = any_of_n(task, ctx, detail["info"]["all_paths"])
+        elif method.stochastic and cfg.draws > 1:
+            a = any_of_n(task, ctx, draws_of(method, ctx, name, states, cfg.draws))
+        else:
+            a = None
+        if a is not None:
+            row["anchors"] = {k: v for k, v in a.items() if k != "valid"}
+            row["any_of_n"] = a["any_of_n"]
+        metrics["overall"][name] = row
+        fam = per_family(task, {k: v for k, v in detail.items() if isinstance(v, torch.Tensor)}, ctx)
+        for f, r in fam.items():
+            if a is not None:
+                r["any_of_n"] = float(a["valid"][ctx.family == FAMILIES.index(f)].any(1).double().mean())
+            metrics["per_family"][f][name] = r
+        paths = ctx.path(states.to(ctx.dtype)).double()
+        torch.save({"problem": ids, "waypoints": paths, "valid": detail["valid"]}, out_dir / "paths" / f"{name}.pt")
+        examples[name] = paths
+        log.info("panda: %s: %d/%d (%.0f s)", name, row["valid"], row["n"], time.perf_counter() - t1)
+    if cfg.reference:
+        t1 = time.perf_counter()
+        row, fam, paths = reference(task, ctx, cfg)
+        metrics["overall"]["planner"] = row
+        for f, r in fam.items():
+            metrics["per_family"][f]["planner"] = r
+        torch.save({"problem": ids, "waypoints": paths}, out_dir / "paths" / "planner.pt")
+        examples["planner"] = paths
+        labels["planner"] = "RRT-Connect + simplification (OMPL; the reference)"
+        log.info("panda: planner: %d/%d (%.0f s)", row["valid"], row["n"], time.perf_counter() - t1)
+    timing["methods_s"] = time.perf_counter() - t_eval
+    small = sweep_contexts(task, ctx, cfg.sweep_per_family)
+    t1 = time.perf_counter()
+    metrics["sensitivity"] = {"problems": len(small), "sigma": sensitivity(task, methods, small, cfg.sigmas)}
+    metrics["compute_sweep"] = {"problems": len(small), "curves": compute_sweep(task, methods, small, cfg.compute_sweep)}
+    timing["sweeps_s"] = time.perf_counter() - t1
+    timing["evaluation_s"] = time.perf_counter() - t_eval
+    metrics["labels"] = labels
+    write_json(out_dir / "metrics.json", metrics)
+    rep = Reporter(out_dir, cfg)
+    panda_report.report(rep, metrics, labels)
+    if cfg.figures.enabled:
+        rep.figure("success_per_family", plots.success_per_family(metrics, labels))
+        if metrics["compute_sweep"]["curves"]:
+            rep.figure("success_vs_compute", plots.success_vs_compute(metrics["compute_sweep"]["curves"], labels))
+        if cfg.examples:
+            plots.render_examples(task, ctx, examples, metrics, out_dir / "figures", cfg.examples)
+    rep.close()
+    best = max((n for n in cfg.run), key=lambda n: metrics["overall"][n]["success"])
+    metrics["headline"] = (f"success on {len(ctx)} test problems: " +
+                           ", ".join(f"{n} {metrics['overall'][n]['success']:.3f}" for n in metrics["overall"]) +
+                           f" (best method: {best})")
+    return metrics

@@ -1,0 +1,84 @@
+"""The Panda's learned energy: a critic compositional over the scene's primitives, trained with the margin loss.
+
+    E(s, c) = sum_{waypoint w, sphere k, primitive p} win(d_wkp) phi(d_wkp / scale, r_k / 0.1, box_p, link_k)
+            + softplus(a) tension(q) + sum_w rho(q_{w+1} - q_w) / (W - 1) + sum_w psi(q_w) / (W - 2)
+
+with d_wkp the clearance of sphere k of the arm's sphere model at waypoint w from primitive p (its signed
+distance less its radius, from the differentiable geometry of ``kinematics``), ``win`` a compact window (1 inside
+the primitive, 0 beyond ``reach``, C1 at both ends) and phi one small network shared by every (sphere, primitive)
+pair: what it has learned of one primitive it applies to any scene, with any number of primitives, in any order.
+rho and psi learn the path's quality and the joints' ranges from the pairs. The geometry is known; what an
+obstacle costs, and where the valid paths are, is learned. Reads the contexts through their features alone
+(``energy.PandaContext.features``), as every model does.
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from settling.models.base import check_sizes, features_of, mlp
+from settling.models.critic import MarginCritic, _smooth
+from settling.errors import require
+from settling.states import make_state_space
+from settling.tasks.panda.energy import near_pairs, primitives_from_features
+from settling.tasks.panda.kinematics import SphereArm
+from settling.tasks.panda.problems import ARM
+
+
+class PrimitiveCritic(MarginCritic):
+    def __init__(self, space: dict, features: dict, hidden: int = 32, depth: int = 2, activation: str = "silu",
+                 reach: float = 0.08, scale: float = 0.03, quality_hidden: int = 32, margin: float = 1.0,
+                 energy_reg: float = 0.01, grad_reg: float = 0.0, dsm_weight: float = 0.0, dsm_sigmas=(0.05,)):
+        super().__init__()
+        _smooth(activation)
+        check_sizes(hidden=hidden, depth=depth, quality_hidden=quality_hidden)
+        require(features.get("robot") is not None, "features.robot", "the sphere model's URDF (a Panda task)",
+                features.get("robot"))
+        for key, v in (("reach", reach), ("scale", scale)):
+            require(v > 0, key, "> 0", v)
+        self.space = make_state_space(**space)
+        self._loss_settings(self.space, margin, energy_reg, grad_reg, dsm_weight, dsm_sigmas)
+        self.state_dim = self.space.dim
+        self.waypoints = self.state_dim // ARM + 2
+        self.reach, self.scale = float(reach), float(scale)
+        self.arm = SphereArm(features["robot"], torch.float32)
+        self.n_links = len(self.arm.link_names)
+        self.phi = mlp(3 + self.n_links, 1, hidden, depth, activation)
+        self.rho = mlp(ARM, 1, quality_hidden, 2, activation)
+        self.psi = mlp(ARM, 1, quality_hidden, 2, activation)
+        self.tension_weight = nn.Parameter(torch.zeros(()))
+
+    def path(self, state: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        start, goal = feats[:, :ARM], feats[:, ARM:2 * ARM]
+        t = torch.linspace(0, 1, self.waypoints, dtype=feats.dtype)[:, None]
+        line = start[:, None] + t * (goal - start)[:, None]
+        free = line[:, 1:-1] + state.reshape(state.shape[0], self.waypoints - 2, ARM).to(feats.dtype)
+        return torch.cat((line[:, :1], free, line[:, -1:]), 1)
+
+    def obstacle_energy(self, q: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        prims = primitives_from_features(feats)
+        row, sphere, prim, clear = near_pairs(self.arm.centres(q[:, 1:-1]), self.arm.radii, prims, self.reach)
+        u = (clear.clamp(min=0) / self.reach).clamp(max=1.0)
+        win = (1 - u * u) ** 2
+        link = nn.functional.one_hot(self.arm.index[sphere], self.n_links).to(q.dtype)
+        x = torch.cat(((clear / self.scale)[:, None], (self.arm.radii[sphere] / 0.1)[:, None],
+                       prims["is_box"][row, prim].to(q.dtype)[:, None], link), 1)
+        e = win * self.phi(x).squeeze(-1)
+        return torch.zeros(q.shape[0], dtype=q.dtype).index_add(0, row, e)
+
+    def quality(self, q: torch.Tensor) -> torch.Tensor:
+        n = q.shape[1] - 1
+        seg = torch.diff(q, dim=1) * n
+        tension = seg.pow(2).sum(-1).mean(1)
+        return (nn.functional.softplus(self.tension_weight) * tension + self.rho(seg).squeeze(-1).sum(1) / n
+                + self.psi(q[:, 1:-1]).squeeze(-1).sum(1) / (n - 1))
+
+    def forward(self, state, context) -> torch.Tensor:
+        feats = features_of(context).to(self.tension_weight.dtype)
+        q = self.path(state, feats)
+        return (self.obstacle_energy(q, feats) + self.quality(q)).to(state.dtype)
+
+    def part_energy(self, state, context, part: str) -> torch.Tensor:
+        feats = features_of(context).to(self.tension_weight.dtype)
+        q = self.path(state, feats)
+        return (self.obstacle_energy(q, feats) if part == "constraint" else self.quality(q)).to(state.dtype)

@@ -1,0 +1,128 @@
+"""The Panda task's plug-in parts, on the two committed problems (cage 1, table_pick 58):
+
+- ``resample`` keeps every vertex of the planner's path, in order, with the waypoint count asked for;
+- the planner's paths start at the start, end at the goal and pass the judge, and the same seed gives the same
+  paths whatever the number of worker processes (each problem is seeded by its position alone);
+- the task's score is the judge's verdict: the straight line is valid on table_pick 58 and not on cage 1;
+- a context's path and state are inverse maps, and the straight line is the state 0;
+- the compositional critic's obstacle energy of a scene is the sum of its energies of the scene's primitives one
+  at a time (it composes over primitives);
+- the training set: perturbed copies keep their start and goal and have free ends; every demonstration passes
+  the judge; the critic's pairs put a demonstration against the straight line and bent copies of it.
+"""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("pybullet")
+pytest.importorskip("pytorch_kinematics")
+pytest.importorskip("ompl")
+from settling.methods.settling import Settling  # noqa: E402
+from settling.operator import OperatorConfig  # noqa: E402
+from settling.tasks.panda import problems as P  # noqa: E402
+from settling.tasks.panda.critic import PrimitiveCritic  # noqa: E402
+from settling.tasks.panda.data import DataConfig, ends_ok  # noqa: E402
+from settling.tasks.panda.judge import Judge  # noqa: E402
+from settling.tasks.panda.planner import PlannerConfig, plan_many, resample  # noqa: E402
+from settling.tasks.panda.task import PandaConfig, PandaTask  # noqa: E402
+
+FIX = Path(__file__).parent / "fixtures" / "panda"
+
+
+@pytest.fixture(scope="module")
+def probs():
+    return P.load_problem(FIX, "cage", 1), P.load_problem(FIX, "table_pick", 58)
+
+
+def make_task(probs, tmp, **cfg):
+    cage, pick = probs
+    split = {"cage": [cage], "table_pick": [pick]}
+    return PandaTask(PandaConfig(cache_dir=str(tmp), **cfg), problems=(split, split), robot=FIX / "panda_spherized.urdf",
+                     progress=False)
+
+
+def test_resample_keeps_every_vertex_in_order():
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(4, 7))
+    w = resample(v, 16)
+    assert w.shape == (16, 7)
+    rows = [int(np.argmin(np.abs(w - x).sum(1))) for x in v]
+    assert rows == sorted(rows) and rows[0] == 0 and rows[-1] == 15
+    assert all(np.allclose(w[r], x) for r, x in zip(rows, v))
+    length = lambda a: np.linalg.norm(np.diff(a, axis=0), axis=1).sum()   # noqa: E731
+    assert np.isclose(length(w), length(v))                               # the same polyline
+
+
+def test_planner_paths_are_valid_and_do_not_depend_on_the_workers(probs):
+    cfg = PlannerConfig(max_checks=20000, workers=1)
+    one = plan_many(list(probs), cfg, waypoints=16, seed=3)
+    two = plan_many(list(probs), PlannerConfig(max_checks=20000, workers=2), waypoints=16, seed=3)
+    assert any(r["path"] is not None for r in one)
+    with Judge() as judge:
+        for prob, a, b in zip(probs, one, two):
+            assert (a["path"] is None) == (b["path"] is None)
+            if a["path"] is not None:
+                assert np.array_equal(a["path"], b["path"])
+                assert np.allclose(a["path"][0], prob.start) and np.allclose(a["path"][-1], prob.goal)
+                judge.set_scene(prob)
+                assert judge.check(a["path"]).valid
+
+
+def test_the_score_is_the_judges_verdict_on_the_straight_line(probs, tmp_path):
+    task = make_task(probs, tmp_path)
+    ctx = task.contexts()
+    assert [task.problem(ctx, i).id for i in range(len(ctx))] == ["table_pick/0058", "cage/0001"]
+    line = Settling(task.space, task.fixed_components()["straight"], None, OperatorConfig(steps=0, sigma=0.0))(ctx)
+    sc = task.score(line, ctx)
+    assert sc["valid"].tolist() == [True, False]
+    assert torch.allclose(sc["length"], (ctx.goal - ctx.start).norm(dim=1))
+    paths = ctx.straight()
+    assert torch.equal(ctx.state_of(paths), torch.zeros(2, task.space.dim, dtype=torch.float64))
+    s = torch.randn(2, task.space.dim, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    assert torch.allclose(ctx.state_of(ctx.path(s)), s)
+
+
+def test_the_critic_composes_over_primitives(probs, tmp_path):
+    task = make_task(probs, tmp_path)
+    torch.manual_seed(0)
+    critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3)
+    ctx = task.contexts()[torch.tensor([1])]                               # cage 1: 8 primitives
+    feats = ctx.features().float()
+    q = ctx.path(0.2 * torch.randn(1, task.space.dim, generator=torch.Generator().manual_seed(1), dtype=torch.float64))
+    whole = critic.obstacle_energy(q.float(), feats)
+    n = int(ctx.real.sum())
+    parts = []
+    for k in range(n):
+        one = feats.clone().reshape(1, -1)
+        tok = one[:, 14:].reshape(1, -1, 14)
+        keep = torch.zeros(tok.shape[1], dtype=torch.bool)
+        keep[k] = True
+        tok[:, ~keep] = 0.0
+        parts.append(critic.obstacle_energy(q.float(), one))
+    assert float(whole.detach().abs()) > 0
+    assert torch.allclose(whole, torch.stack(parts).sum(0), rtol=1e-5, atol=1e-6)
+
+
+def test_training_set_copies_demonstrations_and_pairs(probs, tmp_path):
+    data = DataConfig(variants=1, heldout=0.5, planner=PlannerConfig(max_checks=20000, workers=2))
+    task = make_task(probs, tmp_path, data=data)
+    train = task.training_problems()
+    assert [p.copy for p in train] == [0, 1, 0, 1]                          # cage 1, its copy, table_pick 58, its copy
+    with Judge() as judge:
+        for orig, copy in ((train[0], train[1]), (train[2], train[3])):
+            assert copy.start == orig.start and copy.goal == orig.goal and copy.obstacles != orig.obstacles
+            assert ends_ok(copy, judge, data.max_goal_depth)
+    d, _ = task.training_set()
+    assert len(d["paths"]) >= 1
+    with Judge() as judge:
+        for path, i in zip(d["paths"].numpy(), d["problem"].tolist()):
+            judge.set_scene(train[i])
+            assert judge.check(path).valid
+    tr, ho = task.training_data("demonstrations")
+    assert len(tr) + len(ho) == len(d["paths"])
+    pairs, _ = task.training_data("critic_pairs")
+    if len(pairs):
+        assert torch.equal(pairs.negatives[:, 0], torch.zeros_like(pairs.negatives[:, 0]))   # the straight line
+        assert pairs.negatives.shape[1] == 1 + len(task.t.pairs.sigmas) * task.t.pairs.per_sigma
