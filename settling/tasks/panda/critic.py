@@ -57,7 +57,7 @@ class PrimitiveCritic(MarginCritic):
 
     def obstacle_energy(self, q: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         prims = primitives_from_features(feats)
-        row, sphere, prim, clear = near_pairs(self.arm.centres(q[:, 1:-1]), self.arm.radii, prims, self.reach)
+        row, sphere, prim, clear = near_pairs(self.arm.centres(q[:, 1:-1]), self.arm, prims, self.reach)
         u = (clear.clamp(min=0) / self.reach).clamp(max=1.0)
         win = (1 - u * u) ** 2
         link = nn.functional.one_hot(self.arm.index[sphere], self.n_links).to(q.dtype)

@@ -17,7 +17,7 @@ sphere model can under-cover the meshes (measured, and tested). The judge never 
 
 Only the (sphere, primitive) pairs within the margin contribute, and most are far: ``near_pairs`` finds them
 without a graph and recomputes only those with one (exactly the same energy and gradient, about 10x faster
-than every pair through autograd).
+than every pair through autograd), and a broad phase of the links' bounding spheres finds them.
 """
 from __future__ import annotations
 
@@ -104,22 +104,33 @@ def primitives_from_features(feats: torch.Tensor) -> dict:
             "is_box": o[..., 12] > 0.5, "real": real}
 
 
-def near_pairs(centres: torch.Tensor, radii: torch.Tensor, prims: dict, cutoff: float):
+def near_pairs(centres: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float):
     """The (sphere, primitive) pairs whose clearance d - r is below ``cutoff``, and that clearance, with the
-    gradient through ``centres`` (B, M, S, 3). Returns (row (A,), sphere (A,), primitive (A,), clearance (A,)). Found in
-    float32 without a graph (with 1 mm to spare), then recomputed for those pairs alone in the centres' dtype."""
+    gradient through ``centres`` (B, M, S, 3) of ``arm``'s spheres. Returns (row (A,), sphere (A,), primitive (A,),
+    clearance (A,)). Found without a graph in float32 (with 1 mm to spare): first each link's bounding sphere
+    against every primitive, then the spheres of the links that came near; then recomputed for those pairs alone
+    in the centres' dtype."""
     B, M, S, _ = centres.shape
+    pad = cutoff + 1e-3
     with torch.no_grad():
         screen = {k: (v.float() if v.is_floating_point() else v) for k, v in prims.items()}
-        d = signed_distance(centres.detach().float().reshape(B, M * S, 3), screen["position"], screen["rotation"],
-                            screen["half"], screen["is_box"])                                        # (B, M S, P)
-        d = d - radii.float().repeat(M)[None, :, None]
-        near = (d < cutoff + 1e-3) & prims["real"][:, None]
-        b, ms, p = near.nonzero(as_tuple=True)
-    pts = centres.reshape(B, M * S, 3)[b, ms]
-    dist = box_cylinder_distance(pts, prims["position"][b, p], prims["rotation"][b, p], prims["half"][b, p],
+        c32 = centres.detach().float()
+        links = torch.einsum("ls,bmsc->bmlc", arm.link_mean.float(), c32)                 # (B, M, L, 3)
+        L = links.shape[2]
+        d = signed_distance(links.reshape(B, M * L, 3), screen["position"], screen["rotation"], screen["half"],
+                            screen["is_box"]).reshape(B, M, L, -1) - arm.link_radius.float()[:, None]
+        b, m, link, p = ((d < pad) & prims["real"][:, None, None]).nonzero(as_tuple=True)
+        k = arm.link_spheres[link]                                                       # (C, n) candidate spheres
+        use = k >= 0
+        b, m, p = (t[:, None].expand_as(k)[use] for t in (b, m, p))
+        k = k[use]
+        dk = box_cylinder_distance(c32[b, m, k], screen["position"][b, p], screen["rotation"][b, p],
+                                   screen["half"][b, p], screen["is_box"][b, p]) - arm.radii.float()[k]
+        near = dk < pad
+        b, m, k, p = b[near], m[near], k[near], p[near]
+    dist = box_cylinder_distance(centres[b, m, k], prims["position"][b, p], prims["rotation"][b, p], prims["half"][b, p],
                                  prims["is_box"][b, p])
-    return b, ms % S, p, dist - radii.repeat(M)[ms].to(dist)
+    return b, k, p, dist - arm.radii[k].to(dist)
 
 
 class PathEnergy(Energy):
@@ -145,7 +156,7 @@ class PathEnergy(Energy):
 
     def collision_term(self, q: torch.Tensor, ctx) -> torch.Tensor:
         """(B,) the sum of squared hinges of every pair within the margin."""
-        row, _, _, clear = near_pairs(self.arm.centres(q[:, 1:-1]), self.arm.radii, self.prims(ctx), self.margin)
+        row, _, _, clear = near_pairs(self.arm.centres(q[:, 1:-1]), self.arm, self.prims(ctx), self.margin)
         hinge = (self.margin - clear).clamp(min=0).pow(2)
         return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
 

@@ -55,6 +55,19 @@ class SphereArm:
         self.radii = torch.tensor(radii, dtype=dtype)
         self.index = torch.tensor([self.link_names.index(n) for n in links])     # (S,) -> link
         self.dtype = dtype
+        # Each link's bounding sphere, about the mean of its spheres' centres (a rigid motion keeps both): the
+        # broad phase of ``energy.near_pairs``.
+        L = len(self.link_names)
+        member = torch.nn.functional.one_hot(self.index, L).T.to(dtype)                 # (L, S)
+        self.link_mean = member / member.sum(1, keepdim=True)                            # (L, S) averages
+        centre = self.link_mean @ self.offsets                                           # (L, 3) in the link frames
+        reach = (self.offsets - centre[self.index]).norm(dim=1) + self.radii
+        self.link_radius = torch.stack([reach[self.index == l].max() for l in range(L)])
+        size = int(member.sum(1).max())
+        self.link_spheres = torch.full((L, size), -1, dtype=torch.long)                  # (L, n) sphere ids, -1 pad
+        for l in range(L):
+            ids = torch.nonzero(self.index == l).flatten()
+            self.link_spheres[l, : len(ids)] = ids
 
     def centres(self, q: torch.Tensor) -> torch.Tensor:
         if q.shape[-1] != ARM:
