@@ -97,9 +97,12 @@ class Planner:
             for j in range(ARM):
                 s[j] = float(q[j])
             ends.append(s)
+        self.checks = 0
+        if not all(si.satisfiesBounds(e) and si.isValid(e) for e in ends):   # an end outside the limits or in
+            # collision: RRT-Connect would wait for a valid goal state forever (its checks never grow)
+            return None, self.checks
         ss.setStartAndGoalStates(ends[0], ends[1])
         ss.setPlanner(og.RRTConnect(si))
-        self.checks = 0
         budget = self.cfg.max_checks
         ss.solve(ob.PlannerTerminationCondition(lambda: self.checks >= budget))
         if not ss.haveExactSolutionPath():
