@@ -126,3 +126,14 @@ def test_training_set_copies_demonstrations_and_pairs(probs, tmp_path):
     if len(pairs):
         assert torch.equal(pairs.negatives[:, 0], torch.zeros_like(pairs.negatives[:, 0]))   # the straight line
         assert pairs.negatives.shape[1] == 1 + len(task.t.pairs.sigmas) * task.t.pairs.per_sigma
+
+
+def test_the_planner_refuses_an_end_beyond_the_limits_at_once(probs):
+    """table_pick 49's goal is above joint 4's limit: RRT-Connect would wait for a valid goal forever."""
+    from dataclasses import replace
+    from settling.tasks.panda.planner import Planner
+    pick = probs[1]
+    beyond = replace(pick, goal=(*pick.goal[:3], 0.02, *pick.goal[4:]))       # joint 4's upper limit is 0
+    with Judge() as judge:
+        vertices, checks = Planner(PlannerConfig(), judge).plan(beyond)
+    assert vertices is None and checks <= 2

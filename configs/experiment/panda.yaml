@@ -22,14 +22,14 @@ defaults:
   - /method@methods.flow_set: flow_set
   - /method/panda@methods.settle_mse_analytic: settle_mse_analytic
   - /method/panda@methods.settle_mse_critic: settle_mse_critic
-  - /method/panda@methods.settle_mdn_critic_x8: settle_mdn_critic_x8
-  - /method/panda@methods.settle_mdn_analytic_x8: settle_mdn_analytic_x8
+  - /method/panda@methods.settle_mdn_critic_x4: settle_mdn_critic_x4
+  - /method/panda@methods.settle_mdn_analytic_x4: settle_mdn_analytic_x4
   - _self_
 
 name: panda
 runner: settling.experiments.panda
 run: [straight, settle_straight_analytic, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, flow_set,
-      settle_mse_analytic, settle_mse_critic, settle_mdn_critic_x8, settle_mdn_analytic_x8]
+      settle_mse_analytic, settle_mse_critic, settle_mdn_critic_x4, settle_mdn_analytic_x4]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 4000}}
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 6000}}
@@ -44,3 +44,5 @@ methods:         # the shared method files, on this task's models; trials: confi
   mdn_set_sample: {model: mdn_set, trials: 1}
   ddpm_set: {trials: 1}
   flow_set: {trials: 1}
+sweep_per_family: 5            # the sensitivity and compute sweeps on the first 5 test problems of each family
+compute_sweep: {sample_steps: [1, 5, 25, 100], starts: [1, 2, 4, 8], settle_fractions: [0.25, 0.5, 1.0], small: []}

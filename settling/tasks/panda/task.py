@@ -200,19 +200,19 @@ class PandaTask(Task):
     def training_set(self):
         """(data, path): the cached training problems and demonstrations (``data.training_set``)."""
         if self._training is None:
-            bar = None
-            if self.progress:
-                from settling.progress import progress as progress_bar
-                bar = progress_bar(total=1, desc="panda: planning the training problems")
+            bars = []
 
-            def tick(done, total):
-                if bar is not None:
-                    bar.total = total
-                    bar.n = done
-                    bar.refresh()
+            def tick(done, total):                   # called only while the set is being built (not when cached)
+                if not self.progress:
+                    return
+                if not bars:
+                    from settling.progress import progress as progress_bar
+                    bars.append(progress_bar(total=total, desc="panda: planning the training problems"))
+                bars[0].n = done
+                bars[0].refresh()
             self._training = training_set(self.train_split, self.t.data, waypoints=self.t.waypoints,
                                           cache_dir=self.t.cache_dir, progress=tick)
-            if bar is not None:
+            for bar in bars:
                 bar.close()
         return self._training
 

@@ -1,8 +1,0 @@
-# Learned Settling, multi-start: 8 MDN draws settled on the compositional critic, the lowest critic energy kept
-# (no checker).
-_target_: settling.methods.settling.MultiStartSettling
-label: learned Settling (8 MDN starts + critic)
-proposal: mdn_set
-constraint: prim_critic
-trials: 1
-starts: 8
