@@ -25,7 +25,7 @@ from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
 from settling.methods.build import label, trials
-from settling.methods.settling import MultiStartSettling, Settling
+from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.reporting import panda as panda_report
 from settling.reporting.reporter import FiguresConfig, Reporter

@@ -1,7 +1,11 @@
-"""The Panda on the MotionBenchMaker problems (the paper's decisive learned follow-up; in progress).
+"""The Panda on the MotionBenchMaker problems (the paper's decisive learned follow-up on a real robot).
 
-So far: the problems (``problems.py``: fetched, checked, parsed and split), the validity judge
-(``judge.py``: PyBullet on the robot's real meshes) and the differentiable geometry (``kinematics.py``:
-forward kinematics of the sphere model, signed distances to the scene) and the analytic path energy
-(``energy.py``). The task plug-in, its learned models and its methods follow.
+- ``problems.py``: the problems (fetched, checked, parsed and split 50/50 per family);
+- ``judge.py``: the validity judge (PyBullet on the robot's real meshes, the URDF's joint limits);
+- ``kinematics.py``: the differentiable geometry (forward kinematics of the sphere model, signed distances);
+- ``energy.py``: the batched context, the state (the path's deviation from the straight line), the analytic energy;
+- ``planner.py``: OMPL's RRT-Connect (the demonstrations and the reference row);
+- ``data.py``: the perturbed training problems and their demonstrations;
+- ``critic.py``: the learned energy, compositional over the scene's primitives;
+- ``task.py``: ``PandaTask``, the plug-in the harness runs; ``plots.py``: its figures and renders.
 """
