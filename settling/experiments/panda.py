@@ -49,7 +49,7 @@ class PandaExperimentConfig(RunConfig):
     train_seed: int = 0              # the models' initial weights and batches
     models_dir: Any = None           # reuse models trained there under the same record (null: <run>/models)
     train_workers: int = 2           # models that need no other model train in this many processes at once
-    progress: bool = True
+    progress: bool = True            # progress bars (planning, training)
     draws: int = 4                   # draws of a stochastic method for the anchors' any-of-N (multi-start: its starts)
     reference: bool = True           # plan the test problems with the planner (the reference row)
     sweep_per_family: int = 10       # test problems per family of the sensitivity and compute sweeps

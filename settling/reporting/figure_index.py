@@ -80,6 +80,13 @@ FIGURE_INDEX: dict[str, tuple[str | None, str, str]] = {
                           "whether validity holds or falls as the path settles further: the critic's equilibria"),
     "examples": (None, "each method's path on a few evaluation contexts of the largest K (solid: valid, dashed: invalid)",
                  "where the mean-seeking proposal cuts through obstacles and the settled paths do not"),
+    # experiment=panda
+    "success_per_family": (None, "strict success on the 350 test problems, per MotionBenchMaker family and overall, "
+                                 "every method and the planner",
+                           "which families the learned rows solve and where only the planner does"),
+    "success_vs_compute": (None, "strict success against network + gradient evaluations per problem, per family, "
+                                 "on the sweep's test problems (steps, starts, denoising steps)",
+                           "whether more starts or steps buy success, family by family"),
     # experiment=bench
     "bench": (None, "settle() throughput and peak memory against the batch size",
               "throughput against the dotted 1e6 context-steps/s target, and settle()'s own working memory"),

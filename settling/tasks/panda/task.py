@@ -39,9 +39,9 @@ class EnergyConfig:
     """The analytic energy's weights (``energy.PathEnergy``)."""
 
     margin: float = 0.03             # sphere clearance below which the collision hinge acts (m)
-    collision: float = 100.0
-    smooth: float = 1.0
-    limits: float = 100.0
+    collision: float = 100.0         # weight of the squared collision hinges
+    smooth: float = 1.0              # weight of the smoothness term (W - 1) sum |q_{w+1} - q_w|^2
+    limits: float = 100.0            # weight of the squared joint-limit excesses
 
     def __post_init__(self):
         for key in ("margin", "collision", "smooth", "limits"):
@@ -55,7 +55,7 @@ class PairsConfig:
     joint's amplitude N(0, sigma)), one per sigma, ``per_sigma`` times."""
 
     sigmas: list = field(default_factory=lambda: [0.15, 0.4])   # rad
-    per_sigma: int = 2
+    per_sigma: int = 2               # bent negatives per sigma and demonstration
 
     def __post_init__(self):
         require(len(self.sigmas) >= 1 and all(s > 0 for s in self.sigmas), "sigmas", "a non-empty list of values > 0",
@@ -67,7 +67,7 @@ class PairsConfig:
 class PandaConfig:
     """The problems, the state, the judge, the analytic energy, and the data of the learned models."""
 
-    _target_: str = "settling.tasks.panda.task.PandaTask"
+    _target_: str = "settling.tasks.panda.task.PandaTask"   # the task's class
     cache_dir: str = "data/cache"    # where the problems and the training set are cached (<cache_dir>/panda)
     waypoints: int = 16              # W, the start and the goal included
     test_per_family: int = 50        # test problems per family (the rest are training problems)
