@@ -28,8 +28,8 @@ defaults:
 
 name: panda
 runner: settling.experiments.panda
-run: [straight, settle_straight_analytic, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, flow_set,
-      settle_mse_analytic, settle_mse_critic, settle_mdn_critic_x4, settle_mdn_analytic_x4]
+run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, flow_set, settle_mse_critic, settle_mdn_critic_x4,
+      settle_straight_analytic, settle_mse_analytic, settle_mdn_analytic_x4]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 4000}}
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 6000}}
@@ -44,5 +44,6 @@ methods:         # the shared method files, on this task's models; trials: confi
   mdn_set_sample: {model: mdn_set, trials: 1}
   ddpm_set: {trials: 1}
   flow_set: {trials: 1}
-sweep_per_family: 5            # the sensitivity and compute sweeps on the first 5 test problems of each family
+sweep_per_family: 2            # the sensitivity and compute sweeps on the first 2 test problems of each family
+sigmas: [0.0, 0.05, 0.2]
 compute_sweep: {sample_steps: [1, 5, 25, 100], starts: [1, 2, 4, 8], settle_fractions: [0.25, 0.5, 1.0], small: []}

@@ -189,6 +189,18 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
                "overall": {}, "per_family": {f: {} for f in FAMILIES}}
     t_eval = time.perf_counter()
     examples = {}
+    metrics["labels"] = labels
+    if cfg.reference:
+        t1 = time.perf_counter()
+        row, fam, paths = reference(task, ctx, cfg)
+        metrics["overall"]["planner"] = row
+        for f, r in fam.items():
+            metrics["per_family"][f]["planner"] = r
+        torch.save({"problem": ids, "waypoints": paths}, out_dir / "paths" / "planner.pt")
+        examples["planner"] = paths
+        labels["planner"] = "RRT-Connect + simplification (OMPL; the reference)"
+        log.info("panda: planner: %d/%d (%.0f s)", row["valid"], row["n"], time.perf_counter() - t1)
+        write_json(out_dir / "metrics.json", metrics)      # provisional: each row as it comes
     for name, method in methods.items():
         t1 = time.perf_counter()
         rows, raw = run_methods(task, {name: method}, ctx, generator=lambda n: method_generator(n))
@@ -214,16 +226,7 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
         torch.save({"problem": ids, "waypoints": paths, "valid": detail["valid"]}, out_dir / "paths" / f"{name}.pt")
         examples[name] = paths
         log.info("panda: %s: %d/%d (%.0f s)", name, row["valid"], row["n"], time.perf_counter() - t1)
-    if cfg.reference:
-        t1 = time.perf_counter()
-        row, fam, paths = reference(task, ctx, cfg)
-        metrics["overall"]["planner"] = row
-        for f, r in fam.items():
-            metrics["per_family"][f]["planner"] = r
-        torch.save({"problem": ids, "waypoints": paths}, out_dir / "paths" / "planner.pt")
-        examples["planner"] = paths
-        labels["planner"] = "RRT-Connect + simplification (OMPL; the reference)"
-        log.info("panda: planner: %d/%d (%.0f s)", row["valid"], row["n"], time.perf_counter() - t1)
+        write_json(out_dir / "metrics.json", metrics)      # provisional: each row as it comes
     timing["methods_s"] = time.perf_counter() - t_eval
     small = sweep_contexts(task, ctx, cfg.sweep_per_family)
     t1 = time.perf_counter()
@@ -231,7 +234,6 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
     metrics["compute_sweep"] = {"problems": len(small), "curves": compute_sweep(task, methods, small, cfg.compute_sweep)}
     timing["sweeps_s"] = time.perf_counter() - t1
     timing["evaluation_s"] = time.perf_counter() - t_eval
-    metrics["labels"] = labels
     write_json(out_dir / "metrics.json", metrics)
     rep = Reporter(out_dir, cfg)
     panda_report.report(rep, metrics, labels)
