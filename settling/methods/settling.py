@@ -55,7 +55,9 @@ class Settling(Method):
                         record=record, step_hook=step_hook)
 
     def compute_curve(self, sweep) -> list:
-        """Over its settling steps: ``settle_fractions`` x the operator's steps."""
+        """Over its settling steps: ``settle_fractions`` x the operator's steps (none without an energy: nothing moves)."""
+        if self.energy is None:
+            return []
         steps = sorted({max(1, int(round(self.cfg.steps * f))) for f in sweep.settle_fractions})
         return [({"steps": n}, self.variant(steps=n)) for n in steps]
 

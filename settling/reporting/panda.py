@@ -47,7 +47,7 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
     sens = metrics.get("sensitivity", {})
     if sens.get("sigma"):
         sig = [r["sigma"] for r in next(iter(sens["sigma"].values()))]
-        lines = [f"On {sens['problems']} test problems (the first of each family).", "",
+        lines = [f"On {sens['problems']} test problems (the first of each family's in the test order).", "",
                  "| Method | " + " | ".join(f"sigma = {s:g}" for s in sig) + " |", "|---|" + "---|" * len(sig)]
         for n, rows in sens["sigma"].items():
             lines.append(f"| {labels.get(n, n)} | " + " | ".join(f"{r['success']:.3f}" for r in rows) + " |")

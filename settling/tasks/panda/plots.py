@@ -21,9 +21,11 @@ def success_per_family(metrics: dict, labels: dict) -> Figure:
     ax = fig.add_subplot(111)
     width = 0.8 / len(names)
     groups = [*FAMILIES, "overall"]
+    colours = matplotlib.colormaps["tab20"]
     for k, n in enumerate(names):
         vals = [metrics["per_family"][f].get(n, {}).get("success", np.nan) for f in FAMILIES] + [metrics["overall"][n]["success"]]
-        ax.bar(np.arange(len(groups)) + (k - (len(names) - 1) / 2) * width, vals, width, label=labels.get(n, n))
+        ax.bar(np.arange(len(groups)) + (k - (len(names) - 1) / 2) * width, vals, width, label=labels.get(n, n),
+               color=colours(k % 20))
     ax.set_xticks(np.arange(len(groups)), groups, rotation=20)
     ax.set_ylabel("strict success (the returned path passes the judge)")
     ax.set_ylim(0, 1)
@@ -36,11 +38,12 @@ def success_vs_compute(curves: dict, labels: dict) -> Figure:
     fig = Figure(figsize=(14, 7))
     panels = [*FAMILIES, "overall"]
     axes = [fig.add_subplot(2, 4, i + 1) for i in range(len(panels))]
-    for n, rows in curves.items():
+    colours = matplotlib.colormaps["tab20"]
+    for k, (n, rows) in enumerate(curves.items()):
         x = [max(1.0, r["net_evals_per_context"] + r["grad_evals_per_context"]) for r in rows]
         for ax, f in zip(axes, panels):
             y = [r["success"] if f == "overall" else r["per_family"].get(f, np.nan) for r in rows]
-            ax.plot(x, y, "o-", ms=3, label=labels.get(n, n))
+            ax.plot(x, y, "o-", ms=3, label=labels.get(n, n), color=colours(k % 20))
     for ax, f in zip(axes, panels):
         ax.set_xscale("log")
         ax.set_ylim(-0.02, 1.02)
@@ -85,7 +88,7 @@ class Renderer:
         for j in range(ARM):
             p.resetJointState(self.robot, j, float(q[j]), physicsClientId=cid)
         w, h = self.size
-        view = p.computeViewMatrix([1.6, -1.2, 1.3], [0.3, 0.0, 0.4], [0, 0, 1], physicsClientId=cid)
+        view = p.computeViewMatrix([0.5, -1.9, 1.6], [0.45, 0.0, 0.45], [0, 0, 1], physicsClientId=cid)   # from the side
         proj = p.computeProjectionMatrixFOV(50, w / h, 0.1, 10, physicsClientId=cid)
         img = p.getCameraImage(w, h, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=cid)[2]
         return np.asarray(img, dtype=np.uint8).reshape(h, w, 4)[..., :3]
