@@ -29,7 +29,7 @@ import torch
 from settling.context import BatchedContext
 from settling.energies.base import Energy
 from settling.tasks.panda.kinematics import SphereArm, box_cylinder_distance, primitive_tensors, signed_distance
-from settling.tasks.panda.problems import ARM
+from settling.tasks.panda.problems import ARM, FAMILIES
 
 TOKEN = 14     # a primitive's token: position 3, half sizes 3, the first two columns of its rotation 6, is_box, mask
 
@@ -55,7 +55,6 @@ class PandaContext(BatchedContext):
     @staticmethod
     def of(problems: Sequence, *, waypoints: int = 16, seeds=None, dtype=torch.float64,
            pad: Optional[int] = None, split: str = "test") -> "PandaContext":
-        from settling.tasks.panda.problems import FAMILIES
         pad = max(len(p.obstacles) for p in problems) if pad is None else pad
         prims = [primitive_tensors(p.obstacles, pad, dtype) for p in problems]
         stack = {k: torch.stack([t[k] for t in prims]) for k in prims[0]}

@@ -146,26 +146,19 @@ class PandaTask(Task):
         """Per path (B, W, 7): 'valid' (the judge), 'in_limits', 'collision_intensity' (the share of its waypoints
         in collision, the anchors' metric)."""
         q = paths.detach().cpu().double().numpy()
-        valid, limits, intensity = [], [], []
-        order = np.argsort(ctx.seeds.cpu().numpy(), kind="stable")           # one scene load per problem
-        out = {i: None for i in range(len(q))}
+        valid, limits = np.zeros(len(q), dtype=bool), np.zeros(len(q), dtype=bool)
+        intensity = np.ones(len(q))
         last = None
-        for i in order:
+        for i in np.argsort(ctx.seeds.cpu().numpy(), kind="stable"):            # one scene load per problem
             prob = self.problem(ctx, i)
             if prob is not last:
                 self.judge.set_scene(prob)
                 last = prob
-            if not np.isfinite(q[i]).all():
-                out[i] = (False, False, 1.0)
-                continue
-            v = self.judge.check(q[i])
-            out[i] = (v.valid, v.in_limits, float(v.colliding.mean()))
-        for i in range(len(q)):
-            valid.append(out[i][0])
-            limits.append(out[i][1])
-            intensity.append(out[i][2])
-        return {"valid": torch.tensor(valid), "in_limits": torch.tensor(limits),
-                "collision_intensity": torch.tensor(intensity, dtype=torch.float64)}
+            if np.isfinite(q[i]).all():                                         # a diverged path is invalid
+                v = self.judge.check(q[i])
+                valid[i], limits[i], intensity[i] = v.valid, v.in_limits, v.colliding.mean()
+        return {"valid": torch.from_numpy(valid), "in_limits": torch.from_numpy(limits),
+                "collision_intensity": torch.from_numpy(intensity)}
 
     def score(self, output, contexts) -> dict:
         paths = contexts.path(output.paths)
