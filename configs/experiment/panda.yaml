@@ -12,6 +12,7 @@ defaults:
   - /model@models.mdn_set.model: mdn
   - /model@models.ddpm_set.model: ddpm
   - /model@models.flow_set.model: flow
+  - /model@models.ibc_set.model: ibc
   - /model@models.prim_critic.model: panda_critic
   - /method/panda@methods.straight: straight
   - /method/panda@methods.settle_straight_analytic: settle_straight_analytic
@@ -20,6 +21,7 @@ defaults:
   - /method@methods.mdn_set_sample: mdn_set_sample
   - /method@methods.ddpm_set: ddpm_set
   - /method@methods.flow_set: flow_set
+  - /method@methods.ibc_set: ibc_set
   - /method/panda@methods.settle_mse_analytic: settle_mse_analytic
   - /method/panda@methods.settle_mse_critic: settle_mse_critic
   - /method/panda@methods.settle_mdn_critic_x4: settle_mdn_critic_x4
@@ -28,13 +30,14 @@ defaults:
 
 name: panda
 runner: settling.experiments.panda
-run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, flow_set, settle_mse_critic, settle_mdn_critic_x4,
+run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, flow_set, ibc_set, settle_mse_critic, settle_mdn_critic_x4,
       settle_straight_analytic, settle_mse_analytic, settle_mdn_analytic_x4]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 4000}}
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 6000}}
   ddpm_set: {model: {diffusion_steps: 100, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 8000}}
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  ibc_set: {model: {encoder: set}, trainer: {steps: 2000, batch_size: 128}}   # this code's recipe (slalom's ibc_set)
   prim_critic:
     trainer: {steps: 1500, batch_size: 64}
     mining: {method: settle_mse_critic, every: 500, contexts: 128, slot: random}
@@ -44,6 +47,7 @@ methods:         # the shared method files, on this task's models; trials: confi
   mdn_set_sample: {model: mdn_set, trials: 1}
   ddpm_set: {trials: 1}
   flow_set: {trials: 1}
+  ibc_set: {trials: 1}
 sweep_per_family: 2            # the sensitivity and compute sweeps on the first 2 test problems of each family
 sigmas: [0.0, 0.05, 0.2]
 compute_sweep: {sample_steps: [1, 5, 25, 100], starts: [1, 2, 4, 8], settle_fractions: [0.25, 0.5, 1.0], small: []}
