@@ -11,13 +11,14 @@
 """
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 pytest.importorskip("pytorch_kinematics")
 from settling.operator import settle  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
-from settling.tasks.panda.energy import PandaContext, PathEnergy, primitives_from_features  # noqa: E402
+from settling.tasks.panda.energy import PandaContext, PathEnergy, densify, primitives_from_features  # noqa: E402
 from settling.tasks.panda.kinematics import SphereArm  # noqa: E402
 
 FIX = Path(__file__).parent / "fixtures" / "panda"
@@ -87,3 +88,35 @@ def test_line_search_settling_lowers_the_energy_every_step(setup):
     energy = PathEnergy(arm, LOWER, UPPER)
     _, st = settle(torch.zeros(2, 10 * 7, dtype=torch.float64), ctx, energy, steps=15, lr=1e-3, line_search=True)
     assert torch.all(torch.diff(st.energy, dim=1) <= 0) and torch.all(st.energy[:, -1] < st.energy[:, 0])
+
+
+def test_densify_is_the_judges_even_interpolation():
+    from settling.tasks.panda.judge import interpolate
+    g = torch.Generator().manual_seed(1)
+    q = torch.randn(3, 5, 7, generator=g, dtype=torch.float64)
+    assert torch.equal(densify(q, 1), q)
+    d = densify(q, 4)
+    assert d.shape == (3, 4 * 4 + 1, 7) and torch.equal(d[:, ::4], q)
+    # one segment whose largest joint step is exactly 4 resolutions: the judge inserts the same 3 configurations
+    w = torch.zeros(2, 7, dtype=torch.float64)
+    w[1, 2], w[1, 5] = 0.08, -0.04
+    assert np.allclose(interpolate(w.numpy(), 0.02), densify(w[None], 4)[0].numpy(), atol=1e-15)
+
+
+def test_substeps_see_a_segment_through_an_obstacle_that_its_waypoints_miss(setup):
+    arm, _ = setup
+    home = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+    q = torch.tensor([home] * 5, dtype=torch.float64)
+    q[:, 0] = torch.tensor([-1.2, -0.6, 0.0, 0.6, 1.2], dtype=torch.float64)      # a base sweep in 0.6 rad steps
+    hand = arm.centres(q[None, 2:3])[0, 0].mean(0)
+    # a thin post where the arm is halfway between waypoints 2 and 3 (base angle 0.3): turn the hand's centre by 0.3
+    c, s_ = np.cos(0.3), np.sin(0.3)
+    x, y, z = hand.tolist()
+    post = P.Primitive("post", "box", (0.02, 0.02, 0.2), (c * x - s_ * y, s_ * x + c * y, z), (0.0, 0.0, 0.0, 1.0))
+    prob = P.Problem("box", 1, (post,), tuple(q[0].tolist()), tuple(q[-1].tolist()))
+    ctx = PandaContext.of([prob], waypoints=5)
+    s = ctx.state_of(q[None])
+    coarse = PathEnergy(arm, LOWER, UPPER, margin=0.005, smooth=0.0, limits=0.0)
+    fine = PathEnergy(arm, LOWER, UPPER, margin=0.005, smooth=0.0, limits=0.0, substeps=4)
+    assert float(coarse.clearance(q[None, 1:-1], ctx).min()) > 0.005         # every waypoint clears the post
+    assert float(coarse(s, ctx)) == 0.0 and float(fine(s, ctx)) > 0.0

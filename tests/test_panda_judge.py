@@ -17,7 +17,7 @@ import pytest
 from settling.tasks.panda import problems as P
 
 pytest.importorskip("pybullet")
-from settling.tasks.panda.judge import Judge, interpolate  # noqa: E402
+from settling.tasks.panda.judge import Judge, interpolate, joint_limits  # noqa: E402
 
 FIX = Path(__file__).parent / "fixtures" / "panda"
 
@@ -93,3 +93,10 @@ def test_a_free_straight_line():
         judge.set_scene(prob)
         v = judge.check(np.array([prob.start, prob.goal]))
     assert v.valid and v.checked > 50
+
+
+def test_joint_limits_from_the_urdf_are_the_judges():
+    lower, upper = joint_limits()
+    with Judge() as judge:
+        assert np.array_equal(lower, judge.lower) and np.array_equal(upper, judge.upper)
+    assert upper[3] == 0.0 and lower[5] == -0.0873                       # the file's numbers, as written

@@ -2,12 +2,16 @@
 
     E(s, c) = sum_{waypoint w, sphere k, primitive p} win(d_wkp) phi(d_wkp / scale, r_k / 0.1, box_p, link_k)
             + softplus(a) tension(q) + sum_w rho(q_{w+1} - q_w) / (W - 1) + sum_w psi(q_w) / (W - 2)
+            + limits * sum_{w, j} excess_wj^2
 
-with d_wkp the clearance of sphere k of the arm's sphere model at waypoint w from primitive p (its signed
+with w running over the path's interior configurations at ``substeps`` per segment (the obstacle sum divided by
+``substeps``; ``energy.densify``), d_wkp the clearance of sphere k of the arm's sphere model at w from primitive p (its signed
 distance less its radius, from the differentiable geometry of ``kinematics``), ``win`` a compact window (1 inside
 the primitive, 0 beyond ``reach``, C1 at both ends) and phi one small network shared by every (sphere, primitive)
 pair: what it has learned of one primitive it applies to any scene, with any number of primitives, in any order.
-rho and psi learn the path's quality and the joints' ranges from the pairs. The geometry is known; what an
+rho and psi learn the path's quality and the joints' ranges from the pairs. The last term is known, not learned:
+the squared excess of each waypoint's joints beyond the robot URDF's limits (``judge.joint_limits``), weighted by
+``limits`` (0: off), as the sphere model's geometry is known. The geometry is known; what an
 obstacle costs, and where the valid paths are, is learned. Reads the contexts through their features alone
 (``energy.PandaContext.features``), as every model does.
 """
@@ -20,7 +24,8 @@ from settling.models.base import check_sizes, features_of, mlp
 from settling.models.critic import MarginCritic, _smooth
 from settling.errors import require
 from settling.states import make_state_space
-from settling.tasks.panda.energy import near_pairs, primitives_from_features
+from settling.tasks.panda.energy import densify, near_pairs, primitives_from_features
+from settling.tasks.panda.judge import joint_limits
 from settling.tasks.panda.kinematics import SphereArm
 from settling.tasks.panda.problems import ARM
 
@@ -28,7 +33,8 @@ from settling.tasks.panda.problems import ARM
 class PrimitiveCritic(MarginCritic):
     def __init__(self, space: dict, features: dict, hidden: int = 32, depth: int = 2, activation: str = "silu",
                  reach: float = 0.08, scale: float = 0.03, quality_hidden: int = 32, margin: float = 1.0,
-                 energy_reg: float = 0.01, grad_reg: float = 0.0, dsm_weight: float = 0.0, dsm_sigmas=(0.05,)):
+                 energy_reg: float = 0.01, grad_reg: float = 0.0, dsm_weight: float = 0.0, dsm_sigmas=(0.05,),
+                 substeps: int = 1, limits: float = 0.0):
         super().__init__()
         _smooth(activation)
         check_sizes(hidden=hidden, depth=depth, quality_hidden=quality_hidden)
@@ -36,6 +42,12 @@ class PrimitiveCritic(MarginCritic):
                 features.get("robot"))
         for key, v in (("reach", reach), ("scale", scale)):
             require(v > 0, key, "> 0", v)
+        require(int(substeps) >= 1, "substeps", ">= 1", substeps)
+        require(limits >= 0, "limits", ">= 0", limits)
+        self.substeps, self.limits = int(substeps), float(limits)
+        lower, upper = joint_limits()
+        self.register_buffer("lower", torch.as_tensor(lower, dtype=torch.float32), persistent=False)
+        self.register_buffer("upper", torch.as_tensor(upper, dtype=torch.float32), persistent=False)
         self.space = make_state_space(**space)
         self._loss_settings(self.space, margin, energy_reg, grad_reg, dsm_weight, dsm_sigmas)
         self.state_dim = self.space.dim
@@ -57,21 +69,26 @@ class PrimitiveCritic(MarginCritic):
 
     def obstacle_energy(self, q: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         prims = primitives_from_features(feats)
-        row, sphere, prim, clear = near_pairs(self.arm.centres(q[:, 1:-1]), self.arm, prims, self.reach)
+        inner = densify(q, self.substeps)[:, 1:-1]
+        row, sphere, prim, clear = near_pairs(self.arm.centres(inner), self.arm, prims, self.reach)
         u = (clear.clamp(min=0) / self.reach).clamp(max=1.0)
         win = (1 - u * u) ** 2
         link = nn.functional.one_hot(self.arm.index[sphere], self.n_links).to(q.dtype)
         x = torch.cat(((clear / self.scale)[:, None], (self.arm.radii[sphere] / 0.1)[:, None],
                        prims["is_box"][row, prim].to(q.dtype)[:, None], link), 1)
-        e = win * self.phi(x).squeeze(-1)
+        e = win * self.phi(x).squeeze(-1) / self.substeps
         return torch.zeros(q.shape[0], dtype=q.dtype).index_add(0, row, e)
 
     def quality(self, q: torch.Tensor) -> torch.Tensor:
         n = q.shape[1] - 1
         seg = torch.diff(q, dim=1) * n
         tension = seg.pow(2).sum(-1).mean(1)
-        return (nn.functional.softplus(self.tension_weight) * tension + self.rho(seg).squeeze(-1).sum(1) / n
-                + self.psi(q[:, 1:-1]).squeeze(-1).sum(1) / (n - 1))
+        out = (nn.functional.softplus(self.tension_weight) * tension + self.rho(seg).squeeze(-1).sum(1) / n
+               + self.psi(q[:, 1:-1]).squeeze(-1).sum(1) / (n - 1))
+        if self.limits:
+            lo, hi = self.lower.to(q), self.upper.to(q)
+            out = out + self.limits * ((q - hi).clamp(min=0) + (lo - q).clamp(min=0)).pow(2).sum((1, 2))
+        return out
 
     def forward(self, state, context) -> torch.Tensor:
         feats = features_of(context).to(self.tension_weight.dtype)

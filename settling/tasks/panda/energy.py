@@ -7,11 +7,14 @@ the state at all, so every model of the state is one of a fixed-size vector what
 
 The energy of a path:
 
-    E = collision * sum_{w, sphere, primitive} max(0, margin - (d(c_ws, primitive) - r_s))^2
+    E = collision / n * sum_{u, sphere, primitive} max(0, margin - (d(c_us, primitive) - r_s))^2
       + smooth * (W - 1) * sum_w |q_{w+1} - q_w|^2
       + limits * sum_{w, j} (max(0, q_wj - upper_j) + max(0, lower_j - q_wj))^2
 
-with c_ws the centre of sphere s of the arm's sphere model at q_w (``kinematics.SphereArm``) and d the
+with u running over the path's interior configurations at n = ``substeps`` per segment (the waypoints and
+n - 1 configurations evenly between each pair: the judge checks the whole path, not its waypoints alone, and a
+segment can pass through a thin shelf whose two ends are free), c_us the centre of sphere s of the arm's sphere
+model at q_u (``kinematics.SphereArm``) and d the
 signed distance to each of the scene's boxes and cylinders. ``margin`` exceeds the 2 cm by which the
 sphere model can under-cover the meshes (measured, and tested). The judge never reads this energy.
 
@@ -132,16 +135,27 @@ def near_pairs(centres: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float
     return b, k, p, dist - arm.radii[k].to(dist)
 
 
+def densify(q: torch.Tensor, substeps: int) -> torch.Tensor:
+    """(B, (W - 1) n + 1, 7): the path q (B, W, 7) with n - 1 configurations inserted evenly in each segment."""
+    if substeps == 1:
+        return q
+    t = torch.arange(substeps, dtype=q.dtype, device=q.device) / substeps                  # (n,)
+    a, step = q[:, :-1, None], torch.diff(q, dim=1)[:, :, None]
+    inner = (a + t[:, None] * step).flatten(1, 2)
+    return torch.cat((inner, q[:, -1:]), 1)
+
+
 class PathEnergy(Energy):
     """The analytic energy above of a state in a ``PandaContext``."""
 
     def __init__(self, arm: SphereArm, lower, upper, *, margin: float = 0.03, collision: float = 100.0,
-                 smooth: float = 1.0, limits: float = 100.0):
+                 smooth: float = 1.0, limits: float = 100.0, substeps: int = 1):
         super().__init__()
         self.arm = arm
         self.register_buffer("lower", torch.as_tensor(lower, dtype=arm.dtype))
         self.register_buffer("upper", torch.as_tensor(upper, dtype=arm.dtype))
         self.margin, self.collision, self.smooth, self.limits = float(margin), float(collision), float(smooth), float(limits)
+        self.substeps = int(substeps)
 
     @staticmethod
     def prims(ctx) -> dict:
@@ -154,9 +168,11 @@ class PathEnergy(Energy):
         return torch.where(ctx.real[:, None, None], d, torch.full_like(d, float("inf")))
 
     def collision_term(self, q: torch.Tensor, ctx) -> torch.Tensor:
-        """(B,) the sum of squared hinges of every pair within the margin."""
-        row, _, _, clear = near_pairs(self.arm.centres(q[:, 1:-1]), self.arm, self.prims(ctx), self.margin)
-        hinge = (self.margin - clear).clamp(min=0).pow(2)
+        """(B,) the sum of squared hinges of every pair within the margin, over the path's interior configurations
+        at ``substeps`` per segment, divided by ``substeps``."""
+        inner = densify(q, self.substeps)[:, 1:-1]
+        row, _, _, clear = near_pairs(self.arm.centres(inner), self.arm, self.prims(ctx), self.margin)
+        hinge = (self.margin - clear).clamp(min=0).pow(2) / self.substeps
         return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
 
     def forward(self, state, ctx):

@@ -35,6 +35,21 @@ def _pybullet():
     return pybullet, pybullet_data
 
 
+def robot_urdf() -> str:
+    """The path of the Franka Panda URDF that ``pybullet_data`` ships: the robot the judge checks."""
+    _, data = _pybullet()
+    return os.path.join(data.getDataPath(), "franka_panda", "panda.urdf")
+
+
+def joint_limits(urdf: str = None) -> tuple:
+    """(lower, upper) (7,) of the arm's joints, read from the URDF's XML (the same numbers ``Judge`` reads through
+    PyBullet, tested), without a physics world."""
+    import xml.etree.ElementTree as ET
+    joints = {j.get("name"): j for j in ET.parse(urdf or robot_urdf()).getroot().iter("joint")}
+    lims = [joints[f"panda_joint{k}"].find("limit") for k in range(1, ARM + 1)]
+    return (np.array([float(x.get("lower")) for x in lims]), np.array([float(x.get("upper")) for x in lims]))
+
+
 def interpolate(waypoints: np.ndarray, resolution: float) -> np.ndarray:
     """(M, 7): the waypoints with configurations inserted so no joint moves more than ``resolution``
     between two consecutive ones (the waypoints themselves kept, in order)."""
@@ -66,8 +81,7 @@ class Judge:
         self.p, data = _pybullet()
         self.resolution, self.goal_slack = float(resolution), float(goal_slack)
         self.cid = self.p.connect(self.p.DIRECT)
-        self.robot = self.p.loadURDF(os.path.join(data.getDataPath(), "franka_panda", "panda.urdf"),
-                                     useFixedBase=True, physicsClientId=self.cid)
+        self.robot = self.p.loadURDF(robot_urdf(), useFixedBase=True, physicsClientId=self.cid)
         info = [self.p.getJointInfo(self.robot, j, physicsClientId=self.cid) for j in range(ARM)]
         self.lower = np.array([i[8] for i in info])
         self.upper = np.array([i[9] for i in info])

@@ -42,10 +42,12 @@ class EnergyConfig:
     collision: float = 100.0         # weight of the squared collision hinges
     smooth: float = 1.0              # weight of the smoothness term (W - 1) sum |q_{w+1} - q_w|^2
     limits: float = 100.0            # weight of the squared joint-limit excesses
+    substeps: int = 1                # configurations per segment the collision term reads (1: the waypoints alone)
 
     def __post_init__(self):
         for key in ("margin", "collision", "smooth", "limits"):
             require(getattr(self, key) >= 0, key, ">= 0", getattr(self, key))
+        require(self.substeps >= 1, "substeps", ">= 1", self.substeps)
 
 
 @dataclass
@@ -184,7 +186,7 @@ class PandaTask(Task):
     def analytic_energy(self):
         e = self.t.energy
         return PathEnergy(self.arm, self.judge.lower, self.judge.upper, margin=e.margin, collision=e.collision,
-                          smooth=e.smooth, limits=e.limits)
+                          smooth=e.smooth, limits=e.limits, substeps=e.substeps)
 
     def fixed_components(self) -> dict:
         return {**super().fixed_components(), "straight": StraightLine(self.space.dim)}
