@@ -12,5 +12,5 @@ energy_reg: 0.01
 grad_reg: 0.0
 dsm_weight: 0.0
 dsm_sigmas: [0.05]
-substeps: 1            # configurations per segment the obstacle sum reads (1: the waypoints alone)
-limits: 0.0            # weight of the known squared excess beyond the URDF's joint limits (0: off)
+substeps: 4            # configurations per segment the obstacle sum reads (1: the waypoints alone)
+limits: 1000.0         # weight of the known squared excess beyond the URDF's joint limits (0: off)

@@ -3,7 +3,7 @@
 # resolve a smaller decrease), no anchor, no clip, the tie-break from each method's own generator, and the
 # stopping rule. 50 steps: about 0.7 s per problem per start on two cores for the analytic energy.
 steps: 50
-lr: 0.003
+lr: 0.01
 sigma: 0.02
 clip: null
 lam_anchor: 0.0

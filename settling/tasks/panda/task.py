@@ -38,11 +38,11 @@ PAIRS_SPAWN_KEY = 0xC218
 class EnergyConfig:
     """The analytic energy's weights (``energy.PathEnergy``)."""
 
-    margin: float = 0.03             # sphere clearance below which the collision hinge acts (m)
-    collision: float = 100.0         # weight of the squared collision hinges
+    margin: float = 0.05             # sphere clearance below which the collision hinge acts (m)
+    collision: float = 1000.0        # weight of the squared collision hinges
     smooth: float = 1.0              # weight of the smoothness term (W - 1) sum |q_{w+1} - q_w|^2
-    limits: float = 100.0            # weight of the squared joint-limit excesses
-    substeps: int = 1                # configurations per segment the collision term reads (1: the waypoints alone)
+    limits: float = 1000.0           # weight of the squared joint-limit excesses
+    substeps: int = 4                # configurations per segment the collision term reads (1: the waypoints alone)
 
     def __post_init__(self):
         for key in ("margin", "collision", "smooth", "limits"):
