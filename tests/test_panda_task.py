@@ -105,6 +105,27 @@ def test_the_critic_composes_over_primitives(probs, tmp_path):
     assert torch.allclose(whole, torch.stack(parts).sum(0), rtol=1e-5, atol=1e-6)
 
 
+def test_the_critics_known_limit_term_is_not_trained(probs, tmp_path):
+    task = make_task(probs, tmp_path)
+    kw = dict(**task.model_kwargs(), reach=0.3, substeps=2)
+    torch.manual_seed(0)
+    plain = PrimitiveCritic(**kw)
+    torch.manual_seed(0)
+    bounded = PrimitiveCritic(**kw, limits=1000.0)
+    ctx = task.contexts()
+    s = 0.2 * torch.randn(2, task.space.dim, generator=torch.Generator().manual_seed(2))
+    q = ctx.path(s.double())
+    q_out = q.clone()
+    q_out[:, 1:-1, 3] = 0.25                                       # joint 4 beyond its URDF upper limit 0 at 14 waypoints
+    s_out = ctx.state_of(q_out).float()
+    lo, hi = plain.lower.to(q.dtype), plain.upper.to(q.dtype)
+    excess = 1000.0 * ((q_out - hi).clamp(min=0) + (lo - q_out).clamp(min=0)).pow(2).sum((1, 2))
+    assert float(excess.min()) >= 1000.0 * 14 * 0.25 ** 2                  # joint 4's excess alone
+    assert torch.allclose(bounded(s_out, ctx) - plain(s_out, ctx), excess.float(), rtol=1e-4)
+    assert torch.equal(bounded.trained_energy(s_out, ctx), plain.trained_energy(s_out, ctx))     # what the loss reads
+    assert torch.equal(bounded.trained_energy(s_out, ctx), plain(s_out, ctx))
+
+
 def test_training_set_copies_demonstrations_and_pairs(probs, tmp_path):
     data = DataConfig(variants=1, heldout=0.5, planner=PlannerConfig(max_checks=20000, workers=2))
     task = make_task(probs, tmp_path, data=data)

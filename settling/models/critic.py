@@ -37,8 +37,8 @@ def ranking_accuracy(model, pairs) -> float:
         C, P, D = pairs.positives.shape
         Q = pairs.negatives.shape[1]
         f = pairs.features.float()
-        ep = model(pairs.positives.float().reshape(C * P, D), f.repeat_interleave(P, 0)).reshape(C, P)
-        en = model(pairs.negatives.float().reshape(C * Q, D), f.repeat_interleave(Q, 0)).reshape(C, Q)
+        ep = model.trained_energy(pairs.positives.float().reshape(C * P, D), f.repeat_interleave(P, 0)).reshape(C, P)
+        en = model.trained_energy(pairs.negatives.float().reshape(C * Q, D), f.repeat_interleave(Q, 0)).reshape(C, Q)
         return float((ep[:, :, None] < en[:, None, :]).double().mean())
 
 
@@ -58,6 +58,11 @@ class MarginCritic(Energy, Model):
         self.dsm_weight, self.dsm_sigmas = float(dsm_weight), [float(sg) for sg in dsm_sigmas]
         self.register_buffer("free", space.interior().float(), persistent=False)
 
+    def trained_energy(self, state, context) -> torch.Tensor:
+        """The part of the energy the loss trains and the ranking reads: all of it, unless a critic adds a known
+        term (one no parameter can change, so the loss, its energy regulariser above all, leaves it out)."""
+        return self(state, context)
+
     def denoising_score(self, positives, feats, generator) -> torch.Tensor:
         """mean |sigma grad E(s+ + eps) - eps / sigma|^2 over the free coordinates, sigma cycling over
         ``dsm_sigmas`` across the batch."""
@@ -65,7 +70,7 @@ class MarginCritic(Energy, Model):
         sig = torch.tensor(self.dsm_sigmas)[torch.arange(B) % len(self.dsm_sigmas)][:, None]    # (B, 1)
         eps = torch.randn(positives.shape, generator=generator) * sig * self.free
         noisy = (positives.detach() + eps).requires_grad_(True)
-        (g,) = torch.autograd.grad(self(noisy, feats).sum(), noisy, create_graph=True)
+        (g,) = torch.autograd.grad(self.trained_energy(noisy, feats).sum(), noisy, create_graph=True)
         return ((sig * g - eps / sig) * self.free).pow(2).sum(1).mean()
 
     def loss(self, batch, generator):
@@ -73,7 +78,7 @@ class MarginCritic(Energy, Model):
         sp, sn, feats = batch.positives, batch.negatives, batch.features
         if self.grad_reg > 0:
             sp = sp.requires_grad_(True)
-        e_pos, e_neg = self(sp, feats), self(sn, feats)
+        e_pos, e_neg = self.trained_energy(sp, feats), self.trained_energy(sn, feats)
         hinge = margin_loss(e_pos, e_neg, self.margin)
         total = hinge.mean()
         if self.energy_reg > 0:
