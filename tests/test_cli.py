@@ -67,3 +67,10 @@ def test_multirun_job_folders_are_named_after_their_overrides(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     jobs = sorted(p.name for p in (tmp_path / "sweep").iterdir() if p.is_dir())
     assert len(jobs) == 2 and all("seed=" in j and "cache" not in j for j in jobs)
+
+
+def test_the_panda_energy_trials_refuse_bad_counts_in_one_line():
+    r = subprocess.run([sys.executable, str(ROOT / "eval" / "panda_energy_trials.py"), "--per-family", "0"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and "--per-family" in lines[0]
