@@ -2,7 +2,6 @@
 in the scene rendered headless by PyBullet's TinyRenderer (a PNG strip of configurations along the path, and a GIF)."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import matplotlib
@@ -11,7 +10,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from settling.tasks.panda.judge import FINGER_OPEN, _pybullet, interpolate  # noqa: E402
+from settling.tasks.panda.judge import FINGER_OPEN, _pybullet, interpolate, robot_urdf  # noqa: E402
 from settling.tasks.panda.problems import ARM, FAMILIES  # noqa: E402
 
 
@@ -59,10 +58,9 @@ class Renderer:
     """A second PyBullet world with the Panda's visual meshes and a scene's primitives, drawn by TinyRenderer."""
 
     def __init__(self, width: int = 320, height: int = 240):
-        self.p, data = _pybullet()
+        self.p, _ = _pybullet()
         self.cid = self.p.connect(self.p.DIRECT)
-        self.robot = self.p.loadURDF(os.path.join(data.getDataPath(), "franka_panda", "panda.urdf"),
-                                     useFixedBase=True, physicsClientId=self.cid)
+        self.robot = self.p.loadURDF(robot_urdf(), useFixedBase=True, physicsClientId=self.cid)
         for j in (9, 10):
             self.p.resetJointState(self.robot, j, FINGER_OPEN, physicsClientId=self.cid)
         self.size = (width, height)
