@@ -87,26 +87,25 @@ class PrimitiveCritic(MarginCritic):
                 + self.psi(q[:, 1:-1]).squeeze(-1).sum(1) / (n - 1))
 
     def known(self, q: torch.Tensor) -> torch.Tensor:
-        """(B,) the known term: ``limits`` times the squared excess beyond the URDF's joint limits."""
+        """(B,) the known term: ``limits`` times the squared excess beyond the URDF's joint limits (0 when off)."""
         lo, hi = self.lower.to(q), self.upper.to(q)
         return self.limits * ((q - hi).clamp(min=0) + (lo - q).clamp(min=0)).pow(2).sum((1, 2))
+
+    def _path(self, state, context):
+        feats = features_of(context).to(self.tension_weight.dtype)
+        return self.path(state, feats), feats
 
     def trained_energy(self, state, context) -> torch.Tensor:
         """The learned terms alone: the known one has no parameter, and the energy regulariser would otherwise
         push the learned terms to cancel it on the negatives that leave the limits."""
-        feats = features_of(context).to(self.tension_weight.dtype)
-        q = self.path(state, feats)
+        q, feats = self._path(state, context)
         return (self.obstacle_energy(q, feats) + self.quality(q)).to(state.dtype)
 
     def forward(self, state, context) -> torch.Tensor:
-        feats = features_of(context).to(self.tension_weight.dtype)
-        q = self.path(state, feats)
-        e = self.obstacle_energy(q, feats) + self.quality(q)
-        return (e + self.known(q) if self.limits else e).to(state.dtype)
+        q, feats = self._path(state, context)
+        return (self.obstacle_energy(q, feats) + self.quality(q) + self.known(q)).to(state.dtype)
 
     def part_energy(self, state, context, part: str) -> torch.Tensor:
-        feats = features_of(context).to(self.tension_weight.dtype)
-        q = self.path(state, feats)
-        if part == "constraint":
-            return self.obstacle_energy(q, feats).to(state.dtype)
-        return (self.quality(q) + self.known(q) if self.limits else self.quality(q)).to(state.dtype)
+        q, feats = self._path(state, context)
+        e = self.obstacle_energy(q, feats) if part == "constraint" else self.quality(q) + self.known(q)
+        return e.to(state.dtype)
