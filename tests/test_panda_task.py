@@ -6,9 +6,11 @@
 - the task's score is the judge's verdict: the straight line is valid on table_pick 58 and not on cage 1;
 - a context's path and state are inverse maps, and the straight line is the state 0;
 - the compositional critic's obstacle energy of a scene is the sum of its energies of the scene's primitives one
-  at a time (it composes over primitives);
+  at a time (it composes over primitives), with either pair potential; the monotone one is positive and strictly
+  decreasing in the clearance for any head parameters, so its obstacle energy is never negative;
 - the training set: perturbed copies keep their start and goal and have free ends; every demonstration passes
-  the judge; the critic's pairs put a demonstration against the straight line and bent copies of it.
+  the judge; the critic's pairs put a demonstration against the straight line and bent copies of it; the
+  validation split is exactly the training problems held out of training.
 """
 from pathlib import Path
 
@@ -19,10 +21,11 @@ import torch
 pytest.importorskip("pybullet")
 pytest.importorskip("pytorch_kinematics")
 pytest.importorskip("ompl")
+from settling.errors import ConfigError  # noqa: E402
 from settling.methods.settling import Settling  # noqa: E402
 from settling.operator import OperatorConfig  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
-from settling.tasks.panda.critic import PrimitiveCritic  # noqa: E402
+from settling.tasks.panda.critic import PrimitiveCritic, monotone_potential  # noqa: E402
 from settling.tasks.panda.data import DataConfig, ends_ok  # noqa: E402
 from settling.tasks.panda.judge import Judge  # noqa: E402
 from settling.tasks.panda.planner import PlannerConfig, plan_many, resample  # noqa: E402
@@ -84,10 +87,11 @@ def test_the_score_is_the_judges_verdict_on_the_straight_line(probs, tmp_path):
     assert torch.allclose(ctx.state_of(ctx.path(s)), s)
 
 
-def test_the_critic_composes_over_primitives(probs, tmp_path):
+@pytest.mark.parametrize("pair", ["free", "monotone"])
+def test_the_critic_composes_over_primitives(probs, tmp_path, pair):
     task = make_task(probs, tmp_path)
     torch.manual_seed(0)
-    critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3)
+    critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3, pair=pair)
     ctx = task.contexts()[torch.tensor([1])]                               # cage 1: 8 primitives
     feats = ctx.features().float()
     q = ctx.path(0.2 * torch.randn(1, task.space.dim, generator=torch.Generator().manual_seed(1), dtype=torch.float64))
@@ -103,6 +107,22 @@ def test_the_critic_composes_over_primitives(probs, tmp_path):
         parts.append(critic.obstacle_energy(q.float(), one))
     assert float(whole.detach().abs()) > 0
     assert torch.allclose(whole, torch.stack(parts).sum(0), rtol=1e-5, atol=1e-6)
+
+
+def test_the_monotone_pair_potential_is_positive_and_decreasing_in_the_clearance(probs, tmp_path):
+    g = torch.Generator().manual_seed(0)
+    heads = 3 * torch.randn(50, 12, generator=g, dtype=torch.float64)          # 50 random pair kinds, 4 heads
+    x = torch.linspace(-3, 3, 61, dtype=torch.float64)
+    phi = torch.stack([monotone_potential(torch.full((50,), float(v), dtype=torch.float64), heads) for v in x], 1)
+    assert bool((phi > 0).all()) and bool((torch.diff(phi, dim=1) < 0).all())
+    task = make_task(probs, tmp_path)
+    torch.manual_seed(0)
+    critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3, pair="monotone")
+    ctx = task.contexts()
+    s = 0.5 * torch.randn(64, task.space.dim, generator=g, dtype=torch.float64)
+    rep = ctx[torch.arange(2).repeat(32)]                                        # each problem 32 times
+    e = critic.obstacle_energy(rep.path(s).float(), rep.features().float())
+    assert bool((e >= 0).all()) and bool((e > 0).any())
 
 
 def test_the_critics_known_limit_term_is_not_trained(probs, tmp_path):
@@ -143,6 +163,12 @@ def test_training_set_copies_demonstrations_and_pairs(probs, tmp_path):
             assert judge.check(path).valid
     tr, ho = task.training_data("demonstrations")
     assert len(tr) + len(ho) == len(d["paths"])
+    val = task.contexts("validation")                                   # the held-out training problems, no other
+    held = [(p.family, p.index, p.copy) for p, h in zip(train, d["heldout"].tolist()) if h]
+    assert sorted(held) == sorted((q.family, q.index, q.copy) for q in (task.problem(val, i) for i in range(len(val))))
+    assert 0 < len(val) < len(train)
+    with pytest.raises(ConfigError, match="split"):
+        task.contexts("heldout")
     pairs, _ = task.training_data("critic_pairs")
     if len(pairs):
         assert torch.equal(pairs.negatives[:, 0], torch.zeros_like(pairs.negatives[:, 0]))   # the straight line

@@ -14,3 +14,5 @@ dsm_weight: 0.0
 dsm_sigmas: [0.05]
 substeps: 4            # configurations per segment the obstacle sum reads (1: the waypoints alone)
 limits: 1000.0         # weight of the known squared excess beyond the URDF's joint limits (0: off)
+pair: free             # the pair potential: free (an MLP of the clearance) or monotone (decreasing in it)
+heads: 4               # softplus ramps of the monotone pair potential

@@ -52,6 +52,7 @@ class PandaExperimentConfig(RunConfig):
     progress: bool = True            # progress bars (planning, training)
     draws: int = 4                   # draws of a stochastic method for the anchors' any-of-N (multi-start: its starts)
     reference: bool = True           # plan the test problems with the planner (the reference row)
+    split: str = "test"              # evaluate on test (the 350 held-out problems) or validation (held-out training ones)
     sweep_per_family: int = 10       # test problems per family of the sensitivity and compute sweeps
     sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2])   # tie-break sensitivity
     compute_sweep: ComputeSweep = field(default_factory=lambda: ComputeSweep(small=[]))
@@ -66,6 +67,7 @@ class PandaExperimentConfig(RunConfig):
         for key in ("draws", "sweep_per_family", "train_workers"):
             require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
         require(self.examples >= 0, "examples", ">= 0", self.examples)
+        require(self.split in ("test", "validation"), "split", "test or validation", self.split)
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
 
 
@@ -177,7 +179,7 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
     timing["training_s"] = time.perf_counter() - t0
     labels = {n: label(n, cfg.methods[n]) for n in cfg.run}
 
-    ctx = task.contexts("test")
+    ctx = task.contexts(cfg.split)
     ids = [task.problem(ctx, i).id for i in range(len(ctx))]
     (out_dir / "paths").mkdir(parents=True, exist_ok=True)
     metrics = {"experiment": "panda", "training": comps.training, "timing": timing,
@@ -185,6 +187,7 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
                                 "originals": sum(p["copy"] == 0 for p in data["problems"]),
                                 "heldout_problems": int(data["heldout"].sum()), "demonstrations": int(len(data["paths"])),
                                 **data["stats"]},
+               "split": cfg.split,
                "test": {"problems": len(ctx), "per_family": {f: int((ctx.family == i).sum()) for i, f in enumerate(FAMILIES)}},
                "overall": {}, "per_family": {f: {} for f in FAMILIES}}
     t_eval = time.perf_counter()
@@ -245,7 +248,7 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
             plots.render_examples(task, ctx, examples, metrics, out_dir / "figures", cfg.examples)
     rep.close()
     best = max((n for n in cfg.run), key=lambda n: metrics["overall"][n]["success"])
-    metrics["headline"] = (f"success on {len(ctx)} test problems: " +
+    metrics["headline"] = (f"success on {len(ctx)} {cfg.split} problems: " +
                            ", ".join(f"{n} {metrics['overall'][n]['success']:.3f}" for n in metrics["overall"]) +
                            f" (best method: {best})")
     return metrics

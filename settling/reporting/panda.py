@@ -25,9 +25,12 @@ HEAD = ["| Method | Success | Strict success [Wilson 95%] | Any of N | Length (r
 
 def report(rep: Reporter, metrics: dict, labels: dict) -> None:
     ts, test = metrics["training_set"], metrics["test"]
-    rep.section("Panda: the MotionBenchMaker test problems", [
-        f"{test['problems']} test problems ({', '.join(f'{f} {n}' for f, n in test['per_family'].items())}), never "
-        f"used in training. Training: {ts['problems']} problems ({ts['originals']} originals and their perturbed "
+    split = metrics.get("split", "test")
+    where = ("never used in training" if split == "test" else
+             "validation: training problems held out of training, where configs are chosen")
+    rep.section(f"Panda: the MotionBenchMaker {split} problems", [
+        f"{test['problems']} {split} problems ({', '.join(f'{f} {n}' for f, n in test['per_family'].items())}), "
+        f"{where}. Training: {ts['problems']} problems ({ts['originals']} originals and their perturbed "
         f"copies), {ts['demonstrations']} demonstrations from {ts['plans']} RRT-Connect plans "
         f"({ts['found']} found; {ts['heldout_problems']} problems held out for the models' held-out scores).",
         "Strict success: the one path a method returns passes the judge (PyBullet on the Panda's meshes, joint "
@@ -47,14 +50,14 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
     sens = metrics.get("sensitivity", {})
     if sens.get("sigma"):
         sig = [r["sigma"] for r in next(iter(sens["sigma"].values()))]
-        lines = [f"On {sens['problems']} test problems (the first of each family's in the test order).", "",
+        lines = [f"On {sens['problems']} {split} problems (the first of each family's in the test order).", "",
                  "| Method | " + " | ".join(f"sigma = {s:g}" for s in sig) + " |", "|---|" + "---|" * len(sig)]
         for n, rows in sens["sigma"].items():
             lines.append(f"| {labels.get(n, n)} | " + " | ".join(f"{r['success']:.3f}" for r in rows) + " |")
         rep.section("Sensitivity to the tie-break", lines)
     sweep = metrics.get("compute_sweep", {})
     if sweep.get("curves"):
-        lines = [f"On {sweep['problems']} test problems.", "",
+        lines = [f"On {sweep['problems']} {split} problems.", "",
                  "| Method | Point | Net evals / problem | Grad evals / problem | Success | s / problem |", "|---|---|---|---|---|---|"]
         for n, rows in sweep["curves"].items():
             for r in rows:

@@ -9,6 +9,10 @@ with w running over the path's interior configurations at ``substeps`` per segme
 distance less its radius, from the differentiable geometry of ``kinematics``), ``win`` a compact window (1 inside
 the primitive, 0 beyond ``reach``, C1 at both ends) and phi one small network shared by every (sphere, primitive)
 pair: what it has learned of one primitive it applies to any scene, with any number of primitives, in any order.
+With ``pair: free`` phi is an MLP of all four; with ``pair: monotone`` it is ``monotone_potential``: a positive sum
+of ``heads`` softplus ramps in the clearance whose weights, slopes and offsets an MLP reads from (r_k, box_p,
+link_k), so that phi, and with the window the pair's whole term, is positive and decreasing in the clearance: an
+obstacle can only push a sphere out, and no equilibrium of the obstacle term sits inside one.
 rho and psi learn the path's quality and the joints' ranges from the pairs. The last term is known, not learned:
 the squared excess of each waypoint's joints beyond the robot URDF's limits (``judge.joint_limits``), weighted by
 ``limits`` (0: off), as the sphere model's geometry is known. The geometry is known; what an
@@ -30,11 +34,22 @@ from settling.tasks.panda.kinematics import SphereArm
 from settling.tasks.panda.problems import ARM
 
 
+PAIRS = ("free", "monotone")
+
+
+def monotone_potential(x: torch.Tensor, heads: torch.Tensor) -> torch.Tensor:
+    """(A,) sum_h softplus(a_h) softplus(softplus(k_h) (m_h - x)) for x (A,) and heads (A, 3H) = (a, k, m): positive
+    and strictly decreasing in the clearance x, so that a primitive repels every sphere near it and attracts none."""
+    a, k, m = heads.chunk(3, dim=1)
+    sp = nn.functional.softplus
+    return (sp(a) * sp(sp(k) * (m - x[:, None]))).sum(1)
+
+
 class PrimitiveCritic(MarginCritic):
     def __init__(self, space: dict, features: dict, hidden: int = 32, depth: int = 2, activation: str = "silu",
                  reach: float = 0.08, scale: float = 0.03, quality_hidden: int = 32, margin: float = 1.0,
                  energy_reg: float = 0.01, grad_reg: float = 0.0, dsm_weight: float = 0.0, dsm_sigmas=(0.05,),
-                 substeps: int = 1, limits: float = 0.0):
+                 substeps: int = 1, limits: float = 0.0, pair: str = "free", heads: int = 4):
         super().__init__()
         _smooth(activation)
         check_sizes(hidden=hidden, depth=depth, quality_hidden=quality_hidden)
@@ -44,6 +59,9 @@ class PrimitiveCritic(MarginCritic):
             require(v > 0, key, "> 0", v)
         require(int(substeps) >= 1, "substeps", ">= 1", substeps)
         require(limits >= 0, "limits", ">= 0", limits)
+        require(pair in PAIRS, "pair", f"one of {list(PAIRS)}", pair)
+        check_sizes(heads=heads)
+        self.pair = pair
         self.substeps, self.limits = int(substeps), float(limits)
         lower, upper = joint_limits()
         self.register_buffer("lower", torch.as_tensor(lower, dtype=torch.float32), persistent=False)
@@ -55,7 +73,10 @@ class PrimitiveCritic(MarginCritic):
         self.reach, self.scale = float(reach), float(scale)
         self.arm = SphereArm(features["robot"], torch.float32)
         self.n_links = len(self.arm.link_names)
-        self.phi = mlp(3 + self.n_links, 1, hidden, depth, activation)
+        if pair == "free":
+            self.phi = mlp(3 + self.n_links, 1, hidden, depth, activation)
+        else:                                     # the heads' (weight, slope, offset), from the pair's kind alone
+            self.phi = mlp(2 + self.n_links, 3 * heads, hidden, depth, activation)
         self.rho = mlp(ARM, 1, quality_hidden, 2, activation)
         self.psi = mlp(ARM, 1, quality_hidden, 2, activation)
         self.tension_weight = nn.Parameter(torch.zeros(()))
@@ -74,9 +95,14 @@ class PrimitiveCritic(MarginCritic):
         u = (clear.clamp(min=0) / self.reach).clamp(max=1.0)
         win = (1 - u * u) ** 2
         link = nn.functional.one_hot(self.arm.index[sphere], self.n_links).to(q.dtype)
-        x = torch.cat(((clear / self.scale)[:, None], (self.arm.radii[sphere] / 0.1)[:, None],
-                       prims["is_box"][row, prim].to(q.dtype)[:, None], link), 1)
-        e = win * self.phi(x).squeeze(-1) / self.substeps
+        kind = torch.cat(((self.arm.radii[sphere] / 0.1)[:, None], prims["is_box"][row, prim].to(q.dtype)[:, None],
+                          link), 1)
+        x = clear / self.scale
+        if self.pair == "free":
+            phi = self.phi(torch.cat((x[:, None], kind), 1)).squeeze(-1)
+        else:
+            phi = monotone_potential(x, self.phi(kind))
+        e = win * phi / self.substeps
         return torch.zeros(q.shape[0], dtype=q.dtype).index_add(0, row, e)
 
     def quality(self, q: torch.Tensor) -> torch.Tensor:

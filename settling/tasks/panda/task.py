@@ -138,6 +138,14 @@ class PandaTask(Task):
         return ctx.to(device=self.device)
 
     def contexts(self, split: str = "test", indices=None) -> PandaContext:
+        """``split``: 'test' (the held-out benchmark problems), 'train' (every training problem) or 'validation'
+        (the training problems held out of training, ``data.heldout`` of the originals with their copies: where a
+        config is chosen, never on a test problem)."""
+        require(split in ("test", "train", "validation"), "split", "test, train or validation", split)
+        if split == "validation":
+            data, _ = self.training_set()
+            rows = torch.nonzero(data["heldout"]).flatten().tolist()
+            return self.context_of("train", rows if indices is None else [rows[int(i)] for i in indices])
         return self.context_of(split, indices)
 
     def problem(self, ctx: PandaContext, i: int) -> P.Problem:
