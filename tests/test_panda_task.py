@@ -10,7 +10,8 @@
   decreasing in the clearance for any head parameters, so its obstacle energy is never negative;
 - the training set: perturbed copies keep their start and goal and have free ends; every demonstration passes
   the judge; the critic's pairs put a demonstration against the straight line and bent copies of it; the
-  validation split is exactly the training problems held out of training.
+  validation split is exactly the training problems held out of training; near-miss bends are positives where
+  the judge passes them and negatives where it rejects them.
 """
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from settling.tasks.panda.critic import PrimitiveCritic, monotone_potential  # n
 from settling.tasks.panda.data import DataConfig, ends_ok  # noqa: E402
 from settling.tasks.panda.judge import Judge  # noqa: E402
 from settling.tasks.panda.planner import PlannerConfig, plan_many, resample  # noqa: E402
-from settling.tasks.panda.task import PandaConfig, PandaTask  # noqa: E402
+from settling.tasks.panda.task import PairsConfig, PandaConfig, PandaTask  # noqa: E402
 
 FIX = Path(__file__).parent / "fixtures" / "panda"
 
@@ -169,6 +170,24 @@ def test_training_set_copies_demonstrations_and_pairs(probs, tmp_path):
     assert 0 < len(val) < len(train)
     with pytest.raises(ConfigError, match="split"):
         task.contexts("heldout")
+    near = make_task(probs, tmp_path, data=data, pairs=PairsConfig(near_sigmas=[0.03, 0.3], near_per_sigma=2))
+    npairs, _ = near.training_data("critic_pairs")                   # the same cached training set
+    C, Q = len(npairs), npairs.negatives.shape[1] - 4
+    assert npairs.positives.shape[1] == 5 and Q == 1 + len(near.t.pairs.sigmas) * near.t.pairs.per_sigma
+    info = npairs.info["near"]
+    assert info["valid"] > 0 and info["rejected"] > 0 and info["bends"] == 4 * C and info["valid"] + info["rejected"] == info["bends"]
+    demos = npairs.positives[:, :1]
+    extra_pos = npairs.positives[:, 1:]
+    extra_neg = npairs.negatives[:, Q:]
+    is_demo = (extra_pos == demos).all(-1)
+    is_bent = (extra_neg[:, :, None] == npairs.negatives[:, None, 1:Q]).all(-1).any(-1)
+    assert int((~is_demo).sum()) == info["valid"] and int((~is_bent).sum()) == info["rejected"]
+    ctx = npairs.contexts
+    for slots, keep, verdict in ((extra_pos, ~is_demo, True), (extra_neg, ~is_bent, False)):
+        c, k = keep.nonzero(as_tuple=True)
+        if len(c):
+            judged = near.judge_paths(ctx[c].path(slots[c, k].double()), ctx[c])["valid"]
+            assert bool((judged == verdict).all())
     pairs, _ = task.training_data("critic_pairs")
     if len(pairs):
         assert torch.equal(pairs.negatives[:, 0], torch.zeros_like(pairs.negatives[:, 0]))   # the straight line

@@ -54,15 +54,23 @@ class EnergyConfig:
 class PairsConfig:
     """The critic's pairs: each training problem's demonstrations are the positives; the negatives are the
     straight line and the demonstrations bent by smooth noise (sines of 1..3 half-periods along the path, each
-    joint's amplitude N(0, sigma)), one per sigma, ``per_sigma`` times."""
+    joint's amplitude N(0, sigma)), one per sigma, ``per_sigma`` times. Near misses: the demonstration bent as
+    little as ``near_sigmas``, ``near_per_sigma`` times each, and judged: a bend the judge passes is one more
+    positive, one it rejects one more negative (a slot left empty takes the demonstration, or a bent negative),
+    so that a valid and an invalid path differ by as little as a contact, and only the obstacle term can tell
+    them apart."""
 
     sigmas: list = field(default_factory=lambda: [0.15, 0.4])   # rad
     per_sigma: int = 2               # bent negatives per sigma and demonstration
+    near_sigmas: list = field(default_factory=list)   # near misses: small bends the judge labels (rad; []: none)
+    near_per_sigma: int = 2          # near-miss bends per near sigma and demonstration
 
     def __post_init__(self):
         require(len(self.sigmas) >= 1 and all(s > 0 for s in self.sigmas), "sigmas", "a non-empty list of values > 0",
                 list(self.sigmas))
-        require(self.per_sigma >= 1, "per_sigma", ">= 1", self.per_sigma)
+        require(all(s > 0 for s in self.near_sigmas), "near_sigmas", "a list of values > 0", list(self.near_sigmas))
+        for key in ("per_sigma", "near_per_sigma"):
+            require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
 
 
 @dataclass
@@ -274,8 +282,34 @@ class PandaTask(Task):
                 noise = torch.tensor(smooth_noise(C, W, sigma, rng), dtype=pos.dtype).flatten(1)
                 negs.append(pos + noise)
         sub = ctx[torch.tensor(cs, dtype=torch.long)]
-        return CriticPairs(sub.features(), pos[:, None], torch.stack(negs, 1), sub,
-                           info={"contexts": C, "negatives": len(negs)})
+        positives, negatives = pos[:, None], torch.stack(negs, 1)
+        info = {"contexts": C, "negatives": len(negs)}
+        if self.t.pairs.near_sigmas:
+            positives, negatives, info["near"] = self._near_misses(sub, positives, negatives, rng)
+        return CriticPairs(sub.features(), positives, negatives, sub, info=info)
+
+    def _near_misses(self, ctx, positives, negatives, rng):
+        """(positives (C, 1 + K, D), negatives (C, Q + K, D), counts): ``PairsConfig``'s K near-miss bends of each
+        demonstration, judged; the valid ones fill positive slots, the rejected ones negative slots, in draw order
+        (empty slots: the demonstration; the context's bent negatives, in turn)."""
+        C, _, D = positives.shape
+        W = self.t.waypoints
+        pos = positives[:, 0]
+        bends = [pos + torch.tensor(smooth_noise(C, W, sigma, rng), dtype=pos.dtype).flatten(1)
+                 for sigma in self.t.pairs.near_sigmas for _ in range(self.t.pairs.near_per_sigma)]
+        near = torch.stack(bends, 1)                                                     # (C, K, D)
+        K = near.shape[1]
+        rep = ctx[torch.arange(C).repeat_interleave(K)]
+        valid = self.judge_paths(rep.path(near.reshape(C * K, D).to(self.dtype)), rep)["valid"].reshape(C, K)
+        extra_pos, extra_neg = pos[:, None].repeat(1, K, 1), torch.empty(C, K, D, dtype=pos.dtype)
+        Q = negatives.shape[1]
+        for c in range(C):
+            good, bad = near[c, valid[c]], near[c, ~valid[c]]
+            extra_pos[c, :len(good)] = good
+            fill = negatives[c, 1 + torch.arange(K - len(bad)) % (Q - 1)] if Q > 1 else negatives[c, :1].repeat(K - len(bad), 1)
+            extra_neg[c] = torch.cat((bad, fill))
+        counts = {"bends": C * K, "valid": int(valid.sum()), "rejected": int((~valid).sum())}
+        return torch.cat((positives, extra_pos), 1), torch.cat((negatives, extra_neg), 1), counts
 
     def mined_bad(self, states, contexts) -> torch.Tensor:
         """The judge's verdict: a settled path it rejects."""
