@@ -8,11 +8,11 @@ reach: 0.08            # a primitive acts on spheres within this clearance (m)
 scale: 0.03            # the clearance's unit in the potential's input (m)
 quality_hidden: 32     # width of the path-quality and joint-range networks
 margin: 1.0
-energy_reg: 0.01
+energy_reg: 0.0001       # pins the energy's offset; 0.01 capped the obstacle term (validation: docs/panda.md)
 grad_reg: 0.0
 dsm_weight: 0.0
 dsm_sigmas: [0.05]
 substeps: 4            # configurations per segment the obstacle sum reads (1: the waypoints alone)
 limits: 1000.0         # weight of the known squared excess beyond the URDF's joint limits (0: off)
-pair: free             # the pair potential: free (an MLP of the clearance) or monotone (decreasing in it)
+pair: monotone         # the pair potential: free (an MLP of the clearance) or monotone (decreasing in it)
 heads: 4               # softplus ramps of the monotone pair potential

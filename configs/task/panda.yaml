@@ -5,3 +5,5 @@ defaults:
   - _self_
 
 _target_: settling.tasks.panda.task.PandaTask
+pairs:
+  near_sigmas: [0.03, 0.08]     # the critic's judge-labelled near misses (rad), 2 of each per demonstration
