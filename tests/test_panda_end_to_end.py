@@ -1,0 +1,70 @@
+"""``experiment=panda`` end to end on 2 test problems per family (the committed problems 1-3 of each family: 2
+test, 1 training original, by the benchmark's own split rule): data, training, every kind of row, metrics and
+paths in the layout the README states, each path pinned to its problem's start and goal and judged again here;
+then ``split=validation`` on the same models: the held-out training problems, and no test problem."""
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+pytest.importorskip("pybullet")
+pytest.importorskip("pytorch_kinematics")
+pytest.importorskip("ompl")
+from helpers import compose  # noqa: E402
+
+from settling.harness import evaluate  # noqa: E402
+from settling.tasks.panda.judge import Judge  # noqa: E402
+from settling.tasks.panda.problems import FAMILIES  # noqa: E402
+from settling.tasks.panda.task import PandaTask  # noqa: E402
+
+MINI = Path(__file__).parent / "fixtures" / "panda_mini"
+RUN = ["straight", "mse_set", "settle_mse_analytic", "settle_mse_critic"]
+
+
+def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_path):
+    cache = tmp_path / "cache"
+    shutil.copytree(MINI, cache)
+    overrides = [
+        "experiment=panda", f"task.cache_dir={cache}", "task.test_per_family=2", "task.data.heldout=0.3",
+        "task.data.planner.max_checks=3000", "task.data.planner.workers=1", "reference=false", "progress=false",
+        f"run=[{','.join(RUN)}]", "operator.steps=4", "sweep_per_family=1", "sigmas=[0.0]", "examples=0",
+        "compute_sweep.sample_steps=[1]", "compute_sweep.starts=[1]", "compute_sweep.settle_fractions=[1.0]",
+        "models.mse_set.trainer.steps=5", "models.prim_critic.trainer.steps=4", "models.prim_critic.mining.every=2",
+        "models.prim_critic.mining.contexts=2", "models.mse_set.trainer.tensorboard=false",
+        "models.prim_critic.trainer.tensorboard=false", "train_workers=1", "draws=2"]
+    cfg = compose("eval", overrides)
+    metrics = evaluate(cfg, tmp_path / "run")
+    saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert saved["test"]["problems"] == 14 and set(saved["test"]["per_family"].values()) == {2}
+    for name in RUN:
+        assert 0.0 <= saved["overall"][name]["success"] <= 1.0
+        assert all(0.0 <= saved["per_family"][f][name]["success"] <= 1.0 for f in FAMILIES)
+    assert "any_of_n" in saved["overall"]["settle_mse_critic"]              # a stochastic row draws N
+    task = PandaTask(typed_task(cfg), progress=False)
+    ctx = task.contexts("test")
+    with Judge() as judge:
+        for name in RUN:
+            paths = torch.load(tmp_path / "run" / "paths" / f"{name}.pt")
+            w = paths["waypoints"]
+            assert paths["problem"] == [task.problem(ctx, i).id for i in range(14)]
+            assert w.dtype == torch.float64 and w.shape == (14, task.t.waypoints, 7)
+            for i in range(14):
+                prob = task.problem(ctx, i)
+                assert torch.allclose(w[i, 0], torch.tensor(prob.start, dtype=torch.float64))
+                assert torch.allclose(w[i, -1], torch.tensor(prob.goal, dtype=torch.float64))
+                judge.set_scene(prob)
+                assert judge.check(w[i].numpy()).valid == bool(paths["valid"][i])   # the saved verdict is the judge's
+    assert metrics["headline"].startswith("success on 14 test problems")
+    # the validation split: the same models, reused, on the training problems held out of training
+    val = evaluate(compose("eval", overrides + ["split=validation", f"models_dir={tmp_path / 'run' / 'models'}"]),
+                   tmp_path / "val")
+    held = int(task.training_set()[0]["heldout"].sum())
+    assert val["split"] == "validation" and val["test"]["problems"] == held > 0
+    assert val["headline"].startswith(f"success on {held} validation problems")
+
+
+def typed_task(cfg):
+    from settling.harness import typed
+    return typed(cfg).task
