@@ -151,8 +151,7 @@ class PandaTask(Task):
         config is chosen, never on a test problem)."""
         require(split in ("test", "train", "validation"), "split", "test, train or validation", split)
         if split == "validation":
-            data, _ = self.training_set()
-            rows = torch.nonzero(data["heldout"]).flatten().tolist()
+            rows = self._rows(heldout=True)
             return self.context_of("train", rows if indices is None else [rows[int(i)] for i in indices])
         return self.context_of(split, indices)
 
@@ -240,13 +239,17 @@ class PandaTask(Task):
                              "token_dim": TOKEN, "token_scale": scale,
                              "robot": str(self.robot)}}
 
+    def _rows(self, heldout: bool) -> list:
+        """The training problems held out of training (``heldout``) or trained on, by their index."""
+        held = self.training_set()[0]["heldout"]
+        return torch.nonzero(held if heldout else ~held).flatten().tolist()
+
     def _split(self, which: str):
         data, _ = self.training_set()
         self.training_problems()
-        held = data["heldout"]
-        rows = torch.nonzero(held if which == "heldout" else ~held).flatten()
-        ctx = self.context_of("train", rows.tolist())
-        local = {int(r): i for i, r in enumerate(rows.tolist())}
+        rows = self._rows(heldout=which == "heldout")
+        ctx = self.context_of("train", rows)
+        local = {int(r): i for i, r in enumerate(rows)}
         keep = torch.tensor([int(p) in local for p in data["problem"]], dtype=torch.bool)
         ci = torch.tensor([local[int(p)] for p in data["problem"][keep]], dtype=torch.int64)
         full = ctx[ci]
