@@ -106,6 +106,11 @@ def smooth_noise(n: int, waypoints: int, sigma: float, rng: np.random.Generator)
     return np.einsum("kw,nkj->nwj", basis, rng.normal(0, sigma, (n, 3, P.ARM)))
 
 
+def bent(states: torch.Tensor, waypoints: int, sigma: float, rng: np.random.Generator) -> torch.Tensor:
+    """(C, D) the states (C, D) bent by ``smooth_noise`` of amplitude ``sigma``, one draw each."""
+    return states + torch.tensor(smooth_noise(len(states), waypoints, sigma, rng), dtype=states.dtype).flatten(1)
+
+
 class PandaTask(Task):
     name = "panda"
     Config = PandaConfig
@@ -282,8 +287,7 @@ class PandaTask(Task):
         negs = [torch.zeros(C, D, dtype=pos.dtype)]                                  # the straight line
         for sigma in self.t.pairs.sigmas:
             for _ in range(self.t.pairs.per_sigma):
-                noise = torch.tensor(smooth_noise(C, W, sigma, rng), dtype=pos.dtype).flatten(1)
-                negs.append(pos + noise)
+                negs.append(bent(pos, W, sigma, rng))
         sub = ctx[torch.tensor(cs, dtype=torch.long)]
         positives, negatives = pos[:, None], torch.stack(negs, 1)
         info = {"contexts": C, "negatives": len(negs)}
@@ -298,8 +302,7 @@ class PandaTask(Task):
         C, _, D = positives.shape
         W = self.t.waypoints
         pos = positives[:, 0]
-        bends = [pos + torch.tensor(smooth_noise(C, W, sigma, rng), dtype=pos.dtype).flatten(1)
-                 for sigma in self.t.pairs.near_sigmas for _ in range(self.t.pairs.near_per_sigma)]
+        bends = [bent(pos, W, sigma, rng) for sigma in self.t.pairs.near_sigmas for _ in range(self.t.pairs.near_per_sigma)]
         near = torch.stack(bends, 1)                                                     # (C, K, D)
         K = near.shape[1]
         rep = ctx[torch.arange(C).repeat_interleave(K)]
@@ -309,7 +312,7 @@ class PandaTask(Task):
         for c in range(C):
             good, bad = near[c, valid[c]], near[c, ~valid[c]]
             extra_pos[c, :len(good)] = good
-            fill = negatives[c, 1 + torch.arange(K - len(bad)) % (Q - 1)] if Q > 1 else negatives[c, :1].repeat(K - len(bad), 1)
+            fill = negatives[c, 1 + torch.arange(K - len(bad)) % (Q - 1)]        # Q >= 2: the line and a bend at least
             extra_neg[c] = torch.cat((bad, fill))
         counts = {"bends": C * K, "valid": int(valid.sum()), "rejected": int((~valid).sum())}
         return torch.cat((positives, extra_pos), 1), torch.cat((negatives, extra_neg), 1), counts
