@@ -22,7 +22,7 @@ from settling.errors import ConfigError
 from settling.learning.train import ModelSpec, build_model, load_or_train, reuse_record
 from settling.learning.workers import train_in_workers
 from settling.logs import get_logger
-from settling.methods.build import build_method, check_method, components_needed, plain
+from settling.methods.build import REPORT_KEYS, build_method, check_method, components_needed, plain
 from settling.operator import operator_record
 
 log = get_logger(__name__)
@@ -112,7 +112,8 @@ class Components:
         if spec is None:
             return None
         uses = [c for c in components_needed(spec) if c in self.specs and c != name]
-        return {"spec": plain(spec), "operator": operator_record(self.operator), "uses": {c: self.record(c) for c in uses}}
+        method = {k: v for k, v in plain(spec).items() if k not in REPORT_KEYS}   # a new label keeps the critic
+        return {"spec": method, "operator": operator_record(self.operator), "uses": {c: self.record(c) for c in uses}}
 
     def miner(self, name: str):
         """critic -> mine(contexts, generator): settle training contexts on the current critic with the

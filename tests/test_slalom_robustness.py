@@ -80,9 +80,15 @@ def test_float32_is_not_float64(compose_cfg, tmp_path):
 
 def test_a_critic_mined_with_a_retrained_sampler_is_not_reused(compose_cfg, tmp_path):
     """comp_critic's negatives come from settle_mdn_set_comp_x4, which draws from mdn_set: after mdn_set is
-    retrained differently, the old critic is refused, naming the mining record."""
+    retrained differently, the old critic is refused, naming the mining record. A new label or trial count of
+    the mining method changes nothing the critic depends on: it is reused."""
     models = tmp_path / "models"
     evaluate(_cfg(compose_cfg, tmp_path, "run=[settle_mdn_set_comp_x4]", f"models_dir={models}"), tmp_path / "a")
+    stamp = (models / "comp_critic" / "checkpoints" / "last.pt").stat().st_mtime_ns
+    evaluate(_cfg(compose_cfg, tmp_path, "run=[settle_mdn_set_comp_x4]", f"models_dir={models}",
+                  "++methods.settle_mdn_set_comp_x4_conv.trials=99", "methods.settle_mdn_set_comp_x4_conv.label=renamed"),
+             tmp_path / "a2")
+    assert (models / "comp_critic" / "checkpoints" / "last.pt").stat().st_mtime_ns == stamp
     import shutil
     shutil.rmtree(models / "mdn_set")
     with pytest.raises(CheckpointError, match=r"comp_critic.*trained under another record.*mining"):

@@ -25,7 +25,8 @@ from omegaconf import DictConfig, OmegaConf
 from settling.errors import ConfigError
 
 COMPONENT_KEYS = ("model", "proposal", "constraint")   # spec keys whose values name components
-META_KEYS = ("_target_", "label", "trials")   # what the report reads; not passed to the class
+REPORT_KEYS = ("label", "trials")            # what the report reads: no model depends on them
+META_KEYS = ("_target_",) + REPORT_KEYS      # not passed to the class
 
 
 def plain(spec) -> dict:
