@@ -1,7 +1,9 @@
 """The Panda's differentiable geometry against independent references:
 
-- forward kinematics (pytorch-kinematics on the sphere model's URDF) puts the hand, link 7 and link 4
-  where PyBullet puts them on its own Panda URDF, to 1e-6 m;
+- forward kinematics (pytorch-kinematics on the sphere model's URDF) puts the hand, link 7, link 4 and,
+  with the fingers placed at the judge's opening, both fingers where PyBullet puts them on its own Panda
+  URDF, to 1e-6 m; the finger spheres then cover PyBullet's finger meshes to 3 mm (the URDF's own
+  placement leaves 2.3 cm uncovered);
 - the signed distance to a rotated box and a rotated cylinder equals the distance to a dense sampling of
   their surfaces (negative inside), to the sampling's spacing;
 - the sphere model is not exactly conservative (the meshes stick out of a few spheres by up to about
@@ -17,8 +19,9 @@ import torch
 
 pytest.importorskip("pytorch_kinematics")
 pytest.importorskip("pybullet")
+from settling.errors import ConfigError  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
-from settling.tasks.panda.judge import Judge  # noqa: E402
+from settling.tasks.panda.judge import FINGER_OPEN, Judge  # noqa: E402
 from settling.tasks.panda.kinematics import Scene, SphereArm  # noqa: E402
 
 FIX = Path(__file__).parent / "fixtures" / "panda"
@@ -30,7 +33,7 @@ def fixture(family, index):
 
 @pytest.fixture(scope="module")
 def arm():
-    return SphereArm(FIX / "panda_spherized.urdf")
+    return SphereArm(FIX / "panda_spherized.urdf", fingers=FINGER_OPEN)
 
 
 def test_forward_kinematics_matches_pybullet(arm):
@@ -43,11 +46,50 @@ def test_forward_kinematics_matches_pybullet(arm):
         poses = arm.chain.forward_kinematics(torch.tensor(qs))
         for i, q in enumerate(qs):
             judge.contacts(q)
-            for name, link in (("panda_hand", 8), ("panda_link7", 6), ("panda_link4", 3)):
+            for name, link in (("panda_hand", 8), ("panda_link7", 6), ("panda_link4", 3), ("panda_leftfinger", 9),
+                               ("panda_rightfinger", 10)):
                 ours = poses[name].get_matrix()[i, :3, 3].numpy()
                 theirs = p.getLinkState(judge.robot, link, computeForwardKinematics=True, physicsClientId=judge.cid)[4]
                 assert np.allclose(ours, theirs, atol=1e-6)
     assert arm.centres(torch.tensor(qs)).shape == (20, len(arm.radii), 3) and len(arm.radii) == 59
+
+
+def _mesh_gap(arm, link, qs):
+    """The largest distance (m) of a vertex of PyBullet's collision mesh of ``link`` outside ``arm``'s spheres."""
+    import pybullet as p
+    gap = 0.0
+    with Judge() as judge:
+        (shape,) = p.getCollisionShapeData(judge.robot, link, physicsClientId=judge.cid)
+        lines = Path(shape[4].decode()).read_text().splitlines()
+        local = np.array([[float(v) for v in ln.split()[1:4]] for ln in lines if ln.startswith("v ")]) * shape[3]
+        rot = lambda quat: np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)  # noqa: E731
+        local = local @ rot(shape[6]).T + shape[5]             # in the link's inertial frame, where PyBullet puts it
+        for q in qs:
+            judge.contacts(q)
+            pos, orn = p.getLinkState(judge.robot, link, computeForwardKinematics=True, physicsClientId=judge.cid)[:2]
+            world = local @ rot(orn).T + pos
+            centres = arm.centres(torch.tensor(q)).numpy()
+            out = np.linalg.norm(world[:, None] - centres[None], axis=-1) - arm.radii.numpy()[None]
+            gap = max(gap, out.min(1).max())
+    return gap
+
+
+def test_the_finger_spheres_cover_the_judges_finger_meshes(arm):
+    rng = np.random.default_rng(2)
+    with Judge() as judge:
+        qs = judge.lower + (judge.upper - judge.lower) * rng.random((5, 7))
+    for link in (9, 10):
+        assert _mesh_gap(arm, link, qs) < 0.003
+    assert _mesh_gap(SphereArm(FIX / "panda_spherized.urdf"), 9, qs[:1]) > 0.015    # the URDF's own 6.5 cm
+
+
+def test_finger_placement_errors_name_the_problem(tmp_path):
+    with pytest.raises(ConfigError, match="fingers must be an opening"):
+        SphereArm(FIX / "panda_spherized.urdf", fingers=0.2)
+    text = (FIX / "panda_spherized.urdf").read_text().replace("panda_rightfinger", "panda_other")
+    (tmp_path / "one.urdf").write_text(text)
+    with pytest.raises(ConfigError, match="found 1"):
+        SphereArm(tmp_path / "one.urdf", fingers=FINGER_OPEN)
 
 
 def surface_points(kind, dims, n=120):

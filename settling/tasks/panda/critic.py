@@ -71,7 +71,7 @@ class PrimitiveCritic(MarginCritic):
         self.state_dim = self.space.dim
         self.waypoints = self.state_dim // ARM + 2
         self.reach, self.scale = float(reach), float(scale)
-        self.arm = SphereArm(features["robot"], torch.float32)
+        self.arm = SphereArm(features["robot"], torch.float32, fingers=features.get("fingers"))
         self.n_links = len(self.arm.link_names)
         if pair == "free":
             self.phi = mlp(3 + self.n_links, 1, hidden, depth, activation)

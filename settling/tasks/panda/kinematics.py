@@ -2,6 +2,10 @@
 model that ships with the problems (``panda_spherized.urdf``: the Panda's links and joints, each link's
 collision geometry a few spheres, 59 in all, with the fingers fixed), and the signed distance of every
 sphere to a scene's boxes and cylinders. The energies read only this; the judge reads only PyBullet.
+
+That URDF fixes each finger 6.5 cm from the hand's axis; the judge's Panda holds them open at 4 cm
+(``judge.FINGER_OPEN``), so its finger meshes reach up to 2.3 cm past the spheres, towards the grasp target.
+``SphereArm(fingers=...)`` moves the two fixed finger joints to the judge's opening: the task does.
 """
 from __future__ import annotations
 
@@ -29,8 +33,11 @@ class SphereArm:
     """``centres(q)`` (..., S, 3): the world positions of the sphere model's S spheres at arm angles q (..., 7);
     ``radii`` (S,); ``links`` the link of each sphere."""
 
-    def __init__(self, urdf: Path, dtype=torch.float64):
+    def __init__(self, urdf: Path, dtype=torch.float64, fingers: float | None = None):
+        """``fingers``: each finger joint's offset along its axis (m from the hand's axis); None keeps the URDF's."""
         text = Path(urdf).read_bytes()
+        if fingers is not None:
+            text = _place_fingers(text, float(fingers), urdf)
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
             self.chain = _pk().build_chain_from_urdf(text).to(dtype=dtype)     # its parser prints unknown tags
         names = self.chain.get_joint_parameter_names()
@@ -78,6 +85,31 @@ class SphereArm:
         m = m[:, self.index]                                                       # (N, S, 4, 4)
         c = (m[..., :3, :3] @ self.offsets[..., None]).squeeze(-1) + m[..., :3, 3]
         return c.reshape(*lead, len(self.radii), 3)
+
+
+FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
+
+
+def _place_fingers(text: bytes, opening: float, urdf) -> bytes:
+    """The URDF with each fixed finger joint's origin moved to ``opening`` along the joint's axis (its other
+    components kept)."""
+    if not 0 <= opening <= 0.05:
+        raise ConfigError(f"fingers must be an opening in [0, 0.05] m (the Panda's range), got {opening}")
+    root = ET.fromstring(text)
+    moved = 0
+    for joint in root.findall("joint"):
+        if joint.find("child").get("link") not in FINGER_LINKS:
+            continue
+        origin, axis = joint.find("origin"), joint.find("axis")
+        xyz = torch.tensor([float(v) for v in origin.get("xyz").split()], dtype=torch.float64)
+        a = torch.tensor([float(v) for v in axis.get("xyz").split()], dtype=torch.float64)
+        a = a / a.norm()
+        xyz = xyz - a * (a @ xyz) + a * opening
+        origin.set("xyz", " ".join(repr(round(float(v), 12)) for v in xyz))
+        moved += 1
+    if moved != 2:
+        raise ConfigError(f"{urdf}: expected one joint for each of {list(FINGER_LINKS)}, found {moved}")
+    return ET.tostring(root)
 
 
 def _quat_matrix(quat: torch.Tensor) -> torch.Tensor:

@@ -27,7 +27,7 @@ from settling.tasks.base import CriticPairs, Demonstrations, Task
 from settling.tasks.panda import problems as P
 from settling.tasks.panda.data import DataConfig, problem_from, training_set
 from settling.tasks.panda.energy import TOKEN, PandaContext, PathEnergy
-from settling.tasks.panda.judge import Judge
+from settling.tasks.panda.judge import FINGER_OPEN, Judge
 from settling.tasks.panda.kinematics import SphereArm
 
 log = get_logger(__name__)
@@ -132,7 +132,7 @@ class PandaTask(Task):
         self.problems = {"test": [p for f in P.FAMILIES for p in test.get(f, [])[: self.t.test_limit]], "train": None}
         self.max_primitives = max(len(p.obstacles) for ps in (*train.values(), *test.values()) for p in ps)
         self.space = Euclidean((self.t.waypoints - 2) * P.ARM)
-        self.arm = SphereArm(self.robot, dtype)
+        self.arm = SphereArm(self.robot, dtype, fingers=FINGER_OPEN)    # the judge's fingers
         self._judge = None
         self._training = None
 
@@ -242,7 +242,7 @@ class PandaTask(Task):
         return {"space": self.space.spec(),
                 "features": {"dim": 2 * P.ARM + TOKEN * self.max_primitives, "global_dim": 2 * P.ARM,
                              "token_dim": TOKEN, "token_scale": scale,
-                             "robot": str(self.robot)}}
+                             "robot": str(self.robot), "fingers": FINGER_OPEN}}
 
     def _rows(self, heldout: bool) -> list:
         """The training problems held out of training (``heldout``) or trained on, by their index."""
