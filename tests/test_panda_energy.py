@@ -57,6 +57,23 @@ def test_terms_against_closed_forms(setup):
                           dtype=torch.float64))
 
 
+def test_goal_allowance_caps_each_pairs_margin_at_the_goals_own_clearance(setup):
+    """Against every pair's closed form: margin_sp = min(margin, max(0, clearance of the pair at the goal))."""
+    arm, ctx = setup
+    gen = torch.Generator().manual_seed(3)
+    s = 0.05 * torch.randn(2, 10 * 7, generator=gen, dtype=torch.float64)
+    full = PathEnergy(arm, LOWER, UPPER, smooth=0.0, limits=0.0, margin=0.05)
+    allow = PathEnergy(arm, LOWER, UPPER, smooth=0.0, limits=0.0, margin=0.05, goal_allowance=True)
+    q = ctx.path(s)
+    clear = full.clearance(q[:, 1:-1], ctx)                                     # (B, W - 2, S, P)
+    at_goal = full.clearance(q[:, -1:], ctx)                                    # (B, 1, S, P)
+    margin = at_goal.clamp(min=0, max=0.05)
+    expected = ((margin - clear).clamp(min=0).pow(2) * torch.isfinite(clear)).nan_to_num().sum((1, 2, 3))
+    assert torch.allclose(allow(s, ctx), allow.collision * expected, rtol=1e-9)
+    assert torch.all(allow(s, ctx) <= full(s, ctx))
+    assert (at_goal[0] < 0.05).any() and allow(s, ctx)[0] < full(s, ctx)[0]     # cage 1's grasp: the cap acts
+
+
 def test_near_pairs_give_the_energy_and_gradient_of_every_pair(setup):
     arm, ctx = setup
     energy = PathEnergy(arm, LOWER, UPPER, smooth=0.0, limits=0.0)

@@ -16,7 +16,9 @@ n - 1 configurations evenly between each pair: the judge checks the whole path, 
 segment can pass through a thin shelf whose two ends are free), c_us the centre of sphere s of the arm's sphere
 model at q_u (``kinematics.SphereArm``) and d the
 signed distance to each of the scene's boxes and cylinders. ``margin`` exceeds the 2 cm by which the
-sphere model can under-cover the meshes (measured, and tested). The judge never reads this energy.
+sphere model can under-cover the meshes (measured, and tested). The judge never reads this energy. With
+``goal_allowance`` a pair's margin is at most the goal's own clearance of that pair: a grasp's fingers sit
+near the target at the goal, and the full margin would push the last waypoints off the way in.
 
 Only the (sphere, primitive) pairs within the margin contribute, and most are far: ``near_pairs`` finds them
 without a graph and recomputes only those with one (exactly the same energy and gradient, about 10x faster
@@ -149,8 +151,9 @@ class PathEnergy(Energy):
     """The analytic energy above of a state in a ``PandaContext``."""
 
     def __init__(self, arm: SphereArm, lower, upper, *, margin: float = 0.03, collision: float = 100.0,
-                 smooth: float = 1.0, limits: float = 100.0, substeps: int = 1):
+                 smooth: float = 1.0, limits: float = 100.0, substeps: int = 1, goal_allowance: bool = False):
         super().__init__()
+        self.goal_allowance = bool(goal_allowance)
         self.arm = arm
         self.register_buffer("lower", torch.as_tensor(lower, dtype=arm.dtype))
         self.register_buffer("upper", torch.as_tensor(upper, dtype=arm.dtype))
@@ -171,8 +174,12 @@ class PathEnergy(Energy):
         """(B,) the sum of squared hinges of every pair within the margin, over the path's interior configurations
         at ``substeps`` per segment, divided by ``substeps``."""
         inner = densify(q, self.substeps)[:, 1:-1]
-        row, _, _, clear = near_pairs(self.arm.centres(inner), self.arm, self.prims(ctx), self.margin)
-        hinge = (self.margin - clear).clamp(min=0).pow(2) / self.substeps
+        row, sphere, prim, clear = near_pairs(self.arm.centres(inner), self.arm, self.prims(ctx), self.margin)
+        margin = self.margin
+        if self.goal_allowance:       # a pair's margin is at most the goal's own clearance of it (the judge's goal rule)
+            at_goal = self.clearance(q[:, -1:], ctx)[:, 0]                                  # (B, S, P)
+            margin = at_goal[row, sphere, prim].clamp(min=0, max=self.margin)
+        hinge = (margin - clear).clamp(min=0).pow(2) / self.substeps
         return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
 
     def forward(self, state, ctx):
