@@ -97,4 +97,4 @@ models:          # each model's sizes (configs/model/) and training (settling.le
     model: {encoder: set, negatives: 256, langevin_fraction: 0.0, box_pad: 0.05}
     trainer: {steps: 2000, batch_size: 128, lr: 1.0e-3}
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 16000}}  # 4 trials
-  potential_set: {trainer: {steps: 32000}}   # 4 trials (docs/slalom.md)
+  potential_set: {trainer: {steps: 64000}}   # 5 trials; 32k -> 64k: 121 -> 130 of 200, flattening (docs/slalom.md)
