@@ -177,8 +177,10 @@ class PathEnergy(Energy):
         row, sphere, prim, clear = near_pairs(self.arm.centres(inner), self.arm, self.prims(ctx), self.margin)
         margin = self.margin
         if self.goal_allowance:       # a pair's margin is at most the goal's own clearance of it (the judge's goal rule)
-            at_goal = self.clearance(q[:, -1:], ctx)[:, 0]                                  # (B, S, P)
-            margin = at_goal[row, sphere, prim].clamp(min=0, max=self.margin)
+            goal = self.arm.centres(q[:, -1])                                                # (B, S, 3), for these pairs only
+            at_goal = box_cylinder_distance(goal[row, sphere], ctx.position[row, prim], ctx.rotation[row, prim],
+                                            ctx.half[row, prim], ctx.is_box[row, prim]) - self.arm.radii[sphere]
+            margin = at_goal.to(clear).clamp(min=0, max=self.margin)
         hinge = (margin - clear).clamp(min=0).pow(2) / self.substeps
         return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
 
