@@ -88,11 +88,11 @@ def test_the_score_is_the_judges_verdict_on_the_straight_line(probs, tmp_path):
     assert torch.allclose(ctx.state_of(ctx.path(s)), s)
 
 
-@pytest.mark.parametrize("pair", ["free", "monotone"])
-def test_the_critic_composes_over_primitives(probs, tmp_path, pair):
+@pytest.mark.parametrize("pair,goal_input", [("free", False), ("monotone", False), ("monotone", True)])
+def test_the_critic_composes_over_primitives(probs, tmp_path, pair, goal_input):
     task = make_task(probs, tmp_path)
     torch.manual_seed(0)
-    critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3, pair=pair)
+    critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3, pair=pair, goal_input=goal_input)
     ctx = task.contexts()[torch.tensor([1])]                               # cage 1: 8 primitives
     feats = ctx.features().float()
     q = ctx.path(0.2 * torch.randn(1, task.space.dim, generator=torch.Generator().manual_seed(1), dtype=torch.float64))
@@ -124,6 +124,25 @@ def test_the_monotone_pair_potential_is_positive_and_decreasing_in_the_clearance
     rep = ctx[torch.arange(2).repeat(32)]                                        # each problem 32 times
     e = critic.obstacle_energy(rep.path(s).float(), rep.features().float())
     assert bool((e >= 0).all()) and bool((e > 0).any())
+
+
+def test_the_critics_goal_input_is_the_goals_clearance_of_each_pair(probs, tmp_path):
+    """Against every (sphere, primitive) clearance of the goal configuration, from the analytic energy's
+    all-pairs diagnostic (another code path: the signed distance of every pair at once)."""
+    task = make_task(probs, tmp_path)
+    critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3, pair="monotone", goal_input=True)
+    ctx = task.contexts()
+    s = 0.2 * torch.randn(len(ctx), task.space.dim, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    q = ctx.path(s).float()
+    feats = ctx.features().float()
+    from settling.tasks.panda.energy import near_pairs, primitives_from_features
+    prims = primitives_from_features(feats)
+    row, sphere, prim, _ = near_pairs(critic.arm.centres(q[:, 1:-1]), critic.arm, prims, critic.reach)
+    assert len(row) > 0
+    got = critic.goal_clearance(q, prims, row, sphere, prim)
+    every = task.analytic_energy().clearance(ctx.path(s)[:, -1:], ctx)[:, 0]               # (B, S, P)
+    want = every[row, sphere, prim].clamp(-critic.reach, critic.reach).float()
+    assert torch.allclose(got, want, atol=1e-5)
 
 
 def test_the_critics_known_limit_term_is_not_trained(probs, tmp_path):

@@ -16,3 +16,4 @@ substeps: 4            # configurations per segment the obstacle sum reads (1: t
 limits: 1000.0         # weight of the known squared excess beyond the URDF's joint limits (0: off)
 pair: monotone         # the pair potential: free (an MLP of the clearance) or monotone (decreasing in it)
 heads: 4               # softplus ramps of the monotone pair potential
+goal_input: true       # the pair potential also reads the goal's own clearance of the pair (a grasp's way in)

@@ -12,7 +12,10 @@ pair: what it has learned of one primitive it applies to any scene, with any num
 With ``pair: free`` phi is an MLP of all four; with ``pair: monotone`` it is ``monotone_potential``: a positive sum
 of ``heads`` softplus ramps in the clearance whose weights, slopes and offsets an MLP reads from (r_k, box_p,
 link_k), so that phi, and with the window the pair's whole term, is positive and decreasing in the clearance: an
-obstacle can only push a sphere out, and no equilibrium of the obstacle term sits inside one.
+obstacle can only push a sphere out, and no equilibrium of the obstacle term sits inside one. With ``goal_input``
+the pair's kind also holds g_kp, the goal's own clearance of the pair (sphere k at the goal against primitive p;
+a constant of the context): a grasp puts the fingers next to their target at the goal, and a potential blind to
+that must either push the way in away or let the fingers clip the target on it.
 rho and psi learn the path's quality and the joints' ranges from the pairs. The last term is known, not learned:
 the squared excess of each waypoint's joints beyond the robot URDF's limits (``judge.joint_limits``), weighted by
 ``limits`` (0: off), as the sphere model's geometry is known. The geometry is known; what an
@@ -30,7 +33,7 @@ from settling.errors import require
 from settling.states import make_state_space
 from settling.tasks.panda.energy import densify, near_pairs, primitives_from_features
 from settling.tasks.panda.judge import joint_limits
-from settling.tasks.panda.kinematics import SphereArm
+from settling.tasks.panda.kinematics import SphereArm, box_cylinder_distance
 from settling.tasks.panda.problems import ARM
 
 
@@ -49,7 +52,7 @@ class PrimitiveCritic(MarginCritic):
     def __init__(self, space: dict, features: dict, hidden: int = 32, depth: int = 2, activation: str = "silu",
                  reach: float = 0.08, scale: float = 0.03, quality_hidden: int = 32, margin: float = 1.0,
                  energy_reg: float = 0.01, grad_reg: float = 0.0, dsm_weight: float = 0.0, dsm_sigmas=(0.05,),
-                 substeps: int = 1, limits: float = 0.0, pair: str = "free", heads: int = 4):
+                 substeps: int = 1, limits: float = 0.0, pair: str = "free", heads: int = 4, goal_input: bool = False):
         super().__init__()
         _smooth(activation)
         check_sizes(hidden=hidden, depth=depth, quality_hidden=quality_hidden)
@@ -62,6 +65,7 @@ class PrimitiveCritic(MarginCritic):
         require(pair in PAIRS, "pair", f"one of {list(PAIRS)}", pair)
         check_sizes(heads=heads)
         self.pair = pair
+        self.goal_input = bool(goal_input)
         self.substeps, self.limits = int(substeps), float(limits)
         lower, upper = joint_limits()
         self.register_buffer("lower", torch.as_tensor(lower, dtype=torch.float32), persistent=False)
@@ -73,10 +77,11 @@ class PrimitiveCritic(MarginCritic):
         self.reach, self.scale = float(reach), float(scale)
         self.arm = SphereArm(features["robot"], torch.float32, fingers=features.get("fingers"))
         self.n_links = len(self.arm.link_names)
+        kind = 2 + self.n_links + int(self.goal_input)      # radius, is_box, link (and the goal's clearance of the pair)
         if pair == "free":
-            self.phi = mlp(3 + self.n_links, 1, hidden, depth, activation)
+            self.phi = mlp(1 + kind, 1, hidden, depth, activation)
         else:                                     # the heads' (weight, slope, offset), from the pair's kind alone
-            self.phi = mlp(2 + self.n_links, 3 * heads, hidden, depth, activation)
+            self.phi = mlp(kind, 3 * heads, hidden, depth, activation)
         self.rho = mlp(ARM, 1, quality_hidden, 2, activation)
         self.psi = mlp(ARM, 1, quality_hidden, 2, activation)
         self.tension_weight = nn.Parameter(torch.zeros(()))
@@ -95,8 +100,10 @@ class PrimitiveCritic(MarginCritic):
         u = (clear.clamp(min=0) / self.reach).clamp(max=1.0)
         win = (1 - u * u) ** 2
         link = nn.functional.one_hot(self.arm.index[sphere], self.n_links).to(q.dtype)
-        kind = torch.cat(((self.arm.radii[sphere] / 0.1)[:, None], prims["is_box"][row, prim].to(q.dtype)[:, None],
-                          link), 1)
+        kind = [(self.arm.radii[sphere] / 0.1)[:, None], prims["is_box"][row, prim].to(q.dtype)[:, None], link]
+        if self.goal_input:
+            kind.append((self.goal_clearance(q, prims, row, sphere, prim) / self.scale)[:, None])
+        kind = torch.cat(kind, 1)
         x = clear / self.scale
         if self.pair == "free":
             phi = self.phi(torch.cat((x[:, None], kind), 1)).squeeze(-1)
@@ -104,6 +111,16 @@ class PrimitiveCritic(MarginCritic):
             phi = monotone_potential(x, self.phi(kind))
         e = win * phi / self.substeps
         return torch.zeros(q.shape[0], dtype=q.dtype).index_add(0, row, e)
+
+    def goal_clearance(self, q: torch.Tensor, prims: dict, row, sphere, prim) -> torch.Tensor:
+        """(A,) the goal's own clearance of each pair (sphere k at the goal q[:, -1], primitive p), within
+        [-reach, reach]: a grasp's fingers sit near its target at the goal, and with it the potential can tell the
+        way in to a grasp from a collision. A constant of the context: no gradient."""
+        with torch.no_grad():
+            goal = self.arm.centres(q[:, -1])                                                  # (B, S, 3)
+            d = box_cylinder_distance(goal[row, sphere], prims["position"][row, prim], prims["rotation"][row, prim],
+                                      prims["half"][row, prim], prims["is_box"][row, prim]) - self.arm.radii[sphere]
+        return d.to(q.dtype).clamp(min=-self.reach, max=self.reach)
 
     def quality(self, q: torch.Tensor) -> torch.Tensor:
         n = q.shape[1] - 1
