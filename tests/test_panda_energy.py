@@ -111,13 +111,34 @@ def test_densify_is_the_judges_even_interpolation():
     from settling.tasks.panda.judge import interpolate
     g = torch.Generator().manual_seed(1)
     q = torch.randn(3, 5, 7, generator=g, dtype=torch.float64)
-    assert torch.equal(densify(q, 1), q)
-    d = densify(q, 4)
-    assert d.shape == (3, 4 * 4 + 1, 7) and torch.equal(d[:, ::4], q)
+    assert torch.equal(densify(q, 1)[0], q)
+    d, w = densify(q, 4)
+    assert d.shape == (3, 4 * 4 + 1, 7) and torch.equal(d[:, ::4], q) and torch.equal(w[:-1], torch.full((16,), 0.25,
+                                                                                                    dtype=w.dtype))
     # one segment whose largest joint step is exactly 4 resolutions: the judge inserts the same 3 configurations
     w = torch.zeros(2, 7, dtype=torch.float64)
     w[1, 2], w[1, 5] = 0.08, -0.04
-    assert np.allclose(interpolate(w.numpy(), 0.02), densify(w[None], 4)[0].numpy(), atol=1e-15)
+    assert np.allclose(interpolate(w.numpy(), 0.02), densify(w[None], 4)[0][0].numpy(), atol=1e-15)
+
+
+def test_densify_cuts_the_end_segments_finer_and_weighs_every_segment_alike():
+    from settling.tasks.panda.judge import interpolate
+    q = torch.randn(2, 6, 7, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    d, w = densify(q, 4, ends=8)
+    assert d.shape == (2, 8 + 3 * 4 + 8 + 1, 7) and w.shape == (d.shape[1],)
+    first, middle, last = d[:, :8], d[:, 8:20], d[:, 20:]
+    assert torch.equal(first[:, 0], q[:, 0]) and torch.equal(middle[:, ::4], q[:, 1:4]) and torch.equal(last[:, 0], q[:, 4])
+    assert torch.equal(last[:, -1], q[:, -1])
+    # each end segment at 8 even configurations: the judge's interpolation of that segment at 1/8 of its step
+    for seg, got in ((0, first), (4, torch.cat((last, ), 1))):
+        a, b = q[0, seg].numpy(), q[0, seg + 1].numpy()
+        res = np.abs(b - a).max() / 8
+        want = interpolate(np.stack((a, b)), res * (1 + 1e-9))
+        assert np.allclose(want[:8], got[0, :8].numpy(), atol=1e-12)
+    # every segment weighs 1: the weights of its configurations (the goal's last, 1, is never summed)
+    sums = torch.stack((w[:8].sum(), w[8:12].sum(), w[12:16].sum(), w[16:20].sum(), w[20:28].sum()))
+    assert torch.allclose(sums, torch.ones(5, dtype=w.dtype))
+    assert torch.equal(densify(q, 4, ends=4)[0], densify(q, 4)[0])
 
 
 def test_substeps_see_a_segment_through_an_obstacle_that_its_waypoints_miss(setup):
@@ -137,3 +158,27 @@ def test_substeps_see_a_segment_through_an_obstacle_that_its_waypoints_miss(setu
     fine = PathEnergy(arm, LOWER, UPPER, margin=0.005, smooth=0.0, limits=0.0, substeps=4)
     assert float(coarse.clearance(q[None, 1:-1], ctx).min()) > 0.005         # every waypoint clears the post
     assert float(coarse(s, ctx)) == 0.0 and float(fine(s, ctx)) > 0.0
+
+
+def test_ends_see_a_last_segment_through_an_obstacle_that_substeps_miss(setup):
+    """A small box where the arm's outermost sphere (a fingertip) is at 7/8 of the last segment: 4 substeps check
+    0, 1/4, 1/2, 3/4 of it and miss it; 8 configurations in the end segments find it, weighted 1/8 (the energy is
+    then the hinge at that one configuration, / 8)."""
+    arm, _ = setup
+    reach = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, -0.785)                      # the fingers open along the radius
+    q = torch.tensor([reach] * 5, dtype=torch.float64)
+    q[:, 0] = torch.tensor([-2.4, -1.2, 0.0, 1.2, 2.4], dtype=torch.float64)      # a base sweep in 1.2 rad steps
+    centres = arm.centres(q[None, 2:3])[0, 0]
+    x, y, z = centres[int(centres[:, :2].norm(dim=1).argmax())].tolist()         # the sphere farthest from the axis
+    c, s_ = np.cos(2.25), np.sin(2.25)                                            # base angle 1.2 + 7/8 1.2
+    post = P.Primitive("post", "box", (0.005, 0.005, 0.005), (c * x - s_ * y, s_ * x + c * y, z), (0.0, 0.0, 0.0, 1.0))
+    prob = P.Problem("box", 1, (post,), tuple(q[0].tolist()), tuple(q[-1].tolist()))
+    ctx = PandaContext.of([prob], waypoints=5)
+    s = ctx.state_of(q[None])
+    kw = dict(margin=0.005, smooth=0.0, limits=0.0, substeps=4)
+    plain, ends = PathEnergy(arm, LOWER, UPPER, **kw), PathEnergy(arm, LOWER, UPPER, **kw, ends=8)
+    assert float(plain(s, ctx)) == 0.0 and float(ends(s, ctx)) > 0.0
+    at = q[3:4].clone()
+    at[0, 0] = 2.25
+    one = (0.005 - plain.clearance(at[None], ctx)).clamp(min=0).pow(2).sum()
+    assert float(one) > 0 and float(ends(s, ctx)) == pytest.approx(100.0 * float(one) / 8, rel=1e-9)

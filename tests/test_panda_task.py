@@ -137,7 +137,7 @@ def test_the_critics_goal_input_is_the_goals_clearance_of_each_pair(probs, tmp_p
     feats = ctx.features().float()
     from settling.tasks.panda.energy import near_pairs, primitives_from_features
     prims = primitives_from_features(feats)
-    row, sphere, prim, _ = near_pairs(critic.arm.centres(q[:, 1:-1]), critic.arm, prims, critic.reach)
+    row, _, sphere, prim, _ = near_pairs(critic.arm.centres(q[:, 1:-1]), critic.arm, prims, critic.reach)
     assert len(row) > 0
     got = critic.goal_clearance(q, prims, row, sphere, prim)
     every = task.analytic_energy().clearance(ctx.path(s)[:, -1:], ctx)[:, 0]               # (B, S, P)

@@ -13,6 +13,7 @@ grad_reg: 0.0
 dsm_weight: 0.0
 dsm_sigmas: [0.05]
 substeps: 4            # configurations per segment the obstacle sum reads (1: the waypoints alone)
+ends: 0                # configurations in the first and last segment (0: substeps, as the others)
 limits: 1000.0         # weight of the known squared excess beyond the URDF's joint limits (0: off)
 pair: monotone         # the pair potential: free (an MLP of the clearance) or monotone (decreasing in it)
 heads: 4               # softplus ramps of the monotone pair potential

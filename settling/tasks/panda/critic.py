@@ -4,8 +4,8 @@
             + softplus(a) tension(q) + sum_w rho(q_{w+1} - q_w) / (W - 1) + sum_w psi(q_w) / (W - 2)
             + limits * sum_{w, j} excess_wj^2
 
-with w running over the path's interior configurations at ``substeps`` per segment (the obstacle sum divided by
-``substeps``; ``energy.densify``), d_wkp the clearance of sphere k of the arm's sphere model at w from primitive p (its signed
+with w running over the path's interior configurations at ``substeps`` per segment (``ends`` in the first and the
+last; each configuration weighted by 1 / its segment's count, ``energy.densify``), d_wkp the clearance of sphere k of the arm's sphere model at w from primitive p (its signed
 distance less its radius, from the differentiable geometry of ``kinematics``), ``win`` a compact window (1 inside
 the primitive, 0 beyond ``reach``, C1 at both ends) and phi one small network shared by every (sphere, primitive)
 pair: what it has learned of one primitive it applies to any scene, with any number of primitives, in any order.
@@ -52,7 +52,8 @@ class PrimitiveCritic(MarginCritic):
     def __init__(self, space: dict, features: dict, hidden: int = 32, depth: int = 2, activation: str = "silu",
                  reach: float = 0.08, scale: float = 0.03, quality_hidden: int = 32, margin: float = 1.0,
                  energy_reg: float = 0.01, grad_reg: float = 0.0, dsm_weight: float = 0.0, dsm_sigmas=(0.05,),
-                 substeps: int = 1, limits: float = 0.0, pair: str = "free", heads: int = 4, goal_input: bool = False):
+                 substeps: int = 1, limits: float = 0.0, pair: str = "free", heads: int = 4, goal_input: bool = False,
+                 ends: int = 0):
         super().__init__()
         _smooth(activation)
         check_sizes(hidden=hidden, depth=depth, quality_hidden=quality_hidden)
@@ -61,12 +62,13 @@ class PrimitiveCritic(MarginCritic):
         for key, v in (("reach", reach), ("scale", scale)):
             require(v > 0, key, "> 0", v)
         require(int(substeps) >= 1, "substeps", ">= 1", substeps)
+        require(int(ends) >= 0, "ends", ">= 0 (0: the ends at substeps too)", ends)
         require(limits >= 0, "limits", ">= 0", limits)
         require(pair in PAIRS, "pair", f"one of {list(PAIRS)}", pair)
         check_sizes(heads=heads)
         self.pair = pair
         self.goal_input = bool(goal_input)
-        self.substeps, self.limits = int(substeps), float(limits)
+        self.substeps, self.ends, self.limits = int(substeps), int(ends), float(limits)
         lower, upper = joint_limits()
         self.register_buffer("lower", torch.as_tensor(lower, dtype=torch.float32), persistent=False)
         self.register_buffer("upper", torch.as_tensor(upper, dtype=torch.float32), persistent=False)
@@ -95,8 +97,8 @@ class PrimitiveCritic(MarginCritic):
 
     def obstacle_energy(self, q: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         prims = primitives_from_features(feats)
-        inner = densify(q, self.substeps)[:, 1:-1]
-        row, sphere, prim, clear = near_pairs(self.arm.centres(inner), self.arm, prims, self.reach)
+        dense, weight = densify(q, self.substeps, self.ends)
+        row, at, sphere, prim, clear = near_pairs(self.arm.centres(dense[:, 1:-1]), self.arm, prims, self.reach)
         u = (clear.clamp(min=0) / self.reach).clamp(max=1.0)
         win = (1 - u * u) ** 2
         link = nn.functional.one_hot(self.arm.index[sphere], self.n_links).to(q.dtype)
@@ -109,7 +111,7 @@ class PrimitiveCritic(MarginCritic):
             phi = self.phi(torch.cat((x[:, None], kind), 1)).squeeze(-1)
         else:
             phi = monotone_potential(x, self.phi(kind))
-        e = win * phi / self.substeps
+        e = win * phi * weight[1:-1][at].to(phi)
         return torch.zeros(q.shape[0], dtype=q.dtype).index_add(0, row, e)
 
     def goal_clearance(self, q: torch.Tensor, prims: dict, row, sphere, prim) -> torch.Tensor:

@@ -13,7 +13,8 @@ The energy of a path:
 
 with u running over the path's interior configurations at n = ``substeps`` per segment (the waypoints and
 n - 1 configurations evenly between each pair: the judge checks the whole path, not its waypoints alone, and a
-segment can pass through a thin shelf whose two ends are free), c_us the centre of sphere s of the arm's sphere
+segment can pass through a thin shelf whose two ends are free; ``ends`` cuts the first and last segment finer,
+each configuration then weighted by 1 / its segment's n, ``densify``), c_us the centre of sphere s of the arm's sphere
 model at q_u (``kinematics.SphereArm``) and d the
 signed distance to each of the scene's boxes and cylinders. ``margin`` exceeds the 2 cm by which the
 sphere model can under-cover the meshes (measured, and tested). The judge never reads this energy. With
@@ -27,7 +28,7 @@ than every pair through autograd), and a broad phase of the links' bounding sphe
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Tuple
 
 import torch
 
@@ -110,8 +111,8 @@ def primitives_from_features(feats: torch.Tensor) -> dict:
 
 def near_pairs(centres: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float):
     """The (sphere, primitive) pairs whose clearance d - r is below ``cutoff``, and that clearance, with the
-    gradient through ``centres`` (B, M, S, 3) of ``arm``'s spheres. Returns (row (A,), sphere (A,), primitive (A,),
-    clearance (A,)). Found without a graph in float32 (with 1 mm to spare): first each link's bounding sphere
+    gradient through ``centres`` (B, M, S, 3) of ``arm``'s spheres. Returns (row (A,), configuration (A,), sphere
+    (A,), primitive (A,), clearance (A,)). Found without a graph in float32 (with 1 mm to spare): first each link's bounding sphere
     against every primitive, then the spheres of the links that came near; then recomputed for those pairs alone
     in the centres' dtype."""
     B, M, S, _ = centres.shape
@@ -134,31 +135,48 @@ def near_pairs(centres: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float
         b, m, k, p = b[near], m[near], k[near], p[near]
     dist = box_cylinder_distance(centres[b, m, k], prims["position"][b, p], prims["rotation"][b, p], prims["half"][b, p],
                                  prims["is_box"][b, p])
-    return b, k, p, dist - arm.radii[k].to(dist)
+    return b, m, k, p, dist - arm.radii[k].to(dist)
 
 
-def densify(q: torch.Tensor, substeps: int) -> torch.Tensor:
-    """(B, (W - 1) n + 1, 7): the path q (B, W, 7) with n - 1 configurations inserted evenly in each segment."""
-    if substeps == 1:
-        return q
-    t = torch.arange(substeps, dtype=q.dtype, device=q.device) / substeps                  # (n,)
-    a, step = q[:, :-1, None], torch.diff(q, dim=1)[:, :, None]
-    inner = (a + t[:, None] * step).flatten(1, 2)
-    return torch.cat((inner, q[:, -1:]), 1)
+def _cut(a: torch.Tensor, b: torch.Tensor, n: int) -> torch.Tensor:
+    """(B, S n, 7): each segment a_s -> b_s (a, b: (B, S, 7)) at n even configurations, a_s first, b_s left out."""
+    t = torch.arange(n, dtype=a.dtype, device=a.device) / n
+    return (a[:, :, None] + t[:, None] * (b - a)[:, :, None]).flatten(1, 2)
+
+
+def densify(q: torch.Tensor, substeps: int, ends: int = 0) -> Tuple[torch.Tensor, torch.Tensor]:
+    """The path q (B, W, 7) with n - 1 configurations inserted evenly in each segment (n = ``substeps``, and n =
+    ``ends`` in the first and the last segment when ``ends`` > 0), and each configuration's weight (M,): 1 / n of
+    its segment, so that a sum over the configurations weighs every segment alike however finely it is cut.
+    Returns ((B, M, 7), (M,)). The end segments leave a grasp or arrive at one, next to the object the fingers
+    hold, where a coarse cut misses the contacts the judge finds."""
+    W = q.shape[1]
+    counts = [int(substeps)] * (W - 1)
+    if ends > 0 and W > 2:
+        counts[0] = counts[-1] = int(ends)
+    if len(set(counts)) == 1:
+        inner = _cut(q[:, :-1], q[:, 1:], counts[0])
+    else:
+        inner = torch.cat((_cut(q[:, :1], q[:, 1:2], counts[0]), _cut(q[:, 1:-2], q[:, 2:-1], counts[1]),
+                           _cut(q[:, -2:-1], q[:, -1:], counts[-1])), 1)
+    w = torch.cat([torch.full((c,), 1.0 / c, dtype=q.dtype, device=q.device) for c in counts]
+                  + [torch.ones(1, dtype=q.dtype, device=q.device)])
+    return torch.cat((inner, q[:, -1:]), 1), w
 
 
 class PathEnergy(Energy):
     """The analytic energy above of a state in a ``PandaContext``."""
 
     def __init__(self, arm: SphereArm, lower, upper, *, margin: float = 0.03, collision: float = 100.0,
-                 smooth: float = 1.0, limits: float = 100.0, substeps: int = 1, goal_allowance: bool = False):
+                 smooth: float = 1.0, limits: float = 100.0, substeps: int = 1, ends: int = 0,
+                 goal_allowance: bool = False):
         super().__init__()
         self.goal_allowance = bool(goal_allowance)
         self.arm = arm
         self.register_buffer("lower", torch.as_tensor(lower, dtype=arm.dtype))
         self.register_buffer("upper", torch.as_tensor(upper, dtype=arm.dtype))
         self.margin, self.collision, self.smooth, self.limits = float(margin), float(collision), float(smooth), float(limits)
-        self.substeps = int(substeps)
+        self.substeps, self.ends = int(substeps), int(ends)
 
     @staticmethod
     def prims(ctx) -> dict:
@@ -172,16 +190,16 @@ class PathEnergy(Energy):
 
     def collision_term(self, q: torch.Tensor, ctx) -> torch.Tensor:
         """(B,) the sum of squared hinges of every pair within the margin, over the path's interior configurations
-        at ``substeps`` per segment, divided by ``substeps``."""
-        inner = densify(q, self.substeps)[:, 1:-1]
-        row, sphere, prim, clear = near_pairs(self.arm.centres(inner), self.arm, self.prims(ctx), self.margin)
+        at ``substeps`` per segment (``ends`` in the first and last), each weighted 1 / its segment's count."""
+        dense, weight = densify(q, self.substeps, self.ends)
+        row, at, sphere, prim, clear = near_pairs(self.arm.centres(dense[:, 1:-1]), self.arm, self.prims(ctx), self.margin)
         margin = self.margin
         if self.goal_allowance:       # a pair's margin is at most the goal's own clearance of it (the judge's goal rule)
             goal = self.arm.centres(q[:, -1])                                                # (B, S, 3), for these pairs only
             at_goal = box_cylinder_distance(goal[row, sphere], ctx.position[row, prim], ctx.rotation[row, prim],
                                             ctx.half[row, prim], ctx.is_box[row, prim]) - self.arm.radii[sphere]
             margin = at_goal.to(clear).clamp(min=0, max=self.margin)
-        hinge = (margin - clear).clamp(min=0).pow(2) / self.substeps
+        hinge = (margin - clear).clamp(min=0).pow(2) * weight[1:-1][at].to(clear)
         return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
 
     def forward(self, state, ctx):

@@ -43,12 +43,14 @@ class EnergyConfig:
     smooth: float = 1.0              # weight of the smoothness term (W - 1) sum |q_{w+1} - q_w|^2
     limits: float = 1000.0           # weight of the squared joint-limit excesses
     substeps: int = 4                # configurations per segment the collision term reads (1: the waypoints alone)
+    ends: int = 0                    # configurations in the first and last segment (0: substeps, as the others)
     goal_allowance: bool = True      # cap each pair's margin at the goal's own clearance of it (the judge's goal rule)
 
     def __post_init__(self):
         for key in ("margin", "collision", "smooth", "limits"):
             require(getattr(self, key) >= 0, key, ">= 0", getattr(self, key))
         require(self.substeps >= 1, "substeps", ">= 1", self.substeps)
+        require(self.ends >= 0, "ends", ">= 0 (0: substeps)", self.ends)
 
 
 @dataclass
@@ -207,7 +209,8 @@ class PandaTask(Task):
     def analytic_energy(self):
         e = self.t.energy
         return PathEnergy(self.arm, self.judge.lower, self.judge.upper, margin=e.margin, collision=e.collision,
-                          smooth=e.smooth, limits=e.limits, substeps=e.substeps, goal_allowance=e.goal_allowance)
+                          smooth=e.smooth, limits=e.limits, substeps=e.substeps, ends=e.ends,
+                          goal_allowance=e.goal_allowance)
 
     def fixed_components(self) -> dict:
         return {**super().fixed_components(), "straight": StraightLine(self.space.dim)}
