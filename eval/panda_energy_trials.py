@@ -32,6 +32,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=50, help="settling steps")
     ap.add_argument("--lr", type=float, default=0.01, help="the operator's step")
     ap.add_argument("--substeps", type=int, default=4, help="configurations per segment the collision term reads")
+    ap.add_argument("--ends", type=int, default=16, help="configurations in the first and last segment (0: substeps)")
     ap.add_argument("--collision", type=float, default=1000.0, help="collision hinge weight")
     ap.add_argument("--margin", type=float, default=0.05, help="collision margin (m)")
     ap.add_argument("--limits", type=float, default=1000.0, help="joint-limit weight")
@@ -40,7 +41,7 @@ def main(argv=None):
     if a.per_family < 1 or a.steps < 0:
         fail(f"--per-family must be >= 1 and --steps >= 0, got {a.per_family} and {a.steps}")
     torch.set_num_threads(2)
-    energy = EnergyConfig(substeps=a.substeps, collision=a.collision, margin=a.margin, limits=a.limits)
+    energy = EnergyConfig(substeps=a.substeps, ends=a.ends, collision=a.collision, margin=a.margin, limits=a.limits)
     task = PandaTask(PandaConfig(cache_dir=a.cache_dir, energy=energy), progress=True)
     probs = task.training_problems()
     idx = [i for f in FAMILIES for i in [j for j, p in enumerate(probs) if p.family == f and p.copy == 0][:a.per_family]]

@@ -43,7 +43,7 @@ class EnergyConfig:
     smooth: float = 1.0              # weight of the smoothness term (W - 1) sum |q_{w+1} - q_w|^2
     limits: float = 1000.0           # weight of the squared joint-limit excesses
     substeps: int = 4                # configurations per segment the collision term reads (1: the waypoints alone)
-    ends: int = 0                    # configurations in the first and last segment (0: substeps, as the others)
+    ends: int = 16                   # configurations in the first and last segment (0: substeps, as the others)
     goal_allowance: bool = True      # cap each pair's margin at the goal's own clearance of it (the judge's goal rule)
 
     def __post_init__(self):
