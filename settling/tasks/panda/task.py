@@ -330,9 +330,9 @@ class PandaTask(Task):
         for k in ("cache_dir", "test_limit", "_target_"):     # train_limit stays: it changes the training set
             cfg.pop(k)
         cfg["data"]["planner"].pop("workers")
+        cfg.pop("energy")                   # no training set reads the analytic energy
         if kind != "critic_pairs":
             cfg.pop("pairs")
-            cfg.pop("energy")
         return cfg
 
 
