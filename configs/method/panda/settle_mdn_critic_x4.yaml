@@ -4,5 +4,5 @@ _target_: settling.methods.settling.MultiStartSettling
 label: learned Settling (4 MDN starts + critic)
 proposal: mdn_set
 constraint: prim_critic
-trials: 9              # critic configs tried on the validation split (docs/panda.md)
+trials: 11             # critic configs tried on the validation split (docs/panda.md)
 starts: 4
