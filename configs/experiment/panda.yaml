@@ -35,8 +35,8 @@ run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, flow_set, ibc_s
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 4000}}
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 6000}}
-  ddpm_set: {model: {diffusion_steps: 100, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 8000}}
-  flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  ddpm_set: {model: {diffusion_steps: 100, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 32000}}   # trial 2 of 3 (docs/panda.md)
+  flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 3000}}    # trial 3 of 3 (docs/panda.md)
   ibc_set: {model: {encoder: set}, trainer: {steps: 2000, batch_size: 128}}   # this code's recipe (slalom's ibc_set)
   prim_critic:
     trainer: {steps: 1500, batch_size: 64}
@@ -45,8 +45,8 @@ methods:         # the shared method files, on this task's models; trials: confi
   mse_set: {trials: 1}
   mdn_set_best: {model: mdn_set, trials: 1}
   mdn_set_sample: {model: mdn_set, trials: 1}
-  ddpm_set: {trials: 1}
-  flow_set: {trials: 1}
+  ddpm_set: {trials: 3}
+  flow_set: {trials: 3}
   ibc_set: {trials: 1}
 sweep_per_family: 2            # the sensitivity and compute sweeps on the first 2 test problems of each family
 sigmas: [0.0, 0.05, 0.2]
