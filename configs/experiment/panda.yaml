@@ -42,9 +42,9 @@ models:          # every model reads the scene through the set encoder over its 
     trainer: {steps: 1500, batch_size: 64}
     mining: {method: settle_mse_critic, every: 500, contexts: 128, slot: random}
 methods:         # the shared method files, on this task's models; trials: configs tried on the Panda
-  mse_set: {trials: 1}
-  mdn_set_best: {model: mdn_set, trials: 1}
-  mdn_set_sample: {model: mdn_set, trials: 1}
+  mse_set: {trials: 3}                          # trial 1 in use, trial 3 scored best (docs/panda.md)
+  mdn_set_best: {model: mdn_set, trials: 3}      # as mse_set
+  mdn_set_sample: {model: mdn_set, trials: 3}    # as mse_set
   ddpm_set: {trials: 3}
   flow_set: {trials: 3}
   ibc_set: {trials: 1}
