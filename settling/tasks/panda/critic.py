@@ -31,9 +31,9 @@ from settling.models.base import check_sizes, features_of, mlp
 from settling.models.critic import MarginCritic, _smooth
 from settling.errors import require
 from settling.states import make_state_space
-from settling.tasks.panda.energy import densify, near_pairs, primitives_from_features
+from settling.tasks.panda.energy import goal_clearance, path_pairs, primitives_from_features
 from settling.tasks.panda.judge import joint_limits
-from settling.tasks.panda.kinematics import SphereArm, box_cylinder_distance
+from settling.tasks.panda.kinematics import SphereArm
 from settling.tasks.panda.problems import ARM
 
 
@@ -97,8 +97,7 @@ class PrimitiveCritic(MarginCritic):
 
     def obstacle_energy(self, q: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         prims = primitives_from_features(feats)
-        dense, weight = densify(q, self.substeps, self.ends)
-        row, at, sphere, prim, clear = near_pairs(self.arm.centres(dense[:, 1:-1]), self.arm, prims, self.reach)
+        row, sphere, prim, clear, weight = path_pairs(q, self.arm, prims, self.reach, self.substeps, self.ends)
         u = (clear.clamp(min=0) / self.reach).clamp(max=1.0)
         win = (1 - u * u) ** 2
         link = nn.functional.one_hot(self.arm.index[sphere], self.n_links).to(q.dtype)
@@ -111,7 +110,7 @@ class PrimitiveCritic(MarginCritic):
             phi = self.phi(torch.cat((x[:, None], kind), 1)).squeeze(-1)
         else:
             phi = monotone_potential(x, self.phi(kind))
-        e = win * phi * weight[1:-1][at].to(phi)
+        e = win * phi * weight.to(phi)
         return torch.zeros(q.shape[0], dtype=q.dtype).index_add(0, row, e)
 
     def goal_clearance(self, q: torch.Tensor, prims: dict, row, sphere, prim) -> torch.Tensor:
@@ -119,9 +118,7 @@ class PrimitiveCritic(MarginCritic):
         [-reach, reach]: a grasp's fingers sit near its target at the goal, and with it the potential can tell the
         way in to a grasp from a collision. A constant of the context: no gradient."""
         with torch.no_grad():
-            goal = self.arm.centres(q[:, -1])                                                  # (B, S, 3)
-            d = box_cylinder_distance(goal[row, sphere], prims["position"][row, prim], prims["rotation"][row, prim],
-                                      prims["half"][row, prim], prims["is_box"][row, prim]) - self.arm.radii[sphere]
+            d = goal_clearance(q, self.arm, prims, row, sphere, prim)
         return d.to(q.dtype).clamp(min=-self.reach, max=self.reach)
 
     def quality(self, q: torch.Tensor) -> torch.Tensor:

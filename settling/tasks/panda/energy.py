@@ -164,6 +164,22 @@ def densify(q: torch.Tensor, substeps: int, ends: int = 0) -> Tuple[torch.Tensor
     return torch.cat((inner, q[:, -1:]), 1), w
 
 
+def path_pairs(q: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float, substeps: int, ends: int = 0):
+    """The (sphere, primitive) pairs within ``cutoff`` over the path's interior configurations (``densify``):
+    (row (A,), sphere (A,), primitive (A,), clearance (A,), weight (A,): 1 / the count of the pair's segment)."""
+    dense, weight = densify(q, substeps, ends)
+    row, at, sphere, prim, clear = near_pairs(arm.centres(dense[:, 1:-1]), arm, prims, cutoff)
+    return row, sphere, prim, clear, weight[1:-1][at].to(clear)
+
+
+def goal_clearance(q: torch.Tensor, arm: SphereArm, prims: dict, row, sphere, prim) -> torch.Tensor:
+    """(A,) each pair's clearance at the path's goal q[:, -1] (sphere ``sphere`` against primitive ``prim`` of
+    context ``row``): the goal's own contacts, which the judge allows."""
+    goal = arm.centres(q[:, -1])                                                           # (B, S, 3)
+    return box_cylinder_distance(goal[row, sphere], prims["position"][row, prim], prims["rotation"][row, prim],
+                                 prims["half"][row, prim], prims["is_box"][row, prim]) - arm.radii[sphere]
+
+
 class PathEnergy(Energy):
     """The analytic energy above of a state in a ``PandaContext``."""
 
@@ -191,15 +207,13 @@ class PathEnergy(Energy):
     def collision_term(self, q: torch.Tensor, ctx) -> torch.Tensor:
         """(B,) the sum of squared hinges of every pair within the margin, over the path's interior configurations
         at ``substeps`` per segment (``ends`` in the first and last), each weighted 1 / its segment's count."""
-        dense, weight = densify(q, self.substeps, self.ends)
-        row, at, sphere, prim, clear = near_pairs(self.arm.centres(dense[:, 1:-1]), self.arm, self.prims(ctx), self.margin)
+        prims = self.prims(ctx)
+        row, sphere, prim, clear, weight = path_pairs(q, self.arm, prims, self.margin, self.substeps, self.ends)
         margin = self.margin
         if self.goal_allowance:       # a pair's margin is at most the goal's own clearance of it (the judge's goal rule)
-            goal = self.arm.centres(q[:, -1])                                                # (B, S, 3), for these pairs only
-            at_goal = box_cylinder_distance(goal[row, sphere], ctx.position[row, prim], ctx.rotation[row, prim],
-                                            ctx.half[row, prim], ctx.is_box[row, prim]) - self.arm.radii[sphere]
+            at_goal = goal_clearance(q, self.arm, prims, row, sphere, prim)
             margin = at_goal.to(clear).clamp(min=0, max=self.margin)
-        hinge = (margin - clear).clamp(min=0).pow(2) * weight[1:-1][at].to(clear)
+        hinge = (margin - clear).clamp(min=0).pow(2) * weight
         return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
 
     def forward(self, state, ctx):
