@@ -33,7 +33,7 @@ runner: settling.experiments.panda
 run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, flow_set, ibc_set, settle_mse_critic, settle_mdn_critic_x4,
       settle_straight_analytic, settle_mse_analytic, settle_mdn_analytic_x4]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
-  mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 4000}}
+  mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
   ddpm_set: {model: {diffusion_steps: 100, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 32000}}   # trial 2 of 3 (docs/panda.md)
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 3000}}    # trial 3 of 3 (docs/panda.md)
@@ -42,7 +42,7 @@ models:          # every model reads the scene through the set encoder over its 
     trainer: {steps: 1500, batch_size: 64}
     mining: {method: settle_mse_critic, every: 500, contexts: 128, slot: random}
 methods:         # the shared method files, on this task's models; trials: configs tried on the Panda
-  mse_set: {trials: 3}                          # trial 1 in use, trial 3 scored best (docs/panda.md)
+  mse_set: {trials: 3}                          # trial 3 in use
   mdn_set_best: {model: mdn_set, trials: 3}      # trial 3 in use
   mdn_set_sample: {model: mdn_set, trials: 3}    # trial 3 in use
   ddpm_set: {trials: 3}

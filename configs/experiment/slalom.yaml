@@ -82,19 +82,20 @@ models:          # each model's sizes (configs/model/) and training (settling.le
   mdn_best_set: {model: {components: 16, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}
   mdn_sample_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
   ddpm: {model: {diffusion_steps: 200, hidden: 256, depth: 3}, trainer: {steps: 15000}}
-  ddpm_set: {model: {diffusion_steps: 200, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 15000}}  # 3 trials
+  ddpm_set: {model: {diffusion_steps: 200, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 60000}}  # 5 trials
   ibc: {model: {near_fraction: 0.25}, trainer: {steps: 2000, batch_size: 128}}
   ibc_set: {model: {near_fraction: 0.25, encoder: set}, trainer: {steps: 2000, batch_size: 128}}
   # IBC's released recipes: 8 counter-examples, all made by 100 steps of its Langevin, with its gradient
   # penalty (margin 1); and 256 uniform counter-examples for its derivative-free inference. lr 1e-3, batch 128
   # (the recipes' 512 cost 1.4 s a step for DFO and about 5 s for Langevin on a 2-core CPU). On validation
-  # seeds, K = 6: Langevin 44/200, DFO 9/200, this code's recipe (ibc_set) 1/200 (docs/slalom.md).
+  # seeds, K = 6: Langevin 44/200 (75/200 at 4,000 steps, the winner; 18/200 with 50 Langevin steps), DFO 9/200,
+  # this code's recipe (ibc_set) 1/200 (docs/slalom.md).
   ibc_langevin_set:
     model: {encoder: set, negatives: 8, langevin_fraction: 1.0, langevin_steps: 100, langevin_noise: 1.0,
             langevin: ibc, grad_margin: 1.0, box_pad: 0.05}
-    trainer: {steps: 2000, batch_size: 128, lr: 1.0e-3}
+    trainer: {steps: 4000, batch_size: 128, lr: 1.0e-3}
   ibc_dfo_set:
     model: {encoder: set, negatives: 256, langevin_fraction: 0.0, box_pad: 0.05}
     trainer: {steps: 2000, batch_size: 128, lr: 1.0e-3}
-  flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 16000}}  # 4 trials
+  flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 32000}}  # 5 trials
   potential_set: {trainer: {steps: 64000}}   # 5 trials; 32k -> 64k: 121 -> 130 of 200, flattening (docs/slalom.md)

@@ -2,5 +2,5 @@
 _target_: settling.methods.samplers.Sample
 label: DDPM (set)
 model: ddpm_set
-trials: 3              # default, 30k training steps, 512 wide: 512 wide won (512 + 30k/60k steps did not finish)
+trials: 5              # 256 wide 15k and 30k steps; 512 wide 15k, 30k, 60k steps: 512 wide 60k won (docs/slalom.md)
 steps: 50              # denoising steps (null: the whole chain)

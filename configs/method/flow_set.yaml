@@ -2,5 +2,5 @@
 _target_: settling.methods.samplers.Sample
 label: flow matching (set)
 model: flow_set
-trials: 4              # 16k training steps won (8k, 512 wide, 50 Euler steps)
+trials: 5              # 8k, 16k and 32k training steps, 512 wide, 50 Euler steps: 32k won (docs/slalom.md)
 steps: 10              # Euler steps (one network evaluation each)

@@ -3,7 +3,7 @@
 _target_: settling.methods.samplers.IBCSample
 label: IBC (set), released DFO recipe
 model: ibc_dfo_set
-trials: 1              # one config (IBC's three recipes are its three trials: docs/slalom.md)
+trials: 5              # IBC's five configs: three recipes, two more of the Langevin one (docs/slalom.md)
 inference: dfo
 samples: 16384
 dfo_iters: 3

@@ -3,7 +3,7 @@
 _target_: settling.methods.samplers.IBCSample
 label: IBC (set), released Langevin recipe
 model: ibc_langevin_set
-trials: 1              # one config (IBC's three recipes are its three trials: docs/slalom.md)
+trials: 5              # IBC's five configs: three recipes, two more of the Langevin one (docs/slalom.md)
 inference: langevin
 samples: 512
 langevin_steps: 100

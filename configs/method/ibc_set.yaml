@@ -2,7 +2,7 @@
 _target_: settling.methods.samplers.IBCSample
 label: IBC (set)
 model: ibc_set
-trials: 1
+trials: 5              # IBC's five configs: three recipes, two more of the Langevin one (docs/slalom.md)
 inference: langevin
 samples: 32
 langevin_steps: 30
