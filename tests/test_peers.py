@@ -92,7 +92,8 @@ def test_both_peers_train_and_run_through_the_slalom_experiment(compose_cfg, tmp
     extra = [f"models.{m}.trainer.{k}" for m in ("potential_set", "ddpm_set") for k in ("steps=10", "tensorboard=false")]
     cfg = compose_cfg("eval", [*TINY, f"task.data.cache_dir={tmp_path / 'cache'}", "run=[potential_diffusion,ddpm_guided]",
                                "models.potential_set.model.diffusion_steps=20", "models.ddpm_set.model.diffusion_steps=20",
-                               "methods.potential_diffusion.steps=10", "methods.ddpm_guided.steps=10", *extra])
+                               "methods.potential_diffusion.steps=10", "methods.ddpm_guided.steps=10",
+                               "methods.ddpm_guided.guide_last=5", *extra])     # 5 of its 10 steps guided
     m = evaluate(cfg, tmp_path / "run")
     rows = next(iter(m["per_k"].values()))["methods"]
     assert rows["potential_diffusion"]["net_evals_per_context"] == 10
