@@ -138,6 +138,9 @@ class Components:
         order = self.needed(run, models)
         todo = [n for n in order if self.mining_spec(n) is None and not self.specs[n].checkpoint
                 and not (self.models_dir / n / "checkpoints" / "last.pt").exists()]
+        # Longest first (training steps as the cost), so the longest model does not start last and wait on the
+        # others; each model's result depends only on its own seed and key, never on this order.
+        todo.sort(key=lambda n: -self.specs[n].trainer.steps)
         fresh = train_in_workers(self, todo, workers) if workers > 1 and len(todo) > 1 else {}
         for name in order:
             spec = self.specs[name]
