@@ -595,3 +595,29 @@ def test_tensorboard_holds_the_data_of_training_and_evaluation(trained, cache, c
     assert [e.step for e in acc.Scalars("sweep/learned Settling (MSE + critic)/success_vs_jitter_x100")] == [8]
     for region in ("all_steps", "constraint_active", "constraint_inactive"):
         assert {f"alignment/{region}/{k}" for k in ("delta_raw", "delta_cal", "cosine")} <= hists
+
+
+def test_training_workers_take_the_longest_model_first(tmp_path, monkeypatch):
+    """Models with no dependency go to the workers longest first (training steps as the cost), whatever order
+    the config lists them in, so the longest never starts last."""
+    import settling.components
+    from settling.learning.loop import TrainerConfig
+    from settling.learning.train import ModelSpec
+
+    class Handed(Exception):
+        pass
+
+    def hand(_components, names, _workers):
+        raise Handed(names)
+
+    class NoFixedParts:
+        def fixed_components(self):
+            return {}
+
+    monkeypatch.setattr(settling.components, "train_in_workers", hand)
+    specs = {n: ModelSpec(model={"_target_": "unused"}, trainer=TrainerConfig(steps=s))
+             for n, s in (("short", 10), ("long", 1000), ("middle", 100), ("also_short", 10))}
+    comps = settling.components.Components(NoFixedParts(), None, specs, {}, models_dir=tmp_path, seed=0)
+    with pytest.raises(Handed) as handed:
+        comps.train([], models=list(specs), workers=2)
+    assert handed.value.args[0] == ["long", "middle", "short", "also_short"]
