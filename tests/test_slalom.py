@@ -365,3 +365,19 @@ def test_anchors_metrics_on_known_samples():
     assert m["n"] == 2 and m["any_of_n"] == pytest.approx(2 / 3) and m["free_fraction"] == pytest.approx(2 / 6)
     assert m["collision_intensity"] == pytest.approx(2.0 / 6)
     assert m["waypoint_variance"] == pytest.approx((1.0 + 0 + 0) / 3)   # var of {0, 2} is 1 at every waypoint
+    assert m["diverged_samples"] == 0
+
+
+def test_anchors_metrics_set_a_diverged_sample_aside_and_count_it():
+    """A sample with a NaN (a diverged run) leaves the variance finite, over the other contexts, and is counted."""
+    from settling.experiments.analysis import anchors_metrics
+    valid = torch.zeros(3, 2, dtype=torch.bool)
+    collision = torch.zeros(3, 2, dtype=torch.float64)
+    paths = torch.zeros(3, 2, 4, 2, dtype=torch.float64)
+    paths[0, 1, :, 1] = 2.0                                   # context 0: variance 1 at every waypoint
+    paths[2, 0, 3, 0] = float("nan")                          # context 2: one sample diverged
+    m = anchors_metrics(valid, collision, paths)
+    assert m["waypoint_variance"] == pytest.approx((1.0 + 0) / 2)       # over contexts 0 and 1
+    assert m["diverged_samples"] == 1
+    paths[:, 0, 0, 0] = float("inf")                          # every context has a diverged sample
+    assert anchors_metrics(valid, collision, paths)["waypoint_variance"] is None

@@ -44,10 +44,16 @@ def anchors_metrics(valid, collision, paths) -> dict:
     ``paths``: (B, N, W, 2)): solved when any sample is valid (any-of-N), the share of samples that are
     valid ("free"), collision intensity (the share of waypoints in collision, over all samples) and
     waypoint variance (diversity: the variance over the N samples of each waypoint, summed over x and y,
-    averaged over waypoints and contexts)."""
+    averaged over waypoints and contexts). A sample holding a NaN or inf (a diverged run) counts as invalid;
+    the variance is taken over the contexts whose N samples are all finite (None if none are), and
+    ``diverged_samples`` says how many samples were not."""
+    finite = torch.isfinite(paths.flatten(2)).all(-1)                        # (B, N)
+    whole = finite.all(1)
+    variance = paths[whole].double().var(1, unbiased=False).sum(-1).mean() if whole.any() else None
     return {"n": int(valid.shape[1]), "any_of_n": float(valid.any(1).double().mean()),
             "free_fraction": float(valid.double().mean()), "collision_intensity": float(collision.double().mean()),
-            "waypoint_variance": float(paths.double().var(1, unbiased=False).sum(-1).mean())}
+            "waypoint_variance": None if variance is None else float(variance),
+            "diverged_samples": int((~finite).sum())}
 
 
 def class_coverage(task, method, ctx, draws: list, first: dict, demo_classes: float) -> dict:

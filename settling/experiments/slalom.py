@@ -220,6 +220,8 @@ def compute_sweep(s: Slalom) -> dict:
         if rows:
             out[name] = sorted(rows, key=lambda r: r["net_evals_per_context"]) if isinstance(method, MultiStartSettling) \
                 else rows
+            log.info("slalom: compute sweep, %s: %d points (%.0f s)", name, len(rows),
+                     sum(r["timing"]["wall_s"] for r in rows))
     return out
 
 
@@ -286,16 +288,14 @@ def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
     examples = {}
     for k in cfg.eval.ks:
         metrics["per_k"][str(k)] = evaluate_k(s, k, examples)
-    for key, fn in (("sensitivity", sensitivity), ("compute_sweep", compute_sweep)):
+    phases = (("sensitivity", sensitivity), ("compute_sweep", compute_sweep), ("validity_vs_steps", steps_sweep),
+              ("alignment", lambda s: {name: measure_settling(s, name) for name in s.learned_settlers()}))
+    for key, fn in phases:
+        log.info("slalom: %s at K=%d ...", key, cfg.sensitivity_k)
         t1 = time.perf_counter()
         metrics[key] = fn(s)
         timing[f"{key}_s"] = time.perf_counter() - t1
-    t1 = time.perf_counter()
-    metrics["validity_vs_steps"] = steps_sweep(s)
-    timing["validity_vs_steps_s"] = time.perf_counter() - t1
-    t1 = time.perf_counter()
-    metrics["alignment"] = {name: measure_settling(s, name) for name in s.learned_settlers()}
-    timing["alignment_s"] = time.perf_counter() - t1
+        log.info("slalom: %s done (%.0f s)", key, timing[f"{key}_s"])
     if cfg.denoising_diagnosis:
         ctx, _ = s.contexts(cfg.sensitivity_k)
         metrics["denoising"] = denoising_diagnosis(

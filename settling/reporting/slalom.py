@@ -47,7 +47,8 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
             lr = r["length_ratio_valid"]
             anchors = (r.get("multistart") or cov or {}).get("anchors")
             any_n = "" if anchors is None else f"{anchors['any_of_n']:.3f} (N = {anchors['n']})"
-            lines.append(f"| {labels[name]} | {r['valid']}/{r['n']} | [{r['wilson95'][0]:.3f}, {r['wilson95'][1]:.3f}] | {any_n} | "
+            label = labels[name] + (f" ({r['diverged']} of {r['n']} diverged, counted invalid)" if r.get("diverged") else "")
+            lines.append(f"| {label} | {r['valid']}/{r['n']} | [{r['wilson95'][0]:.3f}, {r['wilson95'][1]:.3f}] | {any_n} | "
                          f"{fmt(lr['p50'])}, {fmt(lr['p90'])} | {fmt(r['length_within_5pct'], '.2f')} | "
                          f"{fmt(r['smoothness_valid_mean'], '.2e')} | "
                          f"{'' if cov is None else format(cov['classes_mean'], '.2f') + ' of ' + format(cov['demo_classes_mean'], '.1f')} | "
@@ -66,11 +67,14 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
         if anchors:
             lines += ["", "The planning anchors' metrics over N samples per context (a multi-start method's starts, "
                       "before its selection; a sampler's repeated draws): solved when any sample is valid, the share "
-                      "of valid samples, the share of waypoints in collision, and the waypoint variance (diversity).", "",
-                      "| Method | N | Any of N valid | Valid samples | Collision intensity | Waypoint variance |",
-                      "|---|---|---|---|---|---|"]
+                      "of valid samples, the share of waypoints in collision, and the waypoint variance (diversity; "
+                      "over the contexts whose samples are all finite). Diverged: samples holding a NaN or inf, "
+                      "counted invalid.", "",
+                      "| Method | N | Any of N valid | Valid samples | Collision intensity | Waypoint variance | Diverged |",
+                      "|---|---|---|---|---|---|---|"]
             lines += [f"| {labels[n]} | {a['n']} | {a['any_of_n']:.3f} | {a['free_fraction']:.3f} | "
-                      f"{a['collision_intensity']:.4f} | {a['waypoint_variance']:.4f} |" for n, a in anchors.items()]
+                      f"{a['collision_intensity']:.4f} | {fmt(a['waypoint_variance'], '.4f')} | "
+                      f"{a.get('diverged_samples', '')} |" for n, a in anchors.items()]
         rep.section(f"Slalom K = {k}", lines)
     ks = list(metrics["per_k"])
     names = list(metrics["per_k"][ks[0]]["methods"])
