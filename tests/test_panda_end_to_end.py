@@ -20,7 +20,7 @@ from settling.tasks.panda.problems import FAMILIES  # noqa: E402
 from settling.tasks.panda.task import PandaTask  # noqa: E402
 
 MINI = Path(__file__).parent / "fixtures" / "panda_mini"
-RUN = ["straight", "mse_set", "settle_mse_analytic", "settle_mse_critic"]
+RUN = ["straight", "mse_set", "settle_mse_analytic", "settle_mse_critic", "settle_mdn_critic_x4"]
 
 
 def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_path):
@@ -33,6 +33,7 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
         "compute_sweep.sample_steps=[1]", "compute_sweep.starts=[1]", "compute_sweep.settle_fractions=[1.0]",
         "models.mse_set.trainer.steps=5", "models.prim_critic.trainer.steps=4", "models.prim_critic.mining.every=2",
         "models.prim_critic.mining.contexts=2", "models.mse_set.trainer.tensorboard=false",
+        "models.mdn_set.trainer.steps=5", "models.mdn_set.trainer.tensorboard=false",
         "models.prim_critic.trainer.tensorboard=false", "train_workers=1", "draws=2"]
     cfg = compose("eval", overrides)
     metrics = evaluate(cfg, tmp_path / "run")
@@ -42,6 +43,10 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
         assert 0.0 <= saved["overall"][name]["success"] <= 1.0
         assert all(0.0 <= saved["per_family"][f][name]["success"] <= 1.0 for f in FAMILIES)
     assert "any_of_n" in saved["overall"]["settle_mse_critic"]              # a stochastic row draws N
+    multi = saved["overall"]["settle_mdn_critic_x4"]
+    pick = multi["selection"]                        # its own energy's pick is the row; the oracle, its any of N
+    assert pick["own_energy"] == multi["success"] and pick["oracle"] == multi["any_of_n"]
+    assert 0.0 <= pick["analytic_energy"] <= pick["oracle"]
     task = PandaTask(typed_task(cfg), progress=False)
     ctx = task.contexts("test")
     with Judge() as judge:

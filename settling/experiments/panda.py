@@ -96,6 +96,20 @@ def any_of_n(task, ctx, states: torch.Tensor) -> dict:
             "collision_intensity": float(judged["collision_intensity"].mean())}
 
 
+def selection(task, ctx, info: dict, valid: torch.Tensor) -> dict:
+    """A multi-start method's choice among its settled starts (``valid``: (B, N), judged): picked by its own
+    energy (the row's success), by the analytic energy on the same settled paths, and the oracle (any valid)."""
+    B, N = valid.shape
+    rep = ctx[torch.arange(B).repeat_interleave(N)]
+    with torch.no_grad():
+        analytic = task.analytic_energy()(info["settled"]["state"].reshape(B * N, -1).to(ctx.dtype), rep)
+    analytic = torch.nan_to_num(analytic.reshape(B, N), nan=float("inf"))     # a diverged start is never picked
+    rows = torch.arange(B)
+    return {"own_energy": float(valid[rows, info["picked"]].double().mean()),
+            "analytic_energy": float(valid[rows, analytic.argmin(1)].double().mean()),
+            "oracle": float(valid.any(1).double().mean())}
+
+
 def draws_of(method, ctx, name: str, first: torch.Tensor, n: int) -> torch.Tensor:
     """(B, n, D): the first draw's states and n - 1 more, each from its own stream."""
     more = [method(ctx, method_generator(name, draw=d)).info["state"] for d in range(1, n)]
@@ -212,6 +226,7 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
         states = detail["output"].info["state"]
         if "all_paths" in detail["info"]:                         # multi-start: its starts are its N
             a = any_of_n(task, ctx, detail["info"]["all_paths"])
+            row["selection"] = selection(task, ctx, detail["info"], a["valid"])
         elif method.stochastic and cfg.draws > 1:
             a = any_of_n(task, ctx, draws_of(method, ctx, name, states, cfg.draws))
         else:

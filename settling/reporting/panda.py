@@ -47,6 +47,14 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
             cells.append("" if r is None else f"{r['success']:.2f}" + (f" ({r['any_of_n']:.2f})" if "any_of_n" in r else ""))
         lines.append(f"| {labels.get(n, n)} | " + " | ".join(cells) + " |")
     rep.section("Strict success per family (any of N in brackets)", lines)
+    picks = {n: r["selection"] for n, r in metrics["overall"].items() if "selection" in r}
+    if picks:
+        lines = ["Each multi-start method's settled starts, one picked per problem: by the method's own energy (its "
+                 "success), by the analytic energy on the same settled paths, and by an oracle that takes any valid "
+                 "start.", "", "| Method | Own energy's pick | Analytic energy's pick | Oracle |", "|---|---|---|---|"]
+        lines += [f"| {labels.get(n, n)} | {p['own_energy']:.3f} | {p['analytic_energy']:.3f} | {p['oracle']:.3f} |"
+                  for n, p in picks.items()]
+        rep.section("Multi-start selection", lines)
     sens = metrics.get("sensitivity", {})
     if sens.get("sigma"):
         sig = [r["sigma"] for r in next(iter(sens["sigma"].values()))]
