@@ -22,7 +22,7 @@ from settling.errors import ConfigError
 from settling.learning.train import ModelSpec, build_model, load_or_train, reuse_record
 from settling.learning.workers import train_in_workers
 from settling.logs import get_logger
-from settling.methods.build import REPORT_KEYS, build_method, check_method, components_needed, plain
+from settling.methods.build import REPORT_KEYS, build_method, check_draws, check_method, components_needed, plain
 from settling.operator import operator_record
 
 log = get_logger(__name__)
@@ -159,5 +159,7 @@ class Components:
 
     def methods(self, run) -> dict:
         comps = {**self.fixed, **self.trained}
-        return {name: build_method(self.method_specs[name], comps, self.task.space, self.operator,
-                                   join(self.methods_key, name)) for name in run}
+        built = {name: build_method(self.method_specs[name], comps, self.task.space, self.operator,
+                                    join(self.methods_key, name)) for name in run}
+        check_draws(self.method_specs, built, self.methods_key)
+        return built

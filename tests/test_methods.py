@@ -157,3 +157,27 @@ def test_method_streams_depend_on_the_method_name_alone():
     draws = {(n, k, d): torch.rand(2, generator=method_generator(n, k=k, draw=d)) for n in ("a", "b")
              for k in (2, 6) for d in (0, 1)}
     assert len({tuple(v.tolist()) for v in draws.values()}) == len(draws)
+
+
+def test_a_methods_own_draws_are_checked_and_override_the_experiments():
+    """``draws`` in a method spec: an integer >= 1 or null (the experiment's draws); refused on a multi-start
+    method (its starts are its N) and, when > 1, on a method whose draws would not differ."""
+    from settling.errors import ConfigError
+    from settling.methods.build import check_draws, check_method, draws
+    spec = {"_target_": "settling.methods.settling.Settling", "proposal": "mean", "constraint": "analytic"}
+    comps, op = {"mean", "analytic"}, OperatorConfig()
+    check_method({**spec, "draws": 1}, comps, op, "methods.s")
+    assert draws({**spec, "draws": 1}, 4) == 1 and draws(spec, 4) == 4 and draws({**spec, "draws": None}, 3) == 3
+    for bad in (0, 1.5, True, "2"):
+        with pytest.raises(ConfigError, match=r"methods\.s\.draws must be an integer >= 1"):
+            check_method({**spec, "draws": bad}, comps, op, "methods.s")
+    multi = {**spec, "_target_": "settling.methods.settling.MultiStartSettling", "starts": 4}
+    check_method(multi, comps, op, "methods.m")
+    with pytest.raises(ConfigError, match=r"methods\.m\.draws cannot be set on a multi-start method"):
+        check_method({**multi, "draws": 2}, comps, op, "methods.m")
+
+    class Fixed:
+        stochastic = False
+    check_draws({"f": {"draws": 1}}, {"f": Fixed()}, "methods")
+    with pytest.raises(ConfigError, match=r"methods\.f\.draws is 3, but f is deterministic"):
+        check_draws({"f": {"draws": 3}}, {"f": Fixed()}, "methods")

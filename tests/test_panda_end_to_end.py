@@ -34,7 +34,8 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
         "models.mse_set.trainer.steps=5", "models.prim_critic.trainer.steps=4", "models.prim_critic.mining.every=2",
         "models.prim_critic.mining.contexts=2", "models.mse_set.trainer.tensorboard=false",
         "models.mdn_set.trainer.steps=5", "models.mdn_set.trainer.tensorboard=false",
-        "models.prim_critic.trainer.tensorboard=false", "train_workers=1", "draws=2"]
+        "models.prim_critic.trainer.tensorboard=false", "train_workers=1", "draws=3",
+        "methods.settle_mse_critic.draws=2", "methods.settle_mse_analytic.draws=1"]
     cfg = compose("eval", overrides)
     metrics = evaluate(cfg, tmp_path / "run")
     saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
@@ -42,7 +43,8 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     for name in RUN:
         assert 0.0 <= saved["overall"][name]["success"] <= 1.0
         assert all(0.0 <= saved["per_family"][f][name]["success"] <= 1.0 for f in FAMILIES)
-    assert "any_of_n" in saved["overall"]["settle_mse_critic"]              # a stochastic row draws N
+    assert saved["overall"]["settle_mse_critic"]["anchors"]["n"] == 2        # a stochastic row draws its own N
+    assert "any_of_n" not in saved["overall"]["settle_mse_analytic"]         # drawn once: no any-of-N
     multi = saved["overall"]["settle_mdn_critic_x4"]
     pick = multi["selection"]                        # its own energy's pick is the row; the oracle, its any of N
     assert pick["own_energy"] == multi["success"] and pick["oracle"] == multi["any_of_n"]

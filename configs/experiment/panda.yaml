@@ -48,6 +48,11 @@ methods:         # the shared method files, on this task's models; trials: confi
   ddpm_set: {trials: 3}
   flow_set: {trials: 3}
   ibc_set: {trials: 1}
+  # single-start Settling draws once: its repeated draws differ only by the tie-break (the sigma sweep measures
+  # that), and drawing them 4 times cost a third of the cold run; the multi-start rows' starts are their N
+  settle_mse_critic: {draws: 1}
+  settle_straight_analytic: {draws: 1}
+  settle_mse_analytic: {draws: 1}
 sweep_per_family: 2            # the sensitivity and compute sweeps on the first 2 test problems of each family
 sigmas: [0.0, 0.05, 0.2]
 compute_sweep: {sample_steps: [1, 5, 25, 100], starts: [1, 2, 4, 8], settle_fractions: [0.25, 0.5, 1.0], small: []}

@@ -24,7 +24,7 @@ from settling.io import write_json
 from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
-from settling.methods.build import label, trials
+from settling.methods.build import draws, label, trials
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.reporting import panda as panda_report
@@ -50,7 +50,7 @@ class PandaExperimentConfig(RunConfig):
     models_dir: Any = None           # reuse models trained there under the same record (null: <run>/models)
     train_workers: int = 2           # models that need no other model train in this many processes at once
     progress: bool = True            # progress bars (planning, training)
-    draws: int = 4                   # draws of a stochastic method for the anchors' any-of-N (multi-start: its starts)
+    draws: int = 4                   # draws of a stochastic method for the anchors' any-of-N (multi-start: its starts; a method's own `draws` overrides)
     reference: bool = True           # plan the test problems with the planner (the reference row)
     split: str = "test"              # evaluate on test (the 350 held-out problems) or validation (held-out training ones)
     sweep_per_family: int = 10       # test problems per family of the sensitivity and compute sweeps
@@ -227,8 +227,8 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
         if "all_paths" in detail["info"]:                         # multi-start: its starts are its N
             a = any_of_n(task, ctx, detail["info"]["all_paths"])
             row["selection"] = selection(task, ctx, detail["info"], a["valid"])
-        elif method.stochastic and cfg.draws > 1:
-            a = any_of_n(task, ctx, draws_of(method, ctx, name, states, cfg.draws))
+        elif method.stochastic and draws(cfg.methods[name], cfg.draws) > 1:
+            a = any_of_n(task, ctx, draws_of(method, ctx, name, states, draws(cfg.methods[name], cfg.draws)))
         else:
             a = None
         if a is not None:

@@ -31,7 +31,7 @@ from settling.io import write_json
 from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep
-from settling.methods.build import components_needed, label, trials
+from settling.methods.build import components_needed, draws, label, trials
 from settling.methods.settling import MultiStartSettling, Settling, is_learned
 from settling.operator import OperatorConfig
 from settling.reporting import slalom as slalom_report
@@ -78,7 +78,7 @@ class SlalomExperimentConfig(RunConfig):
     train_workers: int = 2           # models that need no other model train in this many processes at once
     progress: bool = True            # progress bars (planner, training)
     eval: EvalSets = field(default_factory=EvalSets)
-    draws: int = 4                   # repeated draws per context for the class coverage of stochastic methods
+    draws: int = 4                   # repeated draws per context for the class coverage of stochastic methods (a method's own `draws` overrides)
     sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2, 0.3])   # tie-break sensitivity
     sensitivity_k: int = 6           # the K of the sensitivity, the compute sweep and the alignment
     examples: int = 4                # contexts drawn in the example figure
@@ -170,9 +170,9 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
             if "all_paths" in raw[name]["info"]:            # a multi-start method: its starts are its draws
                 r["multistart"] = multistart_diagnostics(s.task, raw[name], ctx)
                 r["any_of_n"] = r["multistart"]["oracle_validity"]
-            elif s.methods[name].stochastic and s.cfg.draws > 1:
-                draws = [method_generator(name, k=k, draw=d) for d in range(1, s.cfg.draws)]
-                r["coverage"] = class_coverage(s.task, s.methods[name], ctx, draws, raw[name], row["demo_classes_mean"])
+            elif s.methods[name].stochastic and draws(s.cfg.methods[name], s.cfg.draws) > 1:
+                gens = [method_generator(name, k=k, draw=d) for d in range(1, draws(s.cfg.methods[name], s.cfg.draws))]
+                r["coverage"] = class_coverage(s.task, s.methods[name], ctx, gens, raw[name], row["demo_classes_mean"])
                 r["any_of_n"] = r["coverage"]["anchors"]["any_of_n"]
             if k == max(s.cfg.eval.ks):
                 examples[name] = raw[name]["waypoints"][: s.cfg.examples]

@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 from settling.errors import ConfigError
 
 COMPONENT_KEYS = ("model", "proposal", "constraint")   # spec keys whose values name components
-REPORT_KEYS = ("label", "trials")            # what the report reads: no model depends on them
+REPORT_KEYS = ("label", "trials", "draws")   # what the experiment and its report read: no model depends on them
 META_KEYS = ("_target_",) + REPORT_KEYS      # not passed to the class
 
 
@@ -79,6 +79,13 @@ def check_method(spec, components, operator, key: str) -> None:
     except TypeError as err:
         raise ConfigError(f"{key}: {err} (the keywords of {cls.__name__} are "
                           f"{[p for p in params if p not in ('self', 'space')]})") from None
+    if spec.get("draws") is not None:
+        v = spec["draws"]
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ConfigError(f"{key}.draws must be an integer >= 1 or null (the experiment's draws), got {v!r}")
+        if "starts" in spec:
+            raise ConfigError(f"{key}.draws cannot be set on a multi-start method: its N for the any-of-N is its "
+                              f"starts ({spec['starts']})")
     for name in ("starts", "sample_steps", "steps", "samples", "langevin_steps", "dfo_iters"):
         v = kwargs.get(name)
         if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
@@ -112,3 +119,20 @@ def trials(spec):
     """How many configs of the method (its learned models and settings) were tried on validation seeds before
     this one was chosen (null: not stated)."""
     return plain(spec).get("trials")
+
+
+def draws(spec, default: int) -> int:
+    """How many times the experiment draws a stochastic method for the anchors' any-of-N: the spec's ``draws``,
+    or the experiment's ``default`` where the spec has none."""
+    v = plain(spec).get("draws")
+    return default if v is None else int(v)
+
+
+def check_draws(specs: Mapping, methods: Mapping, key: str) -> None:
+    """ConfigError for a spec that asks for repeated draws (``draws`` > 1) of a method whose draws do not differ
+    (``Method.stochastic`` False): nothing would use them."""
+    for name, method in methods.items():
+        v = plain(specs[name]).get("draws")
+        if v is not None and v > 1 and not method.stochastic:
+            raise ConfigError(f"{key}.{name}.draws is {v}, but {name} is deterministic (its draws would not differ); "
+                              f"leave it null or 1")
