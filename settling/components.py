@@ -12,6 +12,7 @@ files of ``configs/method/``); a method names the components it is handed (a mod
 """
 from __future__ import annotations
 
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Mapping
 
@@ -20,7 +21,7 @@ import torch
 from settling.config import join
 from settling.errors import ConfigError
 from settling.learning.train import ModelSpec, build_model, load_or_train, reuse_record
-from settling.learning.workers import train_in_workers
+from settling.learning.workers import TrainingPool
 from settling.logs import get_logger
 from settling.methods.build import REPORT_KEYS, build_method, check_draws, check_method, components_needed, plain
 from settling.operator import operator_record
@@ -132,29 +133,48 @@ class Components:
             return mine
         return for_critic
 
+    def uses(self, name: str) -> list[str]:
+        """The trained models that model ``name``'s mining method uses (they must exist before it trains)."""
+        spec = self.mining_spec(name)
+        return [c for c in ([] if spec is None else components_needed(spec)) if c != name and c in self.specs]
+
     def train(self, run, *, models=(), workers: int = 1) -> dict:
         """Train (or reuse) ``models`` and every model ``run`` needs; returns {name: model}. Models that need
-        no other trained model are trained ``workers`` at a time in worker processes."""
+        no other trained model are trained ``workers`` at a time in worker processes; a model that does (a
+        critic that mines with a proposal) trains in this process as soon as those it uses are done, beside
+        the workers' other models."""
         order = self.needed(run, models)
         todo = [n for n in order if self.mining_spec(n) is None and not self.specs[n].checkpoint
                 and not (self.models_dir / n / "checkpoints" / "last.pt").exists()]
         # Longest first (training steps as the cost), so the longest model does not start last and wait on the
         # others; each model's result depends only on its own seed and key, never on this order.
         todo.sort(key=lambda n: -self.specs[n].trainer.steps)
-        fresh = train_in_workers(self, todo, workers) if workers > 1 and len(todo) > 1 else {}
-        for name in order:
-            spec = self.specs[name]
-            miner = self.miner(name) if self.mining_spec(name) is not None else None
-            log.info("%s: training (or reusing) in %s", name, self.models_dir / name)
-            model, result = load_or_train(name, spec, self.task, self.models_dir, seed=self.seed,
-                                          key=self.key(name), miner=miner,
-                                          mining=self.mining_record(name), dir_key=self.dir_key)
-            result = fresh.get(name, result)           # trained by a worker just now: its metrics, not "reused"
-            for p in model.parameters():
-                p.requires_grad_(False)
-            self.trained[name] = model
-            self.training[name] = {k: result.get(k) for k in ("steps", "heldout", "reused", "checkpoint", "loaded",
-                                                              "record", "timing")}
+        pooled = workers > 1 and len(todo) > 1
+        with (TrainingPool(self, todo, workers) if pooled else nullcontext()) as pool:
+            def finish(name):
+                if name in self.trained:
+                    return
+                for dep in self.uses(name):
+                    finish(dep)
+                spec = self.specs[name]
+                miner = self.miner(name) if self.mining_spec(name) is not None else None
+                fresh = pool.result(name) if pool is not None and name in pool else None   # waits for its worker
+                log.info("%s: training (or reusing) in %s", name, self.models_dir / name)
+                model, result = load_or_train(name, spec, self.task, self.models_dir, seed=self.seed,
+                                              key=self.key(name), miner=miner,
+                                              mining=self.mining_record(name), dir_key=self.dir_key)
+                result = fresh or result           # trained by a worker just now: its metrics, not "reused"
+                for p in model.parameters():
+                    p.requires_grad_(False)
+                self.trained[name] = model
+                self.training[name] = {k: result.get(k) for k in ("steps", "heldout", "reused", "checkpoint",
+                                                                  "loaded", "record", "timing")}
+
+            # what trains here first (it waits only for the models it uses), then the workers' models as they end
+            for name in sorted(order, key=lambda n: pool is not None and n in pool):
+                finish(name)
+        self.training = {**{k: v for k, v in self.training.items() if k not in order},
+                         **{n: self.training[n] for n in order}}
         return self.trained
 
     def methods(self, run) -> dict:

@@ -607,17 +607,76 @@ def test_training_workers_take_the_longest_model_first(tmp_path, monkeypatch):
     class Handed(Exception):
         pass
 
-    def hand(_components, names, _workers):
+    def hand(_components, names, _workers):          # the pool, handed the models in the order it would start them
         raise Handed(names)
 
     class NoFixedParts:
         def fixed_components(self):
             return {}
 
-    monkeypatch.setattr(settling.components, "train_in_workers", hand)
+    monkeypatch.setattr(settling.components, "TrainingPool", hand)
     specs = {n: ModelSpec(model={"_target_": "unused"}, trainer=TrainerConfig(steps=s))
              for n, s in (("short", 10), ("long", 1000), ("middle", 100), ("also_short", 10))}
     comps = settling.components.Components(NoFixedParts(), None, specs, {}, models_dir=tmp_path, seed=0)
     with pytest.raises(Handed) as handed:
         comps.train([], models=list(specs), workers=2)
     assert handed.value.args[0] == ["long", "middle", "short", "also_short"]
+
+
+def test_a_critic_trains_beside_the_workers_once_the_models_it_mines_with_are_done(tmp_path, monkeypatch):
+    """With workers, a model whose mining uses another trains in the main process as soon as that one is
+    done, not after every worker model: here the critic mines with 'short', and 'long' is still training."""
+    import torch.nn as nn
+
+    import settling.components
+    from settling.learning.loop import TrainerConfig
+    from settling.learning.train import ModelSpec
+    from settling.tasks.base import MiningConfig
+
+    events = []
+
+    class Pool:                                   # records when the main process waits for a worker's model
+        def __init__(self, _components, names, _workers):
+            self.names = names
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *_):
+            return False
+
+        def __contains__(self, name):
+            return name in self.names
+
+        def result(self, name):
+            events.append(("wait", name))
+            return {"steps": 1}
+
+    def load_or_train(name, *_args, **_kwargs):
+        events.append(("load" if name != "critic" else "train", name))
+        return nn.Linear(1, 1), {"steps": 1}
+
+    class NoFixedParts:
+        def fixed_components(self):
+            return {}
+
+        def model_kwargs(self):
+            return {}
+
+    monkeypatch.setattr(settling.components, "TrainingPool", Pool)
+    monkeypatch.setattr(settling.components, "load_or_train", load_or_train)
+    monkeypatch.setattr(settling.components, "reuse_record", lambda *a, **k: {})
+    mine = {"_target_": "settling.methods.settling.Settling", "proposal": "short", "constraint": "critic"}
+    specs = {"long": ModelSpec(model={"_target_": "unused"}, trainer=TrainerConfig(steps=1000)),
+             "short": ModelSpec(model={"_target_": "unused"}, trainer=TrainerConfig(steps=10)),
+             "critic": ModelSpec(model={"_target_": "unused"}, trainer=TrainerConfig(steps=10),
+                                 mining=MiningConfig(method=mine))}
+    from settling.operator import OperatorConfig
+    comps = settling.components.Components(NoFixedParts(), OperatorConfig(), specs, {}, models_dir=tmp_path, seed=0)
+    trained = comps.train([], models=["long", "critic"], workers=2)
+    assert events == [("wait", "short"), ("load", "short"), ("train", "critic"), ("wait", "long"), ("load", "long")]
+    assert set(trained) == {"long", "short", "critic"} and list(comps.training) == comps.needed([], ["long", "critic"])
+    events.clear()
+    settling.components.Components(NoFixedParts(), OperatorConfig(), specs, {}, models_dir=tmp_path, seed=0).train(
+        [], models=["long", "critic"], workers=1)          # one process: the models in their order, no pool
+    assert [e for e in events if e[0] != "wait"] == [("load", "long"), ("load", "short"), ("train", "critic")]

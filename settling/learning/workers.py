@@ -13,7 +13,7 @@ import ctypes
 import multiprocessing as mp
 import os
 import signal
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict
 
@@ -50,23 +50,43 @@ def _train_one(name: str, task_target: str, task_cfg: dict, spec: dict, models_d
     return result
 
 
-def train_in_workers(components, names: list, workers: int) -> dict:
-    """Train the models ``names`` of ``components`` in ``workers`` processes at once; returns {name: result}."""
-    task = components.task
-    target = f"{type(task).__module__}.{type(task).__name__}"
-    log.info("training %s in %d worker processes", ", ".join(names), min(workers, len(names)))
-    done = {}
-    with ProcessPoolExecutor(max_workers=min(workers, len(names)), mp_context=mp.get_context("spawn"),
-                             initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(_train_one, n, target, asdict(task.cfg), asdict(components.specs[n]),
-                               str(components.models_dir), components.seed, components.key(n),
-                               components.dir_key): n for n in names}
-        try:
-            for future in as_completed(futures):
-                done[futures[future]] = future.result()
-        except BrokenProcessPool:
-            left = sorted(set(names) - set(done))
-            raise TrainingError(f"a training worker died (killed, or out of memory) while training {', '.join(left)}; "
-                                f"what was trained is kept in {components.models_dir} and an unfinished run resumes "
-                                f"when you run the same command again") from None
-    return done
+class TrainingPool:
+    """The models ``names`` of ``components`` training in ``workers`` processes at once, all submitted on entry;
+    ``result(name)`` waits for one of them, so the caller can go on with what needs only the models done so
+    far (a critic that mines with one of them trains in the main process beside the rest)."""
+
+    def __init__(self, components, names: list, workers: int):
+        self.components, self.names, self.workers = components, list(names), min(workers, len(names))
+        self.futures, self.done = {}, {}
+
+    def __enter__(self) -> "TrainingPool":
+        c = self.components
+        target = f"{type(c.task).__module__}.{type(c.task).__name__}"
+        log.info("training %s in %d worker processes", ", ".join(self.names), self.workers)
+        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
+                                        initializer=_die_with_parent, initargs=(os.getpid(),))
+        self.futures = {n: self.pool.submit(_train_one, n, target, asdict(c.task.cfg), asdict(c.specs[n]),
+                                            str(c.models_dir), c.seed, c.key(n), c.dir_key) for n in self.names}
+        return self
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.futures
+
+    def result(self, name: str) -> dict:
+        """Model ``name``'s training result, once its worker has finished it."""
+        if name not in self.done:
+            try:
+                self.done[name] = self.futures[name].result()
+            except BrokenProcessPool:
+                left = sorted(n for n, f in self.futures.items() if not f.done() or f.exception() is not None)
+                raise TrainingError(f"a training worker died (killed, or out of memory) while training "
+                                    f"{', '.join(left)}; what was trained is kept in {self.components.models_dir} "
+                                    f"and an unfinished run resumes when you run the same command again") from None
+        return self.done[name]
+
+    def __exit__(self, exc_type, *_):
+        # on an error, do not wait for the other models: the workers die with this process, and what they
+        # checkpointed resumes on the next run
+        self.pool.shutdown(wait=exc_type is None, cancel_futures=exc_type is not None)
+        return False
+
