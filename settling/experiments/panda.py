@@ -227,8 +227,8 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
         if "all_paths" in detail["info"]:                         # multi-start: its starts are its N
             a = any_of_n(task, ctx, detail["info"]["all_paths"])
             row["selection"] = selection(task, ctx, detail["info"], a["valid"])
-        elif method.stochastic and draws(cfg.methods[name], cfg.draws) > 1:
-            a = any_of_n(task, ctx, draws_of(method, ctx, name, states, draws(cfg.methods[name], cfg.draws)))
+        elif method.stochastic and (n_draws := draws(cfg.methods[name], cfg.draws)) > 1:
+            a = any_of_n(task, ctx, draws_of(method, ctx, name, states, n_draws))
         else:
             a = None
         if a is not None:

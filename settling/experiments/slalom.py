@@ -170,8 +170,8 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
             if "all_paths" in raw[name]["info"]:            # a multi-start method: its starts are its draws
                 r["multistart"] = multistart_diagnostics(s.task, raw[name], ctx)
                 r["any_of_n"] = r["multistart"]["oracle_validity"]
-            elif s.methods[name].stochastic and draws(s.cfg.methods[name], s.cfg.draws) > 1:
-                gens = [method_generator(name, k=k, draw=d) for d in range(1, draws(s.cfg.methods[name], s.cfg.draws))]
+            elif s.methods[name].stochastic and (n_draws := draws(s.cfg.methods[name], s.cfg.draws)) > 1:
+                gens = [method_generator(name, k=k, draw=d) for d in range(1, n_draws)]
                 r["coverage"] = class_coverage(s.task, s.methods[name], ctx, gens, raw[name], row["demo_classes_mean"])
                 r["any_of_n"] = r["coverage"]["anchors"]["any_of_n"]
             if k == max(s.cfg.eval.ks):

@@ -89,4 +89,3 @@ class TrainingPool:
         # checkpointed resumes on the next run
         self.pool.shutdown(wait=exc_type is None, cancel_futures=exc_type is not None)
         return False
-
