@@ -84,10 +84,8 @@ class Components:
                 return
             if name in chain:
                 raise ConfigError(f"{self.key(name)}: its mining method needs itself through {list(chain)}")
-            spec = self.mining_spec(name)
-            for dep in ([] if spec is None else components_needed(spec)):
-                if dep != name:
-                    visit(dep, (*chain, name))
+            for dep in self.uses(name):
+                visit(dep, (*chain, name))
             order.append(name)
 
         for name in models:
