@@ -49,6 +49,14 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     pick = multi["selection"]                        # its own energy's pick is the row; the oracle, its any of N
     assert pick["own_energy"] == multi["success"] and pick["oracle"] == multi["any_of_n"]
     assert 0.0 <= pick["analytic_energy"] <= pick["oracle"]
+    al = saved["alignment"]                          # the learned Settling rows only, on 1 problem per family
+    assert al["problems"] == 7 and set(al["methods"]) == {"settle_mse_critic", "settle_mdn_critic_x4"}
+    for name, paths in (("settle_mse_critic", 7), ("settle_mdn_critic_x4", 28)):
+        a = al["methods"][name]
+        assert a["paths"] == paths and a["lemma"]["steps"] == paths          # 4 steps, every 10th: the first
+        assert a["lemma"]["lipschitz"] == "exact" and a["lemma"]["L"]["n"] == paths
+        assert a["regions"]["contact"] + a["regions"]["margin"] + a["regions"]["free"] == paths
+        assert set(a["by_term"]) == {"constraint_vs_barrier", "quality_vs_tension", "total_vs_analytic"}
     task = PandaTask(typed_task(cfg), progress=False)
     ctx = task.contexts("test")
     with Judge() as judge:
@@ -65,8 +73,9 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
                 assert judge.check(w[i].numpy()).valid == bool(paths["valid"][i])   # the saved verdict is the judge's
     assert metrics["headline"].startswith("success on 14 test problems")
     # the validation split: the same models, reused, on the training problems held out of training
-    val = evaluate(compose("eval", overrides + ["split=validation", f"models_dir={tmp_path / 'run' / 'models'}"]),
-                   tmp_path / "val")
+    val = evaluate(compose("eval", overrides + ["split=validation", f"models_dir={tmp_path / 'run' / 'models'}",
+                                                "alignment_per_family=0"]), tmp_path / "val")
+    assert "alignment" not in val                                          # 0: off
     held = int(task.training_set()[0]["heldout"].sum())
     assert val["split"] == "validation" and val["test"]["problems"] == held > 0
     assert val["headline"].startswith(f"success on {held} validation problems")

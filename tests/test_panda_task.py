@@ -13,6 +13,7 @@
   validation split is exactly the training problems held out of training; near-miss bends are positives where
   the judge passes them and negatives where it rejects them.
 """
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,7 @@ from settling.operator import OperatorConfig  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
 from settling.tasks.panda.critic import PrimitiveCritic, monotone_potential  # noqa: E402
 from settling.tasks.panda.data import DataConfig, ends_ok  # noqa: E402
+from settling.tasks.panda.energy import densify  # noqa: E402
 from settling.tasks.panda.judge import Judge  # noqa: E402
 from settling.tasks.panda.planner import PlannerConfig, plan_many, resample  # noqa: E402
 from settling.tasks.panda.task import PairsConfig, PandaConfig, PandaTask  # noqa: E402
@@ -143,6 +145,34 @@ def test_the_critics_goal_input_is_the_goals_clearance_of_each_pair(probs, tmp_p
     every = task.analytic_energy().clearance(ctx.path(s)[:, -1:], ctx)[:, 0]               # (B, S, P)
     want = every[row, sphere, prim].clamp(-critic.reach, critic.reach).float()
     assert torch.allclose(got, want, atol=1e-5)
+
+
+def test_the_terms_of_both_energies_add_up_to_their_totals_and_the_clearance_is_the_closest_pair(probs, tmp_path):
+    """What the alignment by term reads: each energy's parts sum to its total (the critic's and the analytic
+    one's), the analytic constraint part is its weighted collision term alone (0 on a path clear by the margin);
+    and the task's clearance of a path is the smallest of every (sphere, primitive) pair over the configurations
+    the energy reads, from the all-pairs diagnostic (another code path), +inf where none is within the margin."""
+    task = make_task(probs, tmp_path)
+    torch.manual_seed(0)
+    critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3, pair="monotone")
+    analytic = task.analytic_energy()
+    ctx = task.contexts()
+    s = 0.3 * torch.randn(len(ctx), task.space.dim, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    for energy, rtol in ((critic, 1e-5), (analytic, 1e-12)):
+        t = energy.terms()
+        assert set(t) == {"constraint", "quality", "total"}
+        assert torch.allclose(t["constraint"](s, ctx) + t["quality"](s, ctx), t["total"](s, ctx), rtol=rtol)
+    q = ctx.path(s)
+    assert torch.equal(analytic.terms()["constraint"](s, ctx), analytic.collision * analytic.collision_term(q, ctx))
+    e = task.t.energy
+    dense, _ = densify(q, e.substeps, e.ends)
+    every = analytic.clearance(dense[:, 1:-1], ctx).flatten(1).amin(1)                   # (B,) every pair
+    want = torch.where(every < e.margin, every, torch.full_like(every, float("inf")))
+    got = task.clearances(s, ctx)
+    assert bool(torch.isfinite(got).any()) and torch.allclose(got, want, rtol=1e-9)
+    away = dataclasses.replace(ctx, position=ctx.position + 100.0)       # every primitive 100 m off
+    assert bool(torch.isinf(task.clearances(s, away)).all())
+    assert bool((analytic.terms()["constraint"](s, away) == 0).all())
 
 
 def test_the_critics_known_limit_term_is_not_trained(probs, tmp_path):

@@ -39,10 +39,12 @@ def float64(energy):
 
 
 def descent_lemma(energy, trajectory: torch.Tensor, context, *, free: torch.Tensor, points: int = 3,
-                  every: int = 1, rtol: float = 1e-12, clip: float | None = None) -> dict:
+                  every: int = 1, rtol: float = 1e-12, clip: float | None = None, lipschitz: str = "auto") -> dict:
     """Lemma 2 on ``energy`` along ``trajectory`` (T+1, M, D) of M paths in ``context`` (M contexts): every
-    ``every``-th step. Returns eta L (max, p90), delta, and how many steps met the conditions and decreased
-    by the promised amount; ``stable`` when the largest eta L is below 2 (the exact-gradient condition).
+    ``every``-th step (L: ``lipschitz.local_lipschitz``'s ``method``, 'auto' the exact Hessian up to 64 free
+    coordinates and power iteration, a lower bound, above; 'exact' always). Returns eta L (max, p90), delta,
+    and how many steps met the conditions and decreased by the promised amount; ``stable`` when the largest
+    eta L is below 2 (the exact-gradient condition).
     With the operator's ``clip``: ``clip_active``, the share of checked steps whose gradient norm exceeded it."""
     e64 = float64(energy)
     T = trajectory.shape[0] - 1
@@ -60,7 +62,7 @@ def descent_lemma(energy, trajectory: torch.Tensor, context, *, free: torch.Tens
     gn32 = torch.linalg.vector_norm(g32, dim=1)
     # s+ = s - eta g~: the step taken along g~ (lr x the clip factor, or what a line search accepted)
     eta = ((s - s_next) * g32).sum(1) / gn32.pow(2).clamp_min(1e-300)
-    L = segment_lipschitz(e64, s, s - s_next, ctx, points=points, free=f.to(s.dtype))
+    L = segment_lipschitz(e64, s, s - s_next, ctx, points=points, free=f.to(s.dtype), method=lipschitz)
     delta = relative_error(g32, g)
     gn = torch.linalg.vector_norm(g, dim=1)
     bound = 2 * (1 - delta) / (L * (1 + delta) ** 2)
@@ -68,7 +70,7 @@ def descent_lemma(energy, trajectory: torch.Tensor, context, *, free: torch.Tens
     promised = eta * ((1 - delta) - L * eta * (1 + delta) ** 2 / 2) * gn ** 2
     guaranteed = (e0 - e1) >= promised - rtol * (1 + e0.abs())
     etaL = eta * L
-    return {"steps": int(len(s)), "every": int(every), "points": int(points),
+    return {"steps": int(len(s)), "every": int(every), "points": int(points), "lipschitz": lipschitz,
             "eta_L": _quantiles(etaL), "delta": _quantiles(delta), "L": _quantiles(L),
             "conditions_held": int(held.sum()), "guaranteed_decrease_when_held": int((held & guaranteed).sum()),
             "decreased_when_held": int((held & (e1 < e0)).sum()), "decreased": float((e1 < e0).double().mean()),
@@ -93,3 +95,31 @@ def term_alignment(learned: dict, analytic: dict, pairs: dict, states: torch.Ten
                               _quantiles(relative_error(ga, gb)[m & keep]), "states": int((m & keep).sum())}
                      for region, m in regions.items()}
     return out
+
+
+PAIRS = {"constraint_vs_barrier": ("constraint", "constraint"), "quality_vs_tension": ("quality", "quality"),
+         "total_vs_analytic": ("total", "total")}
+
+
+def along_run(method, context, generator, *, steps: int, every: int, free: torch.Tensor, regions, analytic: dict,
+              lipschitz: str = "auto") -> dict:
+    """Along the run of a learned Settling ``method`` (every start of a multi-start one) on ``context``, recorded
+    for ``steps`` steps without the stopping rule: Lemma 2 on the energy it descends, every ``every``-th step
+    (``lemma``), and the learned energy's gradient against the analytic one's, term by term (``PAIRS``, those
+    the learned energy has), on the regions ``regions(states, contexts)`` returns as {name: (M,) mask}
+    (``by_term``). ``analytic`` maps the analytic energy's term names to energies; ``lipschitz``: as in
+    ``descent_lemma``."""
+    out = method.variant(steps=steps, stop_tol=None, record=True)(context, generator)
+    stats = out.info["stats"]
+    paths_ctx = out.info["settled"]["context"] if "settled" in out.info else out.info["context"]
+    energy = method.settling.energy if hasattr(method, "settling") else method.energy
+    lemma = descent_lemma(energy, stats.trajectory, paths_ctx, free=free, every=every, clip=method.cfg.clip,
+                          lipschitz=lipschitz)
+    kept = stats.trajectory[::every]
+    states = kept.flatten(0, 1)                                             # (T' M, D) the recorded states
+    rep = paths_ctx[torch.arange(kept.shape[1]).repeat(kept.shape[0])]
+    masks = regions(states, rep)
+    learned = method.constraint.terms()
+    pairs = {p: ab for p, ab in PAIRS.items() if ab[0] in learned}
+    return {"lemma": lemma, "by_term": term_alignment(learned, analytic, pairs, states, rep, free, masks),
+            "steps": int(steps), "paths": int(kept.shape[1]), "regions": {r: int(m.sum()) for r, m in masks.items()}}

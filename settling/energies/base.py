@@ -39,6 +39,18 @@ class ProposalAnchor(Energy):
         return self.weight * diff.pow(2).sum(1), 2.0 * self.weight * diff
 
 
+class Part(Energy):
+    """One named part of an energy that has ``part_energy(state, context, part)`` (a critic's constraint or quality
+    term, an analytic energy's), as an energy of its own."""
+
+    def __init__(self, energy, part: str):
+        super().__init__()
+        self.critic, self.part = energy, part
+
+    def forward(self, state, context):
+        return self.critic.part_energy(state, context, self.part)
+
+
 class EnergySum(Energy):
     """A weighted sum of energies; the gradient is the same weighted sum of theirs."""
 

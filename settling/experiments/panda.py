@@ -5,7 +5,7 @@ problems (``settling.tasks.panda``).
 the perturbed training problems), trains (or reuses, ``models_dir``) every learned model the methods of ``run``
 need, runs every method on the 350 test problems through the one harness, each path judged by PyBullet on the
 robot's meshes, and the planner itself as the reference; then the sensitivity to the tie-break and the number of
-starts, on a subset. Writes ``metrics.json`` (``overall[<method>]``, ``per_family[<family>][<method>]``),
+starts, on a subset, and Lemma 2's delta along the learned Settling rows (``alignment``). Writes ``metrics.json`` (``overall[<method>]``, ``per_family[<family>][<method>]``),
 ``paths/<method>.pt`` (``problem``: the ids, ``waypoints``: N x W x 7, float64), ``table.md`` and figures.
 """
 from __future__ import annotations
@@ -17,6 +17,7 @@ from typing import Any, Dict, List
 
 import torch
 
+from settling.alignment.terms import along_run
 from settling.components import Components
 from settling.errors import require
 from settling.harness import RunConfig, cost, method_generator, run_methods
@@ -25,7 +26,7 @@ from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
 from settling.methods.build import draws, label, trials
-from settling.methods.settling import Settling
+from settling.methods.settling import MultiStartSettling, Settling, is_learned
 from settling.operator import OperatorConfig
 from settling.reporting import panda as panda_report
 from settling.reporting.reporter import FiguresConfig, Reporter
@@ -57,6 +58,8 @@ class PandaExperimentConfig(RunConfig):
     sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2])   # tie-break sensitivity
     compute_sweep: ComputeSweep = field(default_factory=lambda: ComputeSweep(small=[]))
     examples: int = 2                # problems rendered per family shown (PNG and GIF)
+    alignment_per_family: int = 1    # problems per family for Lemma 2 and the critic-vs-analytic gradients (0: off)
+    alignment_every: int = 10        # ... at every this many steps of each learned Settling run
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
     def __post_init__(self):
@@ -67,6 +70,8 @@ class PandaExperimentConfig(RunConfig):
         for key in ("draws", "sweep_per_family", "train_workers"):
             require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
         require(self.examples >= 0, "examples", ">= 0", self.examples)
+        require(self.alignment_per_family >= 0, "alignment_per_family", ">= 0 (0: off)", self.alignment_per_family)
+        require(self.alignment_every >= 1, "alignment_every", ">= 1", self.alignment_every)
         require(self.split in ("test", "validation"), "split", "test or validation", self.split)
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
 
@@ -177,6 +182,27 @@ def compute_sweep(task, methods: dict, ctx, sweep) -> dict:
     return out
 
 
+def alignment(task, methods: dict, ctx, every: int) -> dict:
+    """Along every learned Settling run on ``ctx`` (each start of a multi-start one), over its operator's steps with
+    the stopping rule off (``alignment.terms.along_run``): Lemma 2 on the critic it descends (its float32 gradient
+    against its own float64 one; L from the exact Hessian, one Hessian-vector product per coordinate), and the
+    critic's gradient against the analytic energy's, term by term, on the paths whose spheres touch a primitive
+    ('contact'), come within the analytic margin ('margin'), or clear it ('free'). The analytic energy is a model
+    of the judge too, not the judge: this says how alike the two descend."""
+    margin = task.t.energy.margin
+
+    def regions(states, contexts):
+        clear = task.clearances(states, contexts)
+        return {"contact": clear < 0, "margin": (clear >= 0) & (clear < margin), "free": clear >= margin,
+                "active": clear < margin}
+
+    free = task.space.interior().double()
+    return {name: along_run(m, ctx, method_generator(name), steps=m.cfg.steps, every=every, free=free,
+                            regions=regions, analytic=task.analytic_terms(), lipschitz="exact")
+            for name, m in methods.items()
+            if isinstance(m, (Settling, MultiStartSettling)) and is_learned(m.constraint) and m.cfg.steps > 0}
+
+
 def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
     out_dir = Path(out_dir)
     timing = {}
@@ -251,6 +277,12 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
     metrics["sensitivity"] = {"problems": len(small), "sigma": sensitivity(task, methods, small, cfg.sigmas)}
     metrics["compute_sweep"] = {"problems": len(small), "curves": compute_sweep(task, methods, small, cfg.compute_sweep)}
     timing["sweeps_s"] = time.perf_counter() - t1
+    if cfg.alignment_per_family:
+        t1 = time.perf_counter()
+        few = sweep_contexts(task, ctx, cfg.alignment_per_family)
+        metrics["alignment"] = {"problems": len(few), "every": cfg.alignment_every,
+                                "methods": alignment(task, methods, few, cfg.alignment_every)}
+        timing["alignment_s"] = time.perf_counter() - t1
     timing["evaluation_s"] = time.perf_counter() - t_eval
     write_json(out_dir / "metrics.json", metrics)
     rep = Reporter(out_dir, cfg)

@@ -21,7 +21,7 @@ from typing import Any, Dict, List, Optional
 
 import torch
 
-from settling.alignment.terms import descent_lemma, term_alignment
+from settling.alignment.terms import along_run
 from settling.components import Components
 from settling.errors import ConfigError, require
 from settling.experiments.analysis import (class_coverage, denoising_diagnosis, multistart_diagnostics,
@@ -236,27 +236,15 @@ def measure_settling(s: Slalom, name: str) -> dict:
     per_context = getattr(method, "starts", 1)
     ctx = ctx[torch.arange(min(max(1, -(-cfg.alignment_contexts // per_context)), len(ctx)))]
     steps = min(method.cfg.steps, cfg.alignment_steps)
-    out = method.variant(steps=steps, stop_tol=None, record=True)(ctx, method_generator(name, k=k))
-    stats = out.info["stats"]
-    paths_ctx = out.info["settled"]["context"] if "settled" in out.info else out.info["context"]
-    energy = method.settling.energy if isinstance(method, MultiStartSettling) else method.energy
-    free = s.task.space.interior().double()
-    every = max(1, steps // 100)
-    lemma = descent_lemma(energy, stats.trajectory, paths_ctx, free=free, every=every, clip=method.cfg.clip)
-    states = stats.trajectory[::every].flatten(0, 1)                        # (T' M, D) the recorded states
-    rep = paths_ctx[torch.arange(stats.trajectory.shape[1]).repeat(stats.trajectory[::every].shape[0])]
-    clear = s.task.clearances(states, rep)
     t = s.cfg.task
-    regions = {"colliding": clear < t.clearance, "margin": (clear >= t.clearance) & (clear < t.energy.margin),
-               "free": clear >= t.energy.margin, "active": clear < t.energy.margin}
-    analytic = s.task.analytic_terms()
-    learned = method.constraint.terms()
-    pairs = {"constraint_vs_barrier": ("constraint", "constraint"), "quality_vs_tension": ("quality", "quality"),
-             "total_vs_analytic": ("total", "total")}
-    pairs = {p: ab for p, ab in pairs.items() if ab[0] in learned}
-    return {"lemma": lemma, "by_term": term_alignment(learned, analytic, pairs, states, rep, free, regions),
-            "steps": steps, "paths": int(stats.trajectory.shape[1]),
-            "regions": {r: int(m.sum()) for r, m in regions.items()}}
+
+    def regions(states, contexts):
+        clear = s.task.clearances(states, contexts)
+        return {"colliding": clear < t.clearance, "margin": (clear >= t.clearance) & (clear < t.energy.margin),
+                "free": clear >= t.energy.margin, "active": clear < t.energy.margin}
+
+    return along_run(method, ctx, method_generator(name, k=k), steps=steps, every=max(1, steps // 100),
+                     free=s.task.space.interior().double(), regions=regions, analytic=s.task.analytic_terms())
 
 
 def steps_sweep(s: Slalom) -> dict:

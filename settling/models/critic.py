@@ -20,7 +20,7 @@ import math
 import torch
 from torch import nn
 
-from settling.energies.base import Energy
+from settling.energies.base import Energy, Part
 from settling.errors import Unsupported, require
 from settling.models.base import FlatEncoder, Model, check_sizes, features_of, mlp
 from settling.states import make_state_space
@@ -105,17 +105,6 @@ class MarginCritic(Energy, Model):
     def terms(self) -> dict:
         """{name: energy} of the parts its gradient can be compared by (the alignment by term)."""
         return {"total": self}
-
-
-class Part(Energy):
-    """One named part of a critic's energy, as an energy of its own."""
-
-    def __init__(self, critic, part: str):
-        super().__init__()
-        self.critic, self.part = critic, part
-
-    def forward(self, state, context):
-        return self.critic.part_energy(state, context, self.part)
 
 
 def _smooth(activation: str) -> None:

@@ -3,6 +3,7 @@ and its cost; the sensitivity to the tie-break and the compute sweep (table.md, 
 from __future__ import annotations
 
 from settling.reporting.reporter import Reporter, fmt
+from settling.reporting.slalom import alignment_lines
 from settling.tasks.panda.problems import FAMILIES
 
 
@@ -75,5 +76,9 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
                              f"{r['timing']['wall_ms_per_context'] / 1e3:.3f} |")
                 rep.scalar(f"compute/{n}/success", r["success"], int(r["net_evals_per_context"] + r["grad_evals_per_context"]))
         rep.section("Success against compute", lines)
+    al = metrics.get("alignment")
+    for n, a in (al or {}).get("methods", {}).items():
+        rep.section(f"Lemma 2 and the alignment by term of {labels.get(n, n)} ({al['problems']} {split} problems; "
+                    "regions by the sphere model's clearance)", alignment_lines(a))
     for n, r in metrics["overall"].items():
         rep.scalar(f"success/{n}", r["success"])

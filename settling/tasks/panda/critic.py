@@ -27,6 +27,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from settling.energies.base import Part
 from settling.models.base import check_sizes, features_of, mlp
 from settling.models.critic import MarginCritic, _smooth
 from settling.errors import require
@@ -151,3 +152,7 @@ class PrimitiveCritic(MarginCritic):
         q, feats = self._path(state, context)
         e = self.obstacle_energy(q, feats) if part == "constraint" else self.quality(q) + self.known(q)
         return e.to(state.dtype)
+
+    def terms(self) -> dict:
+        """The primitives' potentials ('constraint'), the path terms and the known limit term ('quality'), the total."""
+        return {"constraint": Part(self, "constraint"), "quality": Part(self, "quality"), "total": self}

@@ -33,7 +33,7 @@ from typing import Optional, Sequence, Tuple
 import torch
 
 from settling.context import BatchedContext
-from settling.energies.base import Energy
+from settling.energies.base import Energy, Part
 from settling.tasks.panda.kinematics import SphereArm, box_cylinder_distance, primitive_tensors, signed_distance
 from settling.tasks.panda.problems import ARM, FAMILIES
 
@@ -216,9 +216,26 @@ class PathEnergy(Energy):
         hinge = (margin - clear).clamp(min=0).pow(2) * weight
         return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
 
-    def forward(self, state, ctx):
-        q = ctx.path(state)
+    def smooth_and_limits(self, q: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """(B,), (B,): the unweighted smoothness and joint-limit terms of paths q (B, W, 7)."""
         W = q.shape[1]
         smooth = (W - 1) * torch.diff(q, dim=1).pow(2).sum((1, 2))
         over = ((q - self.upper).clamp(min=0) + (self.lower - q).clamp(min=0)).pow(2).sum((1, 2))
+        return smooth, over
+
+    def forward(self, state, ctx):
+        q = ctx.path(state)
+        smooth, over = self.smooth_and_limits(q)
         return (self.collision * self.collision_term(q, ctx) + self.smooth * smooth + self.limits * over).to(state.dtype)
+
+    def part_energy(self, state, ctx, part: str) -> torch.Tensor:
+        """The weighted collision term ('constraint') or the smoothness and limit terms ('quality') alone."""
+        q = ctx.path(state)
+        if part == "constraint":
+            return (self.collision * self.collision_term(q, ctx)).to(state.dtype)
+        smooth, over = self.smooth_and_limits(q)
+        return (self.smooth * smooth + self.limits * over).to(state.dtype)
+
+    def terms(self) -> dict:
+        """{name: energy} of its parts, each weighted as in the sum, and the total (the alignment by term)."""
+        return {"constraint": Part(self, "constraint"), "quality": Part(self, "quality"), "total": self}
