@@ -5,8 +5,9 @@ problems (``settling.tasks.panda``).
 the perturbed training problems), trains (or reuses, ``models_dir``) every learned model the methods of ``run``
 need, runs every method on the 350 test problems through the one harness, each path judged by PyBullet on the
 robot's meshes, and the planner itself as the reference; then the sensitivity to the tie-break and the number of
-starts, on a subset, and Lemma 2's delta along the learned Settling rows (``alignment``). Writes ``metrics.json`` (``overall[<method>]``, ``per_family[<family>][<method>]``),
-``paths/<method>.pt`` (``problem``: the ids, ``waypoints``: N x W x 7, float64), ``table.md`` and figures.
+starts, on a subset, and Lemma 2's delta along the learned Settling rows (``alignment``). Writes ``metrics.json``
+(``overall[<method>]``, ``per_family[<family>][<method>]``), ``paths/<method>.pt`` (``problem``: the ids,
+``waypoints``: N x W x 7, float64), ``table.md`` and figures.
 """
 from __future__ import annotations
 
