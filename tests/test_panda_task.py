@@ -150,7 +150,7 @@ def test_the_critics_goal_input_is_the_goals_clearance_of_each_pair(probs, tmp_p
 def test_the_terms_of_both_energies_add_up_to_their_totals_and_the_clearance_is_the_closest_pair(probs, tmp_path):
     """What the alignment by term reads: each energy's parts sum to its total (the critic's and the analytic
     one's), the analytic constraint part is its weighted collision term alone (0 on a path clear by the margin);
-    and the task's clearance of a path is the smallest of every (sphere, primitive) pair over the configurations
+    and the energy's nearest clearance of a path is the smallest of every (sphere, primitive) pair over the configurations
     the energy reads, from the all-pairs diagnostic (another code path), +inf where none is within the margin."""
     task = make_task(probs, tmp_path)
     torch.manual_seed(0)
@@ -168,10 +168,10 @@ def test_the_terms_of_both_energies_add_up_to_their_totals_and_the_clearance_is_
     dense, _ = densify(q, e.substeps, e.ends)
     every = analytic.clearance(dense[:, 1:-1], ctx).flatten(1).amin(1)                   # (B,) every pair
     want = torch.where(every < e.margin, every, torch.full_like(every, float("inf")))
-    got = task.clearances(s, ctx)
+    got = analytic.nearest(s, ctx)
     assert bool(torch.isfinite(got).any()) and torch.allclose(got, want, rtol=1e-9)
     away = dataclasses.replace(ctx, position=ctx.position + 100.0)       # every primitive 100 m off
-    assert bool(torch.isinf(task.clearances(s, away)).all())
+    assert bool(torch.isinf(analytic.nearest(s, away)).all())
     assert bool((analytic.terms()["constraint"](s, away) == 0).all())
 
 

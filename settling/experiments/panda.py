@@ -190,16 +190,17 @@ def alignment(task, methods: dict, ctx, every: int) -> dict:
     critic's gradient against the analytic energy's, term by term, on the paths whose spheres touch a primitive
     ('contact'), come within the analytic margin ('margin'), or clear it ('free'). The analytic energy is a model
     of the judge too, not the judge: this says how alike the two descend."""
-    margin = task.t.energy.margin
+    energy = task.analytic_energy()
+    margin = energy.margin
 
     def regions(states, contexts):
-        clear = task.clearances(states, contexts)
+        clear = energy.nearest(states, contexts)
         return {"contact": clear < 0, "margin": (clear >= 0) & (clear < margin), "free": clear >= margin,
                 "active": clear < margin}
 
     free = task.space.interior().double()
     return {name: along_run(m, ctx, method_generator(name), steps=m.cfg.steps, every=every, free=free,
-                            regions=regions, analytic=task.analytic_terms(), lipschitz="exact")
+                            regions=regions, analytic=energy.terms(), lipschitz="exact")
             for name, m in methods.items()
             if isinstance(m, (Settling, MultiStartSettling)) and is_learned(m.constraint) and m.cfg.steps > 0}
 

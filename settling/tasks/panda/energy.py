@@ -236,6 +236,14 @@ class PathEnergy(Energy):
         smooth, over = self.smooth_and_limits(q)
         return (self.smooth * smooth + self.limits * over).to(state.dtype)
 
+    def nearest(self, state, ctx) -> torch.Tensor:
+        """(B,) each state's path's smallest sphere clearance from a primitive over the configurations the
+        collision term reads, +inf where none comes within the margin (no gradient)."""
+        q = ctx.path(state.to(ctx.dtype))
+        with torch.no_grad():
+            row, _, _, clear, _ = path_pairs(q, self.arm, self.prims(ctx), self.margin, self.substeps, self.ends)
+        return torch.full((len(q),), float("inf"), dtype=clear.dtype).scatter_reduce(0, row, clear, reduce="amin")
+
     def terms(self) -> dict:
         """{name: energy} of its parts, each weighted as in the sum, and the total (the alignment by term)."""
         return {"constraint": Part(self, "constraint"), "quality": Part(self, "quality"), "total": self}

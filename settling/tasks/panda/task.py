@@ -26,7 +26,7 @@ from settling.states import Euclidean
 from settling.tasks.base import CriticPairs, Demonstrations, Task
 from settling.tasks.panda import problems as P
 from settling.tasks.panda.data import DataConfig, problem_from, training_set
-from settling.tasks.panda.energy import TOKEN, PandaContext, PathEnergy, path_pairs
+from settling.tasks.panda.energy import TOKEN, PandaContext, PathEnergy
 from settling.tasks.panda.judge import FINGER_OPEN, Judge
 from settling.tasks.panda.kinematics import SphereArm
 
@@ -211,19 +211,6 @@ class PandaTask(Task):
         return PathEnergy(self.arm, self.judge.lower, self.judge.upper, margin=e.margin, collision=e.collision,
                           smooth=e.smooth, limits=e.limits, substeps=e.substeps, ends=e.ends,
                           goal_allowance=e.goal_allowance)
-
-    def analytic_terms(self) -> dict:
-        """The analytic energy's parts, each weighted as in the sum: collision, smoothness with limits, the total."""
-        return self.analytic_energy().terms()
-
-    def clearances(self, states: torch.Tensor, ctx: PandaContext) -> torch.Tensor:
-        """(B,) each state's path's smallest sphere clearance from a primitive over the configurations the
-        analytic energy reads (``energy.path_pairs``), +inf where none comes within the margin."""
-        e = self.t.energy
-        q = ctx.path(states.to(ctx.dtype))
-        row, _, _, clear, _ = path_pairs(q, self.arm, PathEnergy.prims(ctx), e.margin, e.substeps, e.ends)
-        out = torch.full((len(q),), float("inf"), dtype=clear.dtype)
-        return out.scatter_reduce(0, row, clear.detach(), reduce="amin")
 
     def fixed_components(self) -> dict:
         return {**super().fixed_components(), "straight": StraightLine(self.space.dim)}
