@@ -150,8 +150,9 @@ def test_the_critics_goal_input_is_the_goals_clearance_of_each_pair(probs, tmp_p
 def test_the_terms_of_both_energies_add_up_to_their_totals_and_the_clearance_is_the_closest_pair(probs, tmp_path):
     """What the alignment by term reads: each energy's parts sum to its total (the critic's and the analytic
     one's), the analytic constraint part is its weighted collision term alone (0 on a path clear by the margin);
-    and the energy's nearest clearance of a path is the smallest of every (sphere, primitive) pair over the configurations
-    the energy reads, from the all-pairs diagnostic (another code path), +inf where none is within the margin."""
+    and the energy's nearest clearance of a path is the smallest of every (sphere, primitive) pair over the
+    configurations it reads, from the all-pairs diagnostic (another code path), +inf where none is within the
+    margin."""
     task = make_task(probs, tmp_path)
     torch.manual_seed(0)
     critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3, pair="monotone")
