@@ -45,10 +45,15 @@ class Part(Energy):
 
     def __init__(self, energy, part: str):
         super().__init__()
-        self.critic, self.part = energy, part
+        self.whole, self.part = energy, part
 
     def forward(self, state, context):
-        return self.critic.part_energy(state, context, self.part)
+        return self.whole.part_energy(state, context, self.part)
+
+
+def split_terms(energy) -> dict:
+    """{'constraint', 'quality', 'total'} of an energy with ``part_energy``: what the alignment by term compares."""
+    return {"constraint": Part(energy, "constraint"), "quality": Part(energy, "quality"), "total": energy}
 
 
 class EnergySum(Energy):

@@ -20,7 +20,7 @@ import math
 import torch
 from torch import nn
 
-from settling.energies.base import Energy, Part
+from settling.energies.base import Energy, split_terms
 from settling.errors import Unsupported, require
 from settling.models.base import FlatEncoder, Model, check_sizes, features_of, mlp
 from settling.states import make_state_space
@@ -235,4 +235,4 @@ class CompositionalCritic(MarginCritic):
         return e.to(state.dtype)
 
     def terms(self) -> dict:
-        return {"constraint": Part(self, "constraint"), "quality": Part(self, "quality"), "total": self}
+        return split_terms(self)

@@ -27,7 +27,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from settling.energies.base import Part
+from settling.energies.base import split_terms
 from settling.models.base import check_sizes, features_of, mlp
 from settling.models.critic import MarginCritic, _smooth
 from settling.errors import require
@@ -155,4 +155,4 @@ class PrimitiveCritic(MarginCritic):
 
     def terms(self) -> dict:
         """The primitives' potentials ('constraint'), the path terms and the known limit term ('quality'), the total."""
-        return {"constraint": Part(self, "constraint"), "quality": Part(self, "quality"), "total": self}
+        return split_terms(self)

@@ -33,7 +33,7 @@ from typing import Optional, Sequence, Tuple
 import torch
 
 from settling.context import BatchedContext
-from settling.energies.base import Energy, Part
+from settling.energies.base import Energy, split_terms
 from settling.tasks.panda.kinematics import SphereArm, box_cylinder_distance, primitive_tensors, signed_distance
 from settling.tasks.panda.problems import ARM, FAMILIES
 
@@ -246,4 +246,4 @@ class PathEnergy(Energy):
 
     def terms(self) -> dict:
         """{name: energy} of its parts, each weighted as in the sum, and the total (the alignment by term)."""
-        return {"constraint": Part(self, "constraint"), "quality": Part(self, "quality"), "total": self}
+        return split_terms(self)
