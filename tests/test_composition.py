@@ -3,7 +3,7 @@ multi-start Settling: the properties each must have by construction."""
 import pytest
 import torch
 
-from settling.errors import Unsupported
+from settling.errors import ConfigError, Unsupported
 from settling.methods.settling import MultiStartSettling, Settling
 from settling.models.base import FlatEncoder, SetEncoder
 from settling.models.critic import CompositionalCritic
@@ -102,6 +102,30 @@ def test_multistart_keeps_the_lowest_final_energy_of_its_starts():
     assert out.paths.shape == (5, T.n_waypoints, 2) and out.info["all_paths"].shape == (5, 4, T.n_waypoints, 2)
     # cost: starts x (one MDN draw + 0 steps on an analytic energy + 0); gradients: starts x steps
     assert out.net_evals == 4 * 1 and out.grad_evals == 4 * 40
+
+
+def test_a_verdict_picks_the_lowest_energy_among_the_starts_it_calls_feasible():
+    method, energy = _multistart(4)
+    ctx = make_slalom_contexts(range(5), 3, T)
+    plain = method(ctx, torch.Generator().manual_seed(0))
+    e = plain.info["energy"]                                                     # (B, starts)
+    worst = e.argmax(1)
+    # a verdict that calls only each context's highest-energy start feasible (and none in context 0)
+
+    def verdict(states, contexts):
+        free = torch.zeros(e.shape, dtype=torch.bool)
+        free[torch.arange(5), worst] = True
+        free[0] = False
+        return free.reshape(-1)
+
+    judged = MultiStartSettling(method.space, method.sampler, energy, method.cfg, starts=4, verdict=verdict)
+    out = judged(ctx, torch.Generator().manual_seed(0))
+    assert torch.equal(out.info["energy"], e) and bool((worst != e.argmin(1))[1:].all())  # the same settled starts
+    assert torch.equal(out.info["picked"][1:], worst[1:]) and int(out.info["picked"][0]) == int(e[0].argmin())
+    settled = plain.info["settled"]["state"].reshape(5, 4, -1)
+    assert torch.equal(out.info["state"][1:], settled[torch.arange(1, 5), worst[1:]])
+    with pytest.raises(ConfigError, match="verdict must name a callable"):
+        MultiStartSettling(method.space, method.sampler, energy, method.cfg, starts=4, verdict="sphere_model")
 
 
 def test_one_start_is_settling_from_one_sample():

@@ -46,9 +46,12 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     assert saved["overall"]["settle_mse_critic"]["anchors"]["n"] == 2        # a stochastic row draws its own N
     assert "any_of_n" not in saved["overall"]["settle_mse_analytic"]         # drawn once: no any-of-N
     multi = saved["overall"]["settle_mdn_critic_x4"]
-    pick = multi["selection"]                        # its own energy's pick is the row; the oracle, its any of N
-    assert pick["own_energy"] == multi["success"] and pick["oracle"] == multi["any_of_n"]
-    assert 0.0 <= pick["analytic_energy"] <= pick["oracle"]
+    pick = multi["selection"]                        # its pick is the row; the oracle, its any of N
+    assert pick["picked"] == multi["success"] and pick["oracle"] == multi["any_of_n"]
+    assert pick["picked"] == pick["verdict_then_energy"]          # the row picks by the sphere model's verdict
+    for rule in ("lowest_energy", "analytic_energy", "verdict_then_energy"):
+        assert 0.0 <= pick[rule] <= pick["oracle"]
+    assert 0.0 <= pick["predicted_free"] <= 1.0
     al = saved["alignment"]                          # the learned Settling rows only, on 1 problem per family
     assert al["problems"] == 7 and set(al["methods"]) == {"settle_mse_critic", "settle_mdn_critic_x4"}
     for name, paths in (("settle_mse_critic", 7), ("settle_mdn_critic_x4", 28)):

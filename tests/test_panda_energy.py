@@ -18,7 +18,8 @@ import torch
 pytest.importorskip("pytorch_kinematics")
 from settling.operator import settle  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
-from settling.tasks.panda.energy import PandaContext, PathEnergy, densify, primitives_from_features  # noqa: E402
+from settling.tasks.panda.energy import (PandaContext, PathEnergy, SphereVerdict, densify,  # noqa: E402
+                                        primitives_from_features)
 from settling.tasks.panda.kinematics import SphereArm  # noqa: E402
 
 FIX = Path(__file__).parent / "fixtures" / "panda"
@@ -72,6 +73,29 @@ def test_goal_allowance_caps_each_pairs_margin_at_the_goals_own_clearance(setup)
     assert torch.allclose(allow(s, ctx), allow.collision * expected, rtol=1e-9)
     assert torch.all(allow(s, ctx) <= full(s, ctx))
     assert (at_goal[0] < 0.05).any() and allow(s, ctx)[0] < full(s, ctx)[0]     # cage 1's grasp: the cap acts
+
+
+def test_penetration_is_the_deepest_pair_beyond_the_goals_own_and_the_verdict_reads_it_and_the_limits(setup):
+    """Against every pair's closed form: the deepest min(0, clearance at the goal) - clearance over the path's
+    interior configurations (0 where every sphere is clear); the verdict is free exactly where that is 0 and
+    every waypoint is inside the joint limits."""
+    arm, ctx = setup
+    s = 0.3 * torch.randn(1, 10 * 7, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
+    s = torch.cat((torch.zeros(2, 70, dtype=torch.float64), s))                 # the straight lines, then a bend
+    ctx3 = ctx[torch.tensor([0, 1, 1])]                                          # cage 1, table_pick 58 twice
+    q = ctx3.path(s)
+    for goal_allowance in (False, True):
+        energy = PathEnergy(arm, LOWER, UPPER, margin=0.05, goal_allowance=goal_allowance)
+        clear = energy.clearance(q[:, 1:-1], ctx3)                               # (B, W - 2, S, P)
+        allow = energy.clearance(q[:, -1:], ctx3).clamp(max=0) if goal_allowance else torch.zeros(1)
+        want = (allow - clear).clamp(min=0).nan_to_num().flatten(1).amax(1)
+        got = energy.penetration(s, ctx3)
+        assert torch.allclose(got, want, rtol=1e-9, atol=0)
+        assert bool((got > 0).any()) and bool((got == 0).any())
+        assert torch.equal(SphereVerdict(energy)(s, ctx3), got == 0)
+    bent = q.clone()
+    bent[:, 1:-1, 3] = 0.5                                                       # joint 4 above its upper limit 0
+    assert not bool(SphereVerdict(energy)(ctx3.state_of(bent), ctx3).any())
 
 
 def test_near_pairs_give_the_energy_and_gradient_of_every_pair(setup):

@@ -26,6 +26,7 @@ defaults:
   - /method/panda@methods.settle_mse_critic: settle_mse_critic
   - /method/panda@methods.settle_mdn_critic_x4: settle_mdn_critic_x4
   - /method/panda@methods.settle_mdn_analytic_x4: settle_mdn_analytic_x4
+  - /method/panda@methods.settle_mdn_critic_x16: settle_mdn_critic_x16
   - _self_
 
 name: panda

@@ -32,6 +32,7 @@ from settling.operator import OperatorConfig
 from settling.reporting import panda as panda_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.panda import plots
+from settling.tasks.panda.energy import SphereVerdict
 from settling.tasks.panda.planner import plan_many
 from settling.tasks.panda.problems import FAMILIES
 from settling.tasks.panda.task import PandaConfig, PandaTask
@@ -103,17 +104,30 @@ def any_of_n(task, ctx, states: torch.Tensor) -> dict:
 
 
 def selection(task, ctx, info: dict, valid: torch.Tensor) -> dict:
-    """A multi-start method's choice among its settled starts (``valid``: (B, N), judged): picked by its own
-    energy (the row's success), by the analytic energy on the same settled paths, and the oracle (any valid)."""
+    """A multi-start method's choice among its settled starts (``valid``: (B, N), judged): the row's own pick,
+    and on the same settled paths the lowest own energy, the lowest analytic energy, the lowest own energy among
+    the starts the sphere model predicts free (``SphereVerdict``), and the oracle (any valid); with how often the
+    sphere model predicts a start free and how often it is right."""
     B, N = valid.shape
     rep = ctx[torch.arange(B).repeat_interleave(N)]
+    settled = info["settled"]["state"].reshape(B * N, -1).to(ctx.dtype)
+    energy = task.analytic_energy()
     with torch.no_grad():
-        analytic = task.analytic_energy()(info["settled"]["state"].reshape(B * N, -1).to(ctx.dtype), rep)
-    analytic = torch.nan_to_num(analytic.reshape(B, N), nan=float("inf"))     # a diverged start is never picked
+        analytic = torch.nan_to_num(energy(settled, rep).reshape(B, N), nan=float("inf"))  # a diverged start: never
+        free = SphereVerdict(energy)(settled, rep).reshape(B, N) & torch.isfinite(info["energy"])
+    own = info["energy"]
+    among = torch.where(free, own, torch.full_like(own, float("inf"))).argmin(1)
     rows = torch.arange(B)
-    return {"own_energy": float(valid[rows, info["picked"]].double().mean()),
-            "analytic_energy": float(valid[rows, analytic.argmin(1)].double().mean()),
-            "oracle": float(valid.any(1).double().mean())}
+
+    def rate(pick):
+        return float(valid[rows, pick].double().mean())
+
+    return {"picked": rate(info["picked"]), "lowest_energy": rate(own.argmin(1)),
+            "analytic_energy": rate(analytic.argmin(1)),
+            "verdict_then_energy": rate(torch.where(free.any(1), among, own.argmin(1))),
+            "oracle": float(valid.any(1).double().mean()), "predicted_free": float(free.double().mean()),
+            "valid_if_predicted_free": float(valid[free].double().mean()) if free.any() else None,
+            "valid_if_predicted_not": float(valid[~free].double().mean()) if (~free).any() else None}
 
 
 def draws_of(method, ctx, name: str, first: torch.Tensor, n: int) -> torch.Tensor:

@@ -24,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from settling.errors import ConfigError
 
-COMPONENT_KEYS = ("model", "proposal", "constraint")   # spec keys whose values name components
+COMPONENT_KEYS = ("model", "proposal", "constraint", "verdict")   # spec keys whose values name components
 REPORT_KEYS = ("label", "trials", "draws")   # what the experiment and its report read: no model depends on them
 META_KEYS = ("_target_",) + REPORT_KEYS      # not passed to the class
 

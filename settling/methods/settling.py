@@ -151,6 +151,11 @@ class MultiStartSettling(Method):
     is returned. No validity oracle is used. With ``operator.steps = 0`` nothing moves: this is
     best-of-N selection of the sampler's draws by the energy (the baselines' best-of-N).
 
+    ``verdict`` (optional): a model's prediction of which settled states are feasible,
+    ``verdict(states, contexts) -> (M,) bool``, such as the geometry an energy is built on. Then the
+    lowest energy among the starts it predicts feasible is returned (the lowest of all where it
+    predicts none), as trajectory optimisers choose among restarts by their own collision model.
+
     Network evaluations per context: starts x (the sampler's + steps on a learned energy + 1 for the
     final energy that selects). ``info['all_paths']`` (B, starts, N, 2) and ``info['all_diverged']``
     hold every settled start, for coverage and oracle diagnostics.
@@ -159,13 +164,18 @@ class MultiStartSettling(Method):
     stochastic = True
 
     def __init__(self, space: StateSpace, proposal, constraint, cfg, *, starts: int = 8,
-                 sample_steps: Optional[int] = None, step_hook: Optional[Callable] = None, record: bool = False):
+                 sample_steps: Optional[int] = None, verdict: Optional[Callable] = None,
+                 step_hook: Optional[Callable] = None, record: bool = False):
         if not isinstance(starts, int) or isinstance(starts, bool) or starts < 1:
             raise ConfigError(f"starts must be an integer >= 1, got {starts!r}")
         if not hasattr(proposal, "sample"):
             raise ConfigError(f"a multi-start proposal must be a sampler (an MDN or a DDPM), got {type(proposal).__name__}")
         if constraint is None:
             raise ConfigError("multi-start Settling selects by the energy: it needs a constraint")
+        if verdict is not None and not callable(verdict):
+            raise ConfigError(f"verdict must name a callable component (states, contexts) -> bool, got "
+                              f"{type(verdict).__name__}")
+        self.verdict = verdict
         self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
         self.settling = Settling(space, proposal, constraint, cfg, step_hook=step_hook, record=record)
         self.cfg = self.settling.cfg
@@ -179,7 +189,7 @@ class MultiStartSettling(Method):
         return MultiStartSettling(self.space, self.sampler, self.settling.constraint, replace(self.cfg, **operator),
                                   starts=self.starts if starts is None else starts,
                                   sample_steps=self.sample_steps if sample_steps is None else sample_steps,
-                                  step_hook=step_hook, record=record)
+                                  verdict=self.verdict, step_hook=step_hook, record=record)
 
     def compute_curve(self, sweep) -> list:
         """Over its starts at its steps, its steps at its starts, and the small (starts, steps) pairs; best-of-N
@@ -206,11 +216,19 @@ class MultiStartSettling(Method):
         stats = out.info["stats"]
         final = stats.energy[:, -1].clone()
         final[out.diverged | ~torch.isfinite(final)] = float("inf")
-        pick = final.reshape(B, N).argmin(1)                                      # lowest energy, first on ties
+        final = final.reshape(B, N)
+        pick = final.argmin(1)                                                    # lowest energy, first on ties
+        free = None
+        if self.verdict is not None:                # the lowest energy among the starts predicted feasible, if any
+            with torch.no_grad():
+                free = torch.as_tensor(self.verdict(out.info["state"], rep), device=final.device).reshape(B, N)
+            free = free & torch.isfinite(final)                                   # a diverged start is never free
+            among = torch.where(free, final, torch.full_like(final, float("inf"))).argmin(1)
+            pick = torch.where(free.any(1), among, pick)
         rows = torch.arange(B, device=pick.device) * N + pick
         paths = out.paths.reshape(B, N, *out.paths.shape[1:])
         state = out.info["state"][rows]
-        info = {"state": state, "start": s0[rows], "energy": final.reshape(B, N), "picked": pick,
+        info = {"state": state, "start": s0[rows], "energy": final, "picked": pick, "verdict": free,
                 "all_paths": paths, "all_diverged": out.diverged.reshape(B, N), "context": context,
                 "settled": out.info, "stats": stats}
         per_start = out.net_evals + (1.0 if is_learned(self.settling.constraint) else 0.0)

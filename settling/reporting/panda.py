@@ -50,10 +50,16 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
     rep.section("Strict success per family (any of N in brackets)", lines)
     picks = {n: r["selection"] for n, r in metrics["overall"].items() if "selection" in r}
     if picks:
-        lines = ["Each multi-start method's settled starts, one picked per problem: by the method's own energy (its "
-                 "success), by the analytic energy on the same settled paths, and by an oracle that takes any valid "
-                 "start.", "", "| Method | Own energy's pick | Analytic energy's pick | Oracle |", "|---|---|---|---|"]
-        lines += [f"| {labels.get(n, n)} | {p['own_energy']:.3f} | {p['analytic_energy']:.3f} | {p['oracle']:.3f} |"
+        lines = ["Each multi-start method's settled starts, one picked per problem: the row's pick (its success), "
+                 "and on the same settled paths the lowest own energy, the lowest analytic energy, the lowest own "
+                 "energy among the starts the sphere model predicts free, and an oracle that takes any valid start; "
+                 "then how often the sphere model predicts a start free, and how often such a start (or another) "
+                 "passes the judge.", "",
+                 "| Method | Row's pick | Lowest energy | Lowest analytic energy | Sphere model's verdict, then energy "
+                 "| Oracle | Predicted free | Valid if predicted free | Valid if not |", "|---|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {labels.get(n, n)} | {p['picked']:.3f} | {p['lowest_energy']:.3f} | {p['analytic_energy']:.3f} "
+                  f"| {p['verdict_then_energy']:.3f} | {p['oracle']:.3f} | {p['predicted_free']:.3f} "
+                  f"| {_share(p['valid_if_predicted_free'])} | {_share(p['valid_if_predicted_not'])} |"
                   for n, p in picks.items()]
         rep.section("Multi-start selection", lines)
     sens = metrics.get("sensitivity", {})
@@ -82,3 +88,7 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
                     "regions by the sphere model's clearance)", alignment_lines(a))
     for n, r in metrics["overall"].items():
         rep.scalar(f"success/{n}", r["success"])
+
+
+def _share(v) -> str:
+    return "" if v is None else f"{v:.3f}"

@@ -244,6 +244,34 @@ class PathEnergy(Energy):
             row, _, _, clear, _ = path_pairs(q, self.arm, self.prims(ctx), self.margin, self.substeps, self.ends)
         return torch.full((len(q),), float("inf"), dtype=clear.dtype).scatter_reduce(0, row, clear, reduce="amin")
 
+    def penetration(self, state, ctx) -> torch.Tensor:
+        """(B,) each state's path's deepest sphere penetration of a primitive over the configurations the
+        collision term reads, beyond the goal's own where ``goal_allowance`` (the sphere model's verdict: 0 where it
+        predicts the path free; no gradient)."""
+        q = ctx.path(state.to(ctx.dtype))
+        with torch.no_grad():
+            prims = self.prims(ctx)
+            row, sphere, prim, clear, _ = path_pairs(q, self.arm, prims, self.margin, self.substeps, self.ends)
+            allow = torch.zeros_like(clear)
+            if self.goal_allowance:
+                allow = goal_clearance(q, self.arm, prims, row, sphere, prim).to(clear).clamp(max=0)
+            depth = (allow - clear).clamp(min=0)
+        return torch.zeros(len(q), dtype=depth.dtype).scatter_reduce(0, row, depth, reduce="amax")
+
     def terms(self) -> dict:
         """{name: energy} of its parts, each weighted as in the sum, and the total (the alignment by term)."""
         return split_terms(self)
+
+
+class SphereVerdict:
+    """The sphere model's verdict on paths: (B,) True where it predicts the path free, no sphere penetrating a
+    primitive (beyond the goal's own contact, where the energy allows it) at the configurations ``energy`` reads
+    and every waypoint within the joint limits. A multi-start method's ``verdict``: it picks the lowest energy
+    among the starts predicted free. It is the energies' own geometry, not the judge (PyBullet's meshes)."""
+
+    def __init__(self, energy: PathEnergy):
+        self.energy = energy
+
+    def __call__(self, state: torch.Tensor, ctx) -> torch.Tensor:
+        _, over = self.energy.smooth_and_limits(ctx.path(state.to(ctx.dtype)))
+        return (self.energy.penetration(state, ctx) == 0) & (over == 0)

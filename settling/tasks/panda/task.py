@@ -26,7 +26,7 @@ from settling.states import Euclidean
 from settling.tasks.base import CriticPairs, Demonstrations, Task
 from settling.tasks.panda import problems as P
 from settling.tasks.panda.data import DataConfig, problem_from, training_set
-from settling.tasks.panda.energy import TOKEN, PandaContext, PathEnergy
+from settling.tasks.panda.energy import TOKEN, PandaContext, PathEnergy, SphereVerdict
 from settling.tasks.panda.judge import FINGER_OPEN, Judge
 from settling.tasks.panda.kinematics import SphereArm
 
@@ -213,7 +213,8 @@ class PandaTask(Task):
                           goal_allowance=e.goal_allowance)
 
     def fixed_components(self) -> dict:
-        return {**super().fixed_components(), "straight": StraightLine(self.space.dim)}
+        return {**super().fixed_components(), "straight": StraightLine(self.space.dim),
+                "sphere_model": SphereVerdict(self.analytic_energy())}
 
     # --- learning ---------------------------------------------------------------------------------
     def training_set(self):
