@@ -27,7 +27,7 @@ from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
 from settling.methods.build import draws, label, trials
-from settling.methods.settling import MultiStartSettling, Settling, is_learned
+from settling.methods.settling import MultiStartSettling, Settling, is_learned, pick_start
 from settling.operator import OperatorConfig
 from settling.reporting import panda as panda_report
 from settling.reporting.reporter import FiguresConfig, Reporter
@@ -116,7 +116,6 @@ def selection(task, ctx, info: dict, valid: torch.Tensor) -> dict:
         analytic = torch.nan_to_num(energy(settled, rep).reshape(B, N), nan=float("inf"))  # a diverged start: never
         free = SphereVerdict(energy)(settled, rep).reshape(B, N) & torch.isfinite(info["energy"])
     own = info["energy"]
-    among = torch.where(free, own, torch.full_like(own, float("inf"))).argmin(1)
     rows = torch.arange(B)
 
     def rate(pick):
@@ -124,7 +123,7 @@ def selection(task, ctx, info: dict, valid: torch.Tensor) -> dict:
 
     return {"picked": rate(info["picked"]), "lowest_energy": rate(own.argmin(1)),
             "analytic_energy": rate(analytic.argmin(1)),
-            "verdict_then_energy": rate(torch.where(free.any(1), among, own.argmin(1))),
+            "verdict_then_energy": rate(pick_start(own, free)),
             "oracle": float(valid.any(1).double().mean()), "predicted_free": float(free.double().mean()),
             "valid_if_predicted_free": float(valid[free].double().mean()) if free.any() else None,
             "valid_if_predicted_not": float(valid[~free].double().mean()) if (~free).any() else None}

@@ -142,6 +142,18 @@ class Settling(Method):
                             grad_evals=steps, info=info)
 
 
+def pick_start(energy: torch.Tensor, free: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """(B,) the start kept per context from final energies (B, N) (inf: diverged): the lowest energy, first on
+    ties; with ``free`` (B, N), a verdict's feasible starts, the lowest among those (a diverged start is never
+    feasible), and the lowest of all where none is."""
+    pick = energy.argmin(1)
+    if free is None:
+        return pick
+    free = free & torch.isfinite(energy)
+    among = torch.where(free, energy, torch.full_like(energy, float("inf"))).argmin(1)
+    return torch.where(free.any(1), among, pick)
+
+
 class MultiStartSettling(Method):
     """Settling from ``starts`` samples of a mode-preserving model per context, the lowest energy kept.
 
@@ -217,14 +229,11 @@ class MultiStartSettling(Method):
         final = stats.energy[:, -1].clone()
         final[out.diverged | ~torch.isfinite(final)] = float("inf")
         final = final.reshape(B, N)
-        pick = final.argmin(1)                                                    # lowest energy, first on ties
         free = None
-        if self.verdict is not None:                # the lowest energy among the starts predicted feasible, if any
+        if self.verdict is not None:
             with torch.no_grad():
                 free = torch.as_tensor(self.verdict(out.info["state"], rep), device=final.device).reshape(B, N)
-            free = free & torch.isfinite(final)                                   # a diverged start is never free
-            among = torch.where(free, final, torch.full_like(final, float("inf"))).argmin(1)
-            pick = torch.where(free.any(1), among, pick)
+        pick = pick_start(final, free)
         rows = torch.arange(B, device=pick.device) * N + pick
         paths = out.paths.reshape(B, N, *out.paths.shape[1:])
         state = out.info["state"][rows]

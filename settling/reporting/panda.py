@@ -53,10 +53,10 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
         lines = ["Each multi-start method's settled starts, one picked per problem: the row's pick (its success), "
                  "and on the same settled paths the lowest own energy, the lowest analytic energy, the lowest own "
                  "energy among the starts the sphere model predicts free, and an oracle that takes any valid start; "
-                 "then how often the sphere model predicts a start free, and how often such a start (or another) "
-                 "passes the judge.", "",
+                 "then how often the sphere model predicts a start free, and how often a start it calls free, and one "
+                 "it does not, passes the judge.", "",
                  "| Method | Row's pick | Lowest energy | Lowest analytic energy | Sphere model's verdict, then energy "
-                 "| Oracle | Predicted free | Valid if predicted free | Valid if not |", "|---|---|---|---|---|---|---|---|---|"]
+                 "| Oracle | Predicted free | Valid if predicted free | Valid if not |", "|---" * 9 + "|"]
         lines += [f"| {labels.get(n, n)} | {p['picked']:.3f} | {p['lowest_energy']:.3f} | {p['analytic_energy']:.3f} "
                   f"| {p['verdict_then_energy']:.3f} | {p['oracle']:.3f} | {p['predicted_free']:.3f} "
                   f"| {_share(p['valid_if_predicted_free'])} | {_share(p['valid_if_predicted_not'])} |"
