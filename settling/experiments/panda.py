@@ -106,15 +106,18 @@ def any_of_n(task, ctx, states: torch.Tensor) -> dict:
 def selection(task, ctx, info: dict, valid: torch.Tensor) -> dict:
     """A multi-start method's choice among its settled starts (``valid``: (B, N), judged): the row's own pick,
     and on the same settled paths the lowest own energy, the lowest analytic energy, the lowest own energy among
-    the starts the sphere model predicts free (``SphereVerdict``), and the oracle (any valid); with how often the
-    sphere model predicts a start free and how often it is right."""
+    the starts a verdict predicts free (the row's own, else the sphere model's, ``SphereVerdict``), and the oracle
+    (any valid); with how often the verdict predicts a start free and how often it is right."""
     B, N = valid.shape
     rep = ctx[torch.arange(B).repeat_interleave(N)]
     settled = info["settled"]["state"].reshape(B * N, -1).to(ctx.dtype)
     energy = task.analytic_energy()
     with torch.no_grad():
         analytic = torch.nan_to_num(energy(settled, rep).reshape(B, N), nan=float("inf"))  # a diverged start: never
-        free = SphereVerdict(energy)(settled, rep).reshape(B, N) & torch.isfinite(info["energy"])
+        free = info.get("verdict")                                   # the row's own verdict, where it has one
+        if free is None:
+            free = SphereVerdict(energy)(settled, rep).reshape(B, N)
+        free = free & torch.isfinite(info["energy"])
     own = info["energy"]
     rows = torch.arange(B)
 
