@@ -239,24 +239,29 @@ class PathEnergy(Energy):
     def nearest(self, state, ctx) -> torch.Tensor:
         """(B,) each state's path's smallest sphere clearance from a primitive over the configurations the
         collision term reads, +inf where none comes within the margin (no gradient)."""
-        q = ctx.path(state.to(ctx.dtype))
-        with torch.no_grad():
-            row, _, _, clear, _ = path_pairs(q, self.arm, self.prims(ctx), self.margin, self.substeps, self.ends)
-        return torch.full((len(q),), float("inf"), dtype=clear.dtype).scatter_reduce(0, row, clear, reduce="amin")
+        q, row, _, _, clear = self._pairs(state, ctx)
+        return torch.full((len(q),), float("inf"), dtype=clear.dtype, device=clear.device).scatter_reduce(
+            0, row, clear, reduce="amin")
 
     def penetration(self, state, ctx) -> torch.Tensor:
         """(B,) each state's path's deepest sphere penetration of a primitive over the configurations the
         collision term reads, beyond the goal's own where ``goal_allowance`` (the sphere model's verdict: 0 where it
         predicts the path free; no gradient)."""
+        q, row, sphere, prim, clear = self._pairs(state, ctx)
+        allow = torch.zeros_like(clear)
+        if self.goal_allowance:
+            with torch.no_grad():
+                allow = goal_clearance(q, self.arm, self.prims(ctx), row, sphere, prim).to(clear).clamp(max=0)
+        depth = (allow - clear).clamp(min=0)
+        return torch.zeros(len(q), dtype=depth.dtype, device=depth.device).scatter_reduce(0, row, depth, reduce="amax")
+
+    def _pairs(self, state, ctx):
+        """(q, row, sphere, primitive, clearance) of the pairs the collision term reads, without a graph."""
         q = ctx.path(state.to(ctx.dtype))
         with torch.no_grad():
-            prims = self.prims(ctx)
-            row, sphere, prim, clear, _ = path_pairs(q, self.arm, prims, self.margin, self.substeps, self.ends)
-            allow = torch.zeros_like(clear)
-            if self.goal_allowance:
-                allow = goal_clearance(q, self.arm, prims, row, sphere, prim).to(clear).clamp(max=0)
-            depth = (allow - clear).clamp(min=0)
-        return torch.zeros(len(q), dtype=depth.dtype).scatter_reduce(0, row, depth, reduce="amax")
+            row, sphere, prim, clear, _ = path_pairs(q, self.arm, self.prims(ctx), self.margin, self.substeps,
+                                                     self.ends)
+        return q, row, sphere, prim, clear
 
     def terms(self) -> dict:
         """{name: energy} of its parts, each weighted as in the sum, and the total (the alignment by term)."""
