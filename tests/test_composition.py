@@ -128,6 +128,32 @@ def test_a_verdict_picks_the_lowest_energy_among_the_starts_it_calls_feasible():
         MultiStartSettling(method.space, method.sampler, energy, method.cfg, starts=4, verdict="sphere_model")
 
 
+def test_rounds_draw_more_starts_only_where_the_verdict_calls_none_feasible():
+    method, energy = _multistart(4)
+    ctx = make_slalom_contexts(range(5), 3, T)
+    plain = method(ctx, torch.Generator().manual_seed(0))
+    calls = []
+
+    def verdict(states, contexts):       # context 0: no start feasible in round 1, all of them in round 2
+        calls.append(contexts.seeds.tolist())
+        return (contexts.seeds != 0) | (len(calls) > 1)
+
+    rounds = MultiStartSettling(method.space, method.sampler, energy, method.cfg, starts=4, rounds=3, verdict=verdict)
+    out = rounds(ctx, torch.Generator().manual_seed(0))
+    ran = out.info["ran"]
+    assert ran.shape == (5, 12) and ran[0, :8].all() and not ran[0, 8:].any() and not ran[1:, 4:].any()
+    assert calls[1] == [0] * 4 and len(calls) == 2                  # round 2: context 0 alone; then it stops
+    torch.testing.assert_close(out.info["energy"][:, :4], plain.info["energy"])  # round 1: the one-round draws
+    assert torch.isinf(out.info["energy"][~ran]).all() and out.info["all_diverged"][~ran].all()
+    assert int(out.info["picked"][0]) >= 4                            # the round-2 start its verdict called free
+    torch.testing.assert_close(out.info["energy"][0, 4:8].min(), out.info["energy"][0, out.info["picked"][0]])
+    assert torch.equal(out.paths[1:], plain.paths[1:])
+    # cost: the mean starts settled (8 + 4 x 4) / 5 per context x (one MDN draw); gradients x 40 steps
+    assert out.net_evals == pytest.approx(24 / 5) and out.grad_evals == pytest.approx(24 / 5 * 40)
+    with pytest.raises(ConfigError, match="rounds=2 needs a verdict"):
+        MultiStartSettling(method.space, method.sampler, energy, method.cfg, starts=4, rounds=2)
+
+
 def test_one_start_is_settling_from_one_sample():
     method, energy = _multistart(1)
     ctx = make_slalom_contexts(range(5), 3, T)

@@ -35,7 +35,8 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
         "models.prim_critic.mining.contexts=2", "models.mse_set.trainer.tensorboard=false",
         "models.mdn_set.trainer.steps=5", "models.mdn_set.trainer.tensorboard=false",
         "models.prim_critic.trainer.tensorboard=false", "train_workers=1", "draws=3",
-        "methods.settle_mse_critic.draws=2", "methods.settle_mse_analytic.draws=1"]
+        "methods.settle_mse_critic.draws=2", "methods.settle_mse_analytic.draws=1",
+        "methods.settle_mdn_critic_x4.rounds=2"]
     cfg = compose("eval", overrides)
     metrics = evaluate(cfg, tmp_path / "run")
     saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
@@ -52,6 +53,7 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     for rule in ("lowest_energy", "analytic_energy", "verdict_then_energy"):
         assert 0.0 <= pick[rule] <= pick["oracle"]
     assert 0.0 <= pick["predicted_free"] <= 1.0
+    assert 4 <= pick["starts_mean"] <= 8 and multi["anchors"]["n"] == pick["starts_mean"]   # 2 rounds of 4 at most
     al = saved["alignment"]                          # the learned Settling rows only, on 1 problem per family
     assert al["problems"] == 7 and set(al["methods"]) == {"settle_mse_critic", "settle_mdn_critic_x4"}
     for name, paths in (("settle_mse_critic", 7), ("settle_mdn_critic_x4", 28)):

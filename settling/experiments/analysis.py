@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from settling.errors import ConfigError
 from settling.methods.base import MethodOutput, nonfinite_rows
 from settling.stats import quantiles
 
@@ -80,6 +81,9 @@ def multistart_diagnostics(task, raw: dict, ctx) -> dict:
     where any start settled valid (the oracle's validity, the anchors' any-of-N success), and how many
     distinct valid classes the starts reached."""
     paths, div = raw["info"]["all_paths"], raw["info"]["all_diverged"]                # (B, N, W, 2), (B, N)
+    if "ran" in raw["info"] and not bool(raw["info"]["ran"].all()):
+        raise ConfigError("these diagnostics read every start of every context: a multi-start method with "
+                          "rounds > 1 settles more starts for some contexts only (set rounds: 1)")
     B, N = div.shape
     rep = ctx[torch.arange(B).repeat_interleave(N)]
     flat = paths.reshape(B * N, *paths.shape[2:])

@@ -14,7 +14,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 import torch
 
@@ -92,14 +92,18 @@ def per_family(task, per_ctx: dict, ctx) -> dict:
     return out
 
 
-def any_of_n(task, ctx, states: torch.Tensor) -> dict:
-    """The anchors' metrics over N states per problem (B, N, D): solved when any one passes the judge."""
+def any_of_n(task, ctx, states: torch.Tensor, ran: Optional[torch.Tensor] = None) -> dict:
+    """The anchors' metrics over N states per problem (B, N, D): solved when any one passes the judge. ``ran``
+    (B, N): which states exist (a multi-start method's rounds settle more starts for some problems only); ``n``
+    is then the mean number per problem."""
     B, N, D = states.shape
-    rep = ctx[torch.arange(B).repeat_interleave(N)]
-    judged = task.judge_paths(rep.path(states.reshape(B * N, D)), rep)
-    valid = judged["valid"].reshape(B, N)
-    return {"n": N, "valid": valid, "any_of_n": float(valid.any(1).double().mean()),
-            "free_fraction": float(valid.double().mean()),
+    ran = torch.ones(B, N, dtype=torch.bool) if ran is None else ran.cpu()
+    rep = ctx[torch.arange(B).repeat_interleave(N)[ran.reshape(-1)]]
+    judged = task.judge_paths(rep.path(states[ran]), rep)
+    valid = torch.zeros(B, N, dtype=torch.bool)
+    valid[ran] = judged["valid"].cpu()
+    return {"n": float(ran.sum(1).double().mean()), "valid": valid, "any_of_n": float(valid.any(1).double().mean()),
+            "free_fraction": float(valid[ran].double().mean()),
             "collision_intensity": float(judged["collision_intensity"].mean())}
 
 
@@ -109,16 +113,19 @@ def selection(task, ctx, info: dict, valid: torch.Tensor) -> dict:
     the starts a verdict predicts free (the row's own, else the sphere model's, ``SphereVerdict``), and the oracle
     (any valid); with how often the verdict predicts a start free and how often it is right."""
     B, N = valid.shape
-    rep = ctx[torch.arange(B).repeat_interleave(N)]
-    settled = info["settled"]["state"].reshape(B * N, -1).to(ctx.dtype)
+    ran = info["ran"].cpu().reshape(-1)                             # the starts settled (all, but with rounds)
+    rep = ctx[torch.arange(B).repeat_interleave(N)[ran]]
+    settled = info["settled"]["state"].reshape(B * N, -1)[ran].to(ctx.dtype)
     energy = task.analytic_energy()
+    analytic = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
     with torch.no_grad():
-        analytic = torch.nan_to_num(energy(settled, rep).reshape(B, N), nan=float("inf"))  # a diverged start: never
+        analytic[ran] = torch.nan_to_num(energy(settled, rep), nan=float("inf")).cpu()  # a diverged start: never
         free = info.get("verdict")                                   # the row's own verdict, where it has one
         if free is None:
-            free = SphereVerdict(energy)(settled, rep).reshape(B, N)
-        free = free & torch.isfinite(info["energy"])
-    own = info["energy"]
+            free = torch.zeros(B * N, dtype=torch.bool)
+            free[ran] = SphereVerdict(energy)(settled, rep).cpu()
+        free = free.reshape(B, N).cpu() & torch.isfinite(info["energy"].cpu())
+    analytic, own, ran = analytic.reshape(B, N), info["energy"].cpu(), ran.reshape(B, N)
     rows = torch.arange(B)
 
     def rate(pick):
@@ -127,9 +134,10 @@ def selection(task, ctx, info: dict, valid: torch.Tensor) -> dict:
     return {"picked": rate(info["picked"]), "lowest_energy": rate(own.argmin(1)),
             "analytic_energy": rate(analytic.argmin(1)),
             "verdict_then_energy": rate(pick_start(own, free)),
-            "oracle": float(valid.any(1).double().mean()), "predicted_free": float(free.double().mean()),
+            "oracle": float(valid.any(1).double().mean()), "predicted_free": float(free[ran].double().mean()),
             "valid_if_predicted_free": float(valid[free].double().mean()) if free.any() else None,
-            "valid_if_predicted_not": float(valid[~free].double().mean()) if (~free).any() else None}
+            "valid_if_predicted_not": float(valid[~free & ran].double().mean()) if (~free & ran).any() else None,
+            "starts_mean": float(ran.sum(1).double().mean())}
 
 
 def draws_of(method, ctx, name: str, first: torch.Tensor, n: int) -> torch.Tensor:
@@ -269,7 +277,7 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
         row["trials"] = trials(cfg.methods[name])
         states = detail["output"].info["state"]
         if "all_paths" in detail["info"]:                         # multi-start: its starts are its N
-            a = any_of_n(task, ctx, detail["info"]["all_paths"])
+            a = any_of_n(task, ctx, detail["info"]["all_paths"], detail["info"]["ran"])
             row["selection"] = selection(task, ctx, detail["info"], a["valid"])
         elif method.stochastic and (n_draws := draws(cfg.methods[name], cfg.draws)) > 1:
             a = any_of_n(task, ctx, draws_of(method, ctx, name, states, n_draws))

@@ -86,10 +86,13 @@ def check_method(spec, components, operator, key: str) -> None:
         if "starts" in spec:
             raise ConfigError(f"{key}.draws cannot be set on a multi-start method: its N for the any-of-N is its "
                               f"starts ({spec['starts']})")
-    for name in ("starts", "sample_steps", "steps", "samples", "langevin_steps", "dfo_iters"):
+    for name in ("starts", "rounds", "sample_steps", "steps", "samples", "langevin_steps", "dfo_iters"):
         v = kwargs.get(name)
         if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
             raise ConfigError(f"{key}.{name} must be an integer >= 1, got {v!r}")
+    if kwargs.get("rounds", 1) > 1 and spec.get("verdict") is None:
+        raise ConfigError(f"{key}.rounds = {kwargs['rounds']} needs a verdict: more starts are drawn where the "
+                          "verdict calls none feasible")
 
 
 def build_method(spec, components: Mapping[str, object], space, operator, key: str):

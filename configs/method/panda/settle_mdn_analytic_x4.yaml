@@ -7,3 +7,4 @@ constraint: analytic
 verdict: sphere_model  # which settled starts may be picked: the sphere model's verdict (validation, docs/panda.md)
 trials: 1
 starts: 4
+rounds: 1              # up to this many rounds of `starts`, more only where the verdict calls none free

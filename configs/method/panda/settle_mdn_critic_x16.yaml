@@ -9,3 +9,4 @@ constraint: prim_critic
 verdict: sphere_model  # which settled starts may be picked: the sphere model's verdict (validation, docs/panda.md)
 trials: 11             # critic configs tried on the validation split (docs/panda.md)
 starts: 16
+rounds: 1              # up to this many rounds of `starts`, more only where the verdict calls none free
