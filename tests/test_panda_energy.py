@@ -19,7 +19,7 @@ pytest.importorskip("pytorch_kinematics")
 from settling.operator import settle  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
 from settling.tasks.panda.energy import (PandaContext, PathEnergy, SphereVerdict, densify,  # noqa: E402
-                                        primitives_from_features)
+                                        primitives_from_features, time_steps)
 from settling.tasks.panda.kinematics import SphereArm  # noqa: E402
 
 FIX = Path(__file__).parent / "fixtures" / "panda"
@@ -56,6 +56,27 @@ def test_terms_against_closed_forms(setup):
     bent = ctx.state_of(torch.cat((ctx.start[:, None], bent, ctx.goal[:, None]), 1))
     assert torch.allclose(limits_only(bent, ctx), 100.0 * (W - 2) * torch.tensor([0.25, 0.25],
                           dtype=torch.float64))
+
+
+def test_spacing_puts_the_smoothness_minimum_on_its_time_grid(setup):
+    """sum |dq_i|^2 / dt_i with the ends fixed is least at dq_i = dt_i (goal - start), where it is |goal - start|^2
+    (the dt sum to 1); with even steps it is more."""
+    arm, ctx = setup
+    W = 12
+    energy = PathEnergy(arm, LOWER, UPPER, collision=0.0, limits=0.0, spacing=0.8)
+    dt = time_steps(W, 0.8)
+    assert torch.isclose(dt.sum(), torch.tensor(1.0, dtype=torch.float64)) and dt[0] < dt[W // 2] / 3
+    t = torch.cat((torch.zeros(1, dtype=torch.float64), dt.cumsum(0)))
+    q = ctx.start[:, None] + t[None, :, None] * (ctx.goal - ctx.start)[:, None]             # (2, W, 7) on the grid
+    s = ctx.state_of(q).requires_grad_(True)
+    e = energy(s, ctx)
+    torch.testing.assert_close(e.detach(), (ctx.goal - ctx.start).pow(2).sum(1), rtol=1e-12, atol=0)
+    (g,) = torch.autograd.grad(e.sum(), s)
+    assert g.abs().max() < 1e-10                                                            # a stationary point
+    even = torch.zeros_like(s)                                                              # the straight line
+    assert bool((energy(even, ctx) > e.detach() * 1.05).all())
+    with pytest.raises(ValueError, match="spacing"):
+        PathEnergy(arm, LOWER, UPPER, spacing=1.0)
 
 
 def test_goal_allowance_caps_each_pairs_margin_at_the_goals_own_clearance(setup):

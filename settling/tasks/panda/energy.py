@@ -180,13 +180,25 @@ def goal_clearance(q: torch.Tensor, arm: SphereArm, prims: dict, row, sphere, pr
                                  prims["half"][row, prim], prims["is_box"][row, prim]) - arm.radii[sphere]
 
 
+def time_steps(W: int, spacing: float) -> torch.Tensor:
+    """(W - 1,) the waypoints' time steps on [0, 1]: even for ``spacing`` 0, and blended towards the cosine grid
+    (1 - cos(pi i / (W - 1))) / 2, dense at both ends, with weight ``spacing``. The smoothness sum |dq|^2 / dt
+    is least where each step's length follows its dt, so the path's waypoints gather where it starts and ends."""
+    i = torch.arange(W, dtype=torch.float64) / (W - 1)
+    t = (1 - spacing) * i + spacing * (1 - torch.cos(torch.pi * i)) / 2
+    return torch.diff(t)
+
+
 class PathEnergy(Energy):
     """The analytic energy above of a state in a ``PandaContext``."""
 
     def __init__(self, arm: SphereArm, lower, upper, *, margin: float = 0.03, collision: float = 100.0,
                  smooth: float = 1.0, limits: float = 100.0, substeps: int = 1, ends: int = 0,
-                 goal_allowance: bool = False):
+                 goal_allowance: bool = False, spacing: float = 0.0):
         super().__init__()
+        if not 0.0 <= spacing < 1.0:
+            raise ValueError(f"spacing must be in [0, 1), got {spacing!r}")
+        self.spacing = float(spacing)
         self.goal_allowance = bool(goal_allowance)
         self.arm = arm
         self.register_buffer("lower", torch.as_tensor(lower, dtype=arm.dtype))
@@ -219,7 +231,10 @@ class PathEnergy(Energy):
     def smooth_and_limits(self, q: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """(B,), (B,): the unweighted smoothness and joint-limit terms of paths q (B, W, 7)."""
         W = q.shape[1]
-        smooth = (W - 1) * torch.diff(q, dim=1).pow(2).sum((1, 2))
+        if self.spacing == 0:
+            smooth = (W - 1) * torch.diff(q, dim=1).pow(2).sum((1, 2))
+        else:
+            smooth = (torch.diff(q, dim=1).pow(2).sum(2) / time_steps(W, self.spacing).to(q)).sum(1)
         over = ((q - self.upper).clamp(min=0) + (self.lower - q).clamp(min=0)).pow(2).sum((1, 2))
         return smooth, over
 

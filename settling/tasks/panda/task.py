@@ -45,6 +45,7 @@ class EnergyConfig:
     substeps: int = 4                # configurations per segment the collision term reads (1: the waypoints alone)
     ends: int = 16                   # configurations in the first and last segment (0: substeps, as the others)
     goal_allowance: bool = True      # cap each pair's margin at the goal's own clearance of it (the judge's goal rule)
+    spacing: float = 0.0             # in [0, 1): the smoothness term's time grid, even (0) to the ends' cosine grid
 
     def __post_init__(self):
         for key in ("margin", "collision", "smooth", "limits"):
@@ -210,7 +211,7 @@ class PandaTask(Task):
         e = self.t.energy
         return PathEnergy(self.arm, self.judge.lower, self.judge.upper, margin=e.margin, collision=e.collision,
                           smooth=e.smooth, limits=e.limits, substeps=e.substeps, ends=e.ends,
-                          goal_allowance=e.goal_allowance)
+                          goal_allowance=e.goal_allowance, spacing=e.spacing)
 
     def fixed_components(self) -> dict:
         return {**super().fixed_components(), "straight": StraightLine(self.space.dim),
