@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from settling.errors import ConfigError, Unsupported
-from settling.methods.settling import MultiStartSettling, Settling
+from settling.methods.multistart import MultiStartSettling
+from settling.methods.settling import Settling
 from settling.models.base import FlatEncoder, SetEncoder
 from settling.models.critic import CompositionalCritic
 from settling.models.ddpm import DDPM
@@ -152,6 +153,26 @@ def test_rounds_draw_more_starts_only_where_the_verdict_calls_none_feasible():
     assert out.net_evals == pytest.approx(24 / 5) and out.grad_evals == pytest.approx(24 / 5 * 40)
     with pytest.raises(ConfigError, match="rounds=2 needs a verdict"):
         MultiStartSettling(method.space, method.sampler, energy, method.cfg, starts=4, rounds=2)
+
+
+def test_an_mdn_sample_at_temperature_zero_is_its_components_mean_and_at_one_its_sample():
+    torch.manual_seed(0)
+    mdn = MDN(**KW, components=4, hidden=32, depth=2, encoder="set", encoder_width=16).eval()
+    ctx = make_slalom_contexts(range(6), 3, T)
+    plain, _ = mdn.sample(ctx, torch.Generator().manual_seed(1))
+    one, _ = mdn.sample(ctx, torch.Generator().manual_seed(1), temperature=1.0)
+    zero, _ = mdn.sample(ctx, torch.Generator().manual_seed(1), temperature=0.0)
+    assert torch.equal(plain, one)
+    with torch.no_grad():
+        log_pi, mu, _ = mdn.params(mdn.feats(ctx))
+    j = torch.multinomial(log_pi.exp(), 1, generator=torch.Generator().manual_seed(1)).squeeze(1)  # the same draw
+    torch.testing.assert_close(zero, mdn.full_state(mu[torch.arange(6), j]))
+    method, energy = _multistart(2)
+    cool = MultiStartSettling(method.space, mdn, energy, method.cfg, starts=2, sample_temperature=0.0)
+    assert cool.variant(steps=3).sample_temperature == 0.0
+    ddpm = DDPM(**KW, diffusion_steps=5, hidden=16, depth=1, encoder="set", encoder_width=8)
+    with pytest.raises(ConfigError, match="sample_temperature"):
+        MultiStartSettling(method.space, ddpm, energy, method.cfg, starts=2, sample_temperature=0.5)
 
 
 def test_one_start_is_settling_from_one_sample():

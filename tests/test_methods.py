@@ -171,7 +171,7 @@ def test_a_methods_own_draws_are_checked_and_override_the_experiments():
     for bad in (0, 1.5, True, "2"):
         with pytest.raises(ConfigError, match=r"methods\.s\.draws must be an integer >= 1"):
             check_method({**spec, "draws": bad}, comps, op, "methods.s")
-    multi = {**spec, "_target_": "settling.methods.settling.MultiStartSettling", "starts": 4}
+    multi = {**spec, "_target_": "settling.methods.multistart.MultiStartSettling", "starts": 4}
     check_method(multi, comps, op, "methods.m")
     with pytest.raises(ConfigError, match=r"methods\.m\.draws cannot be set on a multi-start method"):
         check_method({**multi, "draws": 2}, comps, op, "methods.m")

@@ -1,6 +1,6 @@
 # The ceiling when the constraint is known: the same 8 MDN-set starts settled on the analytic
 # energy, the lowest analytic energy kept.
-_target_: settling.methods.settling.MultiStartSettling
+_target_: settling.methods.multistart.MultiStartSettling
 label: analytic Settling (8 MDN-set starts + analytic energy)
 proposal: mdn_set
 constraint: analytic

@@ -1,7 +1,7 @@
 # Multi-start learned Settling settled to convergence: 16 draws of the set-encoder MDN, each relaxed on the
 # compositional critic until its gradient norm is below stop_tol (checked every 25 steps, at most 2000
 # steps), the lowest critic energy kept (no validity oracle).
-_target_: settling.methods.settling.MultiStartSettling
+_target_: settling.methods.multistart.MultiStartSettling
 label: learned Settling (16 MDN-set starts, settled to convergence + comp. critic)
 proposal: mdn_set
 constraint: comp_critic

@@ -3,7 +3,7 @@
 # first 200 evaluation contexts), where 12 steps from 8 starts were as valid as 100: a short
 # relaxation fixes a sample's collisions before the path drifts to the critic's own, less precise,
 # minima. K = 8 and 10 played no part in the choice.
-_target_: settling.methods.settling.MultiStartSettling
+_target_: settling.methods.multistart.MultiStartSettling
 label: learned Settling (16 MDN-set starts x 12 steps + comp. critic)
 proposal: mdn_set
 constraint: comp_critic

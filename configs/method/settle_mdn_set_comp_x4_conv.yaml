@@ -1,6 +1,6 @@
 # Multi-start learned Settling to convergence with 4 MDN-set starts (a critic's mining method: its negatives
 # come from where long runs on the current critic end).
-_target_: settling.methods.settling.MultiStartSettling
+_target_: settling.methods.multistart.MultiStartSettling
 label: learned Settling (4 MDN-set starts, to convergence + comp. critic)
 proposal: mdn_set
 constraint: comp_critic

@@ -27,7 +27,8 @@ from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
 from settling.methods.build import draws, label, trials
-from settling.methods.settling import MultiStartSettling, Settling, is_learned, pick_start
+from settling.methods.multistart import MultiStartSettling, pick_start
+from settling.methods.settling import Settling, is_learned
 from settling.operator import OperatorConfig
 from settling.reporting import panda as panda_report
 from settling.reporting.reporter import FiguresConfig, Reporter

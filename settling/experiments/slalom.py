@@ -32,7 +32,8 @@ from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep
 from settling.methods.build import components_needed, draws, label, trials
-from settling.methods.settling import MultiStartSettling, Settling, is_learned
+from settling.methods.multistart import MultiStartSettling
+from settling.methods.settling import Settling, is_learned
 from settling.operator import OperatorConfig
 from settling.reporting import slalom as slalom_report
 from settling.reporting.reporter import FiguresConfig, Reporter

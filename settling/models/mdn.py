@@ -49,11 +49,12 @@ class MDN(FreeStateModel):
         return self.full_state(mu[torch.arange(mu.shape[0]), log_pi.argmax(1)]), 1
 
     @torch.no_grad()
-    def sample(self, context, generator: torch.Generator):
+    def sample(self, context, generator: torch.Generator, temperature: float = 1.0):
+        """A component by its weight, then its Gaussian with the scale times ``temperature`` (0: its mean)."""
         log_pi, mu, sigma = self.params(self.feats(context))
         j = torch.multinomial(log_pi.exp(), 1, generator=generator).squeeze(1)
         b = torch.arange(mu.shape[0])
-        z = mu[b, j] + sigma[b, j] * torch.randn(mu[b, j].shape, generator=generator)
+        z = mu[b, j] + temperature * sigma[b, j] * torch.randn(mu[b, j].shape, generator=generator)
         return self.full_state(z), 1
 
     def forward(self, context):   # the proposal interface of Settling: the best component

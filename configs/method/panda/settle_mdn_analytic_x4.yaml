@@ -1,6 +1,6 @@
 # The ceiling when the constraint is known: the same 4 MDN starts settled on the analytic energy, picked as the
 # critic's are (the lowest energy among the starts its own sphere model predicts free).
-_target_: settling.methods.settling.MultiStartSettling
+_target_: settling.methods.multistart.MultiStartSettling
 label: analytic Settling (4 MDN starts + analytic energy)
 proposal: mdn_set
 constraint: analytic

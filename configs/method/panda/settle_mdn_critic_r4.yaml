@@ -2,7 +2,7 @@
 # Learned Settling, multi-start in rounds: 4 MDN draws settled on the compositional critic, and 4 more, up to 16,
 # for the problems where the sphere model predicts none of the starts so far free; of every start settled, the
 # lowest critic energy among those it predicts free is kept, the lowest of all where it predicts none free.
-_target_: settling.methods.settling.MultiStartSettling
+_target_: settling.methods.multistart.MultiStartSettling
 label: learned Settling (4 MDN starts x up to 4 rounds + critic)
 proposal: mdn_set
 constraint: prim_critic

@@ -2,7 +2,7 @@
 # Learned Settling, multi-start: 16 MDN draws settled on the compositional critic; of the starts the sphere model
 # predicts free (the geometry the critic reads), the lowest critic energy is kept, the lowest of all where it
 # predicts none free (no checker: the judge's meshes are not used).
-_target_: settling.methods.settling.MultiStartSettling
+_target_: settling.methods.multistart.MultiStartSettling
 label: learned Settling (16 MDN starts + critic)
 proposal: mdn_set
 constraint: prim_critic

@@ -1,0 +1,179 @@
+"""Multi-start Settling: several draws of a mode-preserving sampler per context, each settled, one kept.
+
+``pick_start`` is the one selection rule (the lowest final energy, among the starts a verdict calls feasible
+where there is one); ``MultiStartSettling`` draws, settles (in rounds where a verdict says more starts are
+needed) and picks.
+"""
+from __future__ import annotations
+
+import inspect
+from dataclasses import replace
+from typing import Callable, Optional
+
+import torch
+
+from settling.errors import ConfigError
+from settling.methods.base import Method, MethodOutput
+from settling.methods.settling import Settling, is_learned
+from settling.operator import SettleStats
+from settling.states import StateSpace
+
+
+def pick_start(energy: torch.Tensor, free: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """(B,) the start kept per context from final energies (B, N) (inf: diverged): the lowest energy, first on
+    ties; with ``free`` (B, N), a verdict's feasible starts, the lowest among those (a diverged start is never
+    feasible), and the lowest of all where none is."""
+    pick = energy.argmin(1)
+    if free is None:
+        return pick
+    free = free & torch.isfinite(energy)
+    among = torch.where(free, energy, torch.full_like(energy, float("inf"))).argmin(1)
+    return torch.where(free.any(1), among, pick)
+
+
+class MultiStartSettling(Method):
+    """Settling from ``starts`` samples of a mode-preserving model per context, the lowest energy kept.
+
+    The sampler (an MDN or a DDPM: ``proposal.sample(context, generator[, steps])``) draws ``starts``
+    initial states per context; all of them are settled in one batch on the same energy (the
+    constraint, plus the anchor when ``lam_anchor > 0``), and the one whose final energy is lowest
+    is returned. No validity oracle is used. With ``operator.steps = 0`` nothing moves: this is
+    best-of-N selection of the sampler's draws by the energy (the baselines' best-of-N).
+
+    ``verdict`` (optional): a model's prediction of which settled states are feasible,
+    ``verdict(states, contexts) -> (M,) bool``, such as the geometry an energy is built on. Then the
+    lowest energy among the starts it predicts feasible is returned (the lowest of all where it
+    predicts none), as trajectory optimisers choose among restarts by their own collision model.
+
+    ``rounds`` (with a verdict): the contexts where the verdict calls none of a round's starts feasible
+    draw and settle ``starts`` more, up to ``rounds`` rounds, so compute goes where the first starts failed.
+    The pick is over every start settled. A recorded run (``record=True``, the diagnostics) settles one round.
+
+    Network evaluations per context: the mean number of starts settled x (the sampler's + steps on a
+    learned energy + 1 for the final energy that selects). ``info['all_paths']`` (B, starts x rounds, N, 2),
+    ``info['all_diverged']`` and ``info['ran']`` (which starts were settled; the others are NaN and count as
+    diverged) hold every start, for coverage and oracle diagnostics.
+    """
+
+    stochastic = True
+
+    def __init__(self, space: StateSpace, proposal, constraint, cfg, *, starts: int = 8, rounds: int = 1,
+                 sample_steps: Optional[int] = None, verdict: Optional[Callable] = None,
+                 sample_temperature: Optional[float] = None, step_hook: Optional[Callable] = None,
+                 record: bool = False):
+        for key, value in (("starts", starts), ("rounds", rounds)):
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
+        if not hasattr(proposal, "sample"):
+            raise ConfigError(f"a multi-start proposal must be a sampler (an MDN or a DDPM), got {type(proposal).__name__}")
+        if constraint is None:
+            raise ConfigError("multi-start Settling selects by the energy: it needs a constraint")
+        if verdict is not None and not callable(verdict):
+            raise ConfigError(f"verdict must name a callable component (states, contexts) -> bool, got "
+                              f"{type(verdict).__name__}")
+        if rounds > 1 and verdict is None:
+            raise ConfigError(f"rounds={rounds} needs a verdict: a context draws more starts where the verdict "
+                              "calls none of its starts feasible")
+        if sample_temperature is not None and (
+                "temperature" not in inspect.signature(proposal.sample).parameters or sample_temperature < 0):
+            raise ConfigError(f"sample_temperature must be >= 0 for a sampler whose sample() takes a temperature (an "
+                              f"MDN), got {sample_temperature!r} for {type(proposal).__name__}")
+        self.verdict, self.rounds, self.sample_temperature = verdict, int(rounds), sample_temperature
+        self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
+        self.settling = Settling(space, proposal, constraint, cfg, step_hook=step_hook, record=record)
+        self.cfg = self.settling.cfg
+
+    @property
+    def constraint(self):
+        return self.settling.constraint
+
+    def variant(self, *, starts: Optional[int] = None, sample_steps: Optional[int] = None,
+                step_hook: Optional[Callable] = None, record: bool = False, **operator):
+        return MultiStartSettling(self.space, self.sampler, self.settling.constraint, replace(self.cfg, **operator),
+                                  starts=self.starts if starts is None else starts, rounds=self.rounds,
+                                  sample_steps=self.sample_steps if sample_steps is None else sample_steps,
+                                  verdict=self.verdict, sample_temperature=self.sample_temperature,
+                                  step_hook=step_hook, record=record)
+
+    def compute_curve(self, sweep) -> list:
+        """Over its starts at its steps, its steps at its starts, and the small (starts, steps) pairs; best-of-N
+        selection (no steps) over its starts only. Sorted by network evaluations by the caller."""
+        more = {"rounds": self.rounds} if self.rounds > 1 else {}
+        if self.cfg.steps == 0:
+            return [({"starts": n, **more}, self.variant(starts=n)) for n in sweep.starts]
+        steps = self.cfg.steps
+        points = [({"starts": n, "steps": steps, **more}, self.variant(starts=n)) for n in sweep.starts]
+        for f in sweep.settle_fractions:
+            n_steps = max(1, int(round(steps * f)))
+            if n_steps != steps:
+                points.append(({"starts": self.starts, "steps": n_steps, **more}, self.variant(steps=n_steps)))
+        points += [({"starts": n, "steps": s, **more}, self.variant(starts=n, steps=s)) for n, s in sweep.small]
+        return points
+
+    def settle_round(self, context, generator) -> dict:
+        """``starts`` draws per context, settled in one batch: per context (b, starts) final energies (inf where
+        diverged), the verdict (or None), and the settled states, paths and initial states."""
+        b, N = len(context), self.starts
+        rep = context[torch.arange(b, device=context.device).repeat_interleave(N)]
+        kw = {} if self.sample_steps is None else {"steps": int(self.sample_steps)}
+        if self.sample_temperature is not None:
+            kw["temperature"] = float(self.sample_temperature)
+        with torch.no_grad():
+            s0, sampler_evals = self.sampler.sample(rep, generator, **kw)
+        out = self.settling.relax(s0.to(context.dtype), rep, generator, proposal_evals=float(sampler_evals))
+        final = out.info["stats"].energy[:, -1].clone()
+        final[out.diverged | ~torch.isfinite(final)] = float("inf")
+        free = None
+        if self.verdict is not None:
+            with torch.no_grad():
+                free = torch.as_tensor(self.verdict(out.info["state"], rep), device=final.device).reshape(b, N)
+        return {"out": out, "energy": final.reshape(b, N), "free": free, "rep": rep,
+                "state": out.info["state"].reshape(b, N, -1), "start": s0.to(context.dtype).reshape(b, N, -1),
+                "paths": out.paths.reshape(b, N, *out.paths.shape[1:]), "diverged": out.diverged.reshape(b, N)}
+
+    def __call__(self, context, generator: Optional[torch.Generator] = None) -> MethodOutput:
+        B, N = len(context), self.starts
+        rounds = 1 if self.settling.record else self.rounds
+        first = self.settle_round(context, generator)
+        if rounds == 1:
+            parts, ran = [first], torch.ones(B, N, dtype=torch.bool, device=first["energy"].device)
+            keys = ("energy", "free", "state", "start", "paths", "diverged")
+            whole = {k: first[k] for k in keys}
+        else:
+            parts, whole, ran = self.more_rounds(context, generator, first, rounds)
+        pick = pick_start(whole["energy"], whole["free"])
+        rows = torch.arange(B, device=pick.device)
+        settled = first["out"].info if rounds == 1 else {"state": whole["state"].flatten(0, 1)}
+        stats = SettleStats.cat([p["out"].info["stats"] for p in parts])
+        info = {"state": whole["state"][rows, pick], "start": whole["start"][rows, pick], "energy": whole["energy"],
+                "picked": pick, "verdict": whole["free"], "all_paths": whole["paths"],
+                "all_diverged": whole["diverged"], "ran": ran, "context": context, "settled": settled, "stats": stats}
+        learned = 1.0 if is_learned(self.settling.constraint) else 0.0
+        settled_starts = [len(p["rep"]) for p in parts]
+        net = sum(m * (p["out"].net_evals + learned) for m, p in zip(settled_starts, parts)) / B
+        grad = sum(m * p["out"].grad_evals for m, p in zip(settled_starts, parts)) / B
+        return MethodOutput(whole["paths"][rows, pick], whole["diverged"][rows, pick], net_evals=net,
+                            grad_evals=grad, info=info)
+
+    def more_rounds(self, context, generator, first: dict, rounds: int):
+        """Rounds 2.. for the contexts whose verdict calls none of their starts feasible so far: the per-round
+        parts, the (B, starts x rounds) tensors (NaN states, inf energy and diverged where not settled), ``ran``."""
+        B, N = len(context), self.starts
+        full = {"energy": (float("inf"),), "free": (False,), "diverged": (True,), "state": (float("nan"),),
+                "start": (float("nan"),), "paths": (float("nan"),)}
+        whole = {k: torch.full((B, N * rounds, *first[k].shape[2:]), v, dtype=first[k].dtype,
+                               device=first[k].device) for k, (v,) in full.items()}
+        ran = torch.zeros(B, N * rounds, dtype=torch.bool, device=first["energy"].device)
+        todo, part, parts = torch.arange(B, device=ran.device), first, [first]
+        for r in range(rounds):
+            if r > 0:
+                part = self.settle_round(context[todo], generator)
+                parts.append(part)
+            cols = slice(r * N, (r + 1) * N)
+            for k in full:
+                whole[k][todo, cols] = part[k]
+            ran[todo, cols] = True
+            todo = todo[~(part["free"] & torch.isfinite(part["energy"])).any(1)]
+            if len(todo) == 0:
+                break
+        return parts, whole, ran
