@@ -27,7 +27,6 @@ defaults:
   - /method/panda@methods.settle_mdn_critic_x4: settle_mdn_critic_x4
   - /method/panda@methods.settle_mdn_analytic_x4: settle_mdn_analytic_x4
   - /method/panda@methods.settle_mdn_critic_x16: settle_mdn_critic_x16
-  - /method/panda@methods.settle_mdn_critic_r4: settle_mdn_critic_r4
   - _self_
 
 name: panda
