@@ -48,6 +48,7 @@ class MultiStartSettling(Method):
     ``rounds`` (with a verdict): the contexts where the verdict calls none of a round's starts feasible
     draw and settle ``starts`` more, up to ``rounds`` rounds, so compute goes where the first starts failed.
     The pick is over every start settled. A recorded run (``record=True``, the diagnostics) settles one round.
+    ``sample_temperature`` (an MDN's): its draws at that multiple of its scale (0: the drawn component's mean).
 
     Network evaluations per context: the mean number of starts settled x (the sampler's + steps on a
     learned energy + 1 for the final energy that selects). ``info['all_paths']`` (B, starts x rounds, N, 2),
@@ -65,7 +66,8 @@ class MultiStartSettling(Method):
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
         if not hasattr(proposal, "sample"):
-            raise ConfigError(f"a multi-start proposal must be a sampler (an MDN or a DDPM), got {type(proposal).__name__}")
+            raise ConfigError("a multi-start proposal must be a sampler (an MDN or a DDPM), got "
+                              f"{type(proposal).__name__}")
         if constraint is None:
             raise ConfigError("multi-start Settling selects by the energy: it needs a constraint")
         if verdict is not None and not callable(verdict):
@@ -159,10 +161,10 @@ class MultiStartSettling(Method):
         """Rounds 2.. for the contexts whose verdict calls none of their starts feasible so far: the per-round
         parts, the (B, starts x rounds) tensors (NaN states, inf energy and diverged where not settled), ``ran``."""
         B, N = len(context), self.starts
-        full = {"energy": (float("inf"),), "free": (False,), "diverged": (True,), "state": (float("nan"),),
-                "start": (float("nan"),), "paths": (float("nan"),)}
+        fill = {"energy": float("inf"), "free": False, "diverged": True, "state": float("nan"),
+                "start": float("nan"), "paths": float("nan")}
         whole = {k: torch.full((B, N * rounds, *first[k].shape[2:]), v, dtype=first[k].dtype,
-                               device=first[k].device) for k, (v,) in full.items()}
+                               device=first[k].device) for k, v in fill.items()}
         ran = torch.zeros(B, N * rounds, dtype=torch.bool, device=first["energy"].device)
         todo, part, parts = torch.arange(B, device=ran.device), first, [first]
         for r in range(rounds):
@@ -170,7 +172,7 @@ class MultiStartSettling(Method):
                 part = self.settle_round(context[todo], generator)
                 parts.append(part)
             cols = slice(r * N, (r + 1) * N)
-            for k in full:
+            for k in fill:
                 whole[k][todo, cols] = part[k]
             ran[todo, cols] = True
             todo = todo[~(part["free"] & torch.isfinite(part["energy"])).any(1)]
