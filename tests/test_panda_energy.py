@@ -16,11 +16,13 @@ import pytest
 import torch
 
 pytest.importorskip("pytorch_kinematics")
+from settling.errors import ConfigError  # noqa: E402
 from settling.operator import settle  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
 from settling.tasks.panda.energy import (PandaContext, PathEnergy, SphereVerdict, densify,  # noqa: E402
                                         primitives_from_features, time_steps)
 from settling.tasks.panda.kinematics import SphereArm  # noqa: E402
+from settling.tasks.panda.task import EnergyConfig  # noqa: E402
 
 FIX = Path(__file__).parent / "fixtures" / "panda"
 LOWER = [-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671]     # the URDF's limits
@@ -77,6 +79,8 @@ def test_spacing_puts_the_smoothness_minimum_on_its_time_grid(setup):
     assert bool((energy(even, ctx) > e.detach() * 1.05).all())
     with pytest.raises(ValueError, match="spacing"):
         PathEnergy(arm, LOWER, UPPER, spacing=1.0)
+    with pytest.raises(ConfigError, match="spacing must be in"):                  # the config names the field
+        EnergyConfig(spacing=1.0)
 
 
 def test_goal_allowance_caps_each_pairs_margin_at_the_goals_own_clearance(setup):

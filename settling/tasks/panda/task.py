@@ -52,6 +52,7 @@ class EnergyConfig:
             require(getattr(self, key) >= 0, key, ">= 0", getattr(self, key))
         require(self.substeps >= 1, "substeps", ">= 1", self.substeps)
         require(self.ends >= 0, "ends", ">= 0 (0: substeps)", self.ends)
+        require(0 <= self.spacing < 1, "spacing", "in [0, 1) (0: the even time grid)", self.spacing)
 
 
 @dataclass
