@@ -54,6 +54,20 @@ def test_forward_kinematics_matches_pybullet(arm):
     assert arm.centres(torch.tensor(qs)).shape == (20, len(arm.radii), 3) and len(arm.radii) == 59
 
 
+
+def test_sphere_centres_are_each_links_pose_applied_to_its_offsets_with_a_true_gradient(arm):
+    """``centres`` against each sphere's link pose from the chain's dict of poses, sphere by sphere, and its
+    gradient against finite differences (the FK's analytical backward)."""
+    rng = np.random.default_rng(2)
+    qs = torch.tensor(rng.uniform(-1.5, 1.5, (6, 7)))
+    poses = arm.chain.forward_kinematics(qs)
+    want = torch.stack([poses[link].transform_points(arm.offsets[s][None, None].expand(len(qs), 1, 3))[:, 0]
+                        for s, link in enumerate(arm.links)], 1)
+    assert torch.allclose(arm.centres(qs), want, atol=1e-12)
+    assert arm.centres(qs.reshape(2, 3, 7)).shape == (2, 3, 59, 3)
+    weights = torch.tensor(rng.normal(size=(2, 59, 3)))
+    assert torch.autograd.gradcheck(lambda q: (arm.centres(q) * weights).sum(), (qs[:2].clone().requires_grad_(),))
+
 def _mesh_gap(arm, link, qs):
     """The largest distance (m) of a vertex of PyBullet's collision mesh of ``link`` outside ``arm``'s spheres."""
     import pybullet as p

@@ -62,6 +62,7 @@ class SphereArm:
         self.radii = torch.tensor(radii, dtype=dtype)
         self.index = torch.tensor([self.link_names.index(n) for n in links])     # (S,) -> link
         self.dtype = dtype
+        self.frames = self.chain.get_frame_indices(*self.link_names)                    # (L,) the links' frames
         # Each link's bounding sphere, about the mean of its spheres' centres (a rigid motion keeps both): the
         # broad phase of ``energy.near_pairs``.
         L = len(self.link_names)
@@ -80,10 +81,13 @@ class SphereArm:
         if q.shape[-1] != ARM:
             raise ValueError(f"q must end in {ARM} joint angles, got shape {tuple(q.shape)}")
         lead = q.shape[:-1]
-        poses = self.chain.forward_kinematics(q.reshape(-1, ARM).to(self.dtype))
-        m = torch.stack([poses[n].get_matrix() for n in self.link_names], 1)      # (N, L, 4, 4)
-        m = m[:, self.index]                                                       # (N, S, 4, 4)
-        c = (m[..., :3, :3] @ self.offsets[..., None]).squeeze(-1) + m[..., :3, 3]
+        # Every frame's pose as one tensor, the links' picked by one index (the chain's dict of poses made one
+        # full-size zero tensor per link in the backward pass: twice the time), sliced to rotation and translation
+        # per link before the spheres' gather.
+        poses = self.chain.forward_kinematics_tensor(q.reshape(-1, ARM).to(self.dtype))  # (frames, N, 4, 4)
+        m = poses[self.frames].transpose(0, 1)                                           # (N, L, 4, 4)
+        rot, shift = m[..., :3, :3][:, self.index], m[..., :3, 3][:, self.index]        # (N, S, 3, 3), (N, S, 3)
+        c = (rot @ self.offsets[..., None]).squeeze(-1) + shift
         return c.reshape(*lead, len(self.radii), 3)
 
 
