@@ -4,8 +4,10 @@
   with the fingers placed at the judge's opening, both fingers where PyBullet puts them on its own Panda
   URDF, to 1e-6 m; the finger spheres then cover PyBullet's finger meshes to 3 mm (the URDF's own
   placement leaves 2.3 cm uncovered);
+- the sphere centres are each link's pose applied to its spheres' offsets, the same with and without a
+  gradient, and that gradient passes finite differences;
 - the signed distance to a rotated box and a rotated cylinder equals the distance to a dense sampling of
-  their surfaces (negative inside), to the sampling's spacing;
+  their surfaces (negative inside), to the sampling's spacing; on the real pairs alone it is the same;
 - the sphere model is not exactly conservative (the meshes stick out of a few spheres by up to about
   2 cm): on random configurations in the two fixture scenes, every configuration whose spheres clear
   every primitive by 2 cm is free for the judge.
@@ -22,7 +24,8 @@ pytest.importorskip("pybullet")
 from settling.errors import ConfigError  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
 from settling.tasks.panda.judge import FINGER_OPEN, Judge  # noqa: E402
-from settling.tasks.panda.kinematics import Scene, SphereArm  # noqa: E402
+from settling.tasks.panda.kinematics import (Scene, SphereArm, primitive_tensors, real_pair_distance,  # noqa: E402
+                                            signed_distance)
 
 FIX = Path(__file__).parent / "fixtures" / "panda"
 
@@ -56,14 +59,15 @@ def test_forward_kinematics_matches_pybullet(arm):
 
 
 def test_sphere_centres_are_each_links_pose_applied_to_its_offsets_with_a_true_gradient(arm):
-    """``centres`` against each sphere's link pose from the chain's dict of poses, sphere by sphere, and its
-    gradient against finite differences (the FK's analytical backward)."""
+    """``centres`` against each sphere's link pose from the chain's dict of poses, sphere by sphere, with and
+    without a gradient (two code paths, the same numbers), and its gradient against finite differences."""
     rng = np.random.default_rng(2)
     qs = torch.tensor(rng.uniform(-1.5, 1.5, (6, 7)))
     poses = arm.chain.forward_kinematics(qs)
     want = torch.stack([poses[link].transform_points(arm.offsets[s][None, None].expand(len(qs), 1, 3))[:, 0]
                         for s, link in enumerate(arm.links)], 1)
     assert torch.allclose(arm.centres(qs), want, atol=1e-12)
+    assert torch.equal(arm.centres(qs), arm.centres(qs.clone().requires_grad_()).detach())   # both paths, same bits
     assert arm.centres(qs.reshape(2, 3, 7)).shape == (2, 3, 59, 3)
     weights = torch.tensor(rng.normal(size=(2, 59, 3)))
     assert torch.autograd.gradcheck(lambda q: (arm.centres(q) * weights).sum(), (qs[:2].clone().requires_grad_(),))
@@ -155,6 +159,27 @@ def test_signed_distance_equals_the_distance_to_the_surface(kind, dims):
     assert inside.any() and (~inside).any()
     assert np.allclose(np.abs(d), brute, atol=4e-3) and np.all((d < 0) == inside)
 
+
+
+def test_the_real_pairs_distance_is_the_padded_one_on_real_pairs_and_inf_on_the_padding():
+    """Two scenes of 2 and 3 primitives of both kinds, padded to 4: ``real_pair_distance`` (each pair with its
+    own kind's formula) equals ``signed_distance`` (every padded pair, both formulas) on the real pairs."""
+    rng = np.random.default_rng(3)
+
+    def prim(kind):
+        quat = rng.normal(size=4)
+        dims = (0.3, 0.1, 0.2) if kind == "box" else (0.25, 0.06)
+        return P.Primitive("x", kind, dims, tuple(rng.uniform(-0.3, 0.3, 3)), tuple(quat / np.linalg.norm(quat)))
+
+    scenes = [[prim("box"), prim("cylinder")], [prim("cylinder"), prim("box"), prim("box")]]
+    t = [primitive_tensors(sc, 4) for sc in scenes]
+    t = {k: torch.stack([x[k] for x in t]) for k in t[0]}
+    pts = torch.tensor(rng.uniform(-0.5, 0.5, (2, 50, 3)))
+    want = signed_distance(pts, t["position"], t["rotation"], t["half"], t["is_box"])
+    got = real_pair_distance(pts, t["position"], t["rotation"], t["half"], t["is_box"], t["real"])
+    real = t["real"][:, None].expand_as(got)
+    assert torch.allclose(got[real], want[real], atol=1e-12) and torch.isinf(got[~real]).all()
+    assert int(real[0, 0].sum()) == 2 and int(real[1, 0].sum()) == 3
 
 def test_two_centimetres_of_sphere_clearance_is_free_for_the_judge(arm):
     rng = np.random.default_rng(0)

@@ -34,7 +34,8 @@ import torch
 
 from settling.context import BatchedContext
 from settling.energies.base import Energy, split_terms
-from settling.tasks.panda.kinematics import SphereArm, box_cylinder_distance, primitive_tensors, signed_distance
+from settling.tasks.panda.kinematics import (SphereArm, box_cylinder_distance, primitive_tensors, real_pair_distance,
+                                            signed_distance)
 from settling.tasks.panda.problems import ARM, FAMILIES
 
 TOKEN = 14     # a primitive's token: position 3, half sizes 3, the first two columns of its rotation 6, is_box, mask
@@ -122,8 +123,8 @@ def near_pairs(centres: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float
         c32 = centres.detach().float()
         links = torch.einsum("ls,bmsc->bmlc", arm.link_mean.float(), c32)                 # (B, M, L, 3)
         L = links.shape[2]
-        d = signed_distance(links.reshape(B, M * L, 3), screen["position"], screen["rotation"], screen["half"],
-                            screen["is_box"]).reshape(B, M, L, -1) - arm.link_radius.float()[:, None]
+        d = real_pair_distance(links.reshape(B, M * L, 3), screen["position"], screen["rotation"], screen["half"],
+                               screen["is_box"], prims["real"]).reshape(B, M, L, -1) - arm.link_radius.float()[:, None]
         b, m, link, p = ((d < pad) & prims["real"][:, None, None]).nonzero(as_tuple=True)
         k = arm.link_spheres[link]                                                       # (C, n) candidate spheres
         use = k >= 0

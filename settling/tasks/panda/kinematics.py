@@ -63,6 +63,9 @@ class SphereArm:
         self.index = torch.tensor([self.link_names.index(n) for n in links])     # (S,) -> link
         self.dtype = dtype
         self.frames = self.chain.get_frame_indices(*self.link_names)                    # (L,) the links' frames
+        if not torch.equal(torch.sort(self.index).values, self.index):
+            raise ConfigError(f"{urdf}: each link's collision spheres must be listed together, link by link")
+        self.link_offsets = [self.offsets[self.index == l] for l in range(len(self.link_names))]   # (n_l, 3)
         # Each link's bounding sphere, about the mean of its spheres' centres (a rigid motion keeps both): the
         # broad phase of ``energy.near_pairs``.
         L = len(self.link_names)
@@ -82,14 +85,23 @@ class SphereArm:
             raise ValueError(f"q must end in {ARM} joint angles, got shape {tuple(q.shape)}")
         lead = q.shape[:-1]
         # Every frame's pose as one tensor, the links' picked by one index (the chain's dict of poses made one
-        # full-size zero tensor per link in the backward pass: twice the time), sliced to rotation and translation
-        # per link before the spheres' gather.
-        poses = self.chain.forward_kinematics_tensor(q.reshape(-1, ARM).to(self.dtype))  # (frames, N, 4, 4)
-        m = poses[self.frames].transpose(0, 1)                                           # (N, L, 4, 4)
-        rot, shift = m[..., :3, :3][:, self.index], m[..., :3, 3][:, self.index]        # (N, S, 3, 3), (N, S, 3)
-        c = (rot @ self.offsets[..., None]).squeeze(-1) + shift
+        # full-size zero tensor per link in the backward pass: twice the time).
+        poses = self.chain.forward_kinematics_tensor(q.reshape(-1, ARM).to(self.dtype))[self.frames]  # (L, N, 4, 4)
+        if torch.is_grad_enabled() and q.requires_grad:
+            m = poses.transpose(0, 1)                                                    # (N, L, 4, 4)
+            rot, shift = m[..., :3, :3][:, self.index], m[..., :3, 3][:, self.index]    # (N, S, 3, 3), (N, S, 3)
+            c = (rot @ self.offsets[..., None]).squeeze(-1) + shift
+        else:   # no gradient: link by link, with no gather of the rotations (the same numbers, a third faster)
+            c = torch.cat([_apply(poses[l, :, None], o) for l, o in enumerate(self.link_offsets)], 1)
         return c.reshape(*lead, len(self.radii), 3)
 
+
+
+def _apply(pose: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """(N, n, 3): the points ``offsets`` (n, 3) of a link's frame in the world, at its poses (N, 1, 4, 4): R o + t,
+    summed in the order of a 3 x 3 matrix product's."""
+    rot, shift = pose[..., :3, :3], pose[..., :3, 3]
+    return rot[..., 0] * offsets[:, None, 0] + rot[..., 1] * offsets[:, None, 1] + rot[..., 2] * offsets[:, None, 2] + shift
 
 FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
 
@@ -148,12 +160,18 @@ def primitive_tensors(primitives: Sequence, pad_to: int, dtype=torch.float64) ->
 def _local_distance(local: torch.Tensor, half: torch.Tensor, is_box: torch.Tensor) -> torch.Tensor:
     """The signed distance of points given in a primitive's frame (..., 3) to it (a box of half sides ``half``, or
     a cylinder of radius half[0] and half height half[2] along z), (...)."""
-    box_q = local.abs() - half
-    box = box_q.clamp(min=0).norm(dim=-1) + box_q.amax(-1).clamp(max=0)
+    return torch.where(is_box, _box_distance(local, half), _cylinder_distance(local, half))
+
+
+def _box_distance(local: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
+    q = local.abs() - half
+    return q.clamp(min=0).norm(dim=-1) + q.amax(-1).clamp(max=0)
+
+
+def _cylinder_distance(local: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
     radial = torch.sqrt(local[..., 0] ** 2 + local[..., 1] ** 2 + 1e-18) - half[..., 0]
-    cyl_q = torch.stack((radial, local[..., 2].abs() - half[..., 2]), -1)
-    cyl = cyl_q.clamp(min=0).norm(dim=-1) + cyl_q.amax(-1).clamp(max=0)
-    return torch.where(is_box, box, cyl)
+    q = torch.stack((radial, local[..., 2].abs() - half[..., 2]), -1)
+    return q.clamp(min=0).norm(dim=-1) + q.amax(-1).clamp(max=0)
 
 
 def signed_distance(points: torch.Tensor, position, rotation, half, is_box) -> torch.Tensor:
@@ -166,6 +184,21 @@ def signed_distance(points: torch.Tensor, position, rotation, half, is_box) -> t
     d = _local_distance(local, half[:, None], is_box[:, None])
     return d.reshape(*points.shape[:-1], P)
 
+
+
+def real_pair_distance(points: torch.Tensor, position, rotation, half, is_box, real) -> torch.Tensor:
+    """(B, N, P): ``signed_distance`` of points (B, N, 3) to each real primitive, +inf at the padding (``real``
+    False), each pair computed with its own kind's distance alone: the scenes pad to 21 primitives and hold 7 to
+    21, of both kinds, so this is a third of the work of every padded pair with both kinds' formulas."""
+    B, N, _ = points.shape
+    out = points.new_full((B, N, position.shape[1]), float("inf"))
+    for box in (True, False):
+        b, p = (real & (is_box == box)).nonzero(as_tuple=True)                        # (Q,) pairs of this kind
+        if not len(b):
+            continue
+        local = torch.bmm(points[b] - position[b, p][:, None], rotation[b, p])          # (Q, N, 3) R^T (x - c)
+        out[b, :, p] = (_box_distance if box else _cylinder_distance)(local, half[b, p][:, None])
+    return out
 
 def box_cylinder_distance(points: torch.Tensor, position, rotation, half, is_box) -> torch.Tensor:
     """(A,): the signed distance of each point (A, 3) to its own primitive (position (A, 3), rotation (A, 3, 3),
