@@ -101,7 +101,8 @@ def _apply(pose: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """(N, n, 3): the points ``offsets`` (n, 3) of a link's frame in the world, at its poses (N, 1, 4, 4): R o + t,
     summed in the order of a 3 x 3 matrix product's."""
     rot, shift = pose[..., :3, :3], pose[..., :3, 3]
-    return rot[..., 0] * offsets[:, None, 0] + rot[..., 1] * offsets[:, None, 1] + rot[..., 2] * offsets[:, None, 2] + shift
+    return (rot[..., 0] * offsets[:, None, 0] + rot[..., 1] * offsets[:, None, 1] + rot[..., 2] * offsets[:, None, 2]
+            + shift)
 
 FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
 
