@@ -74,3 +74,10 @@ def test_the_panda_energy_trials_refuse_bad_counts_in_one_line():
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
     assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and "--per-family" in lines[0]
+
+
+def test_the_panda_energy_benchmark_refuses_bad_counts_in_one_line():
+    r = subprocess.run([sys.executable, str(ROOT / "eval" / "panda_energy_bench.py"), "--starts", "0"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and "--starts" in lines[0]
