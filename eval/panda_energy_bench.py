@@ -15,8 +15,7 @@ import time
 import numpy as np
 import torch
 
-from settling.cli import guard
-from settling.errors import ConfigError
+from settling.cli import fail, guard
 from settling.tasks.panda.energy import densify
 from settling.tasks.panda.task import PandaConfig, PandaTask, bent
 
@@ -41,9 +40,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     for key in ("problems", "starts", "repeats"):
         if getattr(args, key) < 1:
-            raise ConfigError(f"--{key} must be >= 1, got {getattr(args, key)}")
+            fail(f"--{key} must be >= 1, got {getattr(args, key)}")
     if args.problems > 175:
-        raise ConfigError(f"--problems must be at most 175 (every other of the 350 test problems), got {args.problems}")
+        fail(f"--problems must be at most 175 (every other of the 350 test problems), got {args.problems}")
     task = PandaTask(PandaConfig(cache_dir=args.cache_dir), progress=False)
     energy = task.analytic_energy()
     rows = (torch.arange(args.problems) * 2 + 1).repeat_interleave(args.starts)
