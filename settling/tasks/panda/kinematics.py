@@ -96,13 +96,13 @@ class SphereArm:
         return c.reshape(*lead, len(self.radii), 3)
 
 
-
 def _apply(pose: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
     """(N, n, 3): the points ``offsets`` (n, 3) of a link's frame in the world, at its poses (N, 1, 4, 4): R o + t,
     summed in the order of a 3 x 3 matrix product's."""
     rot, shift = pose[..., :3, :3], pose[..., :3, 3]
     return (rot[..., 0] * offsets[:, None, 0] + rot[..., 1] * offsets[:, None, 1] + rot[..., 2] * offsets[:, None, 2]
             + shift)
+
 
 FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
 
@@ -186,7 +186,6 @@ def signed_distance(points: torch.Tensor, position, rotation, half, is_box) -> t
     return d.reshape(*points.shape[:-1], P)
 
 
-
 def real_pair_distance(points: torch.Tensor, position, rotation, half, is_box, real) -> torch.Tensor:
     """(B, N, P): ``signed_distance`` of points (B, N, 3) to each real primitive, +inf at the padding (``real``
     False), each pair computed with its own kind's distance alone: the scenes pad to 21 primitives and hold 7 to
@@ -200,6 +199,7 @@ def real_pair_distance(points: torch.Tensor, position, rotation, half, is_box, r
         local = torch.bmm(points[b] - position[b, p][:, None], rotation[b, p])          # (Q, N, 3) R^T (x - c)
         out[b, :, p] = (_box_distance if box else _cylinder_distance)(local, half[b, p][:, None])
     return out
+
 
 def box_cylinder_distance(points: torch.Tensor, position, rotation, half, is_box) -> torch.Tensor:
     """(A,): the signed distance of each point (A, 3) to its own primitive (position (A, 3), rotation (A, 3, 3),
