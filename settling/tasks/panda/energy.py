@@ -125,7 +125,7 @@ def near_pairs(centres: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float
         L = links.shape[2]
         d = real_pair_distance(links.reshape(B, M * L, 3), screen["position"], screen["rotation"], screen["half"],
                                screen["is_box"], prims["real"]).reshape(B, M, L, -1) - arm.link_radius.float()[:, None]
-        b, m, link, p = ((d < pad) & prims["real"][:, None, None]).nonzero(as_tuple=True)
+        b, m, link, p = (d < pad).nonzero(as_tuple=True)                                # padding: +inf
         k = arm.link_spheres[link]                                                       # (C, n) candidate spheres
         use = k >= 0
         b, m, p = (t[:, None].expand_as(k)[use] for t in (b, m, p))
