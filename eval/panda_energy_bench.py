@@ -17,7 +17,8 @@ import torch
 
 from settling.cli import fail, guard
 from settling.tasks.panda.energy import densify
-from settling.tasks.panda.task import PandaConfig, PandaTask, bent
+from settling.tasks.panda.config import PandaConfig
+from settling.tasks.panda.task import PandaTask, bent
 
 
 def median_seconds(fn, repeats: int) -> float:

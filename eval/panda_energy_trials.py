@@ -21,7 +21,8 @@ from settling.harness import method_generator
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.tasks.panda.problems import FAMILIES
-from settling.tasks.panda.task import EnergyConfig, PandaConfig, PandaTask
+from settling.tasks.panda.config import EnergyConfig, PandaConfig
+from settling.tasks.panda.task import PandaTask
 
 OPERATOR = Path(__file__).resolve().parents[1] / "configs" / "operator" / "panda.yaml"
 

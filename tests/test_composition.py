@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from settling.errors import ConfigError, Unsupported
-from settling.methods.multistart import MultiStartSettling
+from settling.methods.multistart import MultiStartSettling, grades, pick_start
 from settling.methods.settling import Settling
 from settling.models.base import FlatEncoder, SetEncoder
 from settling.models.critic import CompositionalCritic
@@ -153,6 +153,31 @@ def test_rounds_draw_more_starts_only_where_the_verdict_calls_none_feasible():
     assert out.net_evals == pytest.approx(24 / 5) and out.grad_evals == pytest.approx(24 / 5 * 40)
     with pytest.raises(ConfigError, match="rounds=2 needs a verdict"):
         MultiStartSettling(method.space, method.sampler, energy, method.cfg, starts=4, rounds=2)
+
+
+def test_a_graded_verdict_picks_the_lowest_energy_of_the_best_grade_and_rounds_go_on_until_grade_zero():
+    inf = float("inf")
+    energy = torch.tensor([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0], [1.0, inf, 3.0], [3.0, 2.0, 1.0]])
+    grade = torch.tensor([[1.0, 0.0, 0.0], [1.0, inf, 1.0], [inf, 0.0, inf], [inf, inf, inf]])
+    # row 0: the grade-0 start of lowest energy; row 1: grade 1, the lower energy; row 2: the grade-0 start
+    # diverged, none feasible: the lowest of all; row 3: none feasible, the lowest of all
+    assert pick_start(energy, grade).tolist() == [1, 0, 0, 2]
+    assert torch.equal(pick_start(energy, torch.isfinite(grade)), pick_start(energy, grades(torch.isfinite(grade))))
+    with pytest.raises(ConfigError, match="bools or float grades"):
+        pick_start(energy, grade.long())
+    method, energy_fn = _multistart(4)
+    ctx = make_slalom_contexts(range(3), 3, T)
+    calls = []
+
+    def verdict(states, contexts):       # round 1: context 0 grade 1 only, the others 0; round 2: all grade 0
+        calls.append(contexts.seeds.tolist())
+        return torch.where((contexts.seeds == 0) & (len(calls) == 1), 1.0, 0.0)
+
+    rounds = MultiStartSettling(method.space, method.sampler, energy_fn, method.cfg, starts=4, rounds=3,
+                                verdict=verdict)
+    out = rounds(ctx, torch.Generator().manual_seed(0))
+    assert calls[1] == [0] * 4 and len(calls) == 2                  # a feasible start of grade 1 draws more
+    assert 4 <= int(out.info["picked"][0]) < 8                        # and the grade-0 start of round 2 is kept
 
 
 def test_an_mdn_sample_at_temperature_zero_is_its_components_mean_and_at_one_its_sample():

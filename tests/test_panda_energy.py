@@ -22,7 +22,7 @@ from settling.tasks.panda import problems as P  # noqa: E402
 from settling.tasks.panda.energy import (PandaContext, PathEnergy, SphereVerdict, densify,  # noqa: E402
                                         primitives_from_features, time_steps)
 from settling.tasks.panda.kinematics import SphereArm  # noqa: E402
-from settling.tasks.panda.task import EnergyConfig  # noqa: E402
+from settling.tasks.panda.config import EnergyConfig, PandaConfig, VerdictConfig  # noqa: E402
 
 FIX = Path(__file__).parent / "fixtures" / "panda"
 LOWER = [-2.9671, -1.8326, -2.9671, -3.1416, -2.9671, -0.0873, -2.9671]     # the URDF's limits
@@ -100,27 +100,40 @@ def test_goal_allowance_caps_each_pairs_margin_at_the_goals_own_clearance(setup)
     assert (at_goal[0] < 0.05).any() and allow(s, ctx)[0] < full(s, ctx)[0]     # cage 1's grasp: the cap acts
 
 
-def test_penetration_is_the_deepest_pair_beyond_the_goals_own_and_the_verdict_reads_it_and_the_limits(setup):
-    """Against every pair's closed form: the deepest min(0, clearance at the goal) - clearance over the path's
-    interior configurations (0 where every sphere is clear); the verdict is free exactly where that is 0 and
-    every waypoint is inside the joint limits."""
+def test_penetration_is_the_deepest_pair_beyond_the_goals_own_and_the_verdict_grades_it_and_the_limits(setup):
+    """Against every pair's closed form: the deepest min(c, clearance at the goal) - clearance over the path's
+    interior configurations (c = 0: the penetration; 0 where every sphere is clear by c); the verdict is feasible
+    exactly where the penetration is 0 and every waypoint is inside the joint limits (else +inf), and of grade 0
+    where the shortfall at its clearance is 0 too (else 1)."""
     arm, ctx = setup
     s = 0.3 * torch.randn(1, 10 * 7, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
     s = torch.cat((torch.zeros(2, 70, dtype=torch.float64), s))                 # the straight lines, then a bend
     ctx3 = ctx[torch.tensor([0, 1, 1])]                                          # cage 1, table_pick 58 twice
     q = ctx3.path(s)
+    inf = float("inf")
     for goal_allowance in (False, True):
         energy = PathEnergy(arm, LOWER, UPPER, margin=0.05, goal_allowance=goal_allowance)
         clear = energy.clearance(q[:, 1:-1], ctx3)                               # (B, W - 2, S, P)
-        allow = energy.clearance(q[:, -1:], ctx3).clamp(max=0) if goal_allowance else torch.zeros(1)
-        want = (allow - clear).clamp(min=0).nan_to_num().flatten(1).amax(1)
-        got = energy.penetration(s, ctx3)
-        assert torch.allclose(got, want, rtol=1e-9, atol=0)
-        assert bool((got > 0).any()) and bool((got == 0).any())
-        assert torch.equal(SphereVerdict(energy)(s, ctx3), got == 0)
+        got = {}
+        for c in (0.0, 0.02):
+            allow = (energy.clearance(q[:, -1:], ctx3).clamp(max=c) if goal_allowance
+                     else torch.full((1,), c, dtype=torch.float64))
+            want = (allow - clear).clamp(min=0).nan_to_num().flatten(1).amax(1)
+            got[c] = energy.penetration(s, ctx3, clearance=c) if c else energy.penetration(s, ctx3)
+            assert torch.allclose(got[c], want, rtol=1e-9, atol=0)
+        free = got[0.0] == 0
+        assert bool(free.any()) and bool((~free).any())
+        assert torch.equal(SphereVerdict(energy)(s, ctx3), torch.where(free, 0.0, inf).to(s))
+        graded = SphereVerdict(energy, clearance=0.02)(s, ctx3)
+        assert torch.equal(graded, torch.where(free, (got[0.02] > 0).to(s), inf))
+        assert bool((graded == 1).any())                                         # the clearance acts
     bent = q.clone()
     bent[:, 1:-1, 3] = 0.5                                                       # joint 4 above its upper limit 0
-    assert not bool(SphereVerdict(energy)(ctx3.state_of(bent), ctx3).any())
+    assert bool(torch.isinf(SphereVerdict(energy)(ctx3.state_of(bent), ctx3)).all())
+    with pytest.raises(ValueError, match="clearance must be in"):
+        SphereVerdict(energy, clearance=0.06)                                    # beyond the margin's pairs
+    with pytest.raises(ConfigError, match="verdict.clearance must be <= energy.margin"):  # the config names it
+        PandaConfig(verdict=VerdictConfig(clearance=0.06))
 
 
 def test_near_pairs_give_the_energy_and_gradient_of_every_pair(setup):

@@ -32,7 +32,8 @@ from settling.tasks.panda.data import DataConfig, ends_ok  # noqa: E402
 from settling.tasks.panda.energy import densify  # noqa: E402
 from settling.tasks.panda.judge import Judge  # noqa: E402
 from settling.tasks.panda.planner import PlannerConfig, plan_many, resample  # noqa: E402
-from settling.tasks.panda.task import PairsConfig, PandaConfig, PandaTask  # noqa: E402
+from settling.tasks.panda.config import PairsConfig, PandaConfig  # noqa: E402
+from settling.tasks.panda.task import PandaTask  # noqa: E402
 
 FIX = Path(__file__).parent / "fixtures" / "panda"
 

@@ -1,4 +1,4 @@
-# The 7-DoF Franka Panda on the MotionBenchMaker problems (settling.tasks.panda.task.PandaConfig): 50 test
+# The 7-DoF Franka Panda on the MotionBenchMaker problems (settling.tasks.panda.config.PandaConfig): 50 test
 # problems per family, the training problems made from the other 50, the judge, the analytic energy.
 defaults:
   - /task_schema@_here_: panda    # every key of the task, typed (its class's Config)

@@ -27,7 +27,7 @@ from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
 from settling.methods.build import draws, label, trials
-from settling.methods.multistart import MultiStartSettling, pick_start
+from settling.methods.multistart import MultiStartSettling, grades, pick_start
 from settling.methods.settling import Settling, is_learned
 from settling.operator import OperatorConfig
 from settling.reporting import panda as panda_report
@@ -121,11 +121,12 @@ def selection(task, ctx, info: dict, valid: torch.Tensor) -> dict:
     analytic = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
     with torch.no_grad():
         analytic[ran] = torch.nan_to_num(energy(settled, rep), nan=float("inf")).cpu()  # a diverged start: never
-        free = info.get("verdict")                                   # the row's own verdict, where it has one
-        if free is None:
-            free = torch.zeros(B * N, dtype=torch.bool)
-            free[ran] = SphereVerdict(energy)(settled, rep).cpu()
-        free = free.reshape(B, N).cpu() & torch.isfinite(info["energy"].cpu())
+        grade = info.get("verdict")                                  # the row's own verdict, where it has one
+        if grade is None:
+            grade = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
+            grade[ran] = SphereVerdict(energy)(settled, rep).cpu()
+        grade = grades(grade.reshape(B, N).cpu())
+        free = torch.isfinite(grade) & torch.isfinite(info["energy"].cpu())
     analytic, own, ran = analytic.reshape(B, N), info["energy"].cpu(), ran.reshape(B, N)
     rows = torch.arange(B)
 
@@ -134,7 +135,7 @@ def selection(task, ctx, info: dict, valid: torch.Tensor) -> dict:
 
     return {"picked": rate(info["picked"]), "lowest_energy": rate(own.argmin(1)),
             "analytic_energy": rate(analytic.argmin(1)),
-            "verdict_then_energy": rate(pick_start(own, free)),
+            "verdict_then_energy": rate(pick_start(own, grade)),
             "oracle": float(valid.any(1).double().mean()), "predicted_free": float(free[ran].double().mean()),
             "valid_if_predicted_free": float(valid[free].double().mean()) if free.any() else None,
             "valid_if_predicted_not": float(valid[~free & ran].double().mean()) if (~free & ran).any() else None,

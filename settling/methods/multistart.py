@@ -19,16 +19,27 @@ from settling.operator import SettleStats
 from settling.states import StateSpace
 
 
+def grades(verdict: torch.Tensor) -> torch.Tensor:
+    """A verdict as grades: a bool verdict's feasible starts 0 and the others +inf; grades (floats, lower is
+    better, +inf: infeasible) as they are."""
+    if verdict.dtype == torch.bool:
+        return torch.where(verdict, 0.0, float("inf"))
+    if not verdict.is_floating_point():
+        raise ConfigError(f"a verdict returns bools or float grades (0 best, inf infeasible), got {verdict.dtype}")
+    return verdict
+
+
 def pick_start(energy: torch.Tensor, free: Optional[torch.Tensor] = None) -> torch.Tensor:
     """(B,) the start kept per context from final energies (B, N) (inf: diverged): the lowest energy, first on
-    ties; with ``free`` (B, N), a verdict's feasible starts, the lowest among those (a diverged start is never
-    feasible), and the lowest of all where none is."""
+    ties; with ``free`` (B, N), a verdict (bools, or grades: ``grades``), the lowest energy among the starts of
+    the best feasible grade (a diverged start is never feasible), and the lowest of all where none is feasible."""
     pick = energy.argmin(1)
     if free is None:
         return pick
-    free = free & torch.isfinite(energy)
-    among = torch.where(free, energy, torch.full_like(energy, float("inf"))).argmin(1)
-    return torch.where(free.any(1), among, pick)
+    grade = torch.where(torch.isfinite(energy), grades(free).to(energy), float("inf"))
+    best = grade.min(1, keepdim=True).values
+    among = torch.where(grade == best, energy, torch.full_like(energy, float("inf"))).argmin(1)
+    return torch.where(torch.isfinite(best[:, 0]), among, pick)
 
 
 class MultiStartSettling(Method):
@@ -41,12 +52,14 @@ class MultiStartSettling(Method):
     best-of-N selection of the sampler's draws by the energy (the baselines' best-of-N).
 
     ``verdict`` (optional): a model's prediction of which settled states are feasible,
-    ``verdict(states, contexts) -> (M,) bool``, such as the geometry an energy is built on. Then the
-    lowest energy among the starts it predicts feasible is returned (the lowest of all where it
-    predicts none), as trajectory optimisers choose among restarts by their own collision model.
+    ``verdict(states, contexts) -> (M,)`` bools, or float grades (0 best, +inf infeasible), such as the
+    geometry an energy is built on. Then the lowest energy among the starts of the best feasible grade is
+    returned (the lowest of all where it predicts none feasible), as trajectory optimisers choose among
+    restarts by their own collision model.
 
-    ``rounds`` (with a verdict): the contexts where the verdict calls none of a round's starts feasible
-    draw and settle ``starts`` more, up to ``rounds`` rounds, so compute goes where the first starts failed.
+    ``rounds`` (with a verdict): the contexts where the verdict grades none of a round's starts 0 (a bool
+    verdict: calls none feasible) draw and settle ``starts`` more, up to ``rounds`` rounds, so compute goes
+    where the first starts failed.
     The pick is over every start settled. A recorded run (``record=True``, the diagnostics) settles one round.
     ``sample_temperature`` (an MDN's): its draws at that multiple of its scale (0: the drawn component's mean).
 
@@ -128,7 +141,7 @@ class MultiStartSettling(Method):
         free = None
         if self.verdict is not None:
             with torch.no_grad():
-                free = torch.as_tensor(self.verdict(out.info["state"], rep), device=final.device).reshape(b, N)
+                free = grades(torch.as_tensor(self.verdict(out.info["state"], rep), device=final.device)).reshape(b, N)
         return {"out": out, "energy": final.reshape(b, N), "free": free, "rep": rep,
                 "state": out.info["state"].reshape(b, N, -1), "start": s0.to(context.dtype).reshape(b, N, -1),
                 "paths": out.paths.reshape(b, N, *out.paths.shape[1:]), "diverged": out.diverged.reshape(b, N)}
@@ -161,7 +174,7 @@ class MultiStartSettling(Method):
         """Rounds 2.. for the contexts whose verdict calls none of their starts feasible so far: the per-round
         parts, the (B, starts x rounds) tensors (NaN states, inf energy and diverged where not settled), ``ran``."""
         B, N = len(context), self.starts
-        fill = {"energy": float("inf"), "free": False, "diverged": True, "state": float("nan"),
+        fill = {"energy": float("inf"), "free": float("inf"), "diverged": True, "state": float("nan"),
                 "start": float("nan"), "paths": float("nan")}
         whole = {k: torch.full((B, N * rounds, *first[k].shape[2:]), v, dtype=first[k].dtype,
                                device=first[k].device) for k, v in fill.items()}
@@ -175,7 +188,7 @@ class MultiStartSettling(Method):
             for k in fill:
                 whole[k][todo, cols] = part[k]
             ran[todo, cols] = True
-            todo = todo[~(part["free"] & torch.isfinite(part["energy"])).any(1)]
+            todo = todo[~((part["free"] == 0) & torch.isfinite(part["energy"])).any(1)]
             if len(todo) == 0:
                 break
         return parts, whole, ran

@@ -259,17 +259,27 @@ class PathEnergy(Energy):
         return torch.full((len(q),), float("inf"), dtype=clear.dtype, device=clear.device).scatter_reduce(
             0, row, clear, reduce="amin")
 
-    def penetration(self, state, ctx) -> torch.Tensor:
+    def penetration(self, state, ctx, clearance: float = 0.0) -> torch.Tensor:
         """(B,) each state's path's deepest sphere penetration of a primitive over the configurations the
         collision term reads, beyond the goal's own where ``goal_allowance`` (the sphere model's verdict: 0 where it
-        predicts the path free; no gradient)."""
+        predicts the path free; no gradient). With ``clearance`` (m, at most the margin), how far each pair's
+        clearance falls short of it instead of 0 (of the goal's own clearance where that is less)."""
+        return self.shortfalls(state, ctx, (clearance,))[:, 0]
+
+    def shortfalls(self, state, ctx, clearances) -> torch.Tensor:
+        """(B, K): ``penetration`` at each of K clearances, from one evaluation of the pairs."""
+        if not all(0.0 <= c <= self.margin for c in clearances):
+            raise ValueError(f"clearance must be in [0, margin = {self.margin}], got {list(clearances)!r}")
         q, row, sphere, prim, clear = self._pairs(state, ctx)
-        allow = torch.zeros_like(clear)
+        at_goal = torch.full_like(clear, float("inf"))
         if self.goal_allowance:
             with torch.no_grad():
-                allow = goal_clearance(q, self.arm, self.prims(ctx), row, sphere, prim).to(clear).clamp(max=0)
-        depth = (allow - clear).clamp(min=0)
-        return torch.zeros(len(q), dtype=depth.dtype, device=depth.device).scatter_reduce(0, row, depth, reduce="amax")
+                at_goal = goal_clearance(q, self.arm, self.prims(ctx), row, sphere, prim).to(clear)
+        out = torch.zeros(len(q), len(clearances), dtype=clear.dtype, device=clear.device)
+        for k, c in enumerate(clearances):
+            depth = (at_goal.clamp(max=c) - clear).clamp(min=0)
+            out[:, k] = out[:, k].scatter_reduce(0, row, depth, reduce="amax")
+        return out
 
     def _pairs(self, state, ctx):
         """(q, row, sphere, primitive, clearance) of the pairs the collision term reads, without a graph."""
@@ -285,14 +295,22 @@ class PathEnergy(Energy):
 
 
 class SphereVerdict:
-    """The sphere model's verdict on paths: (B,) True where it predicts the path free, no sphere penetrating a
-    primitive (beyond the goal's own contact, where the energy allows it) at the configurations ``energy`` reads
-    and every waypoint within the joint limits. A multi-start method's ``verdict``: it picks the lowest energy
-    among the starts predicted free. It is the energies' own geometry, not the judge (PyBullet's meshes)."""
+    """The sphere model's verdict on paths, a grade per path (B,): 0 where it predicts the path free, no sphere
+    penetrating a primitive (beyond the goal's own contact, where the energy allows it) at the configurations
+    ``energy`` reads and every waypoint within the joint limits, +inf where not. With ``clearance`` c > 0 (m), a
+    free path is graded 0 where every sphere also clears every primitive by c (by the goal's own clearance where
+    that is less), and 1 where it does not. A multi-start method's ``verdict``: it picks the lowest energy among the
+    starts of the best grade, and draws more where none is graded 0. It is the energies' own geometry, not the judge
+    (PyBullet's meshes)."""
 
-    def __init__(self, energy: PathEnergy):
-        self.energy = energy
+    def __init__(self, energy: PathEnergy, clearance: float = 0.0):
+        if not 0.0 <= clearance <= energy.margin:
+            raise ValueError(f"the verdict's clearance must be in [0, the energy's margin {energy.margin}] m, "
+                             f"got {clearance!r}")
+        self.energy, self.clearance = energy, float(clearance)
 
     def __call__(self, state: torch.Tensor, ctx) -> torch.Tensor:
         _, over = self.energy.smooth_and_limits(ctx.path(state.to(ctx.dtype)))
-        return (self.energy.penetration(state, ctx) == 0) & (over == 0)
+        short = self.energy.shortfalls(state, ctx, (0.0, self.clearance))     # (B, 2)
+        grade = (short[:, 1] > 0).to(short.dtype)                             # 0: clear by the clearance too
+        return torch.where((short[:, 0] == 0) & (over == 0), grade, float("inf"))

@@ -1,4 +1,4 @@
-"""The Panda task for the harness: ``PandaTask`` and its config.
+"""The Panda task for the harness: ``PandaTask`` (its config: ``config.PandaConfig``).
 
 A context is one MotionBenchMaker problem (``energy.PandaContext``); the state is a 16-waypoint joint-space path's
 deviation from the straight line between the problem's start and goal, (W - 2) x 7 numbers. A method's path is
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from typing import Optional
 
 import numpy as np
@@ -25,83 +25,14 @@ from settling.stats import quantiles, wilson_interval
 from settling.states import Euclidean
 from settling.tasks.base import CriticPairs, Demonstrations, Task
 from settling.tasks.panda import problems as P
-from settling.tasks.panda.data import DataConfig, problem_from, training_set
+from settling.tasks.panda.config import PandaConfig
+from settling.tasks.panda.data import problem_from, training_set
 from settling.tasks.panda.energy import TOKEN, PandaContext, PathEnergy, SphereVerdict
 from settling.tasks.panda.judge import FINGER_OPEN, Judge
 from settling.tasks.panda.kinematics import SphereArm
 
 log = get_logger(__name__)
 PAIRS_SPAWN_KEY = 0xC218
-
-
-@dataclass
-class EnergyConfig:
-    """The analytic energy's weights (``energy.PathEnergy``)."""
-
-    margin: float = 0.05             # sphere clearance below which the collision hinge acts (m)
-    collision: float = 1000.0        # weight of the squared collision hinges
-    smooth: float = 1.0              # weight of the smoothness term (W - 1) sum |q_{w+1} - q_w|^2
-    limits: float = 1000.0           # weight of the squared joint-limit excesses
-    substeps: int = 4                # configurations per segment the collision term reads (1: the waypoints alone)
-    ends: int = 16                   # configurations in the first and last segment (0: substeps, as the others)
-    goal_allowance: bool = True      # cap each pair's margin at the goal's own clearance of it (the judge's goal rule)
-    spacing: float = 0.0             # in [0, 1): the smoothness term's time grid, even (0) to the ends' cosine grid
-
-    def __post_init__(self):
-        for key in ("margin", "collision", "smooth", "limits"):
-            require(getattr(self, key) >= 0, key, ">= 0", getattr(self, key))
-        require(self.substeps >= 1, "substeps", ">= 1", self.substeps)
-        require(self.ends >= 0, "ends", ">= 0 (0: substeps)", self.ends)
-        require(0 <= self.spacing < 1, "spacing", "in [0, 1) (0: the even time grid)", self.spacing)
-
-
-@dataclass
-class PairsConfig:
-    """The critic's pairs: each training problem's demonstrations are the positives; the negatives are the
-    straight line and the demonstrations bent by smooth noise (sines of 1..3 half-periods along the path, each
-    joint's amplitude N(0, sigma)), one per sigma, ``per_sigma`` times. Near misses: the demonstration bent as
-    little as ``near_sigmas``, ``near_per_sigma`` times each, and judged: a bend the judge passes is one more
-    positive, one it rejects one more negative (a slot left empty takes the demonstration, or a bent negative),
-    so that a valid and an invalid path differ by as little as a contact, and only the obstacle term can tell
-    them apart."""
-
-    sigmas: list = field(default_factory=lambda: [0.15, 0.4])   # rad
-    per_sigma: int = 2               # bent negatives per sigma and demonstration
-    near_sigmas: list = field(default_factory=list)   # near misses: small bends the judge labels (rad; []: none)
-    near_per_sigma: int = 2          # near-miss bends per near sigma and demonstration
-
-    def __post_init__(self):
-        require(len(self.sigmas) >= 1 and all(s > 0 for s in self.sigmas), "sigmas", "a non-empty list of values > 0",
-                list(self.sigmas))
-        require(all(s > 0 for s in self.near_sigmas), "near_sigmas", "a list of values > 0", list(self.near_sigmas))
-        for key in ("per_sigma", "near_per_sigma"):
-            require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
-
-
-@dataclass
-class PandaConfig:
-    """The problems, the state, the judge, the analytic energy, and the data of the learned models."""
-
-    _target_: str = "settling.tasks.panda.task.PandaTask"   # the task's class
-    cache_dir: str = "data/cache"    # where the problems and the training set are cached (<cache_dir>/panda)
-    waypoints: int = 16              # W, the start and the goal included
-    test_per_family: int = 50        # test problems per family (the rest are training problems)
-    split_seed: int = 0              # the permutation that picks them
-    test_limit: Optional[int] = None  # evaluate only the first n test problems of each family (null: all)
-    train_limit: Optional[int] = None  # train on only the first n training problems of each family (null: all)
-    resolution: float = 0.02         # the judge's largest joint step between checked configurations (rad)
-    goal_slack: float = 0.001        # how much deeper than at the goal a goal contact may be along the path (m)
-    energy: EnergyConfig = field(default_factory=EnergyConfig)
-    data: DataConfig = field(default_factory=DataConfig)
-    pairs: PairsConfig = field(default_factory=PairsConfig)
-
-    def __post_init__(self):
-        require(self.waypoints >= 3, "waypoints", ">= 3", self.waypoints)
-        require(0 < self.test_per_family < 100, "test_per_family", "in 1..99", self.test_per_family)
-        for key in ("test_limit", "train_limit"):
-            require(getattr(self, key) is None or getattr(self, key) >= 1, key, "null or >= 1", getattr(self, key))
-        require(self.resolution > 0, "resolution", "> 0", self.resolution)
-        require(self.goal_slack >= 0, "goal_slack", ">= 0", self.goal_slack)
 
 
 def smooth_noise(n: int, waypoints: int, sigma: float, rng: np.random.Generator) -> np.ndarray:
@@ -208,15 +139,18 @@ class PandaTask(Task):
                 "out_of_limits": int((~per_context["in_limits"]).sum()),
                 "diverged": int(per_context["diverged"].sum())}
 
-    def analytic_energy(self):
+    def analytic_energy(self, substeps: int = 0):
+        """The analytic energy; ``substeps`` > 0 reads that many configurations in every segment instead."""
         e = self.t.energy
+        sub, ends = (substeps, max(substeps, e.ends)) if substeps else (e.substeps, e.ends)
         return PathEnergy(self.arm, self.judge.lower, self.judge.upper, margin=e.margin, collision=e.collision,
-                          smooth=e.smooth, limits=e.limits, substeps=e.substeps, ends=e.ends,
+                          smooth=e.smooth, limits=e.limits, substeps=sub, ends=ends,
                           goal_allowance=e.goal_allowance, spacing=e.spacing)
 
     def fixed_components(self) -> dict:
+        v = self.t.verdict
         return {**super().fixed_components(), "straight": StraightLine(self.space.dim),
-                "sphere_model": SphereVerdict(self.analytic_energy())}
+                "sphere_model": SphereVerdict(self.analytic_energy(v.substeps), v.clearance)}
 
     # --- learning ---------------------------------------------------------------------------------
     def training_set(self):
@@ -333,7 +267,8 @@ class PandaTask(Task):
         for k in ("cache_dir", "test_limit", "_target_"):     # train_limit stays: it changes the training set
             cfg.pop(k)
         cfg["data"]["planner"].pop("workers")
-        cfg.pop("energy")                   # no training set reads the analytic energy
+        cfg.pop("energy")                   # no training set reads the analytic energy or the verdict
+        cfg.pop("verdict")
         if kind != "critic_pairs":
             cfg.pop("pairs")
         return cfg
