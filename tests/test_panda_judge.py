@@ -100,3 +100,29 @@ def test_joint_limits_from_the_urdf_are_the_judges():
     with Judge() as judge:
         assert np.array_equal(lower, judge.lower) and np.array_equal(upper, judge.upper)
     assert upper[3] == 0.0 and lower[5] == -0.0873                       # the file's numbers, as written
+
+
+def test_contacts_set_the_arm_as_joint_by_joint_resets_do():
+    """The judge sets the 7 joints in one call; the state, and so every contact, is that of PyBullet's
+    one-joint ``resetJointState`` at each joint (the reference), on random and near-goal configurations."""
+    cage = fixture("cage", 1)
+    rng = np.random.default_rng(0)
+    with Judge() as judge:
+        judge.set_scene(cage)
+        p, cid = judge.p, judge.cid
+        qs = np.concatenate((rng.uniform(judge.lower, judge.upper, (100, 7)),
+                             np.asarray(cage.goal) + 0.05 * rng.standard_normal((100, 7))))
+        touching = 0
+        for q in qs:
+            got = judge.contacts(q)
+            assert [p.getJointState(judge.robot, j, physicsClientId=cid)[0] for j in range(7)] == q.tolist()
+            for j in range(7):
+                p.resetJointState(judge.robot, j, float(q[j]), physicsClientId=cid)
+            p.performCollisionDetection(physicsClientId=cid)
+            want = {}
+            for c in p.getContactPoints(bodyA=judge.robot, physicsClientId=cid):
+                if c[2] in judge.bodies and c[8] < 0:
+                    want[c[3], c[2]] = max(want.get((c[3], c[2]), 0.0), -c[8])
+            assert got == want
+            touching += bool(got)
+        assert 20 < touching < 180                                   # both kinds of configuration were checked

@@ -24,6 +24,7 @@ from settling.errors import ConfigError, require
 from settling.tasks.panda.problems import ARM, Problem
 
 FINGER_OPEN = 0.04
+ARM_JOINTS = list(range(ARM))
 
 
 def _pybullet():
@@ -121,8 +122,8 @@ class Judge:
     def contacts(self, q: Sequence[float]) -> Dict[Tuple[int, int], float]:
         """{(robot link, scene body): penetration depth (m, > 0)} at the arm configuration ``q``."""
         p, cid = self.p, self.cid
-        for j in range(ARM):
-            p.resetJointState(self.robot, j, float(q[j]), physicsClientId=cid)
+        # one call for the 7 joints (the same state as 7 resetJointState calls, in a third of the time)
+        p.resetJointStatesMultiDof(self.robot, ARM_JOINTS, [[float(q[j])] for j in range(ARM)], physicsClientId=cid)
         p.performCollisionDetection(physicsClientId=cid)
         out: Dict[Tuple[int, int], float] = {}
         for c in p.getContactPoints(bodyA=self.robot, physicsClientId=cid):
