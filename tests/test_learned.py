@@ -323,7 +323,7 @@ def test_eval_config_composes_with_each_experiment(compose_cfg, experiment):
     cfg = compose_cfg("eval", [f"experiment={experiment}"])
     runner = experiment_module(cfg)
     assert callable(runner.run)
-    module = {"slalom_full": "slalom"}.get(experiment, experiment)     # a variant of the slalom experiment
+    module = {"slalom_full": "slalom", "panda_full": "panda"}.get(experiment, experiment)   # variants of the two
     assert runner.__name__ == f"settling.experiments.{module}"
     spec = typed(cfg)                                                    # the whole typed config builds
     assert isinstance(spec, runner.Config)

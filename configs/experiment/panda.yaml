@@ -31,8 +31,10 @@ defaults:
 
 name: panda
 runner: settling.experiments.panda
+# experiment=panda_full adds settle_mdn_analytic_x4 (the analytic energy's multi-start row, the known-constraint
+# ceiling); run=[settle_mdn_critic_x16] runs the 16-start row.
 run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, flow_set, ibc_set, settle_mse_critic, settle_mdn_critic_x4,
-      settle_straight_analytic, settle_mse_analytic, settle_mdn_analytic_x4]
+      settle_straight_analytic, settle_mse_analytic]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
