@@ -14,6 +14,7 @@
   the judge passes them and negatives where it rejects them.
 """
 import dataclasses
+import multiprocessing as mp
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,7 @@ from settling.tasks.panda.critic import PrimitiveCritic, monotone_potential  # n
 from settling.tasks.panda.data import DataConfig, ends_ok  # noqa: E402
 from settling.tasks.panda.energy import densify  # noqa: E402
 from settling.tasks.panda.judge import Judge  # noqa: E402
-from settling.tasks.panda.planner import PlannerConfig, plan_many, resample  # noqa: E402
+from settling.tasks.panda.planner import PlannerConfig, _plan_one, plan_many, resample  # noqa: E402
 from settling.tasks.panda.config import PairsConfig, PandaConfig  # noqa: E402
 from settling.tasks.panda.task import PandaTask  # noqa: E402
 
@@ -60,6 +61,28 @@ def test_resample_keeps_every_vertex_in_order():
     assert all(np.allclose(w[r], x) for r, x in zip(rows, v))
     length = lambda a: np.linalg.norm(np.diff(a, axis=0), axis=1).sum()   # noqa: E731
     assert np.isclose(length(w), length(v))                               # the same polyline
+
+
+def _plan_in_a_fresh_world(conn, problem, cfg, seed):
+    _plan_one(conn, problem, 1, cfg, 16, seed, Judge())      # in the forked child: a world of its own
+
+
+def test_a_plan_on_the_inherited_world_is_the_plan_on_a_fresh_one(probs):
+    """``plan_many``'s children plan on copies of one world built in the parent; the reference: a child that
+    builds its own (the same seed, OMPL seeded before any of its generators exists)."""
+    cfg = PlannerConfig(max_checks=20000, workers=2)
+    got = plan_many(list(probs), cfg, waypoints=16, seed=3)
+    ctx = mp.get_context("fork")
+    for i, prob in enumerate(probs):
+        recv, send = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_plan_in_a_fresh_world, args=(send, prob, cfg, 3 + i + 1))
+        proc.start()
+        send.close()
+        (want,) = recv.recv()
+        proc.join()
+        assert (got[i]["path"] is None) == (want["path"] is None) and got[i]["checks"] == want["checks"]
+        assert want["path"] is None or np.array_equal(got[i]["path"], want["path"])
+    assert any(r["path"] is not None for r in got)
 
 
 def test_planner_paths_are_valid_and_do_not_depend_on_the_workers(probs):

@@ -115,14 +115,16 @@ class Planner:
         return vertices, self.checks
 
 
-def _plan_one(conn, problem: Problem, repeats: int, cfg: PlannerConfig, waypoints: int, seed: int) -> None:
-    """In a forked child: seed OMPL (before any of its generators exists), plan ``problem`` ``repeats`` times, send
-    the results, and leave without the interpreter's teardown (the bindings' leak report)."""
+def _plan_one(conn, problem: Problem, repeats: int, cfg: PlannerConfig, waypoints: int, seed: int,
+              judge: Judge) -> None:
+    """In a forked child: seed OMPL (before any of its generators exists), plan ``problem`` ``repeats`` times on
+    the child's copy of ``judge``, send the results, and leave without the interpreter's teardown (the bindings'
+    leak report)."""
     import os
     try:
         _, _, ou = _ompl()
         ou.RNG.setSeed(int(seed))
-        planner = Planner(cfg)
+        planner = Planner(cfg, judge=judge)
         out = []
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -144,34 +146,35 @@ def plan_many(problems: Sequence[Problem], cfg: PlannerConfig, *, waypoints: int
     """``repeats`` plans of each problem, in order: {'path' (W, 7) judged valid or None, 'found', 'checks',
     'vertices', 'seconds'}. Problem i is planned in its own forked process with OMPL seeded ``seed + i + 1``,
     ``cfg.workers`` at a time, so its plans depend on nothing else; a process that dies (a crash in the bindings)
-    costs its problem alone, recorded as not found with 'crashed': True."""
+    costs its problem alone, recorded as not found with 'crashed': True. The judge's world (the robot's meshes)
+    is built once here, and every child plans on its own copy of it."""
     from multiprocessing.connection import wait
-    from settling.tasks.panda.judge import _pybullet
-    _pybullet()                                          # imported once here, not in every child
     ctx = mp.get_context("fork")
     out: List[Optional[dict]] = [None] * len(problems)
     running, nxt, done = {}, 0, 0
-    while nxt < len(problems) or running:
-        while len(running) < cfg.workers and nxt < len(problems):
-            recv, send = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_plan_one, args=(send, problems[nxt], repeats, cfg, waypoints, seed + nxt + 1))
-            proc.start()
-            send.close()
-            running[nxt] = (proc, recv)
-            nxt += 1
-        wait([r for _, r in running.values()])
-        for i, (proc, recv) in list(running.items()):
-            try:
-                if not recv.poll():
-                    continue
-                out[i] = recv.recv()
-            except EOFError:                     # the child died before it sent anything
-                out[i] = [{"path": None, "found": False, "checks": 0, "vertices": None, "seconds": 0.0,
-                           "crashed": True}] * repeats
-            proc.join()
-            recv.close()
-            del running[i]
-            done += 1
-            if progress is not None:
-                progress(done, len(problems))
+    with Judge() as judge:
+        while nxt < len(problems) or running:
+            while len(running) < cfg.workers and nxt < len(problems):
+                recv, send = ctx.Pipe(duplex=False)
+                proc = ctx.Process(target=_plan_one,
+                                   args=(send, problems[nxt], repeats, cfg, waypoints, seed + nxt + 1, judge))
+                proc.start()
+                send.close()
+                running[nxt] = (proc, recv)
+                nxt += 1
+            wait([r for _, r in running.values()])
+            for i, (proc, recv) in list(running.items()):
+                try:
+                    if not recv.poll():
+                        continue
+                    out[i] = recv.recv()
+                except EOFError:                     # the child died before it sent anything
+                    out[i] = [{"path": None, "found": False, "checks": 0, "vertices": None, "seconds": 0.0,
+                               "crashed": True}] * repeats
+                proc.join()
+                recv.close()
+                del running[i]
+                done += 1
+                if progress is not None:
+                    progress(done, len(problems))
     return [r for res in out for r in res]
