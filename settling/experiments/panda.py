@@ -238,17 +238,23 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
     task = PandaTask(cfg.task, dtype=cfg.torch_dtype, progress=cfg.progress)
     data, data_path = task.training_set()
     timing["training_set_s"] = time.perf_counter() - t0
+    ctx = task.contexts(cfg.split)
+    ids = [task.problem(ctx, i).id for i in range(len(ctx))]
     models_dir = Path(cfg.models_dir).expanduser() if cfg.models_dir else out_dir / "models"
     comps = Components(task, cfg.operator, cfg.models, cfg.methods, models_dir=models_dir, seed=cfg.train_seed)
     comps.check(cfg.run)
+    ref = None
+    if cfg.reference:             # the planner first: it forks this process per problem, cheaper while it is small
+        t0 = time.perf_counter()
+        ref = reference(task, ctx, cfg)
+        timing["reference_s"] = time.perf_counter() - t0
+        log.info("panda: planner: %d/%d (%.0f s)", ref[0]["valid"], ref[0]["n"], timing["reference_s"])
     t0 = time.perf_counter()
     comps.train(cfg.run, workers=cfg.train_workers)
     methods = comps.methods(cfg.run)
     timing["training_s"] = time.perf_counter() - t0
     labels = {n: label(n, cfg.methods[n]) for n in cfg.run}
 
-    ctx = task.contexts(cfg.split)
-    ids = [task.problem(ctx, i).id for i in range(len(ctx))]
     (out_dir / "paths").mkdir(parents=True, exist_ok=True)
     metrics = {"experiment": "panda", "training": comps.training, "timing": timing,
                "training_set": {"path": str(data_path), "problems": len(data["problems"]),
@@ -261,16 +267,14 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
     t_eval = time.perf_counter()
     examples = {}
     metrics["labels"] = labels
-    if cfg.reference:
-        t1 = time.perf_counter()
-        row, fam, paths = reference(task, ctx, cfg)
+    if ref is not None:
+        row, fam, paths = ref
         metrics["overall"]["planner"] = row
         for f, r in fam.items():
             metrics["per_family"][f]["planner"] = r
         torch.save({"problem": ids, "waypoints": paths}, out_dir / "paths" / "planner.pt")
         examples["planner"] = paths
         labels["planner"] = "RRT-Connect + simplification (OMPL; the reference)"
-        log.info("panda: planner: %d/%d (%.0f s)", row["valid"], row["n"], time.perf_counter() - t1)
         write_json(out_dir / "metrics.json", metrics)      # provisional: each row as it comes
     for name, method in methods.items():
         t1 = time.perf_counter()
