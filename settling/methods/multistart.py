@@ -171,7 +171,7 @@ class MultiStartSettling(Method):
                             grad_evals=grad, info=info)
 
     def more_rounds(self, context, generator, first: dict, rounds: int):
-        """Rounds 2.. for the contexts whose verdict calls none of their starts feasible so far: the per-round
+        """Rounds 2.. for the contexts whose verdict grades none of their starts 0 so far: the per-round
         parts, the (B, starts x rounds) tensors (NaN states, inf energy and diverged where not settled), ``ran``."""
         B, N = len(context), self.starts
         fill = {"energy": float("inf"), "free": float("inf"), "diverged": True, "state": float("nan"),
