@@ -268,8 +268,8 @@ class PathEnergy(Energy):
 
     def shortfalls(self, state, ctx, clearances) -> torch.Tensor:
         """(B, K): ``penetration`` at each of K clearances, from one evaluation of the pairs."""
-        if not all(0.0 <= c <= self.margin for c in clearances):
-            raise ValueError(f"clearance must be in [0, margin = {self.margin}], got {list(clearances)!r}")
+        for c in clearances:
+            self.check_clearance(c)
         q, row, sphere, prim, clear = self._pairs(state, ctx)
         at_goal = torch.full_like(clear, float("inf"))
         if self.goal_allowance:
@@ -280,6 +280,11 @@ class PathEnergy(Energy):
             depth = (at_goal.clamp(max=c) - clear).clamp(min=0)
             out[:, k] = out[:, k].scatter_reduce(0, row, depth, reduce="amax")
         return out
+
+    def check_clearance(self, clearance: float) -> None:
+        """A clearance the pairs can be read at: in [0, margin] (no pair beyond the margin is listed)."""
+        if not 0.0 <= clearance <= self.margin:
+            raise ValueError(f"clearance must be in [0, margin = {self.margin}] m, got {clearance!r}")
 
     def _pairs(self, state, ctx):
         """(q, row, sphere, primitive, clearance) of the pairs the collision term reads, without a graph."""
@@ -304,13 +309,11 @@ class SphereVerdict:
     (PyBullet's meshes)."""
 
     def __init__(self, energy: PathEnergy, clearance: float = 0.0):
-        if not 0.0 <= clearance <= energy.margin:
-            raise ValueError(f"the verdict's clearance must be in [0, the energy's margin {energy.margin}] m, "
-                             f"got {clearance!r}")
+        energy.check_clearance(clearance)
         self.energy, self.clearance = energy, float(clearance)
 
     def __call__(self, state: torch.Tensor, ctx) -> torch.Tensor:
         _, over = self.energy.smooth_and_limits(ctx.path(state.to(ctx.dtype)))
-        short = self.energy.shortfalls(state, ctx, (0.0, self.clearance))     # (B, 2)
-        grade = (short[:, 1] > 0).to(short.dtype)                             # 0: clear by the clearance too
+        short = self.energy.shortfalls(state, ctx, (0.0, self.clearance) if self.clearance else (0.0,))
+        grade = (short[:, -1] > 0).to(short.dtype)                            # 0: clear by the clearance too
         return torch.where((short[:, 0] == 0) & (over == 0), grade, float("inf"))
