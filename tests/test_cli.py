@@ -1,9 +1,11 @@
 """The command line: bad input gives one line naming the problem and a non-zero exit."""
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -74,6 +76,27 @@ def test_the_panda_energy_trials_refuse_bad_counts_in_one_line():
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
     assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and "--per-family" in lines[0]
+
+
+@pytest.mark.parametrize("args, needle", [(["x.pt", "--factor", "0"], "--factor"),
+                                           (["no/such/paths.pt"], "no paths file")])
+def test_the_panda_refinement_trial_refuses_bad_input_in_one_line(args, needle):
+    r = subprocess.run([sys.executable, str(ROOT / "eval" / "panda_refine.py"), *args],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0]
+
+
+def test_the_refinement_keeps_every_waypoint_and_adds_the_segments_evenly():
+    spec = importlib.util.spec_from_file_location("panda_refine", ROOT / "eval" / "panda_refine.py")
+    refine = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(refine)
+    paths = torch.randn(3, 5, 7, dtype=torch.float64)
+    assert torch.equal(refine.finer(paths, 1), paths)
+    fine = refine.finer(paths, 3)
+    assert fine.shape == (3, 13, 7) and torch.allclose(fine[:, ::3], paths, atol=1e-15)
+    steps = torch.diff(fine, dim=1).reshape(3, 4, 3, 7)          # each old segment's three equal pieces
+    assert torch.allclose(steps, steps[:, :, :1].expand_as(steps), atol=1e-12)
 
 
 def test_the_panda_energy_benchmark_refuses_bad_counts_in_one_line():

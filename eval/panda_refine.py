@@ -1,0 +1,80 @@
+"""The Panda's refinement trial: a run's returned paths, each segment cut into ``--factor`` (the new waypoints on
+the straight line between the old), settled again on the analytic energy, and judged before and after. It also
+says how many of the paths the sphere model's verdict calls free, and how many of those the judge passes.
+
+    python eval/evaluate.py experiment=panda split=validation "run=[settle_mdn_critic_x4]" models_dir=DIR
+    python eval/panda_refine.py runs/panda/latest/paths/settle_mdn_critic_x4.pt --split validation
+
+Run it on a validation run (``split=validation``), where a trial may be chosen; on test it is a report only.
+Prints the judge's count before and after, what the refinement gained and lost, and the verdict's table. The
+operator's settings (step, line search, stopping rule) are those of ``configs/operator/panda.yaml``; there is
+no tie-break (a refinement starts from a settled path).
+"""
+import argparse
+import dataclasses
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+
+from settling.cli import fail, guard
+from settling.operator import settle
+from settling.tasks.panda.config import PandaConfig
+from settling.tasks.panda.task import PandaTask
+
+OPERATOR = Path(__file__).resolve().parents[1] / "configs" / "operator" / "panda.yaml"
+
+
+def finer(paths: torch.Tensor, factor: int) -> torch.Tensor:
+    """(B, (W - 1) factor + 1, 7): every segment of ``paths`` (B, W, 7) cut into ``factor`` equal pieces."""
+    W = paths.shape[1]
+    t = torch.linspace(0, W - 1, (W - 1) * factor + 1, dtype=paths.dtype)
+    i = t.floor().long().clamp(max=W - 2)
+    a = (t - i)[None, :, None]
+    return paths[:, i] * (1 - a) + paths[:, i + 1] * a
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("paths", help="a run's paths/<method>.pt")
+    ap.add_argument("--split", default="validation", choices=["validation", "test"], help="the run's split")
+    ap.add_argument("--factor", type=int, default=2, help="pieces per segment (2: the midpoints added)")
+    ap.add_argument("--steps", type=int, default=50, help="settling steps on the finer path")
+    ap.add_argument("--cache-dir", default="data/cache", help="the task's cache (problems, training set)")
+    a = ap.parse_args(argv)
+    if a.factor < 1 or a.steps < 0:
+        fail(f"--factor must be >= 1 and --steps >= 0, got {a.factor} and {a.steps}")
+    if not Path(a.paths).is_file():
+        fail(f"no paths file at {a.paths} (a run writes <run>/paths/<method>.pt)")
+    torch.set_num_threads(2)
+    saved = torch.load(a.paths)
+    task = PandaTask(PandaConfig(cache_dir=a.cache_dir), progress=True)
+    ctx = task.contexts(a.split)
+    ids = [task.problem(ctx, i).id for i in range(len(ctx))]
+    if ids != list(saved["problem"]):
+        fail(f"{a.paths} holds other problems than the {a.split} split's ({len(saved['problem'])} against "
+             f"{len(ids)}; first {saved['problem'][:1]} against {ids[:1]}): pass the run's --split")
+    coarse = saved["waypoints"].to(task.dtype)
+    fine = finer(coarse, a.factor)
+    fine_ctx = dataclasses.replace(ctx, waypoints=fine.shape[1])
+    op = OmegaConf.to_container(OmegaConf.load(OPERATOR))
+    t0 = time.perf_counter()
+    state, _ = settle(fine_ctx.state_of(fine), fine_ctx, task.analytic_energy(), steps=a.steps, lr=op["lr"],
+                      line_search=op["line_search"], stop_tol=op["stop_tol"], stop_on_stall=op["stop_on_stall"],
+                      check_every=op["check_every"])
+    seconds = time.perf_counter() - t0
+    before = task.judge_paths(coarse, ctx)["valid"]
+    after = task.judge_paths(fine_ctx.path(state), fine_ctx)["valid"]
+    free = task.fixed_components()["sphere_model"](ctx.state_of(coarse), ctx)
+    free = free if free.dtype == torch.bool else free == 0
+    n = len(before)
+    print(f"before: {int(before.sum())}/{n} valid; refined ({fine.shape[1]} waypoints, {a.steps} steps, "
+          f"{seconds:.0f} s): {int(after.sum())}/{n}, gained {int((after & ~before).sum())}, "
+          f"lost {int((before & ~after).sum())}")
+    print(f"the verdict calls {int(free.sum())} free, {int((free & before).sum())} of them valid; "
+          f"of the {int((~free).sum())} it does not, {int((~free & before).sum())} valid")
+
+
+if __name__ == "__main__":
+    guard(main)
