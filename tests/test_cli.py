@@ -78,20 +78,28 @@ def test_the_panda_energy_trials_refuse_bad_counts_in_one_line():
     assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and "--per-family" in lines[0]
 
 
-@pytest.mark.parametrize("args, needle", [(["x.pt", "--factor", "0"], "--factor"),
-                                           (["no/such/paths.pt"], "no paths file")])
-def test_the_panda_refinement_trial_refuses_bad_input_in_one_line(args, needle):
-    r = subprocess.run([sys.executable, str(ROOT / "eval" / "panda_refine.py"), *args],
+def load_eval(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "eval" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("script, args, needle", [
+    ("panda_refine.py", ["x.pt", "--factor", "0"], "--factor"),
+    ("panda_refine.py", ["no/such/paths.pt"], "no paths file"),
+    ("panda_retrieval.py", ["--starts", "0"], "--starts"),
+    ("panda_retrieval.py", ["--compare", "no/such/paths.pt"], "no paths file")])
+def test_the_panda_trials_refuse_bad_input_in_one_line(script, args, needle):
+    r = subprocess.run([sys.executable, str(ROOT / "eval" / script), *args],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
     assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0]
 
 
 def test_the_refinement_keeps_every_waypoint_and_adds_the_segments_evenly():
-    spec = importlib.util.spec_from_file_location("panda_refine", ROOT / "eval" / "panda_refine.py")
-    refine = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(refine)
-    paths = torch.randn(3, 5, 7, dtype=torch.float64)
+    refine = load_eval("panda_refine")
+    paths = torch.randn(3, 5, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
     assert torch.equal(refine.finer(paths, 1), paths)
     fine = refine.finer(paths, 3)
     assert fine.shape == (3, 13, 7) and torch.allclose(fine[:, ::3], paths, atol=1e-15)

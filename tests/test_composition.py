@@ -200,6 +200,45 @@ def test_an_mdn_sample_at_temperature_zero_is_its_components_mean_and_at_one_its
         MultiStartSettling(method.space, ddpm, energy, method.cfg, starts=2, sample_temperature=0.5)
 
 
+class Ordered:
+    """A sampler that draws its ``index``-th state: every coordinate of draw i is 0.001 i (no network)."""
+
+    def __init__(self, dim):
+        self.dim, self.calls = dim, []
+
+    def sample(self, context, generator=None, index=None):
+        self.calls.append(index.tolist())
+        return 0.001 * index.to(torch.float64)[:, None].expand(len(context), self.dim).clone(), 0
+
+
+def test_a_list_of_samplers_draws_its_starts_from_each_in_turn_and_an_ordered_one_its_next_in_each_round():
+    method, energy = _multistart(2, steps=0)                      # no steps: the starts are what is kept
+    ordered = Ordered(method.space.dim)
+    ctx = make_slalom_contexts(range(3), 3, T)
+    calls = []
+
+    def verdict(states, contexts):                                 # round 1: none feasible; round 2: all
+        calls.append(len(contexts))
+        return torch.full((len(contexts),), len(calls) > 1)
+
+    both = MultiStartSettling(method.space, [method.sampler, ordered], energy, method.cfg, starts=2, rounds=3,
+                              verdict=verdict)
+    out = both(ctx, torch.Generator().manual_seed(0))
+    assert out.info["ran"].shape == (3, 12) and out.info["ran"][:, :8].all() and not out.info["ran"][:, 8:].any()
+    assert ordered.calls == [[0, 1] * 3, [2, 3] * 3]               # per context its next two, round by round
+    start = out.info["start"]
+    alone, _ = method.sampler.sample(ctx[torch.arange(3).repeat_interleave(2)], torch.Generator().manual_seed(0))
+    first = both.draw(ctx, torch.Generator().manual_seed(0))[0].reshape(3, 4, -1)
+    torch.testing.assert_close(first[:, :2].flatten(0, 1), alone.to(first.dtype))   # the MDN's draws first
+    assert torch.equal(first[:, 2:, 0], torch.tensor([[0.0, 0.001]] * 3, dtype=first.dtype))
+    assert start.shape == (3, method.space.dim)
+    assert out.net_evals == pytest.approx(8 * 0.5)                 # 8 starts, half of them one MDN draw each
+    with pytest.raises(ConfigError, match="a list of them"):
+        MultiStartSettling(method.space, [method.sampler, object()], energy, method.cfg, starts=2)
+    with pytest.raises(ConfigError, match="no sampler's sample"):
+        MultiStartSettling(method.space, [ordered], energy, method.cfg, starts=2, sample_steps=5)
+
+
 def test_one_start_is_settling_from_one_sample():
     method, energy = _multistart(1)
     ctx = make_slalom_contexts(range(5), 3, T)

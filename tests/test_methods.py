@@ -181,3 +181,24 @@ def test_a_methods_own_draws_are_checked_and_override_the_experiments():
     check_draws({"f": {"draws": 1}}, {"f": Fixed()}, "methods")
     with pytest.raises(ConfigError, match=r"methods\.f\.draws is 3, but f is deterministic"):
         check_draws({"f": {"draws": 3}}, {"f": Fixed()}, "methods")
+
+
+def test_a_multi_starts_proposal_may_name_a_list_of_samplers_each_checked_and_resolved():
+    from settling.errors import ConfigError
+    from settling.methods.build import check_method
+    spec = {"_target_": "settling.methods.multistart.MultiStartSettling", "proposal": ["mdn", "nearest"],
+            "constraint": "analytic", "starts": 2}
+    comps, op = {"mdn", "nearest", "analytic"}, OperatorConfig()
+    check_method(spec, comps, op, "methods.m")
+    assert components_needed(spec) == ["mdn", "nearest", "analytic"]
+    with pytest.raises(ConfigError, match=r"methods\.m\.proposal must name one of .* got 'nearst'"):
+        check_method({**spec, "proposal": ["mdn", "nearst"]}, comps, op, "methods.m")
+
+    class Sampler:
+        def sample(self, context, generator=None):
+            return None, 1
+    from settling.states import Euclidean
+    a, b, energy = Sampler(), Sampler(), torch.nn.Module()
+    built = build_method(spec, {"mdn": a, "nearest": b, "analytic": energy}, Euclidean(3), op, "methods.m")
+    alone = build_method({**spec, "proposal": "mdn"}, {"mdn": a, "analytic": energy}, Euclidean(3), op, "methods.m")
+    assert built.samplers == [a, b] and alone.samplers == [a] and alone.sampler is a

@@ -27,6 +27,8 @@ defaults:
   - /method/panda@methods.settle_mdn_critic_x4: settle_mdn_critic_x4
   - /method/panda@methods.settle_mdn_analytic_x4: settle_mdn_analytic_x4
   - /method/panda@methods.settle_mdn_critic_x16: settle_mdn_critic_x16
+  - /method/panda@methods.settle_mdn_nearest_critic: settle_mdn_nearest_critic
+  - /method/panda@methods.settle_nearest_critic_x4: settle_nearest_critic_x4
   - _self_
 
 name: panda

@@ -33,10 +33,15 @@ def plain(spec) -> dict:
     return OmegaConf.to_container(spec, resolve=True) if isinstance(spec, DictConfig) else dict(spec)
 
 
+def _names(value) -> list:
+    """A component key's value as a list of names: a name, or a list of names (a multi-start's samplers)."""
+    return list(value) if isinstance(value, (list, tuple)) else [value]
+
+
 def components_needed(spec) -> list[str]:
     """The component names a spec refers to (a null constraint refers to none)."""
     spec = plain(spec)
-    return [spec[k] for k in COMPONENT_KEYS if spec.get(k) is not None]
+    return [n for k in COMPONENT_KEYS if spec.get(k) is not None for n in _names(spec[k])]
 
 
 def _class(spec: dict, key: str):
@@ -67,8 +72,9 @@ def check_method(spec, components, operator, key: str) -> None:
     spec = plain(spec)
     cls = _class(spec, key)
     for k in COMPONENT_KEYS:
-        if spec.get(k) is not None and spec[k] not in components:
-            raise ConfigError(f"{key}.{k} must name one of {sorted(components)}, got {spec[k]!r}")
+        for n in _names(spec[k]) if spec.get(k) is not None else []:
+            if not isinstance(n, str) or n not in components:
+                raise ConfigError(f"{key}.{k} must name one of {sorted(components)} (or a list of them), got {n!r}")
     kwargs = {k: v for k, v in spec.items() if k not in META_KEYS}
     params = inspect.signature(cls).parameters
     if "operator" in kwargs or "cfg" in params:
@@ -102,9 +108,12 @@ def build_method(spec, components: Mapping[str, object], space, operator, key: s
     kwargs = {k: v for k, v in spec.items() if k not in META_KEYS}
     for k in COMPONENT_KEYS:
         if kwargs.get(k) is not None:
-            if kwargs[k] not in components:
-                raise ConfigError(f"{key}.{k} must name one of {sorted(components)}, got {kwargs[k]!r}")
-            kwargs[k] = components[kwargs[k]]
+            for n in _names(kwargs[k]):
+                if not isinstance(n, str) or n not in components:
+                    raise ConfigError(f"{key}.{k} must name one of {sorted(components)} (or a list of them), "
+                                      f"got {n!r}")
+            resolved = [components[n] for n in _names(kwargs[k])]
+            kwargs[k] = resolved if isinstance(kwargs[k], (list, tuple)) else resolved[0]
     if "operator" in kwargs or "cfg" in inspect.signature(cls).parameters:
         kwargs.pop("operator", None)
         kwargs["cfg"] = _operator(spec, operator, key)

@@ -19,6 +19,10 @@ from settling.operator import SettleStats
 from settling.states import StateSpace
 
 
+def _takes(sampler, keyword: str) -> bool:
+    return keyword in inspect.signature(sampler.sample).parameters
+
+
 def grades(verdict: torch.Tensor) -> torch.Tensor:
     """A verdict as grades: a bool verdict's feasible starts 0 and the others +inf; grades (floats, lower is
     better, +inf: infeasible) as they are."""
@@ -62,6 +66,8 @@ class MultiStartSettling(Method):
     where the first starts failed.
     The pick is over every start settled. A recorded run (``record=True``, the diagnostics) settles one round.
     ``sample_temperature`` (an MDN's): its draws at that multiple of its scale (0: the drawn component's mean).
+    ``proposal`` may be a list of samplers: each draws ``starts`` per context in every round (``draw``), and
+    ``sample_temperature`` and ``sample_steps`` go to the samplers that take them.
 
     Network evaluations per context: the mean number of starts settled x (the sampler's + steps on a
     learned energy + 1 for the final energy that selects). ``info['all_paths']`` (B, starts x rounds, N, 2),
@@ -78,9 +84,11 @@ class MultiStartSettling(Method):
         for key, value in (("starts", starts), ("rounds", rounds)):
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
-        if not hasattr(proposal, "sample"):
-            raise ConfigError("a multi-start proposal must be a sampler (an MDN or a DDPM), got "
-                              f"{type(proposal).__name__}")
+        samplers = list(proposal) if isinstance(proposal, (list, tuple)) else [proposal]
+        for sampler in samplers or [None]:
+            if not hasattr(sampler, "sample"):
+                raise ConfigError("a multi-start proposal must be a sampler (an MDN or a DDPM) or a list of them, "
+                                  f"got {type(sampler).__name__}")
         if constraint is None:
             raise ConfigError("multi-start Settling selects by the energy: it needs a constraint")
         if verdict is not None and not callable(verdict):
@@ -90,12 +98,16 @@ class MultiStartSettling(Method):
             raise ConfigError(f"rounds={rounds} needs a verdict: a context draws more starts where the verdict "
                               "calls none of its starts feasible")
         if sample_temperature is not None and (
-                "temperature" not in inspect.signature(proposal.sample).parameters or sample_temperature < 0):
+                not any(_takes(s, "temperature") for s in samplers) or sample_temperature < 0):
             raise ConfigError(f"sample_temperature must be >= 0 for a sampler whose sample() takes a temperature (an "
-                              f"MDN), got {sample_temperature!r} for {type(proposal).__name__}")
+                              f"MDN), got {sample_temperature!r} for {[type(s).__name__ for s in samplers]}")
+        if sample_steps is not None and not any(_takes(s, "steps") for s in samplers):
+            raise ConfigError(f"sample_steps is set ({sample_steps!r}) but no sampler's sample() takes steps "
+                              f"({[type(s).__name__ for s in samplers]})")
         self.verdict, self.rounds, self.sample_temperature = verdict, int(rounds), sample_temperature
         self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
-        self.settling = Settling(space, proposal, constraint, cfg, step_hook=step_hook, record=record)
+        self.samplers = samplers
+        self.settling = Settling(space, samplers[0], constraint, cfg, step_hook=step_hook, record=record)
         self.cfg = self.settling.cfg
 
     @property
@@ -125,17 +137,33 @@ class MultiStartSettling(Method):
         points += [({"starts": n, "steps": s, **more}, self.variant(starts=n, steps=s)) for n, s in sweep.small]
         return points
 
-    def settle_round(self, context, generator) -> dict:
-        """``starts`` draws per context, settled in one batch: per context (b, starts) final energies (inf where
-        diverged), the verdict (or None), and the settled states, paths and initial states."""
+    def draw(self, context, generator, first: int = 0):
+        """(b x starts x samplers, D) initial states, per context its ``starts`` draws of each sampler in turn, and
+        the network evaluations per start. A sampler whose sample() takes ``index`` gets each draw's number,
+        ``first`` onward (an ordered sampler, such as the nearest demonstrations, then gives its next ones)."""
         b, N = len(context), self.starts
+        parts, evals = [], 0.0
+        for sampler in self.samplers:
+            rep = context[torch.arange(b, device=context.device).repeat_interleave(N)]
+            kw = {} if self.sample_steps is None or not _takes(sampler, "steps") else {"steps": int(self.sample_steps)}
+            if self.sample_temperature is not None and _takes(sampler, "temperature"):
+                kw["temperature"] = float(self.sample_temperature)
+            if _takes(sampler, "index"):
+                kw["index"] = (first + torch.arange(N)).repeat(b)
+            with torch.no_grad():
+                s0, e = sampler.sample(rep, generator, **kw)
+            parts.append(s0.to(context.dtype).reshape(b, N, -1))
+            evals += float(e) / len(self.samplers)
+        return torch.cat(parts, 1).flatten(0, 1), evals
+
+    def settle_round(self, context, generator, first: int = 0) -> dict:
+        """``starts`` draws per context of each sampler, settled in one batch: per context (b, starts x samplers)
+        final energies (inf where diverged), the verdict (or None), and the settled states, paths and initial
+        states."""
+        b, N = len(context), self.starts * len(self.samplers)
         rep = context[torch.arange(b, device=context.device).repeat_interleave(N)]
-        kw = {} if self.sample_steps is None else {"steps": int(self.sample_steps)}
-        if self.sample_temperature is not None:
-            kw["temperature"] = float(self.sample_temperature)
-        with torch.no_grad():
-            s0, sampler_evals = self.sampler.sample(rep, generator, **kw)
-        out = self.settling.relax(s0.to(context.dtype), rep, generator, proposal_evals=float(sampler_evals))
+        s0, sampler_evals = self.draw(context, generator, first)
+        out = self.settling.relax(s0, rep, generator, proposal_evals=sampler_evals)
         final = out.info["stats"].energy[:, -1].clone()
         final[out.diverged | ~torch.isfinite(final)] = float("inf")
         free = None
@@ -143,11 +171,11 @@ class MultiStartSettling(Method):
             with torch.no_grad():
                 free = grades(torch.as_tensor(self.verdict(out.info["state"], rep), device=final.device)).reshape(b, N)
         return {"out": out, "energy": final.reshape(b, N), "free": free, "rep": rep,
-                "state": out.info["state"].reshape(b, N, -1), "start": s0.to(context.dtype).reshape(b, N, -1),
+                "state": out.info["state"].reshape(b, N, -1), "start": s0.reshape(b, N, -1),
                 "paths": out.paths.reshape(b, N, *out.paths.shape[1:]), "diverged": out.diverged.reshape(b, N)}
 
     def __call__(self, context, generator: Optional[torch.Generator] = None) -> MethodOutput:
-        B, N = len(context), self.starts
+        B, N = len(context), self.starts * len(self.samplers)
         rounds = 1 if self.settling.record else self.rounds
         first = self.settle_round(context, generator)
         if rounds == 1:
@@ -173,7 +201,7 @@ class MultiStartSettling(Method):
     def more_rounds(self, context, generator, first: dict, rounds: int):
         """Rounds 2.. for the contexts whose verdict grades none of their starts 0 so far: the per-round
         parts, the (B, starts x rounds) tensors (NaN states, inf energy and diverged where not settled), ``ran``."""
-        B, N = len(context), self.starts
+        B, N = len(context), self.starts * len(self.samplers)
         fill = {"energy": float("inf"), "free": float("inf"), "diverged": True, "state": float("nan"),
                 "start": float("nan"), "paths": float("nan")}
         whole = {k: torch.full((B, N * rounds, *first[k].shape[2:]), v, dtype=first[k].dtype,
@@ -182,7 +210,7 @@ class MultiStartSettling(Method):
         todo, part, parts = torch.arange(B, device=ran.device), first, [first]
         for r in range(rounds):
             if r > 0:
-                part = self.settle_round(context[todo], generator)
+                part = self.settle_round(context[todo], generator, first=r * self.starts)
                 parts.append(part)
             cols = slice(r * N, (r + 1) * N)
             for k in fill:

@@ -7,5 +7,6 @@
 - ``planner.py``: OMPL's RRT-Connect (the demonstrations and the reference row);
 - ``data.py``: the perturbed training problems and their demonstrations;
 - ``critic.py``: the learned energy, compositional over the scene's primitives;
+- ``retrieval.py``: the nearest training demonstrations as a sampler of starts;
 - ``task.py``: ``PandaTask``, the plug-in the harness runs; ``plots.py``: its figures and renders.
 """

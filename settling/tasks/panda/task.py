@@ -6,8 +6,9 @@ judged by PyBullet on the robot's meshes (``judge.Judge``), never by an energy. 
 family (``problems.split``); the training problems and their demonstrations come from the other 50
 (``data.training_set``).
 
-Fixed components a method may name: ``analytic`` (the sphere-model energy, ``energy.PathEnergy``) and
-``straight`` (the straight line, the proposal of a CHOMP-like baseline).
+Fixed components a method may name: ``analytic`` (the sphere-model energy, ``energy.PathEnergy``),
+``straight`` (the straight line, the proposal of a CHOMP-like baseline), ``sphere_model`` (its verdict) and
+``nearest`` (the nearest training demonstrations as a sampler, ``retrieval.NearestDemonstrations``).
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ from settling.tasks.panda.data import problem_from, training_set
 from settling.tasks.panda.energy import TOKEN, PandaContext, PathEnergy, SphereVerdict
 from settling.tasks.panda.judge import FINGER_OPEN, Judge
 from settling.tasks.panda.kinematics import SphereArm
+from settling.tasks.panda.retrieval import NearestDemonstrations
 
 log = get_logger(__name__)
 PAIRS_SPAWN_KEY = 0xC218
@@ -150,7 +152,17 @@ class PandaTask(Task):
     def fixed_components(self) -> dict:
         v = self.t.verdict
         return {**super().fixed_components(), "straight": StraightLine(self.space.dim),
-                "sphere_model": SphereVerdict(self.analytic_energy(v.substeps), v.clearance)}
+                "sphere_model": SphereVerdict(self.analytic_energy(v.substeps), v.clearance),
+                "nearest": NearestDemonstrations(self.demonstration_bank)}
+
+    def demonstration_bank(self) -> tuple:
+        """(paths (M, W, 7), family (M,)): the demonstrations of the training problems trained on (not the ones
+        held out for validation), what the ``nearest`` sampler draws from."""
+        data, _ = self.training_set()
+        probs = self.training_problems()
+        keep = torch.isin(data["problem"], torch.tensor(self._rows(heldout=False), dtype=torch.int64))
+        family = torch.tensor([P.FAMILIES.index(probs[int(i)].family) for i in data["problem"][keep]])
+        return data["paths"][keep].to(self.dtype), family
 
     # --- learning ---------------------------------------------------------------------------------
     def training_set(self):

@@ -1,0 +1,71 @@
+"""The Panda's retrieval trial: the training demonstrations nearest to each problem as its starts, settled on the
+analytic energy, one kept by the sphere model's verdict (the multi-start rows' rule), judged (the task's
+``nearest`` sampler, ``settling.tasks.panda.retrieval``).
+
+    python eval/panda_retrieval.py --split validation --starts 4 [--compare <run>/paths/<method>.pt]
+
+A problem's neighbours are the demonstrations of the training problems trained on (never a validation or test
+problem) in its family, nearest by the distance between the (start, goal) pairs. Prints the judge's count of the kept
+paths, of any start and of the unsettled starts; with ``--compare`` (a run's paths on the same split), how many of
+that run's failures the retrieval solves. The operator's settings are those of ``configs/operator/panda.yaml``,
+with no tie-break.
+"""
+import argparse
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+
+from settling.cli import fail, guard
+from settling.methods.multistart import pick_start
+from settling.operator import settle
+from settling.tasks.panda.config import PandaConfig
+from settling.tasks.panda.task import PandaTask
+
+OPERATOR = Path(__file__).resolve().parents[1] / "configs" / "operator" / "panda.yaml"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--split", default="validation", choices=["validation", "test"], help="the problems")
+    ap.add_argument("--starts", type=int, default=4, help="neighbours per problem")
+    ap.add_argument("--compare", default=None, help="a run's paths/<method>.pt on the same split")
+    ap.add_argument("--cache-dir", default="data/cache", help="the task's cache (problems, training set)")
+    a = ap.parse_args(argv)
+    if a.starts < 1:
+        fail(f"--starts must be >= 1, got {a.starts}")
+    if a.compare is not None and not Path(a.compare).is_file():
+        fail(f"no paths file at {a.compare} (a run writes <run>/paths/<method>.pt)")
+    torch.set_num_threads(2)
+    task = PandaTask(PandaConfig(cache_dir=a.cache_dir), progress=True)
+    ctx = task.contexts(a.split)
+    B, k = len(ctx), a.starts
+    rep = ctx[torch.arange(B).repeat_interleave(k)]
+    first, _ = task.fixed_components()["nearest"].sample(rep, index=torch.arange(k).repeat(B))
+    starts = rep.path(first)
+    op = OmegaConf.to_container(OmegaConf.load(OPERATOR))
+    t0 = time.perf_counter()
+    state, stats = settle(first, rep, task.analytic_energy(), steps=op["steps"], lr=op["lr"],
+                          line_search=op["line_search"], stop_tol=op["stop_tol"], stop_on_stall=op["stop_on_stall"],
+                          check_every=op["check_every"])
+    seconds = time.perf_counter() - t0
+    energy = stats.energy[:, -1].masked_fill(stats.diverged, float("inf")).reshape(B, k)
+    pick = pick_start(energy, task.fixed_components()["sphere_model"](state, rep).reshape(B, k))
+    valid = task.judge_paths(rep.path(state), rep)["valid"].reshape(B, k)
+    kept = valid[torch.arange(B), pick]
+    raw = task.judge_paths(starts, rep)["valid"].reshape(B, k)
+    print(f"{k} nearest demonstrations per problem, settled ({seconds:.0f} s): kept {int(kept.sum())}/{B}, any "
+          f"{int(valid.any(1).sum())}/{B}; unsettled, any {int(raw.any(1).sum())}/{B}")
+    if a.compare is not None:
+        saved = torch.load(a.compare)
+        ids = [task.problem(ctx, i).id for i in range(B)]
+        if ids != list(saved["problem"]):
+            fail(f"{a.compare} holds other problems than the {a.split} split's: pass its --split")
+        failed = ~saved["valid"]
+        print(f"of its {int(failed.sum())} failures, the retrieval keeps a valid path on {int((kept & failed).sum())}"
+              f" and has a valid start on {int((valid.any(1) & failed).sum())}")
+
+
+if __name__ == "__main__":
+    guard(main)
