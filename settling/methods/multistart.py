@@ -111,6 +111,11 @@ class MultiStartSettling(Method):
         self.cfg = self.settling.cfg
 
     @property
+    def per_round(self) -> int:
+        """Starts settled per context in one round: ``starts`` from each sampler."""
+        return self.starts * len(self.samplers)
+
+    @property
     def constraint(self):
         return self.settling.constraint
 
@@ -142,9 +147,9 @@ class MultiStartSettling(Method):
         the network evaluations per start. A sampler whose sample() takes ``index`` gets each draw's number,
         ``first`` onward (an ordered sampler, such as the nearest demonstrations, then gives its next ones)."""
         b, N = len(context), self.starts
+        rep = context[torch.arange(b, device=context.device).repeat_interleave(N)]
         parts, evals = [], 0.0
         for sampler in self.samplers:
-            rep = context[torch.arange(b, device=context.device).repeat_interleave(N)]
             kw = {} if self.sample_steps is None or not _takes(sampler, "steps") else {"steps": int(self.sample_steps)}
             if self.sample_temperature is not None and _takes(sampler, "temperature"):
                 kw["temperature"] = float(self.sample_temperature)
@@ -160,7 +165,7 @@ class MultiStartSettling(Method):
         """``starts`` draws per context of each sampler, settled in one batch: per context (b, starts x samplers)
         final energies (inf where diverged), the verdict (or None), and the settled states, paths and initial
         states."""
-        b, N = len(context), self.starts * len(self.samplers)
+        b, N = len(context), self.per_round
         rep = context[torch.arange(b, device=context.device).repeat_interleave(N)]
         s0, sampler_evals = self.draw(context, generator, first)
         out = self.settling.relax(s0, rep, generator, proposal_evals=sampler_evals)
@@ -175,7 +180,7 @@ class MultiStartSettling(Method):
                 "paths": out.paths.reshape(b, N, *out.paths.shape[1:]), "diverged": out.diverged.reshape(b, N)}
 
     def __call__(self, context, generator: Optional[torch.Generator] = None) -> MethodOutput:
-        B, N = len(context), self.starts * len(self.samplers)
+        B, N = len(context), self.per_round
         rounds = 1 if self.settling.record else self.rounds
         first = self.settle_round(context, generator)
         if rounds == 1:
@@ -201,7 +206,7 @@ class MultiStartSettling(Method):
     def more_rounds(self, context, generator, first: dict, rounds: int):
         """Rounds 2.. for the contexts whose verdict grades none of their starts 0 so far: the per-round
         parts, the (B, starts x rounds) tensors (NaN states, inf energy and diverged where not settled), ``ran``."""
-        B, N = len(context), self.starts * len(self.samplers)
+        B, N = len(context), self.per_round
         fill = {"energy": float("inf"), "free": float("inf"), "diverged": True, "state": float("nan"),
                 "start": float("nan"), "paths": float("nan")}
         whole = {k: torch.full((B, N * rounds, *first[k].shape[2:]), v, dtype=first[k].dtype,
