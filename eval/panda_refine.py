@@ -19,7 +19,9 @@ import torch
 from omegaconf import OmegaConf
 
 from settling.cli import fail, guard
-from settling.operator import settle
+from settling.methods.settling import Settling
+from settling.operator import OperatorConfig
+from settling.states import Euclidean
 from settling.tasks.panda.config import PandaConfig
 from settling.tasks.panda.task import PandaTask
 
@@ -58,11 +60,12 @@ def main(argv=None):
     coarse = saved["waypoints"].to(task.dtype)
     fine = finer(coarse, a.factor)
     fine_ctx = dataclasses.replace(ctx, waypoints=fine.shape[1])
-    op = OmegaConf.to_container(OmegaConf.load(OPERATOR))
+    op = OperatorConfig(**{**OmegaConf.to_container(OmegaConf.load(OPERATOR)), "steps": a.steps})
+    start = fine_ctx.state_of(fine)
+    settling = Settling(Euclidean(start.shape[1]), None, task.analytic_energy(), op)
     t0 = time.perf_counter()
-    state, _ = settle(fine_ctx.state_of(fine), fine_ctx, task.analytic_energy(), steps=a.steps, lr=op["lr"],
-                      line_search=op["line_search"], stop_tol=op["stop_tol"], stop_on_stall=op["stop_on_stall"],
-                      check_every=op["check_every"])
+    out = settling.relax(start, fine_ctx, tie_break=torch.zeros_like(start))
+    state = out.info["state"]
     seconds = time.perf_counter() - t0
     before = task.judge_paths(coarse, ctx)["valid"]
     after = task.judge_paths(fine_ctx.path(state), fine_ctx)["valid"]

@@ -19,7 +19,8 @@ from omegaconf import OmegaConf
 
 from settling.cli import fail, guard
 from settling.methods.multistart import pick_start
-from settling.operator import settle
+from settling.methods.settling import Settling
+from settling.operator import OperatorConfig
 from settling.tasks.panda.config import PandaConfig
 from settling.tasks.panda.task import PandaTask
 
@@ -44,11 +45,11 @@ def main(argv=None):
     rep = ctx[torch.arange(B).repeat_interleave(k)]
     first, _ = task.fixed_components()["nearest"].sample(rep, index=torch.arange(k).repeat(B))
     starts = rep.path(first)
-    op = OmegaConf.to_container(OmegaConf.load(OPERATOR))
+    op = OperatorConfig(**OmegaConf.to_container(OmegaConf.load(OPERATOR)))
+    settling = Settling(task.space, None, task.analytic_energy(), op)
     t0 = time.perf_counter()
-    state, stats = settle(first, rep, task.analytic_energy(), steps=op["steps"], lr=op["lr"],
-                          line_search=op["line_search"], stop_tol=op["stop_tol"], stop_on_stall=op["stop_on_stall"],
-                          check_every=op["check_every"])
+    out = settling.relax(first, rep, tie_break=torch.zeros_like(first))
+    state, stats = out.info["state"], out.info["stats"]
     seconds = time.perf_counter() - t0
     energy = stats.energy[:, -1].masked_fill(stats.diverged, float("inf")).reshape(B, k)
     pick = pick_start(energy, task.fixed_components()["sphere_model"](state, rep).reshape(B, k))
