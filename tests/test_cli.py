@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,7 +90,9 @@ def load_eval(name: str):
     ("panda_refine.py", ["x.pt", "--factor", "0"], "--factor"),
     ("panda_refine.py", ["no/such/paths.pt"], "no paths file"),
     ("panda_retrieval.py", ["--starts", "0"], "--starts"),
-    ("panda_retrieval.py", ["--compare", "no/such/paths.pt"], "no paths file")])
+    ("panda_retrieval.py", ["--compare", "no/such/paths.pt"], "no paths file"),
+    ("panda_modes.py", ["no/such/run", "--plans", "1"], "--plans"),
+    ("panda_modes.py", ["no/such/run"], "no paths file")])
 def test_the_panda_trials_refuse_bad_input_in_one_line(script, args, needle):
     r = subprocess.run([sys.executable, str(ROOT / "eval" / script), *args],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
@@ -105,6 +108,30 @@ def test_the_refinement_keeps_every_waypoint_and_adds_the_segments_evenly():
     assert fine.shape == (3, 13, 7) and torch.allclose(fine[:, ::3], paths, atol=1e-15)
     steps = torch.diff(fine, dim=1).reshape(3, 4, 3, 7)          # each old segment's three equal pieces
     assert torch.allclose(steps, steps[:, :, :1].expand_as(steps), atol=1e-12)
+
+
+def test_the_modes_call_a_problem_split_where_two_valid_paths_have_an_invalid_mean():
+    modes = load_eval("panda_modes")
+
+    def around(side):                               # start (-3, 0) to goal (3, 0), by (0, side) on the way
+        return np.array([[-3.0, 0.0], [0.0, side], [3.0, 0.0]])
+
+    def valid(path):                                # an obstacle: the unit disc at the origin, waypoints only
+        return bool((np.linalg.norm(path, axis=1) > 1).all())
+
+    both = modes.classify([around(2.0), around(-2.0)], valid)
+    assert both["split"] is True and both["mean_valid"] is False
+    assert both["pairs"] == [(0, 1, False, 4.0)]
+    one_way = modes.classify([around(2.0), around(1.5), around(3.0)], valid)
+    assert one_way["split"] is False and one_way["mean_valid"] is True and len(one_way["pairs"]) == 3
+    assert modes.classify([around(2.0)], valid)["split"] is None
+    rows = [{"family": "cage", "split": True, "mean_valid": False, "method_valid": False},
+            {"family": "cage", "split": False, "mean_valid": True, "method_valid": True},
+            {"family": "box", "split": None, "mean_valid": None, "method_valid": True}]
+    counts = modes.tally(rows)
+    assert counts["cage"] == {"problems": 2, "with_two_plans": 2, "split": 1, "mean_invalid": 1, "method_valid": 1,
+                              "method_valid_where_split": 0, "method_valid_where_agree": 1, "agree": 1}
+    assert counts["overall"]["problems"] == 3 and counts["overall"]["method_valid"] == 2
 
 
 def test_the_panda_energy_benchmark_refuses_bad_counts_in_one_line():

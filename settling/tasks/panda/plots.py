@@ -13,6 +13,8 @@ from matplotlib.figure import Figure  # noqa: E402
 from settling.tasks.panda.judge import FINGER_OPEN, _pybullet, interpolate, robot_urdf  # noqa: E402
 from settling.tasks.panda.problems import ARM, FAMILIES  # noqa: E402
 
+GRASP_LINK = 11                  # panda_grasptarget in pybullet_data's Panda URDF
+
 
 def success_per_family(metrics: dict, labels: dict) -> Figure:
     names = list(metrics["overall"])
@@ -81,10 +83,19 @@ class Renderer:
             self.bodies.append(p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, basePosition=prim.position,
                                                  baseOrientation=prim.orientation, physicsClientId=cid))
 
+    def pose(self, q) -> None:
+        for j in range(ARM):
+            self.p.resetJointState(self.robot, j, float(q[j]), physicsClientId=self.cid)
+
+    def hand(self, q) -> np.ndarray:
+        """The grasp target's world position (m) at the arm configuration ``q``."""
+        self.pose(q)
+        return np.array(self.p.getLinkState(self.robot, GRASP_LINK, computeForwardKinematics=True,
+                                            physicsClientId=self.cid)[4])
+
     def frame(self, q) -> np.ndarray:
         p, cid = self.p, self.cid
-        for j in range(ARM):
-            p.resetJointState(self.robot, j, float(q[j]), physicsClientId=cid)
+        self.pose(q)
         w, h = self.size
         view = p.computeViewMatrix([0.5, -1.9, 1.6], [0.45, 0.0, 0.45], [0, 0, 1], physicsClientId=cid)   # from the side
         proj = p.computeProjectionMatrixFOV(50, w / h, 0.1, 10, physicsClientId=cid)

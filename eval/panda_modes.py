@@ -1,0 +1,211 @@
+"""Where the Panda's MSE proposal fails: the demonstrator's modes, and the mean of two valid paths.
+
+    python eval/panda_modes.py <run> [--plans 4] [--method mse_set] [--family bookshelf_tall]
+
+Theorem 1 on the robot. The demonstrations are RRT-Connect plans, and under squared loss the best point estimate
+of a path is the mean of the demonstrator's paths for that problem. This script plans each test problem of the run
+``--plans`` more times with the training set's planner config (OMPL seeded apart from the training set and the
+reference row; evaluation only, no model sees these plans), keeps the plans the judge passes, and judges, waypoint
+by waypoint as the models see a path, the mean of every pair of them and the mean of them all. A problem *splits*
+where two valid plans have an invalid mean: its valid paths are not a convex set there. Per family it prints how
+often that happens beside the verdicts on ``<run>/paths/<method>.pt``, and writes ``<run>/modes/``: the numbers
+(``modes.json``), a bar chart per family and the picture of one split problem (the first of ``--family`` in the
+test order where the method's path fails; the pair of valid plans whose mean goes deepest into the scene), the arm
+at the mean's deepest contact on each path, and the hand's trace along each path.
+"""
+import argparse
+import json
+from itertools import combinations
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from settling.cli import fail, guard
+from settling.tasks.panda.problems import FAMILIES
+
+
+def classify(plans: list, valid) -> dict:
+    """The modes' verdict on one problem from its valid ``plans`` ((W, 7) arrays) and ``valid`` (path -> bool):
+    'pairs' [(i, j, the mean's verdict, the largest joint-space distance between the two at a waypoint)], 'split'
+    (a pair's mean is invalid; None with fewer than 2 plans) and 'mean_valid' (the mean of all the plans)."""
+    pairs = [(i, j, bool(valid((plans[i] + plans[j]) / 2)), float(np.linalg.norm(plans[i] - plans[j], axis=1).max()))
+             for i, j in combinations(range(len(plans)), 2)]
+    if len(plans) < 2:
+        return {"pairs": pairs, "split": None, "mean_valid": None}
+    return {"pairs": pairs, "split": not all(p[2] for p in pairs),
+            "mean_valid": bool(valid(np.mean(np.stack(plans), axis=0)))}
+
+
+def tally(rows: list) -> dict:
+    """Counts over problems: rows of {'family', 'plans', 'split', 'mean_valid', 'method_valid'}."""
+    out = {}
+    for fam in [*FAMILIES, "overall"]:
+        r = [x for x in rows if fam == "overall" or x["family"] == fam]
+        two = [x for x in r if x["split"] is not None]
+        split = [x for x in two if x["split"]]
+        agree = [x for x in two if not x["split"]]
+        out[fam] = {"problems": len(r), "with_two_plans": len(two), "split": len(split),
+                    "mean_invalid": sum(not x["mean_valid"] for x in two),
+                    "method_valid": sum(x["method_valid"] for x in r),
+                    "method_valid_where_split": sum(x["method_valid"] for x in split),
+                    "method_valid_where_agree": sum(x["method_valid"] for x in agree),
+                    "agree": len(agree)}
+    return out
+
+
+def at(path: np.ndarray, s: float) -> np.ndarray:
+    """The configuration at waypoint time ``s`` in [0, W - 1], linear between waypoints."""
+    i = min(int(np.floor(s)), len(path) - 2)
+    return path[i] + (s - i) * (path[i + 1] - path[i])
+
+
+def deepest(judge, path: np.ndarray, steps: int = 20) -> tuple:
+    """(depth, waypoint time): the deepest excess penetration along ``path`` (``steps`` configurations a segment)
+    and where it is."""
+    times = np.linspace(0, len(path) - 1, (len(path) - 1) * steps + 1)
+    depths = [judge.excess(at(path, s)) for s in times]
+    k = int(np.argmax(depths))
+    return float(depths[k]), float(times[k])
+
+
+def crop(frames: dict, margin: int = 6) -> dict:
+    """The frames cut to the box around everything that is not the background (the corner pixel's colour)."""
+    ink = np.any([np.any(f != f[0, 0], axis=-1) for f in frames.values()], axis=0)
+    rows, cols = np.nonzero(ink.any(1))[0], np.nonzero(ink.any(0))[0]
+    if not len(rows):
+        return frames
+    r0, r1 = max(0, rows[0] - margin), rows[-1] + margin + 1
+    c0, c1 = max(0, cols[0] - margin), cols[-1] + margin + 1
+    return {k: f[r0:r1, c0:c1] for k, f in frames.items()}
+
+
+def picture(task, prob, shown: dict, s: float, out: Path) -> None:
+    """The arm at waypoint time ``s`` on each path of ``shown`` ({label: (W, 7)}), rendered by TinyRenderer, over
+    the hand's trace along each (side view, x-z)."""
+    from matplotlib.figure import Figure
+    from settling.tasks.panda.plots import Renderer
+    r = Renderer(640, 480)
+    try:
+        r.set_scene(prob)
+        frames = crop({k: r.frame(at(p, s)) for k, p in shown.items()})
+        W = len(next(iter(shown.values())))
+        hand = {k: np.array([r.hand(at(p, t)) for t in np.linspace(0, W - 1, 121)]) for k, p in shown.items()}
+    finally:
+        r.close()
+    fig = Figure(figsize=(3.2 * len(shown), 7.5))
+    for n, (k, img) in enumerate(frames.items()):
+        ax = fig.add_subplot(2, len(shown), n + 1)
+        ax.imshow(img)
+        ax.set_title(k, fontsize=9)
+        ax.axis("off")
+    ax = fig.add_subplot(2, 1, 2)
+    for k, h in hand.items():
+        ax.plot(h[:, 0], h[:, 2], label=k)
+        ax.plot(*at(h[:, [0, 2]], s * 120 / (W - 1)), "o", color=ax.lines[-1].get_color())
+    ax.set_xlabel("hand x (m)")
+    ax.set_ylabel("hand z (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{prob.id}: the hand's trace (side view); dots: the arm shown above", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run", help="an experiment=panda run's folder (it holds paths/<method>.pt)")
+    ap.add_argument("--plans", type=int, default=4, help="RRT-Connect plans per test problem")
+    ap.add_argument("--method", default="mse_set", help="the row whose verdicts are cross-tabulated")
+    ap.add_argument("--family", default="bookshelf_tall", choices=FAMILIES, help="the picture's family")
+    ap.add_argument("--per-family", type=int, default=50, help="the first N test problems of each family")
+    ap.add_argument("--cache-dir", default="data/cache", help="the task's cache (problems, training set)")
+    a = ap.parse_args(argv)
+    if a.per_family < 1:
+        fail(f"--per-family must be >= 1, got {a.per_family}")
+    if a.plans < 2:
+        fail(f"--plans must be >= 2 (a pair's mean needs two plans), got {a.plans}")
+    saved_path = Path(a.run) / "paths" / f"{a.method}.pt"
+    if not saved_path.is_file():
+        fail(f"no paths file at {saved_path} (an experiment=panda run writes <run>/paths/<method>.pt)")
+    from tqdm import tqdm
+    from settling.tasks.panda.config import PandaConfig
+    from settling.tasks.panda.planner import plan_many
+    from settling.tasks.panda.task import PandaTask
+    torch.set_num_threads(2)
+    saved = torch.load(saved_path)
+    task = PandaTask(PandaConfig(cache_dir=a.cache_dir), progress=True)
+    ctx = task.contexts("test")
+    probs = [task.problem(ctx, i) for i in range(len(ctx))]
+    if [p.id for p in probs] != list(saved["problem"]):
+        fail(f"{saved_path} holds other problems than the test split's (a split=validation run?)")
+    rank = [sum(q.family == p.family for q in probs[:i]) for i, p in enumerate(probs)]
+    chosen = [i for i in range(len(probs)) if rank[i] < a.per_family]
+    probs = [probs[i] for i in chosen]
+    saved = {"valid": saved["valid"][chosen], "waypoints": saved["waypoints"][chosen]}
+    bar = tqdm(total=len(probs), desc="panda_modes: planning", mininterval=2)
+    plans = plan_many(probs, task.t.data.planner, waypoints=task.t.waypoints, seed=2_000_000, repeats=a.plans,
+                      progress=lambda done, total: bar.update(done - bar.n))
+    bar.close()
+    rows, keep = [], {}
+    judge = task.judge
+    for i, prob in enumerate(tqdm(probs, desc="panda_modes: judging the means", mininterval=2)):
+        mine = [r["path"] for r in plans[i * a.plans:(i + 1) * a.plans] if r["path"] is not None]
+        judge.set_scene(prob)
+        c = classify(mine, lambda w: judge.check(w).valid)
+        keep[i] = mine
+        rows.append({"problem": prob.id, "family": prob.family, "plans": len(mine), "split": c["split"],
+                     "mean_valid": c["mean_valid"], "method_valid": bool(saved["valid"][i]), "pairs": c["pairs"]})
+    counts = tally(rows)
+    out = Path(a.run) / "modes"
+    out.mkdir(exist_ok=True)
+    (out / "modes.json").write_text(json.dumps({"plans": a.plans, "method": a.method, "counts": counts,
+                                                "problems": rows}, indent=1))
+    print(f"{a.plans} RRT-Connect plans per test problem; a problem splits where two valid plans' mean is invalid")
+    print(f"{'family':18s} {'2+ plans':>8s} {'split':>6s} {'all-mean invalid':>16s} {a.method + ' valid':>16s}"
+          f" {'where split':>12s} {'where agree':>12s}")
+    for fam, c in counts.items():
+        print(f"{fam:18s} {c['with_two_plans']:8d} {c['split']:6d} {c['mean_invalid']:16d} "
+              f"{c['method_valid']:>10d}/{c['problems']:<5d} {c['method_valid_where_split']:>6d}/{c['split']:<5d}"
+              f" {c['method_valid_where_agree']:>6d}/{c['agree']:<5d}")
+    bars(counts, a.method, out / "modes_per_family.png")
+    pick = next((i for i, r in enumerate(rows) if r["family"] == a.family and r["split"] and not r["method_valid"]),
+                next((i for i, r in enumerate(rows) if r["split"] and not r["method_valid"]), None))
+    if pick is None:
+        print("no split problem where the method fails: no picture")
+        return
+    judge.set_scene(probs[pick])
+    depth, s, i, j = max(deepest(judge, (keep[pick][i] + keep[pick][j]) / 2) + (i, j)
+                         for i, j, ok, _ in rows[pick]["pairs"] if not ok)
+    A, B = keep[pick][i], keep[pick][j]
+    mean = (A + B) / 2
+    method = saved["waypoints"][pick].numpy()
+    shown = {f"plan {i + 1} (valid)": A, f"plan {j + 1} (valid)": B,
+             f"their mean ({depth * 1000:.0f} mm inside)": mean,
+             f"{a.method} ({'valid' if rows[pick]['method_valid'] else 'invalid'})": method}
+    picture(task, probs[pick], shown, s, out / f"modes_{probs[pick].id.replace('/', '_')}.png")
+    print(f"picture: {probs[pick].id}, plans {i + 1} and {j + 1}, the mean's deepest contact {depth * 1000:.1f} mm "
+          f"at waypoint time {s:.2f}; written to {out}")
+
+
+def bars(counts: dict, method: str, path: Path) -> None:
+    from matplotlib.figure import Figure
+    groups = [*FAMILIES, "overall"]
+    fig = Figure(figsize=(11, 4))
+    ax = fig.add_subplot(111)
+    x = np.arange(len(groups))
+    frac = lambda k, d: [counts[g][k] / max(1, counts[g][d]) for g in groups]   # noqa: E731
+    ax.bar(x - 0.3, frac("split", "with_two_plans"), 0.2, label="two valid plans, invalid mean (split)")
+    ax.bar(x - 0.1, frac("method_valid", "problems"), 0.2, label=f"{method} valid")
+    ax.bar(x + 0.1, frac("method_valid_where_split", "split"), 0.2, label=f"{method} valid, split problems")
+    ax.bar(x + 0.3, frac("method_valid_where_agree", "agree"), 0.2, label=f"{method} valid, the others")
+    ax.set_xticks(x, groups, rotation=20)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("share of the test problems")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    guard(main)
