@@ -145,7 +145,7 @@ def main(argv=None):
     saved = {"valid": saved["valid"][chosen], "waypoints": saved["waypoints"][chosen]}
     bar = tqdm(total=len(probs), desc="panda_modes: planning", mininterval=2)
     plans = plan_many(probs, task.t.data.planner, waypoints=task.t.waypoints, seed=2_000_000, repeats=a.plans,
-                      progress=lambda done, total: bar.update(done - bar.n))
+                      progress=lambda done, total: bar.update(done - bar.n), offsets=chosen)
     bar.close()
     rows, keep = [], {}
     judge = task.judge
@@ -154,8 +154,12 @@ def main(argv=None):
         judge.set_scene(prob)
         c = classify(mine, lambda w: judge.check(w).valid)
         keep[i] = mine
+        m = saved["waypoints"][i].numpy()
+        rms = [float(np.sqrt(((m - q) ** 2).sum(1).mean())) for q in mine]
         rows.append({"problem": prob.id, "family": prob.family, "plans": len(mine), "split": c["split"],
-                     "mean_valid": c["mean_valid"], "method_valid": bool(saved["valid"][i]), "pairs": c["pairs"]})
+                     "mean_valid": c["mean_valid"], "method_valid": bool(saved["valid"][i]), "pairs": c["pairs"],
+                     "to_nearest_plan": min(rms, default=None),
+                     "to_mean": float(np.sqrt(((m - np.mean(mine, 0)) ** 2).sum(1).mean())) if mine else None})
     counts = tally(rows)
     out = Path(a.run) / "modes"
     out.mkdir(exist_ok=True)
@@ -168,6 +172,12 @@ def main(argv=None):
         print(f"{fam:18s} {c['with_two_plans']:8d} {c['split']:6d} {c['mean_invalid']:16d} "
               f"{c['method_valid']:>10d}/{c['problems']:<5d} {c['method_valid_where_split']:>6d}/{c['split']:<5d}"
               f" {c['method_valid_where_agree']:>6d}/{c['agree']:<5d}")
+    two = [r for r in rows if r["split"] is not None]
+    closer = sum(r["to_mean"] < r["to_nearest_plan"] for r in two)
+    med = {k: np.median([r[k] for r in two]) for k in ("to_mean", "to_nearest_plan")}
+    print(f"{a.method}'s path (RMS joint distance over the waypoints): median {med['to_mean']:.3f} rad from the "
+          f"plans' mean, {med['to_nearest_plan']:.3f} from the nearest plan; "
+          f"nearer the mean than every plan on {closer}/{len(two)}")
     bars(counts, a.method, out / "modes_per_family.png")
     pick = next((i for i, r in enumerate(rows) if r["family"] == a.family and r["split"] and not r["method_valid"]),
                 next((i for i, r in enumerate(rows) if r["split"] and not r["method_valid"]), None))

@@ -277,3 +277,15 @@ def test_the_planner_refuses_an_end_beyond_the_limits_at_once(probs):
     with Judge() as judge:
         vertices, checks = Planner(PlannerConfig(), judge).plan(beyond)
     assert vertices is None and checks <= 2
+
+
+def test_a_subset_planned_at_its_offsets_gets_the_whole_sets_plans(probs):
+    cfg = PlannerConfig(max_checks=20000, workers=2)
+    whole = plan_many(list(probs), cfg, waypoints=16, seed=3, repeats=2)
+    last = len(probs) - 1
+    part = plan_many([probs[last]], cfg, waypoints=16, seed=3, repeats=2, offsets=[last])
+    for a, b in zip(whole[2 * last:], part):
+        assert (a["path"] is None) == (b["path"] is None) and a["checks"] == b["checks"]
+        assert a["path"] is None or np.array_equal(a["path"], b["path"])
+    with pytest.raises(ValueError, match="offsets"):
+        plan_many(list(probs), cfg, waypoints=16, seed=3, offsets=[0])

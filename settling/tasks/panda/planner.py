@@ -142,13 +142,16 @@ def _plan_one(conn, problem: Problem, repeats: int, cfg: PlannerConfig, waypoint
 
 
 def plan_many(problems: Sequence[Problem], cfg: PlannerConfig, *, waypoints: int, seed: int, repeats: int = 1,
-              progress=None) -> List[dict]:
+              progress=None, offsets: Optional[Sequence[int]] = None) -> List[dict]:
     """``repeats`` plans of each problem, in order: {'path' (W, 7) judged valid or None, 'found', 'checks',
-    'vertices', 'seconds'}. Problem i is planned in its own forked process with OMPL seeded ``seed + i + 1``,
+    'vertices', 'seconds'}. Problem i is planned in its own forked process with OMPL seeded ``seed + i + 1``
+    (``seed + offsets[i] + 1`` where ``offsets`` is given: a subset planned as in the whole),
     ``cfg.workers`` at a time, so its plans depend on nothing else; a process that dies (a crash in the bindings)
     costs its problem alone, recorded as not found with 'crashed': True. The judge's world (the robot's meshes)
     is built once here, and every child plans on its own copy of it."""
     from multiprocessing.connection import wait
+    if offsets is not None and len(offsets) != len(problems):
+        raise ValueError(f"offsets: one per problem ({len(problems)}), got {len(offsets)}")
     ctx = mp.get_context("fork")
     out: List[Optional[dict]] = [None] * len(problems)
     running, nxt, done = {}, 0, 0
@@ -157,7 +160,8 @@ def plan_many(problems: Sequence[Problem], cfg: PlannerConfig, *, waypoints: int
             while len(running) < cfg.workers and nxt < len(problems):
                 recv, send = ctx.Pipe(duplex=False)
                 proc = ctx.Process(target=_plan_one,
-                                   args=(send, problems[nxt], repeats, cfg, waypoints, seed + nxt + 1, judge))
+                                   args=(send, problems[nxt], repeats, cfg, waypoints,
+                                         seed + (nxt if offsets is None else int(offsets[nxt])) + 1, judge))
                 proc.start()
                 send.close()
                 running[nxt] = (proc, recv)
