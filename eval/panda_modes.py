@@ -199,20 +199,28 @@ def main(argv=None):
 
 
 def bars(counts: dict, method: str, path: Path) -> None:
+    """Per family: the share of problems that split, and the method's success overall, on those and on the rest,
+    each bar labelled with its count."""
     from matplotlib.figure import Figure
     groups = [*FAMILIES, "overall"]
-    fig = Figure(figsize=(11, 4))
+    fig = Figure(figsize=(12, 4.4))
     ax = fig.add_subplot(111)
     x = np.arange(len(groups))
-    frac = lambda k, d: [counts[g][k] / max(1, counts[g][d]) for g in groups]   # noqa: E731
-    ax.bar(x - 0.3, frac("split", "with_two_plans"), 0.2, label="two valid plans, invalid mean (split)")
-    ax.bar(x - 0.1, frac("method_valid", "problems"), 0.2, label=f"{method} valid")
-    ax.bar(x + 0.1, frac("method_valid_where_split", "split"), 0.2, label=f"{method} valid, split problems")
-    ax.bar(x + 0.3, frac("method_valid_where_agree", "agree"), 0.2, label=f"{method} valid, the others")
+    shown = [("split", "with_two_plans", "two valid plans with an invalid mean (split), of those with two"),
+             ("method_valid", "problems", f"{method} valid"),
+             ("method_valid_where_split", "split", f"{method} valid, on the split problems"),
+             ("method_valid_where_agree", "agree", f"{method} valid, on the others with two plans")]
+    for k, (num, den, label) in enumerate(shown):
+        n = np.array([counts[g][num] for g in groups])
+        d = np.array([counts[g][den] for g in groups])
+        at_x = x + (k - 1.5) * 0.2
+        ax.bar(at_x, n / np.maximum(d, 1), 0.2, label=label)
+        for xi, ni, di in zip(at_x, n, d):
+            ax.text(xi, ni / max(di, 1) + 0.01, f"{ni}/{di}", ha="center", va="bottom", fontsize=6, rotation=90)
     ax.set_xticks(x, groups, rotation=20)
-    ax.set_ylim(0, 1)
+    ax.set_ylim(0, 1.15)
     ax.set_ylabel("share of the test problems")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, ncol=2, loc="lower center", bbox_to_anchor=(0.5, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
