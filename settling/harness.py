@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import importlib
 import os
+import platform
 import re
 import sys
 import time
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Optional
 
+import numpy as np
 import torch
 
 from settling.config import build, plain, to_dict
@@ -134,10 +136,22 @@ def _load() -> Optional[list]:
         return None
 
 
+def _cpu_model() -> Optional[str]:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), None)
+    except OSError:
+        return platform.processor() or None
+
+
 def run_record(command: Optional[str], overrides) -> dict:
-    """What a run was: the command line and its overrides, when, and on what (the load says how busy)."""
+    """What a run was: the command line and its overrides, when, and on what (the load says how busy). The CPU,
+    the kernels torch chose for it and numpy's version are there because trained models differ in float rounding
+    from one machine to another: the same config and seed give the same bits on one machine."""
     return {"command": command or " ".join(["python", *sys.argv]), "overrides": list(overrides or []),
-            "cpus": os.cpu_count(), "torch": torch.__version__,
+            "cpus": os.cpu_count(), "torch": torch.__version__, "numpy": np.__version__,
+            "python": platform.python_version(), "cpu": _cpu_model(),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
             "timing": {"date": datetime.now().isoformat(timespec="seconds"), "load_avg_start": _load()}}
 
 

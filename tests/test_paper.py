@@ -4,7 +4,9 @@ Expected numbers are the paper's (and the released protocol's, docs/protocol.md)
 """
 import json
 
+import numpy as np
 import pytest
+import torch
 
 from settling.experiments.paper import contexts, paper_task, run_sweep, settling_method, table_methods
 from settling.harness import evaluate, run_methods, typed
@@ -72,3 +74,6 @@ def test_evaluate_writes_metrics_and_is_deterministic(compose_cfg, tmp_path):
     assert a["ablations"]["no_tie_break"]["successes"] == 0
     assert (tmp_path / "a" / "table.md").exists() and any((tmp_path / "a" / "tb").iterdir())
     assert b["table"]["settling"]["n"] == 20
+    run = ja["run"]                          # what the run ran on: models' rounding differs between machines
+    assert run["numpy"] == np.__version__ and run["torch"] == torch.__version__
+    assert run["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
