@@ -112,6 +112,25 @@ def picture(task, prob, shown: dict, s: float, out: Path) -> None:
     fig.savefig(out, dpi=110)
 
 
+def report(counts: dict, rows: list, method: str, plans: int) -> None:
+    """The table per family, and how near the method's paths lie to the plans' mean."""
+    print(f"{plans} RRT-Connect plans per test problem; a problem splits where two valid plans' mean is invalid")
+    print(f"{'family':18s} {'2+ plans':>8s} {'split':>6s} {'all-mean invalid':>16s} {method + ' valid':>16s}"
+          f" {'where split':>12s} {'where agree':>12s}")
+    for fam, c in counts.items():
+        print(f"{fam:18s} {c['with_two_plans']:8d} {c['split']:6d} {c['mean_invalid']:16d} "
+              f"{c['method_valid']:>10d}/{c['problems']:<5d} {c['method_valid_where_split']:>6d}/{c['split']:<5d}"
+              f" {c['method_valid_where_agree']:>6d}/{c['agree']:<5d}")
+    two = [r for r in rows if r["split"] is not None]
+    if not two:
+        return
+    closer = sum(r["to_mean"] < r["to_nearest_plan"] for r in two)
+    med = {k: np.median([r[k] for r in two]) for k in ("to_mean", "to_nearest_plan")}
+    print(f"{method}'s path (RMS joint distance over the waypoints): median {med['to_mean']:.3f} rad from the "
+          f"plans' mean, {med['to_nearest_plan']:.3f} from the nearest plan; "
+          f"nearer the mean than every plan on {closer}/{len(two)}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run", help="an experiment=panda run's folder (it holds paths/<method>.pt)")
@@ -165,19 +184,7 @@ def main(argv=None):
     out.mkdir(exist_ok=True)
     (out / "modes.json").write_text(json.dumps({"plans": a.plans, "method": a.method, "counts": counts,
                                                 "problems": rows}, indent=1))
-    print(f"{a.plans} RRT-Connect plans per test problem; a problem splits where two valid plans' mean is invalid")
-    print(f"{'family':18s} {'2+ plans':>8s} {'split':>6s} {'all-mean invalid':>16s} {a.method + ' valid':>16s}"
-          f" {'where split':>12s} {'where agree':>12s}")
-    for fam, c in counts.items():
-        print(f"{fam:18s} {c['with_two_plans']:8d} {c['split']:6d} {c['mean_invalid']:16d} "
-              f"{c['method_valid']:>10d}/{c['problems']:<5d} {c['method_valid_where_split']:>6d}/{c['split']:<5d}"
-              f" {c['method_valid_where_agree']:>6d}/{c['agree']:<5d}")
-    two = [r for r in rows if r["split"] is not None]
-    closer = sum(r["to_mean"] < r["to_nearest_plan"] for r in two)
-    med = {k: np.median([r[k] for r in two]) for k in ("to_mean", "to_nearest_plan")}
-    print(f"{a.method}'s path (RMS joint distance over the waypoints): median {med['to_mean']:.3f} rad from the "
-          f"plans' mean, {med['to_nearest_plan']:.3f} from the nearest plan; "
-          f"nearer the mean than every plan on {closer}/{len(two)}")
+    report(counts, rows, a.method, a.plans)
     bars(counts, a.method, out / "modes_per_family.png")
     pick = next((i for i, r in enumerate(rows) if r["family"] == a.family and r["split"] and not r["method_valid"]),
                 next((i for i, r in enumerate(rows) if r["split"] and not r["method_valid"]), None))
