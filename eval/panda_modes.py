@@ -15,6 +15,7 @@ at the mean's deepest contact on each path, and the hand's trace along each path
 """
 import argparse
 import json
+from collections import Counter
 from itertools import combinations
 from pathlib import Path
 
@@ -52,6 +53,11 @@ def tally(rows: list) -> dict:
                     "method_valid_where_agree": sum(x["method_valid"] for x in agree),
                     "agree": len(agree)}
     return out
+
+
+def rms(a: np.ndarray, b: np.ndarray) -> float:
+    """The RMS over the waypoints of the joint-space distance between two paths (W, 7)."""
+    return float(np.sqrt(((a - b) ** 2).sum(1).mean()))
 
 
 def at(path: np.ndarray, s: float) -> np.ndarray:
@@ -152,14 +158,15 @@ def main(argv=None):
     from settling.tasks.panda.planner import plan_many
     from settling.tasks.panda.task import PandaTask
     torch.set_num_threads(2)
-    saved = torch.load(saved_path)
     task = PandaTask(PandaConfig(cache_dir=a.cache_dir), progress=True)
     ctx = task.contexts("test")
+    saved = task.saved_paths(saved_path, ctx)
     probs = [task.problem(ctx, i) for i in range(len(ctx))]
-    if [p.id for p in probs] != list(saved["problem"]):
-        fail(f"{saved_path} holds other problems than the test split's (a split=validation run?)")
-    rank = [sum(q.family == p.family for q in probs[:i]) for i, p in enumerate(probs)]
-    chosen = [i for i in range(len(probs)) if rank[i] < a.per_family]
+    seen, chosen = Counter(), []
+    for i, p in enumerate(probs):                 # the first --per-family of each family, in the test order
+        seen[p.family] += 1
+        if seen[p.family] <= a.per_family:
+            chosen.append(i)
     probs = [probs[i] for i in chosen]
     saved = {"valid": saved["valid"][chosen], "waypoints": saved["waypoints"][chosen]}
     bar = tqdm(total=len(probs), desc="panda_modes: planning", mininterval=2)
@@ -174,11 +181,10 @@ def main(argv=None):
         c = classify(mine, lambda w: judge.check(w).valid)
         keep[i] = mine
         m = saved["waypoints"][i].numpy()
-        rms = [float(np.sqrt(((m - q) ** 2).sum(1).mean())) for q in mine]
         rows.append({"problem": prob.id, "family": prob.family, "plans": len(mine), "split": c["split"],
                      "mean_valid": c["mean_valid"], "method_valid": bool(saved["valid"][i]), "pairs": c["pairs"],
-                     "to_nearest_plan": min(rms, default=None),
-                     "to_mean": float(np.sqrt(((m - np.mean(mine, 0)) ** 2).sum(1).mean())) if mine else None})
+                     "to_nearest_plan": min((rms(m, q) for q in mine), default=None),
+                     "to_mean": rms(m, np.mean(mine, 0)) if mine else None})
     counts = tally(rows)
     out = Path(a.run) / "modes"
     out.mkdir(exist_ok=True)

@@ -50,13 +50,9 @@ def main(argv=None):
     if not Path(a.paths).is_file():
         fail(f"no paths file at {a.paths} (a run writes <run>/paths/<method>.pt)")
     torch.set_num_threads(2)
-    saved = torch.load(a.paths)
     task = PandaTask(PandaConfig(cache_dir=a.cache_dir), progress=True)
     ctx = task.contexts(a.split)
-    ids = [task.problem(ctx, i).id for i in range(len(ctx))]
-    if ids != list(saved["problem"]):
-        fail(f"{a.paths} holds other problems than the {a.split} split's ({len(saved['problem'])} against "
-             f"{len(ids)}; first {saved['problem'][:1]} against {ids[:1]}): pass the run's --split")
+    saved = task.saved_paths(a.paths, ctx)
     coarse = saved["waypoints"].to(task.dtype)
     fine = finer(coarse, a.factor)
     fine_ctx = dataclasses.replace(ctx, waypoints=fine.shape[1])

@@ -59,10 +59,7 @@ def main(argv=None):
     print(f"{k} nearest demonstrations per problem, settled ({seconds:.0f} s): kept {int(kept.sum())}/{B}, any "
           f"{int(valid.any(1).sum())}/{B}; unsettled, any {int(raw.any(1).sum())}/{B}")
     if a.compare is not None:
-        saved = torch.load(a.compare)
-        ids = [task.problem(ctx, i).id for i in range(B)]
-        if ids != list(saved["problem"]):
-            fail(f"{a.compare} holds other problems than the {a.split} split's: pass its --split")
+        saved = task.saved_paths(a.compare, ctx)
         failed = ~saved["valid"]
         print(f"of its {int(failed.sum())} failures, the retrieval keeps a valid path on {int((kept & failed).sum())}"
               f" and has a valid start on {int((valid.any(1) & failed).sum())}")

@@ -114,6 +114,21 @@ def test_the_score_is_the_judges_verdict_on_the_straight_line(probs, tmp_path):
     assert torch.allclose(ctx.state_of(ctx.path(s)), s)
 
 
+def test_a_saved_paths_file_is_read_back_only_for_the_problems_it_holds(probs, tmp_path):
+    task = make_task(probs, tmp_path)
+    ctx = task.contexts()
+    ids = [task.problem(ctx, i).id for i in range(len(ctx))]
+    saved = {"problem": ids, "waypoints": ctx.straight(), "valid": torch.tensor([True, False])}
+    torch.save(saved, tmp_path / "m.pt")
+    back = task.saved_paths(tmp_path / "m.pt", ctx)
+    assert back["problem"] == ids and torch.equal(back["waypoints"], saved["waypoints"])
+    torch.save({**saved, "problem": ids[::-1]}, tmp_path / "swapped.pt")
+    with pytest.raises(ConfigError, match="other problems than the ones asked for"):
+        task.saved_paths(tmp_path / "swapped.pt", ctx)
+    with pytest.raises(ConfigError, match="no paths file"):
+        task.saved_paths(tmp_path / "none.pt", ctx)
+
+
 @pytest.mark.parametrize("pair,goal_input", [("free", False), ("monotone", False), ("monotone", True)])
 def test_the_critic_composes_over_primitives(probs, tmp_path, pair, goal_input):
     task = make_task(probs, tmp_path)

@@ -20,7 +20,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from settling.errors import require
+from settling.errors import ConfigError, require
 from settling.logs import get_logger
 from settling.stats import quantiles, wilson_interval
 from settling.states import Euclidean
@@ -101,6 +101,19 @@ class PandaTask(Task):
     def problem(self, ctx: PandaContext, i: int) -> P.Problem:
         probs = self.problems["test"] if ctx.split == "test" else self.training_problems()
         return probs[int(ctx.seeds[i])]
+
+    def saved_paths(self, path, ctx: PandaContext) -> dict:
+        """A run's ``paths/<method>.pt`` ({'problem', 'waypoints', 'valid'}), checked to hold ``ctx``'s problems in
+        its order (a ConfigError naming the split otherwise)."""
+        if not Path(path).is_file():
+            raise ConfigError(f"no paths file at {path} (an experiment=panda run writes <run>/paths/<method>.pt)")
+        saved = torch.load(path)
+        ids = [self.problem(ctx, i).id for i in range(len(ctx))]
+        if ids != list(saved["problem"]):
+            raise ConfigError(f"{path} holds other problems than the ones asked for ({len(saved['problem'])} against "
+                              f"{len(ids)}; first {saved['problem'][:1]} against {ids[:1]}): pass the split the run "
+                              f"was made on")
+        return saved
 
     def judge_paths(self, paths: torch.Tensor, ctx: PandaContext) -> dict:
         """Per path (B, W, 7): 'valid' (the judge), 'in_limits', 'collision_intensity' (the share of its waypoints
