@@ -20,7 +20,8 @@ import torch
 
 from settling.config import join
 from settling.errors import ConfigError
-from settling.learning.train import ModelSpec, build_model, load_or_train, reuse_record
+from settling.learning.checkpoints import check_checkpoint
+from settling.learning.train import ModelSpec, build_model, load_or_train, model_class, reuse_record
 from settling.learning.workers import TrainingPool
 from settling.logs import get_logger
 from settling.methods.build import REPORT_KEYS, build_method, check_draws, check_method, components_needed, plain
@@ -70,9 +71,21 @@ class Components:
         for name in self.needed(run, models):
             with torch.random.fork_rng():            # building a model draws its initial weights
                 build_model(self.specs[name], self.task, self.key(name))
+            self.check_checkpoints(name)
             spec = self.mining_spec(name)
             if spec is not None:
                 check_method(spec, self.names(), self.operator, join(self.key(name), "mining.method"))
+
+    def check_checkpoints(self, name: str) -> None:
+        """CheckpointError, before any work, for a checkpoint model ``name`` would load that ``load_model`` would
+        refuse: ``models.<name>.checkpoint``, or a finished one under ``models_dir`` (nothing is built from it)."""
+        spec = self.specs[name]
+        if spec.checkpoint:
+            check_checkpoint(spec.checkpoint, model_class(spec, self.key(name)), space=self.task.space.spec())
+            return
+        ckpt = self.models_dir / name / "checkpoints" / "last.pt"
+        if ckpt.exists():
+            check_checkpoint(ckpt, model_class(spec, self.key(name)))
 
     def needed(self, run, models=()) -> list[str]:
         """The models ``models`` and those the methods of ``run`` need, each after the models its own mining

@@ -377,7 +377,7 @@ def test_checkpoint_errors_name_the_problem(tmp_path, trained, cache):
     with pytest.raises(CheckpointError, match="waypoints"):
         load_model(wp_ckpt, MLPProposal, space=spline)
 
-    tampered = torch.load(good, weights_only=False)
+    tampered = torch.load(good, weights_only=True)
     key = next(k for k, v in tampered["state_dict"].items() if v.ndim == 2)
     tampered["state_dict"][key] = torch.zeros(tampered["state_dict"][key].shape[0] + 1, 3)
     bad = tmp_path / "tampered.pt"
@@ -463,12 +463,12 @@ def test_critic_resume_is_bit_identical(tmp_path, cache, monkeypatch, interrupti
         with pytest.raises(_Crash):
             train(_tiny("critic", cache, f"trainer.steps={N}", *extra), run)
         monkeypatch.undo()
-    assert torch.load(run / "checkpoints" / "last.pt", weights_only=False)["meta"]["step"] == N // 2
+    assert torch.load(run / "checkpoints" / "last.pt", weights_only=True)["meta"]["step"] == N // 2
     res = train(_tiny("critic", cache, f"trainer.steps={N}", "trainer.resume=true", *extra), run)
     assert res["steps"] == N
 
-    a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)
-    b = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=True)
+    b = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
     assert a["state_dict"].keys() == b["state_dict"].keys()
     for k in a["state_dict"]:
         assert torch.equal(a["state_dict"][k], b["state_dict"][k]), k

@@ -230,7 +230,7 @@ def test_a_damaged_data_cache_is_named_and_rebuilt(tmp_path, capfd, damage):
     f = _cache_file(tmp_path, "proposal")
     good = f.read_bytes()
     if damage in ("half_rows", "scaled_targets", "old_format"):
-        d = torch.load(f, weights_only=False)
+        d = torch.load(f, weights_only=True)
         if damage == "half_rows":
             _halve(d)
         elif damage == "scaled_targets":
@@ -303,7 +303,7 @@ def test_slalom_demonstrations_use_the_checked_cache(tmp_path, capfd):
     ctx, demos = evaluation_set(spec.task, 2, seeds, progress=False)
     (f,) = tmp_path.glob("slalom-eval-*.pt")
     good = f.read_bytes()
-    d = torch.load(f, weights_only=False)
+    d = torch.load(f, weights_only=True)
     d["demos"]["length"] = d["demos"]["length"] * 0.5          # shorter "shortest paths": would skew every ratio
     torch.save(d, f)
     capfd.readouterr()
@@ -331,7 +331,7 @@ def test_rerun_into_an_existing_run_is_refused_unless_asked(tmp_path, cache):
         train(_train_cfg("proposal", cache, "trainer.steps=5", "trainer.resume=true",
                                   "trainer.overwrite=true"), run)
     res = train(_train_cfg("proposal", cache, "trainer.steps=5", "trainer.overwrite=true"), run)
-    assert res["steps"] == 5 and torch.load(ckpt, weights_only=False)["meta"]["step"] == 5
+    assert res["steps"] == 5 and torch.load(ckpt, weights_only=True)["meta"]["step"] == 5
     # overwrite is not a training setting: the overwritten run resumes under overwrite=false.
     assert train(_train_cfg("proposal", cache, "trainer.steps=8", "trainer.resume=true"), run)["steps"] == 8
 
@@ -433,14 +433,14 @@ def test_sigint_saves_a_checkpoint_that_resumes_bit_identically(tmp_path, cache,
         pytest.fail("the SIGINT did not stop training")
     monkeypatch.undo()
     assert signal.getsignal(signal.SIGINT) is handler          # the caller's handler is restored
-    assert torch.load(run / "checkpoints" / "last.pt", weights_only=False)["meta"]["step"] == 7
+    assert torch.load(run / "checkpoints" / "last.pt", weights_only=True)["meta"]["step"] == 7
     assert train(_train_cfg("proposal", cache, *extra, "trainer.resume=true"), run)["steps"] == N
-    a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)
-    b = torch.load(run / "checkpoints" / "last.pt", weights_only=False)
+    a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=True)
+    b = torch.load(run / "checkpoints" / "last.pt", weights_only=True)
     assert tensors_equal(a["state_dict"], b["state_dict"]) and tensors_equal(a["trainer"], b["trainer"])
     fresh = train(_train_cfg("proposal", cache, "trainer.steps=7"), tmp_path / "seven")["steps"]
     assert fresh == 7 and not tensors_equal(
-        torch.load(tmp_path / "seven" / "checkpoints" / "last.pt", weights_only=False)["state_dict"], a["state_dict"])
+        torch.load(tmp_path / "seven" / "checkpoints" / "last.pt", weights_only=True)["state_dict"], a["state_dict"])
 
 
 def test_sigint_on_the_command_line_is_one_line(tmp_path, cache):
@@ -459,7 +459,7 @@ def test_sigint_on_the_command_line_is_one_line(tmp_path, cache):
     r = subprocess.CompletedProcess(p.args, p.returncode, out, err)
     line = _one_error_line(r, "interrupted at step", "trainer.resume=true", code=130)
     step = int(line.split("interrupted at step ")[1].split(";")[0])
-    assert torch.load(ckpt, weights_only=False)["meta"]["step"] == step >= 20
+    assert torch.load(ckpt, weights_only=True)["meta"]["step"] == step >= 20
 
 
 # --- the command line: '+' keys, model keys, unwritable directories ------------------------------------
@@ -516,7 +516,7 @@ def test_damaged_checkpoints_are_refused(tmp_path, cache):
     train(_train_cfg("proposal", cache, "trainer.steps=3"), run)
     good = run / "checkpoints" / "last.pt"
     load_model(good, MLPProposal)                                # the positive control
-    payload = torch.load(good, weights_only=False)
+    payload = torch.load(good, weights_only=True)
     no_model = {k: v for k, v in payload.items() if k != "model"}   # the entry that rebuilds the model
     torch.save(no_model, tmp_path / "no_model.pt")
     with pytest.raises(CheckpointError, match="'model'") as err:

@@ -113,10 +113,10 @@ def test_an_interrupted_model_resumes_on_a_plain_rerun_bit_identically(compose_c
         evaluate(_cfg(compose_cfg, tmp_path, "run=[mse_set]", f"models_dir={models}"), tmp_path / "b")
     monkeypatch.undo()
     ckpt = models / "mse_set" / "checkpoints" / "last.pt"
-    assert torch.load(ckpt, weights_only=False)["meta"]["step"] == 7
+    assert torch.load(ckpt, weights_only=True)["meta"]["step"] == 7
     evaluate(_cfg(compose_cfg, tmp_path, "run=[mse_set]", f"models_dir={models}"), tmp_path / "c")
-    a = torch.load(tmp_path / "full" / "mse_set" / "checkpoints" / "last.pt", weights_only=False)
-    b = torch.load(ckpt, weights_only=False)
+    a = torch.load(tmp_path / "full" / "mse_set" / "checkpoints" / "last.pt", weights_only=True)
+    b = torch.load(ckpt, weights_only=True)
     assert b["meta"]["step"] == 10 and tensors_equal(a["state_dict"], b["state_dict"])
 
 

@@ -19,7 +19,7 @@ import torch
 
 from settling.errors import CheckpointError, ConfigError, Interrupted, TrainingError, require
 from settling.io import write_json
-from settling.learning.checkpoints import read_checkpoint, save_checkpoint
+from settling.learning.checkpoints import load_data, read_checkpoint, save_checkpoint
 from settling.logs import get_logger
 from settling.progress import progress
 
@@ -123,7 +123,7 @@ class _RunLock:
 
 def _checkpoint_step(ckpt: Path):
     try:
-        return torch.load(ckpt, map_location="cpu", weights_only=False).get("meta", {}).get("step")
+        return load_data(ckpt).get("meta", {}).get("step")
     except Exception:
         return None
 
