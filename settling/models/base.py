@@ -9,7 +9,8 @@ every model of it needs (``Task.model_kwargs()``: ``space``, the state space's s
     scores = model.score(heldout)     # held-out metrics, {name: float}
 
 ``data`` says which training data of the task it learns from ('demonstrations' or 'critic_pairs').
-A checkpoint stores the model's config, so ``hydra.utils.instantiate`` rebuilds it: no name map.
+A checkpoint stores the model's config; ``settling.models.registry`` rebuilds it, and only as a model class of
+this package (a checkpoint is data, and what it names is checked before anything is built).
 
 How a model reads the features is its ``encoder``:
 
