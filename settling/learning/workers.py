@@ -2,17 +2,16 @@
 
 Each worker trains one model through the same ``load_or_train`` as the main process, at one torch
 thread (as the serial path does), so the weights do not depend on the number of workers. Workers
-die with their parent: on Linux each asks the kernel for SIGKILL when its parent exits
-(``PR_SET_PDEATHSIG``), so a ``kill -9`` of the main process leaves no orphan training on. A worker
+die with their parent (``settling.processes.die_with_parent``: on Linux the kernel's SIGKILL when the parent
+exits, ``PR_SET_PDEATHSIG``; elsewhere a thread that polls the parent's pid), so a ``kill -9`` of the main
+process leaves no orphan training on. A worker
 that dies is one line naming the model; what the other workers trained is kept (their
 checkpoints are written as they go, and an unfinished one resumes on the next run).
 """
 from __future__ import annotations
 
-import ctypes
 import multiprocessing as mp
 import os
-import signal
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict
@@ -24,20 +23,22 @@ from settling.config import build
 from settling.errors import TrainingError
 from settling.learning.train import ModelSpec, load_or_train
 from settling.logs import get_logger
+from settling.processes import die_with_parent
 
 log = get_logger(__name__)
-PR_SET_PDEATHSIG = 1
 
 
 def _die_with_parent(parent: int) -> None:
-    """Worker initialiser: SIGKILL this process when its parent dies (Linux), and at once if it already has."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-    except (OSError, AttributeError):      # not Linux: the parent's pool shutdown is all there is
-        pass
-    if os.getppid() != parent:
-        os._exit(1)
+    """Worker initialiser: end this process when its parent dies, and at once if it already has; no progress bars."""
+    die_with_parent(parent)
     os.environ["SETTLING_PROGRESS"] = "off"
+
+
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """``workers`` spawned processes that die with this one (start it from the main thread: see
+    ``settling.processes``)."""
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                               initializer=_die_with_parent, initargs=(os.getpid(),))
 
 
 def _train_one(name: str, task_target: str, task_cfg: dict, spec: dict, models_dir: str, seed: int, key: str,
@@ -63,8 +64,7 @@ class TrainingPool:
         c = self.components
         target = f"{type(c.task).__module__}.{type(c.task).__name__}"
         log.info("training %s in %d worker processes", ", ".join(self.names), self.workers)
-        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
-                                        initializer=_die_with_parent, initargs=(os.getpid(),))
+        self.pool = worker_pool(self.workers)
         self.futures = {n: self.pool.submit(_train_one, n, target, asdict(c.task.cfg), asdict(c.specs[n]),
                                             str(c.models_dir), c.seed, c.key(n), c.dir_key) for n in self.names}
         return self

@@ -12,6 +12,7 @@ The judge checks it again before it is used.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import time
 from dataclasses import dataclass
 from typing import List, Optional, Sequence
@@ -19,6 +20,7 @@ from typing import List, Optional, Sequence
 import numpy as np
 
 from settling.errors import ConfigError, require
+from settling.processes import die_with_parent
 from settling.tasks.panda.judge import Judge
 from settling.tasks.panda.problems import ARM, Problem
 
@@ -116,12 +118,13 @@ class Planner:
 
 
 def _plan_one(conn, problem: Problem, repeats: int, cfg: PlannerConfig, waypoints: int, seed: int,
-              judge: Judge) -> None:
-    """In a forked child: seed OMPL (before any of its generators exists), plan ``problem`` ``repeats`` times on
-    the child's copy of ``judge``, send the results, and leave without the interpreter's teardown (the bindings'
-    leak report)."""
-    import os
+              judge: Judge, parent: Optional[int] = None) -> None:
+    """In a forked child: end with ``parent`` (the planning process) if given, seed OMPL (before any of its
+    generators exists), plan ``problem`` ``repeats`` times on the child's copy of ``judge``, send the results, and
+    leave without the interpreter's teardown (the bindings' leak report)."""
     try:
+        if parent is not None:
+            die_with_parent(parent)
         _, _, ou = _ompl()
         ou.RNG.setSeed(int(seed))
         planner = Planner(cfg, judge=judge)
@@ -148,7 +151,8 @@ def plan_many(problems: Sequence[Problem], cfg: PlannerConfig, *, waypoints: int
     (``seed + offsets[i] + 1`` where ``offsets`` is given: a subset planned as in the whole),
     ``cfg.workers`` at a time, so its plans depend on nothing else; a process that dies (a crash in the bindings)
     costs its problem alone, recorded as not found with 'crashed': True. The judge's world (the robot's meshes)
-    is built once here, and every child plans on its own copy of it."""
+    is built once here, and every child plans on its own copy of it. Each child dies with this process (a ``kill -9``
+    of the run leaves no planner behind: ``settling.processes``)."""
     from multiprocessing.connection import wait
     if offsets is not None and len(offsets) != len(problems):
         raise ValueError(f"offsets: one per problem ({len(problems)}), got {len(offsets)}")
@@ -161,7 +165,8 @@ def plan_many(problems: Sequence[Problem], cfg: PlannerConfig, *, waypoints: int
                 recv, send = ctx.Pipe(duplex=False)
                 proc = ctx.Process(target=_plan_one,
                                    args=(send, problems[nxt], repeats, cfg, waypoints,
-                                         seed + (nxt if offsets is None else int(offsets[nxt])) + 1, judge))
+                                         seed + (nxt if offsets is None else int(offsets[nxt])) + 1, judge),
+                                   kwargs={"parent": os.getpid()})
                 proc.start()
                 send.close()
                 running[nxt] = (proc, recv)
