@@ -126,3 +126,56 @@ def test_contacts_set_the_arm_as_joint_by_joint_resets_do():
             assert got == want
             touching += bool(got)
         assert 20 < touching < 180                                   # both kinds of configuration were checked
+
+
+def test_self_collision_is_pybullets_own_check_on_the_pairs_moveit_checks():
+    """The judge's self-contacts, from one collision pass with MoveIt's disabled pairs filtered out, are those that
+    PyBullet's pairwise ``getClosestPoints`` (the reference) finds on every pair the SRDF does not disable; the
+    starts and goals are free of them; and without ``self_collision`` the arm may pass through itself."""
+    from settling.tasks.panda.judge import NEVER_COLLIDE
+    rng = np.random.default_rng(1)
+    home = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+    with Judge() as judge:
+        p, cid, links = judge.p, judge.cid, judge.links
+        judge.set_scene(P.Problem("none", 1, (), home, home))
+        shaped = [i for i in links.values() if p.getCollisionShapeData(judge.robot, i, physicsClientId=cid)]
+        disabled = {frozenset((links[a], links[b])) for a, b in NEVER_COLLIDE}
+        checked = [(a, b) for i, a in enumerate(shaped) for b in shaped[i + 1:] if frozenset((a, b)) not in disabled]
+        assert len(checked) == 21                               # 11 links with geometry, 55 pairs, 34 disabled
+        colliding = 0
+        for q in rng.uniform(judge.lower, judge.upper, (300, 7)):
+            _, own = judge.detect(q)
+            want = set()
+            for a, b in checked:
+                if any(c[8] < 0 for c in p.getClosestPoints(judge.robot, judge.robot, 0.0, linkIndexA=a,
+                                                            linkIndexB=b, physicsClientId=cid)):
+                    want.add((min(a, b), max(a, b)))
+            assert set(own) == want
+            colliding += bool(own)
+            if own:
+                v = judge.check(np.array([q]))
+                assert not v.valid and v.self_collision
+        assert 10 < colliding < 290                               # both kinds of configuration were checked
+        for family in ("cage", "table_pick"):
+            prob = fixture(family, 1 if family == "cage" else 58)
+            assert not judge.detect(prob.start)[1] and not judge.detect(prob.goal)[1]
+        folded = next(q for q in rng.uniform(judge.lower, judge.upper, (300, 7)) if judge.detect(q)[1])
+    with Judge(self_collision=False) as judge:
+        judge.set_scene(P.Problem("none", 1, (), home, home))
+        assert judge.detect(folded)[1] == {} and judge.check(np.array([folded])).valid
+
+
+def test_the_goal_contact_is_allowed_only_to_the_hand_on_the_last_segment():
+    cage = fixture("cage", 1)
+    goal = np.asarray(cage.goal)
+    with Judge() as judge:
+        judge.set_scene(cage)
+        assert judge.allowed and all(link in judge.hand for link, _ in judge.allowed)
+        assert judge.excess(goal) == 0 and judge.excess(goal, allow_goal=False) > 0
+        assert judge.check(np.array([goal, goal])).valid              # the one segment is the last
+        assert not judge.check(np.array([goal, goal, goal])).valid    # the first waypoint is not on it
+    with Judge(goal_rule="path") as judge:                            # the rule before: anywhere on the path
+        judge.set_scene(cage)
+        assert judge.check(np.array([goal, goal, goal])).valid
+    with pytest.raises(Exception, match="goal_rule"):
+        Judge(goal_rule="anywhere")

@@ -77,7 +77,9 @@ class PandaConfig:
     test_limit: Optional[int] = None  # evaluate only the first n test problems of each family (null: all)
     train_limit: Optional[int] = None  # train on only the first n training problems of each family (null: all)
     resolution: float = 0.02         # the judge's largest joint step between checked configurations (rad)
-    goal_slack: float = 0.001        # how much deeper than at the goal a goal contact may be along the path (m)
+    goal_slack: float = 0.001        # how much deeper than at the goal a goal contact may be on the last segment (m)
+    self_collision: bool = True      # the judge checks the arm against itself (the pairs MoveIt's SRDF checks)
+    goal_rule: str = "last_segment"  # the goal's own contacts: hand and fingers, last segment ('path': any link, anywhere)
     energy: EnergyConfig = field(default_factory=EnergyConfig)
     verdict: VerdictConfig = field(default_factory=VerdictConfig)
     data: DataConfig = field(default_factory=DataConfig)
@@ -90,5 +92,6 @@ class PandaConfig:
             require(getattr(self, key) is None or getattr(self, key) >= 1, key, "null or >= 1", getattr(self, key))
         require(self.resolution > 0, "resolution", "> 0", self.resolution)
         require(self.goal_slack >= 0, "goal_slack", ">= 0", self.goal_slack)
+        require(self.goal_rule in ("last_segment", "path"), "goal_rule", "'last_segment' or 'path'", self.goal_rule)
         require(self.verdict.clearance <= self.energy.margin, "verdict.clearance",
                 f"<= energy.margin = {self.energy.margin} (the pairs the energy reads)", self.verdict.clearance)

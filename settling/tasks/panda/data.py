@@ -81,12 +81,14 @@ def perturb(problem: Problem, rng: np.random.Generator, cfg: DataConfig, copy: i
 
 
 def ends_ok(problem: Problem, judge: Judge, max_goal_depth: float) -> bool:
-    """The start touches nothing, the goal nothing deeper than ``max_goal_depth``, both within the limits."""
+    """The start touches nothing, the goal nothing deeper than ``max_goal_depth``, neither the arm itself, both
+    within the limits."""
     for q in (problem.start, problem.goal):
         if np.any(np.asarray(q) < judge.lower - 1e-9) or np.any(np.asarray(q) > judge.upper + 1e-9):
             return False
     judge.set_scene(problem)
-    return not judge.contacts(problem.start) and all(d <= max_goal_depth for d in judge.contacts(problem.goal).values())
+    (start, start_self), (goal, goal_self) = judge.detect(problem.start), judge.detect(problem.goal)
+    return not (start or start_self or goal_self) and all(d <= max_goal_depth for d in goal.values())
 
 
 def training_problems(train: dict, cfg: DataConfig) -> List[Problem]:

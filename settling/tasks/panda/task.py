@@ -78,7 +78,8 @@ class PandaTask(Task):
     @property
     def judge(self) -> Judge:
         if self._judge is None:
-            self._judge = Judge(self.t.resolution, self.t.goal_slack)
+            self._judge = Judge(self.t.resolution, self.t.goal_slack, self_collision=self.t.self_collision,
+                                goal_rule=self.t.goal_rule)
         return self._judge
 
     def context_of(self, split: str, indices=None) -> PandaContext:
