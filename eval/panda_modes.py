@@ -151,14 +151,14 @@ def main(argv=None):
     if a.plans < 2:
         fail(f"--plans must be >= 2 (a pair's mean needs two plans), got {a.plans}")
     saved_path = Path(a.run) / "paths" / f"{a.method}.pt"
-    if not saved_path.is_file():
-        fail(f"no paths file at {saved_path} (an experiment=panda run writes <run>/paths/<method>.pt)")
     from tqdm import tqdm
     from settling.tasks.panda.config import PandaConfig
     from settling.tasks.panda.planner import plan_many
-    from settling.tasks.panda.task import PandaTask
+    from settling.tasks.panda.task import PandaTask, read_paths
+    cfg = PandaConfig(cache_dir=a.cache_dir)
+    read_paths(saved_path, cfg.waypoints)       # a file that is not a run's paths: one line, before any work
     torch.set_num_threads(2)
-    task = PandaTask(PandaConfig(cache_dir=a.cache_dir), progress=True)
+    task = PandaTask(cfg, progress=True)
     ctx = task.contexts("test")
     saved = task.saved_paths(saved_path, ctx)
     probs = [task.problem(ctx, i) for i in range(len(ctx))]

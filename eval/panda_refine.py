@@ -23,7 +23,7 @@ from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.states import Euclidean
 from settling.tasks.panda.config import PandaConfig
-from settling.tasks.panda.task import PandaTask
+from settling.tasks.panda.task import PandaTask, read_paths
 
 OPERATOR = Path(__file__).resolve().parents[1] / "configs" / "operator" / "panda.yaml"
 
@@ -47,10 +47,10 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.factor < 1 or a.steps < 0:
         fail(f"--factor must be >= 1 and --steps >= 0, got {a.factor} and {a.steps}")
-    if not Path(a.paths).is_file():
-        fail(f"no paths file at {a.paths} (a run writes <run>/paths/<method>.pt)")
+    cfg = PandaConfig(cache_dir=a.cache_dir)
+    read_paths(a.paths, cfg.waypoints)          # a file that is not a run's paths: one line, before any work
     torch.set_num_threads(2)
-    task = PandaTask(PandaConfig(cache_dir=a.cache_dir), progress=True)
+    task = PandaTask(cfg, progress=True)
     ctx = task.contexts(a.split)
     saved = task.saved_paths(a.paths, ctx)
     coarse = saved["waypoints"].to(task.dtype)

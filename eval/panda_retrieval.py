@@ -22,7 +22,7 @@ from settling.methods.multistart import pick_start
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.tasks.panda.config import PandaConfig
-from settling.tasks.panda.task import PandaTask
+from settling.tasks.panda.task import PandaTask, read_paths
 
 OPERATOR = Path(__file__).resolve().parents[1] / "configs" / "operator" / "panda.yaml"
 
@@ -36,11 +36,13 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.starts < 1:
         fail(f"--starts must be >= 1, got {a.starts}")
-    if a.compare is not None and not Path(a.compare).is_file():
-        fail(f"no paths file at {a.compare} (a run writes <run>/paths/<method>.pt)")
+    cfg = PandaConfig(cache_dir=a.cache_dir)
+    if a.compare is not None:
+        read_paths(a.compare, cfg.waypoints)    # a file that is not a run's paths: one line, before any work
     torch.set_num_threads(2)
-    task = PandaTask(PandaConfig(cache_dir=a.cache_dir), progress=True)
+    task = PandaTask(cfg, progress=True)
     ctx = task.contexts(a.split)
+    saved = task.saved_paths(a.compare, ctx) if a.compare is not None else None   # another split's: refused now
     B, k = len(ctx), a.starts
     rep = ctx[torch.arange(B).repeat_interleave(k)]
     first, _ = task.fixed_components()["nearest"].sample(rep, index=torch.arange(k).repeat(B))
@@ -58,8 +60,7 @@ def main(argv=None):
     raw = task.judge_paths(starts, rep)["valid"].reshape(B, k)
     print(f"{k} nearest demonstrations per problem, settled ({seconds:.0f} s): kept {int(kept.sum())}/{B}, any "
           f"{int(valid.any(1).sum())}/{B}; unsettled, any {int(raw.any(1).sum())}/{B}")
-    if a.compare is not None:
-        saved = task.saved_paths(a.compare, ctx)
+    if saved is not None:
         failed = ~saved["valid"]
         print(f"of its {int(failed.sum())} failures, the retrieval keeps a valid path on {int((kept & failed).sum())}"
               f" and has a valid start on {int((valid.any(1) & failed).sum())}")

@@ -66,7 +66,7 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     ctx = task.contexts("test")
     with Judge() as judge:
         for name in RUN:
-            paths = torch.load(tmp_path / "run" / "paths" / f"{name}.pt")
+            paths = torch.load(tmp_path / "run" / "paths" / f"{name}.pt", map_location="cpu", weights_only=True)
             w = paths["waypoints"]
             assert paths["problem"] == [task.problem(ctx, i).id for i in range(14)]
             assert w.dtype == torch.float64 and w.shape == (14, task.t.waypoints, 7)

@@ -15,6 +15,7 @@
 """
 import dataclasses
 import multiprocessing as mp
+import os
 from pathlib import Path
 
 import numpy as np
@@ -127,6 +128,60 @@ def test_a_saved_paths_file_is_read_back_only_for_the_problems_it_holds(probs, t
         task.saved_paths(tmp_path / "swapped.pt", ctx)
     with pytest.raises(ConfigError, match="no paths file"):
         task.saved_paths(tmp_path / "none.pt", ctx)
+
+
+class _NotData:
+    pass
+
+
+def _bad_paths(tmp_path, ids, paths):
+    """{name: (file, what its one line says)}: paths files that are not a run's, each written under tmp_path."""
+    good = {"problem": ids, "waypoints": paths, "valid": torch.tensor([True, False])}
+    cases = {"short": ({**good, "waypoints": paths[:, :15]}, r"'waypoints' has shape \(2, 15, 7\), expected \(2, 16, 7\)"),
+             "rows": ({**good, "waypoints": paths[:1]}, r"'waypoints' has shape \(1, 16, 7\), expected \(2, 16, 7\)"),
+             "verdicts": ({**good, "valid": torch.tensor([1.0, 0.0])}, r"'valid' must be \(2,\) bool"),
+             "keys": ({"problem": ids, "waypoints": paths}, r"holds \['problem', 'waypoints'\], not 'problem', "
+                                                            r"'waypoints' and 'valid'"),
+             "object": ({**good, "extra": _NotData()}, r"unreadable as data: UnpicklingError"),
+             "list": ([1, 2], r"it holds list")}
+    out = {}
+    for name, (obj, what) in cases.items():
+        torch.save(obj, tmp_path / f"{name}.pt")
+        out[name] = (tmp_path / f"{name}.pt", what)
+    (tmp_path / "text.pt").write_text("not a torch file")
+    out["text"] = (tmp_path / "text.pt", r"unreadable as data")
+    return out
+
+
+def test_a_paths_file_of_the_wrong_shape_or_not_data_is_one_line(probs, tmp_path):
+    task = make_task(probs, tmp_path)
+    ctx = task.contexts()
+    ids = [task.problem(ctx, i).id for i in range(len(ctx))]
+    for name, (path, what) in _bad_paths(tmp_path, ids, ctx.straight()).items():
+        with pytest.raises(ConfigError, match=what) as err:
+            task.saved_paths(path, ctx)
+        assert "\n" not in str(err.value) and str(path) in str(err.value), name
+
+
+@pytest.mark.parametrize("script, args", [
+    ("panda_refine.py", ["{path}"]), ("panda_retrieval.py", ["--compare", "{path}"]), ("panda_modes.py", ["{run}"])])
+def test_each_analysis_script_refuses_a_bad_paths_file_in_one_line_before_any_work(tmp_path, script, args):
+    """Before the task is built: the cache here holds no problems and pip's index is unreachable, so any work
+    would be a fetch error, not the paths file's line."""
+    import subprocess
+    import sys
+    run = tmp_path / "run"
+    (run / "paths").mkdir(parents=True)
+    path = run / "paths" / "mse_set.pt"
+    torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 9, 7), "valid": torch.tensor([True])}, path)
+    root = Path(__file__).resolve().parents[1]
+    argv = [a.format(path=path, run=run) for a in args] + ["--cache-dir", str(tmp_path / "empty")]
+    r = subprocess.run([sys.executable, str(root / "eval" / script), *argv], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "PIP_INDEX_URL": "http://127.0.0.1:9/simple", "PIP_EXTRA_INDEX_URL": ""})
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "pybullet build time" not in ln]
+    assert r.returncode == 2 and lines == [f"error: {path}: 'waypoints' has shape (1, 9, 7), expected (1, 16, 7) (its 1 "
+                                           f"problems, task.waypoints=16, 7 joints): pass a paths file of this task's runs"]
+    assert not (tmp_path / "empty").exists()
 
 
 @pytest.mark.parametrize("pair,goal_input", [("free", False), ("monotone", False), ("monotone", True)])
