@@ -102,7 +102,7 @@ def test_kill_9_of_the_planners_parent_leaves_no_planner(tmp_path):
         from pathlib import Path
         from settling.tasks.panda import planner, problems as P
 
-        def plan(self, problem):                     # a plan that never ends, in each forked child
+        def plan(self, *args, **kwargs):             # a plan that never ends, in each forked child
             Path({str(tmp_path / 'pids')!r}, str(os.getpid())).touch()
             time.sleep(120)
 
