@@ -171,7 +171,8 @@ def main(argv=None):
     saved = {"valid": saved["valid"][chosen], "waypoints": saved["waypoints"][chosen]}
     bar = tqdm(total=len(probs), desc="panda_modes: planning", mininterval=2)
     plans = plan_many(probs, task.t.data.planner, waypoints=task.t.waypoints, seed=2_000_000, repeats=a.plans,
-                      progress=lambda done, total: bar.update(done - bar.n), offsets=chosen)
+                      progress=lambda done, total: bar.update(done - bar.n), offsets=chosen,
+                      judge=task.judge_settings())
     bar.close()
     rows, keep = [], {}
     judge = task.judge

@@ -153,7 +153,8 @@ def reference(task, ctx, cfg) -> tuple[dict, dict, torch.Tensor]:
     probs = [task.problem(ctx, i) for i in range(len(ctx))]
     W = task.t.waypoints
     t0 = time.perf_counter()
-    plans = plan_many(probs, task.t.data.planner, waypoints=W, seed=1_000_000, progress=None)
+    plans = plan_many(probs, task.t.data.planner, waypoints=W, seed=1_000_000, progress=None,
+                      judge=task.judge_settings())
     wall = time.perf_counter() - t0
     line = ctx.straight()
     paths = torch.stack([torch.as_tensor(p["path"], dtype=torch.float64) if p["path"] is not None else line[i]
@@ -164,7 +165,12 @@ def reference(task, ctx, cfg) -> tuple[dict, dict, torch.Tensor]:
     per_ctx["valid"] = per_ctx["valid"] & found
     row = task.summarise(per_ctx, ctx)
     seconds = torch.tensor([p["seconds"] for p in plans], dtype=torch.float64)
-    row.update({"found": int(found.sum()), "checks_median": float(torch.tensor([float(p["checks"]) for p in plans]).median()),
+    checks = torch.tensor([float(p["checks"]) for p in plans])
+    row.update({"found": int(found.sum()), "checks_median": float(checks.median()), "checks_max": float(checks.max()),
+                "failures": {"no_plan": sum(p["reason"] == "no_plan" for p in plans),
+                             "rejected": sum(p["reason"] == "rejected" for p in plans),
+                             "crashed": sum(p["reason"] == "crashed" for p in plans)},
+                "tries_mean": float(sum(p["tries"] for p in plans) / max(1, len(plans))),
                 "timing": {"wall_s": wall, "seconds_per_problem": {"mean": float(seconds.mean()),
                                                                   "p50": float(seconds.median()),
                                                                   "max": float(seconds.max())}},

@@ -33,7 +33,7 @@ from settling.tasks.panda.planner import PlannerConfig, plan_many
 from settling.tasks.panda.problems import FAMILIES, Primitive, Problem
 
 log = get_logger(__name__)
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2                 # 2: the judge's self-collision and last-segment goal rule, the planner's tries
 
 
 @dataclass
@@ -91,12 +91,12 @@ def ends_ok(problem: Problem, judge: Judge, max_goal_depth: float) -> bool:
     return not (start or start_self or goal_self) and all(d <= max_goal_depth for d in goal.values())
 
 
-def training_problems(train: dict, cfg: DataConfig) -> List[Problem]:
+def training_problems(train: dict, cfg: DataConfig, judge: dict | None = None) -> List[Problem]:
     """The training problems: every original of ``train`` ({family: problems}) and its valid perturbed copies, in a
     fixed order (family, original, copy)."""
     rng = training_rng(cfg.seed)
     out = []
-    with Judge() as judge:
+    with Judge(**(judge or {})) as judge:
         for family in FAMILIES:
             for prob in train.get(family, []):
                 children = rng.spawn(1)[0]
@@ -121,20 +121,21 @@ def problem_from(d: dict) -> Problem:
                    tuple(d["start"]), tuple(d["goal"]), copy=int(d["copy"]))
 
 
-def training_set(train: dict, cfg: DataConfig, *, waypoints: int, cache_dir: str, progress=None):
+def training_set(train: dict, cfg: DataConfig, *, waypoints: int, cache_dir: str, progress=None,
+                 judge: dict | None = None):
     """(data, path): {'problems': [record], 'paths' (M, W, 7) float64, 'problem' (M,) int64 index, 'heldout' (N,)
-    bool per problem, 'stats'}; cached."""
+    bool per problem, 'stats'}; cached. ``judge``: the judge's settings (``PandaTask.judge_settings``)."""
     spec = {"kind": "panda-train", "format_version": FORMAT_VERSION, "data": asdict(cfg), "waypoints": waypoints,
-            "train": {f: [p.index for p in ps] for f, ps in train.items()}}
+            "train": {f: [p.index for p in ps] for f, ps in train.items()}, "judge": judge or {}}
     digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
     path = Path(cache_dir).expanduser() / "panda" / f"panda-train-{digest}.pt"
 
     def build():
-        probs = training_problems(train, cfg)
+        probs = training_problems(train, cfg, judge)
         log.info("panda: %d training problems (%d originals + %d perturbed copies); planning %d x %d",
                  len(probs), sum(p.copy == 0 for p in probs), sum(p.copy > 0 for p in probs), len(probs), cfg.repeats)
         plans = plan_many(probs, cfg.planner, waypoints=waypoints, seed=cfg.seed, repeats=cfg.repeats,
-                          progress=progress)
+                          progress=progress, judge=judge)
         keep = [(i // cfg.repeats, r["path"]) for i, r in enumerate(plans) if r["path"] is not None]
         originals = sorted({(p.family, p.index) for p in probs})
         held = set(map(tuple, np.array(originals, dtype=object)[
@@ -146,6 +147,8 @@ def training_set(train: dict, cfg: DataConfig, *, waypoints: int, cache_dir: str
                 "heldout": torch.tensor([(p.family, p.index) in held for p in probs]),
                 "stats": {"plans": len(plans), "found": sum(r["found"] for r in plans), "valid": len(keep),
                           "seconds": float(sum(r["seconds"] for r in plans)),
-                          "checks_median": float(np.median([r["checks"] for r in plans]))}}
+                          "checks_median": float(np.median([r["checks"] for r in plans])),
+                          "no_plan": sum(r["reason"] == "no_plan" for r in plans),
+                          "rejected": sum(r["reason"] == "rejected" for r in plans)}}
 
     return cached(path, spec, build, key="task.cache_dir"), path

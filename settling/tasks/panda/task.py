@@ -108,11 +108,15 @@ class PandaTask(Task):
         self._training = None
 
     # --- contexts and the judge -------------------------------------------------------------------
+    def judge_settings(self) -> dict:
+        """The judge's keyword arguments from the task's config (the planner's world is built with them too)."""
+        return {"resolution": self.t.resolution, "goal_slack": self.t.goal_slack,
+                "self_collision": self.t.self_collision, "goal_rule": self.t.goal_rule}
+
     @property
     def judge(self) -> Judge:
         if self._judge is None:
-            self._judge = Judge(self.t.resolution, self.t.goal_slack, self_collision=self.t.self_collision,
-                                goal_rule=self.t.goal_rule)
+            self._judge = Judge(**self.judge_settings())
         return self._judge
 
     def context_of(self, split: str, indices=None) -> PandaContext:
@@ -224,7 +228,7 @@ class PandaTask(Task):
                 bars[0].n = done
                 bars[0].refresh()
             self._training = training_set(self.train_split, self.t.data, waypoints=self.t.waypoints,
-                                          cache_dir=self.t.cache_dir, progress=tick)
+                                          cache_dir=self.t.cache_dir, progress=tick, judge=self.judge_settings())
             for bar in bars:
                 bar.close()
         return self._training
