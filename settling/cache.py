@@ -121,6 +121,18 @@ def _warn(message: str) -> None:
     print(f"warning: {message}", file=sys.stderr, flush=True)
 
 
+def _remove_stale_temps(path: Path) -> None:
+    """Delete the temp files a killed builder of ``path`` left (``.<name>.<pid>.<hex>.tmp`` of a pid not running)."""
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            pid = int(tmp.name[len(path.name) + 2:].split(".")[0])
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            tmp.unlink(missing_ok=True)
+        except (ValueError, PermissionError, OSError):
+            continue
+
+
 def cached(path, spec: dict, build: Callable[[], dict], *, key: str = "data.cache_dir",
            rebuild_invalid: bool = True) -> dict:
     """The data cached at ``path`` for ``spec``, or ``build()`` (then stored there).
@@ -141,6 +153,7 @@ def cached(path, spec: dict, build: Callable[[], dict], *, key: str = "data.cach
         _warn(f"data cache {path} is a broken link; rebuilding it")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_temps(path)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
         fh = open(tmp, "wb")   # before building: a directory we cannot write fails now, not after the build
     except OSError as err:

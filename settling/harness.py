@@ -25,7 +25,7 @@ import torch
 
 from settling.config import build, plain, to_dict
 from settling.errors import ConfigError, Unsupported, require
-from settling.io import write_json
+from settling.io import DirectoryLock, write_json
 from settling.logs import get_logger
 
 log = get_logger(__name__)
@@ -173,8 +173,15 @@ def link_latest(out_dir: Path) -> None:
 def evaluate(cfg, out_dir: str | Path, *, command: Optional[str] = None, overrides=None, latest: bool = True) -> dict:
     """Run the configured experiment into ``out_dir``; returns its metrics. ``command`` and ``overrides``
     (default: this process's command line) open its ``table.md`` and are recorded in ``metrics.json``;
-    ``latest`` points ``<out_dir>/../latest`` at it (off for the parts of a larger job)."""
+    ``latest`` points ``<out_dir>/../latest`` at it (off for the parts of a larger job). A second run into the same
+    ``out_dir`` while this one runs is refused in one line (``DirectoryLock``)."""
     out_dir = Path(out_dir)
+    with DirectoryLock(out_dir, f"another run (pid {{pid}}) is writing {out_dir}; wait for it to finish or choose "
+                                f"another hydra.run.dir", ConfigError):
+        return _evaluate(cfg, out_dir, command, overrides, latest)
+
+
+def _evaluate(cfg, out_dir: Path, command, overrides, latest: bool) -> dict:
     module = experiment_module(cfg)
     spec = build(module.Config, cfg)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -72,3 +72,53 @@ def write_json(path, obj) -> Path:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def save_tensors(obj, path) -> Path:
+    """``torch.save(obj, path)`` atomically (a temp file unique to this process, then os.replace): a reader, or a
+    second run, never sees half a file."""
+    import torch
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+class DirectoryLock:
+    """Holds ``<directory>/.lock`` (an exclusive flock) while in use, so that a second process writing the same
+    directory is refused at once, with ``message`` (formatted with ``pid``, the holder's), instead of racing on its
+    files. The lock goes with the process: a killed run leaves none behind. No flock (not POSIX): no lock."""
+
+    def __init__(self, directory, message: str, error=RuntimeError):
+        self.path, self.message, self.error, self.fh = Path(directory) / ".lock", message, error, None
+
+    def __enter__(self) -> "DirectoryLock":
+        try:
+            import fcntl
+        except ImportError:
+            return self
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.fh.seek(0)
+            owner = self.fh.read().strip() or "?"
+            self.fh.close()
+            self.fh = None
+            raise self.error(self.message.format(pid=owner)) from None
+        self.fh.seek(0)
+        self.fh.truncate()
+        self.fh.write(f"{os.getpid()}\n")
+        self.fh.flush()
+        return self
+
+    def __exit__(self, *exc):
+        if self.fh is not None:
+            self.fh.close()      # closing releases the flock
+        return False

@@ -21,6 +21,7 @@ import torch
 from settling.alignment.terms import along_run
 from settling.components import Components
 from settling.errors import require
+from settling.io import save_tensors
 from settling.harness import RunConfig, cost, method_generator, run_methods
 from settling.io import write_json
 from settling.learning.train import ModelSpec
@@ -278,7 +279,7 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
         metrics["overall"]["planner"] = row
         for f, r in fam.items():
             metrics["per_family"][f]["planner"] = r
-        torch.save({"problem": ids, "waypoints": paths}, out_dir / "paths" / "planner.pt")
+        save_tensors({"problem": ids, "waypoints": paths}, out_dir / "paths" / "planner.pt")
         examples["planner"] = paths
         labels["planner"] = "RRT-Connect + simplification (OMPL; the reference)"
         write_json(out_dir / "metrics.json", metrics)      # provisional: each row as it comes
@@ -305,7 +306,7 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
                 r["any_of_n"] = float(a["valid"][ctx.family == FAMILIES.index(f)].any(1).double().mean())
             metrics["per_family"][f][name] = r
         paths = ctx.path(states.to(ctx.dtype)).double()
-        torch.save({"problem": ids, "waypoints": paths, "valid": detail["valid"]}, out_dir / "paths" / f"{name}.pt")
+        save_tensors({"problem": ids, "waypoints": paths, "valid": detail["valid"]}, out_dir / "paths" / f"{name}.pt")
         examples[name] = paths
         log.info("panda: %s: %d/%d (%.0f s)", name, row["valid"], row["n"], time.perf_counter() - t1)
         write_json(out_dir / "metrics.json", metrics)      # provisional: each row as it comes

@@ -18,7 +18,7 @@ from typing import Callable, Optional
 import torch
 
 from settling.errors import CheckpointError, ConfigError, Interrupted, TrainingError, require
-from settling.io import write_json
+from settling.io import DirectoryLock, write_json
 from settling.learning.checkpoints import load_data, read_checkpoint, save_checkpoint
 from settling.logs import get_logger
 from settling.progress import progress
@@ -86,39 +86,12 @@ def _writer(out_dir: Path, enabled: bool):
     return SummaryWriter(str(out_dir / "tb"))
 
 
-class _RunLock:
-    """Holds ``out_dir/checkpoints/.lock`` (flock) for the whole run: a second training into the same
-    directory is refused with one line instead of racing on its checkpoint."""
-
-    def __init__(self, out_dir: Path, dir_key: str = "hydra.run.dir"):
-        self.out_dir, self.path, self.fh, self.dir_key = out_dir, out_dir / "checkpoints" / ".lock", None, dir_key
-
-    def __enter__(self):
-        import os
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            import fcntl
-        except ImportError:   # no flock on this platform: checkpoints still use per-process temp names
-            return self
-        self.fh = open(self.path, "a+")
-        try:
-            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self.fh.seek(0)
-            owner = self.fh.read().strip()
-            self.fh.close()
-            raise TrainingError(f"another training (pid {owner or '?'}) is running in {self.out_dir} and holds "
-                                f"{self.path}; wait for it to finish or choose another {self.dir_key}") from None
-        self.fh.seek(0)
-        self.fh.truncate()
-        self.fh.write(f"{os.getpid()}\n")
-        self.fh.flush()
-        return self
-
-    def __exit__(self, *exc):
-        if self.fh is not None:
-            self.fh.close()   # closing releases the flock
-        return False
+def _run_lock(out_dir: Path, dir_key: str = "hydra.run.dir") -> DirectoryLock:
+    """Holds ``out_dir/checkpoints/.lock`` for the whole run: a second training into the same directory is refused
+    with one line instead of racing on its checkpoint."""
+    return DirectoryLock(out_dir / "checkpoints", f"another training (pid {{pid}}) is running in {out_dir} and holds "
+                                                  f"{out_dir / 'checkpoints' / '.lock'}; wait for it to finish or "
+                                                  f"choose another {dir_key}", TrainingError)
 
 
 def _checkpoint_step(ckpt: Path):
@@ -161,7 +134,7 @@ def _fit(model, batch_loss: Callable, t: TrainerConfig, out_dir: Path, *, seed: 
     metrics_path = out_dir / "train_metrics.json"
     resume_hint = (f"resume with trainer.resume=true hydra.run.dir={out_dir}" if dir_key == "hydra.run.dir" else
                    f"rerun the same command to resume it (the unfinished run in {out_dir} is continued)")
-    with _RunLock(out_dir, dir_key):
+    with _run_lock(out_dir, dir_key):
         if not resume and (ckpt.exists() or metrics_path.exists()):
             if not overwrite:
                 what = ckpt if ckpt.exists() else metrics_path

@@ -225,8 +225,7 @@ class PandaTask(Task):
                 if not bars:
                     from settling.progress import progress as progress_bar
                     bars.append(progress_bar(total=total, desc="panda: planning the training problems"))
-                bars[0].n = done
-                bars[0].refresh()
+                bars[0].update(done - bars[0].n)      # update, not refresh: a redirected log gets a line a while
             self._training = training_set(self.train_split, self.t.data, waypoints=self.t.waypoints,
                                           cache_dir=self.t.cache_dir, progress=tick, judge=self.judge_settings())
             for bar in bars:
