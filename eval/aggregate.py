@@ -1,6 +1,9 @@
-"""Aggregate learned runs over training seeds: ``python eval/aggregate.py RUN_DIR [RUN_DIR ...]``.
+"""Aggregate runs over training seeds: ``python eval/aggregate.py RUN_DIR [RUN_DIR ...]``.
 
-Each RUN_DIR is an ``experiment=learned`` run directory (it holds metrics.json). Runs are pooled
+Each RUN_DIR is an ``experiment=learned`` or an ``experiment=panda`` run directory (it holds metrics.json; a Panda
+run also its ``paths/``), all of one experiment. Panda runs: each method's strict and verified success per seed and
+the mean, and a paired exact McNemar test per seed between the headline row and each other row
+(``settling.reporting.panda_aggregate``). Learned runs are pooled
 only when they were evaluated under the same config, of distinct checkpoints trained under the same
 config except the seed (``settling.reporting.aggregate``); otherwise one ``error:`` line names what differs.
 Writes ``aggregate.json`` and ``aggregate.md`` into ``--out`` (default: the first run's parent).
@@ -9,6 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
+from settling.reporting import panda_aggregate
 from settling.reporting.aggregate import aggregate, summary_lines
 from settling.cli import fail, guard
 from settling.io import write_json
@@ -35,10 +39,26 @@ def load_metrics(d: Path, experiment: str) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", type=Path, help="experiment=learned run directories")
+    ap.add_argument("runs", nargs="+", type=Path, help="experiment=learned (or experiment=panda) run directories")
     ap.add_argument("--paper", type=Path, default=None, help="an experiment=paper run directory (analytic rows)")
+    ap.add_argument("--headline", default=panda_aggregate.HEADLINE, help="Panda: the row the McNemar tests pair")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
+    first = args.runs[0] if args.runs[0].is_file() else args.runs[0] / "metrics.json"
+    try:
+        kind = json.loads(first.read_text()).get("experiment") if first.exists() else "learned"
+    except (ValueError, OSError, AttributeError):
+        kind = "learned"                 # load_metrics names the problem
+    if kind == "panda":
+        runs = [load_metrics(d, "panda") for d in args.runs]
+        agg = panda_aggregate.aggregate_panda(runs, [str(d) for d in args.runs], args.runs, args.headline)
+        text = "\n".join(panda_aggregate.summary_lines(agg, runs[0].get("labels")))
+        out = args.out or args.runs[0].parent
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "aggregate.json", agg)
+        (out / "aggregate.md").write_text(text + "\n")
+        print(text)
+        return agg
     runs = [load_metrics(d, "learned") for d in args.runs]
     paper = load_metrics(args.paper, "paper") if args.paper else None
     agg = aggregate(runs, names=[str(d) for d in args.runs])

@@ -25,3 +25,15 @@ def quantiles(x: torch.Tensor, qs=(50, 90)) -> dict:
     if x.size == 0:
         return {f"p{q}": None for q in qs}
     return {f"p{q}": float(np.percentile(x, q)) for q in qs}
+
+
+def mcnemar_exact(b: int, c: int) -> float:
+    """The exact two-sided McNemar p-value of paired verdicts: ``b`` pairs where only the first method succeeds,
+    ``c`` where only the second does (a binomial test of b against b + c at 1/2; 1.0 when b + c = 0)."""
+    if b < 0 or c < 0:
+        raise ValueError(f"McNemar counts must be >= 0, got {b}, {c}")
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)

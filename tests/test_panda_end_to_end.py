@@ -44,16 +44,19 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     for name in RUN:
         assert 0.0 <= saved["overall"][name]["success"] <= 1.0
         assert all(0.0 <= saved["per_family"][f][name]["success"] <= 1.0 for f in FAMILIES)
-    assert saved["overall"]["settle_mse_critic"]["anchors"]["n"] == 2        # a stochastic row draws its own N
-    assert "any_of_n" not in saved["overall"]["settle_mse_analytic"]         # drawn once: no any-of-N
-    multi = saved["overall"]["settle_mdn_critic_x4"]
-    pick = multi["selection"]                        # its pick is the row; the oracle, its any of N
-    assert pick["picked"] == multi["success"] and pick["oracle"] == multi["any_of_n"]
-    assert pick["picked"] == pick["verdict_then_energy"]          # the row picks by the sphere model's verdict
-    for rule in ("lowest_energy", "analytic_energy", "verdict_then_energy"):
-        assert 0.0 <= pick[rule] <= pick["oracle"]
-    assert 0.0 <= pick["predicted_free"] <= 1.0
-    assert 4 <= pick["starts_mean"] <= 8 and multi["anchors"]["n"] == pick["starts_mean"]   # 2 rounds of 4 at most
+    rows = saved["overall"]
+    assert rows["settle_mse_critic"]["candidates"] == 2                   # a stochastic row draws its own N
+    assert rows["settle_mse_analytic"]["candidates"] == 1                 # drawn once: strict is verified
+    assert rows["settle_mse_analytic"]["success_verified"] == rows["settle_mse_analytic"]["success"]
+    multi = rows["settle_mdn_critic_x4"]
+    assert multi["candidates"] == 8                                       # 2 rounds of 4: every start a candidate
+    for name in RUN:                                                      # one selection rule for every row
+        r = rows[name]
+        assert r["success"] <= r["any_of_n"] and r["success_verified"] <= r["any_of_n"]
+        assert r["seconds_per_problem"] > 0 and r["fine_judge"]["resolution"] == 0.005
+        assert 0 <= r["fine_judge"]["valid"] <= r["n"]
+        assert r["valid"] - r["fine_judge"]["valid_to_invalid"] + r["fine_judge"]["invalid_to_valid"] == \
+            r["fine_judge"]["valid"]
     al = saved["alignment"]                          # the learned Settling rows only, on 1 problem per family
     assert al["problems"] == 7 and set(al["methods"]) == {"settle_mse_critic", "settle_mdn_critic_x4"}
     for name, paths in (("settle_mse_critic", 7), ("settle_mdn_critic_x4", 28)):

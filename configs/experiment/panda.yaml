@@ -29,14 +29,18 @@ defaults:
   - /method/panda@methods.settle_mdn_critic_x16: settle_mdn_critic_x16
   - /method/panda@methods.settle_mdn_nearest_critic: settle_mdn_nearest_critic
   - /method/panda@methods.settle_nearest_critic_x4: settle_nearest_critic_x4
+  - /method/panda@methods.settle_ddpm_critic_x16: settle_ddpm_critic_x16
+  - /method/panda@methods.ddpm_guided: ddpm_guided
   - _self_
 
 name: panda
 runner: settling.experiments.panda
-# experiment=panda_full adds settle_mdn_analytic_x4 (the analytic energy's multi-start row, the known-constraint
-# ceiling); run=[settle_mdn_critic_x16] runs the 16-start row.
-run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, flow_set, ibc_set, settle_mse_critic, settle_mdn_critic_x4,
-      settle_straight_analytic, settle_mse_analytic]
+# Every method that draws several candidates draws `candidates` (16) and is reported twice by one rule (the
+# experiment's selection phase): `success`, strict, picked by its learned score alone (Settling: its own energy; a
+# sampler: best of 16 by the critic, beside its single draw); `success_verified`, the same 16 picked by the sphere
+# model's verdict. experiment=panda_full adds the rows left out for time (docs/panda.md).
+run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_guided, flow_set, ibc_set, settle_mse_critic,
+      settle_mdn_critic_x16, settle_ddpm_critic_x16, settle_straight_analytic, settle_mse_analytic]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
@@ -53,6 +57,7 @@ methods:         # the shared method files, on this task's models; trials: confi
   ddpm_set: {trials: 3}
   flow_set: {trials: 3}
   ibc_set: {trials: 1}
+  ddpm_guided: {trials: 1}
   # single-start Settling draws once: its repeated draws differ only by the tie-break (the sigma sweep measures
   # that), and drawing them 4 times cost a third of the cold run; the multi-start rows' starts are their N
   settle_mse_critic: {draws: 1}

@@ -31,6 +31,7 @@ from settling.methods.build import draws, label, trials
 from settling.methods.multistart import MultiStartSettling, grades, pick_start
 from settling.methods.settling import Settling, is_learned
 from settling.operator import OperatorConfig
+from settling.stats import wilson_interval
 from settling.reporting import panda as panda_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.panda import plots
@@ -56,6 +57,8 @@ class PandaExperimentConfig(RunConfig):
     train_workers: int = 2           # models that need no other model train in this many processes at once
     progress: bool = True            # progress bars (planning, training)
     draws: int = 4                   # draws of a stochastic method for the anchors' any-of-N (multi-start: its starts; a method's own `draws` overrides)
+    candidates: int = 16             # N, the candidates of every method that draws several (a sampler's draws; a multi-start's starts)
+    score_model: str = "prim_critic"  # the learned score a sampler's best-of-N picks by (Settling: its own energy)
     reference: bool = True           # plan the test problems with the planner (the reference row)
     split: str = "test"              # evaluate on test (the 350 held-out problems) or validation (held-out training ones)
     sweep_per_family: int = 10       # test problems per family of the sensitivity and compute sweeps
@@ -71,7 +74,7 @@ class PandaExperimentConfig(RunConfig):
         require(self.device == "cpu", "device", "'cpu' (the judge, the planner and the models' generators run on "
                 "the CPU)", self.device)
         require(len(self.run) > 0, "run", "a non-empty list of methods", list(self.run))
-        for key in ("draws", "sweep_per_family", "train_workers"):
+        for key in ("draws", "candidates", "sweep_per_family", "train_workers"):
             require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
         require(self.examples >= 0, "examples", ">= 0", self.examples)
         require(self.alignment_per_family >= 0, "alignment_per_family", ">= 0 (0: off)", self.alignment_per_family)
@@ -94,53 +97,117 @@ def per_family(task, per_ctx: dict, ctx) -> dict:
     return out
 
 
-def any_of_n(task, ctx, states: torch.Tensor, ran: Optional[torch.Tensor] = None) -> dict:
-    """The anchors' metrics over N states per problem (B, N, D): solved when any one passes the judge. ``ran``
-    (B, N): which states exist (a multi-start method's rounds settle more starts for some problems only); ``n``
-    is then the mean number per problem."""
+def clamp_to_limits(task, ctx, states: torch.Tensor) -> torch.Tensor:
+    """(M, D) states whose waypoints are clamped into the URDF's joint limits: the one clamp every method gets."""
+    lower = torch.as_tensor(task.judge.lower, dtype=ctx.dtype)
+    upper = torch.as_tensor(task.judge.upper, dtype=ctx.dtype)
+    return ctx.state_of(torch.maximum(torch.minimum(ctx.path(states.to(ctx.dtype)), upper), lower))
+
+
+def candidates(task, ctx, name: str, method, detail: dict, n: int):
+    """(B, N, D) the candidates of a method, clamped to the joint limits, and the scorer of its strict pick: a
+    multi-start's settled starts and its own energy; a stochastic method's first draw and N - 1 more (each from its
+    own stream) and None (the experiment's learned score); otherwise its one output (N = 1)."""
+    info = detail["info"]
+    if "all_paths" in info:                                          # multi-start: its starts, settled
+        states, scorer = info["all_paths"], method.constraint
+    elif method.stochastic and n > 1:
+        states, scorer = draws_of(method, ctx, name, info["state"], n), None
+    else:
+        states, scorer = info["state"][:, None], None
     B, N, D = states.shape
-    ran = torch.ones(B, N, dtype=torch.bool) if ran is None else ran.cpu()
-    rep = ctx[torch.arange(B).repeat_interleave(N)[ran.reshape(-1)]]
-    judged = task.judge_paths(rep.path(states[ran]), rep)
-    valid = torch.zeros(B, N, dtype=torch.bool)
-    valid[ran] = judged["valid"].cpu()
-    return {"n": float(ran.sum(1).double().mean()), "valid": valid, "any_of_n": float(valid.any(1).double().mean()),
-            "free_fraction": float(valid[ran].double().mean()),
-            "collision_intensity": float(judged["collision_intensity"].mean())}
+    rep = ctx[torch.arange(B).repeat_interleave(N)]
+    flat = states.reshape(B * N, D)
+    ok = torch.isfinite(flat).all(1)
+    flat = torch.where(ok[:, None], clamp_to_limits(task, rep, torch.nan_to_num(flat)), flat.to(ctx.dtype))
+    return flat.reshape(B, N, D), scorer
 
 
-def selection(task, ctx, info: dict, valid: torch.Tensor) -> dict:
-    """A multi-start method's choice among its settled starts (``valid``: (B, N), judged): the row's own pick,
-    and on the same settled paths the lowest own energy, the lowest analytic energy, the lowest own energy among
-    the starts a verdict predicts free (the row's own, else the sphere model's, ``SphereVerdict``), and the oracle
-    (any valid); with how often the verdict predicts a start free and how often it is right."""
-    B, N = valid.shape
-    ran = info["ran"].cpu().reshape(-1)                             # the starts settled (all, but with rounds)
-    rep = ctx[torch.arange(B).repeat_interleave(N)[ran]]
-    settled = info["settled"]["state"].reshape(B * N, -1)[ran].to(ctx.dtype)
-    energy = task.analytic_energy()
-    analytic = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
+def select(task, ctx, states: torch.Tensor, scorer, verdict) -> dict:
+    """One selection rule for every method, on its N candidates (B, N, D): ``strict``, the lowest learned score
+    (``scorer``'s energy) with no geometric test; ``verified``, the lowest score among the candidates the sphere
+    model's ``verdict`` calls free (the lowest of all where it calls none free); both judged, with the oracle (any
+    candidate valid). N = 1: both are the one candidate."""
+    B, N, D = states.shape
+    rep = ctx[torch.arange(B).repeat_interleave(N)]
+    flat = states.reshape(B * N, D)
+    ok = torch.isfinite(flat).all(1)
+    energy = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
+    grade = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
+    t0 = time.perf_counter()
     with torch.no_grad():
-        analytic[ran] = torch.nan_to_num(energy(settled, rep), nan=float("inf")).cpu()  # a diverged start: never
-        grade = info.get("verdict")                                  # the row's own verdict, where it has one
-        if grade is None:
-            grade = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
-            grade[ran] = SphereVerdict(energy)(settled, rep).cpu()
-        grade = grades(grade.reshape(B, N).cpu())
-        free = torch.isfinite(grade) & torch.isfinite(info["energy"].cpu())
-    analytic, own, ran = analytic.reshape(B, N), info["energy"].cpu(), ran.reshape(B, N)
+        if N > 1 and ok.any():
+            energy[ok] = torch.nan_to_num(scorer(flat[ok], rep[torch.nonzero(ok).flatten()]).to(ctx.dtype).cpu(),
+                                          nan=float("inf"))
+            grade[ok] = grades(verdict(flat[ok], rep[torch.nonzero(ok).flatten()]).cpu()).to(ctx.dtype)
+    score_s = time.perf_counter() - t0                  # the pick's cost (the judge's below is evaluation)
+    energy, grade = energy.reshape(B, N), grade.reshape(B, N)
+    strict = energy.argmin(1) if N > 1 else torch.zeros(B, dtype=torch.long)
+    verified = pick_start(energy, grade) if N > 1 else strict
+    valid = torch.zeros(B * N, dtype=torch.bool)
+    some = rep[torch.nonzero(ok).flatten()]
+    judged = task.judge_paths(some.path(flat[ok]), some)
+    valid[ok] = judged["valid"]
+    valid = valid.reshape(B, N)
     rows = torch.arange(B)
+    return {"strict": strict, "verified": verified, "valid": valid, "pick": states[rows, strict],
+            "success_strict": valid[rows, strict], "success_verified": valid[rows, verified],
+            "oracle": valid.any(1), "verdict_free": torch.isfinite(grade) & (grade == 0), "score_s": score_s}
 
-    def rate(pick):
-        return float(valid[rows, pick].double().mean())
 
-    return {"picked": rate(info["picked"]), "lowest_energy": rate(own.argmin(1)),
-            "analytic_energy": rate(analytic.argmin(1)),
-            "verdict_then_energy": rate(pick_start(own, grade)),
-            "oracle": float(valid.any(1).double().mean()), "predicted_free": float(free[ran].double().mean()),
-            "valid_if_predicted_free": float(valid[free].double().mean()) if free.any() else None,
-            "valid_if_predicted_not": float(valid[~free & ran].double().mean()) if (~free & ran).any() else None,
-            "starts_mean": float(ran.sum(1).double().mean())}
+FINE_RESOLUTION = 0.005
+
+
+def fine_rejudge(task, ctx, paths: torch.Tensor, valid: torch.Tensor, diverged: Optional[torch.Tensor] = None) -> dict:
+    """The same paths judged again at ``FINE_RESOLUTION`` rad between checked configurations (the judge's default
+    is 0.02): how many pass, and how many verdicts change, each way (the two grids share few configurations, so a
+    change either way is possible)."""
+    fine = task.judge_paths(paths, ctx, resolution=FINE_RESOLUTION)["valid"]
+    if diverged is not None:
+        fine = fine & ~diverged.cpu()
+    valid = valid.bool().cpu()
+    return {"resolution": FINE_RESOLUTION, "valid": int(fine.sum()), "valid_to_invalid": int((valid & ~fine).sum()),
+            "invalid_to_valid": int((~valid & fine).sum())}
+
+
+def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[dict, dict, torch.Tensor]:
+    """One method's row: its ``cfg.candidates`` candidates (``candidates``), the one selection rule (``select``):
+    ``success`` strict, ``success_verified``; for a sampler its single draw's success as well (``single``). Then its
+    rows per family and its strict paths (B, W, 7)."""
+    rows, raw = run_methods(task, {name: method}, ctx, generator=lambda n: method_generator(n))
+    own, detail = rows[name], raw[name]
+    t0 = time.perf_counter()
+    n = draws(cfg.methods[name], cfg.candidates)
+    cands, scorer = candidates(task, ctx, name, method, detail, n)
+    if scorer is None and cands.shape[1] > 1:
+        scorer = comps.trained[cfg.score_model]               # a sampler's best-of-N: by the experiment's learned score
+    drawn_s = time.perf_counter() - t0
+    sel = select(task, ctx, cands, scorer, verdict)
+    pick = sel["pick"]
+    out = MethodOutput(torch.nan_to_num(pick), ~torch.isfinite(pick).all(1))
+    per_ctx = task.score(out, ctx)
+    row = task.summarise(per_ctx, ctx)
+    k, B = int(sel["success_verified"].sum()), len(ctx)
+    seconds = detail["seconds"] + drawn_s + sel["score_s"]
+    row.update({
+        "success_verified": k / B, "verified": {"valid": k, "wilson95": list(wilson_interval(k, B))},
+        "candidates": int(cands.shape[1]), "any_of_n": float(sel["oracle"].double().mean()),
+        "verdict_free": float(sel["verdict_free"].any(1).double().mean()) if cands.shape[1] > 1 else None,
+        "seconds_per_problem": seconds / B,
+        "net_evals_per_context": own["net_evals_per_context"] * (1 if "all_paths" in detail["info"] else cands.shape[1]),
+        "grad_evals_per_context": own["grad_evals_per_context"] * (1 if "all_paths" in detail["info"] else cands.shape[1]),
+        "timing": {"wall_s": seconds, "wall_ms_per_context": 1e3 * seconds / B, "method_s": detail["seconds"],
+                   "more_draws_s": drawn_s, "score_s": sel["score_s"]},
+        "trials": trials(cfg.methods[name]), "_valid": per_ctx["valid"]})
+    row["fine_judge"] = fine_rejudge(task, ctx, ctx.path(out.paths.to(ctx.dtype)), per_ctx["valid"], out.diverged)
+    if method.stochastic and "all_paths" not in detail["info"]:
+        row["single"] = {"success": own["success"], "valid": own["valid"], "wilson95": own["wilson95"]}
+    fam = per_family(task, per_ctx, ctx)
+    for f, r in fam.items():
+        rows_f = ctx.family == FAMILIES.index(f)
+        r["success_verified"] = float(sel["success_verified"][rows_f].double().mean())
+        r["any_of_n"] = float(sel["oracle"][rows_f].double().mean())
+    return row, fam, ctx.path(out.paths.to(ctx.dtype)).double()
 
 
 def draws_of(method, ctx, name: str, first: torch.Tensor, n: int) -> torch.Tensor:
@@ -165,7 +232,10 @@ def reference(task, ctx, cfg) -> tuple[dict, dict, torch.Tensor]:
     per_ctx = task.score(out, ctx)
     per_ctx["valid"] = per_ctx["valid"] & found
     row = task.summarise(per_ctx, ctx)
+    row["_valid"] = per_ctx["valid"]
     seconds = torch.tensor([p["seconds"] for p in plans], dtype=torch.float64)
+    row["seconds_per_problem"] = float(seconds.mean())          # per plan, in its worker process
+    row["success_verified"] = row["success"]                     # one plan, no candidates to pick among
     checks = torch.tensor([float(p["checks"]) for p in plans])
     row.update({"found": int(found.sum()), "checks_median": float(checks.median()), "checks_max": float(checks.max()),
                 "failures": {"no_plan": sum(p["reason"] == "no_plan" for p in plans),
@@ -276,39 +346,25 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
     metrics["labels"] = labels
     if ref is not None:
         row, fam, paths = ref
-        metrics["overall"]["planner"] = row
+        row["fine_judge"] = fine_rejudge(task, ctx, paths, row.pop("_valid"))
+        metrics["overall"]["reference"] = row
         for f, r in fam.items():
-            metrics["per_family"][f]["planner"] = r
-        save_tensors({"problem": ids, "waypoints": paths}, out_dir / "paths" / "planner.pt")
-        examples["planner"] = paths
-        labels["planner"] = "RRT-Connect + simplification (OMPL; the reference)"
+            metrics["per_family"][f]["reference"] = r
+        save_tensors({"problem": ids, "waypoints": paths}, out_dir / "paths" / "reference.pt")
+        examples["reference"] = paths
+        labels["reference"] = "RRT-Connect + simplification (OMPL; the reference, the demonstrator)"
         write_json(out_dir / "metrics.json", metrics)      # provisional: each row as it comes
+    verdict = SphereVerdict(task.analytic_energy(task.t.verdict.substeps), task.t.verdict.clearance)
     for name, method in methods.items():
         t1 = time.perf_counter()
-        rows, raw = run_methods(task, {name: method}, ctx, generator=lambda n: method_generator(n))
-        row, detail = rows[name], raw[name]
-        row["trials"] = trials(cfg.methods[name])
-        states = detail["output"].info["state"]
-        if "all_paths" in detail["info"]:                         # multi-start: its starts are its N
-            a = any_of_n(task, ctx, detail["info"]["all_paths"], detail["info"]["ran"])
-            row["selection"] = selection(task, ctx, detail["info"], a["valid"])
-        elif method.stochastic and (n_draws := draws(cfg.methods[name], cfg.draws)) > 1:
-            a = any_of_n(task, ctx, draws_of(method, ctx, name, states, n_draws))
-        else:
-            a = None
-        if a is not None:
-            row["anchors"] = {k: v for k, v in a.items() if k != "valid"}
-            row["any_of_n"] = a["any_of_n"]
+        row, fam, paths = evaluate_method(task, ctx, name, method, cfg, comps, verdict)
         metrics["overall"][name] = row
-        fam = per_family(task, {k: v for k, v in detail.items() if isinstance(v, torch.Tensor)}, ctx)
         for f, r in fam.items():
-            if a is not None:
-                r["any_of_n"] = float(a["valid"][ctx.family == FAMILIES.index(f)].any(1).double().mean())
             metrics["per_family"][f][name] = r
-        paths = ctx.path(states.to(ctx.dtype)).double()
-        save_tensors({"problem": ids, "waypoints": paths, "valid": detail["valid"]}, out_dir / "paths" / f"{name}.pt")
+        save_tensors({"problem": ids, "waypoints": paths, "valid": row.pop("_valid")}, out_dir / "paths" / f"{name}.pt")
         examples[name] = paths
-        log.info("panda: %s: %d/%d (%.0f s)", name, row["valid"], row["n"], time.perf_counter() - t1)
+        log.info("panda: %s: strict %d/%d, verified %d/%d (%.0f s)", name, row["valid"], row["n"],
+                 row["verified"]["valid"], row["n"], time.perf_counter() - t1)
         write_json(out_dir / "metrics.json", metrics)      # provisional: each row as it comes
     timing["methods_s"] = time.perf_counter() - t_eval
     small = sweep_contexts(task, ctx, cfg.sweep_per_family)

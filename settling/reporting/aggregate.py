@@ -24,24 +24,24 @@ HELDOUT_ROWS = ("mean.analytic", "mlp.critic", "mlp.none")
 PAPER_CONTEXTS = {"first_seed": 0, "n": 100, "jitter": 0.08}   # the contexts the paper's own counts are over
 
 
-def _flatten(d, prefix: str = "") -> dict:
+def flatten_keys(d, prefix: str = "") -> dict:
     out = {}
     for k, v in d.items():
         key = f"{prefix}{k}"
         if isinstance(v, dict) and v:
-            out.update(_flatten(v, f"{key}."))
+            out.update(flatten_keys(v, f"{key}."))
         else:
             out[key] = v
     return out
 
 
-def _drop(flat: dict, ignored) -> dict:
+def drop_keys(flat: dict, ignored) -> dict:
     """``flat`` without the ignored keys (and what lies under them) and without the models' checkpoint paths."""
     return {k: v for k, v in flat.items()
             if not any(k == i or k.startswith(i + ".") for i in ignored) and not k.endswith(".checkpoint")}
 
 
-def _differences(a: dict, b: dict) -> list[str]:
+def key_differences(a: dict, b: dict) -> list[str]:
     missing = object()
     out = []
     for k in sorted(set(a) | set(b)):
@@ -64,7 +64,7 @@ def _pick(run: dict, name: str, *keys: str):
     return node
 
 
-def _limit(items: list[str], n: int = 4) -> str:
+def first_few(items: list[str], n: int = 4) -> str:
     return ", ".join(items[:n]) + (f" and {len(items) - n} more" if len(items) > n else "")
 
 
@@ -77,21 +77,21 @@ def check_poolable(runs: list[dict], names: list[str]) -> None:
             raise ConfigError(f"{name} is from experiment={got}, not learned")
         for key in ("config", "training.mse.record", "training.critic.record"):
             _pick(r, name, *key.split("."))
-    ref = _drop(_flatten(runs[0]["config"]), EVAL_IGNORED)
+    ref = drop_keys(flatten_keys(runs[0]["config"]), EVAL_IGNORED)
     for r, name in zip(runs[1:], names[1:]):
-        diff = _differences(ref, _drop(_flatten(r["config"]), EVAL_IGNORED))
+        diff = key_differences(ref, drop_keys(flatten_keys(r["config"]), EVAL_IGNORED))
         if diff:
             raise ConfigError(f"cannot aggregate {names[0]} and {name}: they were evaluated under different "
-                              f"configs: {_limit(diff)}")
+                              f"configs: {first_few(diff)}")
     for role in ("mse", "critic"):
-        ref = _drop(_flatten(runs[0]["training"][role]["record"]), TRAIN_IGNORED)
+        ref = drop_keys(flatten_keys(runs[0]["training"][role]["record"]), TRAIN_IGNORED)
         seen = {}
         for r, name in zip(runs, names):
             record = r["training"][role]["record"]
-            diff = _differences(ref, _drop(_flatten(record), TRAIN_IGNORED))
+            diff = key_differences(ref, drop_keys(flatten_keys(record), TRAIN_IGNORED))
             if diff:
                 raise ConfigError(f"cannot aggregate {names[0]} and {name}: their {role} models were trained under "
-                                  f"different records (not only the seed): {_limit(diff)}")
+                                  f"different records (not only the seed): {first_few(diff)}")
             seed = record.get("seed")
             if seed in seen:
                 raise ConfigError(f"cannot aggregate: {seen[seed]} and {name} evaluate {role} models trained with the "
@@ -185,12 +185,12 @@ def check_paper(paper: dict, agg: dict, name: str = "the --paper run") -> None:
     cfg = paper.get("config")
     if not isinstance(cfg, dict):
         raise ConfigError(f"{name}: metrics.json has no 'config' entry, so its contexts are unknown; rerun it")
-    diff = _differences({f"contexts.{k}": v for k, v in agg["contexts"].items()},
+    diff = key_differences({f"contexts.{k}": v for k, v in agg["contexts"].items()},
                         {f"contexts.{k}": cfg.get("contexts", {}).get(k) for k in agg["contexts"]})
     if agg.get("operator") is not None:
-        diff += _differences(_flatten({"operator": agg["operator"]}), _flatten({"operator": cfg.get("operator", {})}))
+        diff += key_differences(flatten_keys({"operator": agg["operator"]}), flatten_keys({"operator": cfg.get("operator", {})}))
     if diff:
-        raise ConfigError(f"{name} was evaluated under another config than the learned runs: {_limit(diff)} "
+        raise ConfigError(f"{name} was evaluated under another config than the learned runs: {first_few(diff)} "
                           f"(learned vs paper)")
 
 

@@ -8,20 +8,22 @@ from settling.tasks.panda.problems import FAMILIES
 
 
 def _row(label: str, r: dict) -> str:
-    any_n = "" if "any_of_n" not in r else f"{r['any_of_n']:.3f} (N = {r.get('anchors', {}).get('n', '')})"
     ln = r["length_valid"]
-    t = r["timing"]
-    per = t.get("wall_ms_per_context")
-    per = f"{per / 1e3:.3f}" if per is not None else f"{t['seconds_per_problem']['mean']:.3f}"
+    single = r.get("single")
+    verified = r.get("verified", {"valid": r["valid"]})["valid"]
+    fine = r.get("fine_judge")
+    changed = "" if not fine else f"-{fine['valid_to_invalid']} +{fine['invalid_to_valid']}"
+    single = "" if single is None else f"{single['success']:.3f}"
     return (f"| {label} | {r['valid']}/{r['n']} | {r['success']:.3f} [{r['wilson95'][0]:.3f}, {r['wilson95'][1]:.3f}] | "
-            f"{any_n} | {fmt(ln['p50'], '.2f')} | {fmt(r['smoothness_valid_mean'], '.2f')} | "
-            f"{r['collision_intensity']:.3f} | {fmt(r.get('net_evals_per_context'), '.0f')} | "
-            f"{fmt(r.get('grad_evals_per_context'), '.0f')} | {per} | {r.get('trials', '')} |")
+            f"{verified}/{r['n']} | {single} | {fmt(r.get('any_of_n'), '.3f')} (N = {r.get('candidates', 1)}) | "
+            f"{fmt(ln['p50'], '.2f')} | {r['collision_intensity']:.3f} | {fmt(r.get('net_evals_per_context'), '.0f')} | "
+            f"{fmt(r.get('seconds_per_problem'), '.3f')} | {changed} | {r.get('trials', '')} |")
 
 
-HEAD = ["| Method | Success | Strict success [Wilson 95%] | Any of N | Length (rad, median of valid) | Smoothness (valid) | "
-        "Collision intensity | Net evals / problem | Grad evals / problem | s / problem | Trials |",
-        "|---|---|---|---|---|---|---|---|---|---|---|"]
+HEAD = ["| Method | Strict | Strict success [Wilson 95%] | Verified | Single draw | Any of N | "
+        "Length (rad, median of valid) | Collision intensity | Net evals / problem | s / problem | "
+        "Verdicts changed at 0.005 rad | Trials |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
 
 def report(rep: Reporter, metrics: dict, labels: dict) -> None:
@@ -34,34 +36,24 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
         f"{where}. Training: {ts['problems']} problems ({ts['originals']} originals and their perturbed "
         f"copies), {ts['demonstrations']} demonstrations from {ts['plans']} RRT-Connect plans "
         f"({ts['found']} found; {ts['heldout_problems']} problems held out for the models' held-out scores).",
-        "Strict success: the one path a method returns passes the judge (PyBullet on the Panda's meshes, joint "
-        "limits, 0.02 rad between checked configurations). Any of N: the anchors' metric, solved when any one of N "
-        "draws (a multi-start method: its starts) passes the judge. Collision intensity: the share of waypoints in "
-        "collision. Time: wall seconds per problem on this machine (the planner: per plan, in "
-        "its worker).", "", *HEAD,
+        "Strict: the one path a method returns, picked among its N candidates by its learned score alone (Settling: "
+        "its own energy; a sampler: the lowest critic energy of N draws), passes the judge (PyBullet on the Panda's "
+        "meshes, self-collision, joint limits, 0.02 rad between checked configurations). Verified: the same N "
+        "candidates, the lowest score among those the sphere model calls free. Single draw: a sampler's first draw. "
+        "Any of N: solved when any candidate passes. Every candidate is clamped to the joint limits. Verdicts "
+        "changed: the strict paths judged again at 0.005 rad (valid to invalid, invalid to valid). Time: wall "
+        "seconds per problem on this machine, the candidates and the pick (the reference: per plan, in its "
+        "worker).", "", *HEAD,
         *[_row(labels.get(n, n), r) for n, r in metrics["overall"].items()]])
     lines = ["| Method | " + " | ".join(FAMILIES) + " |", "|---|" + "---|" * len(FAMILIES)]
     for n in metrics["overall"]:
         cells = []
         for f in FAMILIES:
             r = metrics["per_family"][f].get(n)
-            cells.append("" if r is None else f"{r['success']:.2f}" + (f" ({r['any_of_n']:.2f})" if "any_of_n" in r else ""))
+            cells.append("" if r is None else f"{r['success']:.2f}" +
+                         (f" / {r['success_verified']:.2f}" if "success_verified" in r else ""))
         lines.append(f"| {labels.get(n, n)} | " + " | ".join(cells) + " |")
-    rep.section("Strict success per family (any of N in brackets)", lines)
-    picks = {n: r["selection"] for n, r in metrics["overall"].items() if "selection" in r}
-    if picks:
-        lines = ["Each multi-start method's settled starts, one picked per problem: the row's pick (its success), "
-                 "and on the same settled paths the lowest own energy, the lowest analytic energy, the lowest own "
-                 "energy among the starts the sphere model predicts free, and an oracle that takes any valid start; "
-                 "then how often the sphere model predicts a start free, and how often a start it calls free, and one "
-                 "it does not, passes the judge.", "",
-                 "| Method | Row's pick | Lowest energy | Lowest analytic energy | Sphere model's verdict, then energy "
-                 "| Oracle | Predicted free | Valid if predicted free | Valid if not |", "|---" * 9 + "|"]
-        lines += [f"| {labels.get(n, n)} | {p['picked']:.3f} | {p['lowest_energy']:.3f} | {p['analytic_energy']:.3f} "
-                  f"| {p['verdict_then_energy']:.3f} | {p['oracle']:.3f} | {p['predicted_free']:.3f} "
-                  f"| {_share(p['valid_if_predicted_free'])} | {_share(p['valid_if_predicted_not'])} |"
-                  for n, p in picks.items()]
-        rep.section("Multi-start selection", lines)
+    rep.section("Success per family (strict / verified)", lines)
     sens = metrics.get("sensitivity", {})
     if sens.get("sigma"):
         sig = [r["sigma"] for r in next(iter(sens["sigma"].values()))]
@@ -88,7 +80,3 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
                     "regions by the sphere model's clearance)", alignment_lines(a))
     for n, r in metrics["overall"].items():
         rep.scalar(f"success/{n}", r["success"])
-
-
-def _share(v) -> str:
-    return "" if v is None else f"{v:.3f}"

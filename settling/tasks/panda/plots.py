@@ -113,9 +113,9 @@ def render_examples(task, ctx, examples: dict, metrics: dict, out_dir: Path, n: 
     from PIL import Image
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    names = [m for m in metrics["overall"] if m != "planner"]
+    names = [m for m in metrics["overall"] if m != "reference"]
     best = max(names, key=lambda m: metrics["overall"][m]["success"])
-    show = list(dict.fromkeys([names[0], best, *(["planner"] if "planner" in examples else [])]))
+    show = list(dict.fromkeys([names[0], best, *(["reference"] if "reference" in examples else [])]))
     fams = ["bookshelf_tall", "cage", "table_pick", "box", "bookshelf_small", "bookshelf_thin", "table_under_pick"][:n]
     r = Renderer()
     written = []

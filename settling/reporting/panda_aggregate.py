@@ -1,0 +1,87 @@
+"""Aggregate ``experiment=panda`` runs over training seeds: each method's strict and verified success per seed and
+their mean, and a paired exact McNemar test, per seed, between the headline row and every other row.
+
+Runs are pooled only when they were evaluated under the same config except the training seed (and the keys that
+change no result, ``aggregate.EVAL_IGNORED``), on the same problems, each seed once; otherwise one ``ConfigError``
+names what differs. The paired verdicts come from each run's ``paths/<method>.pt`` (``valid``, in the order of
+``problem``), read as data.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from settling.errors import ConfigError
+from settling.reporting.aggregate import EVAL_IGNORED, drop_keys, first_few, flatten_keys, key_differences
+from settling.stats import mcnemar_exact
+
+HEADLINE = "settle_mdn_critic_x16"
+
+
+def load_verdicts(run_dir: Path, method: str, problems: list) -> torch.Tensor:
+    """(B,) bool: the judge's verdict on each strict path of ``method`` in ``run_dir``, in ``problems``' order."""
+    path = Path(run_dir) / "paths" / f"{method}.pt"
+    if not path.exists():
+        raise ConfigError(f"{path} does not exist: is {run_dir} a complete experiment=panda run?")
+    saved = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(saved, dict) or "valid" not in saved or "problem" not in saved:
+        raise ConfigError(f"{path} holds no 'valid' and 'problem' entries: it is not a run's paths file")
+    if list(saved["problem"]) != list(problems):
+        raise ConfigError(f"{path} is over other problems than the first run's: the runs cannot be paired")
+    return saved["valid"].bool()
+
+
+def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], headline: str = HEADLINE) -> dict:
+    """{'seeds', 'methods': {name: {'strict': [per seed], 'verified': [...], 'strict_mean', 'verified_mean', 'n'}},
+    'mcnemar': {peer: [per seed {'wins', 'losses', 'p'}]}}: ``wins`` the problems the headline solves and the peer
+    does not."""
+    if not runs:
+        raise ConfigError("no panda runs to aggregate")
+    for r, name in zip(runs, names):
+        if r.get("experiment") != "panda":
+            raise ConfigError(f"{name} is from experiment={r.get('experiment')}, not panda")
+    ref = drop_keys(flatten_keys(runs[0]["config"]), EVAL_IGNORED)
+    for r, name in zip(runs[1:], names[1:]):
+        diff = key_differences(ref, drop_keys(flatten_keys(r["config"]), EVAL_IGNORED))
+        if diff:
+            raise ConfigError(f"cannot aggregate {names[0]} and {name}: they were evaluated under different configs: "
+                              f"{first_few(diff)}")
+    seeds = [r["config"]["train_seed"] for r in runs]
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"cannot aggregate: training seeds {seeds} repeat; each seed may be counted once")
+    methods = [m for m in runs[0]["overall"] if all(m in r["overall"] for r in runs)]
+    out = {"seeds": seeds, "runs": names, "headline": headline, "methods": {}, "mcnemar": {}}
+    for m in methods:
+        strict = [int(r["overall"][m]["valid"]) for r in runs]
+        verified = [int(r["overall"][m].get("verified", {"valid": r["overall"][m]["valid"]})["valid"]) for r in runs]
+        n = runs[0]["overall"][m]["n"]
+        out["methods"][m] = {"n": n, "strict": strict, "verified": verified,
+                             "strict_mean": sum(strict) / len(strict), "verified_mean": sum(verified) / len(verified)}
+    if headline in methods:
+        problems = [list(torch.load(Path(d) / "paths" / f"{headline}.pt", map_location="cpu",
+                                    weights_only=True)["problem"]) for d in run_dirs]
+        for m in methods:
+            if m in (headline, "reference"):
+                continue
+            out["mcnemar"][m] = []
+            for d, probs in zip(run_dirs, problems):
+                a, b = load_verdicts(d, headline, probs), load_verdicts(d, m, probs)
+                wins, losses = int((a & ~b).sum()), int((~a & b).sum())
+                out["mcnemar"][m].append({"wins": wins, "losses": losses, "p": mcnemar_exact(wins, losses)})
+    return out
+
+
+def summary_lines(agg: dict, labels: dict | None = None) -> list[str]:
+    labels = labels or {}
+    seeds = agg["seeds"]
+    lines = [f"# Panda over training seeds {', '.join(map(str, seeds))}", "",
+             "| Method | Strict per seed | Strict mean | Verified per seed | Verified mean | McNemar vs "
+             f"{agg['headline']} per seed (wins/losses, p) |", "|---|---|---|---|---|---|"]
+    for m, r in agg["methods"].items():
+        mc = agg["mcnemar"].get(m)
+        cell = "" if not mc else "; ".join(f"{x['wins']}/{x['losses']}, p = {x['p']:.2g}" for x in mc)
+        lines.append(f"| {labels.get(m, m)} | {', '.join(map(str, r['strict']))} / {r['n']} | "
+                     f"{r['strict_mean'] / r['n']:.3f} | {', '.join(map(str, r['verified']))} | "
+                     f"{r['verified_mean'] / r['n']:.3f} | {cell} |")
+    return lines

@@ -1,0 +1,63 @@
+"""Panda runs pooled over training seeds (issue 42): strict and verified counts per seed and their mean, and the
+paired exact McNemar test, against scipy's binomial test; runs that cannot be pooled are refused in one line."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from scipy.stats import binomtest
+
+from settling.errors import ConfigError
+from settling.reporting.panda_aggregate import aggregate_panda
+from settling.stats import mcnemar_exact
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("b,c", [(0, 0), (3, 0), (26, 15), (31, 16), (7, 7), (0, 12), (100, 80)])
+def test_mcnemar_exact_is_scipys_two_sided_binomial_test(b, c):
+    want = 1.0 if b + c == 0 else binomtest(b, b + c, 0.5).pvalue
+    assert mcnemar_exact(b, c) == pytest.approx(want, rel=1e-12)
+
+
+def _run(tmp_path, seed, verdicts: dict, problems, **config):
+    d = tmp_path / f"s{seed}"
+    (d / "paths").mkdir(parents=True)
+    overall = {}
+    for m, v in verdicts.items():
+        v = torch.tensor(v, dtype=torch.bool)
+        torch.save({"problem": problems, "waypoints": torch.zeros(len(v), 3, 7), "valid": v}, d / "paths" / f"{m}.pt")
+        overall[m] = {"valid": int(v.sum()), "n": len(v), "verified": {"valid": int(v.sum()) + 1}}
+    (d / "metrics.json").write_text(json.dumps({"experiment": "panda", "overall": overall,
+                                                "config": {"train_seed": seed, "run": list(verdicts), **config}}))
+    return d
+
+
+def test_counts_per_seed_and_mcnemar_per_seed(tmp_path):
+    probs = [f"box/{i:04d}" for i in range(6)]
+    a = _run(tmp_path, 0, {"settle_mdn_critic_x16": [1, 1, 1, 1, 0, 0], "ddpm_set": [1, 0, 0, 0, 0, 1]}, probs)
+    b = _run(tmp_path, 1, {"settle_mdn_critic_x16": [1, 1, 1, 0, 0, 0], "ddpm_set": [1, 1, 1, 0, 0, 0]}, probs)
+    runs = [json.loads((d / "metrics.json").read_text()) for d in (a, b)]
+    agg = aggregate_panda(runs, ["a", "b"], [a, b])
+    assert agg["methods"]["settle_mdn_critic_x16"]["strict"] == [4, 3]
+    assert agg["methods"]["settle_mdn_critic_x16"]["strict_mean"] == 3.5
+    assert agg["methods"]["ddpm_set"]["verified"] == [3, 4]
+    assert agg["mcnemar"]["ddpm_set"][0] == {"wins": 3, "losses": 1, "p": mcnemar_exact(3, 1)}
+    assert agg["mcnemar"]["ddpm_set"][1] == {"wins": 0, "losses": 0, "p": 1.0}
+    r = subprocess.run([sys.executable, "eval/aggregate.py", str(a), str(b), "--out", str(tmp_path / "agg")],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "agg" / "aggregate.json").read_text())["seeds"] == [0, 1]
+
+
+def test_runs_that_cannot_be_pooled_are_refused(tmp_path):
+    probs = ["box/0001"]
+    a = _run(tmp_path, 0, {"settle_mdn_critic_x16": [1]}, probs, candidates=16)
+    b = _run(tmp_path, 1, {"settle_mdn_critic_x16": [1]}, probs, candidates=8)
+    runs = [json.loads((d / "metrics.json").read_text()) for d in (a, b)]
+    with pytest.raises(ConfigError, match="candidates"):
+        aggregate_panda(runs, ["a", "b"], [a, b])
+    with pytest.raises(ConfigError, match="repeat"):
+        aggregate_panda([runs[0], runs[0]], ["a", "a2"], [a, a])
