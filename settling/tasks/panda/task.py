@@ -151,9 +151,19 @@ class PandaTask(Task):
                               f"was made on")
         return saved
 
-    def judge_paths(self, paths: torch.Tensor, ctx: PandaContext) -> dict:
+    def judge_at(self, resolution: float) -> Judge:
+        """A judge like the task's, checking at ``resolution`` rad (kept, one per resolution)."""
+        if resolution == self.t.resolution:
+            return self.judge
+        judges = self.__dict__.setdefault("_judges", {})
+        if resolution not in judges:
+            judges[resolution] = Judge(**{**self.judge_settings(), "resolution": resolution})
+        return judges[resolution]
+
+    def judge_paths(self, paths: torch.Tensor, ctx: PandaContext, resolution: float | None = None) -> dict:
         """Per path (B, W, 7): 'valid' (the judge), 'in_limits', 'collision_intensity' (the share of its waypoints
-        in collision, the anchors' metric)."""
+        in collision, the anchors' metric). ``resolution``: judged at that step instead (rad)."""
+        judge = self.judge if resolution is None else self.judge_at(resolution)
         q = paths.detach().cpu().double().numpy()
         valid, limits = np.zeros(len(q), dtype=bool), np.zeros(len(q), dtype=bool)
         intensity = np.ones(len(q))
@@ -161,10 +171,10 @@ class PandaTask(Task):
         for i in np.argsort(ctx.seeds.cpu().numpy(), kind="stable"):            # one scene load per problem
             prob = self.problem(ctx, i)
             if prob is not last:
-                self.judge.set_scene(prob)
+                judge.set_scene(prob)
                 last = prob
             if np.isfinite(q[i]).all():                                         # a diverged path is invalid
-                v = self.judge.check(q[i])
+                v = judge.check(q[i])
                 valid[i], limits[i], intensity[i] = v.valid, v.in_limits, v.colliding.mean()
         return {"valid": torch.from_numpy(valid), "in_limits": torch.from_numpy(limits),
                 "collision_intensity": torch.from_numpy(intensity)}
