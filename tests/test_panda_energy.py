@@ -84,19 +84,27 @@ def test_spacing_puts_the_smoothness_minimum_on_its_time_grid(setup):
 
 
 def test_goal_allowance_caps_each_pairs_margin_at_the_goals_own_clearance(setup):
-    """Against every pair's closed form: margin_sp = min(margin, max(0, clearance of the pair at the goal))."""
+    """Against every pair's closed form: margin_sp = min(margin, max(0, clearance of the pair at the goal)) for a
+    hand or finger sphere on the last segment (the judge's rule), for every pair with goal_rule='path' (the rule
+    before); the full margin elsewhere."""
     arm, ctx = setup
     gen = torch.Generator().manual_seed(3)
     s = 0.05 * torch.randn(2, 10 * 7, generator=gen, dtype=torch.float64)
     full = PathEnergy(arm, LOWER, UPPER, smooth=0.0, limits=0.0, margin=0.05)
-    allow = PathEnergy(arm, LOWER, UPPER, smooth=0.0, limits=0.0, margin=0.05, goal_allowance=True)
     q = ctx.path(s)
     clear = full.clearance(q[:, 1:-1], ctx)                                     # (B, W - 2, S, P)
     at_goal = full.clearance(q[:, -1:], ctx)                                    # (B, 1, S, P)
-    margin = at_goal.clamp(min=0, max=0.05)
-    expected = ((margin - clear).clamp(min=0).pow(2) * torch.isfinite(clear)).nan_to_num().sum((1, 2, 3))
-    assert torch.allclose(allow(s, ctx), allow.collision * expected, rtol=1e-9)
-    assert torch.all(allow(s, ctx) <= full(s, ctx))
+    capped = at_goal.clamp(min=0, max=0.05)
+    last = torch.zeros(clear.shape[1], dtype=torch.bool)
+    last[-1] = True                                              # substeps 1: the last segment starts at q_{W-2}
+    hand = arm.hand_spheres
+    assert hand.any() and not hand.all()
+    for rule, where in (("last_segment", last[:, None] & hand[None]), ("path", torch.ones_like(last[:, None] & hand))):
+        allow = PathEnergy(arm, LOWER, UPPER, smooth=0.0, limits=0.0, margin=0.05, goal_allowance=True, goal_rule=rule)
+        margin = torch.where(where[None, :, :, None], capped, torch.full_like(capped, 0.05))
+        expected = ((margin - clear).clamp(min=0).pow(2) * torch.isfinite(clear)).nan_to_num().sum((1, 2, 3))
+        assert torch.allclose(allow(s, ctx), allow.collision * expected, rtol=1e-9), rule
+        assert torch.all(allow(s, ctx) <= full(s, ctx))
     assert (at_goal[0] < 0.05).any() and allow(s, ctx)[0] < full(s, ctx)[0]     # cage 1's grasp: the cap acts
 
 

@@ -18,8 +18,9 @@ each configuration then weighted by 1 / its segment's n, ``densify``), c_us the 
 model at q_u (``kinematics.SphereArm``) and d the
 signed distance to each of the scene's boxes and cylinders. ``margin`` exceeds the 2 cm by which the
 sphere model can under-cover the meshes (measured, and tested). The judge never reads this energy. With
-``goal_allowance`` a pair's margin is at most the goal's own clearance of that pair: a grasp's fingers sit
-near the target at the goal, and the full margin would push the last waypoints off the way in.
+``goal_allowance`` a pair's margin is at most the goal's own clearance of that pair, by the judge's goal rule
+(``goal_rule``): for a hand or finger sphere on the last segment only (or, 'path', every pair): a grasp's fingers
+sit near the target at the goal, and the full margin would push the last waypoints off the way in.
 
 Only the (sphere, primitive) pairs within the margin contribute, and most are far: ``near_pairs`` finds them
 without a graph and recomputes only those with one (exactly the same energy and gradient, about 10x faster
@@ -165,12 +166,27 @@ def densify(q: torch.Tensor, substeps: int, ends: int = 0) -> Tuple[torch.Tensor
     return torch.cat((inner, q[:, -1:]), 1), w
 
 
-def path_pairs(q: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float, substeps: int, ends: int = 0):
+def path_pairs(q: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float, substeps: int, ends: int = 0,
+               *, last: bool = False):
     """The (sphere, primitive) pairs within ``cutoff`` over the path's interior configurations (``densify``):
-    (row (A,), sphere (A,), primitive (A,), clearance (A,), weight (A,): 1 / the count of the pair's segment)."""
+    (row (A,), sphere (A,), primitive (A,), clearance (A,), weight (A,): 1 / the count of the pair's segment), and
+    with ``last`` a sixth, (A,) bool: the pair's configuration lies on the path's last segment (into the goal)."""
     dense, weight = densify(q, substeps, ends)
     row, at, sphere, prim, clear = near_pairs(arm.centres(dense[:, 1:-1]), arm, prims, cutoff)
-    return row, sphere, prim, clear, weight[1:-1][at].to(clear)
+    out = (row, sphere, prim, clear, weight[1:-1][at].to(clear))
+    if not last:
+        return out
+    W = q.shape[1]
+    n_last = int(ends) if ends > 0 and W > 2 else int(substeps)     # the last segment's configurations, W - 2 first
+    return (*out, at >= dense.shape[1] - 2 - n_last)
+
+
+def goal_allowed(arm: SphereArm, sphere: torch.Tensor, on_last: torch.Tensor, rule: str) -> torch.Tensor:
+    """(A,) bool: which pairs may use the goal's own clearance, by the judge's goal rule: 'last_segment', a hand or
+    finger sphere on the last segment; 'path', every pair."""
+    if rule == "path":
+        return torch.ones_like(on_last)
+    return arm.hand_spheres.to(sphere.device)[sphere] & on_last
 
 
 def goal_clearance(q: torch.Tensor, arm: SphereArm, prims: dict, row, sphere, prim) -> torch.Tensor:
@@ -195,11 +211,13 @@ class PathEnergy(Energy):
 
     def __init__(self, arm: SphereArm, lower, upper, *, margin: float = 0.03, collision: float = 100.0,
                  smooth: float = 1.0, limits: float = 100.0, substeps: int = 1, ends: int = 0,
-                 goal_allowance: bool = False, spacing: float = 0.0):
+                 goal_allowance: bool = False, spacing: float = 0.0, goal_rule: str = "last_segment"):
         super().__init__()
         if not 0.0 <= spacing < 1.0:
             raise ValueError(f"spacing must be in [0, 1), got {spacing!r}")
-        self.spacing = float(spacing)
+        if goal_rule not in ("last_segment", "path"):
+            raise ValueError(f"goal_rule must be 'last_segment' or 'path', got {goal_rule!r}")
+        self.spacing, self.goal_rule = float(spacing), goal_rule
         self.goal_allowance = bool(goal_allowance)
         self.arm = arm
         self.register_buffer("lower", torch.as_tensor(lower, dtype=arm.dtype))
@@ -221,11 +239,13 @@ class PathEnergy(Energy):
         """(B,) the sum of squared hinges of every pair within the margin, over the path's interior configurations
         at ``substeps`` per segment (``ends`` in the first and last), each weighted 1 / its segment's count."""
         prims = self.prims(ctx)
-        row, sphere, prim, clear, weight = path_pairs(q, self.arm, prims, self.margin, self.substeps, self.ends)
+        row, sphere, prim, clear, weight, on_last = path_pairs(q, self.arm, prims, self.margin, self.substeps,
+                                                               self.ends, last=True)
         margin = self.margin
         if self.goal_allowance:       # a pair's margin is at most the goal's own clearance of it (the judge's goal rule)
-            at_goal = goal_clearance(q, self.arm, prims, row, sphere, prim)
-            margin = at_goal.to(clear).clamp(min=0, max=self.margin)
+            at_goal = goal_clearance(q, self.arm, prims, row, sphere, prim).to(clear).clamp(min=0, max=self.margin)
+            margin = torch.where(goal_allowed(self.arm, sphere, on_last, self.goal_rule), at_goal,
+                                 torch.full_like(at_goal, self.margin))
         hinge = (margin - clear).clamp(min=0).pow(2) * weight
         return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
 
@@ -270,11 +290,13 @@ class PathEnergy(Energy):
         """(B, K): ``penetration`` at each of K clearances, from one evaluation of the pairs."""
         for c in clearances:
             self.check_clearance(c)
-        q, row, sphere, prim, clear = self._pairs(state, ctx)
+        q, row, sphere, prim, clear, on_last = self._pairs(state, ctx, last=True)
         at_goal = torch.full_like(clear, float("inf"))
         if self.goal_allowance:
             with torch.no_grad():
                 at_goal = goal_clearance(q, self.arm, self.prims(ctx), row, sphere, prim).to(clear)
+                at_goal = torch.where(goal_allowed(self.arm, sphere, on_last, self.goal_rule), at_goal,
+                                      torch.full_like(at_goal, float("inf")))
         out = torch.zeros(len(q), len(clearances), dtype=clear.dtype, device=clear.device)
         for k, c in enumerate(clearances):
             depth = (at_goal.clamp(max=c) - clear).clamp(min=0)
@@ -286,13 +308,14 @@ class PathEnergy(Energy):
         if not 0.0 <= clearance <= self.margin:
             raise ValueError(f"clearance must be in [0, margin = {self.margin}] m, got {clearance!r}")
 
-    def _pairs(self, state, ctx):
-        """(q, row, sphere, primitive, clearance) of the pairs the collision term reads, without a graph."""
+    def _pairs(self, state, ctx, last: bool = False):
+        """(q, row, sphere, primitive, clearance) of the pairs the collision term reads, without a graph; with
+        ``last``, also which lie on the last segment."""
         q = ctx.path(state.to(ctx.dtype))
         with torch.no_grad():
-            row, sphere, prim, clear, _ = path_pairs(q, self.arm, self.prims(ctx), self.margin, self.substeps,
-                                                     self.ends)
-        return q, row, sphere, prim, clear
+            row, sphere, prim, clear, _, on_last = path_pairs(q, self.arm, self.prims(ctx), self.margin,
+                                                              self.substeps, self.ends, last=True)
+        return (q, row, sphere, prim, clear, on_last) if last else (q, row, sphere, prim, clear)
 
     def terms(self) -> dict:
         """{name: energy} of its parts, each weighted as in the sum, and the total (the alignment by term)."""

@@ -29,11 +29,10 @@ from typing import Dict, Sequence, Tuple
 import numpy as np
 
 from settling.errors import ConfigError, require
-from settling.tasks.panda.problems import ARM, Problem
+from settling.tasks.panda.problems import ARM, HAND_LINKS, Problem
 
 FINGER_OPEN = 0.04
 ARM_JOINTS = list(range(ARM))
-HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")   # the links a goal contact may exempt
 GOAL_RULES = ("last_segment", "path")
 # The link pairs MoveIt's Panda SRDF disables (reason Adjacent, Never or Default); every other pair is checked.
 NEVER_COLLIDE = (

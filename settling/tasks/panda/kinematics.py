@@ -18,7 +18,7 @@ from typing import Sequence
 import torch
 
 from settling.errors import ConfigError
-from settling.tasks.panda.problems import ARM, ARM_JOINTS
+from settling.tasks.panda.problems import ARM, ARM_JOINTS, HAND_LINKS
 
 
 def _pk():
@@ -61,6 +61,7 @@ class SphereArm:
         self.offsets = torch.tensor(offsets, dtype=dtype)                          # (S, 3) in each link's frame
         self.radii = torch.tensor(radii, dtype=dtype)
         self.index = torch.tensor([self.link_names.index(n) for n in links])     # (S,) -> link
+        self.hand_spheres = torch.tensor([n in HAND_LINKS for n in links])        # (S,) the hand's and fingers' spheres
         self.dtype = dtype
         self.frames = self.chain.get_frame_indices(*self.link_names)                    # (L,) the links' frames
         if not torch.equal(torch.sort(self.index).values, self.index):

@@ -52,6 +52,7 @@ INDICES = tuple(range(1, 101))     # the benchmark's problems of each family
 SUBSET = "subset.json"             # in problems/: {"indices": [...]}, a subset declared whole (the tests' fixtures)
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 ARM = len(ARM_JOINTS)          # the arm's joints (the fingers are not planned)
+HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")   # the links a goal contact may exempt
 
 
 @dataclass(frozen=True)

@@ -165,7 +165,7 @@ class PandaTask(Task):
         in collision, the anchors' metric). ``resolution``: judged at that step instead (rad)."""
         judge = self.judge if resolution is None else self.judge_at(resolution)
         q = paths.detach().cpu().double().numpy()
-        valid, limits = np.zeros(len(q), dtype=bool), np.zeros(len(q), dtype=bool)
+        valid, limits, own = np.zeros(len(q), dtype=bool), np.zeros(len(q), dtype=bool), np.zeros(len(q), dtype=bool)
         intensity = np.ones(len(q))
         last = None
         for i in np.argsort(ctx.seeds.cpu().numpy(), kind="stable"):            # one scene load per problem
@@ -175,9 +175,9 @@ class PandaTask(Task):
                 last = prob
             if np.isfinite(q[i]).all():                                         # a diverged path is invalid
                 v = judge.check(q[i])
-                valid[i], limits[i], intensity[i] = v.valid, v.in_limits, v.colliding.mean()
+                valid[i], limits[i], intensity[i], own[i] = v.valid, v.in_limits, v.colliding.mean(), v.self_collision
         return {"valid": torch.from_numpy(valid), "in_limits": torch.from_numpy(limits),
-                "collision_intensity": torch.from_numpy(intensity)}
+                "collision_intensity": torch.from_numpy(intensity), "self_collision": torch.from_numpy(own)}
 
     def score(self, output, contexts) -> dict:
         paths = contexts.path(output.paths)
@@ -185,7 +185,7 @@ class PandaTask(Task):
         step = torch.diff(paths.double(), dim=1)
         return {"valid": judged["valid"] & ~output.diverged.cpu(), "diverged": output.diverged.cpu(),
                 "in_limits": judged["in_limits"], "collision_intensity": judged["collision_intensity"],
-                "length": step.norm(dim=-1).sum(1).cpu(),
+                "self_collision": judged["self_collision"], "length": step.norm(dim=-1).sum(1).cpu(),
                 "smoothness": ((paths.shape[1] - 1) * step.pow(2).sum((1, 2))).cpu(),
                 "family": contexts.family.cpu()}
 
@@ -198,6 +198,7 @@ class PandaTask(Task):
                 "smoothness_valid_mean": float(per_context["smoothness"][v].mean()) if k else None,
                 "collision_intensity": float(per_context["collision_intensity"].mean()),
                 "out_of_limits": int((~per_context["in_limits"]).sum()),
+                "self_collision": int(per_context["self_collision"].sum()) if "self_collision" in per_context else None,
                 "diverged": int(per_context["diverged"].sum())}
 
     def analytic_energy(self, substeps: int = 0):
@@ -206,7 +207,7 @@ class PandaTask(Task):
         sub, ends = (substeps, max(substeps, e.ends)) if substeps else (e.substeps, e.ends)
         return PathEnergy(self.arm, self.judge.lower, self.judge.upper, margin=e.margin, collision=e.collision,
                           smooth=e.smooth, limits=e.limits, substeps=sub, ends=ends,
-                          goal_allowance=e.goal_allowance, spacing=e.spacing)
+                          goal_allowance=e.goal_allowance, spacing=e.spacing, goal_rule=self.t.goal_rule)
 
     def fixed_components(self) -> dict:
         v = self.t.verdict
