@@ -338,6 +338,11 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
                                 "originals": sum(p["copy"] == 0 for p in data["problems"]),
                                 "heldout_problems": int(data["heldout"].sum()), "demonstrations": int(len(data["paths"])),
                                 **data["stats"]},
+               "data": {"training_problems": len(data["problems"]),
+                        "originals": sum(p["copy"] == 0 for p in data["problems"]),
+                        "copies": sum(p["copy"] > 0 for p in data["problems"]),
+                        "demonstrations": int(len(data["paths"])),
+                        "per_family": data["stats"].get("per_family")},
                "split": cfg.split,
                "test": {"problems": len(ctx), "per_family": {f: int((ctx.family == i).sum()) for i, f in enumerate(FAMILIES)}},
                "overall": {}, "per_family": {f: {} for f in FAMILIES}}
