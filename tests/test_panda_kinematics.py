@@ -184,7 +184,7 @@ def test_the_real_pairs_distance_is_the_padded_one_on_real_pairs_and_inf_on_the_
 def test_two_centimetres_of_sphere_clearance_is_free_for_the_judge(arm):
     rng = np.random.default_rng(0)
     checked = 0
-    with Judge() as judge:
+    with Judge(self_collision=False) as judge:        # the scene's contacts: the sphere model covers no self-collision
         for prob in (fixture("cage", 1), fixture("table_pick", 58)):
             judge.set_scene(prob)
             judge.allowed = {}

@@ -65,7 +65,7 @@ LOGGING_KEYS = ("resume", "overwrite", "progress", "threads", "log_every", "eval
 RESUMABLE_KEYS = {"steps", *LOGGING_KEYS}
 
 
-def _config_changes(old: dict, new: dict) -> list[str]:
+def config_changes(old: dict, new: dict) -> list[str]:
     """Keys whose values differ between a checkpoint's config and the current one (resume check)."""
     out = []
     for key in sorted(set(old) | set(new)):
@@ -154,7 +154,7 @@ def _fit(model, batch_loss: Callable, t: TrainerConfig, out_dir: Path, *, seed: 
                 raise ConfigError(f"trainer.resume=true but there is no checkpoint at {ckpt}; "
                                   f"point hydra.run.dir at the run to continue")
             payload = read_checkpoint(ckpt)
-            changed = _config_changes(payload["config"], config)
+            changed = config_changes(payload["config"], config)
             if changed:
                 raise ConfigError(f"trainer.resume=true but {ckpt} was trained with a different config: "
                                   + "; ".join(changed) + " (only trainer.steps, trainer.resume, trainer.progress, "

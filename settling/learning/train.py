@@ -28,7 +28,7 @@ from hydra.utils import get_class, instantiate
 from settling.config import join, suggest
 from settling.errors import CheckpointError, ConfigError
 from settling.learning.checkpoints import load_model, read_checkpoint
-from settling.learning.loop import LOGGING_KEYS, TrainerConfig, _config_changes, fit
+from settling.learning.loop import LOGGING_KEYS, TrainerConfig, config_changes, fit
 from settling.logs import get_logger
 from settling.resources import require_memory
 from settling.tasks.base import MiningConfig
@@ -147,7 +147,7 @@ def load_or_train(name: str, spec: ModelSpec, task, models_dir, *, seed: int, ke
             log.info("%s: resuming the unfinished run in %s (step %s)", name, out_dir, payload["meta"].get("step"))
             return train_model(name, replace(spec, trainer=replace(spec.trainer, resume=True)), task, out_dir,
                                seed=seed, key=key, miner=miner, mining=mining, dir_key=dir_key)
-        changed = _config_changes(payload["config"], record)
+        changed = config_changes(payload["config"], record)
         if changed:
             raise CheckpointError(f"{ckpt} was trained under another record ({'; '.join(changed)[:400]}); delete "
                                   f"{out_dir} or point {dir_key} elsewhere")

@@ -107,7 +107,7 @@ class MarginCritic(Energy, Model):
         return {"total": self}
 
 
-def _smooth(activation: str) -> None:
+def require_smooth(activation: str) -> None:
     require(activation != "relu", "activation", "smooth (silu, softplus, tanh, gelu): the critic is descended",
             activation)
 
@@ -119,7 +119,7 @@ class MLPCritic(MarginCritic):
                  margin: float = 1.0, energy_reg: float = 0.01, grad_reg: float = 0.1, dsm_weight: float = 0.0,
                  dsm_sigmas=(0.05,)):
         super().__init__()
-        _smooth(activation)
+        require_smooth(activation)
         check_sizes(hidden=hidden, depth=depth)
         states = make_state_space(**space)
         self._loss_settings(states, margin, energy_reg, grad_reg, dsm_weight, dsm_sigmas)
@@ -153,7 +153,7 @@ class CompositionalCritic(MarginCritic):
                  margin: float = 1.0, energy_reg: float = 0.01, grad_reg: float = 0.0, dsm_weight: float = 0.0,
                  dsm_sigmas=(0.05,)):
         super().__init__()
-        _smooth(activation)
+        require_smooth(activation)
         check_sizes(hidden=hidden, depth=depth, quality_hidden=quality_hidden)
         require(features.get("token_dim") == 4, "features.token_dim",
                 "4 (circular obstacles [x, y, r, mask]) for a compositional critic", features.get("token_dim"))

@@ -19,7 +19,7 @@ COLOURS = {"mean": "tab:red", "denoise": "tab:orange", "descent": "tab:purple", 
            "upper": "tab:blue", "lower": "tab:cyan"}
 
 
-def _np(x):
+def as_numpy(x):
     return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
 
 
@@ -38,7 +38,7 @@ def draw_scene(ax, centres, *, title: str | None = None, labels: bool = True) ->
     """Obstacles (filled, radius 0.25), the validity limit (dotted, 0.27: a valid path keeps every
     waypoint outside it) and the barrier radius (dashed, 0.30: the energy is zero outside it); the
     start A (circle) and goal B (star) on top of any path. ``scene_handles()`` explains them in a legend."""
-    for cx, cy in _np(centres).reshape(-1, 2):
+    for cx, cy in as_numpy(centres).reshape(-1, 2):
         ax.add_patch(Circle((cx, cy), RADIUS, color="0.35", alpha=0.6, lw=0))
         ax.add_patch(Circle((cx, cy), RADIUS + CLEARANCE, fill=False, ls=":", color="0.2", lw=0.8))
         ax.add_patch(Circle((cx, cy), ENERGY_RADIUS, fill=False, ls="--", color="0.5", lw=0.8))
@@ -58,7 +58,7 @@ def _legend_right(ax, handles, **kw) -> None:
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False, **kw)
 
 
-def _legend_below(fig, handles, ncol: int | None = None) -> None:
+def legend_below(fig, handles, ncol: int | None = None) -> None:
     """One legend for a row of panels, under them (the caller leaves room with tight_layout(rect=...))."""
     fig.legend(handles=handles, loc="lower center", ncol=ncol or min(len(handles), 5), fontsize=8, frameon=False)
 
@@ -82,7 +82,7 @@ def mean_collapse(ctx, modes, mean_path) -> plt.Figure:
     valid = bool(is_valid(torch.as_tensor(mean_path)[None], ctx[:1])[0])
     h_mean, = ax.plot(mean_path[:, 0], mean_path[:, 1], "o-", color=COLOURS["mean"], ms=3,
                       label=f"conditional mean ({'valid' if valid else 'invalid'})")
-    d = np.linalg.norm(mean_path[:, None, :] - _np(ctx.centres[0])[None], axis=-1).min(1) - RADIUS
+    d = np.linalg.norm(mean_path[:, None, :] - as_numpy(ctx.centres[0])[None], axis=-1).min(1) - RADIUS
     bad = d < CLEARANCE
     h_bad, = ax.plot(mean_path[bad, 0], mean_path[bad, 1], "x", color="k", ms=6, zorder=4,
                      label=f"invalid waypoints ({int(bad.sum())} of {len(bad)})")
@@ -90,10 +90,10 @@ def mean_collapse(ctx, modes, mean_path) -> plt.Figure:
     return fig
 
 
-def _describe_context(ctx, b: int = 0, seed: int | None = None) -> str:
+def describe_context(ctx, b: int = 0, seed: int | None = None) -> str:
     """Which context panel ``b`` shows: 'nominal context' when the obstacles sit at the nominal
     centres, else their centres; and the context seed (``seed``, else read from ``ctx.seeds``)."""
-    centres = _np(ctx.centres[b])
+    centres = as_numpy(ctx.centres[b])
     if seed is None and getattr(ctx, "seeds", None) is not None:
         seed = int(ctx.seeds[b])
     if centres.shape == np.shape(NOMINAL_CENTRES) and np.allclose(centres, NOMINAL_CENTRES):
@@ -111,8 +111,8 @@ def operator_comparison(ctx, paths: dict, labels: dict, *, title: str | None = N
     from matplotlib.lines import Line2D
     fig, axes = plt.subplots(1, len(paths), figsize=(3.6 * len(paths), 3.9), squeeze=False)
     for i, (ax, (name, wp)) in enumerate(zip(axes[0], paths.items())):
-        wp = _np(wp)
-        d = np.linalg.norm(wp[:, None, :] - _np(ctx.centres[0])[None], axis=-1).min() - RADIUS
+        wp = as_numpy(wp)
+        d = np.linalg.norm(wp[:, None, :] - as_numpy(ctx.centres[0])[None], axis=-1).min() - RADIUS
         verdict = "valid" if d >= CLEARANCE else "invalid"
         draw_scene(ax, ctx.centres[0], title=f"{labels[name]}\nmin clearance {d:.3f} ({verdict})")
         ax.plot(wp[:, 0], wp[:, 1], "o-", color=COLOURS.get(name, "k"), ms=2.5)
@@ -120,11 +120,11 @@ def operator_comparison(ctx, paths: dict, labels: dict, *, title: str | None = N
             ax.set_ylabel("")
     if title is None:
         what = "Four-operator comparison" if len(paths) == 4 else "Operator comparison"
-        title = f"{what} ({_describe_context(ctx, seed=context_seed)})"
+        title = f"{what} ({describe_context(ctx, seed=context_seed)})"
     fig.suptitle(title, fontsize=10)
-    n_wp = len(_np(next(iter(paths.values()))))
+    n_wp = len(as_numpy(next(iter(paths.values()))))
     path_h = Line2D([], [], marker="o", ms=2.5, color="0.3", label=f"method's path ({n_wp} waypoints)")
-    _legend_below(fig, [path_h, *scene_handles()], ncol=6)
+    legend_below(fig, [path_h, *scene_handles()], ncol=6)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     return fig
 
@@ -133,7 +133,7 @@ def dynamics_snapshots(ctx, traj, snapshots, *, lr: float | None = 0.006, sigma:
                        title: str | None = None) -> plt.Figure:
     """The path at the steps in ``snapshots`` (negative: counted from the end). ``lr`` and ``sigma``
     name the run's settings in the title (defaults: the paper's dynamics figure)."""
-    traj = _np(traj)
+    traj = as_numpy(traj)
     snaps = [k if k >= 0 else len(traj) - 1 for k in snapshots]
     snaps = [min(k, len(traj) - 1) for k in snaps]
     fig, axes = plt.subplots(1, len(snaps), figsize=(3.0 * len(snaps), 3.3), squeeze=False)
@@ -145,11 +145,11 @@ def dynamics_snapshots(ctx, traj, snapshots, *, lr: float | None = 0.006, sigma:
     if title is None:
         settings = ", ".join(s for s in (None if lr is None else f"lr {lr:g}",
                                           None if sigma is None else f"tie-break sigma {sigma:g}") if s)
-        title = f"Settling dynamics ({_describe_context(ctx)}" + (f"; {settings})" if settings else ")")
+        title = f"Settling dynamics ({describe_context(ctx)}" + (f"; {settings})" if settings else ")")
     fig.suptitle(title, fontsize=10)
     from matplotlib.lines import Line2D
     path_h = Line2D([], [], marker="o", ms=2, color=COLOURS["settling"], label="settling state at that step")
-    _legend_below(fig, [path_h, *scene_handles()], ncol=6)
+    legend_below(fig, [path_h, *scene_handles()], ncol=6)
     fig.tight_layout(rect=(0, 0.1, 1, 1))
     return fig
 
@@ -179,7 +179,7 @@ def energy_convergence(histories: dict) -> plt.Figure:
     for label, e in histories.items():
         if e is None:
             continue
-        e = _np(e)[0]
+        e = as_numpy(e)[0]
         ax.plot(np.arange(len(e)), np.maximum(e, 1e-12), label=label)
     ax.set_yscale("log")
     ax.set_xlabel("step")
@@ -253,7 +253,7 @@ def reduced_landscape(centres=((-0.4, 0.0), (0.4, 0.0)), lam_obs=80.0, lam_goal=
 def settling_animation(ctx, traj, path: Path, every: int = 2, fps: int = 20) -> Path:
     """GIF of the settling trajectory, one frame per ``every`` steps."""
     from matplotlib.animation import FuncAnimation, PillowWriter
-    traj = _np(traj)
+    traj = as_numpy(traj)
     fig, ax = plt.subplots(figsize=(6, 4))
     draw_scene(ax, ctx.centres[0])
     (line,) = ax.plot([], [], "o-", color=COLOURS["settling"], ms=3)

@@ -16,7 +16,7 @@ from settling.models.base import Proposal  # noqa: E402
 from settling.operator import OperatorConfig  # noqa: E402
 from settling.tasks.geometric.core import NOMINAL_CENTRES, custom_contexts, is_valid  # noqa: E402
 from settling.tasks.geometric.data import training_contexts  # noqa: E402
-from settling.tasks.geometric.plots import _describe_context, _legend_below, _np, draw_scene, scene_handles  # noqa: E402
+from settling.tasks.geometric.plots import describe_context, legend_below, as_numpy, draw_scene, scene_handles  # noqa: E402
 
 
 def context_grid(ctx, paths: dict, max_contexts: int = 6, *, title: str | None = None) -> plt.Figure:
@@ -31,10 +31,10 @@ def context_grid(ctx, paths: dict, max_contexts: int = 6, *, title: str | None =
                              sharex=True, sharey=True)
     shown = ctx[torch.arange(n, device=ctx.centres.device)]
     like = dict(dtype=ctx.centres.dtype, device=ctx.centres.device)
-    ymax = max([1.0] + [float(np.abs(_np(wp[:n])[..., 1]).max()) + 0.08 for wp in paths.values()])
+    ymax = max([1.0] + [float(np.abs(as_numpy(wp[:n])[..., 1]).max()) + 0.08 for wp in paths.values()])
     for r, label in enumerate(labels):
-        wps = _np(paths[label][:n])
-        valid = _np(is_valid(torch.as_tensor(wps, **like), shown))
+        wps = as_numpy(paths[label][:n])
+        valid = as_numpy(is_valid(torch.as_tensor(wps, **like), shown))
         colour = f"C{r % 10}"
         for b in range(n):
             ax = axes[r, b]
@@ -42,7 +42,7 @@ def context_grid(ctx, paths: dict, max_contexts: int = 6, *, title: str | None =
             wp = wps[b]
             ax.plot(wp[:, 0], wp[:, 1], color=colour, lw=1.4, zorder=3)
             if not valid[b]:
-                centres = _np(ctx.centres[b]).reshape(-1, 2)
+                centres = as_numpy(ctx.centres[b]).reshape(-1, 2)
                 k = int((np.linalg.norm(wp[:, None, :] - centres[None], axis=-1).min(1)).argmin())
                 ax.plot(wp[k, 0], wp[k, 1], "x", color="k", ms=8, mew=2.0, zorder=10)
             ax.text(0.03, 0.04, "valid" if valid[b] else "invalid", transform=ax.transAxes, fontsize=7,
@@ -54,7 +54,7 @@ def context_grid(ctx, paths: dict, max_contexts: int = 6, *, title: str | None =
         axes[r, 0].set_ylabel(f"{label}\n({int(valid.sum())}/{n} valid)", fontsize=8)
     handles = [Line2D([], [], ls="none", marker="x", color="k", ms=8, mew=2, label="invalid path (at its worst waypoint)"),
                *scene_handles()]
-    _legend_below(fig, handles, ncol=3)
+    legend_below(fig, handles, ncol=3)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.8 / (2.0 * rows + 0.9) + 0.03, 1, 1))
@@ -76,15 +76,15 @@ def landscape_slices(energies: dict, ctx, space, knots=(2, 4), extent=1.2, n=61,
     fig, axes = plt.subplots(1, len(energies), figsize=(4.2 * len(energies), 3.6))
     for ax, (name, energy) in zip(np.atleast_1d(axes), energies.items()):
         with torch.no_grad():
-            E = _np(energy(states, rep)).reshape(n, n)
-        cs = ax.contourf(_np(A), _np(B), E, levels=30, cmap="viridis")
+            E = as_numpy(energy(states, rep)).reshape(n, n)
+        cs = ax.contourf(as_numpy(A), as_numpy(B), E, levels=30, cmap="viridis")
         fig.colorbar(cs, ax=ax, label=cbar_label or "E(s, c) on the slice (own scale per panel)")
         ax.set_xlabel(f"spline height at x = {kx[0]}")
         ax.set_ylabel(f"spline height at x = {kx[1]}")
         ax.set_title(name, fontsize=10)
         ax.set_aspect("equal")
     fig.suptitle(f"Energies on a 2-D slice of the state space: the spline heights at x = {kx[0]} and x = {kx[1]} vary, "
-                 f"every other height is 0 ({_describe_context(ctx)})", fontsize=9)
+                 f"every other height is 0 ({describe_context(ctx)})", fontsize=9)
     fig.tight_layout()
     return fig
 

@@ -29,7 +29,7 @@ from torch import nn
 
 from settling.energies.base import split_terms
 from settling.models.base import check_sizes, features_of, mlp
-from settling.models.critic import MarginCritic, _smooth
+from settling.models.critic import MarginCritic, require_smooth
 from settling.errors import require
 from settling.states import make_state_space
 from settling.tasks.panda.energy import goal_clearance, path_pairs, primitives_from_features
@@ -56,7 +56,7 @@ class PrimitiveCritic(MarginCritic):
                  substeps: int = 1, limits: float = 0.0, pair: str = "free", heads: int = 4, goal_input: bool = False,
                  ends: int = 0):
         super().__init__()
-        _smooth(activation)
+        require_smooth(activation)
         check_sizes(hidden=hidden, depth=depth, quality_hidden=quality_hidden)
         require(features.get("robot") is not None, "features.robot", "the sphere model's URDF (a Panda task)",
                 features.get("robot"))

@@ -51,7 +51,7 @@ NEVER_COLLIDE = (
 )
 
 
-def _pybullet():
+def pybullet_modules():
     try:
         import pybullet
         import pybullet_data
@@ -62,7 +62,7 @@ def _pybullet():
 
 def robot_urdf() -> str:
     """The path of the Franka Panda URDF that ``pybullet_data`` ships: the robot the judge checks."""
-    _, data = _pybullet()
+    _, data = pybullet_modules()
     return os.path.join(data.getDataPath(), "franka_panda", "panda.urdf")
 
 
@@ -106,7 +106,7 @@ class Judge:
         require(resolution > 0, "resolution", "> 0 (rad)", resolution)
         require(goal_slack >= 0, "goal_slack", ">= 0 (m)", goal_slack)
         require(goal_rule in GOAL_RULES, "goal_rule", f"one of {GOAL_RULES}", goal_rule)
-        self.p, data = _pybullet()
+        self.p, data = pybullet_modules()
         self.resolution, self.goal_slack = float(resolution), float(goal_slack)
         self.self_collision, self.goal_rule = bool(self_collision), goal_rule
         self.cid = self.p.connect(self.p.DIRECT)

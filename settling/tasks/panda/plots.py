@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from settling.tasks.panda.judge import FINGER_OPEN, _pybullet, interpolate, robot_urdf  # noqa: E402
+from settling.tasks.panda.judge import FINGER_OPEN, pybullet_modules, interpolate, robot_urdf  # noqa: E402
 from settling.tasks.panda.problems import ARM, FAMILIES  # noqa: E402
 
 GRASP_LINK = 11                  # panda_grasptarget in pybullet_data's Panda URDF
@@ -60,7 +60,7 @@ class Renderer:
     """A second PyBullet world with the Panda's visual meshes and a scene's primitives, drawn by TinyRenderer."""
 
     def __init__(self, width: int = 320, height: int = 240):
-        self.p, _ = _pybullet()
+        self.p, _ = pybullet_modules()
         self.cid = self.p.connect(self.p.DIRECT)
         self.robot = self.p.loadURDF(robot_urdf(), useFixedBase=True, physicsClientId=self.cid)
         for j in (9, 10):

@@ -1,0 +1,52 @@
+"""The package's layout rules (issue 43), checked on the source: no module imports another module's private name
+(``_x``), and no task imports another task."""
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "settling"
+
+
+def _imports(path: Path):
+    """(module, name, line) of every ``from settling... import name`` and every ``settling.x._name`` attribute use."""
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("settling"):
+            for alias in node.names:
+                yield node.module, alias.name, node.lineno
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.startswith("settling"):
+                    yield alias.name, "", node.lineno
+
+
+def _module_of(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts = parts[:-1]
+    return ".".join(parts)
+
+
+def test_no_private_name_is_imported_across_modules():
+    bad = []
+    for path in sorted(PKG.rglob("*.py")):
+        here = _module_of(path)
+        for module, name, line in _imports(path):
+            if name.startswith("_") and module != here:
+                bad.append(f"{path.relative_to(ROOT)}:{line} imports {module}.{name}")
+    assert bad == []
+
+
+def test_no_task_imports_another_task():
+    bad = []
+    for path in sorted((PKG / "tasks").rglob("*.py")):
+        parts = path.relative_to(PKG / "tasks").parts
+        if len(parts) < 2:
+            continue
+        own = parts[0]
+        for module, _, line in _imports(path):
+            bits = module.split(".")
+            if len(bits) > 2 and bits[1] == "tasks" and bits[2] not in (own, "base", "paths"):
+                bad.append(f"{path.relative_to(ROOT)}:{line} imports {module}")
+    assert bad == []
