@@ -28,7 +28,8 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     shutil.copytree(MINI, cache)
     overrides = [
         "experiment=panda", f"task.cache_dir={cache}", "task.test_per_family=2", "task.data.heldout=0.3",
-        "task.data.planner.max_checks=3000", "task.data.planner.workers=1", "reference=false", "progress=false",
+        "task.data.variants=1", "task.data.repeats=1", "task.data.planner.max_checks=3000",
+        "task.data.planner.workers=1", "reference=false", "progress=false",
         f"run=[{','.join(RUN)}]", "operator.steps=4", "sweep_per_family=1", "sigmas=[0.0]", "examples=0",
         "compute_sweep.sample_steps=[1]", "compute_sweep.starts=[1]", "compute_sweep.settle_fractions=[1.0]",
         "models.mse_set.trainer.steps=5", "models.prim_critic.trainer.steps=4", "models.prim_critic.mining.every=2",
@@ -84,7 +85,8 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     val = evaluate(compose("eval", overrides + ["split=validation", f"models_dir={tmp_path / 'run' / 'models'}",
                                                 "alignment_per_family=0"]), tmp_path / "val")
     assert "alignment" not in val                                          # 0: off
-    held = int(task.training_set()[0]["heldout"].sum())
+    data = task.training_set()[0]
+    held = sum(h and d["copy"] == 0 for h, d in zip(data["heldout"].tolist(), data["problems"]))   # originals
     assert val["split"] == "validation" and val["test"]["problems"] == held > 0
     assert val["headline"].startswith(f"success on {held} validation problems")
 

@@ -8,10 +8,10 @@
 - the compositional critic's obstacle energy of a scene is the sum of its energies of the scene's primitives one
   at a time (it composes over primitives), with either pair potential; the monotone one is positive and strictly
   decreasing in the clearance for any head parameters, so its obstacle energy is never negative;
-- the training set: perturbed copies keep their start and goal and have free ends; every demonstration passes
-  the judge; the critic's pairs put a demonstration against the straight line and bent copies of it; the
-  validation split is exactly the training problems held out of training; near-miss bends are positives where
-  the judge passes them and negatives where it rejects them.
+- the training set: perturbed copies keep their start, have their goal re-solved by IK and free ends; every
+  demonstration passes the judge; the critic's pairs put a demonstration against the straight line and bent
+  copies of it; the validation split is exactly the training originals held out of training; near-miss bends
+  are positives where the judge passes them and negatives where it rejects them.
 """
 import dataclasses
 import multiprocessing as mp
@@ -292,13 +292,13 @@ def test_the_critics_known_limit_term_is_not_trained(probs, tmp_path):
 
 
 def test_training_set_copies_demonstrations_and_pairs(probs, tmp_path):
-    data = DataConfig(variants=1, heldout=0.5, planner=PlannerConfig(max_checks=20000, workers=2))
+    data = DataConfig(variants=1, repeats=1, heldout=0.5, planner=PlannerConfig(max_checks=20000, workers=2))
     task = make_task(probs, tmp_path, data=data)
     train = task.training_problems()
     assert [p.copy for p in train] == [0, 1, 0, 1]                          # cage 1, its copy, table_pick 58, its copy
     with Judge() as judge:
         for orig, copy in ((train[0], train[1]), (train[2], train[3])):
-            assert copy.start == orig.start and copy.goal == orig.goal and copy.obstacles != orig.obstacles
+            assert copy.start == orig.start and copy.goal != orig.goal and copy.obstacles != orig.obstacles
             assert ends_ok(copy, judge, data.max_goal_depth)
     d, _ = task.training_set()
     assert len(d["paths"]) >= 1
@@ -308,8 +308,8 @@ def test_training_set_copies_demonstrations_and_pairs(probs, tmp_path):
             assert judge.check(path).valid
     tr, ho = task.training_data("demonstrations")
     assert len(tr) + len(ho) == len(d["paths"])
-    val = task.contexts("validation")                                   # the held-out training problems, no other
-    held = [(p.family, p.index, p.copy) for p, h in zip(train, d["heldout"].tolist()) if h]
+    val = task.contexts("validation")                                   # the held-out training originals, no other
+    held = [(p.family, p.index, p.copy) for p, h in zip(train, d["heldout"].tolist()) if h and p.copy == 0]
     assert sorted(held) == sorted((q.family, q.index, q.copy) for q in (task.problem(val, i) for i in range(len(val))))
     assert 0 < len(val) < len(train)
     with pytest.raises(ConfigError, match="split"):

@@ -1,25 +1,56 @@
 """The Panda task's training problems and their demonstrations, with no leakage from the test problems.
 
 Per family, ``problems.split`` holds out 50 of the 100 problems as the test set: evaluated only, never perturbed,
-never planned on for training. The training problems are the other 50 of each family, each used as it is and in
-``variants`` perturbed copies, made the way MotionBenchMaker's generator varies a scene: the whole scene turned
-about the robot's base axis (z) by N(0, ``yaw``) and shifted by N(0, ``shift``) in x and y, and every object
-moved by N(0, ``jitter``) on its own. A copy is kept when its start has no contact and its goal no deeper contact
-than ``max_goal_depth`` (the originals' grasps touch their target by up to 19 mm), re-drawn up to 20 times.
-Start and goal stay the problem's joint configurations.
+never planned on for training. The training problems are the other 50 of each family (350 originals), each used as
+it is and in ``variants`` perturbed copies (10 by default), made the way MotionBenchMaker's generator makes its
+problems:
 
-Each training problem is planned ``repeats`` times by RRT-Connect (``planner.plan_many``); a plan whose
-waypoint path the judge passes is a demonstration. The set is cached under ``<cache_dir>/panda`` by a hash
-of everything that made it.
+- the scene: the whole scene turned about the robot's base axis (z) by N(0, ``yaw``) and shifted by N(0, ``shift``)
+  in x and y, and every object moved by N(0, ``jitter``) on its own (``draw``, ``apply``);
+- the goal, re-solved by IK for the moved grasp: the hand's pose at the original goal (``panda_hand``, forward
+  kinematics on the judge's PyBullet Panda) is moved by the same rigid motion as the scene and, where the original
+  has a grasp target, by that object's own jitter (the target: the primitive nearest the hand and fingers at the
+  goal, if within ``TARGET_REACH`` = 2 cm; on the 700 problems it is always the family's can or cube, never a
+  shelf or a table); then damped least squares on the judge's Jacobian (``GoalIK``: seeded at the original goal,
+  joints clamped to the URDF's limits, a joint held at a limit it pushes against, steps capped at 0.2 rad, iterated
+  until 1e-6 m and 1e-5 rad or 100 steps) gives the copy's goal, accepted only if its hand is within
+  ``IK_POSITION_TOL`` = 1 mm and ``IK_ANGLE_TOL`` = 0.01 rad of the moved pose. A zero perturbation gives back the
+  original goal exactly (the seed already reaches the pose: no step is taken);
+- the start stays the problem's (as in MotionBenchMaker);
+- a copy is kept when its IK is accepted and its ends pass ``ends_ok`` (the start touches nothing, the goal nothing
+  deeper than ``max_goal_depth``, the originals' grasps touching their target by up to 19 mm; neither the arm
+  itself), re-drawn up to ``DRAWS`` = 20 times (an original with no copy after 20 draws has fewer copies).
+
+Each training problem (original and copies) is planned ``repeats`` times by RRT-Connect (``planner.plan_many``); a
+plan whose waypoint path the judge passes is a demonstration. The seeds depend on the problem's slot alone
+(original position x (1 + variants) + copy), so a set is the same however it is chunked.
+
+The validation split: ``heldout`` of the training originals (0.4: 140 of 350), by a fixed permutation of the sorted
+(family, index) pairs by ``seed`` (``heldout_originals``: it depends on nothing else), are held out with their
+copies; their demonstrations give the models' held-out scores, the originals the validation contexts.
+
+Diversity (``clusters``): the demonstrations of one original and its copies (each already laid on the W waypoints),
+clustered by single linkage at an RMS joint distance of ``CLUSTER_RMS`` = 0.25 rad (two paths are in one cluster
+when a chain of paths links them, each step at most that far: sqrt(mean over the W x 7 numbers of the squared
+difference)); the set's ``stats`` give the number of clusters per original, their median and mean per family
+(``per_family``).
+
+Building: the originals are taken ``chunk`` at a time (16: about 176 problems, 350 plans a chunk); each chunk's
+problems and plans are cached (``settling.cache.cached``: checksummed, written atomically) under
+``<cache_dir>/panda/panda-train-<set hash>-chunk<size>-<k>.pt``, so a killed build resumes from the last finished
+chunk; the whole set then goes to ``panda-train-<set hash>.pt`` (the hash of everything that made it but the chunk
+size and the planner's workers, which change no number) and the chunk files are removed.
+``python -m settling.tasks.panda.data`` builds it (``--help``).
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import math
+import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import List
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -27,27 +58,36 @@ import torch
 from settling.cache import cached
 from settling.errors import require
 from settling.logs import get_logger
-from settling.tasks.base import training_rng
+from settling.tasks.base import TRAIN_SPAWN_KEY
 from settling.tasks.panda.judge import Judge
 from settling.tasks.panda.planner import PlannerConfig, plan_many
-from settling.tasks.panda.problems import FAMILIES, Primitive, Problem
+from settling.tasks.panda.problems import ARM, FAMILIES, Primitive, Problem
 
 log = get_logger(__name__)
-FORMAT_VERSION = 2                 # 2: the judge's self-collision and last-segment goal rule, the planner's tries
+FORMAT_VERSION = 3                 # 3: copies' goals re-solved by IK, chunked build, clusters and per-family stats
+HAND = "panda_hand"                # the link whose pose a copy's goal keeps relative to the moved scene
+TARGET_REACH = 0.02                # the grasp target: the primitive nearest the hand at the goal, if this near (m)
+IK_POSITION_TOL = 1e-3             # a re-solved goal's hand within this of the moved pose (m) ...
+IK_ANGLE_TOL = 0.01                # ... and this (rad)
+IK_STEPS = 100                     # damped least-squares steps at most
+DRAWS = 20                         # perturbations drawn for one copy at most
+CLUSTER_RMS = 0.25                 # single-linkage threshold of the diversity clusters (rad, RMS over W x 7)
+REASONS = (None, "no_plan", "rejected", "crashed")
 
 
 @dataclass
 class DataConfig:
     """The training problems and their demonstrations."""
 
-    seed: int = 0                    # the training stream (perturbations, the planner's seeds)
-    variants: int = 1                # perturbed copies of each training problem, beside the original
-    repeats: int = 1                 # plans per training problem
+    seed: int = 0                    # the training stream (perturbations, the planner's seeds, the held-out split)
+    variants: int = 10               # perturbed copies of each training original (goal re-solved by IK), beside it
+    repeats: int = 2                 # plans per training problem (original and copies)
     shift: float = 0.02              # the scene's shift in x and y (m, std)
     yaw: float = 0.05                # the scene's turn about the base's z axis (rad, std)
     jitter: float = 0.01             # each object's own shift (m, std)
     max_goal_depth: float = 0.02     # a copy's goal may touch an object by at most this (m)
-    heldout: float = 0.1             # share of the training problems (whole originals, with their copies) held out
+    heldout: float = 0.4             # share of the training originals held out with their copies (0.4: 140 of 350)
+    chunk: int = 16                  # originals per cached chunk of the build (a killed build resumes; no data changes)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 
     def __post_init__(self):
@@ -57,8 +97,10 @@ class DataConfig:
         for key in ("shift", "yaw", "jitter", "max_goal_depth"):
             require(getattr(self, key) >= 0, key, ">= 0", getattr(self, key))
         require(0 < self.heldout < 1, "heldout", "in (0, 1)", self.heldout)
+        require(self.chunk >= 1, "chunk", ">= 1", self.chunk)
 
 
+# --- the perturbation ---------------------------------------------------------------------------------------------
 def _quat_mul(a, b):
     ax, ay, az, aw = a
     bx, by, bz, bw = b
@@ -66,18 +108,147 @@ def _quat_mul(a, b):
             aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
 
 
+@dataclass(frozen=True)
+class Perturbation:
+    """The scene turned by ``yaw`` about the base's z axis, then shifted by ``shift`` (x, y); primitive k moved
+    by ``jitter[k]`` besides."""
+
+    yaw: float
+    shift: Tuple[float, float]
+    jitter: Tuple[Tuple[float, float, float], ...]
+
+    @classmethod
+    def zero(cls, n: int) -> "Perturbation":
+        return cls(0.0, (0.0, 0.0), ((0.0, 0.0, 0.0),) * n)
+
+    def point(self, xyz, k: Optional[int] = None) -> np.ndarray:
+        """A point of the scene moved with it (and with primitive ``k``'s own jitter where given)."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        x, y, z = (float(v) for v in xyz)
+        out = np.array([c * x - s * y + self.shift[0], s * x + c * y + self.shift[1], z])
+        return out if k is None else out + np.asarray(self.jitter[k])
+
+    def rotation(self, quat) -> tuple:
+        """An orientation (x, y, z, w) turned with the scene."""
+        return _quat_mul((0.0, 0.0, math.sin(self.yaw / 2), math.cos(self.yaw / 2)), tuple(quat))
+
+
+def draw(problem: Problem, rng: np.random.Generator, cfg: DataConfig) -> Perturbation:
+    yaw = float(rng.normal(0, cfg.yaw))
+    shift = tuple(float(v) for v in rng.normal(0, cfg.shift, 2))
+    jitter = tuple(tuple(float(v) for v in rng.normal(0, cfg.jitter, 3)) for _ in problem.obstacles)
+    return Perturbation(yaw, shift, jitter)
+
+
+def apply(problem: Problem, pert: Perturbation, copy: int) -> Problem:
+    """``problem``'s scene moved by ``pert`` (start and goal kept; ``copy`` >= 1 marks it)."""
+    prims = tuple(replace(p, position=tuple(float(v) for v in pert.point(p.position, k)),
+                          orientation=pert.rotation(p.orientation)) for k, p in enumerate(problem.obstacles))
+    return replace(problem, obstacles=prims, copy=copy)
+
+
 def perturb(problem: Problem, rng: np.random.Generator, cfg: DataConfig, copy: int) -> Problem:
-    """One perturbed copy of ``problem`` (its index is kept; ``copy`` >= 1 marks it)."""
-    yaw = rng.normal(0, cfg.yaw)
-    shift = np.array([*rng.normal(0, cfg.shift, 2), 0.0])
-    c, s = math.cos(yaw), math.sin(yaw)
-    turn = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
-    prims = []
-    for p in problem.obstacles:
-        x, y, z = p.position
-        pos = np.array([c * x - s * y, s * x + c * y, z]) + shift + rng.normal(0, cfg.jitter, 3)
-        prims.append(replace(p, position=tuple(float(v) for v in pos), orientation=_quat_mul(turn, p.orientation)))
-    return replace(problem, obstacles=tuple(prims), copy=copy)
+    """One perturbed scene of ``problem``, its start and goal kept (``make_copy`` re-solves the goal)."""
+    return apply(problem, draw(problem, rng, cfg), copy)
+
+
+# --- the goal's IK ------------------------------------------------------------------------------------------------
+def _rotvec(target, current) -> np.ndarray:
+    """The rotation vector (world frame) that turns orientation ``current`` into ``target`` (quaternions x, y, z, w)."""
+    x, y, z, w = _quat_mul(target, (-current[0], -current[1], -current[2], current[3]))
+    v = np.array([x, y, z]) * (1.0 if w >= 0 else -1.0)
+    n = float(np.linalg.norm(v))
+    return np.zeros(3) if n < 1e-15 else 2.0 * math.atan2(n, abs(w)) * v / n
+
+
+def pose_error(target, current) -> Tuple[float, float]:
+    """(position error (m), angle (rad)) between two poses (position, quaternion x, y, z, w)."""
+    return float(np.linalg.norm(np.asarray(target[0]) - np.asarray(current[0]))), \
+        float(np.linalg.norm(_rotvec(target[1], current[1])))
+
+
+class GoalIK:
+    """Forward and inverse kinematics of the hand (``HAND``) of the judge's Panda, in the judge's PyBullet world
+    (its fingers where the judge holds them)."""
+
+    def __init__(self, judge: Judge):
+        self.judge, self.p, self.cid, self.robot = judge, judge.p, judge.cid, judge.robot
+        self.link = judge.links[HAND]
+        p = self.p
+        movable = [j for j in range(p.getNumJoints(self.robot, physicsClientId=self.cid))
+                   if p.getJointInfo(self.robot, j, physicsClientId=self.cid)[2] != p.JOINT_FIXED]
+        require(movable[:ARM] == list(range(ARM)), "robot", "the 7 arm joints first", movable)
+        self.others = [p.getJointState(self.robot, j, physicsClientId=self.cid)[0] for j in movable[ARM:]]
+        self.lower, self.upper = judge.lower, judge.upper
+
+    def _state(self, q):
+        self.p.resetJointStatesMultiDof(self.robot, list(range(ARM)), [[float(v)] for v in q],
+                                        physicsClientId=self.cid)
+        return self.p.getLinkState(self.robot, self.link, computeForwardKinematics=True, physicsClientId=self.cid)
+
+    def pose(self, q) -> Tuple[np.ndarray, tuple]:
+        """(position (3,), quaternion x, y, z, w) of the hand's link frame at arm angles ``q``."""
+        s = self._state(q)
+        return np.array(s[4]), tuple(s[5])
+
+    def _error(self, q, target):
+        s = self._state(q)
+        return np.concatenate((np.asarray(target[0]) - np.array(s[4]), _rotvec(target[1], s[5]))), s
+
+    def solve(self, seed, target, steps: int = IK_STEPS, cap: float = 0.2) -> Tuple[np.ndarray, float, float]:
+        """(q (7,) within the limits, position error (m), angle error (rad)) of the hand at ``target`` (position,
+        quaternion): Levenberg-Marquardt damped least squares from ``seed``, each joint clamped to its limits and held
+        there while the step pushes it out, steps capped at ``cap`` rad, until 1e-6 m and 1e-5 rad or ``steps``."""
+        p = self.p
+        q = np.clip(np.asarray(seed, dtype=np.float64), self.lower, self.upper)
+        e, s = self._error(q, target)
+        cost, lam = float(e @ e), 1e-2
+        for _ in range(steps):
+            if np.linalg.norm(e[:3]) < 1e-6 and np.linalg.norm(e[3:]) < 1e-5:
+                break
+            local = p.invertTransform(s[2], s[3])[0]          # the link frame's origin in the link's inertial frame
+            lin, ang = p.calculateJacobian(self.robot, self.link, local, [float(v) for v in q] + self.others,
+                                           [0.0] * (ARM + len(self.others)), [0.0] * (ARM + len(self.others)),
+                                           physicsClientId=self.cid)
+            J = np.concatenate((np.asarray(lin)[:, :ARM], np.asarray(ang)[:, :ARM]))
+            free = np.ones(ARM, dtype=bool)
+            for _ in range(ARM):
+                Jf = J * free
+                dq = Jf.T @ np.linalg.solve(Jf @ Jf.T + lam ** 2 * np.eye(6), e)
+                block = free & (((q <= self.lower) & (dq < 0)) | ((q >= self.upper) & (dq > 0)))
+                if not block.any():
+                    break
+                free &= ~block
+            big = float(np.abs(dq).max())
+            if big > cap:
+                dq *= cap / big
+            qn = np.clip(q + dq, self.lower, self.upper)
+            en, sn = self._error(qn, target)
+            if float(en @ en) < cost:
+                q, e, s, cost, lam = qn, en, sn, float(en @ en), max(lam / 2, 1e-4)
+            else:
+                lam *= 4
+                if lam > 1e3:
+                    break
+        return q, float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
+
+
+def grasp_target(judge: Judge, problem: Problem) -> Optional[int]:
+    """The index of ``problem``'s primitive nearest the hand and fingers at its goal, if within ``TARGET_REACH``."""
+    judge.set_scene(problem)
+    judge.detect(problem.goal)
+    p, best = judge.p, (TARGET_REACH, None)
+    for k, body in enumerate(judge.bodies):                 # the bodies, in the order of the obstacles
+        for link in sorted(judge.hand):
+            for c in p.getClosestPoints(judge.robot, body, TARGET_REACH, linkIndexA=link, physicsClientId=judge.cid):
+                if c[8] < best[0] or (c[8] == best[0] and best[1] is None):
+                    best = (c[8], k)
+    return best[1]
+
+
+def moved_goal_pose(hand, pert: Perturbation, target: Optional[int]):
+    """The hand's pose ``hand`` (position, quaternion) moved with the scene and with the target's own jitter."""
+    return pert.point(hand[0], target), pert.rotation(hand[1])
 
 
 def ends_ok(problem: Problem, judge: Judge, max_goal_depth: float) -> bool:
@@ -91,25 +262,87 @@ def ends_ok(problem: Problem, judge: Judge, max_goal_depth: float) -> bool:
     return not (start or start_self or goal_self) and all(d <= max_goal_depth for d in goal.values())
 
 
+def make_copy(problem: Problem, rng: np.random.Generator, cfg: DataConfig, judge: Judge, ik: GoalIK, copy: int,
+              hand=None, target: Optional[int] = -1):
+    """(the copy, or None after ``DRAWS`` draws; {'draws', 'ik' (draws the IK refused), 'ends' (draws ``ends_ok``
+    refused)}): ``problem``'s scene perturbed, its goal re-solved for the moved hand pose, its start kept.
+    ``hand`` (the hand's pose at the goal) and ``target`` (``grasp_target``) are computed when not given."""
+    hand = ik.pose(problem.goal) if hand is None else hand
+    target = grasp_target(judge, problem) if target == -1 else target
+    counts = {"draws": 0, "ik": 0, "ends": 0}
+    for _ in range(DRAWS):
+        counts["draws"] += 1
+        pert = draw(problem, rng, cfg)
+        q, dp, da = ik.solve(problem.goal, moved_goal_pose(hand, pert, target))
+        if not (dp <= IK_POSITION_TOL and da <= IK_ANGLE_TOL):
+            counts["ik"] += 1
+            continue
+        cand = replace(apply(problem, pert, copy), goal=tuple(float(v) for v in q))
+        if ends_ok(cand, judge, cfg.max_goal_depth):
+            return cand, counts
+        counts["ends"] += 1
+    return None, counts
+
+
+def original_rng(seed: int, position: int) -> np.random.Generator:
+    """The stream of the original at ``position`` (its copies' perturbations): the training stream's child
+    ``position``, ``SeedSequence(seed, spawn_key=(TRAIN_SPAWN_KEY, position))``."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(TRAIN_SPAWN_KEY, int(position))))
+
+
+def originals(train: dict) -> List[Problem]:
+    """The training originals in the set's order (family, then the split's order)."""
+    return [p for family in FAMILIES for p in train.get(family, [])]
+
+
 def training_problems(train: dict, cfg: DataConfig, judge: dict | None = None) -> List[Problem]:
     """The training problems: every original of ``train`` ({family: problems}) and its valid perturbed copies, in a
     fixed order (family, original, copy)."""
-    rng = training_rng(cfg.seed)
     out = []
-    with Judge(**(judge or {})) as judge:
-        for family in FAMILIES:
-            for prob in train.get(family, []):
-                children = rng.spawn(1)[0]
-                out.append(prob)                          # an original as it is (its ends are the benchmark's)
-                for copy in range(1, cfg.variants + 1):
-                    for _ in range(20):
-                        cand = perturb(prob, children, cfg, copy)
-                        if ends_ok(cand, judge, cfg.max_goal_depth):
-                            out.append(cand)
-                            break
+    with Judge(**(judge or {})) as world:
+        ik = GoalIK(world)
+        for pos, prob in enumerate(originals(train)):
+            rng = original_rng(cfg.seed, pos)
+            out.append(prob)
+            hand, target = ik.pose(prob.goal), grasp_target(world, prob)
+            for copy in range(1, cfg.variants + 1):
+                cand, _ = make_copy(prob, rng, cfg, world, ik, copy, hand, target)
+                if cand is not None:
+                    out.append(cand)
     return out
 
 
+def heldout_originals(train: dict, cfg: DataConfig) -> set:
+    """{(family, index)}: ``heldout`` of the training originals (at least one), the first of a permutation of the
+    sorted (family, index) pairs by ``default_rng(seed)``; nothing else moves it."""
+    ids = sorted((p.family, p.index) for p in originals(train))
+    order = np.random.default_rng(cfg.seed).permutation(len(ids))
+    return {ids[i] for i in order[: max(1, round(cfg.heldout * len(ids)))].tolist()}
+
+
+# --- diversity ----------------------------------------------------------------------------------------------------
+def clusters(paths, threshold: float = CLUSTER_RMS) -> int:
+    """The number of single-linkage clusters of ``paths`` (n, W, 7) at an RMS joint distance of ``threshold``."""
+    if len(paths) == 0:
+        return 0
+    x = np.asarray(paths, dtype=np.float64).reshape(len(paths), -1)
+    d = np.sqrt(np.maximum(((x[:, None] - x[None]) ** 2).mean(-1), 0.0))
+    label = np.full(len(x), -1)
+    n = 0
+    for i in range(len(x)):                                   # connected components of the graph d <= threshold
+        if label[i] >= 0:
+            continue
+        label[i], stack = n, [i]
+        while stack:
+            k = stack.pop()
+            for j in np.nonzero((d[k] <= threshold) & (label < 0))[0]:
+                label[j] = n
+                stack.append(int(j))
+        n += 1
+    return n
+
+
+# --- records ------------------------------------------------------------------------------------------------------
 def problem_record(p: Problem) -> dict:
     return {"family": p.family, "index": p.index, "copy": p.copy, "start": list(p.start), "goal": list(p.goal),
             "obstacles": [[o.name, o.kind, list(o.dims), list(o.position), list(o.orientation)] for o in p.obstacles]}
@@ -121,34 +354,188 @@ def problem_from(d: dict) -> Problem:
                    tuple(d["start"]), tuple(d["goal"]), copy=int(d["copy"]))
 
 
+# --- the build ----------------------------------------------------------------------------------------------------
+def _build_chunk(items: Sequence[Tuple[int, Problem]], cfg: DataConfig, waypoints: int, judge: dict,
+                 progress=None) -> dict:
+    """The problems (each original, then its copies) and plans of the originals ``items`` ((position, original))."""
+    t0 = time.perf_counter()
+    probs, slots, targets = [], [], []
+    counts = {k: [] for k in ("draws", "ik", "ends", "made")}
+    with Judge(**judge) as world:
+        ik = GoalIK(world)
+        for pos, orig in items:
+            rng = original_rng(cfg.seed, pos)
+            probs.append(orig)
+            slots.append(pos * (1 + cfg.variants))
+            hand, target = ik.pose(orig.goal), grasp_target(world, orig)
+            targets.append(-1 if target is None else target)
+            for copy in range(1, cfg.variants + 1):
+                cand, c = make_copy(orig, rng, cfg, world, ik, copy, hand, target)
+                for k in ("draws", "ik", "ends"):
+                    counts[k].append(c[k])
+                counts["made"].append(cand is not None)
+                if cand is not None:
+                    probs.append(cand)
+                    slots.append(pos * (1 + cfg.variants) + copy)
+    plans = plan_many(probs, cfg.planner, waypoints=waypoints, seed=cfg.seed, repeats=cfg.repeats,
+                      progress=progress, offsets=slots, judge=judge)
+    keep = [(i // cfg.repeats, r["path"]) for i, r in enumerate(plans) if r["path"] is not None]
+    paths = np.stack([k[1] for k in keep]) if keep else np.zeros((0, waypoints, ARM))
+    return {"problems": [problem_record(p) for p in probs],
+            "paths": torch.tensor(paths, dtype=torch.float64),
+            "problem": torch.tensor([k[0] for k in keep], dtype=torch.int64),
+            "target": torch.tensor(targets, dtype=torch.int64),
+            "found": torch.tensor([bool(r["found"]) for r in plans]),
+            "reason": torch.tensor([REASONS.index(r["reason"]) for r in plans], dtype=torch.int64),
+            "seconds": torch.tensor([float(r["seconds"]) for r in plans], dtype=torch.float64),
+            "checks": torch.tensor([int(r["checks"]) for r in plans], dtype=torch.int64),
+            **{k: torch.tensor(v, dtype=torch.bool if k == "made" else torch.int64).reshape(len(items), cfg.variants)
+               for k, v in counts.items()},
+            "wall": time.perf_counter() - t0}
+
+
+def spec_of(train: dict, cfg: DataConfig, waypoints: int, judge: dict | None) -> dict:
+    """What a training set is made of: everything but the chunk size and the planner's workers."""
+    data = asdict(cfg)
+    data.pop("chunk")
+    data["planner"].pop("workers")
+    return {"kind": "panda-train", "format_version": FORMAT_VERSION, "data": data, "waypoints": waypoints,
+            "train": {f: [p.index for p in ps] for f, ps in train.items()}, "judge": judge or {}}
+
+
+def _stats(chunks: List[dict], probs: List[dict], problem: torch.Tensor, paths: torch.Tensor, held: set,
+           cfg: DataConfig) -> dict:
+    cat = {k: torch.cat([c[k] for c in chunks]) for k in ("found", "reason", "seconds", "checks", "draws", "ik",
+                                                          "ends", "made", "target")}
+    P = len(cat["found"])
+    of_plan = torch.arange(P) // cfg.repeats                                  # plan -> problem
+    key = [(d["family"], d["index"]) for d in probs]
+    orig_keys = [k for k, d in zip(key, probs) if d["copy"] == 0]
+    demo_key = [key[i] for i in problem.tolist()]
+    by_orig: Dict[tuple, list] = {}
+    for m, k in enumerate(demo_key):
+        by_orig.setdefault(k, []).append(m)
+    n_clusters = {k: clusters(paths[by_orig.get(k, [])].numpy()) for k in orig_keys}
+    per_family = {}
+    for f in FAMILIES:
+        oi = [i for i, k in enumerate(orig_keys) if k[0] == f]                # originals, in the chunks' order
+        if not oi:
+            continue
+        rows = [i for i, k in enumerate(key) if k[0] == f]
+        plans = torch.isin(of_plan, torch.tensor(rows, dtype=torch.int64))
+        c = np.array([n_clusters[orig_keys[i]] for i in oi])
+        per_family[f] = {"originals": len(oi), "heldout_originals": sum(orig_keys[i] in held for i in oi),
+                         "copies": len(rows) - len(oi), "problems": len(rows), "plans": int(plans.sum()),
+                         "found": int(cat["found"][plans].sum()), "demonstrations": sum(k[0] == f for k in demo_key),
+                         "no_plan": int((cat["reason"][plans] == 1).sum()),
+                         "rejected": int((cat["reason"][plans] == 2).sum()),
+                         "copies_missing": int((~cat["made"][oi]).sum()),
+                         "grasp_targets": int((cat["target"][oi] >= 0).sum()),
+                         "clusters_median": float(np.median(c)), "clusters_mean": float(c.mean()),
+                         "clusters_min": int(c.min()), "clusters_max": int(c.max())}
+    c = np.array(list(n_clusters.values()))
+    return {"plans": P, "found": int(cat["found"].sum()), "valid": int(len(paths)),
+            "seconds": float(cat["seconds"].sum()),
+            "checks_median": float(cat["checks"].double().median()) if P else 0.0,
+            "no_plan": int((cat["reason"] == 1).sum()), "rejected": int((cat["reason"] == 2).sum()),
+            "crashed": int((cat["reason"] == 3).sum()),
+            "copies": sum(d["copy"] > 0 for d in probs), "copies_missing": int((~cat["made"]).sum()),
+            "draws": int(cat["draws"].sum()), "ik_refused": int(cat["ik"].sum()),
+            "ends_refused": int(cat["ends"].sum()),
+            "heldout_originals": len(held), "chunks": len(chunks),
+            "build_seconds": float(sum(c_["wall"] for c_ in chunks)),
+            "clusters": {"rule": f"single linkage at an RMS joint distance of {CLUSTER_RMS} rad over the W x 7 "
+                                 f"waypoints, the demonstrations of one original and its copies",
+                         "rms": CLUSTER_RMS, "median": float(np.median(c)) if len(c) else 0.0,
+                         "mean": float(c.mean()) if len(c) else 0.0},
+            "per_family": per_family}
+
+
 def training_set(train: dict, cfg: DataConfig, *, waypoints: int, cache_dir: str, progress=None,
                  judge: dict | None = None):
     """(data, path): {'problems': [record], 'paths' (M, W, 7) float64, 'problem' (M,) int64 index, 'heldout' (N,)
-    bool per problem, 'stats'}; cached. ``judge``: the judge's settings (``PandaTask.judge_settings``)."""
-    spec = {"kind": "panda-train", "format_version": FORMAT_VERSION, "data": asdict(cfg), "waypoints": waypoints,
-            "train": {f: [p.index for p in ps] for f, ps in train.items()}, "judge": judge or {}}
+    bool per problem, 'stats'}; cached, built in cached chunks (see the module's notes). ``judge``: the judge's
+    settings (``PandaTask.judge_settings``). ``progress(done, total)``: problems planned, while it is built."""
+    judge = dict(judge or {})
+    spec = spec_of(train, cfg, waypoints, judge)
     digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
-    path = Path(cache_dir).expanduser() / "panda" / f"panda-train-{digest}.pt"
+    folder = Path(cache_dir).expanduser() / "panda"
+    path = folder / f"panda-train-{digest}.pt"
+    chunk_glob = f"panda-train-{digest}-chunk*.pt"
 
     def build():
-        probs = training_problems(train, cfg, judge)
-        log.info("panda: %d training problems (%d originals + %d perturbed copies); planning %d x %d",
-                 len(probs), sum(p.copy == 0 for p in probs), sum(p.copy > 0 for p in probs), len(probs), cfg.repeats)
-        plans = plan_many(probs, cfg.planner, waypoints=waypoints, seed=cfg.seed, repeats=cfg.repeats,
-                          progress=progress, judge=judge)
-        keep = [(i // cfg.repeats, r["path"]) for i, r in enumerate(plans) if r["path"] is not None]
-        originals = sorted({(p.family, p.index) for p in probs})
-        held = set(map(tuple, np.array(originals, dtype=object)[
-            np.random.default_rng(cfg.seed).permutation(len(originals))[: max(1, round(cfg.heldout * len(originals)))]
-        ].tolist()))
-        return {"problems": [problem_record(p) for p in probs],
-                "paths": torch.tensor(np.stack([k[1] for k in keep]), dtype=torch.float64),
-                "problem": torch.tensor([k[0] for k in keep], dtype=torch.int64),
-                "heldout": torch.tensor([(p.family, p.index) in held for p in probs]),
-                "stats": {"plans": len(plans), "found": sum(r["found"] for r in plans), "valid": len(keep),
-                          "seconds": float(sum(r["seconds"] for r in plans)),
-                          "checks_median": float(np.median([r["checks"] for r in plans])),
-                          "no_plan": sum(r["reason"] == "no_plan" for r in plans),
-                          "rejected": sum(r["reason"] == "rejected" for r in plans)}}
+        items = list(enumerate(originals(train)))
+        groups = [items[k: k + cfg.chunk] for k in range(0, len(items), cfg.chunk)]
+        per, total = 1 + cfg.variants, len(items) * (1 + cfg.variants)
+        log.info("panda: building the training set: %d originals x (1 + %d copies) x %d plans, in %d chunks",
+                 len(items), cfg.variants, cfg.repeats, len(groups))
+        chunks, done = [], 0
+        for k, group in enumerate(groups):
+            cpath = folder / f"panda-train-{digest}-chunk{cfg.chunk}-{k:03d}.pt"
+            cspec = {**spec, "chunk": k, "chunk_originals": [[p.family, p.index] for _, p in group]}
+            tick = None if progress is None else (lambda d, t, base=done: progress(base + d, total))
+            chunks.append(cached(cpath, cspec, lambda: _build_chunk(group, cfg, waypoints, judge, tick),
+                                 key="task.cache_dir"))
+            done += len(group) * per
+            if progress is not None:
+                progress(done, total)
+        probs, paths, problem = [], [], []
+        for c in chunks:
+            problem.append(c["problem"] + len(probs))
+            probs.extend(c["problems"])
+            paths.append(c["paths"])
+        paths = torch.cat(paths) if paths else torch.zeros(0, waypoints, ARM, dtype=torch.float64)
+        problem = torch.cat(problem) if problem else torch.zeros(0, dtype=torch.int64)
+        held = heldout_originals(train, cfg)
+        stats = _stats(chunks, probs, problem, paths, held, cfg)
+        log.info("panda: %d training problems (%d originals + %d copies), %d demonstrations from %d plans",
+                 len(probs), len(items), stats["copies"], stats["valid"], stats["plans"])
+        return {"problems": probs, "paths": paths, "problem": problem,
+                "heldout": torch.tensor([(d["family"], d["index"]) in held for d in probs], dtype=torch.bool),
+                "stats": stats}
 
-    return cached(path, spec, build, key="task.cache_dir"), path
+    data = cached(path, spec, build, key="task.cache_dir")
+    for stale in folder.glob(chunk_glob):           # the whole set is stored: its chunks are no longer needed
+        stale.unlink(missing_ok=True)
+    return data, path
+
+
+def main(argv=None):
+    """``python -m settling.tasks.panda.data``: build (or find) the Panda training set ``experiment=panda`` uses."""
+    import argparse
+    d = DataConfig()
+    ap = argparse.ArgumentParser(
+        description="Build the Panda task's training set (the training originals, their perturbed copies with goals "
+                    "re-solved by IK, and their RRT-Connect demonstrations) into <cache-dir>/panda, in cached chunks "
+                    "(a killed build resumes); with the defaults, the set experiment=panda uses.")
+    ap.add_argument("--cache-dir", default="data/cache", help="the task's cache (task.cache_dir; default data/cache)")
+    ap.add_argument("--variants", type=int, default=d.variants, help=f"copies per original (default {d.variants})")
+    ap.add_argument("--repeats", type=int, default=d.repeats, help=f"plans per problem (default {d.repeats})")
+    ap.add_argument("--heldout", type=float, default=d.heldout,
+                    help=f"share of the originals held out (default {d.heldout})")
+    ap.add_argument("--seed", type=int, default=d.seed, help=f"the training stream (default {d.seed})")
+    ap.add_argument("--train-limit", type=int, default=None, help="only the first n training originals per family")
+    ap.add_argument("--workers", type=int, default=d.planner.workers,
+                    help=f"planning processes (default {d.planner.workers}; no number changes)")
+    ap.add_argument("--chunk", type=int, default=d.chunk, help=f"originals per cached chunk (default {d.chunk})")
+    a = ap.parse_args(argv)
+    from settling.tasks.panda.config import PandaConfig
+    from settling.tasks.panda.task import PandaTask
+    data_cfg = DataConfig(seed=a.seed, variants=a.variants, repeats=a.repeats, heldout=a.heldout, chunk=a.chunk,
+                          planner=replace(d.planner, workers=a.workers))
+    t0 = time.perf_counter()
+    task = PandaTask(PandaConfig(cache_dir=a.cache_dir, train_limit=a.train_limit, data=data_cfg))
+    data, path = task.training_set()
+    s = data["stats"]
+    print(f"{path} ({path.stat().st_size / 2 ** 20:.1f} MiB): {len(data['problems'])} problems, {s['valid']} "
+          f"demonstrations from {s['plans']} plans; {s['heldout_originals']} originals held out; built in "
+          f"{s['build_seconds']:.0f} s (this call {time.perf_counter() - t0:.0f} s)")
+    print("family: originals, copies, plans, demonstrations, clusters median/mean")
+    for f, r in s["per_family"].items():
+        print(f"{f}: {r['originals']}, {r['copies']}, {r['plans']}, {r['demonstrations']}, "
+              f"{r['clusters_median']:g}/{r['clusters_mean']:.2f}")
+
+
+if __name__ == "__main__":
+    from settling.cli import guard
+    guard(main)

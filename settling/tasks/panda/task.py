@@ -128,11 +128,11 @@ class PandaTask(Task):
 
     def contexts(self, split: str = "test", indices=None) -> PandaContext:
         """``split``: 'test' (the held-out benchmark problems), 'train' (every training problem) or 'validation'
-        (the training problems held out of training, ``data.heldout`` of the originals with their copies: where a
-        config is chosen, never on a test problem)."""
+        (the training originals held out of training, ``data.heldout`` of them: where a config is chosen, never on a
+        test problem; their copies are held out of training too, but are not validation contexts)."""
         require(split in ("test", "train", "validation"), "split", "test, train or validation", split)
         if split == "validation":
-            rows = self._rows(heldout=True)
+            rows = self._rows(heldout=True, originals=True)
             return self.context_of("train", rows if indices is None else [rows[int(i)] for i in indices])
         return self.context_of(split, indices)
 
@@ -235,7 +235,7 @@ class PandaTask(Task):
                     return
                 if not bars:
                     from settling.progress import progress as progress_bar
-                    bars.append(progress_bar(total=total, desc="panda: planning the training problems"))
+                    bars.append(progress_bar(total=total, desc="panda: building the training set (problems planned)"))
                 bars[0].update(done - bars[0].n)      # update, not refresh: a redirected log gets a line a while
             self._training = training_set(self.train_split, self.t.data, waypoints=self.t.waypoints,
                                           cache_dir=self.t.cache_dir, progress=tick, judge=self.judge_settings())
@@ -256,10 +256,14 @@ class PandaTask(Task):
                              "token_dim": TOKEN, "token_scale": scale,
                              "robot": str(self.robot), "fingers": FINGER_OPEN}}
 
-    def _rows(self, heldout: bool) -> list:
-        """The training problems held out of training (``heldout``) or trained on, by their index."""
-        held = self.training_set()[0]["heldout"]
-        return torch.nonzero(held if heldout else ~held).flatten().tolist()
+    def _rows(self, heldout: bool, originals: bool = False) -> list:
+        """The training problems held out of training (``heldout``) or trained on, by their index (``originals``:
+        only the benchmark's own problems, not their copies)."""
+        data = self.training_set()[0]
+        held = data["heldout"] if heldout else ~data["heldout"]
+        if originals:
+            held = held & torch.tensor([d["copy"] == 0 for d in data["problems"]], dtype=torch.bool)
+        return torch.nonzero(held).flatten().tolist()
 
     def _split(self, which: str):
         data, _ = self.training_set()
@@ -338,6 +342,7 @@ class PandaTask(Task):
         for k in ("cache_dir", "test_limit", "_target_"):     # train_limit stays: it changes the training set
             cfg.pop(k)
         cfg["data"]["planner"].pop("workers")
+        cfg["data"].pop("chunk")            # how the training set is built in pieces, not what it holds
         cfg.pop("energy")                   # no training set reads the analytic energy or the verdict
         cfg.pop("verdict")
         if kind != "critic_pairs":
