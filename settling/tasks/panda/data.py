@@ -427,6 +427,7 @@ def _stats(chunks: List[dict], probs: List[dict], problem: torch.Tensor, paths: 
         per_family[f] = {"originals": len(oi), "heldout_originals": sum(orig_keys[i] in held for i in oi),
                          "copies": len(rows) - len(oi), "problems": len(rows), "plans": int(plans.sum()),
                          "found": int(cat["found"][plans].sum()), "demonstrations": sum(k[0] == f for k in demo_key),
+                         "seconds": float(cat["seconds"][plans].sum()),
                          "no_plan": int((cat["reason"][plans] == 1).sum()),
                          "rejected": int((cat["reason"][plans] == 2).sum()),
                          "copies_missing": int((~cat["made"][oi]).sum()),
