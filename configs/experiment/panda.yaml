@@ -40,7 +40,7 @@ runner: settling.experiments.panda
 # sampler: best of 16 by the critic, beside its single draw); `success_verified`, the same 16 picked by the sphere
 # model's verdict. experiment=panda_full adds the rows left out for time (docs/panda.md).
 run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_guided, flow_set, ibc_set, settle_mse_critic,
-      settle_mdn_critic_x16, settle_ddpm_critic_x16, settle_straight_analytic, settle_mse_analytic]
+      settle_mdn_critic_x16, settle_straight_analytic, settle_mse_analytic]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)

@@ -1,6 +1,7 @@
 # @package _global_
 # The Panda experiment with the rows left out of the default run for time beside the default rows:
 # python eval/evaluate.py experiment=panda_full.
+# - settle_ddpm_critic_x16: learned Settling from 16 DDPM starts (DDPM samples as Settling's starts);
 # - settle_mdn_analytic_x4: MDN starts in rounds settled on the analytic energy, picked by the sphere model's verdict,
 #   the ceiling of Settling when the constraint is known;
 # - settle_mdn_critic_x4 and settle_mdn_nearest_critic: the earlier rows whose extra rounds of starts are triggered

@@ -156,6 +156,7 @@ def select(task, ctx, states: torch.Tensor, scorer, verdict) -> dict:
 
 
 FINE_RESOLUTION = 0.005
+ALIGNMENT_STARTS = 4
 
 
 def fine_rejudge(task, ctx, paths: torch.Tensor, valid: torch.Tensor, diverged: Optional[torch.Tensor] = None) -> dict:
@@ -287,7 +288,7 @@ def compute_sweep(task, methods: dict, ctx, sweep) -> dict:
 
 
 def alignment(task, methods: dict, ctx, every: int) -> dict:
-    """Along every learned Settling run on ``ctx`` (each start of a multi-start one), over its operator's steps with
+    """Along every learned Settling run on ``ctx`` (the first ``ALIGNMENT_STARTS`` starts of a multi-start one), over its operator's steps with
     the stopping rule off (``alignment.terms.along_run``): Lemma 2 on the critic it descends (its float32 gradient
     against its own float64 one; L from the exact Hessian, one Hessian-vector product per coordinate), and the
     critic's gradient against the analytic energy's, term by term, on the paths whose spheres touch a primitive
@@ -302,7 +303,10 @@ def alignment(task, methods: dict, ctx, every: int) -> dict:
                 "active": clear < margin}
 
     free = task.space.interior().double()
-    return {name: along_run(m, ctx, method_generator(name), steps=m.cfg.steps, every=every, free=free,
+    def few(m):       # a multi-start row's first ALIGNMENT_STARTS starts: the lemma is per run, and each costs a Hessian
+        return m.variant(starts=min(m.starts, ALIGNMENT_STARTS)) if isinstance(m, MultiStartSettling) else m
+
+    return {name: along_run(few(m), ctx, method_generator(name), steps=m.cfg.steps, every=every, free=free,
                             regions=regions, analytic=energy.terms(), lipschitz="exact")
             for name, m in methods.items()
             if isinstance(m, (Settling, MultiStartSettling)) and is_learned(m.constraint) and m.cfg.steps > 0}
