@@ -510,6 +510,7 @@ def main(argv=None):
     import argparse
     d = DataConfig()
     ap = argparse.ArgumentParser(
+        prog="python -m settling.tasks.panda.data",
         description="Build the Panda task's training set (the training originals, their perturbed copies with goals "
                     "re-solved by IK, and their RRT-Connect demonstrations) into <cache-dir>/panda, in cached chunks "
                     "(a killed build resumes); with the defaults, the set experiment=panda uses.")
