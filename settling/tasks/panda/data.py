@@ -17,10 +17,9 @@ problems:
   ``IK_POSITION_TOL`` = 1 mm and ``IK_ANGLE_TOL`` = 0.01 rad of the moved pose. A zero perturbation gives back the
   original goal exactly (the seed already reaches the pose: no step is taken);
 - the start stays the problem's (as in MotionBenchMaker);
-- a copy is kept when its IK is accepted and its ends pass ``ends_ok`` (the start touches nothing; the goal touches
-  only with the hand and fingers, the links the judge's goal rule exempts, and nothing deeper than
-  ``max_goal_depth``, the originals' grasps touching their target by up to 19 mm; neither the arm itself),
-  re-drawn up to ``DRAWS`` = 20 times (an original with no copy after 20 draws has fewer copies).
+- a copy is kept when its IK is accepted and its ends pass ``ends_ok`` (the start touches nothing, the goal nothing
+  deeper than ``max_goal_depth``, the originals' grasps touching their target by up to 19 mm; neither the arm
+  itself), re-drawn up to ``DRAWS`` = 20 times (an original with no copy after 20 draws has fewer copies).
 
 Each training problem (original and copies) is planned ``repeats`` times by RRT-Connect (``planner.plan_many``); a
 plan whose waypoint path the judge passes is a demonstration. The seeds depend on the problem's slot alone
@@ -65,8 +64,7 @@ from settling.tasks.panda.planner import PlannerConfig, plan_many
 from settling.tasks.panda.problems import ARM, FAMILIES, Primitive, Problem
 
 log = get_logger(__name__)
-FORMAT_VERSION = 4                 # 3: copies' goals re-solved by IK, chunked build, clusters and per-family stats;
-#                                    4: a copy's goal touches only with the links the judge's goal rule exempts
+FORMAT_VERSION = 3                 # 3: copies' goals re-solved by IK, chunked build, clusters and per-family stats
 HAND = "panda_hand"                # the link whose pose a copy's goal keeps relative to the moved scene
 TARGET_REACH = 0.02                # the grasp target: the primitive nearest the hand at the goal, if this near (m)
 IK_POSITION_TOL = 1e-3             # a re-solved goal's hand within this of the moved pose (m) ...
@@ -254,16 +252,14 @@ def moved_goal_pose(hand, pert: Perturbation, target: Optional[int]):
 
 
 def ends_ok(problem: Problem, judge: Judge, max_goal_depth: float) -> bool:
-    """The start touches nothing; the goal touches only with the links the judge's goal rule exempts (the hand and
-    fingers under ``last_segment``), nothing deeper than ``max_goal_depth``; neither touches the arm itself; both
-    within the limits. (A goal another link touches has no valid path: the judge rejects its last waypoint.)"""
+    """The start touches nothing, the goal nothing deeper than ``max_goal_depth``, neither the arm itself, both
+    within the limits."""
     for q in (problem.start, problem.goal):
         if np.any(np.asarray(q) < judge.lower - 1e-9) or np.any(np.asarray(q) > judge.upper + 1e-9):
             return False
-    judge.set_scene(problem)                  # its ``allowed``: the goal's contacts the judge's rule exempts
+    judge.set_scene(problem)
     (start, start_self), (goal, goal_self) = judge.detect(problem.start), judge.detect(problem.goal)
-    return not (start or start_self or goal_self) and all(pair in judge.allowed and d <= max_goal_depth
-                                                          for pair, d in goal.items())
+    return not (start or start_self or goal_self) and all(d <= max_goal_depth for d in goal.values())
 
 
 def make_copy(problem: Problem, rng: np.random.Generator, cfg: DataConfig, judge: Judge, ik: GoalIK, copy: int,
