@@ -359,3 +359,20 @@ def test_a_subset_planned_at_its_offsets_gets_the_whole_sets_plans(probs):
         assert a["path"] is None or np.array_equal(a["path"], b["path"])
     with pytest.raises(ValueError, match="offsets"):
         plan_many(list(probs), cfg, waypoints=16, seed=3, offsets=[0])
+
+
+def test_a_plan_longer_than_the_waypoints_is_shortened_and_laid_on_them_not_dropped(probs):
+    """With 3 waypoints nearly every simplified path has too many vertices: the planner shortens it further and
+    lays it on the waypoints by arc length (it had called a simplifier method ompl 2.0.1 lacks, and its process
+    died); the judge then decides, and each try's record says why it failed."""
+    from settling.tasks.panda.planner import Planner
+    with Judge() as judge:
+        planner = Planner(PlannerConfig(max_checks=20000, attempts=2), judge)
+        for prob in probs[:3]:
+            out = planner.solve(prob, waypoints=3)
+            assert out["reason"] in (None, "no_plan", "rejected")
+            if out["path"] is not None:
+                assert out["path"].shape == (3, 7)
+                assert np.allclose(out["path"][0], prob.start) and np.allclose(out["path"][-1], prob.goal)
+            if out["found"]:
+                assert out["vertices"] >= 2

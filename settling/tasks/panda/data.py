@@ -64,7 +64,8 @@ from settling.tasks.panda.planner import PlannerConfig, plan_many
 from settling.tasks.panda.problems import ARM, FAMILIES, Primitive, Problem
 
 log = get_logger(__name__)
-FORMAT_VERSION = 3                 # 3: copies' goals re-solved by IK, chunked build, clusters and per-family stats
+FORMAT_VERSION = 5                 # 3: copies' goals re-solved by IK, chunked build, clusters and per-family stats;
+#                                    5: a plan longer than the waypoints no longer crashes its process (planner)
 HAND = "panda_hand"                # the link whose pose a copy's goal keeps relative to the moved scene
 TARGET_REACH = 0.02                # the grasp target: the primitive nearest the hand at the goal, if this near (m)
 IK_POSITION_TOL = 1e-3             # a re-solved goal's hand within this of the moved pose (m) ...

@@ -151,8 +151,7 @@ class Planner:
         simplifier = og.PathSimplifier(si)
         simplifier.simplify(path, ob.PlannerTerminationCondition(lambda: self.checks >= limit))
         if waypoints is not None and path.getStateCount() > waypoints - 1:    # shortcut a long path further
-            simplifier.shortcutPath(path, 0, 0, 0.33, 0.005)
-            simplifier.reduceVertices(path, 0, 0, 0.33)
+            simplifier.reduceVertices(path, 0, 0, 0.33)     # (ompl 2.0.1's bindings have no shortcutPath)
         vertices = np.array([[path.getState(k)[j] for j in range(ARM)] for k in range(path.getStateCount())])
         return vertices, self.checks
 
