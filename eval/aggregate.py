@@ -37,6 +37,16 @@ def load_metrics(d: Path, experiment: str) -> dict:
     return m
 
 
+def write(out: Path, agg: dict, lines: list) -> dict:
+    """aggregate.json and aggregate.md into ``out``; the table printed."""
+    text = "\n".join(lines)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "aggregate.json", agg)
+    (out / "aggregate.md").write_text(text + "\n")
+    print(text)
+    return agg
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path, help="experiment=learned (or experiment=panda) run directories")
@@ -52,23 +62,11 @@ def main(argv=None):
     if kind == "panda":
         runs = [load_metrics(d, "panda") for d in args.runs]
         agg = panda_aggregate.aggregate_panda(runs, [str(d) for d in args.runs], args.runs, args.headline)
-        text = "\n".join(panda_aggregate.summary_lines(agg, runs[0].get("labels")))
-        out = args.out or args.runs[0].parent
-        out.mkdir(parents=True, exist_ok=True)
-        write_json(out / "aggregate.json", agg)
-        (out / "aggregate.md").write_text(text + "\n")
-        print(text)
-        return agg
+        return write(args.out or args.runs[0].parent, agg, panda_aggregate.summary_lines(agg, runs[0].get("labels")))
     runs = [load_metrics(d, "learned") for d in args.runs]
     paper = load_metrics(args.paper, "paper") if args.paper else None
     agg = aggregate(runs, names=[str(d) for d in args.runs])
-    text = "\n".join(summary_lines(paper, agg))
-    out = args.out or args.runs[0].parent
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "aggregate.json", agg)
-    (out / "aggregate.md").write_text(text + "\n")
-    print(text)
-    return agg
+    return write(args.out or args.runs[0].parent, agg, summary_lines(paper, agg))
 
 
 if __name__ == "__main__":

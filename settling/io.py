@@ -79,7 +79,7 @@ def save_tensors(obj, path) -> Path:
     second run, never sees half a file."""
     import torch
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")   # unique to this process and call
     try:
         torch.save(obj, tmp)
         os.replace(tmp, path)

@@ -15,13 +15,13 @@ this package: Hydra's ``instantiate``, which calls whatever a config names, neve
 """
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
 import torch
 
 from settling.errors import CheckpointError
+from settling.io import save_tensors
 from settling.models.registry import build_from_checkpoint_config, check_model_config
 
 FORMAT = "settling-checkpoint-v2"
@@ -70,20 +70,14 @@ def load_data(path, what: str = "checkpoint"):
 
 
 def save_checkpoint(path, model, model_config: dict, config: dict, meta: dict, trainer_state: dict | None = None) -> Path:
-    """Write to ``path`` atomically: a temp file in the same directory (named for this process and
-    call, so concurrent writers never share one), then os.replace."""
+    """Write to ``path`` atomically (``settling.io.save_tensors``: a temp file named for this process and call, so
+    concurrent writers never share one, then os.replace), after ``check_data``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": FORMAT, "model": model_config, "state_dict": dict(model.state_dict()), "config": config,
                "meta": meta, "trainer": trainer_state}
     check_data(payload)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    save_tensors(payload, path)
     return path
 
 

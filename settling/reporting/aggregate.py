@@ -68,6 +68,16 @@ def first_few(items: list[str], n: int = 4) -> str:
     return ", ".join(items[:n]) + (f" and {len(items) - n} more" if len(items) > n else "")
 
 
+def check_same_config(runs: list[dict], names: list[str]) -> None:
+    """ConfigError unless every run was evaluated under the first one's config, but for ``EVAL_IGNORED``."""
+    ref = drop_keys(flatten_keys(runs[0]["config"]), EVAL_IGNORED)
+    for r, name in zip(runs[1:], names[1:]):
+        diff = key_differences(ref, drop_keys(flatten_keys(r["config"]), EVAL_IGNORED))
+        if diff:
+            raise ConfigError(f"cannot aggregate {names[0]} and {name}: they were evaluated under different "
+                              f"configs: {first_few(diff)}")
+
+
 def check_poolable(runs: list[dict], names: list[str]) -> None:
     """ConfigError unless ``runs`` are learned evaluations under one config whose models differ only in
     their training seed, each seed counted once."""
@@ -77,12 +87,7 @@ def check_poolable(runs: list[dict], names: list[str]) -> None:
             raise ConfigError(f"{name} is from experiment={got}, not learned")
         for key in ("config", "training.mse.record", "training.critic.record"):
             _pick(r, name, *key.split("."))
-    ref = drop_keys(flatten_keys(runs[0]["config"]), EVAL_IGNORED)
-    for r, name in zip(runs[1:], names[1:]):
-        diff = key_differences(ref, drop_keys(flatten_keys(r["config"]), EVAL_IGNORED))
-        if diff:
-            raise ConfigError(f"cannot aggregate {names[0]} and {name}: they were evaluated under different "
-                              f"configs: {first_few(diff)}")
+    check_same_config(runs, names)
     for role in ("mse", "critic"):
         ref = drop_keys(flatten_keys(runs[0]["training"][role]["record"]), TRAIN_IGNORED)
         seen = {}

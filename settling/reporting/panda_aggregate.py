@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 
 from settling.errors import ConfigError
-from settling.reporting.aggregate import EVAL_IGNORED, drop_keys, first_few, flatten_keys, key_differences
+from settling.reporting.aggregate import check_same_config
 from settling.stats import mcnemar_exact
 
 HEADLINE = "settle_mdn_critic_x16"
@@ -41,12 +41,7 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
     for r, name in zip(runs, names):
         if r.get("experiment") != "panda":
             raise ConfigError(f"{name} is from experiment={r.get('experiment')}, not panda")
-    ref = drop_keys(flatten_keys(runs[0]["config"]), EVAL_IGNORED)
-    for r, name in zip(runs[1:], names[1:]):
-        diff = key_differences(ref, drop_keys(flatten_keys(r["config"]), EVAL_IGNORED))
-        if diff:
-            raise ConfigError(f"cannot aggregate {names[0]} and {name}: they were evaluated under different configs: "
-                              f"{first_few(diff)}")
+    check_same_config(runs, names)
     seeds = [r["config"]["train_seed"] for r in runs]
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"cannot aggregate: training seeds {seeds} repeat; each seed may be counted once")
