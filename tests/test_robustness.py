@@ -20,6 +20,7 @@ import pytest
 import torch
 from helpers import compose, tensors_equal
 
+import settling.io
 import settling.learning.checkpoints
 from settling import cache as data_cache
 from settling.errors import CheckpointError, ConfigError, DataError, Interrupted, TrainingError
@@ -379,7 +380,7 @@ def test_concurrent_checkpoint_writers_do_not_share_a_temp_file(tmp_path, monkey
             save_checkpoint(path, _tiny_proposal(), TINY_PROPOSAL, {"seed": 1}, {"step": 2})
         return real_replace(src, dst)
 
-    monkeypatch.setattr(settling.learning.checkpoints.os, "replace", replace_after_a_rival)
+    monkeypatch.setattr(settling.io.os, "replace", replace_after_a_rival)   # the atomic writer checkpoints use
     save_checkpoint(path, _tiny_proposal(), TINY_PROPOSAL, {"seed": 0}, {"step": 1})
     monkeypatch.undo()
     assert calls["n"] == 2
