@@ -21,6 +21,7 @@ import torch
 pytest.importorskip("pybullet")
 pytest.importorskip("pytorch_kinematics")
 pytest.importorskip("ompl")
+from settling.tasks.panda import copies as C  # noqa: E402
 from settling.tasks.panda import data as D  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
 from settling.tasks.panda.config import PandaConfig  # noqa: E402
@@ -60,49 +61,49 @@ def test_a_copys_goal_reaches_the_moved_hand_pose_within_the_limits(mini):
     cfg = D.DataConfig()
     solved = 0
     with Judge() as judge:
-        ik = D.GoalIK(judge)
+        ik = C.GoalIK(judge)
         for family in P.FAMILIES:
             for prob in mini[family]:
-                target = D.grasp_target(judge, prob)
+                target = C.grasp_target(judge, prob)
                 assert target is not None and prob.obstacles[target].name.startswith(("Can", "Cube"))
                 hand = ik.pose(prob.goal)
                 rng = np.random.default_rng(prob.index)
                 for _ in range(2):
-                    pert = D.draw(prob, rng, cfg)
-                    want = D.moved_goal_pose(hand, pert, target)
+                    pert = C.draw(prob, rng, cfg)
+                    want = C.moved_goal_pose(hand, pert, target)
                     q, dp, da = ik.solve(prob.goal, want)
-                    if dp > D.IK_POSITION_TOL or da > D.IK_ANGLE_TOL:
+                    if dp > C.IK_POSITION_TOL or da > C.IK_ANGLE_TOL:
                         continue                       # out of reach: make_copy draws again
                     solved += 1
                     assert np.all(q >= lower) and np.all(q <= upper)
                     pos, rot = _hand(arm, q)
-                    assert np.linalg.norm(pos - want[0]) <= D.IK_POSITION_TOL
-                    assert _angle(rot, _matrix(want[1])) <= D.IK_ANGLE_TOL
-                copy, counts = D.make_copy(prob, np.random.default_rng(7), cfg, judge, ik, 1)
+                    assert np.linalg.norm(pos - want[0]) <= C.IK_POSITION_TOL
+                    assert _angle(rot, _matrix(want[1])) <= C.IK_ANGLE_TOL
+                copy, counts = C.make_copy(prob, np.random.default_rng(7), cfg, judge, ik, 1)
                 assert copy is not None and counts["draws"] == 1 + counts["ik"] + counts["ends"]
                 assert copy.start == prob.start and copy.goal != prob.goal and copy.copy == 1
-                assert D.ends_ok(copy, judge, cfg.max_goal_depth)
+                assert C.ends_ok(copy, judge, cfg.max_goal_depth)
                 for p, t in ((prob, prob.obstacles[target]), (copy, copy.obstacles[target])):
                     pos, rot = _hand(arm, p.goal)
                     Rt = _matrix(t.orientation)
                     rel = (Rt.T @ (pos - np.array(t.position)), Rt.T @ rot)
                     if p is prob:
                         before = rel
-                assert np.linalg.norm(rel[0] - before[0]) <= 2 * D.IK_POSITION_TOL   # the grasp is kept
-                assert _angle(rel[1], before[1]) <= 2 * D.IK_ANGLE_TOL
+                assert np.linalg.norm(rel[0] - before[0]) <= 2 * C.IK_POSITION_TOL   # the grasp is kept
+                assert _angle(rel[1], before[1]) <= 2 * C.IK_ANGLE_TOL
     assert solved >= 30                                                  # of 42 draws
 
 
 def test_a_zero_perturbation_gives_back_the_original_goal_and_scene(mini):
     with Judge() as judge:
-        ik = D.GoalIK(judge)
+        ik = C.GoalIK(judge)
         for family in P.FAMILIES:
             prob = mini[family][0]
-            zero = D.Perturbation.zero(len(prob.obstacles))
-            pose = D.moved_goal_pose(ik.pose(prob.goal), zero, D.grasp_target(judge, prob))
+            zero = C.Perturbation.zero(len(prob.obstacles))
+            pose = C.moved_goal_pose(ik.pose(prob.goal), zero, C.grasp_target(judge, prob))
             q, dp, da = ik.solve(prob.goal, pose)
             assert tuple(float(v) for v in q) == prob.goal and dp == 0 and da == 0
-            assert D.apply(prob, zero, 1).obstacles == prob.obstacles
+            assert C.apply(prob, zero, 1).obstacles == prob.obstacles
 
 
 def _fake_train(per_family=50):
@@ -112,7 +113,7 @@ def _fake_train(per_family=50):
 def test_the_validation_split_is_a_fixed_permutation_by_the_data_seed_alone():
     train = _fake_train()
     held = D.heldout_originals(train, D.DataConfig())
-    assert len(held) == 140 and held <= {(p.family, p.index) for p in D.originals(train)}
+    assert len(held) == 140 and held <= {(p.family, p.index) for p in C.originals(train)}
     for other in (D.DataConfig(variants=1, repeats=1, chunk=3), D.DataConfig(planner=PlannerConfig(max_checks=10)),
                   D.DataConfig(shift=0.1, jitter=0.0)):
         assert D.heldout_originals(train, other) == held

@@ -1,0 +1,147 @@
+"""One row of the Panda experiment per method, by one selection rule for every method: its candidates (a
+multi-start's settled starts, a sampler's draws, or its one output), each clamped to the joint limits; the strict pick
+(its learned score alone) and the verified pick (the sphere model's verdict among the same candidates), both judged;
+the rows per family; and the strict paths judged again at ``FINE_RESOLUTION``.
+"""
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import torch
+
+from settling.harness import method_generator, run_methods
+from settling.methods.base import MethodOutput
+from settling.methods.build import draws, trials
+from settling.methods.multistart import grades, pick_start
+from settling.stats import wilson_interval
+from settling.tasks.panda.problems import FAMILIES
+
+FINE_RESOLUTION = 0.005
+
+
+def per_family(task, per_ctx: dict, ctx) -> dict:
+    """{family: the task's row on that family's problems}."""
+    out = {}
+    for f, fam in enumerate(FAMILIES):
+        rows = torch.nonzero(per_ctx["family"] == f).flatten()
+        if len(rows):
+            sub = {k: v[rows] for k, v in per_ctx.items()}
+            out[fam] = task.summarise(sub, ctx[rows])
+    return out
+
+
+def clamp_to_limits(task, ctx, states: torch.Tensor) -> torch.Tensor:
+    """(M, D) states whose waypoints are clamped into the URDF's joint limits: the one clamp every method gets."""
+    lower = torch.as_tensor(task.judge.lower, dtype=ctx.dtype)
+    upper = torch.as_tensor(task.judge.upper, dtype=ctx.dtype)
+    return ctx.state_of(torch.maximum(torch.minimum(ctx.path(states.to(ctx.dtype)), upper), lower))
+
+
+def candidates(task, ctx, name: str, method, detail: dict, n: int):
+    """(B, N, D) the candidates of a method, clamped to the joint limits, and the scorer of its strict pick: a
+    multi-start's settled starts and its own energy; a stochastic method's first draw and N - 1 more (each from its
+    own stream) and None (the experiment's learned score); otherwise its one output (N = 1)."""
+    info = detail["info"]
+    if "all_paths" in info:                                          # multi-start: its starts, settled
+        states, scorer = info["all_paths"], method.constraint
+    elif method.stochastic and n > 1:
+        states, scorer = draws_of(method, ctx, name, info["state"], n), None
+    else:
+        states, scorer = info["state"][:, None], None
+    B, N, D = states.shape
+    rep = ctx[torch.arange(B).repeat_interleave(N)]
+    flat = states.reshape(B * N, D)
+    ok = torch.isfinite(flat).all(1)
+    flat = torch.where(ok[:, None], clamp_to_limits(task, rep, torch.nan_to_num(flat)), flat.to(ctx.dtype))
+    return flat.reshape(B, N, D), scorer
+
+
+def select(task, ctx, states: torch.Tensor, scorer, verdict) -> dict:
+    """One selection rule for every method, on its N candidates (B, N, D): ``strict``, the lowest learned score
+    (``scorer``'s energy) with no geometric test; ``verified``, the lowest score among the candidates the sphere
+    model's ``verdict`` calls free (the lowest of all where it calls none free); both judged, with the oracle (any
+    candidate valid). N = 1: both are the one candidate."""
+    B, N, D = states.shape
+    rep = ctx[torch.arange(B).repeat_interleave(N)]
+    flat = states.reshape(B * N, D)
+    ok = torch.isfinite(flat).all(1)
+    energy = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
+    grade = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        if N > 1 and ok.any():
+            energy[ok] = torch.nan_to_num(scorer(flat[ok], rep[torch.nonzero(ok).flatten()]).to(ctx.dtype).cpu(),
+                                          nan=float("inf"))
+            grade[ok] = grades(verdict(flat[ok], rep[torch.nonzero(ok).flatten()]).cpu()).to(ctx.dtype)
+    score_s = time.perf_counter() - t0                  # the pick's cost (the judge's below is evaluation)
+    energy, grade = energy.reshape(B, N), grade.reshape(B, N)
+    strict = energy.argmin(1) if N > 1 else torch.zeros(B, dtype=torch.long)
+    verified = pick_start(energy, grade) if N > 1 else strict
+    valid = torch.zeros(B * N, dtype=torch.bool)
+    some = rep[torch.nonzero(ok).flatten()]
+    judged = task.judge_paths(some.path(flat[ok]), some)
+    valid[ok] = judged["valid"]
+    valid = valid.reshape(B, N)
+    rows = torch.arange(B)
+    return {"strict": strict, "verified": verified, "valid": valid, "pick": states[rows, strict],
+            "success_strict": valid[rows, strict], "success_verified": valid[rows, verified],
+            "oracle": valid.any(1), "verdict_free": torch.isfinite(grade) & (grade == 0), "score_s": score_s}
+
+
+def fine_rejudge(task, ctx, paths: torch.Tensor, valid: torch.Tensor, diverged: Optional[torch.Tensor] = None) -> dict:
+    """The same paths judged again at ``FINE_RESOLUTION`` rad between checked configurations (the judge's default
+    is 0.02): how many pass, and how many verdicts change, each way (the two grids share few configurations, so a
+    change either way is possible)."""
+    fine = task.judge_paths(paths, ctx, resolution=FINE_RESOLUTION)["valid"]
+    if diverged is not None:
+        fine = fine & ~diverged.cpu()
+    valid = valid.bool().cpu()
+    return {"resolution": FINE_RESOLUTION, "valid": int(fine.sum()), "valid_to_invalid": int((valid & ~fine).sum()),
+            "invalid_to_valid": int((~valid & fine).sum())}
+
+
+def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[dict, dict, torch.Tensor]:
+    """One method's row: its ``cfg.candidates`` candidates (``candidates``), the one selection rule (``select``):
+    ``success`` strict, ``success_verified``; for a sampler its single draw's success as well (``single``). Then its
+    rows per family and its strict paths (B, W, 7)."""
+    rows, raw = run_methods(task, {name: method}, ctx, generator=lambda n: method_generator(n))
+    own, detail = rows[name], raw[name]
+    t0 = time.perf_counter()
+    n = draws(cfg.methods[name], cfg.candidates)
+    cands, scorer = candidates(task, ctx, name, method, detail, n)
+    if scorer is None and cands.shape[1] > 1:
+        scorer = comps.trained[cfg.score_model]               # a sampler's best-of-N: by the experiment's learned score
+    drawn_s = time.perf_counter() - t0
+    sel = select(task, ctx, cands, scorer, verdict)
+    pick = sel["pick"]
+    out = MethodOutput(torch.nan_to_num(pick), ~torch.isfinite(pick).all(1))
+    per_ctx = task.score(out, ctx)
+    row = task.summarise(per_ctx, ctx)
+    k, B = int(sel["success_verified"].sum()), len(ctx)
+    seconds = detail["seconds"] + drawn_s + sel["score_s"]
+    row.update({
+        "success_verified": k / B, "verified": {"valid": k, "wilson95": list(wilson_interval(k, B))},
+        "candidates": int(cands.shape[1]), "any_of_n": float(sel["oracle"].double().mean()),
+        "verdict_free": float(sel["verdict_free"].any(1).double().mean()) if cands.shape[1] > 1 else None,
+        "seconds_per_problem": seconds / B,
+        "net_evals_per_context": own["net_evals_per_context"] * (1 if "all_paths" in detail["info"] else cands.shape[1]),
+        "grad_evals_per_context": own["grad_evals_per_context"] * (1 if "all_paths" in detail["info"] else cands.shape[1]),
+        "timing": {"wall_s": seconds, "wall_ms_per_context": 1e3 * seconds / B, "method_s": detail["seconds"],
+                   "more_draws_s": drawn_s, "score_s": sel["score_s"]},
+        "trials": trials(cfg.methods[name]), "_valid": per_ctx["valid"]})
+    row["fine_judge"] = fine_rejudge(task, ctx, ctx.path(out.paths.to(ctx.dtype)), per_ctx["valid"], out.diverged)
+    if method.stochastic and "all_paths" not in detail["info"]:
+        row["single"] = {"success": own["success"], "valid": own["valid"], "wilson95": own["wilson95"]}
+    fam = per_family(task, per_ctx, ctx)
+    for f, r in fam.items():
+        rows_f = ctx.family == FAMILIES.index(f)
+        r["success_verified"] = float(sel["success_verified"][rows_f].double().mean())
+        r["any_of_n"] = float(sel["oracle"][rows_f].double().mean())
+    return row, fam, ctx.path(out.paths.to(ctx.dtype)).double()
+
+
+def draws_of(method, ctx, name: str, first: torch.Tensor, n: int) -> torch.Tensor:
+    """(B, n, D): the first draw's states and n - 1 more, each from its own stream."""
+    more = [method(ctx, method_generator(name, draw=d)).info["state"] for d in range(1, n)]
+    return torch.stack([first, *more], 1)
