@@ -154,7 +154,8 @@ def main(argv=None):
     from tqdm import tqdm
     from settling.tasks.panda.config import PandaConfig
     from settling.tasks.panda.planner import plan_many
-    from settling.tasks.panda.task import PandaTask, read_paths
+    from settling.tasks.panda.runs import read_paths
+    from settling.tasks.panda.task import PandaTask
     cfg = PandaConfig(cache_dir=a.cache_dir)
     read_paths(saved_path, cfg.waypoints)       # a file that is not a run's paths: one line, before any work
     torch.set_num_threads(2)

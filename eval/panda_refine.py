@@ -23,7 +23,8 @@ from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.states import Euclidean
 from settling.tasks.panda.config import PandaConfig
-from settling.tasks.panda.task import PandaTask, read_paths
+from settling.tasks.panda.runs import read_paths
+from settling.tasks.panda.task import PandaTask
 
 OPERATOR = Path(__file__).resolve().parents[1] / "configs" / "operator" / "panda.yaml"
 

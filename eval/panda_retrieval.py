@@ -22,7 +22,8 @@ from settling.methods.multistart import pick_start
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.tasks.panda.config import PandaConfig
-from settling.tasks.panda.task import PandaTask, read_paths
+from settling.tasks.panda.runs import read_paths
+from settling.tasks.panda.task import PandaTask
 
 OPERATOR = Path(__file__).resolve().parents[1] / "configs" / "operator" / "panda.yaml"
 

@@ -15,21 +15,18 @@ import torch
 from settling.errors import ConfigError
 from settling.reporting.aggregate import check_same_config
 from settling.stats import mcnemar_exact
+from settling.tasks.panda.runs import read_paths
 
 HEADLINE = "settle_mdn_critic_x16"
 
 
 def load_verdicts(run_dir: Path, method: str, problems: list) -> torch.Tensor:
     """(B,) bool: the judge's verdict on each strict path of ``method`` in ``run_dir``, in ``problems``' order."""
-    path = Path(run_dir) / "paths" / f"{method}.pt"
-    if not path.exists():
-        raise ConfigError(f"{path} does not exist: is {run_dir} a complete experiment=panda run?")
-    saved = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(saved, dict) or "valid" not in saved or "problem" not in saved:
-        raise ConfigError(f"{path} holds no 'valid' and 'problem' entries: it is not a run's paths file")
+    saved = read_paths(Path(run_dir) / "paths" / f"{method}.pt")
     if list(saved["problem"]) != list(problems):
-        raise ConfigError(f"{path} is over other problems than the first run's: the runs cannot be paired")
-    return saved["valid"].bool()
+        raise ConfigError(f"{Path(run_dir) / 'paths' / f'{method}.pt'} is over other problems than the first run's: "
+                          f"the runs cannot be paired")
+    return saved["valid"]
 
 
 def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], headline: str = HEADLINE) -> dict:
@@ -54,8 +51,7 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
         out["methods"][m] = {"n": n, "strict": strict, "verified": verified,
                              "strict_mean": sum(strict) / len(strict), "verified_mean": sum(verified) / len(verified)}
     if headline in methods:
-        problems = [list(torch.load(Path(d) / "paths" / f"{headline}.pt", map_location="cpu",
-                                    weights_only=True)["problem"]) for d in run_dirs]
+        problems = [read_paths(Path(d) / "paths" / f"{headline}.pt")["problem"] for d in run_dirs]
         for m in methods:
             if m in (headline, "reference"):
                 continue
