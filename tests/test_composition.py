@@ -261,3 +261,35 @@ def test_harness_reports_a_flat_model_beyond_its_slots_as_na_with_the_reason():
     rows, raw = run_methods(task, {"flat": flat, "set": sets}, ctx)
     assert "6 obstacle slots" in rows["flat"]["n/a"] and "flat" not in raw
     assert rows["set"]["n"] == 3 and "n/a" not in rows["set"]
+
+
+def test_the_failure_split_is_disjoint_and_sums_to_the_failures():
+    from settling.experiments.analysis import failure_split
+    F, T_ = False, True
+    # per context: (before, after, picked) -> its part
+    before = torch.tensor([[F, F], [T_, F], [F, F], [T_, T_], [F, T_]])
+    after = torch.tensor([[F, F], [F, F], [F, T_], [T_, F], [F, T_]])
+    picked = torch.tensor([F, F, F, F, T_])
+    f = failure_split(before, after, picked)
+    assert (f["failed"], f["no_start"], f["settling_broke"], f["selection"]) == (4, 1, 1, 2)
+    assert f["starts_any_before"] == pytest.approx(3 / 5) and f["starts_any_after"] == pytest.approx(3 / 5)
+
+
+def test_the_multistart_diagnostics_split_the_rows_own_failures():
+    from settling.experiments.analysis import multistart_diagnostics
+    method, _ = _multistart(4, steps=30)
+    task = SlalomTask(T)
+    ctx = make_slalom_contexts(range(24), 4, T)
+    out = method(ctx, torch.Generator().manual_seed(0))
+    starts = out.info["all_start_paths"]
+    assert starts.shape == out.info["all_paths"].shape
+    rows = torch.arange(len(ctx))
+    torch.testing.assert_close(method.space.decode(out.info["start"]), starts[rows, out.info["picked"]])
+    unsettled = method.variant(steps=0)(ctx, torch.Generator().manual_seed(0))   # no step: starts are the paths
+    torch.testing.assert_close(unsettled.info["all_start_paths"], unsettled.info["all_paths"])
+    d = multistart_diagnostics(task, {"info": out.info}, ctx)
+    f = d["failures"]
+    returned_valid = task.score(out, ctx)["valid"]
+    assert f["n"] == len(ctx) and f["failed"] == int((~returned_valid).sum())
+    assert f["no_start"] + f["settling_broke"] + f["selection"] == f["failed"]
+    assert f["starts_any_after"] == pytest.approx(d["oracle_validity"])

@@ -307,6 +307,9 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
                 assert r["validity"] <= 2 * r["any_of_n"] and r["any_of_n"] >= r["validity"]
     ms = saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]
     assert ms["multistart"]["starts"] == 8 and ms["validity"] <= ms["multistart"]["oracle_validity"]
+    split = ms["multistart"]["failures"]           # the failures, three ways: they sum to the row's own
+    assert split["n"] - split["failed"] == ms["valid"]
+    assert split["no_start"] + split["settling_broke"] + split["selection"] == split["failed"]
     assert set(saved["sensitivity"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic",
                                          "settle_mse_set_comp", "settle_mse_set_analytic"}
     assert set(saved["alignment"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_set_comp",
@@ -323,9 +326,10 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     sweep = saved["compute_sweep"]
     assert [r["steps"] for r in sweep["ddpm_set"]] == [10, 50]
     assert [r["starts"] for r in sweep["ddpm_set_best_x8"]] == [1, 2]
-    for fig in ("validity_vs_k", "validity_vs_compute", "examples"):
+    for fig in ("validity_vs_k", "validity_vs_compute", "examples", "failure_split"):
         assert (tmp_path / "run" / "figures" / f"{fig}.png").exists()
     table = (tmp_path / "run" / "table.md").read_text()
+    assert "Settling broke it" in table
     assert "Slalom K = 3" in table and "n/a: a flat model reads" in table
     assert metrics["objective"] == saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]["validity"]
 

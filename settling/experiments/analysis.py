@@ -90,9 +90,31 @@ def multistart_diagnostics(task, raw: dict, ctx) -> dict:
     sc = task.score(MethodOutput(flat, div.reshape(-1)), rep)
     valid, codes = sc["valid"].reshape(B, N), sc["code"].reshape(B, N)
     distinct = [len(set(c[v].tolist())) for c, v in zip(codes, valid)]
-    return {"starts": N, "oracle_validity": float(valid.any(1).double().mean()),
-            "valid_starts_mean": float(valid.double().mean()), "valid_classes_mean": float(sum(distinct) / B),
-            "anchors": anchors_metrics(valid, sc["collision_intensity"].reshape(B, N), paths)}
+    out = {"starts": N, "oracle_validity": float(valid.any(1).double().mean()),
+           "valid_starts_mean": float(valid.double().mean()), "valid_classes_mean": float(sum(distinct) / B),
+           "anchors": anchors_metrics(valid, sc["collision_intensity"].reshape(B, N), paths)}
+    if "all_start_paths" in raw["info"] and "picked" in raw["info"]:
+        starts = raw["info"]["all_start_paths"]
+        before = task.score(MethodOutput(starts.reshape(B * N, *starts.shape[2:]), nonfinite_rows(starts.flatten(0, 1))),
+                            rep)["valid"].reshape(B, N)
+        picked = valid[torch.arange(B), raw["info"]["picked"].to(torch.long).cpu()]
+        out["failures"] = failure_split(before, valid, picked)
+    return out
+
+
+def failure_split(before, after, picked) -> dict:
+    """The failures of a multi-start row split three ways, disjoint, summing to the contexts it got wrong
+    (``before``, ``after``: (B, N) validity of each start before and after settling; ``picked``: (B,) validity
+    of the path returned): no start valid before settling or after (``no_start``: the starts bound it); some
+    start valid before, none after (``settling_broke``); some start valid after, another picked
+    (``selection``). Counts, and the starts' any-of-N before and after settling."""
+    b_any, a_any = before.any(1), after.any(1)
+    failed = ~picked
+    parts = {"no_start": failed & ~b_any & ~a_any, "settling_broke": failed & b_any & ~a_any,
+             "selection": failed & a_any}
+    assert int(sum(int(v.sum()) for v in parts.values())) == int(failed.sum())
+    return {"n": int(len(picked)), "failed": int(failed.sum()), **{k: int(v.sum()) for k, v in parts.items()},
+            "starts_any_before": float(b_any.double().mean()), "starts_any_after": float(a_any.double().mean())}
 
 
 def denoising_trace(task, model, ctx, generator, steps) -> list[dict]:

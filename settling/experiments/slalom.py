@@ -314,6 +314,8 @@ def draw(s: Slalom, metrics: dict, examples: dict, rep: Reporter) -> None:
     rep.figure("validity_vs_k", plots.validity_vs_k(ks, metrics["per_k"], table, list(s.cfg.task.train_ks)))
     rep.figure("validity_vs_compute", plots.pareto(metrics["per_k"][str(s.cfg.sensitivity_k)], metrics["compute_sweep"],
                                                    table, s.cfg.sensitivity_k))
+    if (fig := plots.failure_split(metrics["per_k"], table)) is not None:
+        rep.figure("failure_split", fig)
     if metrics.get("validity_vs_steps"):
         rep.figure("validity_vs_steps", plots.validity_vs_steps(metrics["validity_vs_steps"], table, s.cfg.sensitivity_k))
     ctx, _ = s.contexts(max(ks))

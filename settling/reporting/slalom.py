@@ -61,6 +61,17 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
                       "|---|---|---|---|---|---|"]
             lines += [f"| {labels[n]} | {d['starts']} | {row['methods'][n]['validity']:.3f} | {d['oracle_validity']:.3f} | "
                       f"{d['valid_starts_mean']:.3f} | {d['valid_classes_mean']:.2f} |" for n, d in multi.items()]
+            split = {n: d["failures"] for n, d in multi.items() if "failures" in d}
+            if split:
+                lines += ["", "Where the multi-start rows fail, three disjoint parts summing to the failures: no start "
+                          "valid before settling or after; some start valid before settling, none after (settling "
+                          "broke it); some start valid after settling, another picked (selection). Then any start "
+                          "valid, before and after settling.", "",
+                          "| Method | Failed | No start valid | Settling broke it | Selection | Any start valid before | "
+                          "... after |", "|---|---|---|---|---|---|---|"]
+                lines += [f"| {labels[n]} | {f['failed']}/{f['n']} | {f['no_start']} | {f['settling_broke']} | "
+                          f"{f['selection']} | {f['starts_any_before']:.3f} | {f['starts_any_after']:.3f} |"
+                          for n, f in split.items()]
         anchors = {n: (r.get("multistart") or r.get("coverage") or {}).get("anchors") for n, r in row["methods"].items()
                    if "n/a" not in r}
         anchors = {n: a for n, a in anchors.items() if a}

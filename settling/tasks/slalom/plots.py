@@ -6,7 +6,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
+from matplotlib.patches import Circle, Patch  # noqa: E402
 
 from settling.tasks.slalom.core import is_valid  # noqa: E402
 
@@ -134,6 +134,45 @@ def validity_vs_steps(rows_by_method: dict, labels: dict, k: int) -> plt.Figure:
     return fig
 
 
+def failure_split(per_k: dict, labels: dict) -> plt.Figure | None:
+    """Per K, each multi-start row's failures as a stacked bar (share of the contexts): no start valid,
+    settling broke it, selection. None when no row has the split."""
+    ks = sorted(per_k, key=int)
+    names = sorted({n for k in ks for n, r in per_k[k]["methods"].items() if "failures" in r.get("multistart", {})},
+                   key=lambda n: list(per_k[ks[-1]]["methods"]).index(n) if n in per_k[ks[-1]]["methods"] else 0)
+    if not names:
+        return None
+    fig, ax = plt.subplots(figsize=(min(14.0, 4.0 + 0.5 * len(ks) * len(names)), 3.8))
+    width = 0.8 / len(names)
+    parts = (("no_start", "no start valid", "0.55"), ("settling_broke", "settling broke it", "C3"),
+             ("selection", "selection", "C1"))
+    for j, name in enumerate(names):
+        for i, k in enumerate(ks):
+            f = per_k[k]["methods"].get(name, {}).get("multistart", {}).get("failures")
+            if f is None:
+                continue
+            bottom, x = 0.0, i + (j - (len(names) - 1) / 2) * width
+            for key, _, colour in parts:
+                h = f[key] / f["n"]
+                ax.bar(x, h, width * 0.9, bottom=bottom, color=colour, edgecolor="k", lw=0.3,
+                       hatch=HATCHES[j % len(HATCHES)])
+                bottom += h
+    ax.set_xticks(range(len(ks)), [f"K = {k}" for k in ks])
+    ax.set_ylabel("share of contexts failed")
+    ax.grid(alpha=0.3, axis="y")
+    first = ax.legend(handles=[Patch(facecolor=c, edgecolor="k", label=t) for _, t, c in parts], fontsize=7,
+                      loc="lower left", bbox_to_anchor=(1.01, 0.0), title="where it failed", title_fontsize=7)
+    ax.add_artist(first)
+    ax.legend(handles=[Patch(facecolor="white", edgecolor="k", hatch=HATCHES[j % len(HATCHES)], label=labels[n][0])
+                       for j, n in enumerate(names)], fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+              title="bars, left to right", title_fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+HATCHES = ("", "//", "..", "xx", "\\\\", "--", "++")
+
+
 def draw_slalom(ax, centres, radii, mask, clearance=0.02, title=None) -> None:
     for (cx, cy), r, m in zip(_np(centres), _np(radii), _np(mask)):
         if m > 0:
@@ -153,7 +192,6 @@ def examples(ctx, paths: dict, labels: dict, *, k: int | None = None, clearance:
     at least ``clearance`` from every obstacle), dashed when not; the legend says so. The title names
     K, the number of obstacles (``k``, else read from ``ctx.mask``)."""
     from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
 
     n, m = len(ctx), len(paths)
     if k is None:
