@@ -65,6 +65,9 @@ class EvalSets:
         require(self.n_crowded is None or self.n_crowded >= 1, "n_crowded", "null or >= 1", self.n_crowded)
 
 
+PHASES = ("sensitivity", "compute_sweep", "validity_vs_steps", "alignment")   # what runs after the result rows
+
+
 @dataclass
 class SlalomExperimentConfig(RunConfig):
     name: str = "slalom"
@@ -88,6 +91,7 @@ class SlalomExperimentConfig(RunConfig):
     sweep_contexts: int = 200        # contexts of K = sensitivity_k the compute and steps sweeps run on
     steps_sweep: List[int] = field(default_factory=lambda: [12, 25, 50, 100, 200, 400])   # validity against steps
     compute_sweep: ComputeSweep = field(default_factory=ComputeSweep)
+    phases: List[str] = field(default_factory=lambda: list(PHASES))   # the phases after the rows, in this order
     denoising_diagnosis: List[str] = field(default_factory=list)   # DDPM methods of run traced along their chain
     denoising_steps: List[int] = field(default_factory=lambda: [10, 50, 200])   # ... at these denoising steps
     figures: FiguresConfig = field(default_factory=FiguresConfig)
@@ -111,6 +115,8 @@ class SlalomExperimentConfig(RunConfig):
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
         require(len(self.steps_sweep) > 0 and all(isinstance(n, int) and n >= 1 for n in self.steps_sweep),
                 "steps_sweep", "a non-empty list of integers >= 1", list(self.steps_sweep))
+        bad = [p for p in self.phases if p not in PHASES]
+        require(not bad, "phases", f"a list of {list(PHASES)}", bad)
         bad = [n for n in self.denoising_diagnosis if n not in self.run]
         require(not bad, "denoising_diagnosis", f"methods of run {list(self.run)}", bad)
         require(all(isinstance(n, int) and n >= 1 for n in self.denoising_steps), "denoising_steps",
@@ -280,6 +286,10 @@ def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
     phases = (("sensitivity", sensitivity), ("compute_sweep", compute_sweep), ("validity_vs_steps", steps_sweep),
               ("alignment", lambda s: {name: measure_settling(s, name) for name in s.learned_settlers()}))
     for key, fn in phases:
+        if key not in cfg.phases:
+            metrics[key] = {}
+            log.info("slalom: %s not run (phases: %s)", key, list(cfg.phases))
+            continue
         log.info("slalom: %s at K=%d ...", key, cfg.sensitivity_k)
         t1 = time.perf_counter()
         metrics[key] = fn(s)
@@ -312,7 +322,8 @@ def draw(s: Slalom, metrics: dict, examples: dict, rep: Reporter) -> None:
     ks = [int(k) for k in metrics["per_k"]]
     table = s.table()
     rep.figure("validity_vs_k", plots.validity_vs_k(ks, metrics["per_k"], table, list(s.cfg.task.train_ks)))
-    rep.figure("validity_vs_compute", plots.pareto(metrics["per_k"][str(s.cfg.sensitivity_k)], metrics["compute_sweep"],
+    if metrics["compute_sweep"]:
+        rep.figure("validity_vs_compute", plots.pareto(metrics["per_k"][str(s.cfg.sensitivity_k)], metrics["compute_sweep"],
                                                    table, s.cfg.sensitivity_k))
     if (fig := plots.failure_split(metrics["per_k"], table)) is not None:
         rep.figure("failure_split", fig)
