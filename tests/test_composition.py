@@ -293,3 +293,26 @@ def test_the_multistart_diagnostics_split_the_rows_own_failures():
     assert f["n"] == len(ctx) and f["failed"] == int((~returned_valid).sum())
     assert f["no_start"] + f["settling_broke"] + f["selection"] == f["failed"]
     assert f["starts_any_after"] == pytest.approx(d["oracle_validity"])
+
+
+def test_the_denoising_term_on_one_obstacle_keeps_one_real_obstacle_per_positive():
+    torch.manual_seed(0)
+    critic = CompositionalCritic(**KW, hidden=16, depth=2, quality_hidden=16, dsm_weight=1.0, dsm_obstacles="one")
+    ctx = make_slalom_contexts(range(12), 3, T)
+    f = torch.cat((ctx.features().float(), torch.zeros(len(ctx), 8)), 1)         # 3 obstacles + 2 padding slots
+    thin = critic.denoising_features(f, torch.Generator().manual_seed(1)).reshape(len(ctx), -1, 4)
+    o = f.reshape(len(ctx), -1, 4)
+    assert torch.equal(thin[..., :3], o[..., :3])                                  # only the masks change
+    assert torch.equal((thin[..., 3] > 0).sum(1), torch.ones(len(ctx), dtype=torch.long))
+    assert not bool((thin[:, 3:, 3] > 0).any())                                    # never a padding slot
+    assert len({int(i) for i in thin[..., 3].argmax(1)}) > 1                        # drawn, not always the first
+    # with one obstacle in the context, 'one' and 'all' are the same loss
+    single = make_slalom_contexts(range(6), 1, T)
+    allc = CompositionalCritic(**KW, hidden=16, depth=2, quality_hidden=16, dsm_weight=1.0)
+    allc.load_state_dict(critic.state_dict())
+    pos = torch.randn(6, critic.state_dim)
+    a = critic.denoising_score(pos, single.features().float(), torch.Generator().manual_seed(2))
+    b = allc.denoising_score(pos, single.features().float(), torch.Generator().manual_seed(2))
+    torch.testing.assert_close(a, b)
+    with pytest.raises(ConfigError, match="dsm_obstacles"):
+        CompositionalCritic(**KW, dsm_obstacles="some")

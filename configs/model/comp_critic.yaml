@@ -13,3 +13,5 @@ energy_reg: 0.01
 grad_reg: 0.0
 dsm_weight: 0.0       # + dsm_weight * denoising score matching around the positives (0: off)
 dsm_sigmas: [0.05]    # its noise scales (each positive gets one, in turn)
+# dsm_obstacles (not set here: all): the denoising term on the sum over the obstacles (all), or on one obstacle
+# drawn per positive (one); set it with +models.<name>.model.dsm_obstacles=one

@@ -70,8 +70,13 @@ class MarginCritic(Energy, Model):
         sig = torch.tensor(self.dsm_sigmas)[torch.arange(B) % len(self.dsm_sigmas)][:, None]    # (B, 1)
         eps = torch.randn(positives.shape, generator=generator) * sig * self.free
         noisy = (positives.detach() + eps).requires_grad_(True)
+        feats = self.denoising_features(feats, generator)
         (g,) = torch.autograd.grad(self.trained_energy(noisy, feats).sum(), noisy, create_graph=True)
         return ((sig * g - eps / sig) * self.free).pow(2).sum(1).mean()
+
+    def denoising_features(self, feats, generator):
+        """The context the denoising term is taken in: the positive's own (a critic may thin it)."""
+        return feats
 
     def loss(self, batch, generator):
         """mean hinge + energy_reg * mean(E+^2 + E-^2) + grad_reg * mean |grad E(s+)|^2, and its logs."""
@@ -151,10 +156,13 @@ class CompositionalCritic(MarginCritic):
     def __init__(self, space: dict, features: dict, hidden: int = 32, depth: int = 2, activation: str = "silu",
                  reach: float = 0.1, scale: float = 0.05, quality_hidden: int = 32, max_radius: float = 0.15,
                  margin: float = 1.0, energy_reg: float = 0.01, grad_reg: float = 0.0, dsm_weight: float = 0.0,
-                 dsm_sigmas=(0.05,)):
+                 dsm_sigmas=(0.05,), dsm_obstacles: str = "all"):
         super().__init__()
         require_smooth(activation)
         check_sizes(hidden=hidden, depth=depth, quality_hidden=quality_hidden)
+        require(dsm_obstacles in ("all", "one"), "dsm_obstacles", "'all' (the denoising term on the sum over the "
+                "context's obstacles) or 'one' (on one obstacle's potential, drawn per positive)", dsm_obstacles)
+        self.dsm_obstacles = dsm_obstacles
         require(features.get("token_dim") == 4, "features.token_dim",
                 "4 (circular obstacles [x, y, r, mask]) for a compositional critic", features.get("token_dim"))
         for key, v in (("reach", reach), ("scale", scale), ("max_radius", max_radius)):
@@ -170,6 +178,18 @@ class CompositionalCritic(MarginCritic):
             self.window = int(math.ceil(2 * (self.max_radius + self.reach) / (2.0 / (n - 1)))) + 2
         self.rho = mlp(2, 1, quality_hidden, 2, activation)
         self.tension_weight = nn.Parameter(torch.zeros(()))
+
+    def denoising_features(self, feats, generator):
+        """'one': each positive's context keeps one of its obstacles, drawn uniformly (a path valid among all of
+        them is valid beside each one), so each obstacle's potential carries the denoising score near itself, as
+        it must when potentials are summed at a K never trained on."""
+        if self.dsm_obstacles == "all":
+            return feats
+        o = feats.reshape(feats.shape[0], -1, 4)
+        real = o[..., 3] > 0
+        u = torch.rand(real.shape, generator=generator, dtype=torch.float64).masked_fill(~real, -1.0)
+        keep = torch.nn.functional.one_hot(u.argmax(1), real.shape[1]).bool() & real
+        return torch.cat((o[..., :3], (o[..., 3:] * keep[..., None])), -1).flatten(1)
 
     def _pairs(self, wp: torch.Tensor, c: torch.Tensor, r: torch.Tensor, real: torch.Tensor):
         """(dx, dy, r, usable) of the (obstacle, waypoint) pairs that can fall inside the window.
