@@ -142,7 +142,7 @@ def failure_split(per_k: dict, labels: dict) -> plt.Figure | None:
                    key=lambda n: list(per_k[ks[-1]]["methods"]).index(n) if n in per_k[ks[-1]]["methods"] else 0)
     if not names:
         return None
-    fig, ax = plt.subplots(figsize=(min(14.0, 4.0 + 0.5 * len(ks) * len(names)), 3.8))
+    fig, ax = plt.subplots(figsize=(min(12.0, 4.0 + 0.6 * len(ks) * len(names)), 4.2))
     width = 0.8 / len(names)
     parts = (("no_start", "no start valid", "0.55"), ("settling_broke", "settling broke it", "C3"),
              ("selection", "selection", "C1"))
@@ -161,11 +161,11 @@ def failure_split(per_k: dict, labels: dict) -> plt.Figure | None:
     ax.set_ylabel("share of contexts failed")
     ax.grid(alpha=0.3, axis="y")
     first = ax.legend(handles=[Patch(facecolor=c, edgecolor="k", label=t) for _, t, c in parts], fontsize=7,
-                      loc="lower left", bbox_to_anchor=(1.01, 0.0), title="where it failed", title_fontsize=7)
+                      loc="upper left", title="where it failed", title_fontsize=7)
     ax.add_artist(first)
     ax.legend(handles=[Patch(facecolor="white", edgecolor="k", hatch=HATCHES[j % len(HATCHES)], label=labels[n][0])
-                       for j, n in enumerate(names)], fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0),
-              title="bars, left to right", title_fontsize=7)
+                       for j, n in enumerate(names)], fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.1),
+              title="bars, left to right", title_fontsize=7, ncol=1)
     fig.tight_layout()
     return fig
 
