@@ -88,6 +88,14 @@ def test_slalom_models_dir_that_is_a_file_is_refused_before_any_planning(compose
         typed(cfg)
 
 
+def test_slalom_phases_name_only_known_phases(compose_cfg):
+    from settling.experiments.slalom import PHASES
+    assert list(typed(compose_cfg("eval", ["experiment=slalom"])).phases) == list(PHASES)     # all, by default
+    assert typed(compose_cfg("eval", ["experiment=slalom", "phases=[alignment]"])).phases == ["alignment"]
+    with pytest.raises(ConfigError, match="phases.*sensitivity"):
+        typed(compose_cfg("eval", ["experiment=slalom", "phases=[sensitivty]"]))
+
+
 def test_bench_refuses_another_experiment():
     r = subprocess.run([sys.executable, str(REPO / "eval" / "bench.py"), "experiment=paper"], capture_output=True,
                        text=True, cwd=REPO, timeout=120)

@@ -78,6 +78,10 @@ FIGURE_INDEX: dict[str, tuple[str | None, str, str]] = {
     "validity_vs_steps": (None, "validity against the number of settling steps at K = sensitivity_k, and each "
                                 "method run to convergence by its stopping rule (star)",
                           "whether validity holds or falls as the path settles further: the critic's equilibria"),
+    "failure_split": (None, "per K, each multi-start row's failures as a stacked bar: no start valid before settling "
+                            "or after; some start valid before, none after (settling broke it); some start valid "
+                            "after settling, another picked (selection)",
+                      "which part of the pipeline the failures come from, and how that changes with K"),
     "examples": (None, "each method's path on a few evaluation contexts of the largest K (solid: valid, dashed: invalid)",
                  "where the mean-seeking proposal cuts through obstacles and the settled paths do not"),
     # experiment=panda
