@@ -3,7 +3,8 @@
 - a copy's goal is re-solved by IK for the hand pose moved with the scene (and with the grasp target's own jitter):
   pytorch-kinematics' forward kinematics (not the PyBullet world the IK ran in) puts the hand within 1 mm and
   0.01 rad of the moved pose, within the URDF's limits, and the hand keeps its pose relative to the grasp target;
-  the start is kept; a zero perturbation gives back the original goal and scene exactly;
+  the start is kept; the judge passes the goal (only the hand and fingers may touch there, as its rule allows); a
+  zero perturbation gives back the original goal and scene exactly;
 - the validation split is a fixed permutation of the originals by the data seed alone: 140 of 350 at the default
   0.4, whatever the copies, plans or chunks;
 - the diversity clusters are single linkage at the stated RMS distance;
@@ -83,6 +84,8 @@ def test_a_copys_goal_reaches_the_moved_hand_pose_within_the_limits(mini):
                 assert copy is not None and counts["draws"] == 1 + counts["ik"] + counts["ends"]
                 assert copy.start == prob.start and copy.goal != prob.goal and copy.copy == 1
                 assert C.ends_ok(copy, judge, cfg.max_goal_depth)
+                judge.set_scene(copy)
+                assert judge.excess(copy.goal) == 0                      # the judge passes the goal as a last waypoint
                 for p, t in ((prob, prob.obstacles[target]), (copy, copy.obstacles[target])):
                     pos, rot = _hand(arm, p.goal)
                     Rt = _matrix(t.orientation)
@@ -104,6 +107,21 @@ def test_a_zero_perturbation_gives_back_the_original_goal_and_scene(mini):
             q, dp, da = ik.solve(prob.goal, pose)
             assert tuple(float(v) for v in q) == prob.goal and dp == 0 and da == 0
             assert C.apply(prob, zero, 1).obstacles == prob.obstacles
+
+
+def test_a_goal_that_an_arm_link_touches_is_refused_whatever_its_depth(mini):
+    prob = next(p for p in mini["cage"] if p.index == 1)                 # its fingers touch the cube at the goal
+    with Judge() as judge:
+        assert C.ends_ok(prob, judge, 0.02)
+        judge.set_scene(prob)
+        judge.detect(prob.goal)
+        elbow = judge.p.getLinkState(judge.robot, judge.links["panda_link4"], physicsClientId=judge.cid)[4]
+        post = P.Primitive("post", "box", (0.02, 0.02, 0.02), tuple(elbow), (0.0, 0.0, 0.0, 1.0))
+        touched = replace(prob, obstacles=prob.obstacles + (post,))
+        judge.set_scene(touched)
+        assert not any(judge.detect(touched.start)) and judge.contacts(touched.goal)   # the start is still free
+        assert not C.ends_ok(touched, judge, 1.0)                        # link 4 is not the hand: no depth allows it
+        assert judge.excess(touched.goal) > 0                              # ... and the judge rejects that goal
 
 
 def _fake_train(per_family=50):

@@ -179,14 +179,16 @@ def moved_goal_pose(hand, pert: Perturbation, target: Optional[int]):
 
 
 def ends_ok(problem: Problem, judge: Judge, max_goal_depth: float) -> bool:
-    """The start touches nothing, the goal nothing deeper than ``max_goal_depth``, neither the arm itself, both
-    within the limits."""
+    """The start touches nothing; the goal touches only with the links the judge's goal rule exempts (the hand and
+    fingers under ``last_segment``), nothing deeper than ``max_goal_depth``; neither touches the arm itself; both
+    within the limits. (A goal another link touches has no valid path: the judge rejects its last waypoint.)"""
     for q in (problem.start, problem.goal):
         if np.any(np.asarray(q) < judge.lower - 1e-9) or np.any(np.asarray(q) > judge.upper + 1e-9):
             return False
-    judge.set_scene(problem)
+    judge.set_scene(problem)                  # its ``allowed``: the goal's contacts the judge's rule exempts
     (start, start_self), (goal, goal_self) = judge.detect(problem.start), judge.detect(problem.goal)
-    return not (start or start_self or goal_self) and all(d <= max_goal_depth for d in goal.values())
+    return not (start or start_self or goal_self) and all(pair in judge.allowed and d <= max_goal_depth
+                                                          for pair, d in goal.items())
 
 
 def make_copy(problem: Problem, rng: np.random.Generator, cfg: DataConfig, judge: Judge, ik: GoalIK, copy: int,

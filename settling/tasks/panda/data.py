@@ -17,9 +17,10 @@ problems:
   ``IK_POSITION_TOL`` = 1 mm and ``IK_ANGLE_TOL`` = 0.01 rad of the moved pose. A zero perturbation gives back the
   original goal exactly (the seed already reaches the pose: no step is taken);
 - the start stays the problem's (as in MotionBenchMaker);
-- a copy is kept when its IK is accepted and its ends pass ``ends_ok`` (the start touches nothing, the goal nothing
-  deeper than ``max_goal_depth``, the originals' grasps touching their target by up to 19 mm; neither the arm
-  itself), re-drawn up to ``DRAWS`` = 20 times (an original with no copy after 20 draws has fewer copies).
+- a copy is kept when its IK is accepted and its ends pass ``ends_ok`` (the start touches nothing; the goal touches
+  only with the hand and fingers, the links the judge's goal rule exempts, and nothing deeper than
+  ``max_goal_depth``, the originals' grasps touching their target by up to 19 mm; neither the arm itself),
+  re-drawn up to ``DRAWS`` = 20 times (an original with no copy after 20 draws has fewer copies).
 
 The copies are made in ``copies`` (the perturbation, the goal's IK, the ends' check).
 
@@ -65,8 +66,9 @@ from settling.tasks.panda.planner import PlannerConfig, plan_many
 from settling.tasks.panda.problems import ARM, FAMILIES, Primitive, Problem
 
 log = get_logger(__name__)
-FORMAT_VERSION = 5                 # 3: copies' goals re-solved by IK, chunked build, clusters and per-family stats;
-#                                    5: a plan longer than the waypoints no longer crashes its process (planner)
+FORMAT_VERSION = 6                 # 3: copies' goals re-solved by IK, chunked build, clusters and per-family stats;
+#                                    5: a plan longer than the waypoints no longer crashes its process (planner);
+#                                    6: a copy's goal touches only with the links the judge's goal rule exempts
 CLUSTER_RMS = 0.25                 # single-linkage threshold of the diversity clusters (rad, RMS over W x 7)
 REASONS = (None, "no_plan", "rejected", "crashed")
 
