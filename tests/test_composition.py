@@ -281,12 +281,12 @@ def test_the_multistart_diagnostics_split_the_rows_own_failures():
     task = SlalomTask(T)
     ctx = make_slalom_contexts(range(24), 4, T)
     out = method(ctx, torch.Generator().manual_seed(0))
-    starts = out.info["all_start_paths"]
-    assert starts.shape == out.info["all_paths"].shape
+    starts = method.space.decode(out.info["all_starts"].flatten(0, 1)).reshape(out.info["all_paths"].shape)
     rows = torch.arange(len(ctx))
     torch.testing.assert_close(method.space.decode(out.info["start"]), starts[rows, out.info["picked"]])
     unsettled = method.variant(steps=0)(ctx, torch.Generator().manual_seed(0))   # no step: starts are the paths
-    torch.testing.assert_close(unsettled.info["all_start_paths"], unsettled.info["all_paths"])
+    torch.testing.assert_close(method.space.decode(unsettled.info["all_starts"].flatten(0, 1)),
+                               unsettled.info["all_paths"].flatten(0, 1))
     d = multistart_diagnostics(task, {"info": out.info}, ctx)
     f = d["failures"]
     returned_valid = task.score(out, ctx)["valid"]

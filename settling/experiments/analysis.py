@@ -93,10 +93,9 @@ def multistart_diagnostics(task, raw: dict, ctx) -> dict:
     out = {"starts": N, "oracle_validity": float(valid.any(1).double().mean()),
            "valid_starts_mean": float(valid.double().mean()), "valid_classes_mean": float(sum(distinct) / B),
            "anchors": anchors_metrics(valid, sc["collision_intensity"].reshape(B, N), paths)}
-    if "all_start_paths" in raw["info"] and "picked" in raw["info"]:
-        starts = raw["info"]["all_start_paths"]
-        before = task.score(MethodOutput(starts.reshape(B * N, *starts.shape[2:]), nonfinite_rows(starts.flatten(0, 1))),
-                            rep)["valid"].reshape(B, N)
+    if "all_starts" in raw["info"] and "picked" in raw["info"]:
+        starts = raw["info"]["all_starts"].flatten(0, 1)                                  # (B N, D) states
+        before = task.score(MethodOutput(task.space.decode(starts), nonfinite_rows(starts)), rep)["valid"].reshape(B, N)
         picked = valid[torch.arange(B), raw["info"]["picked"].to(torch.long).cpu()]
         out["failures"] = failure_split(before, valid, picked)
     return out

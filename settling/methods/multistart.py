@@ -72,8 +72,8 @@ class MultiStartSettling(Method):
     Network evaluations per context: the mean number of starts settled x (the sampler's + steps on a
     learned energy + 1 for the final energy that selects). ``info['all_paths']`` (B, starts x rounds, N, 2),
     ``info['all_diverged']`` and ``info['ran']`` (which starts were settled; the others are NaN and count as
-    diverged) hold every start, for coverage and oracle diagnostics; ``info['all_start_paths']`` the same starts
-    before settling, and ``info['picked']`` the index of the start returned.
+    diverged) hold every start, for coverage and oracle diagnostics; ``info['all_starts']`` the same starts'
+    states before settling, and ``info['picked']`` the index of the start returned.
     """
 
     stochastic = True
@@ -194,10 +194,8 @@ class MultiStartSettling(Method):
         rows = torch.arange(B, device=pick.device)
         settled = first["out"].info if rounds == 1 else {"state": whole["state"].flatten(0, 1)}
         stats = SettleStats.cat([p["out"].info["stats"] for p in parts])
-        starts = whole["start"]
-        start_paths = self.space.decode(starts.flatten(0, 1)).reshape(*starts.shape[:2], *whole["paths"].shape[2:])
         info = {"state": whole["state"][rows, pick], "start": whole["start"][rows, pick], "energy": whole["energy"],
-                "picked": pick, "verdict": whole["free"], "all_paths": whole["paths"], "all_start_paths": start_paths,
+                "picked": pick, "verdict": whole["free"], "all_paths": whole["paths"], "all_starts": whole["start"],
                 "all_diverged": whole["diverged"], "ran": ran, "context": context, "settled": settled, "stats": stats}
         learned = 1.0 if is_learned(self.settling.constraint) else 0.0
         settled_starts = [len(p["rep"]) for p in parts]
