@@ -16,7 +16,7 @@ import torch
 from settling.alignment import AlignmentRecorder, alignment_report
 from settling.alignment.terms import descent_lemma
 from settling.energies.base import Energy
-from settling.experiments.analysis import validity_along_run
+from settling.experiments.phases import success_along_run
 from settling.methods.multistart import MultiStartSettling
 from settling.methods.settling import Settling
 from settling.models.critic import MarginCritic
@@ -112,10 +112,10 @@ def test_validity_along_one_run_equals_separate_runs():
     ctx = task.contexts(range(30), jitter=0.08)
     op = OperatorConfig(steps=40, stop_tol=1e-3, check_every=10)
     single = Settling(task.space, task.mean_proposal(), task.analytic_energy(), op)
-    rows = validity_along_run(task, single, ctx, None, [5, 20, 40])
+    rows = success_along_run(task, single, ctx, None, [5, 20, 40])
     for r in rows[:-1]:
         sep = task.score(single.variant(steps=r["steps"], stop_tol=None)(ctx), ctx)["valid"]
-        assert r["validity"] == float(sep.double().mean())
+        assert r["success"] == float(sep.double().mean())
     assert rows[-1]["steps"] == "converged" and rows[-1]["steps_used"]["max"] <= 40
 
 

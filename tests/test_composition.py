@@ -292,7 +292,7 @@ def test_the_multistart_diagnostics_split_the_rows_own_failures():
     returned_valid = task.score(out, ctx)["valid"]
     assert f["n"] == len(ctx) and f["failed"] == int((~returned_valid).sum())
     assert f["no_start"] + f["settling_broke"] + f["selection"] == f["failed"]
-    assert f["starts_any_after"] == pytest.approx(d["oracle_validity"])
+    assert f["starts_any_after"] == pytest.approx(d["oracle_success"])
 
 
 def test_the_denoising_term_on_one_obstacle_keeps_one_real_obstacle_per_positive():

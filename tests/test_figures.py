@@ -204,9 +204,9 @@ def test_slalom_examples_legend_says_solid_valid_dashed_invalid_and_states_k():
 
 
 def test_validity_vs_compute_separates_methods_on_the_same_point():
-    same = {"net_evals_per_context": 1, "grad_evals_per_context": 0, "validity": 0.5}
+    same = {"net_evals_per_context": 1, "grad_evals_per_context": 0, "success": 0.5}
     row = {"methods": {"a": dict(same), "b": dict(same), "c": dict(same),
-                       "d": {"net_evals_per_context": 30, "grad_evals_per_context": 30, "validity": 0.9}}}
+                       "d": {"net_evals_per_context": 30, "grad_evals_per_context": 30, "success": 0.9}}}
     labels = {k: (f"method {k}",) for k in "abcd"}
     fig = slalom_plots.pareto(row, {}, labels, 3)
     ax = fig.axes[0]
@@ -286,9 +286,9 @@ def test_alignment_figure_counts_the_steps_below_the_diagonal():
 
 def test_validity_against_steps_marks_the_converged_run():
     from settling.tasks.slalom import plots as slalom_plots
-    rows = {"a": [{"steps": 12, "validity": 0.9}, {"steps": 100, "validity": 0.92},
-                  {"steps": "converged", "validity": 0.93, "steps_used": {"p50": 150.0, "max": 2000}}],
-            "b": [{"steps": 12, "validity": 0.5}, {"steps": 100, "validity": 0.4}]}
+    rows = {"a": [{"steps": 12, "success": 0.9}, {"steps": 100, "success": 0.92},
+                  {"steps": "converged", "success": 0.93, "steps_used": {"p50": 150.0, "max": 2000}}],
+            "b": [{"steps": 12, "success": 0.5}, {"steps": 100, "success": 0.4}]}
     fig = slalom_plots.validity_vs_steps(rows, {"a": ("method A",), "b": ("method B",)}, 6)
     ax = fig.axes[0]
     stars = [ln for ln in ax.get_lines() if ln.get_marker() == "*"]

@@ -59,9 +59,9 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
         assert r["valid"] - r["fine_judge"]["valid_to_invalid"] + r["fine_judge"]["invalid_to_valid"] == \
             r["fine_judge"]["valid"]
     al = saved["alignment"]                          # the learned Settling rows only, on 1 problem per family
-    assert al["problems"] == 7 and set(al["methods"]) == {"settle_mse_critic", "settle_mdn_critic_x4"}
+    assert saved["phase_problems"]["alignment"] == 7 and set(al) == {"settle_mse_critic", "settle_mdn_critic_x4"}
     for name, paths in (("settle_mse_critic", 7), ("settle_mdn_critic_x4", 28)):
-        a = al["methods"][name]
+        a = al[name]
         assert a["paths"] == paths and a["lemma"]["steps"] == paths          # 4 steps, every 10th: the first
         assert a["lemma"]["lipschitz"] == "exact" and a["lemma"]["L"]["n"] == paths
         assert a["regions"]["contact"] + a["regions"]["margin"] + a["regions"]["free"] == paths
@@ -84,7 +84,7 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     # the validation split: the same models, reused, on the training problems held out of training
     val = evaluate(compose("eval", overrides + ["split=validation", f"models_dir={tmp_path / 'run' / 'models'}",
                                                 "alignment_per_family=0"]), tmp_path / "val")
-    assert "alignment" not in val                                          # 0: off
+    assert val["alignment"] == {} and val["phase_problems"]["alignment"] == 0   # 0: off
     data = task.training_set()[0]
     held = sum(h and d["copy"] == 0 for h, d in zip(data["heldout"].tolist(), data["problems"]))   # originals
     assert val["split"] == "validation" and val["test"]["problems"] == held > 0

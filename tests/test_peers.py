@@ -153,7 +153,7 @@ def test_denoising_diagnosis_traces_each_chain(compose_cfg, tmp_path):
     assert set(d["trace"]) == {"5", "20"}                                  # 50 > the model's 20 diffusion steps
     for n, rows in d["trace"].items():
         assert len(rows) == int(n) + 1 and rows[0]["t"] == 20 and rows[-1]["t"] == 0
-        assert rows[-1]["x0_hat_validity"] == rows[-1]["z_t_validity"]     # at t = 0 both are the sample
+        assert rows[-1]["x0_hat_success"] == rows[-1]["z_t_success"]     # at t = 0 both are the sample
     assert len(d["eps_mse_by_t"]) == 10 and d["eps_mse_by_t"][-1]["t_to"] == 20
     with pytest.raises(Exception, match="denoising_diagnosis"):
         evaluate(compose_cfg("eval", [*TINY, "run=[ddpm_set]", "denoising_diagnosis=[mse_set]"]), tmp_path / "bad")

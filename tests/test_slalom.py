@@ -243,7 +243,7 @@ def test_report_row_counts_and_intervals():
           "smoothness": torch.ones(10, dtype=torch.float64), "diverged": torch.zeros(10, dtype=torch.bool),
           "collision_intensity": torch.zeros(10, dtype=torch.float64)}
     r = SlalomTask(TINY).summarise(sc, None)
-    assert (r["valid"], r["n"], r["validity"]) == (7, 10, 0.7)
+    assert (r["valid"], r["n"], r["success"]) == (7, 10, 0.7)
     assert r["wilson95"] == list(wilson_interval(7, 10))
     assert r["length_ratio_valid"]["p50"] == pytest.approx(1.3)   # the median of the 7 valid ones: 1.0 .. 1.6
     assert r["length_within_5pct"] == pytest.approx(1 / 7)
@@ -300,17 +300,17 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
             if k == "3" and not any_k:
                 assert "1 obstacle slots" in r["n/a"] or "2 obstacle slots" in r["n/a"], (name, r)
                 continue
-            assert r["n"] == 6 and 0 <= r["wilson95"][0] <= r["validity"] <= r["wilson95"][1] <= 1
+            assert r["n"] == 6 and 0 <= r["wilson95"][0] <= r["success"] <= r["wilson95"][1] <= 1
             assert r["net_evals_per_context"] >= 1
             if "multistart" in r:
                 assert r["multistart"]["starts"] in (4, 8, 16) and "coverage" not in r
-                assert r["any_of_n"] == r["multistart"]["anchors"]["any_of_n"] == r["multistart"]["oracle_validity"]
+                assert r["any_of_n"] == r["multistart"]["anchors"]["any_of_n"] == r["multistart"]["oracle_success"]
             elif stochastic:
                 assert r["coverage"]["draws"] == r["coverage"]["anchors"]["n"] == 2
-                assert r["coverage"]["anchors"]["free_fraction"] == r["coverage"]["validity_over_draws"]
-                assert r["validity"] <= 2 * r["any_of_n"] and r["any_of_n"] >= r["validity"]
+                assert r["coverage"]["anchors"]["free_fraction"] == r["coverage"]["success_over_draws"]
+                assert r["success"] <= 2 * r["any_of_n"] and r["any_of_n"] >= r["success"]
     ms = saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]
-    assert ms["multistart"]["starts"] == 8 and ms["validity"] <= ms["multistart"]["oracle_validity"]
+    assert ms["multistart"]["starts"] == 8 and ms["success"] <= ms["multistart"]["oracle_success"]
     split = ms["multistart"]["failures"]           # the failures, three ways: they sum to the row's own
     assert split["n"] - split["failed"] == ms["valid"]
     assert split["no_start"] + split["settling_broke"] + split["selection"] == split["failed"]
@@ -336,7 +336,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     table = (tmp_path / "run" / "table.md").read_text()
     assert "Settling broke it" in table
     assert "Slalom K = 3" in table and "n/a: a flat model reads" in table
-    assert metrics["objective"] == saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]["validity"]
+    assert metrics["objective"] == saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]["success"]
 
     # A second run reuses the trained models, also when only the evaluated K's change, and refuses them
     # once their config changes.

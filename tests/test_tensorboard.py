@@ -86,22 +86,22 @@ def test_a_sweep_is_one_curve_over_its_swept_value(tmp_path):
 
 def test_slalom_sweeps_are_curves_per_method_labelled_once(tmp_path):
     from settling.reporting.slalom import curves
-    row = lambda v: {"validity": v}                                         # noqa: E731
+    row = lambda v: {"success": v}                                         # noqa: E731
     metrics = {"per_k": {2: {"methods": {"a": row(1.0), "b": {"n/a": "flat"}}},
                          6: {"methods": {"a": row(0.9), "b": row(0.5)}}},
-               "sensitivity": {"a": [{"sigma": 0.0, "validity": 0.9}, {"sigma": 0.2, "validity": 0.8}]},
-               "validity_vs_steps": {"a": [{"steps": 12, "validity": 0.95}, {"steps": 400, "validity": 0.9},
-                                         {"steps": "converged", "steps_used": {"p50": 100, "max": 2000}, "validity": 0.97}]},
-               "compute_sweep": {"a": [{"starts": 1, "steps": 12, "validity": 0.3}, {"starts": 8, "steps": 12, "validity": 0.9},
-                                       {"starts": 16, "steps": 25, "validity": 0.95}]}}
+               "sensitivity": {"a": [{"sigma": 0.0, "success": 0.9}, {"sigma": 0.2, "success": 0.8}]},
+               "success_vs_steps": {"a": [{"steps": 12, "success": 0.95}, {"steps": 400, "success": 0.9},
+                                         {"steps": "converged", "steps_used": {"p50": 100, "max": 2000}, "success": 0.97}]},
+               "compute_sweep": {"a": [{"starts": 1, "steps": 12, "success": 0.3}, {"starts": 8, "steps": 12, "success": 0.9},
+                                       {"starts": 16, "steps": 25, "success": 0.95}]}}
     rep = Reporter(tmp_path, None)
     curves(rep, metrics, {"a": "method A", "b": "method B"})
     rep.close()
     acc = _read(tmp_path / "tb")
     steps = lambda tag: [e.step for e in acc.Scalars(tag)]                  # noqa: E731
-    assert steps("validity_vs_K/method A") == [2, 6] and steps("validity_vs_K/method B") == [6]
-    assert steps("validity_vs_sigma_x100/method A") == [0, 20]
-    assert steps("validity_vs_settling_steps/method A") == [12, 400]
-    assert steps("validity_converged/method A") == [100]                     # at its median steps used
-    assert steps("compute_sweep/validity_vs_starts/method A (steps 12)") == [1, 8]
+    assert steps("success_vs_K/method A") == [2, 6] and steps("success_vs_K/method B") == [6]
+    assert steps("success_vs_sigma_x100/method A") == [0, 20]
+    assert steps("success_vs_settling_steps/method A") == [12, 400]
+    assert steps("success_converged/method A") == [100]                     # at its median steps used
+    assert steps("compute_sweep/success_vs_starts/method A (steps 12)") == [1, 8]
     assert not any("(steps 25)" in t for t in acc.Tags()["scalars"])       # one point is not a curve

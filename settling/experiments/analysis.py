@@ -1,43 +1,11 @@
-"""Analyses of Settling runs that the learned experiments share: validity along a run's steps, the class
-coverage of repeated draws, and what a multi-start selection left on the table."""
+"""Analyses of Settling runs that the learned experiments share: the class coverage of repeated draws, what a
+multi-start selection left on the table, and where a DDPM chain loses its samples' success."""
 from __future__ import annotations
 
 import torch
 
 from settling.errors import ConfigError
 from settling.methods.base import MethodOutput, nonfinite_rows
-from settling.stats import quantiles
-
-
-def validity_along_run(task, method, ctx, generator, steps: list[int]) -> list[dict]:
-    """Validity and length at each number of settling steps of ``steps``, read off one run of ``method`` (a
-    Settling or a multi-start Settling) to the largest of them without its stopping rule: the state after n
-    steps of a longer run is the state of an n-step run, and a multi-start method picks, at each point, the
-    start of lowest energy there. Then the method as it is configured (its stopping rule: 'converged')."""
-    run = method.variant(steps=max(steps), stop_tol=None, record=True)
-    out = run(ctx, generator)
-    stats = out.info["stats"]
-    B, M = len(ctx), stats.energy.shape[0]
-    N = M // B                                                          # starts per context (1: single start)
-    rows = []
-    for n in sorted(steps):
-        state, energy = stats.trajectory[n], stats.energy[:, n].clone()  # (M, D), (M,)
-        energy[nonfinite_rows(state) | ~torch.isfinite(energy)] = float("inf")
-        pick = torch.arange(B) * N + energy.reshape(B, N).argmin(1)
-        paths = method.space.decode(state[pick])
-        rows.append(_row(task, MethodOutput(paths, nonfinite_rows(paths)), ctx, steps=n))
-    conv = method(ctx, generator)
-    used = conv.info["stats"].steps_used
-    rows.append(_row(task, conv, ctx, steps="converged",
-                     steps_used=None if used is None else {"p50": float(used.double().median()), "max": int(used.max())}))
-    return rows
-
-
-def _row(task, out, ctx, **extra) -> dict:
-    sc = task.score(out, ctx)
-    v = sc["valid"]
-    lengths = quantiles(sc["length_ratio"][v]) if "length_ratio" in sc else {}
-    return {**{k: x for k, x in extra.items() if x is not None}, "validity": float(v.double().mean()), **lengths}
 
 
 def anchors_metrics(valid, collision, paths) -> dict:
@@ -72,13 +40,13 @@ def class_coverage(task, method, ctx, draws: list, first: dict, demo_classes: fl
     codes, valid = torch.stack(codes, 1), torch.stack(valid, 1)                     # (B, draws)
     distinct = torch.tensor([len(set(c[v].tolist())) for c, v in zip(codes, valid)], dtype=torch.float64)
     return {"draws": len(draws) + 1, "classes_mean": float(distinct.mean()), "demo_classes_mean": demo_classes,
-            "validity_over_draws": float(valid.double().mean()),
+            "success_over_draws": float(valid.double().mean()),
             "anchors": anchors_metrics(valid, torch.stack(collision, 1), torch.stack(paths, 1))}
 
 
 def multistart_diagnostics(task, raw: dict, ctx) -> dict:
     """What the lowest-energy selection of a multi-start method left on the table: the share of contexts
-    where any start settled valid (the oracle's validity, the anchors' any-of-N success), and how many
+    where any start settled valid (the oracle's success, the anchors' any-of-N success), and how many
     distinct valid classes the starts reached."""
     paths, div = raw["info"]["all_paths"], raw["info"]["all_diverged"]                # (B, N, W, 2), (B, N)
     if "ran" in raw["info"] and not bool(raw["info"]["ran"].all()):
@@ -90,7 +58,7 @@ def multistart_diagnostics(task, raw: dict, ctx) -> dict:
     sc = task.score(MethodOutput(flat, div.reshape(-1)), rep)
     valid, codes = sc["valid"].reshape(B, N), sc["code"].reshape(B, N)
     distinct = [len(set(c[v].tolist())) for c, v in zip(codes, valid)]
-    out = {"starts": N, "oracle_validity": float(valid.any(1).double().mean()),
+    out = {"starts": N, "oracle_success": float(valid.any(1).double().mean()),
            "valid_starts_mean": float(valid.double().mean()), "valid_classes_mean": float(sum(distinct) / B),
            "anchors": anchors_metrics(valid, sc["collision_intensity"].reshape(B, N), paths)}
     if "all_starts" in raw["info"] and "picked" in raw["info"]:
@@ -126,8 +94,8 @@ def denoising_trace(task, model, ctx, generator, steps) -> list[dict]:
     for t, x0_hat, zt in trace + [(0, final, final)]:
         valid = {n: task.score(MethodOutput(task.space.decode(x.double()), nonfinite_rows(x)), ctx)["valid"]
                  for n, x in (("x0_hat", x0_hat), ("z_t", zt))}
-        rows.append({"t": int(t), "x0_hat_validity": float(valid["x0_hat"].double().mean()),
-                     "z_t_validity": float(valid["z_t"].double().mean())})
+        rows.append({"t": int(t), "x0_hat_success": float(valid["x0_hat"].double().mean()),
+                     "z_t_success": float(valid["z_t"].double().mean())})
     return rows
 
 

@@ -18,19 +18,18 @@ from typing import Any, Dict, List
 
 import torch
 
-from settling.alignment.terms import along_run
 from settling.components import Components
 from settling.errors import require
+from settling.experiments import phases
 from settling.experiments.panda_rows import evaluate_method, fine_rejudge, per_family
+from settling.experiments.phases import PHASES, run_phases
 from settling.io import save_tensors
-from settling.harness import RunConfig, cost, method_generator
+from settling.harness import RunConfig, method_generator
 from settling.io import write_json
 from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
-from settling.methods.build import draws, label
-from settling.methods.multistart import MultiStartSettling
-from settling.methods.settling import Settling, is_learned
+from settling.methods.build import label
 from settling.operator import OperatorConfig
 from settling.reporting import panda as panda_report
 from settling.reporting.reporter import FiguresConfig, Reporter
@@ -67,6 +66,7 @@ class PandaExperimentConfig(RunConfig):
     examples: int = 2                # problems rendered per family shown (PNG and GIF)
     alignment_per_family: int = 1    # problems per family for Lemma 2 and the critic-vs-analytic gradients (0: off)
     alignment_every: int = 10        # ... at every this many steps of each learned Settling run
+    phases: List[str] = field(default_factory=lambda: ["sensitivity", "compute_sweep", "alignment"])  # after the rows
     figures: FiguresConfig = field(default_factory=FiguresConfig)
 
     def __post_init__(self):
@@ -81,9 +81,12 @@ class PandaExperimentConfig(RunConfig):
         require(self.alignment_every >= 1, "alignment_every", ">= 1", self.alignment_every)
         require(self.split in ("test", "validation"), "split", "test or validation", self.split)
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
+        bad = [p for p in self.phases if p not in PANDA_PHASES]
+        require(not bad, "phases", f"a list of {list(PANDA_PHASES)}", bad)
 
 
 Config = PandaExperimentConfig
+PANDA_PHASES = tuple(p for p in PHASES if p != "success_vs_steps")   # the Panda rows stop at their step cap
 
 
 ALIGNMENT_STARTS = 4               # the starts of a multi-start row the alignment reads (each costs a Hessian per step)
@@ -125,63 +128,6 @@ def reference(task, ctx, cfg) -> tuple[dict, dict, torch.Tensor]:
 def sweep_contexts(task, ctx, n: int):
     idx = [i for f in range(len(FAMILIES)) for i in torch.nonzero(ctx.family == f).flatten()[:n].tolist()]
     return ctx[torch.tensor(idx)]
-
-
-def sensitivity(task, methods: dict, ctx, sigmas) -> dict:
-    """Success against the tie-break sigma, for every single-start Settling."""
-    out = {}
-    for name, m in methods.items():
-        if isinstance(m, Settling) and m.energy is not None:
-            out[name] = []
-            for s in sigmas:
-                sc = task.score(m.variant(sigma=s)(ctx, method_generator(name, draw=100)), ctx)
-                out[name].append({"sigma": s, "success": float(sc["valid"].double().mean())})
-    return out
-
-
-def compute_sweep(task, methods: dict, ctx, sweep) -> dict:
-    """Success against compute (each method over the knob it has: steps, starts, denoising steps), per family."""
-    out = {}
-    for name, m in methods.items():
-        rows = []
-        for point, variant in m.compute_curve(sweep):
-            t0 = time.perf_counter()
-            o = variant(ctx, method_generator(name))
-            sec = time.perf_counter() - t0
-            sc = task.score(o, ctx)
-            fam = {f: float(sc["valid"][sc["family"] == i].double().mean()) for i, f in enumerate(FAMILIES)
-                   if bool((sc["family"] == i).any())}
-            rows.append({**point, "net_evals_per_context": o.net_evals, "grad_evals_per_context": o.grad_evals,
-                         "success": float(sc["valid"].double().mean()), "per_family": fam,
-                         "timing": cost(o, sec, len(ctx))["timing"]})
-        if rows:
-            out[name] = sorted(rows, key=lambda r: r["net_evals_per_context"] + r["grad_evals_per_context"])
-    return out
-
-
-def alignment(task, methods: dict, ctx, every: int) -> dict:
-    """Along every learned Settling run on ``ctx`` (the first ``ALIGNMENT_STARTS`` starts of a multi-start one), over its operator's steps with
-    the stopping rule off (``alignment.terms.along_run``): Lemma 2 on the critic it descends (its float32 gradient
-    against its own float64 one; L from the exact Hessian, one Hessian-vector product per coordinate), and the
-    critic's gradient against the analytic energy's, term by term, on the paths whose spheres touch a primitive
-    ('contact'), come within the analytic margin ('margin'), or clear it ('free'). The analytic energy is a model
-    of the judge too, not the judge: this says how alike the two descend."""
-    energy = task.analytic_energy()
-    margin = energy.margin
-
-    def regions(states, contexts):
-        clear = energy.nearest(states, contexts)
-        return {"contact": clear < 0, "margin": (clear >= 0) & (clear < margin), "free": clear >= margin,
-                "active": clear < margin}
-
-    free = task.space.interior().double()
-    def few(m):       # a multi-start row's first ALIGNMENT_STARTS starts: the lemma is per run, and each costs a Hessian
-        return m.variant(starts=min(m.starts, ALIGNMENT_STARTS)) if isinstance(m, MultiStartSettling) else m
-
-    return {name: along_run(few(m), ctx, method_generator(name), steps=m.cfg.steps, every=every, free=free,
-                            regions=regions, analytic=energy.terms(), lipschitz="exact")
-            for name, m in methods.items()
-            if isinstance(m, (Settling, MultiStartSettling)) and is_learned(m.constraint) and m.cfg.steps > 0}
 
 
 def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
@@ -249,24 +195,23 @@ def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
         write_json(out_dir / "metrics.json", metrics)      # provisional: each row as it comes
     timing["methods_s"] = time.perf_counter() - t_eval
     small = sweep_contexts(task, ctx, cfg.sweep_per_family)
-    t1 = time.perf_counter()
-    metrics["sensitivity"] = {"problems": len(small), "sigma": sensitivity(task, methods, small, cfg.sigmas)}
-    metrics["compute_sweep"] = {"problems": len(small), "curves": compute_sweep(task, methods, small, cfg.compute_sweep)}
-    timing["sweeps_s"] = time.perf_counter() - t1
-    if cfg.alignment_per_family:
-        t1 = time.perf_counter()
-        few = sweep_contexts(task, ctx, cfg.alignment_per_family)
-        metrics["alignment"] = {"problems": len(few), "every": cfg.alignment_every,
-                                "methods": alignment(task, methods, few, cfg.alignment_every)}
-        timing["alignment_s"] = time.perf_counter() - t1
+    few = sweep_contexts(task, ctx, cfg.alignment_per_family) if cfg.alignment_per_family else None
+    metrics["phase_problems"] = {"sensitivity": len(small), "compute_sweep": len(small),
+                                 "alignment": 0 if few is None else len(few)}
+    run_phases(metrics, timing, [p for p in cfg.phases if p != "alignment" or few is not None], {
+        "sensitivity": lambda: phases.sensitivity(task, methods, small, cfg.sigmas,
+                                                  lambda n: method_generator(n, draw=100)),
+        "compute_sweep": lambda: phases.compute_sweep(task, methods, small, cfg.compute_sweep, method_generator),
+        "alignment": lambda: phases.alignment(task, methods, few, method_generator, every=cfg.alignment_every,
+                                              starts=ALIGNMENT_STARTS, lipschitz="exact")})
     timing["evaluation_s"] = time.perf_counter() - t_eval
     write_json(out_dir / "metrics.json", metrics)
     rep = Reporter(out_dir, cfg)
     panda_report.report(rep, metrics, labels)
     if cfg.figures.enabled:
         rep.figure("success_per_family", plots.success_per_family(metrics, labels))
-        if metrics["compute_sweep"]["curves"]:
-            rep.figure("success_vs_compute", plots.success_vs_compute(metrics["compute_sweep"]["curves"], labels))
+        if metrics["compute_sweep"]:
+            rep.figure("success_vs_compute", plots.success_vs_compute(metrics["compute_sweep"], labels))
         if cfg.examples:
             plots.render_examples(task, ctx, examples, metrics, out_dir / "figures", cfg.examples)
     rep.close()

@@ -21,23 +21,21 @@ from typing import Any, Dict, List, Optional
 
 import torch
 
-from settling.alignment.terms import along_run
 from settling.components import Components
 from settling.errors import ConfigError, require
-from settling.experiments.analysis import (class_coverage, denoising_diagnosis, multistart_diagnostics,
-                                           validity_along_run)
-from settling.harness import RunConfig, cost, method_generator, run_methods
+from settling.experiments import phases
+from settling.experiments.analysis import class_coverage, denoising_diagnosis, multistart_diagnostics
+from settling.experiments.phases import PHASES, run_phases
+from settling.harness import RunConfig, method_generator, run_methods
 from settling.io import write_json
 from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep
 from settling.methods.build import components_needed, draws, label, trials
 from settling.methods.multistart import MultiStartSettling
-from settling.methods.settling import Settling, is_learned
 from settling.operator import OperatorConfig
 from settling.reporting import slalom as slalom_report
 from settling.reporting.reporter import FiguresConfig, Reporter
-from settling.stats import quantiles
 from settling.tasks.slalom import plots
 from settling.tasks.slalom.core import check_k
 from settling.tasks.slalom.task import SlalomConfig, SlalomTask
@@ -63,9 +61,6 @@ class EvalSets:
                 self.seed_stride)
         require(self.n >= 1, "n", ">= 1", self.n)
         require(self.n_crowded is None or self.n_crowded >= 1, "n_crowded", "null or >= 1", self.n_crowded)
-
-
-PHASES = ("sensitivity", "compute_sweep", "validity_vs_steps", "alignment")   # what runs after the result rows
 
 
 @dataclass
@@ -153,12 +148,6 @@ class Slalom:
         first = e.first_seed + k * e.seed_stride
         return self.task.evaluation_set(k, range(first, first + n))
 
-    def learned_settlers(self) -> dict:
-        """Settling methods (single- and multi-start) that descend a learned constraint: the ones whose
-        delta and step size are measured."""
-        return {n: m for n, m in self.methods.items() if isinstance(m, (Settling, MultiStartSettling))
-                and is_learned(m.constraint) and m.cfg.steps > 0}
-
     def table(self) -> dict:
         """{name: (label, components, stochastic)}, what the figures read."""
         return {n: (self.labels[n], tuple(components_needed(self.cfg.methods[n])), m.stochastic)
@@ -176,7 +165,7 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
         if "n/a" not in r:
             if "all_paths" in raw[name]["info"]:            # a multi-start method: its starts are its draws
                 r["multistart"] = multistart_diagnostics(s.task, raw[name], ctx)
-                r["any_of_n"] = r["multistart"]["oracle_validity"]
+                r["any_of_n"] = r["multistart"]["oracle_success"]
             elif s.methods[name].stochastic and (n_draws := draws(s.cfg.methods[name], s.cfg.draws)) > 1:
                 gens = [method_generator(name, k=k, draw=d) for d in range(1, n_draws)]
                 r["coverage"] = class_coverage(s.task, s.methods[name], ctx, gens, raw[name], row["demo_classes_mean"])
@@ -189,79 +178,10 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
     return row
 
 
-def sensitivity(s: Slalom) -> dict:
-    """Validity and length at K = sensitivity_k for each tie-break sigma, for every single-start Settling."""
-    k = s.cfg.sensitivity_k
-    ctx, _ = s.contexts(k)
-    out = {}
-    for name, method in s.methods.items():
-        if not isinstance(method, Settling):
-            continue
-        rows = []
-        for sigma in s.cfg.sigmas:
-            sc = s.task.score(method.variant(sigma=sigma)(ctx, method_generator(name, k=k)), ctx)
-            v = sc["valid"]
-            rows.append({"sigma": sigma, "validity": float(v.double().mean()), **quantiles(sc["length_ratio"][v])})
-        out[name] = rows
-    return out
-
-
-def compute_sweep(s: Slalom) -> dict:
-    """Validity against compute at K = sensitivity_k, on ``sweep_contexts`` of its contexts (the Pareto plot's
-    curves): each method over the compute it has a knob for (``Method.compute_curve``)."""
-    k = s.cfg.sensitivity_k
-    ctx, _ = s.contexts(k)
-    ctx = ctx[torch.arange(min(s.cfg.sweep_contexts, len(ctx)))]
-    out = {}
-    for name, method in s.methods.items():
-        rows = []
-        for point, variant in method.compute_curve(s.cfg.compute_sweep):
-            t0 = time.perf_counter()
-            o = variant(ctx, method_generator(name, k=k))
-            sec = time.perf_counter() - t0
-            sc = s.task.score(o, ctx)
-            v = sc["valid"]
-            rows.append({**point, "net_evals_per_context": o.net_evals, "grad_evals_per_context": o.grad_evals,
-                         "validity": float(v.double().mean()), **quantiles(sc["length_ratio"][v]),
-                         "timing": cost(o, sec, len(ctx))["timing"]})
-        if rows:
-            out[name] = sorted(rows, key=lambda r: r["net_evals_per_context"]) if isinstance(method, MultiStartSettling) \
-                else rows
-            log.info("slalom: compute sweep, %s: %d points (%.0f s)", name, len(rows),
-                     sum(r["timing"]["wall_s"] for r in rows))
-    return out
-
-
-def measure_settling(s: Slalom, name: str) -> dict:
-    """Along the runs of the learned Settling method ``name`` (every start of a multi-start one) on paths of
-    ``alignment_contexts`` contexts x starts at K = sensitivity_k, recorded without the stopping rule up to
-    ``alignment_steps``: Lemma 2 on the energy actually descended (``lemma``), and the learned energy's
-    gradient against the analytic one's, term by term, on colliding, margin and free states (``by_term``)."""
-    k, cfg = s.cfg.sensitivity_k, s.cfg
-    ctx, _ = s.contexts(k)
-    method = s.methods[name]
-    per_context = getattr(method, "starts", 1)
-    ctx = ctx[torch.arange(min(max(1, -(-cfg.alignment_contexts // per_context)), len(ctx)))]
-    steps = min(method.cfg.steps, cfg.alignment_steps)
-    t = s.cfg.task
-
-    def regions(states, contexts):
-        clear = s.task.clearances(states, contexts)
-        return {"colliding": clear < t.clearance, "margin": (clear >= t.clearance) & (clear < t.energy.margin),
-                "free": clear >= t.energy.margin, "active": clear < t.energy.margin}
-
-    return along_run(method, ctx, method_generator(name, k=k), steps=steps, every=max(1, steps // 100),
-                     free=s.task.space.interior().double(), regions=regions, analytic=s.task.analytic_terms())
-
-
-def steps_sweep(s: Slalom) -> dict:
-    """Validity against settling steps (``steps_sweep``) and to convergence at K = sensitivity_k, on the compute
-    sweep's contexts, for every learned Settling method with a stopping rule."""
-    k = s.cfg.sensitivity_k
-    ctx, _ = s.contexts(k)
-    ctx = ctx[torch.arange(min(s.cfg.sweep_contexts, len(ctx)))]
-    return {name: validity_along_run(s.task, m, ctx, method_generator(name, k=k), list(s.cfg.steps_sweep))
-            for name, m in s.learned_settlers().items() if m.cfg.stop_tol is not None}
+def sweep_contexts(s: Slalom):
+    """The first ``sweep_contexts`` contexts of K = sensitivity_k, where the compute and steps sweeps run."""
+    ctx, _ = s.contexts(s.cfg.sensitivity_k)
+    return ctx[torch.arange(min(s.cfg.sweep_contexts, len(ctx)))]
 
 
 def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
@@ -283,18 +203,14 @@ def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
     examples = {}
     for k in cfg.eval.ks:
         metrics["per_k"][str(k)] = evaluate_k(s, k, examples)
-    phases = (("sensitivity", sensitivity), ("compute_sweep", compute_sweep), ("validity_vs_steps", steps_sweep),
-              ("alignment", lambda s: {name: measure_settling(s, name) for name in s.learned_settlers()}))
-    for key, fn in phases:
-        if key not in cfg.phases:
-            metrics[key] = {}
-            log.info("slalom: %s not run (phases: %s)", key, list(cfg.phases))
-            continue
-        log.info("slalom: %s at K=%d ...", key, cfg.sensitivity_k)
-        t1 = time.perf_counter()
-        metrics[key] = fn(s)
-        timing[f"{key}_s"] = time.perf_counter() - t1
-        log.info("slalom: %s done (%.0f s)", key, timing[f"{key}_s"])
+    k = cfg.sensitivity_k
+    gen = lambda name: method_generator(name, k=k)               # noqa: E731
+    run_phases(metrics, timing, cfg.phases, {
+        "sensitivity": lambda: phases.sensitivity(s.task, s.methods, s.contexts(k)[0], cfg.sigmas, gen),
+        "compute_sweep": lambda: phases.compute_sweep(s.task, s.methods, sweep_contexts(s), cfg.compute_sweep, gen),
+        "success_vs_steps": lambda: phases.success_vs_steps(s.task, s.methods, sweep_contexts(s), cfg.steps_sweep, gen),
+        "alignment": lambda: phases.alignment(s.task, s.methods, s.contexts(k)[0], gen, steps=cfg.alignment_steps,
+                                              paths=cfg.alignment_contexts)})
     if cfg.denoising_diagnosis:
         ctx, _ = s.contexts(cfg.sensitivity_k)
         metrics["denoising"] = denoising_diagnosis(
@@ -310,10 +226,10 @@ def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
     rep.close()
     top = metrics["per_k"][str(max(cfg.eval.ks))]["methods"]
     # the sweep objective (Hydra multirun): the first multi-start learned Settling of `run`, else the first learned one
-    learned = sorted((n for n, m in s.learned_settlers().items() if "n/a" not in top[n]),
+    learned = sorted((n for n in phases.learned_settlers(s.methods) if "n/a" not in top[n]),
                      key=lambda n: (not isinstance(s.methods[n], MultiStartSettling), cfg.run.index(n)))
     if learned:
-        metrics["objective"] = top[learned[0]]["validity"]
+        metrics["objective"] = top[learned[0]]["success"]
     metrics["headline"] = f"K = {max(cfg.eval.ks)}: " + slalom_report.counts(top)
     return metrics
 
@@ -327,8 +243,8 @@ def draw(s: Slalom, metrics: dict, examples: dict, rep: Reporter) -> None:
                                                    table, s.cfg.sensitivity_k))
     if (fig := plots.failure_split(metrics["per_k"], table)) is not None:
         rep.figure("failure_split", fig)
-    if metrics.get("validity_vs_steps"):
-        rep.figure("validity_vs_steps", plots.validity_vs_steps(metrics["validity_vs_steps"], table, s.cfg.sensitivity_k))
+    if metrics.get("success_vs_steps"):
+        rep.figure("validity_vs_steps", plots.validity_vs_steps(metrics["success_vs_steps"], table, s.cfg.sensitivity_k))
     ctx, _ = s.contexts(max(ks))
     rep.figure("examples", plots.examples(ctx[torch.arange(min(s.cfg.examples, len(ctx)))], examples, table,
                                           k=max(ks), clearance=s.cfg.task.clearance))

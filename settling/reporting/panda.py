@@ -54,19 +54,19 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
                          (f" / {r['success_verified']:.2f}" if "success_verified" in r else ""))
         lines.append(f"| {labels.get(n, n)} | " + " | ".join(cells) + " |")
     rep.section("Success per family (strict / verified)", lines)
-    sens = metrics.get("sensitivity", {})
-    if sens.get("sigma"):
-        sig = [r["sigma"] for r in next(iter(sens["sigma"].values()))]
-        lines = [f"On {sens['problems']} {split} problems (the first of each family's in the test order).", "",
+    sens, sizes = metrics.get("sensitivity") or {}, metrics.get("phase_problems", {})
+    if sens:
+        sig = [r["sigma"] for r in next(iter(sens.values()))]
+        lines = [f"On {sizes.get('sensitivity')} {split} problems (the first of each family's in the test order).", "",
                  "| Method | " + " | ".join(f"sigma = {s:g}" for s in sig) + " |", "|---|" + "---|" * len(sig)]
-        for n, rows in sens["sigma"].items():
+        for n, rows in sens.items():
             lines.append(f"| {labels.get(n, n)} | " + " | ".join(f"{r['success']:.3f}" for r in rows) + " |")
         rep.section("Sensitivity to the tie-break", lines)
-    sweep = metrics.get("compute_sweep", {})
-    if sweep.get("curves"):
-        lines = [f"On {sweep['problems']} {split} problems.", "",
+    sweep = metrics.get("compute_sweep") or {}
+    if sweep:
+        lines = [f"On {sizes.get('compute_sweep')} {split} problems.", "",
                  "| Method | Point | Net evals / problem | Grad evals / problem | Success | s / problem |", "|---|---|---|---|---|---|"]
-        for n, rows in sweep["curves"].items():
+        for n, rows in sweep.items():
             for r in rows:
                 point = ", ".join(f"{k} {r[k]}" for k in ("starts", "steps", "sample_steps") if k in r)
                 lines.append(f"| {labels.get(n, n)} | {point} | {r['net_evals_per_context']:.0f} | "
@@ -74,9 +74,8 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
                              f"{r['timing']['wall_ms_per_context'] / 1e3:.3f} |")
                 rep.scalar(f"compute/{n}/success", r["success"], int(r["net_evals_per_context"] + r["grad_evals_per_context"]))
         rep.section("Success against compute", lines)
-    al = metrics.get("alignment")
-    for n, a in (al or {}).get("methods", {}).items():
-        rep.section(f"Lemma 2 and the alignment by term of {labels.get(n, n)} ({al['problems']} {split} problems; "
+    for n, a in (metrics.get("alignment") or {}).items():
+        rep.section(f"Lemma 2 and the alignment by term of {labels.get(n, n)} ({sizes.get('alignment')} {split} problems; "
                     "regions by the sphere model's clearance)", alignment_lines(a))
     for n, r in metrics["overall"].items():
         rep.scalar(f"success/{n}", r["success"])

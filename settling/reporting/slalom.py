@@ -59,7 +59,7 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
             lines += ["", "Multi-start: the selected start against an oracle that may take any valid start.", "",
                       "| Method | Starts | Selected valid | Oracle: any start valid | Valid starts | Valid classes among starts |",
                       "|---|---|---|---|---|---|"]
-            lines += [f"| {labels[n]} | {d['starts']} | {row['methods'][n]['validity']:.3f} | {d['oracle_validity']:.3f} | "
+            lines += [f"| {labels[n]} | {d['starts']} | {row['methods'][n]['success']:.3f} | {d['oracle_success']:.3f} | "
                       f"{d['valid_starts_mean']:.3f} | {d['valid_classes_mean']:.2f} |" for n, d in multi.items()]
             split = {n: d["failures"] for n, d in multi.items() if "failures" in d}
             if split:
@@ -105,19 +105,19 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
     rep.section("Validity against K", lines)
     lines = ["| Method | sigma | Valid | Length p50 | Length p90 |", "|---|---|---|---|---|"]
     for name, rows in metrics["sensitivity"].items():
-        lines += [f"| {labels[name]} | {r['sigma']:.2f} | {r['validity']:.3f} | {fmt(r['p50'])} | {fmt(r['p90'])} |" for r in rows]
+        lines += [f"| {labels[name]} | {r['sigma']:.2f} | {r['success']:.3f} | {fmt(r['p50'])} | {fmt(r['p90'])} |" for r in rows]
     rep.section(f"Tie-break sensitivity (K = {cfg.sensitivity_k})", lines)
     lines = ["| Method | Starts | Steps (settling or sampling) | Net evals / ctx | Valid | Length p50 | Length p90 | ms / ctx |",
              "|---|---|---|---|---|---|---|---|"]
     for name, rows in metrics["compute_sweep"].items():
         lines += [f"| {labels[name]} | {r.get('starts', '')} | {r.get('steps', '')} | "
-                  f"{r['net_evals_per_context']:.0f} | {r['validity']:.3f} | "
+                  f"{r['net_evals_per_context']:.0f} | {r['success']:.3f} | "
                   f"{fmt(r['p50'])} | {fmt(r['p90'])} | {r['timing']['wall_ms_per_context']:.3f} |" for r in rows]
     rep.section(f"Compute sweep (K = {cfg.sensitivity_k}, first {cfg.sweep_contexts} contexts)", lines)
-    if metrics.get("validity_vs_steps"):
+    if metrics.get("success_vs_steps"):
         lines = ["| Method | Steps | Valid | Length p50 | Length p90 | Steps used (p50, max) |", "|---|---|---|---|---|---|"]
-        for name, rows in metrics["validity_vs_steps"].items():
-            lines += [f"| {labels[name]} | {r['steps']} | {r['validity']:.3f} | {fmt(r.get('p50'))} | {fmt(r.get('p90'))} | "
+        for name, rows in metrics["success_vs_steps"].items():
+            lines += [f"| {labels[name]} | {r['steps']} | {r['success']:.3f} | {fmt(r.get('p50'))} | {fmt(r.get('p90'))} | "
                       + (f"{r['steps_used']['p50']:.0f}, {r['steps_used']['max']}" if "steps_used" in r else "") + " |"
                       for r in rows]
         rep.section(f"Validity against settling steps (K = {cfg.sensitivity_k}, first {cfg.sweep_contexts} contexts)",
@@ -129,8 +129,8 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
                  "and whose z_t itself is; the last row (t = 0) is the sample.", ""]
         for n, rows in d["trace"].items():
             picks = [r for i, r in enumerate(rows) if i % max(1, len(rows) // 10) == 0 or i == len(rows) - 1]
-            lines += [f"{n} denoising steps: " + ", ".join(f"t={r['t']}: {r['x0_hat_validity']:.3f} "
-                                                           f"({r['z_t_validity']:.3f})" for r in picks), ""]
+            lines += [f"{n} denoising steps: " + ", ".join(f"t={r['t']}: {r['x0_hat_success']:.3f} "
+                                                           f"({r['z_t_success']:.3f})" for r in picks), ""]
         lines.append("Held-out epsilon-MSE by t: " + ", ".join(f"{r['t_from']}-{r['t_to']}: {r['eps_mse']:.3f}"
                                                              for r in d["eps_mse_by_t"]))
         rep.section(f"Denoising diagnosis of {labels[name]} (K = {cfg.sensitivity_k})", lines)
@@ -149,28 +149,28 @@ def curves(rep: Reporter, metrics: dict, labels: dict) -> None:
     settings (starts, or sampling steps)."""
     names = list(next(iter(metrics["per_k"].values()))["methods"])
     for name in names:
-        pts = [(int(k), row["methods"][name]["validity"]) for k, row in metrics["per_k"].items()
+        pts = [(int(k), row["methods"][name]["success"]) for k, row in metrics["per_k"].items()
                if "n/a" not in row["methods"][name]]
-        rep.curve(f"validity_vs_K/{labels[name]}", pts)
+        rep.curve(f"success_vs_K/{labels[name]}", pts)
     for name, rows in metrics["sensitivity"].items():
-        rep.curve(f"validity_vs_sigma_x100/{labels[name]}", [(r["sigma"], r["validity"]) for r in rows], scale=100)
-    for name, rows in (metrics.get("validity_vs_steps") or {}).items():
+        rep.curve(f"success_vs_sigma_x100/{labels[name]}", [(r["sigma"], r["success"]) for r in rows], scale=100)
+    for name, rows in (metrics.get("success_vs_steps") or {}).items():
         fixed = [r for r in rows if r["steps"] != "converged"]
-        rep.curve(f"validity_vs_settling_steps/{labels[name]}", [(r["steps"], r["validity"]) for r in fixed])
+        rep.curve(f"success_vs_settling_steps/{labels[name]}", [(r["steps"], r["success"]) for r in fixed])
         for r in rows:
             if r["steps"] == "converged":   # its own tag, at the median steps the stopping rule used
-                rep.scalar(f"validity_converged/{labels[name]}", r["validity"], int((r.get("steps_used") or {}).get("p50") or 0))
+                rep.scalar(f"success_converged/{labels[name]}", r["success"], int((r.get("steps_used") or {}).get("p50") or 0))
     for name, rows in metrics["compute_sweep"].items():
         for axis in ("starts", "steps"):
             fixed = "steps" if axis == "starts" else "starts"
             groups = {}
             for r in rows:
                 if r.get(axis) is not None:
-                    groups.setdefault(r.get(fixed), []).append((r[axis], r["validity"]))
+                    groups.setdefault(r.get(fixed), []).append((r[axis], r["success"]))
             for value, pts in groups.items():
                 if len(pts) > 1 and len({x for x, _ in pts}) == len(pts):
                     tail = "" if value is None else f" ({fixed} {value})"
-                    rep.curve(f"compute_sweep/validity_vs_{axis}/{labels[name]}{tail}", pts)
+                    rep.curve(f"compute_sweep/success_vs_{axis}/{labels[name]}{tail}", pts)
 
 
 def alignment_lines(a: dict) -> list[str]:

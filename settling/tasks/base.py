@@ -88,8 +88,23 @@ class Task:
     def summarise(self, per_context: dict, contexts) -> dict:
         raise NotImplementedError
 
+    def sweep_point(self, per_context: dict) -> dict:
+        """A sweep's numbers at one point (``settling.experiments.phases``): ``success``, the share of valid
+        outputs (the one name every task's rows use for it), plus what the task adds."""
+        return {"success": float(per_context["valid"].double().mean())}
+
     def analytic_energy(self):
         return None
+
+    def analytic_terms(self) -> dict:
+        """The analytic energy's parts the learned one is compared with, term by term: {'constraint', 'quality',
+        'total'} where it has them (the alignment phase)."""
+        raise ConfigError(f"the {self.name} task has no analytic energy to align a learned one with")
+
+    def alignment_regions(self, states, contexts) -> dict:
+        """{region: (M,) bool} of settled ``states``, where the alignment phase compares gradients; one of them
+        is 'active' (within the analytic energy's reach)."""
+        raise ConfigError(f"the {self.name} task defines no regions for the alignment")
 
     def mean_proposal(self):
         return None

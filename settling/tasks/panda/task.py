@@ -169,6 +169,24 @@ class PandaTask(Task):
                 "self_collision": int(per_context["self_collision"].sum()) if "self_collision" in per_context else None,
                 "diverged": int(per_context["diverged"].sum())}
 
+    def sweep_point(self, per_context: dict) -> dict:
+        """Success overall and per family."""
+        v, fam = per_context["valid"], per_context["family"]
+        return {**super().sweep_point(per_context),
+                "per_family": {f: float(v[fam == i].double().mean()) for i, f in enumerate(P.FAMILIES)
+                               if bool((fam == i).any())}}
+
+    def analytic_terms(self) -> dict:
+        return self.analytic_energy().terms()
+
+    def alignment_regions(self, states, contexts) -> dict:
+        """Paths whose spheres touch a primitive ('contact'), come within the analytic margin ('margin') or clear
+        it ('free'); active: within the margin. The analytic energy is a model of the judge, not the judge."""
+        energy = self.analytic_energy()
+        clear = energy.nearest(states, contexts)
+        return {"contact": clear < 0, "margin": (clear >= 0) & (clear < energy.margin), "free": clear >= energy.margin,
+                "active": clear < energy.margin}
+
     def analytic_energy(self, substeps: int = 0):
         """The analytic energy; ``substeps`` > 0 reads that many configurations in every segment instead."""
         e = self.t.energy

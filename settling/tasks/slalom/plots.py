@@ -24,11 +24,11 @@ def validity_vs_k(ks, per_k: dict, labels: dict, train_ks=None) -> plt.Figure:
     names = list(per_k[str(ks[0])]["methods"])
     for i, name in enumerate(names):
         pts = [(k, per_k[str(k)]["methods"].get(name, {})) for k in ks]
-        pts = [(k, r) for k, r in pts if "validity" in r]
+        pts = [(k, r) for k, r in pts if "success" in r]
         if not pts:
             continue
         x = np.array([k for k, _ in pts], dtype=float)
-        v = np.array([r["validity"] for _, r in pts])
+        v = np.array([r["success"] for _, r in pts])
         ci = np.array([r["wilson95"] for _, r in pts])
         ax.errorbar(x + 0.03 * (i - len(names) / 2), v, yerr=np.abs(ci.T - v), marker=MARKERS[i % len(MARKERS)], ms=4,
                     capsize=2, label=labels[name][0], color=f"C{i % 10}", ls="-" if i < 10 else "--")
@@ -71,9 +71,9 @@ def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
     and named in a note."""
     from collections import Counter
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    names = [n for n, r in row["methods"].items() if "validity" in r]
+    names = [n for n, r in row["methods"].items() if "success" in r]
     pts = [(max(row["methods"][n]["net_evals_per_context"], row["methods"][n]["grad_evals_per_context"], 1),
-            row["methods"][n]["validity"]) for n in names]
+            row["methods"][n]["success"]) for n in names]
     xs = _spread(pts)
     for i, name in enumerate(names):
         if name in sweep and sweep[name]:
@@ -81,8 +81,8 @@ def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
             # compute) as the line: a sweep over starts and steps is not one monotone curve
             curve = sorted(sweep[name], key=lambda p: max(p["net_evals_per_context"], p["grad_evals_per_context"], 1))
             cx = [max(p["net_evals_per_context"], p["grad_evals_per_context"], 1) for p in curve]
-            cy = np.maximum.accumulate([p["validity"] for p in curve])
-            ax.scatter(cx, [p["validity"] for p in curve], color=f"C{i % 10}", s=8, alpha=0.7, zorder=2)
+            cy = np.maximum.accumulate([p["success"] for p in curve])
+            ax.scatter(cx, [p["success"] for p in curve], color=f"C{i % 10}", s=8, alpha=0.7, zorder=2)
             ax.step(cx, cy, "--", where="post", color=f"C{i % 10}", lw=1, alpha=0.8)
         ax.scatter([xs[i]], [pts[i][1]], color=f"C{i % 10}", marker=MARKERS[i % len(MARKERS)], s=45, zorder=3,
                    edgecolors="k", linewidths=0.4, label=labels[name][0])
@@ -112,16 +112,16 @@ def validity_vs_steps(rows_by_method: dict, labels: dict, k: int) -> plt.Figure:
     xs_all = [r["steps"] for rows in rows_by_method.values() for r in rows if r["steps"] != "converged"]
     right = max(xs_all) * 2.2 if xs_all else 1.0
     for i, (name, rows) in enumerate(rows_by_method.items()):
-        fixed = [(r["steps"], r["validity"]) for r in rows if r["steps"] != "converged"]
+        fixed = [(r["steps"], r["success"]) for r in rows if r["steps"] != "converged"]
         conv = [r for r in rows if r["steps"] == "converged"]
         colour = f"C{i % 10}"
         if fixed:
             ax.plot(*zip(*fixed), marker=MARKERS[i % len(MARKERS)], ms=4, color=colour, label=labels[name][0])
         for r in conv:
             used = (r.get("steps_used") or {}).get("p50")
-            ax.plot([right], [r["validity"]], marker="*", ms=11, color=colour, ls="none")
+            ax.plot([right], [r["success"]], marker="*", ms=11, color=colour, ls="none")
             if used is not None:
-                ax.annotate(f"{used:.0f} steps (median)", (right, r["validity"]), textcoords="offset points",
+                ax.annotate(f"{used:.0f} steps (median)", (right, r["success"]), textcoords="offset points",
                             xytext=(6, -3), fontsize=7, color=colour)
     ax.set_xscale("log")
     ax.axvline(right / 1.5, color="0.7", lw=0.8, ls=":")

@@ -88,12 +88,17 @@ class SlalomTask(Task):
         n, k = int(v.numel()), int(v.sum())
         lo, hi = wilson_interval(k, n)
         ratio = per_context["length_ratio"]
-        return {"valid": k, "n": n, "validity": k / n, "wilson95": [lo, hi],
+        return {"valid": k, "n": n, "success": k / n, "wilson95": [lo, hi],
                 "length_ratio_valid": quantiles(ratio[v]),
                 "length_within_5pct": float((ratio[v] <= 1.05).double().mean()) if k else None,
                 "smoothness_valid_mean": float(per_context["smoothness"][v].mean()) if k else None,
                 "collision_intensity": float(per_context["collision_intensity"].mean()),
                 "diverged": int(per_context["diverged"].sum())}
+
+    def sweep_point(self, per_context: dict) -> dict:
+        """Success, and the valid paths' length ratio quantiles."""
+        v = per_context["valid"]
+        return {**super().sweep_point(per_context), **quantiles(per_context["length_ratio"][v])}
 
     def analytic_energy(self):
         return analytic_energy(self.space, self.t.energy)
@@ -107,6 +112,12 @@ class SlalomTask(Task):
         """(B,) each state's path's smallest distance to an obstacle edge."""
         wp = self.space.decode(states)
         return paths.clearances(wp, contexts.centres, contexts.radii, contexts.mask).flatten(1).amin(1)
+
+    def alignment_regions(self, states, contexts) -> dict:
+        """Colliding (closer than the clearance), in the barrier's margin, free beyond it; active: within it."""
+        clear, t = self.clearances(states, contexts), self.t
+        return {"colliding": clear < t.clearance, "margin": (clear >= t.clearance) & (clear < t.energy.margin),
+                "free": clear >= t.energy.margin, "active": clear < t.energy.margin}
 
     # --- learning ---------------------------------------------------------------------------------
     def training_set(self) -> tuple[dict, object]:
