@@ -7,7 +7,7 @@ from settling.reporting import paper as paper_report
 from settling.reporting.notes import Note
 from settling.reporting.paper import PAPER_TABLE
 from settling.reporting.reporter import Reporter
-from settling.reporting.slalom import alignment_lines as descended_lines
+from settling.reporting.phases import alignment_lines as descended_lines
 
 PROPOSALS = ("mean", "mlp")
 ENERGIES = ("none", "analytic", "critic")

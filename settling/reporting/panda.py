@@ -3,7 +3,7 @@ and its cost; the sensitivity to the tie-break and the compute sweep (table.md, 
 from __future__ import annotations
 
 from settling.reporting.reporter import Reporter, fmt
-from settling.reporting.slalom import alignment_lines
+from settling.reporting.phases import alignment_lines
 from settling.tasks.panda.problems import FAMILIES
 
 
