@@ -120,7 +120,7 @@ def barrier_crossings(barrier, state: torch.Tensor, step: torch.Tensor, context,
     x0, x1 = x0.expand_as(y0), x1.expand_as(y1)
     roots = []
     for k in range(context.centres.shape[1]):
-        r = barrier._radius(context, k)
+        r = barrier.radius_of(context, k)
         r2 = r * r if isinstance(r, torch.Tensor) else torch.full_like(y0[:, :1], r * r)
         ax, ay = x0 - context.centres[:, k, 0:1], y0 - context.centres[:, k, 1:2]
         bx, by = x1 - x0, y1 - y0

@@ -66,7 +66,7 @@ class ObstacleBarrier(WaypointEnergy):
         super().__init__(space, weight)
         self.radius, self.eps, self.margin = float(radius), float(eps), float(margin)
 
-    def _radius(self, context, k):
+    def radius_of(self, context, k):
         """The radius the barrier acts on: ``radius`` for every obstacle, or, when the context carries
         per-obstacle ``radii`` (B, K) and a ``mask`` (B, K) of real obstacles, radii + margin on real
         obstacles and 0 (no barrier) on padding."""
@@ -80,7 +80,7 @@ class ObstacleBarrier(WaypointEnergy):
         for k in range(centres.shape[1]):
             dx = x - centres[:, k, 0:1]                                      # (B, N)
             dy = y - centres[:, k, 1:2]                                      # (B, N)
-            yield self._radius(context, k), dx, dy, torch.addcmul(dx * dx + self.eps, dy, dy).sqrt_()
+            yield self.radius_of(context, k), dx, dy, torch.addcmul(dx * dx + self.eps, dy, dy).sqrt_()
 
     def xy_energy(self, x, y, context):
         total = 0.0
