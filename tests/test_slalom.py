@@ -261,7 +261,7 @@ TINY_OVERRIDES = [
     "compute_sweep.settle_fractions=[0.5,1.0]", "compute_sweep.small=[[1,2]]",
     *[f"models.{m}.trainer.steps=20" for m in ("mse", "critic", "mdn", "ddpm", "mse_set", "mdn_set", "ddpm_set",
                                                "mdn_best_set", "mdn_sample_set", "comp_critic", "flow_set",
-                                               "comp_critic_t0")],
+                                               "comp_critic_t0", "comp_critic_t2")],
     "models.ddpm.model.diffusion_steps=50", "models.ddpm_set.model.diffusion_steps=50",
     "models.ibc.trainer.steps=10", "models.ibc_set.trainer.steps=10",
     "methods.ibc.langevin_steps=3", "methods.ibc.samples=8", "models.ibc.model.negatives=8",
@@ -270,8 +270,9 @@ TINY_OVERRIDES = [
     "models.comp_critic.mining.every=10", "models.comp_critic.mining.contexts=8",
     *[f"methods.{m}.operator.steps=10" for m in ("settle_mse_set_comp", "settle_mdn_set_comp_x8", "settle_mdn_set_comp_x16",
                                                  "settle_mdn_set_comp_x4", "settle_ddpm_set_comp_x4",
-                                                 "settle_mdn_set_comp_conv", "settle_mdn_set_comp_t0_conv")],
-    "models.comp_critic_t0.mining.every=10", "models.comp_critic_t0.mining.contexts=8",
+                                                 "settle_mdn_set_comp_conv", "settle_mdn_set_comp_t0_conv",
+                                                 "settle_mdn_set_comp_t2_conv")],
+    *[f"models.{m}.mining.{k}" for m in ("comp_critic_t0", "comp_critic_t2") for k in ("every=10", "contexts=8")],
 ]
 # name -> (stochastic?, reads any K?) of every default method
 METHODS = {"mse": (False, False), "mdn_best": (False, False), "mdn_sample": (True, False), "ddpm": (True, False),
@@ -282,7 +283,7 @@ METHODS = {"mse": (False, False), "mdn_best": (False, False), "mdn_sample": (Tru
            "settle_ddpm_set_comp_x4": (True, True), "settle_mdn_set_analytic_x8": (True, True),
            "settle_mse_set_analytic": (True, True), "settle_mdn_set_comp_x16": (True, True),
            "flow_set": (True, True), "settle_mdn_set_comp_conv": (True, True),
-           "settle_mdn_set_comp_t0_conv": (True, True)}
+           "settle_mdn_set_comp_t0_conv": (True, True), "settle_mdn_set_comp_t2_conv": (True, True)}
 
 
 def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
@@ -318,7 +319,8 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
                                          "settle_mse_set_comp", "settle_mse_set_analytic"}
     assert set(saved["alignment"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_set_comp",
                                        "settle_mdn_set_comp_x8", "settle_mdn_set_comp_x16", "settle_ddpm_set_comp_x4",
-                                       "settle_mdn_set_comp_conv", "settle_mdn_set_comp_t0_conv"}
+                                       "settle_mdn_set_comp_conv", "settle_mdn_set_comp_t0_conv",
+                                       "settle_mdn_set_comp_t2_conv"}
     single, multi = saved["alignment"]["settle_mse_set_comp"], saved["alignment"]["settle_mdn_set_comp_x8"]
     assert (single["paths"], single["steps"], single["lemma"]["steps"]) == (3, 10, 3 * 10)
     assert (multi["paths"], multi["lemma"]["steps"]) == (1 * 8, 1 * 8 * 10)          # ceil(3 / 8) contexts x 8 starts

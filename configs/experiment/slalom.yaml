@@ -71,9 +71,9 @@ models:          # each model's sizes (configs/model/) and training (settling.le
     model: {hidden: 256, depth: 3}
     trainer: {steps: 15000}
     mining: {method: settle_mse_critic, every: 500, contexts: 2048, slot: random}
-  comp_critic:   # the margin loss + a denoising score-matching term (its basins), negatives mined where the 4-start
-                 # converged runs end (chosen over 4 trials on validation seeds: docs/slalom.md)
-    model: {dsm_weight: 0.3, dsm_sigmas: [0.05]}
+  comp_critic:   # the margin loss, negatives mined where the 4-start converged runs end, no denoising term (chosen
+                 # on validation seeds over 9 critic configs, t0-t4 and c1-c5 of docs/slalom.md: c4)
+    model: {dsm_weight: 0.0}
     trainer: {steps: 4000, batch_size: 128}
     mining: {method: settle_mdn_set_comp_x4_conv, every: 500, contexts: 256, slot: random}
   mdn: {model: {components: 8, hidden: 128, depth: 3}, trainer: {steps: 8000}}
