@@ -1,7 +1,7 @@
 """Benchmark: the Panda's analytic energy as the settling rows call it, with its gradient (each step) and alone
 (each trial of the line search, and the verdict).
 
-    python eval/panda_energy_bench.py [--problems 140] [--starts 4] [--repeats 5] [--spread 0.1] [--cache-dir DIR]
+    python eval/panda_energy_bench.py [--problems 140] [--starts 4] [--repeats 5] [--spread 0.1] [KEY=VALUE ...]
 
 Paths: every other test problem up to ``--problems``, each ``--starts`` times, the straight line plus smooth
 random bends of ``--spread`` rad (seeded), at the task's defaults (16 waypoints; 4 configurations per segment and
@@ -15,9 +15,8 @@ import time
 import numpy as np
 import torch
 
-from settling.cli import fail, guard
+from settling.cli import experiment_config, fail, guard
 from settling.tasks.panda.energy import densify
-from settling.tasks.panda.config import PandaConfig
 from settling.tasks.panda.task import PandaTask, bent
 
 
@@ -37,14 +36,16 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=4, help="paths per problem")
     ap.add_argument("--repeats", type=int, default=5, help="timed calls of each kind")
     ap.add_argument("--spread", type=float, default=0.1, help="the random bends' scale (rad)")
-    ap.add_argument("--cache-dir", default="data/cache", help="where the problems are cached (fetched if absent)")
+    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                    help="overrides of experiment=panda, the one source of the task's and operator's keys "
+                         "(task.cache_dir=DIR, operator.steps=N, ...)")
     args = ap.parse_args(argv)
     for key in ("problems", "starts", "repeats"):
         if getattr(args, key) < 1:
             fail(f"--{key} must be >= 1, got {getattr(args, key)}")
     if args.problems > 175:
         fail(f"--problems must be at most 175 (every other of the 350 test problems), got {args.problems}")
-    task = PandaTask(PandaConfig(cache_dir=args.cache_dir), progress=False)
+    task = PandaTask(experiment_config(["experiment=panda", *args.overrides]).task, progress=False)
     energy = task.analytic_energy()
     rows = (torch.arange(args.problems) * 2 + 1).repeat_interleave(args.starts)
     ctx = task.contexts("test")[rows]

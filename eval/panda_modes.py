@@ -1,6 +1,6 @@
 """Where the Panda's MSE proposal fails: the demonstrator's modes, and the mean of two valid paths.
 
-    python eval/panda_modes.py <run> [--plans 4] [--method mse_set] [--family bookshelf_tall]
+    python eval/panda_modes.py <run> [--plans 4] [--method mse_set] [--family bookshelf_tall] [KEY=VALUE ...]
 
 Theorem 1 on the robot. The demonstrations are RRT-Connect plans, and under squared loss the best point estimate
 of a path is the mean of the demonstrator's paths for that problem. This script plans each test problem of the run
@@ -144,7 +144,9 @@ def main(argv=None):
     ap.add_argument("--method", default="mse_set", help="the row whose verdicts are cross-tabulated")
     ap.add_argument("--family", default="bookshelf_tall", choices=FAMILIES, help="the picture's family")
     ap.add_argument("--per-family", type=int, default=50, help="the first N test problems of each family")
-    ap.add_argument("--cache-dir", default="data/cache", help="the task's cache (problems, training set)")
+    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                    help="overrides of experiment=panda, the one source of the task's and operator's keys "
+                         "(task.cache_dir=DIR, operator.steps=N, ...)")
     a = ap.parse_args(argv)
     if a.per_family < 1:
         fail(f"--per-family must be >= 1, got {a.per_family}")
@@ -152,11 +154,11 @@ def main(argv=None):
         fail(f"--plans must be >= 2 (a pair's mean needs two plans), got {a.plans}")
     saved_path = Path(a.run) / "paths" / f"{a.method}.pt"
     from tqdm import tqdm
-    from settling.tasks.panda.config import PandaConfig
+    from settling.cli import experiment_config
     from settling.tasks.panda.planner import plan_many
     from settling.tasks.panda.runs import read_paths
     from settling.tasks.panda.task import PandaTask
-    cfg = PandaConfig(cache_dir=a.cache_dir)
+    cfg = experiment_config(["experiment=panda", *a.overrides]).task
     read_paths(saved_path, cfg.waypoints)       # a file that is not a run's paths: one line, before any work
     torch.set_num_threads(2)
     task = PandaTask(cfg, progress=True)

@@ -3,31 +3,24 @@ the straight line between the old), settled again on the analytic energy, and ju
 says how many of the paths the sphere model's verdict calls free, and how many of those the judge passes.
 
     python eval/evaluate.py experiment=panda split=validation "run=[settle_mdn_critic_x4]" models_dir=DIR
-    python eval/panda_refine.py runs/panda/latest/paths/settle_mdn_critic_x4.pt --split validation
+    python eval/panda_refine.py runs/panda/latest/paths/settle_mdn_critic_x4.pt --split validation [KEY=VALUE ...]
 
 Run it on a validation run (``split=validation``), where a trial may be chosen; on test it is a report only.
-Prints the judge's count before and after, what the refinement gained and lost, and the verdict's table. The
-operator's settings (step, line search, stopping rule) are those of ``configs/operator/panda.yaml``; there is
-no tie-break (a refinement starts from a settled path).
+Prints the judge's count before and after, what the refinement gained and lost, and the verdict's table. The task
+and the operator (step, steps, line search, stopping rule) are ``experiment=panda``'s with the overrides given
+(``operator.steps=N``, ``task.cache_dir=DIR``); there is no tie-break (a refinement starts from a settled path).
 """
 import argparse
 import dataclasses
 import time
-from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 
-from settling.cli import fail, guard
+from settling.cli import experiment_config, fail, guard
 from settling.methods.settling import Settling
-from settling.operator import OperatorConfig
 from settling.states import Euclidean
-from settling.tasks.panda.config import PandaConfig
 from settling.tasks.panda.runs import read_paths
 from settling.tasks.panda.task import PandaTask
-
-OPERATOR = Path(__file__).resolve().parents[1] / "configs" / "operator" / "panda.yaml"
-
 
 def finer(paths: torch.Tensor, factor: int) -> torch.Tensor:
     """(B, (W - 1) factor + 1, 7): every segment of ``paths`` (B, W, 7) cut into ``factor`` equal pieces."""
@@ -43,12 +36,14 @@ def main(argv=None):
     ap.add_argument("paths", help="a run's paths/<method>.pt")
     ap.add_argument("--split", default="validation", choices=["validation", "test"], help="the run's split")
     ap.add_argument("--factor", type=int, default=2, help="pieces per segment (2: the midpoints added)")
-    ap.add_argument("--steps", type=int, default=50, help="settling steps on the finer path")
-    ap.add_argument("--cache-dir", default="data/cache", help="the task's cache (problems, training set)")
+    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                    help="overrides of experiment=panda, the one source of the task's and operator's keys "
+                         "(task.cache_dir=DIR, operator.steps=N, ...)")
     a = ap.parse_args(argv)
-    if a.factor < 1 or a.steps < 0:
-        fail(f"--factor must be >= 1 and --steps >= 0, got {a.factor} and {a.steps}")
-    cfg = PandaConfig(cache_dir=a.cache_dir)
+    if a.factor < 1:
+        fail(f"--factor must be >= 1, got {a.factor}")
+    exp = experiment_config(["experiment=panda", *a.overrides])
+    cfg, op = exp.task, exp.operator
     read_paths(a.paths, cfg.waypoints)          # a file that is not a run's paths: one line, before any work
     torch.set_num_threads(2)
     task = PandaTask(cfg, progress=True)
@@ -57,7 +52,6 @@ def main(argv=None):
     coarse = saved["waypoints"].to(task.dtype)
     fine = finer(coarse, a.factor)
     fine_ctx = dataclasses.replace(ctx, waypoints=fine.shape[1])
-    op = OperatorConfig(**{**OmegaConf.to_container(OmegaConf.load(OPERATOR)), "steps": a.steps})
     start = fine_ctx.state_of(fine)
     settling = Settling(Euclidean(start.shape[1]), None, task.analytic_energy(), op)
     t0 = time.perf_counter()
@@ -69,7 +63,7 @@ def main(argv=None):
     free = task.fixed_components()["sphere_model"](ctx.state_of(coarse), ctx)
     free = free if free.dtype == torch.bool else free == 0
     n = len(before)
-    print(f"before: {int(before.sum())}/{n} valid; refined ({fine.shape[1]} waypoints, {a.steps} steps, "
+    print(f"before: {int(before.sum())}/{n} valid; refined ({fine.shape[1]} waypoints, {op.steps} steps, "
           f"{seconds:.0f} s): {int(after.sum())}/{n}, gained {int((after & ~before).sum())}, "
           f"lost {int((before & ~after).sum())}")
     print(f"the verdict calls {int(free.sum())} free, {int((free & before).sum())} of them valid; "

@@ -2,42 +2,38 @@
 analytic energy, one kept by the sphere model's verdict (the multi-start rows' rule), judged (the task's
 ``nearest`` sampler, ``settling.tasks.panda.retrieval``).
 
-    python eval/panda_retrieval.py --split validation --starts 4 [--compare <run>/paths/<method>.pt]
+    python eval/panda_retrieval.py --split validation --starts 4 [--compare <run>/paths/<method>.pt] [KEY=VALUE ...]
 
 A problem's neighbours are the demonstrations of the training problems trained on (never a validation or test
 problem) in its family, nearest by the distance between the (start, goal) pairs. Prints the judge's count of the kept
 paths, of any start and of the unsettled starts; with ``--compare`` (a run's paths on the same split), how many of
-that run's failures the retrieval solves. The operator's settings are those of ``configs/operator/panda.yaml``,
-with no tie-break.
+that run's failures the retrieval solves. The task and the operator are ``experiment=panda``'s, with the
+overrides given (``task.cache_dir=DIR``), and no tie-break.
 """
 import argparse
 import time
-from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 
-from settling.cli import fail, guard
+from settling.cli import experiment_config, fail, guard
 from settling.methods.multistart import pick_start
 from settling.methods.settling import Settling
-from settling.operator import OperatorConfig
-from settling.tasks.panda.config import PandaConfig
 from settling.tasks.panda.runs import read_paths
 from settling.tasks.panda.task import PandaTask
-
-OPERATOR = Path(__file__).resolve().parents[1] / "configs" / "operator" / "panda.yaml"
-
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--split", default="validation", choices=["validation", "test"], help="the problems")
     ap.add_argument("--starts", type=int, default=4, help="neighbours per problem")
     ap.add_argument("--compare", default=None, help="a run's paths/<method>.pt on the same split")
-    ap.add_argument("--cache-dir", default="data/cache", help="the task's cache (problems, training set)")
+    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                    help="overrides of experiment=panda, the one source of the task's and operator's keys "
+                         "(task.cache_dir=DIR, operator.steps=N, ...)")
     a = ap.parse_args(argv)
     if a.starts < 1:
         fail(f"--starts must be >= 1, got {a.starts}")
-    cfg = PandaConfig(cache_dir=a.cache_dir)
+    exp = experiment_config(["experiment=panda", *a.overrides])
+    cfg = exp.task
     if a.compare is not None:
         read_paths(a.compare, cfg.waypoints)    # a file that is not a run's paths: one line, before any work
     torch.set_num_threads(2)
@@ -48,8 +44,7 @@ def main(argv=None):
     rep = ctx[torch.arange(B).repeat_interleave(k)]
     first, _ = task.fixed_components()["nearest"].sample(rep, index=torch.arange(k).repeat(B))
     starts = rep.path(first)
-    op = OperatorConfig(**OmegaConf.to_container(OmegaConf.load(OPERATOR)))
-    settling = Settling(task.space, None, task.analytic_energy(), op)
+    settling = Settling(task.space, None, task.analytic_energy(), exp.operator)
     t0 = time.perf_counter()
     out = settling.relax(first, rep, tie_break=torch.zeros_like(first))
     state, stats = out.info["state"], out.info["stats"]

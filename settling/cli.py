@@ -221,6 +221,26 @@ def preflight(config_dir: str, config_name: str, argv=None) -> None:
         _writable_dir(os.path.expanduser(run_dirs[-1]))
 
 
+def experiment_config(overrides, config_name: str = "eval"):
+    """The typed config of ``config_name`` with ``overrides`` (``experiment=<name>`` among them), composed and
+    checked as ``eval/evaluate.py`` does it: what an analysis script that is not itself a Hydra entry point
+    reads, so that every key it shares with the experiment has one source. Bad input exits with one line."""
+    register_configs()
+    overrides = list(overrides)
+    GlobalHydra.instance().clear()
+    cfg = None
+    try:
+        with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+            cfg = compose(config_name=config_name, overrides=overrides)
+        return typed(cfg)
+    except INPUT_ERRORS as err:
+        fail(str(err))
+    except Exception as err:  # Hydra / OmegaConf composition errors
+        fail(_one_line(err, CONFIG_DIR, cfg))
+    finally:
+        GlobalHydra.instance().clear()
+
+
 def run_task(task: Callable, cfg):
     """Call ``task(cfg, out_dir)`` inside a Hydra job. Errors about the user's input (an unknown key,
     a bad value, a missing or mismatched checkpoint or data cache, an unwritable directory), a training

@@ -100,6 +100,25 @@ def test_the_panda_trials_refuse_bad_input_in_one_line(script, args, needle):
     assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0]
 
 
+@pytest.mark.parametrize("script", ["panda_refine.py", "panda_retrieval.py", "panda_modes.py", "panda_energy_trials.py",
+                                    "panda_energy_bench.py"])
+def test_the_panda_analyses_take_experiment_keys_and_refuse_an_unknown_one_in_one_line(script):
+    args = (["x.pt"] if script == "panda_refine.py" else ["no/such/run"] if script == "panda_modes.py" else [])
+    r = subprocess.run([sys.executable, str(ROOT / "eval" / script), *args, "task.no_such_key=1"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and "no_such_key" in lines[0]
+
+
+def test_an_analysis_reads_the_experiments_values_not_the_code_defaults():
+    """One source for a key: the task YAML sets the critic's near misses, the dataclass default has none."""
+    from settling.cli import experiment_config
+    from settling.tasks.panda.config import PandaConfig
+    exp = experiment_config(["experiment=panda", "operator.steps=7"])
+    assert PandaConfig().pairs.near_sigmas == [] and exp.task.pairs.near_sigmas == [0.03, 0.08]
+    assert exp.operator.steps == 7 and exp.operator.line_search is True
+
+
 def test_the_refinement_keeps_every_waypoint_and_adds_the_segments_evenly():
     refine = load_eval("panda_refine")
     paths = torch.randn(3, 5, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(0))

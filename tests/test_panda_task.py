@@ -176,7 +176,7 @@ def test_each_analysis_script_refuses_a_bad_paths_file_in_one_line_before_any_wo
     path = run / "paths" / "mse_set.pt"
     torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 9, 7), "valid": torch.tensor([True])}, path)
     root = Path(__file__).resolve().parents[1]
-    argv = [a.format(path=path, run=run) for a in args] + ["--cache-dir", str(tmp_path / "empty")]
+    argv = [a.format(path=path, run=run) for a in args] + [f"task.cache_dir={tmp_path / 'empty'}"]
     r = subprocess.run([sys.executable, str(root / "eval" / script), *argv], capture_output=True, text=True, timeout=300,
                        env={**os.environ, "PIP_INDEX_URL": "http://127.0.0.1:9/simple", "PIP_EXTRA_INDEX_URL": ""})
     lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "pybullet build time" not in ln]

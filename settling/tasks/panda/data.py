@@ -50,7 +50,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Dict, List, Sequence, Tuple
 
@@ -288,31 +288,22 @@ def training_set(train: dict, cfg: DataConfig, *, waypoints: int, cache_dir: str
 
 
 def main(argv=None):
-    """``python -m settling.tasks.panda.data``: build (or find) the Panda training set ``experiment=panda`` uses."""
+    """``python -m settling.tasks.panda.data [KEY=VALUE ...]``: build (or find) the Panda training set that
+    ``experiment=panda`` with the same overrides uses (``task.cache_dir=DIR``, ``task.data.variants=N``, ...)."""
     import argparse
-    d = DataConfig()
     ap = argparse.ArgumentParser(
         prog="python -m settling.tasks.panda.data",
         description="Build the Panda task's training set (the training originals, their perturbed copies with goals "
-                    "re-solved by IK, and their RRT-Connect demonstrations) into <cache-dir>/panda, in cached chunks "
-                    "(a killed build resumes); with the defaults, the set experiment=panda uses.")
-    ap.add_argument("--cache-dir", default="data/cache", help="the task's cache (task.cache_dir; default data/cache)")
-    ap.add_argument("--variants", type=int, default=d.variants, help=f"copies per original (default {d.variants})")
-    ap.add_argument("--repeats", type=int, default=d.repeats, help=f"plans per problem (default {d.repeats})")
-    ap.add_argument("--heldout", type=float, default=d.heldout,
-                    help=f"share of the originals held out (default {d.heldout})")
-    ap.add_argument("--seed", type=int, default=d.seed, help=f"the training stream (default {d.seed})")
-    ap.add_argument("--train-limit", type=int, default=None, help="only the first n training originals per family")
-    ap.add_argument("--workers", type=int, default=d.planner.workers,
-                    help=f"planning processes (default {d.planner.workers}; no number changes)")
-    ap.add_argument("--chunk", type=int, default=d.chunk, help=f"originals per cached chunk (default {d.chunk})")
+                    "re-solved by IK, and their RRT-Connect demonstrations) into <task.cache_dir>/panda, in cached "
+                    "chunks (a killed build resumes): the set experiment=panda with the same overrides uses.")
+    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                    help="overrides of experiment=panda, the one source of the task's keys (task.cache_dir=DIR, "
+                         "task.data.variants=N, task.data.planner.workers=N, task.train_limit=N, ...)")
     a = ap.parse_args(argv)
-    from settling.tasks.panda.config import PandaConfig
+    from settling.cli import experiment_config
     from settling.tasks.panda.task import PandaTask
-    data_cfg = DataConfig(seed=a.seed, variants=a.variants, repeats=a.repeats, heldout=a.heldout, chunk=a.chunk,
-                          planner=replace(d.planner, workers=a.workers))
     t0 = time.perf_counter()
-    task = PandaTask(PandaConfig(cache_dir=a.cache_dir, train_limit=a.train_limit, data=data_cfg))
+    task = PandaTask(experiment_config(["experiment=panda", *a.overrides]).task)
     data, path = task.training_set()
     s = data["stats"]
     print(f"{path} ({path.stat().st_size / 2 ** 20:.1f} MiB): {len(data['problems'])} problems, {s['valid']} "
