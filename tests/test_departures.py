@@ -168,7 +168,7 @@ def test_truly_plain_margin_loss_is_the_mean_hinge():
 
 
 # --- slalom critic: negatives='quality' (default) vs the paper's 'invalid_only' ------------------------
-TINY = ["experiment=slalom", "task.k_max=3", "eval.ks=[2,3]", "task.train_ks=[2,3]", "sensitivity_k=3",
+TINY = ["experiment=slalom_full", "task.k_max=3", "eval.ks=[2,3]", "task.train_ks=[2,3]", "sensitivity_k=3",
         "task.data.contexts=16", "task.data.heldout=4", "task.planner.operator.steps=60", "progress=false",
         "models.critic.trainer.tensorboard=false", "task.pairs.candidates_per_context=32"]
 

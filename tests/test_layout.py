@@ -3,6 +3,9 @@
 import ast
 from pathlib import Path
 
+import pytest
+from omegaconf import OmegaConf
+
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "settling"
 
@@ -50,3 +53,23 @@ def test_no_task_imports_another_task():
             if len(bits) > 2 and bits[1] == "tasks" and bits[2] not in (own, "base", "paths"):
                 bad.append(f"{path.relative_to(ROOT)}:{line} imports {module}")
     assert bad == []
+
+
+@pytest.mark.parametrize("experiment", ["slalom", "panda"])
+def test_an_experiment_lists_only_the_methods_and_models_it_runs(compose_cfg, experiment):
+    """The rest live in its _full variant: every method is in ``run`` or is a model's mining method, and every
+    model is one that a listed method or a listed model's mining needs."""
+    from settling.methods.build import components_needed
+    cfg = OmegaConf.to_container(compose_cfg("eval", [f"experiment={experiment}"]), resolve=True)
+    methods, models, run = cfg["methods"], cfg.get("models") or {}, set(cfg["run"])
+    mining = {m["mining"]["method"] for m in models.values()
+              if isinstance((m.get("mining") or {}).get("method"), str)}
+    assert set(methods) <= run | mining, sorted(set(methods) - run - mining)
+    needed = set()
+    for spec in [methods[n] for n in methods] + [m["mining"]["method"] for m in models.values()
+                                                 if isinstance((m.get("mining") or {}).get("method"), dict)]:
+        needed |= set(components_needed(spec))
+    for name, m in models.items():
+        for key in ("model",):
+            needed |= {v for k, v in (m.get(key) or {}).items() if k in ("proposal", "score_model")}
+    assert set(models) <= needed, sorted(set(models) - needed)

@@ -27,7 +27,7 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     cache = tmp_path / "cache"
     shutil.copytree(MINI, cache)
     overrides = [
-        "experiment=panda", f"task.cache_dir={cache}", "task.test_per_family=2", "task.data.heldout=0.3",
+        "experiment=panda_full", f"task.cache_dir={cache}", "task.test_per_family=2", "task.data.heldout=0.3",
         "task.data.variants=1", "task.data.repeats=1", "task.data.planner.max_checks=3000",
         "task.data.planner.workers=1", "reference=false", "progress=false",
         f"run=[{','.join(RUN)}]", "operator.steps=4", "sweep_per_family=1", "sigmas=[0.0]", "examples=0",

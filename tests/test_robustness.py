@@ -295,7 +295,7 @@ def test_an_unwritable_cache_directory_is_one_line(tmp_path, readonly_dir):
 
 def test_slalom_demonstrations_use_the_checked_cache(tmp_path, capfd):
     from settling.tasks.slalom.data import evaluation_set
-    cfg = compose("eval", ["experiment=slalom", "task.k_max=3", "task.train_ks=[2,3]", "eval.ks=[2,3]", "eval.n=3",
+    cfg = compose("eval", ["experiment=slalom_full", "task.k_max=3", "task.train_ks=[2,3]", "eval.ks=[2,3]", "eval.n=3",
                             "sensitivity_k=2", "task.planner.operator.steps=20", "progress=false",
                             f"task.data.cache_dir={tmp_path}"])
     spec = typed(cfg)

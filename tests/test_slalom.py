@@ -361,7 +361,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
 
 def test_bad_slalom_config_names_the_key(compose_cfg, tmp_path):
     from settling.harness import evaluate
-    cfg = compose_cfg("eval", ["experiment=slalom", "run=[mse,nonsense]"])
+    cfg = compose_cfg("eval", ["experiment=slalom", "run=[mse_set,nonsense]"])
     with pytest.raises(ConfigError, match="run lists 'nonsense'"):
         evaluate(cfg, tmp_path)
 

@@ -18,7 +18,7 @@ from settling.harness import evaluate
 from settling.models.proposal import MLPProposal
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["experiment=slalom", "task.k_max=3", "task.train_ks=[2]", "eval.ks=[2]", "sensitivity_k=2", "eval.n=4",
+TINY = ["experiment=slalom_full", "task.k_max=3", "task.train_ks=[2]", "eval.ks=[2]", "sensitivity_k=2", "eval.n=4",
         "eval.n_crowded=4", "task.reference_classes=8", "task.data.contexts=24", "task.data.heldout=6", "draws=1",
         "sigmas=[0.1]", "task.planner.operator.steps=60", "alignment_contexts=2", "alignment_steps=4",
         "progress=false", "tensorboard=false", "figures.enabled=false", "sweep_contexts=2",

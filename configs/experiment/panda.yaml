@@ -24,12 +24,7 @@ defaults:
   - /method@methods.ibc_set: ibc_set
   - /method/panda@methods.settle_mse_analytic: settle_mse_analytic
   - /method/panda@methods.settle_mse_critic: settle_mse_critic
-  - /method/panda@methods.settle_mdn_critic_x4: settle_mdn_critic_x4
-  - /method/panda@methods.settle_mdn_analytic_x4: settle_mdn_analytic_x4
   - /method/panda@methods.settle_mdn_critic_x16: settle_mdn_critic_x16
-  - /method/panda@methods.settle_mdn_nearest_critic: settle_mdn_nearest_critic
-  - /method/panda@methods.settle_nearest_critic_x4: settle_nearest_critic_x4
-  - /method/panda@methods.settle_ddpm_critic_x16: settle_ddpm_critic_x16
   - /method/panda@methods.ddpm_guided: ddpm_guided
   - _self_
 
@@ -38,7 +33,8 @@ runner: settling.experiments.panda
 # Every method that draws several candidates draws `candidates` (16) and is reported twice by one rule (the
 # experiment's selection phase): `success`, strict, picked by its learned score alone (Settling: its own energy; a
 # sampler: best of 16 by the critic, beside its single draw); `success_verified`, the same 16 picked by the sphere
-# model's verdict. experiment=panda_full adds the rows left out for time (docs/panda.md).
+# model's verdict. It lists only the methods it runs; experiment=panda_full adds the rows left out for time
+# (docs/panda.md).
 run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_guided, flow_set, ibc_set, settle_mse_critic,
       settle_mdn_critic_x16, settle_straight_analytic, settle_mse_analytic]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal

@@ -7,6 +7,27 @@
 # lambda 0.3 and sigma 0.05, on the default's mining).
 defaults:
   - slalom
+  - /model@models.mse.model: mlp_proposal
+  - /model@models.critic.model: mlp_critic
+  - /model@models.mdn.model: mdn
+  - /model@models.ddpm.model: ddpm
+  - /model@models.ibc.model: ibc
+  - /model@models.ibc_langevin_set.model: ibc
+  - /model@models.ibc_dfo_set.model: ibc
+  - /method@methods.mse: mse
+  - /method@methods.mdn_best: mdn_best
+  - /method@methods.mdn_sample: mdn_sample
+  - /method@methods.ddpm: ddpm
+  - /method@methods.ibc: ibc
+  - /method@methods.settle_mse_critic: settle_mse_critic
+  - /method@methods.settle_mdn_critic: settle_mdn_critic
+  - /method@methods.settle_mse_analytic: settle_mse_analytic
+  - /method@methods.ibc_langevin: ibc_langevin
+  - /method@methods.ibc_dfo: ibc_dfo
+  - /method@methods.settle_mse_set_comp: settle_mse_set_comp
+  - /method@methods.settle_mdn_set_comp_x4: settle_mdn_set_comp_x4
+  - /method@methods.settle_mdn_set_comp_x8: settle_mdn_set_comp_x8
+  - /method@methods.settle_ddpm_set_comp_x4: settle_ddpm_set_comp_x4
   - /model@models.comp_critic_t0.model: comp_critic
   - /method@methods.settle_mdn_set_comp_t0_conv: settle_mdn_set_comp_conv
   - /model@models.comp_critic_t2.model: comp_critic
@@ -19,7 +40,27 @@ run: [mse, mdn_best, mdn_sample, ddpm, ibc, settle_mse_critic, settle_mdn_critic
       settle_mse_set_comp, settle_mdn_set_comp_x8, settle_mdn_set_comp_x16, settle_ddpm_set_comp_x4,
       settle_mdn_set_comp_conv, settle_mdn_set_comp_t0_conv, settle_mdn_set_comp_t2_conv,
       settle_mse_set_analytic, settle_mdn_set_analytic_x8]
-models:
+models:          # the flat models' sizes and training, each its rows' winner on validation seeds (docs/slalom.md)
+  mse: {model: {hidden: 128, depth: 3}, trainer: {steps: 5000}}
+  critic:
+    model: {hidden: 256, depth: 3}
+    trainer: {steps: 15000}
+    mining: {method: settle_mse_critic, every: 500, contexts: 2048, slot: random}
+  mdn: {model: {components: 8, hidden: 128, depth: 3}, trainer: {steps: 8000}}
+  ddpm: {model: {diffusion_steps: 200, hidden: 256, depth: 3}, trainer: {steps: 15000}}
+  ibc: {model: {near_fraction: 0.25}, trainer: {steps: 2000, batch_size: 128}}
+  # IBC's released recipes: 8 counter-examples, all made by 100 steps of its Langevin, with its gradient
+  # penalty (margin 1); and 256 uniform counter-examples for its derivative-free inference. lr 1e-3, batch 128
+  # (the recipes' 512 cost 1.4 s a step for DFO and about 5 s for Langevin on a 2-core CPU). On validation
+  # seeds, K = 6: Langevin 44/200 (75/200 at 4,000 steps, the winner; 18/200 with 50 Langevin steps), DFO 9/200,
+  # this code's recipe (ibc_set) 1/200 (docs/slalom.md).
+  ibc_langevin_set:
+    model: {encoder: set, negatives: 8, langevin_fraction: 1.0, langevin_steps: 100, langevin_noise: 1.0,
+            langevin: ibc, grad_margin: 1.0, box_pad: 0.05}
+    trainer: {steps: 4000, batch_size: 128, lr: 1.0e-3}
+  ibc_dfo_set:
+    model: {encoder: set, negatives: 256, langevin_fraction: 0.0, box_pad: 0.05}
+    trainer: {steps: 2000, batch_size: 128, lr: 1.0e-3}
   comp_critic_t0:      # t0: the margin loss alone, negatives mined where 4 starts x 100 steps end, every 1,000 steps
     model: {dsm_weight: 0.0}
     trainer: {steps: 4000, batch_size: 128}
