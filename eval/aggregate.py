@@ -3,7 +3,7 @@
 Each RUN_DIR is an ``experiment=learned`` or an ``experiment=panda`` run directory (it holds metrics.json; a Panda
 run also its ``paths/``), all of one experiment. Panda runs: each method's strict and verified success per seed and
 the mean, and a paired exact McNemar test per seed between the headline row and each other row
-(``settling.reporting.panda_aggregate``). Learned runs are pooled
+(``settling.tasks.panda.aggregate``). Learned runs are pooled
 only when they were evaluated under the same config, of distinct checkpoints trained under the same
 config except the seed (``settling.reporting.aggregate``); otherwise one ``error:`` line names what differs.
 Writes ``aggregate.json`` and ``aggregate.md`` into ``--out`` (default: the first run's parent).
@@ -12,7 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
-from settling.reporting import panda_aggregate
+from settling.tasks.panda import aggregate as panda_aggregate
 from settling.reporting.aggregate import aggregate, summary_lines
 from settling.cli import fail, guard
 from settling.io import write_json

@@ -30,7 +30,7 @@ def test_a_key_the_config_lacks_counts_as_different():
 
 def test_slalom_notes_read_the_run():
     from settling.experiments.slalom import SlalomExperimentConfig
-    from settling.reporting.slalom import notes
+    from settling.tasks.slalom.report import notes
     cfg = build(SlalomExperimentConfig, compose("eval", ["experiment=slalom", "operator.lam_anchor=0.05",
                                                          "task.pairs.negatives=invalid_only", "run=[mse_set]"]))
     n = notes(cfg)

@@ -10,7 +10,7 @@ import torch
 from scipy.stats import binomtest
 
 from settling.errors import ConfigError
-from settling.reporting.panda_aggregate import aggregate_panda
+from settling.tasks.panda.aggregate import aggregate_panda
 from settling.stats import mcnemar_exact
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -85,7 +85,7 @@ def test_a_sweep_is_one_curve_over_its_swept_value(tmp_path):
 
 
 def test_slalom_sweeps_are_curves_per_method_labelled_once(tmp_path):
-    from settling.reporting.slalom import curves
+    from settling.tasks.slalom.report import curves
     row = lambda v: {"success": v}                                         # noqa: E731
     metrics = {"per_k": {2: {"methods": {"a": row(1.0), "b": {"n/a": "flat"}}},
                          6: {"methods": {"a": row(0.9), "b": row(0.5)}}},

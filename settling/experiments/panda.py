@@ -31,7 +31,7 @@ from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
 from settling.methods.build import label
 from settling.operator import OperatorConfig
-from settling.reporting import panda as panda_report
+from settling.tasks.panda import report as panda_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.panda import plots
 from settling.tasks.panda.energy import SphereVerdict

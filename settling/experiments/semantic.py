@@ -30,7 +30,7 @@ from settling.errors import ConfigError, require
 from settling.harness import RunConfig, run_methods
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
-from settling.reporting import semantic as semantic_report
+from settling.tasks.semantic import report as semantic_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.states import Euclidean
 from settling.tasks.semantic import plots as semantic_plots

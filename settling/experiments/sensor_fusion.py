@@ -22,7 +22,7 @@ from settling.errors import require
 from settling.harness import RunConfig, run_methods
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
-from settling.reporting import sensor as sensor_report
+from settling.tasks.sensor import report as sensor_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.sensor import plots as sensor_plots
 from settling.tasks.sensor.task import (

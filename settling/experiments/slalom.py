@@ -7,7 +7,7 @@ K: validity with a Wilson 95% interval, path length relative to the context's sh
 demonstration, smoothness, collision intensity, homotopy classes covered over repeated draws, inference
 wall time and network / gradient evaluations per context; then the tie-break sensitivity, the compute
 sweep (each method over the compute it has a knob for) and the gradient alignment delta of the learned
-critic against the analytic energy. The tables are built by ``settling.reporting.slalom``.
+critic against the analytic energy. The tables are built by ``settling.tasks.slalom.report``.
 
 Methods are config specs (``configs/method/*.yaml``), models are config specs (``configs/model/*.yaml``);
 nothing here knows one method or model from another.
@@ -34,7 +34,7 @@ from settling.methods.base import ComputeSweep
 from settling.methods.build import components_needed, draws, label, trials
 from settling.methods.multistart import MultiStartSettling
 from settling.operator import OperatorConfig
-from settling.reporting import slalom as slalom_report
+from settling.tasks.slalom import report as slalom_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.slalom import plots
 from settling.tasks.slalom.core import check_k

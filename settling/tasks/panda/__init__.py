@@ -8,5 +8,6 @@
 - ``data.py``: the perturbed training problems and their demonstrations;
 - ``critic.py``: the learned energy, compositional over the scene's primitives;
 - ``retrieval.py``: the nearest training demonstrations as a sampler of starts;
-- ``task.py``: ``PandaTask``, the plug-in the harness runs; ``plots.py``: its figures and renders.
+- ``task.py``: ``PandaTask``, the plug-in the harness runs; ``plots.py``: its figures and renders;
+- ``report.py``: its tables; ``aggregate.py``: runs over training seeds pooled, McNemar per seed.
 """
