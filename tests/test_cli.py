@@ -130,7 +130,7 @@ def test_the_refinement_keeps_every_waypoint_and_adds_the_segments_evenly():
 
 
 def test_the_modes_call_a_problem_split_where_two_valid_paths_have_an_invalid_mean():
-    modes = load_eval("panda_modes")
+    from settling.tasks.panda import modes
 
     def around(side):                               # start (-3, 0) to goal (3, 0), by (0, side) on the way
         return np.array([[-3.0, 0.0], [0.0, side], [3.0, 0.0]])

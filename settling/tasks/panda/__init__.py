@@ -9,5 +9,6 @@
 - ``critic.py``: the learned energy, compositional over the scene's primitives;
 - ``retrieval.py``: the nearest training demonstrations as a sampler of starts;
 - ``task.py``: ``PandaTask``, the plug-in the harness runs; ``plots.py``: its figures and renders;
-- ``report.py``: its tables; ``aggregate.py``: runs over training seeds pooled, McNemar per seed.
+- ``report.py``: its tables; ``aggregate.py``: runs over training seeds pooled, McNemar per seed;
+- ``modes.py``: Theorem 1 on the robot (where two valid plans have an invalid mean), behind ``eval/panda_modes.py``.
 """
