@@ -17,7 +17,8 @@ import torch
 
 from settling.cli import experiment_config, fail, guard
 from settling.tasks.panda.energy import densify
-from settling.tasks.panda.task import PandaTask, bent
+from settling.tasks.panda.pairs import bent
+from settling.tasks.panda.task import PandaTask
 
 
 def median_seconds(fn, repeats: int) -> float:

@@ -12,7 +12,6 @@ Fixed components a method may name: ``analytic`` (the sphere-model energy, ``ene
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from dataclasses import asdict
 from typing import Optional
@@ -32,22 +31,11 @@ from settling.tasks.panda.energy import TOKEN, PandaContext, PathEnergy, SphereV
 from settling.tasks.panda.judge import FINGER_OPEN, Judge
 from settling.tasks.panda.runs import read_paths
 from settling.tasks.panda.kinematics import SphereArm
+from settling.tasks.panda.pairs import critic_pairs
 from settling.tasks.panda.retrieval import NearestDemonstrations
 
 log = get_logger(__name__)
 PAIRS_SPAWN_KEY = 0xC218
-
-
-def smooth_noise(n: int, waypoints: int, sigma: float, rng: np.random.Generator) -> np.ndarray:
-    """(n, W - 2, 7): sum_k a_k sin(k pi t) over the free waypoints, k = 1..3, a_k ~ N(0, sigma) per joint."""
-    t = np.linspace(0, 1, waypoints)[1:-1]
-    basis = np.stack([np.sin(k * math.pi * t) for k in (1, 2, 3)])               # (3, W - 2)
-    return np.einsum("kw,nkj->nwj", basis, rng.normal(0, sigma, (n, 3, P.ARM)))
-
-
-def bent(states: torch.Tensor, waypoints: int, sigma: float, rng: np.random.Generator) -> torch.Tensor:
-    """(C, D) the states (C, D) bent by ``smooth_noise`` of amplitude ``sigma``, one draw each."""
-    return states + torch.tensor(smooth_noise(len(states), waypoints, sigma, rng), dtype=states.dtype).flatten(1)
 
 
 class PandaTask(Task):
@@ -277,47 +265,8 @@ class PandaTask(Task):
         return super().training_data(kind)
 
     def _pairs(self, which: str, rng) -> CriticPairs:
-        """One positive per context with a demonstration (its first), and the negatives of ``PairsConfig``."""
         ctx, states, ci, _ = self._split(which)
-        first = {}
-        for m, c in enumerate(ci.tolist()):
-            first.setdefault(c, m)
-        cs = sorted(first)
-        pos = states[[first[c] for c in cs]]                                         # (C, D)
-        C, D = pos.shape
-        W = self.t.waypoints
-        negs = [torch.zeros(C, D, dtype=pos.dtype)]                                  # the straight line
-        for sigma in self.t.pairs.sigmas:
-            for _ in range(self.t.pairs.per_sigma):
-                negs.append(bent(pos, W, sigma, rng))
-        sub = ctx[torch.tensor(cs, dtype=torch.long)]
-        positives, negatives = pos[:, None], torch.stack(negs, 1)
-        info = {"contexts": C, "negatives": len(negs)}
-        if self.t.pairs.near_sigmas:
-            positives, negatives, info["near"] = self._near_misses(sub, positives, negatives, rng)
-        return CriticPairs(sub.features(), positives, negatives, sub, info=info)
-
-    def _near_misses(self, ctx, positives, negatives, rng):
-        """(positives (C, 1 + K, D), negatives (C, Q + K, D), counts): ``PairsConfig``'s K near-miss bends of each
-        demonstration, judged; the valid ones fill positive slots, the rejected ones negative slots, in draw order
-        (empty slots: the demonstration; the context's bent negatives, in turn)."""
-        C, _, D = positives.shape
-        W = self.t.waypoints
-        pos = positives[:, 0]
-        bends = [bent(pos, W, sigma, rng) for sigma in self.t.pairs.near_sigmas for _ in range(self.t.pairs.near_per_sigma)]
-        near = torch.stack(bends, 1)                                                     # (C, K, D)
-        K = near.shape[1]
-        rep = ctx[torch.arange(C).repeat_interleave(K)]
-        valid = self.judge_paths(rep.path(near.reshape(C * K, D).to(self.dtype)), rep)["valid"].reshape(C, K)
-        extra_pos, extra_neg = pos[:, None].repeat(1, K, 1), torch.empty(C, K, D, dtype=pos.dtype)
-        Q = negatives.shape[1]
-        for c in range(C):
-            good, bad = near[c, valid[c]], near[c, ~valid[c]]
-            extra_pos[c, :len(good)] = good
-            fill = negatives[c, 1 + torch.arange(K - len(bad)) % (Q - 1)]        # Q >= 2: the line and a bend at least
-            extra_neg[c] = torch.cat((bad, fill))
-        counts = {"bends": C * K, "valid": int(valid.sum()), "rejected": int((~valid).sum())}
-        return torch.cat((positives, extra_pos), 1), torch.cat((negatives, extra_neg), 1), counts
+        return critic_pairs(ctx, states, ci, self.t.pairs, self.t.waypoints, self.judge_paths, self.dtype, rng)
 
     def mined_bad(self, states, contexts) -> torch.Tensor:
         """The judge's verdict: a settled path it rejects."""
