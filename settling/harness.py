@@ -94,7 +94,7 @@ class RunConfig:
     """What every evaluation shares: which experiment, where it runs, and how it logs."""
 
     name: str = "run"                # the run's name (its directory runs/<name>/<time>)
-    runner: str = ""                 # the experiment's module (settling.experiments.<name>)
+    _target_: str = ""               # the experiment's run function (settling.experiments.<name>.run)
     device: str = "cpu"              # 'cpu', 'cuda' or 'cuda:N'
     dtype: str = "float64"           # 'float64' or 'float32': the dtype of contexts and settled states
     threads: Optional[int] = None    # torch threads for the evaluation (null: torch's default)
@@ -114,14 +114,19 @@ class RunConfig:
 
 
 def experiment_module(cfg):
-    """The module of the experiment ``cfg`` selects (it has ``Config`` and ``run``)."""
-    runner = plain(cfg).get("runner") if hasattr(cfg, "get") else getattr(cfg, "runner", None)
-    if not runner:
+    """The module of the experiment ``cfg`` selects by its ``_target_`` (``settling.experiments.<name>.run``: only
+    this package's experiments are run from a config); it has ``Config`` and ``run``."""
+    target = plain(cfg).get("_target_") if hasattr(cfg, "get") else getattr(cfg, "_target_", None)
+    if not target:
         raise ConfigError("no experiment selected: pass experiment=<name> (e.g. experiment=paper)")
+    module = target[: -len(".run")] if target.endswith(".run") else None
+    if module is None or not module.startswith("settling.experiments.") or module.count(".") != 2:
+        raise ConfigError(f"_target_ must name an experiment of this package, settling.experiments.<name>.run; "
+                          f"got {target!r}")
     try:
-        return importlib.import_module(runner)
+        return importlib.import_module(module)
     except ImportError as err:
-        raise ConfigError(f"runner {runner!r} is not an importable experiment module ({err})") from None
+        raise ConfigError(f"_target_ {target!r} is not an importable experiment ({err})") from None
 
 
 def typed(cfg):

@@ -36,7 +36,7 @@ def test_bad_config_gives_one_line_error(arg, needle):
 def test_every_experiment_config_composes(compose_cfg):
     for path in sorted((ROOT / "configs" / "experiment").glob("*.yaml")):
         cfg = compose_cfg("eval", [f"experiment={path.stem}"])
-        assert cfg.runner is not None and cfg.name
+        assert cfg._target_.startswith("settling.experiments.") and cfg.name
 
 
 def test_an_unknown_experiment_lists_the_valid_ones():

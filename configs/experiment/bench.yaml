@@ -9,7 +9,7 @@ defaults:
   - _self_
 
 name: bench
-runner: settling.experiments.bench
+_target_: settling.experiments.bench.run
 threads: 1            # one torch thread: on a shared 2-core machine two threads oversubscribe the cores
 bench:
   batch_sizes: [100, 1000, 10000]   # add 100000 for the large-batch point (about 1 min more here)

@@ -22,7 +22,7 @@ defaults:
   - _self_
 
 name: learned
-runner: settling.experiments.learned
+_target_: settling.experiments.learned.run
 samplers: [mdn_best, mdn_sample, ddpm, ibc, flow, settle_mdn_critic]
 models:                       # how each model trains (settling.learning.loop.TrainerConfig)
   mse: {trainer: {steps: 1500, batch_size: 256}}

@@ -29,7 +29,7 @@ defaults:
   - _self_
 
 name: panda
-runner: settling.experiments.panda
+_target_: settling.experiments.panda.run
 # Every method that draws several candidates draws `candidates` (16) and is reported twice by one rule (the
 # experiment's selection phase): `success`, strict, picked by its learned score alone (Settling: its own energy; a
 # sampler: best of 16 by the critic, beside its single draw); `success_verified`, the same 16 picked by the sphere

@@ -8,7 +8,7 @@ defaults:
   - _self_
 
 name: paper
-runner: settling.experiments.paper
+_target_: settling.experiments.paper.run
 contexts:
   first_seed: 0
   n: 100

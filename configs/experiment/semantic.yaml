@@ -9,7 +9,7 @@ defaults:
   - _self_
 
 name: semantic
-runner: settling.experiments.semantic
+_target_: settling.experiments.semantic.run
 threads: 1          # small tensors: one thread is fastest
 operator:
   tie_break_offset: ${semantic.seed}   # row i's stage-2 tie-break is default_rng(i + semantic.seed)

@@ -8,5 +8,5 @@ defaults:
   - _self_
 
 name: sensor_fusion
-runner: settling.experiments.sensor_fusion
+_target_: settling.experiments.sensor_fusion.run
 threads: 1          # tiny tensors: one thread is fastest

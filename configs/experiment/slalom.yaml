@@ -35,7 +35,7 @@ defaults:
   - _self_
 
 name: slalom
-runner: settling.experiments.slalom
+_target_: settling.experiments.slalom.run
 # Every learned model here reads the obstacles through the same set encoder (a fair comparison, and
 # defined for any K): the baselines, then Settling on the compositional critic (single start, the paper's
 # form, and multi-start), then the same starts on the analytic energy (the ceiling).

@@ -70,7 +70,7 @@ class BenchConfig:
 @dataclass
 class BenchExperimentConfig(RunConfig):
     name: str = "bench"
-    runner: str = "settling.experiments.bench"
+    _target_: str = "settling.experiments.bench.run"
     task: GeometricConfig = field(default_factory=GeometricConfig)
     contexts: ContextsConfig = field(default_factory=ContextsConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)

@@ -54,7 +54,7 @@ class HeldoutConfig:
 @dataclass
 class LearnedConfig(RunConfig):
     name: str = "learned"
-    runner: str = "settling.experiments.learned"
+    _target_: str = "settling.experiments.learned.run"
     task: GeometricConfig = field(default_factory=GeometricConfig)
     contexts: ContextsConfig = field(default_factory=ContextsConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)

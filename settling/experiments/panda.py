@@ -45,7 +45,7 @@ log = get_logger(__name__)
 @dataclass
 class PandaExperimentConfig(RunConfig):
     name: str = "panda"
-    runner: str = "settling.experiments.panda"
+    _target_: str = "settling.experiments.panda.run"
     task: PandaConfig = field(default_factory=PandaConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     models: Dict[str, ModelSpec] = field(default_factory=dict)     # every learned model a method may name

@@ -102,7 +102,7 @@ class PaperFigures(FiguresConfig):
 @dataclass
 class PaperConfig(RunConfig):
     name: str = "paper"
-    runner: str = "settling.experiments.paper"
+    _target_: str = "settling.experiments.paper.run"
     task: GeometricConfig = field(default_factory=GeometricConfig)
     contexts: ContextsConfig = field(default_factory=ContextsConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)

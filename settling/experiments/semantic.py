@@ -103,7 +103,7 @@ class SemanticSettings:
 @dataclass
 class SemanticExperimentConfig(RunConfig):
     name: str = "semantic"
-    runner: str = "settling.experiments.semantic"
+    _target_: str = "settling.experiments.semantic.run"
     task: SemanticConfig = field(default_factory=SemanticConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)   # stage 2 (stage 1: semantic.stage1_steps)
     semantic: SemanticSettings = field(default_factory=SemanticSettings)

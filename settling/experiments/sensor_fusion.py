@@ -70,7 +70,7 @@ class SensorFigures(FiguresConfig):
 @dataclass
 class SensorFusionConfig(RunConfig):
     name: str = "sensor_fusion"
-    runner: str = "settling.experiments.sensor_fusion"
+    _target_: str = "settling.experiments.sensor_fusion.run"
     task: SensorConfig = field(default_factory=SensorConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     sweep: SensorSweep = field(default_factory=SensorSweep)

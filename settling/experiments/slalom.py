@@ -66,7 +66,7 @@ class EvalSets:
 @dataclass
 class SlalomExperimentConfig(RunConfig):
     name: str = "slalom"
-    runner: str = "settling.experiments.slalom"
+    _target_: str = "settling.experiments.slalom.run"
     task: SlalomConfig = field(default_factory=SlalomConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     models: Dict[str, ModelSpec] = field(default_factory=dict)     # every learned model a method may name

@@ -27,7 +27,7 @@ from settling.tasks.base import MiningConfig
 @dataclass
 class TrainConfig(RunConfig):
     name: str = "train"
-    runner: str = "settling.experiments.train"
+    _target_: str = "settling.experiments.train.run"
     seed: int = 0                    # the initial weights and the batches
     task: Any = None                 # a task config (configs/task/), built as its class's Config
     model: Any = None                # a model config (configs/model/): _target_ and its sizes
