@@ -13,21 +13,47 @@ files of ``configs/method/``); a method names the components it is handed (a mod
 from __future__ import annotations
 
 from contextlib import nullcontext
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
+from typing import Any, Dict, List, Mapping, Optional
 
 import torch
 
 from settling.config import join
-from settling.errors import ConfigError
+from settling.errors import ConfigError, require
+from settling.harness import RunConfig
 from settling.learning.checkpoints import check_checkpoint
 from settling.learning.train import ModelSpec, build_model, load_or_train, model_class, reuse_record
 from settling.learning.workers import TrainingPool
 from settling.logs import get_logger
 from settling.methods.build import REPORT_KEYS, build_method, check_draws, check_method, components_needed, plain
-from settling.operator import operator_record
+from settling.operator import OperatorConfig, operator_record
 
 log = get_logger(__name__)
+
+
+@dataclass
+class TrainedRunConfig(RunConfig):
+    """What an experiment that trains models and runs methods on them shares (slalom, the Panda): the operator,
+    the models and methods by name, which methods run, and how the models are trained or reused."""
+
+    operator: OperatorConfig = field(default_factory=OperatorConfig)
+    models: Dict[str, ModelSpec] = field(default_factory=dict)     # every learned model a method may name
+    methods: Dict[str, Any] = field(default_factory=dict)          # method specs (configs/method/*.yaml)
+    run: List[str] = field(default_factory=list)                   # the methods evaluated, in the report's order
+    train_seed: int = 0              # the models' initial weights and batches
+    models_dir: Optional[str] = None  # reuse models trained there under the same record (null: <run>/models)
+    train_workers: int = 2           # models that need no other model train in this many processes at once
+    progress: bool = True            # progress bars (planning, training)
+
+    def __post_init__(self):
+        super().__post_init__()
+        require(len(self.run) > 0, "run", "a non-empty list of methods", list(self.run))
+        require(self.train_seed >= 0, "train_seed", ">= 0", self.train_seed)
+        require(self.train_workers >= 1, "train_workers", ">= 1", self.train_workers)
+        require(self.models_dir is None or not Path(self.models_dir).expanduser().exists()
+                or Path(self.models_dir).expanduser().is_dir(), "models_dir", "a directory (or a path to create)",
+                self.models_dir)
 
 
 class Components:

@@ -14,23 +14,21 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List
+from typing import List
 
 import torch
 
-from settling.components import Components
+from settling.components import Components, TrainedRunConfig
 from settling.errors import require
 from settling.experiments import phases
 from settling.experiments.panda_rows import evaluate_method, fine_rejudge, per_family
 from settling.experiments.phases import PHASES, run_phases
 from settling.io import save_tensors
-from settling.harness import RunConfig, method_generator
+from settling.harness import method_generator
 from settling.io import write_json
-from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
 from settling.methods.build import label
-from settling.operator import OperatorConfig
 from settling.tasks.panda import report as panda_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.panda import plots
@@ -43,18 +41,10 @@ log = get_logger(__name__)
 
 
 @dataclass
-class PandaExperimentConfig(RunConfig):
+class PandaExperimentConfig(TrainedRunConfig):
     name: str = "panda"
     _target_: str = "settling.experiments.panda.run"
     task: PandaConfig = field(default_factory=PandaConfig)
-    operator: OperatorConfig = field(default_factory=OperatorConfig)
-    models: Dict[str, ModelSpec] = field(default_factory=dict)     # every learned model a method may name
-    methods: Dict[str, Any] = field(default_factory=dict)          # method specs (configs/method/...)
-    run: List[str] = field(default_factory=list)                   # the methods evaluated, in the report's order
-    train_seed: int = 0              # the models' initial weights and batches
-    models_dir: Any = None           # reuse models trained there under the same record (null: <run>/models)
-    train_workers: int = 2           # models that need no other model train in this many processes at once
-    progress: bool = True            # progress bars (planning, training)
     draws: int = 4                   # draws of a stochastic method for the anchors' any-of-N (multi-start: its starts; a method's own `draws` overrides)
     candidates: int = 16             # N, the candidates of every method that draws several (a sampler's draws; a multi-start's starts)
     score_model: str = "prim_critic"  # the learned score a sampler's best-of-N picks by (Settling: its own energy)
@@ -73,8 +63,7 @@ class PandaExperimentConfig(RunConfig):
         super().__post_init__()
         require(self.device == "cpu", "device", "'cpu' (the judge, the planner and the models' generators run on "
                 "the CPU)", self.device)
-        require(len(self.run) > 0, "run", "a non-empty list of methods", list(self.run))
-        for key in ("draws", "candidates", "sweep_per_family", "train_workers"):
+        for key in ("draws", "candidates", "sweep_per_family"):
             require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
         require(self.examples >= 0, "examples", ">= 0", self.examples)
         require(self.alignment_per_family >= 0, "alignment_per_family", ">= 0 (0: off)", self.alignment_per_family)

@@ -17,23 +17,21 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import List, Optional
 
 import torch
 
-from settling.components import Components
+from settling.components import Components, TrainedRunConfig
 from settling.errors import ConfigError, require
 from settling.experiments import phases
 from settling.experiments.analysis import class_coverage, denoising_diagnosis, multistart_diagnostics
 from settling.experiments.phases import PHASES, run_phases
-from settling.harness import RunConfig, method_generator, run_methods
+from settling.harness import method_generator, run_methods
 from settling.io import write_json
-from settling.learning.train import ModelSpec
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep
 from settling.methods.build import components_needed, draws, label, trials
 from settling.methods.multistart import MultiStartSettling
-from settling.operator import OperatorConfig
 from settling.tasks.slalom import report as slalom_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.slalom import plots
@@ -64,18 +62,10 @@ class EvalSets:
 
 
 @dataclass
-class SlalomExperimentConfig(RunConfig):
+class SlalomExperimentConfig(TrainedRunConfig):
     name: str = "slalom"
     _target_: str = "settling.experiments.slalom.run"
     task: SlalomConfig = field(default_factory=SlalomConfig)
-    operator: OperatorConfig = field(default_factory=OperatorConfig)
-    models: Dict[str, ModelSpec] = field(default_factory=dict)     # every learned model a method may name
-    methods: Dict[str, Any] = field(default_factory=dict)          # method specs (configs/method/*.yaml)
-    run: List[str] = field(default_factory=list)                   # the methods evaluated, in the report's order
-    train_seed: int = 0              # the models' initial weights and batches
-    models_dir: Optional[str] = None  # reuse models trained there under the same record (null: <run>/models)
-    train_workers: int = 2           # models that need no other model train in this many processes at once
-    progress: bool = True            # progress bars (planner, training)
     eval: EvalSets = field(default_factory=EvalSets)
     draws: int = 4                   # repeated draws per context for the class coverage of stochastic methods (a method's own `draws` overrides)
     sigmas: List[float] = field(default_factory=lambda: [0.0, 0.05, 0.1, 0.2, 0.3])   # tie-break sensitivity
@@ -95,8 +85,6 @@ class SlalomExperimentConfig(RunConfig):
         super().__post_init__()
         require(self.device == "cpu", "device", "'cpu' (the slalom models, samplers and their generators run on the "
                 "CPU here; contexts and settling would not all follow a GPU)", self.device)
-        require(self.train_seed >= 0, "train_seed", ">= 0", self.train_seed)
-        require(len(self.run) > 0, "run", "a non-empty list of methods", list(self.run))
         for k in self.eval.ks:
             try:
                 check_k(self.task, k)
@@ -104,7 +92,6 @@ class SlalomExperimentConfig(RunConfig):
                 raise ConfigError(f"eval.ks: {err}") from None
         require(self.sensitivity_k in self.eval.ks, "sensitivity_k", f"one of eval.ks {list(self.eval.ks)}",
                 self.sensitivity_k)
-        require(self.train_workers >= 1, "train_workers", ">= 1", self.train_workers)
         for key in ("draws", "examples", "alignment_contexts", "alignment_steps", "sweep_contexts"):
             require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
@@ -116,9 +103,6 @@ class SlalomExperimentConfig(RunConfig):
         require(not bad, "denoising_diagnosis", f"methods of run {list(self.run)}", bad)
         require(all(isinstance(n, int) and n >= 1 for n in self.denoising_steps), "denoising_steps",
                 "a list of integers >= 1", list(self.denoising_steps))
-        require(self.models_dir is None or not Path(self.models_dir).expanduser().exists()
-                or Path(self.models_dir).expanduser().is_dir(), "models_dir", "a directory (or a path to create)",
-                self.models_dir)
 
 
 Config = SlalomExperimentConfig
