@@ -336,7 +336,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     for fig in ("validity_vs_k", "validity_vs_compute", "examples", "failure_split"):
         assert (tmp_path / "run" / "figures" / f"{fig}.png").exists()
     table = (tmp_path / "run" / "table.md").read_text()
-    assert "Settling broke it" in table
+    assert "Settling broke it" in table and "Selection's loss (points)" in table
     assert "Slalom K = 3" in table and "n/a: a flat model reads" in table
     assert metrics["objective"] == saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]["success"]
 

@@ -58,9 +58,11 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
         multi = {n: r["multistart"] for n, r in row["methods"].items() if "multistart" in r}
         if multi:
             lines += ["", "Multi-start: the selected start against an oracle that may take any valid start.", "",
-                      "| Method | Starts | Selected valid | Oracle: any start valid | Valid starts | Valid classes among starts |",
-                      "|---|---|---|---|---|---|"]
+                      "| Method | Starts | Selected valid | Oracle: any start valid | Selection's loss (points) | "
+                      "Valid starts | Valid classes among starts |",
+                      "|---|---|---|---|---|---|---|"]
             lines += [f"| {labels[n]} | {d['starts']} | {row['methods'][n]['success']:.3f} | {d['oracle_success']:.3f} | "
+                      f"{100 * (d['oracle_success'] - row['methods'][n]['success']):.1f} | "
                       f"{d['valid_starts_mean']:.3f} | {d['valid_classes_mean']:.2f} |" for n, d in multi.items()]
             split = {n: d["failures"] for n, d in multi.items() if "failures" in d}
             if split:
