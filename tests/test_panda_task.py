@@ -31,7 +31,7 @@ from settling.operator import OperatorConfig  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
 from settling.tasks.panda.critic import PrimitiveCritic, monotone_potential  # noqa: E402
 from settling.tasks.panda.copies import ends_ok  # noqa: E402
-from settling.tasks.panda.data import DataConfig  # noqa: E402
+from settling.tasks.panda.config import DataConfig  # noqa: E402
 from settling.tasks.panda.energy import densify  # noqa: E402
 from settling.tasks.panda.judge import Judge  # noqa: E402
 from settling.tasks.panda.planner import PlannerConfig, _plan_one, plan_many, resample  # noqa: E402

@@ -17,7 +17,7 @@ from settling.tasks.panda.judge import Judge
 from settling.tasks.panda.problems import ARM, FAMILIES, Problem
 
 if TYPE_CHECKING:
-    from settling.tasks.panda.data import DataConfig
+    from settling.tasks.panda.config import DataConfig
 
 HAND = "panda_hand"                # the link whose pose a copy's goal keeps relative to the moved scene
 TARGET_REACH = 0.02                # the grasp target: the primitive nearest the hand at the goal, if this near (m)

@@ -50,7 +50,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Dict, List, Sequence, Tuple
 
@@ -58,11 +58,11 @@ import numpy as np
 import torch
 
 from settling.cache import cached
-from settling.errors import require
 from settling.logs import get_logger
+from settling.tasks.panda.config import DataConfig
 from settling.tasks.panda.copies import GoalIK, grasp_target, make_copy, original_rng, originals
 from settling.tasks.panda.judge import Judge
-from settling.tasks.panda.planner import PlannerConfig, plan_many
+from settling.tasks.panda.planner import plan_many
 from settling.tasks.panda.problems import ARM, FAMILIES, Primitive, Problem
 
 log = get_logger(__name__)
@@ -71,31 +71,6 @@ FORMAT_VERSION = 6                 # 3: copies' goals re-solved by IK, chunked b
 #                                    6: a copy's goal touches only with the links the judge's goal rule exempts
 CLUSTER_RMS = 0.25                 # single-linkage threshold of the diversity clusters (rad, RMS over W x 7)
 REASONS = (None, "no_plan", "rejected", "crashed")
-
-
-@dataclass
-class DataConfig:
-    """The training problems and their demonstrations."""
-
-    seed: int = 0                    # the training stream (perturbations, the planner's seeds, the held-out split)
-    variants: int = 10               # perturbed copies of each training original (goal re-solved by IK), beside it
-    repeats: int = 2                 # plans per training problem (original and copies)
-    shift: float = 0.02              # the scene's shift in x and y (m, std)
-    yaw: float = 0.05                # the scene's turn about the base's z axis (rad, std)
-    jitter: float = 0.01             # each object's own shift (m, std)
-    max_goal_depth: float = 0.02     # a copy's goal may touch an object by at most this (m)
-    heldout: float = 0.4             # share of the training originals held out with their copies (0.4: 140 of 350)
-    chunk: int = 16                  # originals per cached chunk of the build (a killed build resumes; no data changes)
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
-
-    def __post_init__(self):
-        require(self.seed >= 0, "seed", ">= 0", self.seed)
-        require(self.variants >= 0, "variants", ">= 0", self.variants)
-        require(self.repeats >= 1, "repeats", ">= 1", self.repeats)
-        for key in ("shift", "yaw", "jitter", "max_goal_depth"):
-            require(getattr(self, key) >= 0, key, ">= 0", getattr(self, key))
-        require(0 < self.heldout < 1, "heldout", "in (0, 1)", self.heldout)
-        require(self.chunk >= 1, "chunk", ">= 1", self.chunk)
 
 
 def heldout_originals(train: dict, cfg: DataConfig) -> set:
