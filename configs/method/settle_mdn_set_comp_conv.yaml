@@ -5,7 +5,7 @@ _target_: settling.methods.multistart.MultiStartSettling
 label: learned Settling (16 MDN-set starts, settled to convergence + comp. critic)
 proposal: mdn_set
 constraint: comp_critic
-trials: 9              # the critic's: 9 configs on validation seeds (t0-t4, then c1, c2, c4, c5; docs/slalom.md)
+trials: 10             # the critic's: 10 configs on validation seeds (t0-t4, then c1, c2, c4-c6; docs/slalom.md)
 starts: 16
 operator:
   lr: 0.002

@@ -4,7 +4,7 @@ _target_: settling.methods.settling.Settling
 label: learned Settling, single start (MSE set + comp. critic, to convergence)
 proposal: mse_set
 constraint: comp_critic
-trials: 9              # the critic's: 9 configs on validation seeds (t0-t4, then c1, c2, c4, c5; docs/slalom.md)
+trials: 10             # the critic's: 10 configs on validation seeds (t0-t4, then c1, c2, c4-c6; docs/slalom.md)
 operator:
   lr: 0.002
   steps: 2000
