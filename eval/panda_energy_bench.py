@@ -15,7 +15,7 @@ import time
 import numpy as np
 import torch
 
-from settling.cli import experiment_config, fail, guard
+from settling.cli import add_overrides, experiment_config, fail, guard
 from settling.tasks.panda.energy import densify
 from settling.tasks.panda.pairs import bent
 from settling.tasks.panda.task import PandaTask
@@ -37,16 +37,14 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=4, help="paths per problem")
     ap.add_argument("--repeats", type=int, default=5, help="timed calls of each kind")
     ap.add_argument("--spread", type=float, default=0.1, help="the random bends' scale (rad)")
-    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
-                    help="overrides of experiment=panda, the one source of the task's and operator's keys "
-                         "(task.cache_dir=DIR, operator.steps=N, ...)")
+    add_overrides(ap, "panda", "task.cache_dir=DIR, operator.steps=N")
     args = ap.parse_args(argv)
     for key in ("problems", "starts", "repeats"):
         if getattr(args, key) < 1:
             fail(f"--{key} must be >= 1, got {getattr(args, key)}")
     if args.problems > 175:
         fail(f"--problems must be at most 175 (every other of the 350 test problems), got {args.problems}")
-    task = PandaTask(experiment_config(["experiment=panda", *args.overrides]).task, progress=False)
+    task = PandaTask(experiment_config("panda", args.overrides).task, progress=False)
     energy = task.analytic_energy()
     rows = (torch.arange(args.problems) * 2 + 1).repeat_interleave(args.starts)
     ctx = task.contexts("test")[rows]

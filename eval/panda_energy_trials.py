@@ -14,7 +14,7 @@ import time
 
 import torch
 
-from settling.cli import experiment_config, fail, guard
+from settling.cli import add_overrides, experiment_config, fail, guard
 from settling.harness import method_generator
 from settling.methods.settling import Settling
 from settling.tasks.panda.problems import FAMILIES
@@ -24,13 +24,11 @@ from settling.tasks.panda.task import PandaTask
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--per-family", type=int, default=10, help="training originals per family (the first n)")
-    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
-                    help="overrides of experiment=panda, the one source of the task's and operator's keys "
-                         "(task.energy.substeps=N, operator.lr=X, task.cache_dir=DIR, ...)")
+    add_overrides(ap, "panda", "task.energy.substeps=N, operator.lr=X, task.cache_dir=DIR")
     a = ap.parse_args(argv)
     if a.per_family < 1:
         fail(f"--per-family must be >= 1, got {a.per_family}")
-    exp = experiment_config(["experiment=panda", *a.overrides])
+    exp = experiment_config("panda", a.overrides)
     torch.set_num_threads(2)
     task = PandaTask(exp.task, progress=True)
     probs = task.training_problems()

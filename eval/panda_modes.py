@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from settling.cli import fail, guard
+from settling.cli import add_overrides, experiment_config, fail, guard
 from settling.tasks.panda.modes import bars, classify, deepest, picture, report, rms, tally
 from settling.tasks.panda.problems import FAMILIES
 
@@ -33,9 +33,7 @@ def main(argv=None):
     ap.add_argument("--method", default="mse_set", help="the row whose verdicts are cross-tabulated")
     ap.add_argument("--family", default="bookshelf_tall", choices=FAMILIES, help="the picture's family")
     ap.add_argument("--per-family", type=int, default=50, help="the first N test problems of each family")
-    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
-                    help="overrides of experiment=panda, the one source of the task's and operator's keys "
-                         "(task.cache_dir=DIR, operator.steps=N, ...)")
+    add_overrides(ap, "panda", "task.cache_dir=DIR, operator.steps=N")
     a = ap.parse_args(argv)
     if a.per_family < 1:
         fail(f"--per-family must be >= 1, got {a.per_family}")
@@ -43,11 +41,10 @@ def main(argv=None):
         fail(f"--plans must be >= 2 (a pair's mean needs two plans), got {a.plans}")
     saved_path = Path(a.run) / "paths" / f"{a.method}.pt"
     from tqdm import tqdm
-    from settling.cli import experiment_config
     from settling.tasks.panda.planner import plan_many
     from settling.tasks.panda.runs import read_paths
     from settling.tasks.panda.task import PandaTask
-    cfg = experiment_config(["experiment=panda", *a.overrides]).task
+    cfg = experiment_config("panda", a.overrides).task
     read_paths(saved_path, cfg.waypoints)       # a file that is not a run's paths: one line, before any work
     torch.set_num_threads(2)
     task = PandaTask(cfg, progress=True)

@@ -16,7 +16,7 @@ import time
 
 import torch
 
-from settling.cli import experiment_config, fail, guard
+from settling.cli import add_overrides, experiment_config, fail, guard
 from settling.methods.settling import Settling
 from settling.states import Euclidean
 from settling.tasks.panda.runs import read_paths
@@ -36,13 +36,11 @@ def main(argv=None):
     ap.add_argument("paths", help="a run's paths/<method>.pt")
     ap.add_argument("--split", default="validation", choices=["validation", "test"], help="the run's split")
     ap.add_argument("--factor", type=int, default=2, help="pieces per segment (2: the midpoints added)")
-    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
-                    help="overrides of experiment=panda, the one source of the task's and operator's keys "
-                         "(task.cache_dir=DIR, operator.steps=N, ...)")
+    add_overrides(ap, "panda", "task.cache_dir=DIR, operator.steps=N")
     a = ap.parse_args(argv)
     if a.factor < 1:
         fail(f"--factor must be >= 1, got {a.factor}")
-    exp = experiment_config(["experiment=panda", *a.overrides])
+    exp = experiment_config("panda", a.overrides)
     cfg, op = exp.task, exp.operator
     read_paths(a.paths, cfg.waypoints)          # a file that is not a run's paths: one line, before any work
     torch.set_num_threads(2)

@@ -15,7 +15,7 @@ import time
 
 import torch
 
-from settling.cli import experiment_config, fail, guard
+from settling.cli import add_overrides, experiment_config, fail, guard
 from settling.methods.multistart import pick_start
 from settling.methods.settling import Settling
 from settling.tasks.panda.runs import read_paths
@@ -26,13 +26,11 @@ def main(argv=None):
     ap.add_argument("--split", default="validation", choices=["validation", "test"], help="the problems")
     ap.add_argument("--starts", type=int, default=4, help="neighbours per problem")
     ap.add_argument("--compare", default=None, help="a run's paths/<method>.pt on the same split")
-    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
-                    help="overrides of experiment=panda, the one source of the task's and operator's keys "
-                         "(task.cache_dir=DIR, operator.steps=N, ...)")
+    add_overrides(ap, "panda", "task.cache_dir=DIR, operator.steps=N")
     a = ap.parse_args(argv)
     if a.starts < 1:
         fail(f"--starts must be >= 1, got {a.starts}")
-    exp = experiment_config(["experiment=panda", *a.overrides])
+    exp = experiment_config("panda", a.overrides)
     cfg = exp.task
     if a.compare is not None:
         read_paths(a.compare, cfg.waypoints)    # a file that is not a run's paths: one line, before any work

@@ -187,6 +187,31 @@ def help_text(cfg, groups=()) -> str:
     return "\n".join(lines)
 
 
+def _checked(config_dir: str, config_name: str, overrides: list, want_help: bool = False):
+    """The typed config of ``config_name`` with ``overrides``; bad input exits with one line. It is composed first
+    with the group choices alone (experiment=..., model=...), so that an unknown key's line can name the real keys
+    it may mean; ``want_help``: print the chosen experiment's keys and exit."""
+    GlobalHydra.instance().clear()
+    cfg = None
+    try:
+        with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
+            groups = [o for o in overrides if "=" in o and Path(config_dir, o.split("=")[0]).is_dir()]
+            cfg = compose(config_name=config_name, overrides=groups)
+            cfg = compose(config_name=config_name, overrides=overrides)
+        if want_help:
+            print(help_text(cfg, group_choices(config_dir, config_name, groups)))
+            raise SystemExit(0)
+        return typed(cfg)
+    except INPUT_ERRORS as err:  # our own checks name the key in front
+        fail(str(err))
+    except SystemExit:
+        raise
+    except Exception as err:  # Hydra / OmegaConf composition errors
+        fail(_one_line(err, config_dir, cfg))
+    finally:
+        GlobalHydra.instance().clear()
+
+
 def preflight(config_dir: str, config_name: str, argv=None) -> None:
     """Compose ``config_name`` with the command line's overrides and build its typed config; exit with one
     line on error; ``--help`` / ``-h``: print the keys of the chosen experiment and exit."""
@@ -196,49 +221,24 @@ def preflight(config_dir: str, config_name: str, argv=None) -> None:
         return  # multirun sweeps and Hydra's own flags: Hydra parses them; run_task checks the keys
     want_help = any(a in ("-h", "--help") for a in argv)
     overrides = [a for a in argv if not a.lstrip("+~").startswith("hydra") and a not in ("-h", "--help")]
-    GlobalHydra.instance().clear()
-    cfg = None
-    try:
-        with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
-            # first with the group choices alone (experiment=..., model=...): the keys an unknown one may mean
-            groups = [o for o in overrides if "=" in o and Path(config_dir, o.split("=")[0]).is_dir()]
-            cfg = compose(config_name=config_name, overrides=groups)
-            cfg = compose(config_name=config_name, overrides=overrides)
-        if want_help:
-            print(help_text(cfg, group_choices(config_dir, config_name, groups)))
-            raise SystemExit(0)
-        typed(cfg)
-    except INPUT_ERRORS as err:  # our own checks name the key in front
-        fail(str(err))
-    except SystemExit:
-        raise
-    except Exception as err:  # Hydra / OmegaConf composition errors
-        fail(_one_line(err, config_dir, cfg))
-    finally:
-        GlobalHydra.instance().clear()
+    _checked(config_dir, config_name, overrides, want_help)
     run_dirs = [a.split("=", 1)[1] for a in argv if a.lstrip("+").startswith("hydra.run.dir=")]
     if run_dirs and run_dirs[-1]:   # the last one wins, as in Hydra
         _writable_dir(os.path.expanduser(run_dirs[-1]))
 
 
-def experiment_config(overrides, config_name: str = "eval"):
-    """The typed config of ``config_name`` with ``overrides`` (``experiment=<name>`` among them), composed and
-    checked as ``eval/evaluate.py`` does it: what an analysis script that is not itself a Hydra entry point
-    reads, so that every key it shares with the experiment has one source. Bad input exits with one line."""
+def add_overrides(parser, experiment: str, examples: str) -> None:
+    """The ``KEY=VALUE`` arguments of an analysis script: overrides of ``experiment=<experiment>``."""
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                        help=f"overrides of experiment={experiment}, the one source of its keys ({examples}, ...)")
+
+
+def experiment_config(experiment: str, overrides=()):
+    """The typed config of ``experiment=<experiment>`` with ``overrides``, composed and checked as
+    ``eval/evaluate.py`` does it: what an analysis script that is not itself a Hydra entry point reads, so that
+    every key it shares with the experiment has one source. Bad input exits with one line."""
     register_configs()
-    overrides = list(overrides)
-    GlobalHydra.instance().clear()
-    cfg = None
-    try:
-        with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-            cfg = compose(config_name=config_name, overrides=overrides)
-        return typed(cfg)
-    except INPUT_ERRORS as err:
-        fail(str(err))
-    except Exception as err:  # Hydra / OmegaConf composition errors
-        fail(_one_line(err, CONFIG_DIR, cfg))
-    finally:
-        GlobalHydra.instance().clear()
+    return _checked(CONFIG_DIR, "eval", [f"experiment={experiment}", *overrides])
 
 
 def run_task(task: Callable, cfg):

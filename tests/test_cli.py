@@ -114,7 +114,7 @@ def test_an_analysis_reads_the_experiments_values_not_the_code_defaults():
     """One source for a key: the task YAML sets the critic's near misses, the dataclass default has none."""
     from settling.cli import experiment_config
     from settling.tasks.panda.config import PandaConfig
-    exp = experiment_config(["experiment=panda", "operator.steps=7"])
+    exp = experiment_config("panda", ["operator.steps=7"])
     assert PandaConfig().pairs.near_sigmas == [] and exp.task.pairs.near_sigmas == [0.03, 0.08]
     assert exp.operator.steps == 7 and exp.operator.line_search is True
 

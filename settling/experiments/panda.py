@@ -38,6 +38,7 @@ from settling.tasks.panda.problems import FAMILIES
 from settling.tasks.panda.task import PandaConfig, PandaTask
 
 log = get_logger(__name__)
+PANDA_PHASES = tuple(p for p in PHASES if p != "success_vs_steps")   # the Panda rows stop at their step cap
 
 
 @dataclass
@@ -75,7 +76,6 @@ class PandaExperimentConfig(TrainedRunConfig):
 
 
 Config = PandaExperimentConfig
-PANDA_PHASES = tuple(p for p in PHASES if p != "success_vs_steps")   # the Panda rows stop at their step cap
 
 
 ALIGNMENT_STARTS = 4               # the starts of a multi-start row the alignment reads (each costs a Hessian per step)

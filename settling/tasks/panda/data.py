@@ -266,19 +266,18 @@ def main(argv=None):
     """``python -m settling.tasks.panda.data [KEY=VALUE ...]``: build (or find) the Panda training set that
     ``experiment=panda`` with the same overrides uses (``task.cache_dir=DIR``, ``task.data.variants=N``, ...)."""
     import argparse
+    from settling.cli import add_overrides, experiment_config
+    from settling.tasks.panda.task import PandaTask
     ap = argparse.ArgumentParser(
         prog="python -m settling.tasks.panda.data",
         description="Build the Panda task's training set (the training originals, their perturbed copies with goals "
                     "re-solved by IK, and their RRT-Connect demonstrations) into <task.cache_dir>/panda, in cached "
                     "chunks (a killed build resumes): the set experiment=panda with the same overrides uses.")
-    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
-                    help="overrides of experiment=panda, the one source of the task's keys (task.cache_dir=DIR, "
-                         "task.data.variants=N, task.data.planner.workers=N, task.train_limit=N, ...)")
+    add_overrides(ap, "panda", "task.cache_dir=DIR, task.data.variants=N, task.data.planner.workers=N, "
+                  "task.train_limit=N")
     a = ap.parse_args(argv)
-    from settling.cli import experiment_config
-    from settling.tasks.panda.task import PandaTask
     t0 = time.perf_counter()
-    task = PandaTask(experiment_config(["experiment=panda", *a.overrides]).task)
+    task = PandaTask(experiment_config("panda", a.overrides).task)
     data, path = task.training_set()
     s = data["stats"]
     print(f"{path} ({path.stat().st_size / 2 ** 20:.1f} MiB): {len(data['problems'])} problems, {s['valid']} "
