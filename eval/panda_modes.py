@@ -1,6 +1,6 @@
 """Where the Panda's MSE proposal fails: the demonstrator's modes, and the mean of two valid paths.
 
-    python eval/panda_modes.py <run> [--plans 4] [--method mse_set] [--family bookshelf_tall] [KEY=VALUE ...]
+    python eval/panda_modes.py <run> [--plans 4] [--method predict-mse] [--family bookshelf_tall] [KEY=VALUE ...]
 
 Theorem 1 on the robot. The demonstrations are RRT-Connect plans, and under squared loss the best point estimate
 of a path is the mean of the demonstrator's paths for that problem. This script plans each test problem of the run
@@ -30,7 +30,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run", help="an experiment=panda run's folder (it holds paths/<method>.pt)")
     ap.add_argument("--plans", type=int, default=4, help="RRT-Connect plans per test problem")
-    ap.add_argument("--method", default="mse_set", help="the row whose verdicts are cross-tabulated")
+    ap.add_argument("--method", default="predict-mse", help="the row whose verdicts are cross-tabulated")
     ap.add_argument("--family", default="bookshelf_tall", choices=FAMILIES, help="the picture's family")
     ap.add_argument("--per-family", type=int, default=50, help="the first N test problems of each family")
     add_overrides(ap, "panda", "task.cache_dir=DIR, operator.steps=N")

@@ -2,8 +2,8 @@
 the straight line between the old), settled again on the analytic energy, and judged before and after. It also
 says how many of the paths the sphere model's verdict calls free, and how many of those the judge passes.
 
-    python eval/evaluate.py experiment=panda_full split=validation "run=[settle_mdn_critic_x4]" models_dir=DIR
-    python eval/panda_refine.py runs/panda/latest/paths/settle_mdn_critic_x4.pt --split validation [KEY=VALUE ...]
+    python eval/evaluate.py experiment=panda_full split=validation "run=[settle-mdn4-prim-tol-verdict4]" models_dir=DIR
+    python eval/panda_refine.py runs/panda/latest/paths/settle-mdn4-prim-tol-verdict4.pt --split validation [KEY=VALUE ...]
 
 Run it on a validation run (``split=validation``), where a trial may be chosen; on test it is a report only.
 Prints the judge's count before and after, what the refinement gained and lost, and the verdict's table. The task

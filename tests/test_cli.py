@@ -89,8 +89,6 @@ def load_eval(name: str):
 @pytest.mark.parametrize("script, args, needle", [
     ("panda_refine.py", ["x.pt", "--factor", "0"], "--factor"),
     ("panda_refine.py", ["no/such/paths.pt"], "no paths file"),
-    ("panda_retrieval.py", ["--starts", "0"], "--starts"),
-    ("panda_retrieval.py", ["--compare", "no/such/paths.pt"], "no paths file"),
     ("panda_modes.py", ["no/such/run", "--plans", "1"], "--plans"),
     ("panda_modes.py", ["no/such/run"], "no paths file")])
 def test_the_panda_trials_refuse_bad_input_in_one_line(script, args, needle):
@@ -100,8 +98,7 @@ def test_the_panda_trials_refuse_bad_input_in_one_line(script, args, needle):
     assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0]
 
 
-@pytest.mark.parametrize("script", ["panda_refine.py", "panda_retrieval.py", "panda_modes.py", "panda_energy_trials.py",
-                                    "panda_energy_bench.py"])
+@pytest.mark.parametrize("script", ["panda_refine.py", "panda_modes.py", "panda_energy_trials.py", "panda_energy_bench.py"])
 def test_the_panda_analyses_take_experiment_keys_and_refuse_an_unknown_one_in_one_line(script):
     args = (["x.pt"] if script == "panda_refine.py" else ["no/such/run"] if script == "panda_modes.py" else [])
     r = subprocess.run([sys.executable, str(ROOT / "eval" / script), *args, "task.no_such_key=1"],

@@ -49,7 +49,7 @@ def test_every_config_field_has_a_description():
 def test_help_lists_the_experiments_own_keys_with_descriptions(compose_cfg):
     slalom = help_text(compose_cfg("eval", ["experiment=slalom"]))
     assert "models.mdn_set.model.components = 8    # mixture components" in slalom
-    assert "methods.settle_mdn_set_comp_x16.starts = 16" in slalom
+    assert "methods.settle-mdn16-comp-k12.starts = 16" in slalom
     assert "contexts.jitter" not in slalom and "sweep.jitters" not in slalom      # the paper task's keys
     paper = help_text(compose_cfg("eval", ["experiment=paper"]))
     assert "operator.lr = 0.025    # step size" in paper and "models." not in paper
@@ -67,6 +67,7 @@ def test_the_learned_grid_names_its_methods_by_their_config_labels():
     import yaml
     from settling.reporting.learned import GRID_LABELS
     method_dir = Path(__file__).resolve().parents[1] / "configs" / "method"
-    for key, name in (("mlp.none", "mse"), ("mlp.analytic", "settle_mse_analytic"), ("mlp.critic", "settle_mse_critic")):
+    for key, name in (("mlp.none", "predict-mse-flat"), ("mlp.analytic", "settle-mse-analytic-fixed-flat"),
+                      ("mlp.critic", "settle-mse-critic-fixed-flat")):
         assert GRID_LABELS[key] == yaml.safe_load((method_dir / f"{name}.yaml").read_text())["label"]
     assert len(set(GRID_LABELS.values())) == len(GRID_LABELS)

@@ -73,3 +73,31 @@ def test_an_experiment_lists_only_the_methods_and_models_it_runs(compose_cfg, ex
         for key in ("model",):
             needed |= {v for k, v in (m.get(key) or {}).items() if k in ("proposal", "score_model")}
     assert set(models) <= needed, sorted(set(models) - needed)
+
+
+METHOD_NAME = (r"^(settle-[a-z]+[0-9]*(?:[a-z]+[0-9]+)*-(?:analytic|critic|comp|compt[0-9]+|prim)-(?:k[0-9]+|fixed|tol)"
+               r"(?:-verdict[0-9]+)?|sample-[a-z]+(?:-guided-(?:analytic|comp)|-dfo|-langevin)?(?:-best[0-9]+)?"
+               r"|predict-[a-z]+)(?:-flat)?$")
+
+
+def test_every_method_file_is_named_by_the_scheme_and_no_name_is_used_twice():
+    """docs/extending.md's scheme: verb, proposal and starts, energy, stop (and the pick); one file per name."""
+    import re
+    files = sorted((ROOT / "configs" / "method").rglob("*.yaml"))
+    bad = [f.relative_to(ROOT).as_posix() for f in files if not re.match(METHOD_NAME, f.stem)]
+    assert not bad, bad
+    stems = [f.stem for f in files]
+    assert len(stems) == len(set(stems)), sorted({s for s in stems if stems.count(s) > 1})
+
+
+def test_a_method_names_the_starts_it_draws():
+    """A multi-start's name carries its number of starts, and a settle method's energy field names its constraint."""
+    import re
+    import yaml
+    energy = {"analytic": "analytic", "critic": "critic", "comp_critic": "comp", "prim_critic": "prim"}
+    for f in sorted((ROOT / "configs" / "method").rglob("settle-*.yaml")):
+        spec = yaml.safe_load(f.read_text())
+        proposal = re.match(r"settle-([a-z0-9]+)-", f.stem).group(1)
+        counts = [int(n) for n in re.findall(r"[0-9]+", proposal)] or [1]
+        assert sum(counts) == spec.get("starts", 1) * (len(counts) if isinstance(spec["proposal"], list) else 1), f.stem
+        assert f.stem.split("-")[2] == energy[spec["constraint"]], f.stem

@@ -53,11 +53,11 @@ def components(task):
     if kw["features"].get("token_dim"):                         # slalom: the obstacle-set models too
         sets = dict(encoder="set", encoder_width=8, **small)
         models.update({"mse_set": MLPProposal(**sets), "mdn_set": MDN(components=2, **sets),
-                       "mdn_best_set": MDN(components=2, **sets), "mdn_sample_set": MDN(components=2, **sets),
+                       "mdn_set_k16": MDN(components=2, **sets), "mdn_set_w256": MDN(components=2, **sets),
                        "ddpm_set": DDPM(diffusion_steps=50, **sets), "ibc_set": IBCEnergy(**sets),
                        "flow_set": FlowMatching(**sets), "comp_critic": CompositionalCritic(**small),
-                       "ibc_langevin_set": IBCEnergy(langevin="ibc", grad_margin=1.0, **sets),
-                       "ibc_dfo_set": IBCEnergy(**sets),
+                       "ibc_set_langevin": IBCEnergy(langevin="ibc", grad_margin=1.0, **sets),
+                       "ibc_set_dfo": IBCEnergy(**sets),
                        "potential_set": PotentialDiffusion(diffusion_steps=50, prior_hidden=8, **small)})
     n_features = kw["features"]["dim"]
     demos = models["mse"](torch.zeros(6, n_features, dtype=torch.float64)).double() \
@@ -98,7 +98,7 @@ def test_every_registered_method_runs_on_every_task_it_declares(task_name):
     methods, _ = registered(task_name, task, op)
     # Every method file runs on both path tasks, except those whose models read the obstacles as a set
     # (slalom's context layout) or compose over them; the paper's baselines only on the paper's task.
-    set_based = {n for n, spec in SPECS.items() if any(c.endswith("_set") or c == "comp_critic"
+    set_based = {n for n, spec in SPECS.items() if any(c.endswith("_set") or "_set_" in c or c == "comp_critic"
                                                         for c in components_needed(spec))}
     assert set(SPECS) - (set_based if task_name == "geometric" else set()) <= set(methods)
     assert set_based and (task_name == "geometric") == (not set_based & set(methods))
@@ -150,9 +150,9 @@ def test_method_streams_depend_on_the_method_name_alone():
     """A method's generator is a function of (name, K, draw) only: listing another method beside it
     (or renaming one) moves no other method's draws. Checked against sha256 computed here."""
     import hashlib
-    digest = hashlib.sha256(b"mdn_sample/6/1").digest()
+    digest = hashlib.sha256(b"sample-mdn-flat/6/1").digest()
     expected = torch.Generator().manual_seed(int.from_bytes(digest[:8], "little") & (2 ** 63 - 1))
-    assert torch.equal(torch.rand(4, generator=method_generator("mdn_sample", k=6, draw=1)),
+    assert torch.equal(torch.rand(4, generator=method_generator("sample-mdn-flat", k=6, draw=1)),
                        torch.rand(4, generator=expected))
     draws = {(n, k, d): torch.rand(2, generator=method_generator(n, k=k, draw=d)) for n in ("a", "b")
              for k in (2, 6) for d in (0, 1)}

@@ -32,7 +32,7 @@ def test_slalom_notes_read_the_run():
     from settling.experiments.slalom import SlalomExperimentConfig
     from settling.tasks.slalom.report import notes
     cfg = build(SlalomExperimentConfig, compose("eval", ["experiment=slalom", "operator.lam_anchor=0.05",
-                                                         "task.pairs.negatives=invalid_only", "run=[mse_set]"]))
+                                                         "task.pairs.negatives=invalid_only", "run=[predict-mse]"]))
     n = notes(cfg)
     assert "operator.lam_anchor = 0.05" in n["operator"] and "no anchor term" not in n["operator"]
     assert "'invalid_only'" in n["critic_pairs"] and "paper's labelling" in n["critic_pairs"]

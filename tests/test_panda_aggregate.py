@@ -37,15 +37,15 @@ def _run(tmp_path, seed, verdicts: dict, problems, **config):
 
 def test_counts_per_seed_and_mcnemar_per_seed(tmp_path):
     probs = [f"box/{i:04d}" for i in range(6)]
-    a = _run(tmp_path, 0, {"settle_mdn_critic_x16": [1, 1, 1, 1, 0, 0], "ddpm_set": [1, 0, 0, 0, 0, 1]}, probs)
-    b = _run(tmp_path, 1, {"settle_mdn_critic_x16": [1, 1, 1, 0, 0, 0], "ddpm_set": [1, 1, 1, 0, 0, 0]}, probs)
+    a = _run(tmp_path, 0, {"settle-mdn16-prim-tol": [1, 1, 1, 1, 0, 0], "sample-ddpm": [1, 0, 0, 0, 0, 1]}, probs)
+    b = _run(tmp_path, 1, {"settle-mdn16-prim-tol": [1, 1, 1, 0, 0, 0], "sample-ddpm": [1, 1, 1, 0, 0, 0]}, probs)
     runs = [json.loads((d / "metrics.json").read_text()) for d in (a, b)]
     agg = aggregate_panda(runs, ["a", "b"], [a, b])
-    assert agg["methods"]["settle_mdn_critic_x16"]["strict"] == [4, 3]
-    assert agg["methods"]["settle_mdn_critic_x16"]["strict_mean"] == 3.5
-    assert agg["methods"]["ddpm_set"]["verified"] == [3, 4]
-    assert agg["mcnemar"]["ddpm_set"][0] == {"wins": 3, "losses": 1, "p": mcnemar_exact(3, 1)}
-    assert agg["mcnemar"]["ddpm_set"][1] == {"wins": 0, "losses": 0, "p": 1.0}
+    assert agg["methods"]["settle-mdn16-prim-tol"]["strict"] == [4, 3]
+    assert agg["methods"]["settle-mdn16-prim-tol"]["strict_mean"] == 3.5
+    assert agg["methods"]["sample-ddpm"]["verified"] == [3, 4]
+    assert agg["mcnemar"]["sample-ddpm"][0] == {"wins": 3, "losses": 1, "p": mcnemar_exact(3, 1)}
+    assert agg["mcnemar"]["sample-ddpm"][1] == {"wins": 0, "losses": 0, "p": 1.0}
     r = subprocess.run([sys.executable, "eval/aggregate.py", str(a), str(b), "--out", str(tmp_path / "agg")],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
@@ -54,8 +54,8 @@ def test_counts_per_seed_and_mcnemar_per_seed(tmp_path):
 
 def test_runs_that_cannot_be_pooled_are_refused(tmp_path):
     probs = ["box/0001"]
-    a = _run(tmp_path, 0, {"settle_mdn_critic_x16": [1]}, probs, candidates=16)
-    b = _run(tmp_path, 1, {"settle_mdn_critic_x16": [1]}, probs, candidates=8)
+    a = _run(tmp_path, 0, {"settle-mdn16-prim-tol": [1]}, probs, candidates=16)
+    b = _run(tmp_path, 1, {"settle-mdn16-prim-tol": [1]}, probs, candidates=8)
     runs = [json.loads((d / "metrics.json").read_text()) for d in (a, b)]
     with pytest.raises(ConfigError, match="candidates"):
         aggregate_panda(runs, ["a", "b"], [a, b])

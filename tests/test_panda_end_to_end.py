@@ -20,7 +20,8 @@ from settling.tasks.panda.problems import FAMILIES  # noqa: E402
 from settling.tasks.panda.task import PandaTask  # noqa: E402
 
 MINI = Path(__file__).parent / "fixtures" / "panda_mini"
-RUN = ["straight", "mse_set", "settle_mse_analytic", "settle_mse_critic", "settle_mdn_critic_x4"]
+RUN = ["predict-straight", "predict-mse", "settle-mse-analytic-tol", "settle-mse-prim-tol",
+       "settle-mdn4-prim-tol-verdict4"]
 
 
 def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_path):
@@ -36,8 +37,8 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
         "models.prim_critic.mining.contexts=2", "models.mse_set.trainer.tensorboard=false",
         "models.mdn_set.trainer.steps=5", "models.mdn_set.trainer.tensorboard=false",
         "models.prim_critic.trainer.tensorboard=false", "train_workers=1", "draws=3",
-        "methods.settle_mse_critic.draws=2", "methods.settle_mse_analytic.draws=1",
-        "methods.settle_mdn_critic_x4.rounds=2"]
+        "methods.settle-mse-prim-tol.draws=2", "methods.settle-mse-analytic-tol.draws=1",
+        "methods.settle-mdn4-prim-tol-verdict4.rounds=2"]
     cfg = compose("eval", overrides)
     metrics = evaluate(cfg, tmp_path / "run")
     saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
@@ -46,10 +47,10 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
         assert 0.0 <= saved["overall"][name]["success"] <= 1.0
         assert all(0.0 <= saved["per_family"][f][name]["success"] <= 1.0 for f in FAMILIES)
     rows = saved["overall"]
-    assert rows["settle_mse_critic"]["candidates"] == 2                   # a stochastic row draws its own N
-    assert rows["settle_mse_analytic"]["candidates"] == 1                 # drawn once: strict is verified
-    assert rows["settle_mse_analytic"]["success_verified"] == rows["settle_mse_analytic"]["success"]
-    multi = rows["settle_mdn_critic_x4"]
+    assert rows["settle-mse-prim-tol"]["candidates"] == 2                   # a stochastic row draws its own N
+    assert rows["settle-mse-analytic-tol"]["candidates"] == 1                 # drawn once: strict is verified
+    assert rows["settle-mse-analytic-tol"]["success_verified"] == rows["settle-mse-analytic-tol"]["success"]
+    multi = rows["settle-mdn4-prim-tol-verdict4"]
     assert multi["candidates"] == 8                                       # 2 rounds of 4: every start a candidate
     for name in RUN:                                                      # one selection rule for every row
         r = rows[name]
@@ -59,8 +60,9 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
         assert r["valid"] - r["fine_judge"]["valid_to_invalid"] + r["fine_judge"]["invalid_to_valid"] == \
             r["fine_judge"]["valid"]
     al = saved["alignment"]                          # the learned Settling rows only, on 1 problem per family
-    assert saved["phase_problems"]["alignment"] == 7 and set(al) == {"settle_mse_critic", "settle_mdn_critic_x4"}
-    for name, paths in (("settle_mse_critic", 7), ("settle_mdn_critic_x4", 28)):
+    assert saved["phase_problems"]["alignment"] == 7 and set(al) == {"settle-mse-prim-tol",
+                                                                     "settle-mdn4-prim-tol-verdict4"}
+    for name, paths in (("settle-mse-prim-tol", 7), ("settle-mdn4-prim-tol-verdict4", 28)):
         a = al[name]
         assert a["paths"] == paths and a["lemma"]["steps"] == paths          # 4 steps, every 10th: the first
         assert a["lemma"]["lipschitz"] == "exact" and a["lemma"]["L"]["n"] == paths

@@ -165,7 +165,7 @@ def test_a_paths_file_of_the_wrong_shape_or_not_data_is_one_line(probs, tmp_path
 
 
 @pytest.mark.parametrize("script, args", [
-    ("panda_refine.py", ["{path}"]), ("panda_retrieval.py", ["--compare", "{path}"]), ("panda_modes.py", ["{run}"])])
+    ("panda_refine.py", ["{path}"]), ("panda_modes.py", ["{run}"])])
 def test_each_analysis_script_refuses_a_bad_paths_file_in_one_line_before_any_work(tmp_path, script, args):
     """Before the task is built: the cache here holds no problems and pip's index is unreachable, so any work
     would be a fetch error, not the paths file's line."""
@@ -173,7 +173,7 @@ def test_each_analysis_script_refuses_a_bad_paths_file_in_one_line_before_any_wo
     import sys
     run = tmp_path / "run"
     (run / "paths").mkdir(parents=True)
-    path = run / "paths" / "mse_set.pt"
+    path = run / "paths" / "predict-mse.pt"
     torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 9, 7), "valid": torch.tensor([True])}, path)
     root = Path(__file__).resolve().parents[1]
     argv = [a.format(path=path, run=run) for a in args] + [f"task.cache_dir={tmp_path / 'empty'}"]

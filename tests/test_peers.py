@@ -90,14 +90,16 @@ def test_both_peers_train_and_run_through_the_slalom_experiment(compose_cfg, tmp
 
     from settling.harness import evaluate
     extra = [f"models.{m}.trainer.{k}" for m in ("potential_set", "ddpm_set") for k in ("steps=10", "tensorboard=false")]
-    cfg = compose_cfg("eval", [*TINY, f"task.data.cache_dir={tmp_path / 'cache'}", "run=[potential_diffusion,ddpm_guided]",
+    cfg = compose_cfg("eval", [*TINY, f"task.data.cache_dir={tmp_path / 'cache'}",
+                               "run=[sample-potential,sample-ddpm-guided-comp]",
                                "models.potential_set.model.diffusion_steps=20", "models.ddpm_set.model.diffusion_steps=20",
-                               "methods.potential_diffusion.steps=10", "methods.ddpm_guided.steps=10",
-                               "methods.ddpm_guided.guide_last=5", *extra])     # 5 of its 10 steps guided
+                               "methods.sample-potential.steps=10", "methods.sample-ddpm-guided-comp.steps=10",
+                               "methods.sample-ddpm-guided-comp.guide_last=5", *extra])     # 5 of its 10 steps guided
     m = evaluate(cfg, tmp_path / "run")
     rows = next(iter(m["per_k"].values()))["methods"]
-    assert rows["potential_diffusion"]["net_evals_per_context"] == 10
-    assert rows["ddpm_guided"]["grad_evals_per_context"] == 5 and rows["ddpm_guided"]["net_evals_per_context"] == 15
+    assert rows["sample-potential"]["net_evals_per_context"] == 10
+    guided = rows["sample-ddpm-guided-comp"]
+    assert guided["grad_evals_per_context"] == 5 and guided["net_evals_per_context"] == 15
     assert set(m["training"]) == {"potential_set", "ddpm_set", "comp_critic", "mdn_set"}
 
 
@@ -145,15 +147,15 @@ def test_denoising_diagnosis_traces_each_chain(compose_cfg, tmp_path):
     from test_slalom_robustness import TINY
 
     from settling.harness import evaluate
-    cfg = compose_cfg("eval", [*TINY, f"task.data.cache_dir={tmp_path / 'cache'}", "run=[ddpm_set]",
+    cfg = compose_cfg("eval", [*TINY, f"task.data.cache_dir={tmp_path / 'cache'}", "run=[sample-ddpm]",
                                "models.ddpm_set.model.diffusion_steps=20", "models.ddpm_set.trainer.steps=10",
-                               "models.ddpm_set.trainer.tensorboard=false", "methods.ddpm_set.steps=10",
-                               "denoising_diagnosis=[ddpm_set]", "denoising_steps=[5,20,50]"])
-    d = evaluate(cfg, tmp_path / "run")["denoising"]["ddpm_set"]
+                               "models.ddpm_set.trainer.tensorboard=false", "methods.sample-ddpm.steps=10",
+                               "denoising_diagnosis=[sample-ddpm]", "denoising_steps=[5,20,50]"])
+    d = evaluate(cfg, tmp_path / "run")["denoising"]["sample-ddpm"]
     assert set(d["trace"]) == {"5", "20"}                                  # 50 > the model's 20 diffusion steps
     for n, rows in d["trace"].items():
         assert len(rows) == int(n) + 1 and rows[0]["t"] == 20 and rows[-1]["t"] == 0
         assert rows[-1]["x0_hat_success"] == rows[-1]["z_t_success"]     # at t = 0 both are the sample
     assert len(d["eps_mse_by_t"]) == 10 and d["eps_mse_by_t"][-1]["t_to"] == 20
     with pytest.raises(Exception, match="denoising_diagnosis"):
-        evaluate(compose_cfg("eval", [*TINY, "run=[ddpm_set]", "denoising_diagnosis=[mse_set]"]), tmp_path / "bad")
+        evaluate(compose_cfg("eval", [*TINY, "run=[sample-ddpm]", "denoising_diagnosis=[predict-mse]"]), tmp_path / "bad")

@@ -575,12 +575,12 @@ def test_aggregate_reports_the_samplers_every_run_evaluated(runs):
     for m, k in ((a0, 4), (a1, 2)):
         m["samplers"] = {"ddpm": {**row, "successes": k}}
         m["heldout"]["samplers"] = {"ddpm": {**row, "successes": k + 1}}
-    a1["samplers"]["mdn_best"] = dict(row)                    # only one run has it: not pooled
+    a1["samplers"]["predict-mdn-flat"] = dict(row)                    # only one run has it: not pooled
     agg = aggregate([a0, a1], names=["a0", "a1"])
     assert set(agg["samplers"]) == {"ddpm"}
     assert agg["samplers"]["ddpm"]["successes"]["values"] == [4, 2] and agg["samplers"]["ddpm"]["n"] == 5
     text = "\n".join(summary_lines(None, agg))
-    assert "| ddpm (50 net evals / context) | 3 [2, 4]/5 |" in text and "mdn_best" not in text
+    assert "| ddpm (50 net evals / context) | 3 [2, 4]/5 |" in text and "predict-mdn-flat" not in text
 
 
 def test_latest_points_at_the_newest_run_and_not_at_a_part_of_a_job(tmp_path):

@@ -249,7 +249,7 @@ def test_report_row_counts_and_intervals():
     assert r["length_within_5pct"] == pytest.approx(1 / 7)
 
 
-MODELS = ("mse", "mse_set", "critic", "comp_critic", "mdn", "mdn_set", "mdn_best_set", "mdn_sample_set", "ddpm",
+MODELS = ("mse", "mse_set", "critic", "comp_critic", "mdn", "mdn_set", "mdn_set_k16", "mdn_set_w256", "ddpm",
           "ddpm_set", "ibc", "ibc_set", "flow_set", "comp_critic_t0")
 TINY_OVERRIDES = [
     "experiment=slalom_full", "task.k_max=3", "task.train_ks=[2]", "eval.ks=[2,3]", "sensitivity_k=2",
@@ -260,30 +260,32 @@ TINY_OVERRIDES = [
     "sweep_contexts=4", "compute_sweep.sample_steps=[10,50]", "compute_sweep.starts=[1,2]",
     "compute_sweep.settle_fractions=[0.5,1.0]", "compute_sweep.small=[[1,2]]",
     *[f"models.{m}.trainer.steps=20" for m in ("mse", "critic", "mdn", "ddpm", "mse_set", "mdn_set", "ddpm_set",
-                                               "mdn_best_set", "mdn_sample_set", "comp_critic", "flow_set",
+                                               "mdn_set_k16", "mdn_set_w256", "comp_critic", "flow_set",
                                                "comp_critic_t0", "comp_critic_t2")],
     "models.ddpm.model.diffusion_steps=50", "models.ddpm_set.model.diffusion_steps=50",
     "models.ibc.trainer.steps=10", "models.ibc_set.trainer.steps=10",
-    "methods.ibc.langevin_steps=3", "methods.ibc.samples=8", "models.ibc.model.negatives=8",
-    "methods.ibc_set.langevin_steps=3", "methods.ibc_set.samples=8", "models.ibc_set.model.negatives=8",
+    "methods.sample-ibc-flat.langevin_steps=3", "methods.sample-ibc-flat.samples=8", "models.ibc.model.negatives=8",
+    "methods.sample-ibc.langevin_steps=3", "methods.sample-ibc.samples=8", "models.ibc_set.model.negatives=8",
     "task.pairs.candidates_per_context=16",
     "models.comp_critic.mining.every=10", "models.comp_critic.mining.contexts=8",
-    *[f"methods.{m}.operator.steps=10" for m in ("settle_mse_set_comp", "settle_mdn_set_comp_x8", "settle_mdn_set_comp_x16",
-                                                 "settle_mdn_set_comp_x4", "settle_ddpm_set_comp_x4",
-                                                 "settle_mdn_set_comp_conv", "settle_mdn_set_comp_t0_conv",
-                                                 "settle_mdn_set_comp_t2_conv")],
+    *[f"methods.{m}.operator.steps=10" for m in ("settle-mse-comp-k100", "settle-mdn8-comp-k100",
+                                                 "settle-mdn16-comp-k12",
+                                                 "settle-mdn4-comp-k100", "settle-ddpm4-comp-k100",
+                                                 "settle-mdn16-comp-tol", "settle-mdn16-compt0-tol",
+                                                 "settle-mdn16-compt2-tol")],
     *[f"models.{m}.mining.{k}" for m in ("comp_critic_t0", "comp_critic_t2") for k in ("every=10", "contexts=8")],
 ]
 # name -> (stochastic?, reads any K?) of every default method
-METHODS = {"mse": (False, False), "mdn_best": (False, False), "mdn_sample": (True, False), "ddpm": (True, False),
-           "ibc": (True, False), "settle_mse_critic": (True, False), "settle_mdn_critic": (True, False),
-           "settle_mse_analytic": (True, False), "mse_set": (False, True), "mdn_set_best": (False, True),
-           "mdn_set_sample": (True, True), "ddpm_set": (True, True), "ddpm_set_best_x8": (True, True),
-           "ibc_set": (True, True), "settle_mse_set_comp": (True, True), "settle_mdn_set_comp_x8": (True, True),
-           "settle_ddpm_set_comp_x4": (True, True), "settle_mdn_set_analytic_x8": (True, True),
-           "settle_mse_set_analytic": (True, True), "settle_mdn_set_comp_x16": (True, True),
-           "flow_set": (True, True), "settle_mdn_set_comp_conv": (True, True),
-           "settle_mdn_set_comp_t0_conv": (True, True), "settle_mdn_set_comp_t2_conv": (True, True)}
+METHODS = {"predict-mse-flat": (False, False), "predict-mdn-flat": (False, False), "sample-mdn-flat": (True, False),
+           "sample-ddpm-flat": (True, False), "sample-ibc-flat": (True, False),
+           "settle-mse-critic-fixed-flat": (True, False), "settle-mdn-critic-fixed-flat": (True, False),
+           "settle-mse-analytic-fixed-flat": (True, False), "predict-mse": (False, True),
+           "predict-mdn": (False, True), "sample-mdn": (True, True), "sample-ddpm": (True, True),
+           "sample-ddpm-best8": (True, True), "sample-ibc": (True, True), "settle-mse-comp-k100": (True, True),
+           "settle-mdn8-comp-k100": (True, True), "settle-ddpm4-comp-k100": (True, True),
+           "settle-mdn8-analytic-fixed": (True, True), "settle-mse-analytic-fixed": (True, True),
+           "settle-mdn16-comp-k12": (True, True), "sample-flow": (True, True), "settle-mdn16-comp-tol": (True, True),
+           "settle-mdn16-compt0-tol": (True, True), "settle-mdn16-compt2-tol": (True, True)}
 
 
 def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
@@ -310,40 +312,42 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
                 assert r["coverage"]["draws"] == r["coverage"]["anchors"]["n"] == 2
                 assert r["coverage"]["anchors"]["free_fraction"] == r["coverage"]["success_over_draws"]
                 assert r["success"] <= 2 * r["any_of_n"] and r["any_of_n"] >= r["success"]
-    ms = saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]
+    ms = saved["per_k"]["3"]["methods"]["settle-mdn8-comp-k100"]
     assert ms["multistart"]["starts"] == 8 and ms["success"] <= ms["multistart"]["oracle_success"]
     split = ms["multistart"]["failures"]           # the failures, three ways: they sum to the row's own
     assert split["n"] - split["failed"] == ms["valid"]
     assert split["no_start"] + split["settling_broke"] + split["selection"] == split["failed"]
-    assert set(saved["sensitivity"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_analytic",
-                                         "settle_mse_set_comp", "settle_mse_set_analytic"}
-    assert set(saved["alignment"]) == {"settle_mse_critic", "settle_mdn_critic", "settle_mse_set_comp",
-                                       "settle_mdn_set_comp_x8", "settle_mdn_set_comp_x16", "settle_ddpm_set_comp_x4",
-                                       "settle_mdn_set_comp_conv", "settle_mdn_set_comp_t0_conv",
-                                       "settle_mdn_set_comp_t2_conv"}
-    single, multi = saved["alignment"]["settle_mse_set_comp"], saved["alignment"]["settle_mdn_set_comp_x8"]
+    assert set(saved["sensitivity"]) == {"settle-mse-critic-fixed-flat", "settle-mdn-critic-fixed-flat",
+                                         "settle-mse-analytic-fixed-flat",
+                                         "settle-mse-comp-k100", "settle-mse-analytic-fixed"}
+    assert set(saved["alignment"]) == {"settle-mse-critic-fixed-flat", "settle-mdn-critic-fixed-flat",
+                                       "settle-mse-comp-k100",
+                                       "settle-mdn8-comp-k100", "settle-mdn16-comp-k12", "settle-ddpm4-comp-k100",
+                                       "settle-mdn16-comp-tol", "settle-mdn16-compt0-tol",
+                                       "settle-mdn16-compt2-tol"}
+    single, multi = saved["alignment"]["settle-mse-comp-k100"], saved["alignment"]["settle-mdn8-comp-k100"]
     assert (single["paths"], single["steps"], single["lemma"]["steps"]) == (3, 10, 3 * 10)
     assert (multi["paths"], multi["lemma"]["steps"]) == (1 * 8, 1 * 8 * 10)          # ceil(3 / 8) contexts x 8 starts
     assert multi["lemma"]["eta_L"]["max"] > 0 and isinstance(multi["lemma"]["stable"], bool)
     by_term = multi["by_term"]
     assert set(by_term) == {"constraint_vs_barrier", "quality_vs_tension", "total_vs_analytic"}
     assert sum(by_term["total_vs_analytic"][r]["states"] for r in ("colliding", "margin", "free")) <= 8 * 11
-    assert "by_term" in saved["alignment"]["settle_mse_critic"] and \
-        set(saved["alignment"]["settle_mse_critic"]["by_term"]) == {"total_vs_analytic"}      # a flat critic: no parts
+    assert "by_term" in saved["alignment"]["settle-mse-critic-fixed-flat"] and \
+        set(saved["alignment"]["settle-mse-critic-fixed-flat"]["by_term"]) == {"total_vs_analytic"}   # flat: no parts
     sweep = saved["compute_sweep"]
-    assert [r["steps"] for r in sweep["ddpm_set"]] == [10, 50]
-    assert [r["starts"] for r in sweep["ddpm_set_best_x8"]] == [1, 2]
+    assert [r["steps"] for r in sweep["sample-ddpm"]] == [10, 50]
+    assert [r["starts"] for r in sweep["sample-ddpm-best8"]] == [1, 2]
     for fig in ("validity_vs_k", "validity_vs_compute", "examples", "failure_split"):
         assert (tmp_path / "run" / "figures" / f"{fig}.png").exists()
     table = (tmp_path / "run" / "table.md").read_text()
     assert "Settling broke it" in table and "Selection's loss (points)" in table
     assert "Slalom K = 3" in table and "n/a: a flat model reads" in table
-    assert metrics["objective"] == saved["per_k"]["3"]["methods"]["settle_mdn_set_comp_x8"]["success"]
+    assert metrics["objective"] == saved["per_k"]["3"]["methods"]["settle-mdn8-comp-k100"]["success"]
 
     # A second run reuses the trained models, also when only the evaluated K's change, and refuses them
     # once their config changes.
     models = tmp_path / "run" / "models"
-    some = ["mse", "mdn_sample", "settle_mdn_set_comp_x8", "ibc_set"]
+    some = ["predict-mse-flat", "sample-mdn-flat", "settle-mdn8-comp-k100", "sample-ibc"]
     again = evaluate(compose_cfg("eval", TINY_OVERRIDES + [f"task.data.cache_dir={tmp_path / 'cache'}",
                                                            f"models_dir={models}", "eval.ks=[3,2]",
                                                            f"run=[{','.join(some)}]"]), tmp_path / "run2")
@@ -361,7 +365,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
 
 def test_bad_slalom_config_names_the_key(compose_cfg, tmp_path):
     from settling.harness import evaluate
-    cfg = compose_cfg("eval", ["experiment=slalom", "run=[mse_set,nonsense]"])
+    cfg = compose_cfg("eval", ["experiment=slalom", "run=[predict-mse,nonsense]"])
     with pytest.raises(ConfigError, match="run lists 'nonsense'"):
         evaluate(cfg, tmp_path)
 

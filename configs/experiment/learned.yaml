@@ -13,17 +13,18 @@ defaults:
   - /model@models.ddpm.model: ddpm
   - /model@models.ibc.model: ibc
   - /model@models.flow.model: flow
-  - /method@methods.mdn_best: mdn_best
-  - /method@methods.mdn_sample: mdn_sample
-  - /method@methods.ddpm: ddpm
-  - /method@methods.ibc: ibc
-  - /method@methods.settle_mdn_critic: settle_mdn_critic
-  - /method@methods.flow: flow
+  - /method@methods.predict-mdn-flat: predict-mdn-flat
+  - /method@methods.sample-mdn-flat: sample-mdn-flat
+  - /method@methods.sample-ddpm-flat: sample-ddpm-flat
+  - /method@methods.sample-ibc-flat: sample-ibc-flat
+  - /method@methods.settle-mdn-critic-fixed-flat: settle-mdn-critic-fixed-flat
+  - /method@methods.sample-flow-flat: sample-flow-flat
   - _self_
 
 name: learned
 _target_: settling.experiments.learned.run
-samplers: [mdn_best, mdn_sample, ddpm, ibc, flow, settle_mdn_critic]
+samplers: [predict-mdn-flat, sample-mdn-flat, sample-ddpm-flat, sample-ibc-flat, sample-flow-flat,
+           settle-mdn-critic-fixed-flat]
 models:                       # how each model trains (settling.learning.loop.TrainerConfig)
   mse: {trainer: {steps: 1500, batch_size: 256}}
   critic: {trainer: {steps: 1500, batch_size: 512}}
@@ -32,6 +33,6 @@ models:                       # how each model trains (settling.learning.loop.Tr
   ibc: {trainer: {steps: 1000, batch_size: 128}}
   flow: {trainer: {steps: 3000, batch_size: 256}}
 methods:
-  settle_mdn_critic:
+  settle-mdn-critic-fixed-flat:
     operator:
       lr: ${operator.lr}      # the paper task's critic settles at the operator's own step size

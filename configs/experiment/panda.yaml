@@ -14,18 +14,18 @@ defaults:
   - /model@models.flow_set.model: flow
   - /model@models.ibc_set.model: ibc
   - /model@models.prim_critic.model: panda_critic
-  - /method/panda@methods.straight: straight
-  - /method/panda@methods.settle_straight_analytic: settle_straight_analytic
-  - /method@methods.mse_set: mse_set
-  - /method@methods.mdn_set_best: mdn_set_best
-  - /method@methods.mdn_set_sample: mdn_set_sample
-  - /method@methods.ddpm_set: ddpm_set
-  - /method@methods.flow_set: flow_set
-  - /method@methods.ibc_set: ibc_set
-  - /method/panda@methods.settle_mse_analytic: settle_mse_analytic
-  - /method/panda@methods.settle_mse_critic: settle_mse_critic
-  - /method/panda@methods.settle_mdn_critic_x16: settle_mdn_critic_x16
-  - /method/panda@methods.ddpm_guided: ddpm_guided
+  - /method/panda@methods.predict-straight: predict-straight
+  - /method/panda@methods.settle-straight-analytic-tol: settle-straight-analytic-tol
+  - /method@methods.predict-mse: predict-mse
+  - /method@methods.predict-mdn: predict-mdn
+  - /method@methods.sample-mdn: sample-mdn
+  - /method@methods.sample-ddpm: sample-ddpm
+  - /method@methods.sample-flow: sample-flow
+  - /method@methods.sample-ibc: sample-ibc
+  - /method/panda@methods.settle-mse-analytic-tol: settle-mse-analytic-tol
+  - /method/panda@methods.settle-mse-prim-tol: settle-mse-prim-tol
+  - /method/panda@methods.settle-mdn16-prim-tol: settle-mdn16-prim-tol
+  - /method/panda@methods.sample-ddpm-guided-analytic: sample-ddpm-guided-analytic
   - _self_
 
 name: panda
@@ -35,8 +35,8 @@ _target_: settling.experiments.panda.run
 # sampler: best of 16 by the critic, beside its single draw); `success_verified`, the same 16 picked by the sphere
 # model's verdict. It lists only the methods it runs; experiment=panda_full adds the rows left out for time
 # (docs/panda.md).
-run: [straight, mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_guided, flow_set, ibc_set, settle_mse_critic,
-      settle_mdn_critic_x16, settle_straight_analytic, settle_mse_analytic]
+run: [predict-straight, predict-mse, predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-guided-analytic, sample-flow,
+      sample-ibc, settle-mse-prim-tol, settle-mdn16-prim-tol, settle-straight-analytic-tol, settle-mse-analytic-tol]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
@@ -45,20 +45,20 @@ models:          # every model reads the scene through the set encoder over its 
   ibc_set: {model: {encoder: set}, trainer: {steps: 2000, batch_size: 128}}   # this code's recipe (slalom's ibc_set)
   prim_critic:
     trainer: {steps: 1500, batch_size: 64}
-    mining: {method: settle_mse_critic, every: 500, contexts: 128, slot: random}
+    mining: {method: settle-mse-prim-tol, every: 500, contexts: 128, slot: random}
 methods:         # the shared method files, on this task's models; trials: configs tried on the Panda
-  mse_set: {trials: 3}                          # trial 3 in use
-  mdn_set_best: {model: mdn_set, trials: 3}      # trial 3 in use
-  mdn_set_sample: {model: mdn_set, trials: 3}    # trial 3 in use
-  ddpm_set: {trials: 3}
-  flow_set: {trials: 3}
-  ibc_set: {trials: 1}
-  ddpm_guided: {trials: 1}
+  predict-mse: {trials: 3}                          # trial 3 in use
+  predict-mdn: {model: mdn_set, trials: 3}      # trial 3 in use
+  sample-mdn: {model: mdn_set, trials: 3}    # trial 3 in use
+  sample-ddpm: {trials: 3}
+  sample-flow: {trials: 3}
+  sample-ibc: {trials: 1}
+  sample-ddpm-guided-analytic: {trials: 1}
   # single-start Settling draws once: its repeated draws differ only by the tie-break (the sigma sweep measures
   # that), and drawing them 4 times cost a third of the cold run; the multi-start rows' starts are their N
-  settle_mse_critic: {draws: 1}
-  settle_straight_analytic: {draws: 1}
-  settle_mse_analytic: {draws: 1}
+  settle-mse-prim-tol: {draws: 1}
+  settle-straight-analytic-tol: {draws: 1}
+  settle-mse-analytic-tol: {draws: 1}
 sweep_per_family: 2            # the sensitivity and compute sweeps on the first 2 test problems of each family
 sigmas: [0.0, 0.05, 0.2]
 compute_sweep: {sample_steps: [1, 5, 25, 100], starts: [1, 2, 4, 8], settle_fractions: [0.25, 0.5, 1.0], small: []}

@@ -11,27 +11,27 @@ defaults:
   - /model@models.mse_set.model: mlp_proposal
   - /model@models.comp_critic.model: comp_critic
   - /model@models.mdn_set.model: mdn
-  - /model@models.mdn_best_set.model: mdn
-  - /model@models.mdn_sample_set.model: mdn
+  - /model@models.mdn_set_k16.model: mdn
+  - /model@models.mdn_set_w256.model: mdn
   - /model@models.ddpm_set.model: ddpm
   - /model@models.ibc_set.model: ibc
   - /model@models.flow_set.model: flow
   - /model@models.potential_set.model: potential_diffusion
-  - /method@methods.mse_set: mse_set
-  - /method@methods.mdn_set_best: mdn_set_best
-  - /method@methods.mdn_set_sample: mdn_set_sample
-  - /method@methods.ddpm_set: ddpm_set
-  - /method@methods.ibc_set: ibc_set
-  - /method@methods.flow_set: flow_set
-  - /method@methods.potential_diffusion: potential_diffusion
-  - /method@methods.ddpm_guided: ddpm_guided
-  - /method@methods.ddpm_set_best_x8: ddpm_set_best_x8
-  - /method@methods.settle_mdn_set_comp_x4_conv: settle_mdn_set_comp_x4_conv
-  - /method@methods.settle_mdn_set_comp_conv: settle_mdn_set_comp_conv
-  - /method@methods.settle_mse_set_comp_conv: settle_mse_set_comp_conv
-  - /method@methods.settle_mdn_set_comp_x16: settle_mdn_set_comp_x16
-  - /method@methods.settle_mdn_set_analytic_x8: settle_mdn_set_analytic_x8
-  - /method@methods.settle_mse_set_analytic: settle_mse_set_analytic
+  - /method@methods.predict-mse: predict-mse
+  - /method@methods.predict-mdn: predict-mdn
+  - /method@methods.sample-mdn: sample-mdn
+  - /method@methods.sample-ddpm: sample-ddpm
+  - /method@methods.sample-ibc: sample-ibc
+  - /method@methods.sample-flow: sample-flow
+  - /method@methods.sample-potential: sample-potential
+  - /method@methods.sample-ddpm-guided-comp: sample-ddpm-guided-comp
+  - /method@methods.sample-ddpm-best8: sample-ddpm-best8
+  - /method@methods.settle-mdn4-comp-tol: settle-mdn4-comp-tol
+  - /method@methods.settle-mdn16-comp-tol: settle-mdn16-comp-tol
+  - /method@methods.settle-mse-comp-tol: settle-mse-comp-tol
+  - /method@methods.settle-mdn16-comp-k12: settle-mdn16-comp-k12
+  - /method@methods.settle-mdn8-analytic-fixed: settle-mdn8-analytic-fixed
+  - /method@methods.settle-mse-analytic-fixed: settle-mse-analytic-fixed
   - _self_
 
 name: slalom
@@ -41,20 +41,20 @@ _target_: settling.experiments.slalom.run
 # form, and multi-start), then the same starts on the analytic energy (the ceiling).
 # It lists only the models and methods it runs (and the critic's mining method); experiment=slalom_full adds the
 # flat-MLP versions of the baselines and of Settling and the rest (IBC's released recipes, the few-start rows).
-run: [mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_set_best_x8, ddpm_guided, potential_diffusion, flow_set,
-      ibc_set, settle_mse_set_comp_conv, settle_mdn_set_comp_conv, settle_mdn_set_comp_x16, settle_mse_set_analytic,
-      settle_mdn_set_analytic_x8]
+run: [predict-mse, predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-best8, sample-ddpm-guided-comp,
+      sample-potential, sample-flow, sample-ibc, settle-mse-comp-tol, settle-mdn16-comp-tol, settle-mdn16-comp-k12,
+      settle-mse-analytic-fixed, settle-mdn8-analytic-fixed]
 models:          # each model's sizes (configs/model/) and training (settling.learning.loop.TrainerConfig)
   mse_set: {model: {hidden: 128, depth: 3, encoder: set}, trainer: {steps: 5000}}
   comp_critic:   # the margin loss, negatives mined where the 4-start converged runs end, no denoising term (chosen
                  # on validation seeds over 9 critic configs, t0-t4 and c1-c5 of docs/slalom.md: c4)
     model: {dsm_weight: 0.0}
     trainer: {steps: 4000, batch_size: 128}
-    mining: {method: settle_mdn_set_comp_x4_conv, every: 500, contexts: 256, slot: random}
+    mining: {method: settle-mdn4-comp-tol, every: 500, contexts: 256, slot: random}
   mdn_set: {model: {components: 8, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}  # Settling's starts
   # The baselines' own MDNs, each its rows' winner of 5 trials on validation seeds (docs/slalom.md):
-  mdn_best_set: {model: {components: 16, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}
-  mdn_sample_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  mdn_set_k16: {model: {components: 16, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}
+  mdn_set_w256: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
   ddpm_set: {model: {diffusion_steps: 200, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 60000}}  # 5 trials
   ibc_set: {model: {near_fraction: 0.25, encoder: set}, trainer: {steps: 2000, batch_size: 128}}
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 32000}}  # 5 trials

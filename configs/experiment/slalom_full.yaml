@@ -12,40 +12,40 @@ defaults:
   - /model@models.mdn.model: mdn
   - /model@models.ddpm.model: ddpm
   - /model@models.ibc.model: ibc
-  - /model@models.ibc_langevin_set.model: ibc
-  - /model@models.ibc_dfo_set.model: ibc
-  - /method@methods.mse: mse
-  - /method@methods.mdn_best: mdn_best
-  - /method@methods.mdn_sample: mdn_sample
-  - /method@methods.ddpm: ddpm
-  - /method@methods.ibc: ibc
-  - /method@methods.settle_mse_critic: settle_mse_critic
-  - /method@methods.settle_mdn_critic: settle_mdn_critic
-  - /method@methods.settle_mse_analytic: settle_mse_analytic
-  - /method@methods.ibc_langevin: ibc_langevin
-  - /method@methods.ibc_dfo: ibc_dfo
-  - /method@methods.settle_mse_set_comp: settle_mse_set_comp
-  - /method@methods.settle_mdn_set_comp_x4: settle_mdn_set_comp_x4
-  - /method@methods.settle_mdn_set_comp_x8: settle_mdn_set_comp_x8
-  - /method@methods.settle_ddpm_set_comp_x4: settle_ddpm_set_comp_x4
+  - /model@models.ibc_set_langevin.model: ibc
+  - /model@models.ibc_set_dfo.model: ibc
+  - /method@methods.predict-mse-flat: predict-mse-flat
+  - /method@methods.predict-mdn-flat: predict-mdn-flat
+  - /method@methods.sample-mdn-flat: sample-mdn-flat
+  - /method@methods.sample-ddpm-flat: sample-ddpm-flat
+  - /method@methods.sample-ibc-flat: sample-ibc-flat
+  - /method@methods.settle-mse-critic-fixed-flat: settle-mse-critic-fixed-flat
+  - /method@methods.settle-mdn-critic-fixed-flat: settle-mdn-critic-fixed-flat
+  - /method@methods.settle-mse-analytic-fixed-flat: settle-mse-analytic-fixed-flat
+  - /method@methods.sample-ibc-langevin: sample-ibc-langevin
+  - /method@methods.sample-ibc-dfo: sample-ibc-dfo
+  - /method@methods.settle-mse-comp-k100: settle-mse-comp-k100
+  - /method@methods.settle-mdn4-comp-k100: settle-mdn4-comp-k100
+  - /method@methods.settle-mdn8-comp-k100: settle-mdn8-comp-k100
+  - /method@methods.settle-ddpm4-comp-k100: settle-ddpm4-comp-k100
   - /model@models.comp_critic_t0.model: comp_critic
-  - /method@methods.settle_mdn_set_comp_t0_conv: settle_mdn_set_comp_conv
+  - /method@methods.settle-mdn16-compt0-tol: settle-mdn16-comp-tol
   - /model@models.comp_critic_t2.model: comp_critic
-  - /method@methods.settle_mdn_set_comp_t2_conv: settle_mdn_set_comp_conv
+  - /method@methods.settle-mdn16-compt2-tol: settle-mdn16-comp-tol
   - _self_
 
 name: slalom_full
-run: [mse, mdn_best, mdn_sample, ddpm, ibc, settle_mse_critic, settle_mdn_critic, settle_mse_analytic,
-      mse_set, mdn_set_best, mdn_set_sample, ddpm_set, ddpm_set_best_x8, flow_set, ibc_set,
-      settle_mse_set_comp, settle_mdn_set_comp_x8, settle_mdn_set_comp_x16, settle_ddpm_set_comp_x4,
-      settle_mdn_set_comp_conv, settle_mdn_set_comp_t0_conv, settle_mdn_set_comp_t2_conv,
-      settle_mse_set_analytic, settle_mdn_set_analytic_x8]
+run: [predict-mse-flat, predict-mdn-flat, sample-mdn-flat, sample-ddpm-flat, sample-ibc-flat,
+      settle-mse-critic-fixed-flat, settle-mdn-critic-fixed-flat, settle-mse-analytic-fixed-flat, predict-mse,
+      predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-best8, sample-flow, sample-ibc, settle-mse-comp-k100,
+      settle-mdn8-comp-k100, settle-mdn16-comp-k12, settle-ddpm4-comp-k100, settle-mdn16-comp-tol,
+      settle-mdn16-compt0-tol, settle-mdn16-compt2-tol, settle-mse-analytic-fixed, settle-mdn8-analytic-fixed]
 models:          # the flat models' sizes and training, each its rows' winner on validation seeds (docs/slalom.md)
   mse: {model: {hidden: 128, depth: 3}, trainer: {steps: 5000}}
   critic:
     model: {hidden: 256, depth: 3}
     trainer: {steps: 15000}
-    mining: {method: settle_mse_critic, every: 500, contexts: 2048, slot: random}
+    mining: {method: settle-mse-critic-fixed-flat, every: 500, contexts: 2048, slot: random}
   mdn: {model: {components: 8, hidden: 128, depth: 3}, trainer: {steps: 8000}}
   ddpm: {model: {diffusion_steps: 200, hidden: 256, depth: 3}, trainer: {steps: 15000}}
   ibc: {model: {near_fraction: 0.25}, trainer: {steps: 2000, batch_size: 128}}
@@ -54,11 +54,11 @@ models:          # the flat models' sizes and training, each its rows' winner on
   # (the recipes' 512 cost 1.4 s a step for DFO and about 5 s for Langevin on a 2-core CPU). On validation
   # seeds, K = 6: Langevin 44/200 (75/200 at 4,000 steps, the winner; 18/200 with 50 Langevin steps), DFO 9/200,
   # this code's recipe (ibc_set) 1/200 (docs/slalom.md).
-  ibc_langevin_set:
+  ibc_set_langevin:
     model: {encoder: set, negatives: 8, langevin_fraction: 1.0, langevin_steps: 100, langevin_noise: 1.0,
             langevin: ibc, grad_margin: 1.0, box_pad: 0.05}
     trainer: {steps: 4000, batch_size: 128, lr: 1.0e-3}
-  ibc_dfo_set:
+  ibc_set_dfo:
     model: {encoder: set, negatives: 256, langevin_fraction: 0.0, box_pad: 0.05}
     trainer: {steps: 2000, batch_size: 128, lr: 1.0e-3}
   comp_critic_t0:      # t0: the margin loss alone, negatives mined where 4 starts x 100 steps end, every 1,000 steps
@@ -81,9 +81,9 @@ models:          # the flat models' sizes and training, each its rows' winner on
       contexts: 256
       slot: random
 methods:
-  settle_mdn_set_comp_t0_conv:
+  settle-mdn16-compt0-tol:
     label: learned Settling (16 MDN-set starts, settled to convergence + comp. critic t0, unshaped)
     constraint: comp_critic_t0
-  settle_mdn_set_comp_t2_conv:
+  settle-mdn16-compt2-tol:
     label: learned Settling (16 MDN-set starts, settled to convergence + comp. critic t2, denoising term)
     constraint: comp_critic_t2

@@ -12,7 +12,8 @@ from settling.reporting.phases import alignment_lines as descended_lines
 PROPOSALS = ("mean", "mlp")
 ENERGIES = ("none", "analytic", "critic")
 # The one name of each grid row, used by table.md, summary.md, the figures, TensorBoard and the aggregate.
-# The "mlp" rows are the methods configs/method/{mse, settle_mse_analytic, settle_mse_critic}.yaml, and carry
+# The "mlp" rows are the methods configs/method/{predict-mse-flat, settle-mse-analytic-fixed-flat,
+# settle-mse-critic-fixed-flat}.yaml, and carry
 # those files' labels (tests/test_help.py checks that they agree).
 GRID_LABELS = {
     "mean.none": "mean proposal alone (the paper's mean-seeking aggregate)",

@@ -17,7 +17,7 @@ from settling.reporting.aggregate import check_same_config
 from settling.stats import mcnemar_exact
 from settling.tasks.panda.runs import read_paths
 
-HEADLINE = "settle_mdn_critic_x16"
+HEADLINE = "settle-mdn16-prim-tol"
 
 
 def load_verdicts(run_dir: Path, method: str, problems: list) -> torch.Tensor:

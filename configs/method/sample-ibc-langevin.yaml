@@ -2,7 +2,7 @@
 # candidates, 100 Langevin steps (polynomial step 1e-1 -> 1e-5, step clip, unit noise), the lowest energy kept.
 _target_: settling.methods.samplers.IBCSample
 label: IBC (set), released Langevin recipe
-model: ibc_langevin_set
+model: ibc_set_langevin
 trials: 5              # IBC's five configs: three recipes, two more of the Langevin one (docs/slalom.md)
 inference: langevin
 samples: 512

@@ -3,7 +3,7 @@
 _target_: settling.methods.multistart.MultiStartSettling
 label: DDPM (set), best of 8 by the comp. critic
 proposal: ddpm_set
-trials: 5              # the DDPM's (ddpm_set.yaml)
+trials: 5              # the DDPM's (sample-ddpm.yaml)
 constraint: comp_critic
 starts: 8
 sample_steps: 50
