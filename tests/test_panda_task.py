@@ -207,6 +207,42 @@ def test_the_critic_composes_over_primitives(probs, tmp_path, pair, goal_input):
     assert torch.allclose(whole, torch.stack(parts).sum(0), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("pair", ["free", "monotone"])
+def test_the_critic_evaluates_each_distinct_pair_once_as_the_sum_over_every_occurrence_says(probs, tmp_path, pair):
+    """The docstring's sum, written out: every (configuration, sphere, primitive) occurrence with its own kind
+    and potential. The critic computes a pair's kind once and gathers it; energy, state gradient and parameter
+    gradients agree."""
+    from settling.tasks.panda.energy import path_pairs, primitives_from_features
+    task = make_task(probs, tmp_path)
+    torch.manual_seed(0)
+    critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3, pair=pair, goal_input=True, substeps=2)
+    ctx = task.contexts()
+    rep = ctx[torch.arange(2).repeat(3)]
+    s = (0.3 * torch.randn(6, task.space.dim, generator=torch.Generator().manual_seed(4))).requires_grad_(True)
+    feats = rep.features().float()
+
+    def every_occurrence(state):
+        q = critic.path(state, feats)
+        prims = primitives_from_features(feats)
+        row, sphere, prim, clear, weight = path_pairs(q, critic.arm, prims, critic.reach, critic.substeps)
+        win = (1 - (clear.clamp(min=0) / critic.reach).clamp(max=1.0) ** 2) ** 2
+        kind = torch.cat(((critic.arm.radii[sphere] / 0.1)[:, None], prims["is_box"][row, prim].float()[:, None],
+                          torch.nn.functional.one_hot(critic.arm.index[sphere], critic.n_links).float(),
+                          (critic.goal_clearance(q, prims, row, sphere, prim) / critic.scale)[:, None]), 1)
+        x = clear / critic.scale
+        phi = (critic.phi(torch.cat((x[:, None], kind), 1)).squeeze(-1) if pair == "free"
+               else monotone_potential(x, critic.phi(kind)))
+        return torch.zeros(len(state)).index_add(0, row, win * phi * weight)
+
+    got, want = critic.obstacle_energy(critic.path(s, feats), feats), every_occurrence(s)
+    assert float(want.detach().abs().min()) > 0 and torch.allclose(got, want, rtol=1e-5, atol=1e-6)
+    params = list(critic.phi.parameters())
+    g_got = torch.autograd.grad(got.sum(), [s, *params])
+    g_want = torch.autograd.grad(want.sum(), [s, *params])
+    for a, b in zip(g_got, g_want):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
 def test_the_monotone_pair_potential_is_positive_and_decreasing_in_the_clearance(probs, tmp_path):
     g = torch.Generator().manual_seed(0)
     heads = 3 * torch.randn(50, 12, generator=g, dtype=torch.float64)          # 50 random pair kinds, 4 heads

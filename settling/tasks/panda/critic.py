@@ -101,16 +101,22 @@ class PrimitiveCritic(MarginCritic):
         row, sphere, prim, clear, weight = path_pairs(q, self.arm, prims, self.reach, self.substeps, self.ends)
         u = (clear.clamp(min=0) / self.reach).clamp(max=1.0)
         win = (1 - u * u) ** 2
-        link = nn.functional.one_hot(self.arm.index[sphere], self.n_links).to(q.dtype)
-        kind = [(self.arm.radii[sphere] / 0.1)[:, None], prims["is_box"][row, prim].to(q.dtype)[:, None], link]
+        # A pair's kind is a constant of its context, and one pair recurs at many of the path's configurations:
+        # the kind (and with the monotone potential its heads) is computed once per distinct (row, sphere,
+        # primitive), then gathered.
+        S, P = len(self.arm.radii), prims["is_box"].shape[1]
+        distinct, at = torch.unique((row * S + sphere) * P + prim, return_inverse=True)
+        r, k, p = distinct // (S * P), distinct // P % S, distinct % P
+        link = nn.functional.one_hot(self.arm.index[k], self.n_links).to(q.dtype)
+        kind = [(self.arm.radii[k] / 0.1)[:, None], prims["is_box"][r, p].to(q.dtype)[:, None], link]
         if self.goal_input:
-            kind.append((self.goal_clearance(q, prims, row, sphere, prim) / self.scale)[:, None])
+            kind.append((self.goal_clearance(q, prims, r, k, p) / self.scale)[:, None])
         kind = torch.cat(kind, 1)
         x = clear / self.scale
         if self.pair == "free":
-            phi = self.phi(torch.cat((x[:, None], kind), 1)).squeeze(-1)
+            phi = self.phi(torch.cat((x[:, None], kind[at]), 1)).squeeze(-1)
         else:
-            phi = monotone_potential(x, self.phi(kind))
+            phi = monotone_potential(x, self.phi(kind)[at])
         e = win * phi * weight.to(phi)
         return torch.zeros(q.shape[0], dtype=q.dtype).index_add(0, row, e)
 
