@@ -6,7 +6,7 @@ _target_: settling.methods.multistart.MultiStartSettling
 label: learned Settling (16 MDN starts + critic)
 proposal: mdn_set
 constraint: prim_critic
-trials: 11             # critic configs tried on the validation split (docs/panda.md)
+trials: 12             # critic configs tried on the validation split (docs/panda.md)
 starts: 16
 rounds: 1
 sample_temperature: 0.5  # the MDN's draws at half its scale (trials 0 / 0.5 / 1 on validation, docs/panda.md)

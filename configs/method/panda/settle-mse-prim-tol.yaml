@@ -3,4 +3,4 @@ _target_: settling.methods.settling.Settling
 label: learned Settling (MSE + critic)
 proposal: mse_set
 constraint: prim_critic
-trials: 11             # critic configs tried on the validation split (docs/panda.md)
+trials: 12             # critic configs tried on the validation split (docs/panda.md)
