@@ -98,7 +98,7 @@ def test_every_registered_method_runs_on_every_task_it_declares(task_name):
     methods, _ = registered(task_name, task, op)
     # Every method file runs on both path tasks, except those whose models read the obstacles as a set
     # (slalom's context layout) or compose over them; the paper's baselines only on the paper's task.
-    set_based = {n for n, spec in SPECS.items() if any(c.endswith("_set") or "_set_" in c or c == "comp_critic"
+    set_based = {n for n, spec in SPECS.items() if any("_set" in c or c == "comp_critic"
                                                         for c in components_needed(spec))}
     assert set(SPECS) - (set_based if task_name == "geometric" else set()) <= set(methods)
     assert set_based and (task_name == "geometric") == (not set_based & set(methods))

@@ -13,8 +13,7 @@ PROPOSALS = ("mean", "mlp")
 ENERGIES = ("none", "analytic", "critic")
 # The one name of each grid row, used by table.md, summary.md, the figures, TensorBoard and the aggregate.
 # The "mlp" rows are the methods configs/method/{predict-mse-flat, settle-mse-analytic-fixed-flat,
-# settle-mse-critic-fixed-flat}.yaml, and carry
-# those files' labels (tests/test_help.py checks that they agree).
+# settle-mse-critic-fixed-flat}.yaml, and carry those files' labels (tests/test_help.py checks that they agree).
 GRID_LABELS = {
     "mean.none": "mean proposal alone (the paper's mean-seeking aggregate)",
     "mean.analytic": "analytic Settling (mean + analytic energy; the paper's Settling)",
