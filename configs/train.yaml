@@ -8,6 +8,8 @@ defaults:
   - _self_
   - override hydra/job_logging: default
 
+_target_: settling.experiments.train.Train
+
 hydra:
   run:
     dir: runs/train/${hydra:runtime.choices.task}_${hydra:runtime.choices.model}/${now:%Y-%m-%d_%H-%M-%S}

@@ -19,7 +19,7 @@ from hydra.core.global_hydra import GlobalHydra
 
 from settling.cli import guard, register_configs
 from settling.config import CONFIG_DIR
-from settling.harness import evaluate, link_latest
+from settling.experiments.evaluator import evaluate, link_latest
 from settling.io import write_json
 from settling.reporting.aggregate import aggregate, summary_lines
 

@@ -13,9 +13,7 @@ Exit status: 2 for bad input, 1 for a training run that cannot go on, 130 for an
 from __future__ import annotations
 
 import errno
-import importlib
 import os
-import pkgutil
 import re
 import sys
 import tempfile
@@ -29,10 +27,9 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import get_class
 from omegaconf import OmegaConf
 
-import settling.experiments
 from settling.config import CONFIG_DIR, describe, plain, suggest, yaml_comments
 from settling.errors import CheckpointError, ConfigError, DataError, Interrupted, TrainingError
-from settling.harness import experiment_module, typed
+from settling.experiments.evaluator import experiment_class, typed
 
 HYDRA_FLAGS = {"-m", "--multirun", "--hydra-help", "-c", "--cfg", "--info", "--version",
                "--shell-completion", "-sc", "-cd", "--config-dir", "-cp", "--config-path", "-cn", "--config-name"}
@@ -40,14 +37,16 @@ INPUT_ERRORS = (ConfigError, CheckpointError, DataError)
 
 
 def register_configs(config_dir: str = CONFIG_DIR) -> None:
-    """Store every experiment module's ``Config`` as ``schema/<module>`` (an experiment file composes its
-    schema first, so only the keys it reads exist and every one is typed), and every task's config class
-    as ``task_schema/<name>`` (each ``configs/task/<name>.yaml`` composes the one of its ``_target_``)."""
+    """Store the ``Config`` of every experiment class that a file of ``configs/experiment/`` (or ``train.yaml``) names
+    by its ``_target_`` as ``schema/<class name>`` (an experiment file composes its schema first, so only the keys
+    it reads exist and every one is typed), and every task's config class as ``task_schema/<name>`` (each
+    ``configs/task/<name>.yaml`` composes the one of its ``_target_``)."""
     cs = ConfigStore.instance()
-    for info in pkgutil.iter_modules(settling.experiments.__path__):
-        module = importlib.import_module(f"settling.experiments.{info.name}")
-        if hasattr(module, "Config"):
-            cs.store(group="schema", name=info.name, node=module.Config)
+    for path in [*sorted(Path(config_dir, "experiment").glob("*.yaml")), Path(config_dir, "train.yaml")]:
+        target = OmegaConf.load(path).get("_target_")
+        if target:
+            cls = experiment_class({"_target_": target})
+            cs.store(group="schema", name=cls.name, node=cls.Config)
     for path in sorted(Path(config_dir, "task").glob("*.yaml")):
         target = OmegaConf.load(path).get("_target_")
         if target:
@@ -178,12 +177,12 @@ def group_choices(config_dir: str, config_name: str, overrides) -> list[str]:
 def help_text(cfg, groups=()) -> str:
     """The chosen experiment's keys, their values and their one-line descriptions (after ``groups``, the
     config groups and their choices)."""
-    module = experiment_module(cfg)
-    lines = [(module.__doc__ or "").strip().splitlines()[0], ""]
+    cls = experiment_class(cfg)
+    lines = [(sys.modules[cls.__module__].__doc__ or "").strip().splitlines()[0], ""]
     if groups:
         lines += ["Config groups (pick one with group=name):", "", *groups, ""]
     lines += ["Override any key as key=value. The keys, their values here, and what each one is:", ""]
-    lines += describe(module.Config, values=plain(cfg), notes_for=config_notes())
+    lines += describe(cls.Config, values=plain(cfg), notes_for=config_notes())
     return "\n".join(lines)
 
 

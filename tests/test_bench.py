@@ -5,7 +5,7 @@ import json
 import pytest
 import torch
 
-from settling.harness import evaluate
+from settling.experiments.evaluator import evaluate
 
 
 @pytest.fixture

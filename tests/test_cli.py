@@ -33,10 +33,13 @@ def test_bad_config_gives_one_line_error(arg, needle):
     assert lines[0].startswith("error:") and needle in lines[0]
 
 
-def test_every_experiment_config_composes(compose_cfg):
+def test_every_experiment_config_composes_and_names_an_experiment_class(compose_cfg):
+    from settling.experiments.evaluator import Experiment
+    from settling.experiments.evaluator import experiment_class
     for path in sorted((ROOT / "configs" / "experiment").glob("*.yaml")):
         cfg = compose_cfg("eval", [f"experiment={path.stem}"])
-        assert cfg._target_.startswith("settling.experiments.") and cfg.name
+        cls = experiment_class(cfg)
+        assert issubclass(cls, Experiment) and cls.__module__.startswith("settling.tasks.") and cfg.name
 
 
 def test_an_unknown_experiment_lists_the_valid_ones():

@@ -177,7 +177,7 @@ TINY = ["experiment=slalom_full", "task.k_max=3", "eval.ks=[2,3]", "task.train_k
 def tiny_slalom(tmp_path_factory):
     from helpers import compose
 
-    from settling.harness import typed
+    from settling.experiments.evaluator import typed
     from settling.tasks.slalom.task import SlalomTask
     cache = tmp_path_factory.mktemp("cache")
     cfg = typed(compose("eval", TINY + [f"task.data.cache_dir={cache}"]))

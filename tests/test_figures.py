@@ -255,11 +255,11 @@ def test_reporter_without_figures_writes_no_index(tmp_path):
 
 
 def test_every_figure_an_experiment_saves_is_in_the_index():
-    """Read the experiments' source, and the report modules they save figures through, for the names they
-    save; each must have an index entry."""
+    """Read the experiments' source (each in its task's folder), and the report modules they save figures
+    through, for the names they save; each must have an index entry."""
     root = Path(__file__).resolve().parents[1] / "settling"
     names = set()
-    for src in [*(root / "experiments").glob("*.py"), *(root / "reporting").glob("*.py")]:
+    for src in [*(root / "tasks").rglob("*.py"), *(root / "reporting").glob("*.py")]:
         text = src.read_text()
         names |= set(re.findall(r"""\.figure\(\s*["'](\w+)["']""", text))
         names |= set(re.findall(r"""["'](\w+)["']\s*:\s*plots\w*\.""", text))

@@ -2,25 +2,25 @@
 prints, the help of an experiment lists only its own keys (with its models' and methods' keys), and an
 unknown key suggests the real one."""
 import dataclasses
-import importlib
-import pkgutil
 import subprocess
 import sys
 import typing
 from pathlib import Path
 
-import settling.experiments
 from settling.cli import help_text
+from settling.experiments.evaluator import experiment_class
 from settling.config import field_comments
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _schemas():
-    for info in pkgutil.iter_modules(settling.experiments.__path__):
-        module = importlib.import_module(f"settling.experiments.{info.name}")
-        if hasattr(module, "Config"):
-            yield info.name, module.Config
+    from omegaconf import OmegaConf
+    for path in [*sorted((ROOT / "configs" / "experiment").glob("*.yaml")), ROOT / "configs" / "train.yaml"]:
+        target = OmegaConf.load(path).get("_target_")
+        if target:
+            cls = experiment_class({"_target_": target})
+            yield cls.name, cls.Config
 
 
 def _undescribed(cls, seen):
@@ -65,7 +65,7 @@ def test_unknown_key_suggests_the_real_one():
 def test_the_learned_grid_names_its_methods_by_their_config_labels():
     """One label per method: the grid's MSE rows are the methods of configs/method/ and carry their labels."""
     import yaml
-    from settling.reporting.learned import GRID_LABELS
+    from settling.tasks.geometric.learned_report import GRID_LABELS
     method_dir = Path(__file__).resolve().parents[1] / "configs" / "method"
     for key, name in (("mlp.none", "predict-mse-flat"), ("mlp.analytic", "settle-mse-analytic-fixed-flat"),
                       ("mlp.critic", "settle-mse-critic-fixed-flat")):

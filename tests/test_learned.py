@@ -30,7 +30,7 @@ from settling.alignment import (
 )
 from settling.errors import CheckpointError, ConfigError, TrainingError
 from settling.experiments import train as train_experiment
-from settling.harness import evaluate, experiment_module, typed
+from settling.experiments.evaluator import Experiment, evaluate, experiment_class, typed
 from settling.learning.checkpoints import load_model, save_checkpoint
 from settling.models.critic import MLPCritic, margin_loss, ranking_accuracy
 from settling.models.proposal import MLPProposal
@@ -63,7 +63,7 @@ def _tiny(kind, cache, *extra):
 
 def train(cfg, out_dir) -> dict:
     """What ``python train/train.py`` runs into its run directory: the typed config, then the one trainer."""
-    return train_experiment.run(typed(cfg), Path(out_dir))
+    return train_experiment.Train(typed(cfg), Path(out_dir)).run()
 
 
 def _task(cfg) -> GeometricTask:
@@ -321,12 +321,12 @@ def test_local_lipschitz_of_a_quadratic_is_its_top_eigenvalue(free, eigs):
 @pytest.mark.parametrize("experiment", sorted(p.stem for p in (ROOT / "configs" / "experiment").glob("*.yaml")))
 def test_eval_config_composes_with_each_experiment(compose_cfg, experiment):
     cfg = compose_cfg("eval", [f"experiment={experiment}"])
-    runner = experiment_module(cfg)
-    assert callable(runner.run)
-    module = {"slalom_full": "slalom", "panda_full": "panda"}.get(experiment, experiment)   # variants of the two
-    assert runner.__name__ == f"settling.experiments.{module}"
+    cls = experiment_class(cfg)
+    assert issubclass(cls, Experiment)
+    schema = {"slalom_full": "slalom", "panda_full": "panda"}.get(experiment, experiment)   # variants of the two
+    assert cls.name == schema
     spec = typed(cfg)                                                    # the whole typed config builds
-    assert isinstance(spec, runner.Config)
+    assert isinstance(spec, cls.Config)
     assert cfg.name == experiment == spec.name
 
 

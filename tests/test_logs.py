@@ -54,7 +54,7 @@ def test_hydra_job_logging_captures_package_messages(tmp_path):
     try:
         logging.config.dictConfig(yaml.safe_load(text))
         Reporter(tmp_path, None).section("Table 2", ["| a |", "|---|", "| 1 |"])
-        get_logger("settling.experiments.bench").info("batched harness ...")
+        get_logger("settling.tasks.geometric.bench").info("batched harness ...")
         for h in root.handlers:
             h.flush()
         log = (tmp_path / "evaluate.log").read_text()

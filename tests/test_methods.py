@@ -13,7 +13,7 @@ import torch
 from omegaconf import OmegaConf
 
 from settling.config import CONFIG_DIR
-from settling.experiments.paper import baseline_methods
+from settling.tasks.geometric.paper import baseline_methods
 from settling.harness import method_generator, run_methods
 from settling.methods.base import MethodOutput
 from settling.methods.build import build_method, components_needed

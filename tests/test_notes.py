@@ -3,8 +3,8 @@ config it was measured at, and says what differs otherwise."""
 from helpers import compose
 
 from settling.config import build
-from settling.experiments.learned import LearnedConfig
-from settling.reporting import learned as learned_report
+from settling.tasks.geometric.learned import LearnedConfig
+from settling.tasks.geometric import learned_report
 from settling.reporting.notes import Note, run_notes
 
 
@@ -29,7 +29,7 @@ def test_a_key_the_config_lacks_counts_as_different():
 
 
 def test_slalom_notes_read_the_run():
-    from settling.experiments.slalom import SlalomExperimentConfig
+    from settling.tasks.slalom.experiment import SlalomExperimentConfig
     from settling.tasks.slalom.report import notes
     cfg = build(SlalomExperimentConfig, compose("eval", ["experiment=slalom", "operator.lam_anchor=0.05",
                                                          "task.pairs.negatives=invalid_only", "run=[predict-mse]"]))

@@ -14,7 +14,7 @@ pytest.importorskip("pytorch_kinematics")
 pytest.importorskip("ompl")
 from helpers import compose  # noqa: E402
 
-from settling.harness import evaluate  # noqa: E402
+from settling.experiments.evaluator import evaluate  # noqa: E402
 from settling.tasks.panda.judge import Judge  # noqa: E402
 from settling.tasks.panda.problems import FAMILIES  # noqa: E402
 from settling.tasks.panda.task import PandaTask  # noqa: E402
@@ -94,5 +94,5 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
 
 
 def typed_task(cfg):
-    from settling.harness import typed
+    from settling.experiments.evaluator import typed
     return typed(cfg).task

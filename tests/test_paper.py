@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from settling.experiments.paper import contexts, paper_task, run_sweep, settling_method, table_methods
-from settling.harness import evaluate, run_methods, typed
+from settling.tasks.geometric.paper import contexts, paper_task, run_sweep, settling_method, table_methods
+from settling.harness import run_methods
+from settling.experiments.evaluator import evaluate, typed
 
 PAPER = {"mean": (0, 0.00000), "denoise": (100, 0.02631), "descent": (0, 0.03022),
          "descent_exact": (5, 0.0007), "settling": (99, 0.00092)}

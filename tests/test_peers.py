@@ -88,7 +88,7 @@ def test_guided_sample_refuses_a_model_that_is_not_a_ddpm():
 def test_both_peers_train_and_run_through_the_slalom_experiment(compose_cfg, tmp_path):
     from test_slalom_robustness import TINY
 
-    from settling.harness import evaluate
+    from settling.experiments.evaluator import evaluate
     extra = [f"models.{m}.trainer.{k}" for m in ("potential_set", "ddpm_set") for k in ("steps=10", "tensorboard=false")]
     cfg = compose_cfg("eval", [*TINY, f"task.data.cache_dir={tmp_path / 'cache'}",
                                "run=[sample-potential,sample-ddpm-guided-comp]",
@@ -146,7 +146,7 @@ def test_ibc_gradient_penalty_is_zero_below_its_margin_and_counted_above():
 def test_denoising_diagnosis_traces_each_chain(compose_cfg, tmp_path):
     from test_slalom_robustness import TINY
 
-    from settling.harness import evaluate
+    from settling.experiments.evaluator import evaluate
     cfg = compose_cfg("eval", [*TINY, f"task.data.cache_dir={tmp_path / 'cache'}", "run=[sample-ddpm]",
                                "models.ddpm_set.model.diffusion_steps=20", "models.ddpm_set.trainer.steps=10",
                                "models.ddpm_set.trainer.tensorboard=false", "methods.sample-ddpm.steps=10",

@@ -25,7 +25,7 @@ import settling.learning.checkpoints
 from settling import cache as data_cache
 from settling.errors import CheckpointError, ConfigError, DataError, Interrupted, TrainingError
 from settling.experiments import train as train_experiment
-from settling.harness import evaluate, typed
+from settling.experiments.evaluator import evaluate, typed
 from settling.io import write_json
 from settling.learning.checkpoints import load_model, save_checkpoint
 from settling.models.proposal import MLPProposal
@@ -51,7 +51,7 @@ def _train_cfg(kind, cache, *extra):
 
 def train(cfg, out_dir) -> dict:
     """What ``python train/train.py`` runs into its run directory: the typed config, then the one trainer."""
-    return train_experiment.run(typed(cfg), Path(out_dir))
+    return train_experiment.Train(typed(cfg), Path(out_dir)).run()
 
 
 def _tiny_proposal():
@@ -537,8 +537,8 @@ def test_damaged_checkpoints_are_refused(tmp_path, cache):
 
 # --- strict JSON ------------------------------------------------------------------------------------
 def test_write_json_writes_null_and_flags_non_finite_values(tmp_path):
-    import settling.harness
-    assert settling.harness.write_json is write_json            # every writer goes through it
+    import settling.experiments.evaluator
+    assert settling.experiments.evaluator.write_json is write_json            # every writer goes through it
     obj = {"a": float("nan"), "b": [1.0, float("inf")], "c": {"d": torch.tensor([-math.inf, 2.0])},
            "e": np.float64("nan"), "ok": 3, "path": tmp_path}
     write_json(tmp_path / "m.json", obj)

@@ -15,8 +15,8 @@ from scipy.optimize import brentq
 
 from settling.energies.base import Energy
 from settling.errors import ConfigError
-from settling.experiments.semantic import flip_points, two_stage
-from settling.harness import evaluate, typed
+from settling.tasks.semantic.experiment import flip_points, two_stage
+from settling.experiments.evaluator import evaluate, typed
 from settling.operator import settle
 from settling.tasks.semantic.embedding import embedding_available, load_items
 from settling.tasks.semantic.task import (

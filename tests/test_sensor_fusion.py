@@ -16,7 +16,7 @@ from scipy.optimize import minimize_scalar
 from scipy.stats import norm
 
 from settling.errors import ConfigError
-from settling.harness import evaluate
+from settling.experiments.evaluator import evaluate
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.tasks.sensor.task import (
     EvidenceMixtureEnergy,

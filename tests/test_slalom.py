@@ -291,7 +291,7 @@ METHODS = {"predict-mse-flat": (False, False), "predict-mdn-flat": (False, False
 def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     """Trained on K = 2 only, evaluated on K = 2 and 3: the flat models are n/a at K = 3, with the reason;
     the set-encoder and compositional ones run at both."""
-    from settling.harness import evaluate
+    from settling.experiments.evaluator import evaluate
     cfg = compose_cfg("eval", TINY_OVERRIDES + [f"task.data.cache_dir={tmp_path / 'cache'}"])
     assert set(cfg.run) == set(METHODS)
     metrics = evaluate(cfg, tmp_path / "run")
@@ -364,7 +364,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
 
 
 def test_bad_slalom_config_names_the_key(compose_cfg, tmp_path):
-    from settling.harness import evaluate
+    from settling.experiments.evaluator import evaluate
     cfg = compose_cfg("eval", ["experiment=slalom", "run=[predict-mse,nonsense]"])
     with pytest.raises(ConfigError, match="run lists 'nonsense'"):
         evaluate(cfg, tmp_path)

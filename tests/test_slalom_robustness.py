@@ -14,7 +14,7 @@ import torch
 from helpers import tensors_equal
 
 from settling.errors import CheckpointError, ConfigError, Interrupted
-from settling.harness import evaluate
+from settling.experiments.evaluator import evaluate
 from settling.models.proposal import MLPProposal
 
 ROOT = Path(__file__).resolve().parents[1]

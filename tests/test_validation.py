@@ -10,7 +10,7 @@ import torch
 
 from settling.errors import ConfigError
 from settling.experiments.train import build_task
-from settling.harness import typed
+from settling.experiments.evaluator import typed
 from settling.learning.train import ModelSpec, build_model
 from settling.tasks.geometric.task import GeometricTask
 
@@ -74,7 +74,7 @@ def test_a_legal_value_outside_the_validated_range_is_warned_about_once(compose_
 
 
 def test_zero_settling_steps_returns_the_tie_broken_proposal(compose_cfg, tmp_path):
-    from settling.harness import evaluate
+    from settling.experiments.evaluator import evaluate
     m = evaluate(compose_cfg("eval", ["experiment=paper", "operator.steps=0", "contexts.n=5", "sweep.enabled=false",
                                       "figures.enabled=false", "tensorboard=false"]), tmp_path)
     assert m["table"]["settling"]["n"] == 5 and m["table"]["settling"]["grad_evals_per_context"] == 0
@@ -89,7 +89,7 @@ def test_slalom_models_dir_that_is_a_file_is_refused_before_any_planning(compose
 
 
 def test_slalom_phases_name_only_known_phases(compose_cfg):
-    from settling.experiments.slalom import PHASES
+    from settling.tasks.slalom.experiment import PHASES
     assert list(typed(compose_cfg("eval", ["experiment=slalom"])).phases) == list(PHASES)     # all, by default
     assert typed(compose_cfg("eval", ["experiment=slalom", "phases=[alignment]"])).phases == ["alignment"]
     with pytest.raises(ConfigError, match="phases.*sensitivity"):
@@ -105,7 +105,7 @@ def test_bench_refuses_another_experiment():
 def test_float32_runs_the_paper_task_in_float32(compose_cfg, tmp_path):
     """dtype reaches the contexts, the state space and the settling: the same counts (the task is not
     that sensitive), but measured quantities differ in their low bits, and the run records float32."""
-    from settling.harness import evaluate
+    from settling.experiments.evaluator import evaluate
     runs = {d: evaluate(compose_cfg("eval", ["experiment=paper", f"dtype={d}", "sweep.enabled=false", "ablations=false",
                                              "figures.enabled=false", "tensorboard=false", "contexts.n=20"]),
                         tmp_path / d) for d in ("float64", "float32")}

@@ -9,7 +9,7 @@ import hydra
 
 from settling.cli import preflight, register_configs, run_task
 from settling.config import CONFIG_DIR
-from settling.harness import evaluate
+from settling.experiments.evaluator import evaluate
 
 register_configs()
 

@@ -1,7 +1,7 @@
 # @package _global_
 # Benchmark: python eval/bench.py  (== eval/evaluate.py experiment=bench)
 # Sized for about 1-3 minutes on a loaded 2-core machine (the output states its wall time and load).
-# Schema: settling.experiments.bench.BenchExperimentConfig.
+# Schema: settling.tasks.geometric.bench.BenchExperimentConfig.
 defaults:
   - /schema@_global_: bench
   - /task@task: geometric
@@ -9,7 +9,7 @@ defaults:
   - _self_
 
 name: bench
-_target_: settling.experiments.bench.run
+_target_: settling.tasks.geometric.bench.Bench
 threads: 1            # one torch thread: on a shared 2-core machine two threads oversubscribe the cores
 bench:
   batch_sizes: [100, 1000, 10000]   # add 100000 for the large-batch point (about 1 min more here)

@@ -2,7 +2,7 @@
 # The learned test on the paper's task: python eval/evaluate.py experiment=learned [train_seed=S]
 # Trains (or reuses, models_dir=DIR; or loads, models.<name>.checkpoint=PATH) the MLP proposal `mse`, the
 # critic `critic` and the samplers' models, then runs the grid and the samplers on the same contexts.
-# Schema: settling.experiments.learned.LearnedConfig.
+# Schema: settling.tasks.geometric.learned.LearnedConfig.
 defaults:
   - /schema@_global_: learned
   - /task@task: geometric
@@ -22,7 +22,7 @@ defaults:
   - _self_
 
 name: learned
-_target_: settling.experiments.learned.run
+_target_: settling.tasks.geometric.learned.Learned
 samplers: [predict-mdn-flat, sample-mdn-flat, sample-ddpm-flat, sample-ibc-flat, sample-flow-flat,
            settle-mdn-critic-fixed-flat]
 models:                       # how each model trains (settling.learning.loop.TrainerConfig)

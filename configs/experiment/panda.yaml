@@ -3,7 +3,7 @@
 # The 7-DoF Franka Panda on the MotionBenchMaker problems: plans the training demonstrations, trains every model
 # the methods of `run` need into <run>/models (or reuses models_dir), runs every method on the 350 test problems,
 # each path judged by PyBullet on the robot's meshes, and the planner as the reference.
-# Schema: settling.experiments.panda.PandaExperimentConfig (--help lists every key).
+# Schema: settling.tasks.panda.experiment.PandaExperimentConfig (--help lists every key).
 defaults:
   - /schema@_global_: panda
   - /task@task: panda
@@ -29,7 +29,7 @@ defaults:
   - _self_
 
 name: panda
-_target_: settling.experiments.panda.run
+_target_: settling.tasks.panda.experiment.Panda
 # Every method that draws several candidates draws `candidates` (16) and is reported twice by one rule (the
 # experiment's selection phase): `success`, strict, picked by its learned score alone (Settling: its own energy; a
 # sampler: best of 16 by the critic, beside its single draw); `success_verified`, the same 16 picked by the sphere

@@ -1,6 +1,6 @@
 # @package _global_
 # Illustration III, measured: the pitchfork of two-sensor fusion in the separation (settling.tasks.sensor).
-# Schema: settling.experiments.sensor_fusion.SensorFusionConfig.
+# Schema: settling.tasks.sensor.experiment.SensorFusionConfig.
 defaults:
   - /schema@_global_: sensor_fusion
   - /task@task: sensor
@@ -8,5 +8,5 @@ defaults:
   - _self_
 
 name: sensor_fusion
-_target_: settling.experiments.sensor_fusion.run
+_target_: settling.tasks.sensor.experiment.SensorFusion
 threads: 1          # tiny tensors: one thread is fastest

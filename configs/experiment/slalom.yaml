@@ -3,7 +3,7 @@
 # Trains every learned model the methods of `run` need into <run>/models (or reuses models_dir), then runs
 # every method on the same contexts, scored by the task's rule. A method is one file of configs/method/,
 # a model one of configs/model/, each listed here under the name the report uses.
-# Schema: settling.experiments.slalom.SlalomExperimentConfig (--help lists every key).
+# Schema: settling.tasks.slalom.experiment.SlalomExperimentConfig (--help lists every key).
 defaults:
   - /schema@_global_: slalom
   - /task@task: slalom
@@ -35,7 +35,7 @@ defaults:
   - _self_
 
 name: slalom
-_target_: settling.experiments.slalom.run
+_target_: settling.tasks.slalom.experiment.Slalom
 # Every learned model here reads the obstacles through the same set encoder (a fair comparison, and
 # defined for any K): the baselines, then Settling on the compositional critic (single start, the paper's
 # form, and multi-start), then the same starts on the analytic energy (the ceiling).

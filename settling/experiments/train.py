@@ -9,7 +9,6 @@ analytic parts (``mean``, ``analytic``) and the critic itself.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from hydra.utils import get_class
@@ -17,6 +16,7 @@ from hydra.utils import get_class
 from settling.components import Components
 from settling.config import build
 from settling.errors import ConfigError, require
+from settling.experiments.evaluator import Experiment
 from settling.harness import RunConfig
 from settling.learning.loop import TrainerConfig
 from settling.learning.train import ModelSpec, train_model
@@ -27,7 +27,7 @@ from settling.tasks.base import MiningConfig
 @dataclass
 class TrainConfig(RunConfig):
     name: str = "train"
-    _target_: str = "settling.experiments.train.run"
+    _target_: str = "settling.experiments.train.Train"
     seed: int = 0                    # the initial weights and the batches
     task: Any = None                 # a task config (configs/task/), built as its class's Config
     model: Any = None                # a model config (configs/model/): _target_ and its sizes
@@ -42,9 +42,6 @@ class TrainConfig(RunConfig):
             raise ConfigError(f"task must be a task config with a _target_ (configs/task/), got {self.task!r}")
 
 
-Config = TrainConfig
-
-
 def build_task(cfg: dict, *, dtype, device, progress: bool = True, key: str = "task"):
     """The task of a task config (its class's ``Config`` checks every value)."""
     try:
@@ -54,13 +51,20 @@ def build_task(cfg: dict, *, dtype, device, progress: bool = True, key: str = "t
     return cls(build(cls.Config, cfg, key), dtype=dtype, device=device, progress=progress)
 
 
-def run(cfg: TrainConfig, out_dir: Path) -> dict:
-    task = build_task(cfg.task, dtype=cfg.torch_dtype, device=cfg.device)
-    spec = ModelSpec(model=cfg.model, trainer=cfg.trainer, mining=cfg.mining)
-    name = cfg.model["_target_"].rsplit(".", 1)[-1]
-    comps = Components(task, cfg.operator, {name: spec}, {}, models_dir=Path(out_dir), seed=cfg.seed,
-                       models_key="", dir_key="hydra.run.dir")
-    miner = comps.miner(name) if spec.mining.method is not None else None
-    _, result = train_model(name, spec, task, out_dir, seed=cfg.seed, key="", miner=miner,
-                            mining=comps.mining_record(name))
-    return result
+class Train(Experiment):
+    """One model trained on one task; its trainer writes its own TensorBoard events and checkpoint."""
+
+    name = "train"
+    Config = TrainConfig
+
+    def run(self) -> dict:
+        cfg = self.cfg
+        task = build_task(cfg.task, dtype=cfg.torch_dtype, device=cfg.device)
+        spec = ModelSpec(model=cfg.model, trainer=cfg.trainer, mining=cfg.mining)
+        name = cfg.model["_target_"].rsplit(".", 1)[-1]
+        comps = Components(task, cfg.operator, {name: spec}, {}, models_dir=self.out_dir, seed=cfg.seed,
+                           models_key="", dir_key="hydra.run.dir")
+        miner = comps.miner(name) if spec.mining.method is not None else None
+        _, result = train_model(name, spec, task, self.out_dir, seed=cfg.seed, key="", miner=miner,
+                                mining=comps.mining_record(name))
+        return result

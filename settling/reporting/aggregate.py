@@ -11,8 +11,8 @@ read from the runs, never assumed.
 from __future__ import annotations
 
 from settling.errors import ConfigError
-from settling.reporting.learned import GRID_LABELS
-from settling.reporting.paper import PAPER_TABLE
+from settling.tasks.geometric.learned_report import GRID_LABELS
+from settling.tasks.geometric.paper_report import PAPER_TABLE
 
 # Evaluation keys that do not change a result, or that vary by design: the training seed (compared on its
 # own), where the models lie or come from, where and how it ran, outputs.

@@ -13,22 +13,20 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import List
 
 import torch
 
-from settling.components import Components, TrainedRunConfig
+from settling.components import TrainedRunConfig
 from settling.errors import require
 from settling.experiments import phases
-from settling.experiments.panda_rows import evaluate_method, fine_rejudge, per_family
-from settling.experiments.phases import PHASES, run_phases
-from settling.io import save_tensors
+from settling.tasks.panda.rows import evaluate_method, fine_rejudge, per_family
+from settling.experiments.evaluator import TrainedExperiment
+from settling.experiments.phases import PHASES
 from settling.harness import method_generator
-from settling.io import write_json
+from settling.io import save_tensors, write_json
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
-from settling.methods.build import label
 from settling.tasks.panda import report as panda_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.panda import plots
@@ -43,8 +41,6 @@ PANDA_PHASES = tuple(p for p in PHASES if p != "success_vs_steps")   # the Panda
 
 @dataclass
 class PandaExperimentConfig(TrainedRunConfig):
-    name: str = "panda"
-    _target_: str = "settling.experiments.panda.run"
     task: PandaConfig = field(default_factory=PandaConfig)
     draws: int = 4                   # draws of a stochastic method for the anchors' any-of-N (multi-start: its starts; a method's own `draws` overrides)
     candidates: int = 16             # N, the candidates of every method that draws several (a sampler's draws; a multi-start's starts)
@@ -74,8 +70,6 @@ class PandaExperimentConfig(TrainedRunConfig):
         bad = [p for p in self.phases if p not in PANDA_PHASES]
         require(not bad, "phases", f"a list of {list(PANDA_PHASES)}", bad)
 
-
-Config = PandaExperimentConfig
 
 
 ALIGNMENT_STARTS = 4               # the starts of a multi-start row the alignment reads (each costs a Hessian per step)
@@ -119,93 +113,99 @@ def sweep_contexts(task, ctx, n: int):
     return ctx[torch.tensor(idx)]
 
 
-def run(cfg: PandaExperimentConfig, out_dir: Path) -> dict:
-    out_dir = Path(out_dir)
-    timing = {}
-    t0 = time.perf_counter()
-    task = PandaTask(cfg.task, dtype=cfg.torch_dtype, progress=cfg.progress)
-    data, data_path = task.training_set()
-    timing["training_set_s"] = time.perf_counter() - t0
-    ctx = task.contexts(cfg.split)
-    ids = [task.problem(ctx, i).id for i in range(len(ctx))]
-    models_dir = Path(cfg.models_dir).expanduser() if cfg.models_dir else out_dir / "models"
-    comps = Components(task, cfg.operator, cfg.models, cfg.methods, models_dir=models_dir, seed=cfg.train_seed)
-    comps.check(cfg.run)
-    ref = None
-    if cfg.reference:             # the planner first: it forks this process per problem, cheaper while it is small
-        t0 = time.perf_counter()
-        ref = reference(task, ctx, cfg)
-        timing["reference_s"] = time.perf_counter() - t0
-        log.info("panda: planner: %d/%d (%.0f s)", ref[0]["valid"], ref[0]["n"], timing["reference_s"])
-    t0 = time.perf_counter()
-    comps.train(cfg.run, workers=cfg.train_workers)
-    methods = comps.methods(cfg.run)
-    timing["training_s"] = time.perf_counter() - t0
-    labels = {n: label(n, cfg.methods[n]) for n in cfg.run}
+class Panda(TrainedExperiment):
+    """The planner's reference row and every method of ``run`` on the split's problems, by one selection rule."""
 
-    (out_dir / "paths").mkdir(parents=True, exist_ok=True)
-    metrics = {"experiment": "panda", "training": comps.training, "timing": timing,
-               "training_set": {"path": str(data_path), "problems": len(data["problems"]),
-                                "originals": sum(p["copy"] == 0 for p in data["problems"]),
-                                "heldout_problems": int(data["heldout"].sum()), "demonstrations": int(len(data["paths"])),
-                                **data["stats"]},
-               "data": {"training_problems": len(data["problems"]),
-                        "originals": sum(p["copy"] == 0 for p in data["problems"]),
-                        "copies": sum(p["copy"] > 0 for p in data["problems"]),
-                        "demonstrations": int(len(data["paths"])),
-                        "per_family": data["stats"].get("per_family")},
-               "split": cfg.split,
-               "test": {"problems": len(ctx), "per_family": {f: int((ctx.family == i).sum()) for i, f in enumerate(FAMILIES)}},
-               "overall": {}, "per_family": {f: {} for f in FAMILIES}}
-    t_eval = time.perf_counter()
-    examples = {}
-    metrics["labels"] = labels
-    if ref is not None:
-        row, fam, paths = ref
-        row["fine_judge"] = fine_rejudge(task, ctx, paths, row.pop("_valid"))
-        metrics["overall"]["reference"] = row
-        for f, r in fam.items():
-            metrics["per_family"][f]["reference"] = r
-        save_tensors({"problem": ids, "waypoints": paths}, out_dir / "paths" / "reference.pt")
-        examples["reference"] = paths
-        labels["reference"] = "RRT-Connect + simplification (OMPL; the reference, the demonstrator)"
-        write_json(out_dir / "metrics.json", metrics)      # provisional: each row as it comes
-    verdict = SphereVerdict(task.analytic_energy(task.t.verdict.substeps), task.t.verdict.clearance)
-    for name, method in methods.items():
-        t1 = time.perf_counter()
-        row, fam, paths = evaluate_method(task, ctx, name, method, cfg, comps, verdict)
-        metrics["overall"][name] = row
-        for f, r in fam.items():
-            metrics["per_family"][f][name] = r
-        save_tensors({"problem": ids, "waypoints": paths, "valid": row.pop("_valid")}, out_dir / "paths" / f"{name}.pt")
-        examples[name] = paths
-        log.info("panda: %s: strict %d/%d, verified %d/%d (%.0f s)", name, row["valid"], row["n"],
-                 row["verified"]["valid"], row["n"], time.perf_counter() - t1)
-        write_json(out_dir / "metrics.json", metrics)      # provisional: each row as it comes
-    timing["methods_s"] = time.perf_counter() - t_eval
-    small = sweep_contexts(task, ctx, cfg.sweep_per_family)
-    few = sweep_contexts(task, ctx, cfg.alignment_per_family) if cfg.alignment_per_family else None
-    metrics["phase_problems"] = {"sensitivity": len(small), "compute_sweep": len(small),
-                                 "alignment": 0 if few is None else len(few)}
-    run_phases(metrics, timing, [p for p in cfg.phases if p != "alignment" or few is not None], {
-        "sensitivity": lambda: phases.sensitivity(task, methods, small, cfg.sigmas,
-                                                  lambda n: method_generator(n, draw=100)),
-        "compute_sweep": lambda: phases.compute_sweep(task, methods, small, cfg.compute_sweep, method_generator),
-        "alignment": lambda: phases.alignment(task, methods, few, method_generator, every=cfg.alignment_every,
-                                              starts=ALIGNMENT_STARTS, lipschitz="exact")})
-    timing["evaluation_s"] = time.perf_counter() - t_eval
-    write_json(out_dir / "metrics.json", metrics)
-    rep = Reporter(out_dir, cfg)
-    panda_report.report(rep, metrics, labels)
-    if cfg.figures.enabled:
-        rep.figure("success_per_family", plots.success_per_family(metrics, labels))
-        if metrics["compute_sweep"]:
-            rep.figure("success_vs_compute", plots.success_vs_compute(metrics["compute_sweep"], labels))
-        if cfg.examples:
-            plots.render_examples(task, ctx, examples, metrics, out_dir / "figures", cfg.examples)
-    rep.close()
-    best = max((n for n in cfg.run), key=lambda n: metrics["overall"][n]["success"])
-    metrics["headline"] = (f"success on {len(ctx)} {cfg.split} problems: " +
-                           ", ".join(f"{n} {metrics['overall'][n]['success']:.3f}" for n in metrics["overall"]) +
-                           f" (best method: {best})")
-    return metrics
+    name = "panda"
+    Config = PandaExperimentConfig
+
+    def prepare(self) -> dict:
+        cfg = self.cfg
+        with self.timed("training_set_s"):
+            self.task = task = PandaTask(cfg.task, dtype=cfg.torch_dtype, progress=cfg.progress)
+            data, data_path = task.training_set()
+        self.ctx = ctx = task.contexts(cfg.split)
+        self.ids = [task.problem(ctx, i).id for i in range(len(ctx))]
+        self.comps = self.components(task)
+        self.ref = None
+        if cfg.reference:         # the planner first: it forks this process per problem, cheaper while it is small
+            with self.timed("reference_s"):
+                self.ref = reference(task, ctx, cfg)
+            log.info("panda: planner: %d/%d (%.0f s)", self.ref[0]["valid"], self.ref[0]["n"], self.timing["reference_s"])
+        self.methods = self.train(self.comps)
+        problems = data["problems"]
+        return {"training": self.comps.training,
+                "training_set": {"path": str(data_path), "problems": len(problems),
+                                 "originals": sum(p["copy"] == 0 for p in problems),
+                                 "heldout_problems": int(data["heldout"].sum()),
+                                 "demonstrations": int(len(data["paths"])), **data["stats"]},
+                "data": {"training_problems": len(problems), "originals": sum(p["copy"] == 0 for p in problems),
+                         "copies": sum(p["copy"] > 0 for p in problems), "demonstrations": int(len(data["paths"])),
+                         "per_family": data["stats"].get("per_family")},
+                "split": cfg.split,
+                "test": {"problems": len(ctx),
+                         "per_family": {f: int((ctx.family == i).sum()) for i, f in enumerate(FAMILIES)}}}
+
+    def rows(self) -> dict:
+        cfg, task, ctx, ids = self.cfg, self.task, self.ctx, self.ids
+        paths_dir = self.out_dir / "paths"
+        paths_dir.mkdir(parents=True, exist_ok=True)
+        m = self.metrics
+        m.update({"overall": {}, "per_family": {f: {} for f in FAMILIES}, "labels": self.labels})
+        self.examples = {}
+        rows = [("reference", lambda: self.reference_row())] if self.ref is not None else []
+        verdict = SphereVerdict(task.analytic_energy(task.t.verdict.substeps), task.t.verdict.clearance)
+        rows += [(n, lambda n=n, method=method: evaluate_method(task, ctx, n, method, cfg, self.comps, verdict))
+                 for n, method in self.methods.items()]
+        with self.timed("methods_s"):
+            for name, row_of in rows:
+                t1 = time.perf_counter()
+                row, fam, paths = row_of()
+                m["overall"][name] = row
+                for f, r in fam.items():
+                    m["per_family"][f][name] = r
+                save_tensors({"problem": ids, "waypoints": paths, **({"valid": row.pop("_valid")} if name != "reference"
+                                                                      else {})}, paths_dir / f"{name}.pt")
+                self.examples[name] = paths
+                if name != "reference":
+                    log.info("panda: %s: strict %d/%d, verified %d/%d (%.0f s)", name, row["valid"], row["n"],
+                             row["verified"]["valid"], row["n"], time.perf_counter() - t1)
+                write_json(self.out_dir / "metrics.json", m)      # provisional: each row as it comes
+        return {}
+
+    def reference_row(self):
+        row, fam, paths = self.ref
+        row["fine_judge"] = fine_rejudge(self.task, self.ctx, paths, row.pop("_valid"))
+        self.labels["reference"] = "RRT-Connect + simplification (OMPL; the reference, the demonstrator)"
+        return row, fam, paths
+
+    def phases(self) -> dict:
+        cfg, task, methods = self.cfg, self.task, self.methods
+        small = sweep_contexts(task, self.ctx, cfg.sweep_per_family)
+        few = sweep_contexts(task, self.ctx, cfg.alignment_per_family) if cfg.alignment_per_family else None
+        self.metrics["phase_problems"] = {"sensitivity": len(small), "compute_sweep": len(small),
+                                          "alignment": 0 if few is None else len(few)}
+        fns = {"sensitivity": lambda: phases.sensitivity(task, methods, small, cfg.sigmas,
+                                                         lambda n: method_generator(n, draw=100)),
+               "compute_sweep": lambda: phases.compute_sweep(task, methods, small, cfg.compute_sweep, method_generator),
+               "alignment": lambda: {} if few is None else phases.alignment(
+                   task, methods, few, method_generator, every=cfg.alignment_every, starts=ALIGNMENT_STARTS,
+                   lipschitz="exact")}
+        return fns
+
+    def report(self, rep: Reporter) -> None:
+        panda_report.report(rep, self.metrics, self.labels)
+
+    def figures(self, rep: Reporter) -> None:
+        m, labels = self.metrics, self.labels
+        rep.figure("success_per_family", plots.success_per_family(m, labels))
+        if m["compute_sweep"]:
+            rep.figure("success_vs_compute", plots.success_vs_compute(m["compute_sweep"], labels))
+        if self.cfg.examples:
+            plots.render_examples(self.task, self.ctx, self.examples, m, self.out_dir / "figures", self.cfg.examples)
+
+    def headline(self) -> str:
+        overall = self.metrics["overall"]
+        best = max(self.cfg.run, key=lambda n: overall[n]["success"])
+        return (f"success on {len(self.ctx)} {self.cfg.split} problems: " +
+                ", ".join(f"{n} {overall[n]['success']:.3f}" for n in overall) + f" (best method: {best})")

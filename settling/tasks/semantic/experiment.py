@@ -1,7 +1,7 @@
 """Illustration II: semantic ambiguity. (a) the paper's panels, run as illustrations; (b) a measurement
 with a real sentence-embedding model (all-MiniLM-L6-v2, the optional ``[semantic]`` extra).
 
-``run(cfg, out_dir)`` is the runner behind ``python eval/evaluate.py experiment=semantic``. Everything
+``Semantic`` is the experiment behind ``python eval/evaluate.py experiment=semantic``. Everything
 runs Settling on the energies of ``settling.tasks.semantic`` (the candidate sets through the one harness):
 
 - (a1) the analytical reference m(lambda) = m0 + beta sqrt([lambda - lambda_c]+), settled on the pitchfork
@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from settling.errors import ConfigError, require
+from settling.experiments.evaluator import Experiment
 from settling.harness import RunConfig, run_methods
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
@@ -56,7 +57,7 @@ from settling.tasks.semantic.task import (
     pitchfork_reference,
 )
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[3]
 # (a2): one synthetic candidate set, ground truth first. Illustrative numbers, not measurements.
 INSTANCE_SCORES = (0.62, 0.60, 0.45, 0.40)
 INSTANCE_LABELS = ("ground truth", "hard distractor", "soft distractor", "soft distractor")
@@ -102,8 +103,6 @@ class SemanticSettings:
 
 @dataclass
 class SemanticExperimentConfig(RunConfig):
-    name: str = "semantic"
-    _target_: str = "settling.experiments.semantic.run"
     task: SemanticConfig = field(default_factory=SemanticConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)   # stage 2 (stage 1: semantic.stage1_steps)
     semantic: SemanticSettings = field(default_factory=SemanticSettings)
@@ -114,8 +113,6 @@ class SemanticExperimentConfig(RunConfig):
         require(self.operator.tie_break == "seeded", "operator.tie_break", "'seeded' (row i's stream)",
                 self.operator.tie_break)
 
-
-Config = SemanticExperimentConfig
 
 
 def two_stage(cfg, scores, alpha, *, seeds=None, record=False) -> dict:
@@ -300,39 +297,48 @@ def embedding_part(cfg) -> dict:
     return out
 
 
-def run(cfg, out_dir: Path) -> dict:
-    sc = cfg.semantic
-    timing = {}
-    t0 = time.perf_counter()
-    metrics = {"experiment": "semantic", "pitchfork": pitchfork_panel(cfg), "instance": instance_panel(cfg),
-               "risk_commitment": risk_commitment_panel(cfg), "commitment_pitchfork": commitment_pitchfork(cfg),
-               "timing": timing}
-    timing["illustrations_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    metrics["embedding"] = embedding_part(cfg)
-    timing["embedding_s"] = time.perf_counter() - t0
+class Semantic(Experiment):
+    """The illustrations (a1-a4), then the embedding measurement (b) when the extra is installed."""
 
-    reporter = Reporter(out_dir, cfg)
-    semantic_report.report(reporter, metrics, cfg)
-    for row in metrics["risk_commitment"]["curve"]:
-        reporter.scalars("semantic", {"risk_commitment": {k: row[k] for k in ("decisiveness", "wrong_commit_rate")}},
-                         step=int(round(100 * row["alpha"])))
-    b = metrics["embedding"]
-    if not b["skipped"]:
-        for j in range(len(b["lambda"])):
-            reporter.scalars("semantic", {"static": {k: b["static"][k][j] for k in ("accuracy", "margin")},
-                                          "settled": {k: b["settled"][k][j] for k in ("accuracy", "margin")}}, step=j)
-    if cfg.figures.enabled:
-        t0 = time.perf_counter()
-        reporter.figure("semantic_pitchfork_reference", semantic_plots.semantic_pitchfork(metrics["pitchfork"]))
-        reporter.figure("semantic_two_stage", semantic_plots.semantic_two_stage(metrics["instance"]))
-        reporter.figure("semantic_risk_commitment", semantic_plots.semantic_risk_commitment(metrics["risk_commitment"]))
+    name = "semantic"
+    Config = SemanticExperimentConfig
+
+    def own(self) -> dict:
+        cfg = self.cfg
+        with self.timed("illustrations_s"):
+            out = {"pitchfork": pitchfork_panel(cfg), "instance": instance_panel(cfg),
+                   "risk_commitment": risk_commitment_panel(cfg), "commitment_pitchfork": commitment_pitchfork(cfg)}
+        with self.timed("embedding_s"):
+            out["embedding"] = embedding_part(cfg)
+        return out
+
+    def report(self, rep: Reporter) -> None:
+        m, sc = self.metrics, self.cfg.semantic
+        semantic_report.report(rep, m, self.cfg)
+        for row in m["risk_commitment"]["curve"]:
+            rep.scalars("semantic", {"risk_commitment": {k: row[k] for k in ("decisiveness", "wrong_commit_rate")}},
+                        step=int(round(100 * row["alpha"])))
+        b = m["embedding"]
         if not b["skipped"]:
-            reporter.figure("semantic_embedding", semantic_plots.semantic_embedding(b))
-        timing["figures_s"] = time.perf_counter() - t0
-    t = None if b["skipped"] else b["transition"]["location_median_flip"]
-    reporter.hparams({"semantic/" + k: v for k, v in vars(sc).items() if isinstance(v, (int, float, str, bool))},
-                     {"hparam/transition_lambda": float("nan") if t is None else t})
-    reporter.close()
-    metrics["headline"] = "(b) skipped" if t is None else f"median switch point lambda* = {t:.3f}"
-    return metrics
+            for j in range(len(b["lambda"])):
+                rep.scalars("semantic", {"static": {k: b["static"][k][j] for k in ("accuracy", "margin")},
+                                         "settled": {k: b["settled"][k][j] for k in ("accuracy", "margin")}}, step=j)
+        t = self.transition()
+        rep.hparams({"semantic/" + k: v for k, v in vars(sc).items() if isinstance(v, (int, float, str, bool))},
+                    {"hparam/transition_lambda": float("nan") if t is None else t})
+
+    def figures(self, rep: Reporter) -> None:
+        m = self.metrics
+        rep.figure("semantic_pitchfork_reference", semantic_plots.semantic_pitchfork(m["pitchfork"]))
+        rep.figure("semantic_two_stage", semantic_plots.semantic_two_stage(m["instance"]))
+        rep.figure("semantic_risk_commitment", semantic_plots.semantic_risk_commitment(m["risk_commitment"]))
+        if not m["embedding"]["skipped"]:
+            rep.figure("semantic_embedding", semantic_plots.semantic_embedding(m["embedding"]))
+
+    def transition(self):
+        b = self.metrics["embedding"]
+        return None if b["skipped"] else b["transition"]["location_median_flip"]
+
+    def headline(self) -> str:
+        t = self.transition()
+        return "(b) skipped" if t is None else f"median switch point lambda* = {t:.3f}"

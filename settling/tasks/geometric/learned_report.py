@@ -3,9 +3,9 @@ the held-out contexts, the learned sweep and the gradient alignment of Lemma 2 (
 from __future__ import annotations
 
 from settling.alignment import alignment_values
-from settling.reporting import paper as paper_report
+from settling.tasks.geometric import paper_report
 from settling.reporting.notes import Note
-from settling.reporting.paper import PAPER_TABLE
+from settling.tasks.geometric.paper_report import PAPER_TABLE
 from settling.reporting.reporter import Reporter
 from settling.reporting.phases import alignment_lines as descended_lines
 

@@ -1,13 +1,12 @@
 """Evidence I and IV of the paper: Table 2, the 1,200-run sweep, the ablations, the figures.
 
-``run(cfg, out_dir)`` is the runner behind ``python eval/evaluate.py experiment=paper``: it runs the
+``Paper`` is the experiment behind ``python eval/evaluate.py experiment=paper``: it runs the
 paper's operators and Settling through the one harness on the protocol's contexts; the tables are
-built by ``settling.reporting.paper``, the figures by ``settling.tasks.geometric.plots``.
+built by ``settling.tasks.geometric.paper_report``, the figures by ``settling.tasks.geometric.plots``.
 """
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import List
@@ -16,10 +15,11 @@ import numpy as np
 import torch
 
 from settling.errors import require
+from settling.experiments.evaluator import Experiment
 from settling.harness import RunConfig, run_methods, score
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
-from settling.reporting import paper as paper_report
+from settling.tasks.geometric import paper_report
 from settling.reporting.notes import run_notes
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.resources import require_memory
@@ -101,8 +101,6 @@ class PaperFigures(FiguresConfig):
 
 @dataclass
 class PaperConfig(RunConfig):
-    name: str = "paper"
-    _target_: str = "settling.experiments.paper.run"
     task: GeometricConfig = field(default_factory=GeometricConfig)
     contexts: ContextsConfig = field(default_factory=ContextsConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
@@ -283,38 +281,43 @@ def figures(cfg, task, metrics: dict, rep: Reporter, out_dir: Path) -> None:
         rep.saved_file("settling_animation")
 
 
-def run(cfg: PaperConfig, out_dir: Path) -> dict:
-    task = paper_task(cfg)
-    task.check_operator(cfg.operator)
-    timing = {}
-    t0 = time.perf_counter()
-    ctx = contexts(cfg)
-    table, raw = run_methods(task, table_methods(cfg, task), ctx)
-    for name, row in table.items():
-        row["clearance_nominal_centres"] = nominal_centre_clearance(raw[name]["waypoints"], ctx)
-    timing["table_s"] = time.perf_counter() - t0
-    timing["methods_s"] = {name: r["seconds"] for name, r in raw.items()}
-    s = raw["settling"]["info"]["stats"]
-    table["settling"]["converged"] = None if s is None else int(s.converged.sum())   # None: operator.steps=0
-    metrics = {"experiment": "paper", "table": table, "timing": timing, "notes": run_notes(cfg, paper_report.NOTES)}
-    if cfg.sweep.enabled:
-        t0 = time.perf_counter()
-        metrics["sweep"] = run_sweep(cfg, lambda sigma: settling_method(cfg, task, sigma=sigma))
-        timing["sweep_s"] = time.perf_counter() - t0
-    if cfg.ablations:
-        t0 = time.perf_counter()
-        metrics["ablations"] = run_ablations(cfg, task)
-        timing["ablations_s"] = time.perf_counter() - t0
-    rep = Reporter(out_dir, cfg)
-    paper_report.report(rep, metrics)
-    if cfg.figures.enabled:
-        t0 = time.perf_counter()
-        figures(cfg, task, metrics, rep, out_dir)
-        timing["figures_s"] = time.perf_counter() - t0
-    rep.hparams({"operator/" + k: v for k, v in vars(cfg.operator).items() if v is not None},
-                {"hparam/settling_success": table["settling"]["success_rate"]})
-    rep.close()
-    metrics["headline"] = paper_report.headline(metrics)
-    return metrics
+class Paper(Experiment):
+    """Table 2 on the protocol's contexts, then the 1,200-run sweep and the ablations; the figures."""
 
-Config = PaperConfig
+    name = "paper"
+    Config = PaperConfig
+
+    def rows(self) -> dict:
+        cfg = self.cfg
+        self.task = task = paper_task(cfg)
+        task.check_operator(cfg.operator)
+        with self.timed("table_s"):
+            ctx = contexts(cfg)
+            table, raw = run_methods(task, table_methods(cfg, task), ctx)
+            for name, row in table.items():
+                row["clearance_nominal_centres"] = nominal_centre_clearance(raw[name]["waypoints"], ctx)
+        self.timing["methods_s"] = {name: r["seconds"] for name, r in raw.items()}
+        s = raw["settling"]["info"]["stats"]
+        table["settling"]["converged"] = None if s is None else int(s.converged.sum())   # None: operator.steps=0
+        return {"table": table, "notes": run_notes(cfg, paper_report.NOTES)}
+
+    def own(self) -> dict:
+        cfg, task, out = self.cfg, self.task, {}
+        if cfg.sweep.enabled:
+            with self.timed("sweep_s"):
+                out["sweep"] = run_sweep(cfg, lambda sigma: settling_method(cfg, task, sigma=sigma))
+        if cfg.ablations:
+            with self.timed("ablations_s"):
+                out["ablations"] = run_ablations(cfg, task)
+        return out
+
+    def report(self, rep: Reporter) -> None:
+        paper_report.report(rep, self.metrics)
+        rep.hparams({"operator/" + k: v for k, v in vars(self.cfg.operator).items() if v is not None},
+                    {"hparam/settling_success": self.metrics["table"]["settling"]["success_rate"]})
+
+    def figures(self, rep: Reporter) -> None:
+        figures(self.cfg, self.task, self.metrics, rep, self.out_dir)
+
+    def headline(self) -> str:
+        return paper_report.headline(self.metrics)

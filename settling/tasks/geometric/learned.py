@@ -4,13 +4,11 @@ held-out contexts, the learned sweep, and the gradient alignment delta of Lemma 
 
 ``python eval/evaluate.py experiment=learned`` trains (or reuses, ``models_dir``; or loads,
 ``models.<name>.checkpoint=PATH``) every model it needs: the MLP proposal ``mse``, the critic ``critic``
-and the samplers' models, at ``train_seed``. The tables are built by ``settling.reporting.learned``.
+and the samplers' models, at ``train_seed``. The tables are built by ``settling.tasks.geometric.learned_report``.
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any, Dict, List, Optional
 
 import torch
@@ -20,14 +18,15 @@ from settling.alignment.terms import descent_lemma, term_alignment
 from settling.components import Components
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import require
-from settling.experiments.paper import ContextsConfig, SweepConfig, baseline_methods, contexts, run_sweep
+from settling.experiments.evaluator import Experiment
+from settling.tasks.geometric.paper import ContextsConfig, SweepConfig, baseline_methods, contexts, run_sweep
 from settling.harness import RunConfig, method_generator, run_methods
 from settling.learning.train import ModelSpec
 from settling.methods.build import label
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.reporting import figures as report_figures
-from settling.reporting import learned as learned_report
+from settling.tasks.geometric import learned_report
 from settling.reporting.notes import run_notes
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.geometric import plots_learned
@@ -53,8 +52,6 @@ class HeldoutConfig:
 
 @dataclass
 class LearnedConfig(RunConfig):
-    name: str = "learned"
-    _target_: str = "settling.experiments.learned.run"
     task: GeometricConfig = field(default_factory=GeometricConfig)
     contexts: ContextsConfig = field(default_factory=ContextsConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
@@ -78,8 +75,6 @@ class LearnedConfig(RunConfig):
             require(name in self.models, "models", f"a mapping with the grid's models 'mse' and 'critic'",
                     sorted(self.models))
 
-
-Config = LearnedConfig
 
 
 class Grid:
@@ -152,60 +147,72 @@ def draw(cfg, grid, ctx, raw, sampler_raw, rec, metrics, rep, labels) -> None:
     rep.figure("alignment_histograms", report_figures.alignment_histograms(rec, metrics["alignment"]))
 
 
-def run(cfg: LearnedConfig, out_dir: Path) -> dict:
-    timing = {}
-    task = GeometricTask(cfg.task, dtype=cfg.torch_dtype, device=cfg.device)
-    task.check_operator(cfg.operator)
-    comps = Components(task, cfg.operator, cfg.models, cfg.methods, models_dir=cfg.models_dir or Path(out_dir) / "models",
-                       seed=cfg.train_seed)
-    comps.check(cfg.samplers, models=("mse", "critic"))
-    t0 = time.perf_counter()
-    comps.train(cfg.samplers, models=("mse", "critic"))            # the grid's proposal and critic, then the samplers'
-    timing["training_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    grid = Grid(cfg, task, comps.trained["mse"], comps.trained["critic"])
-    ctx = contexts(cfg)
-    baselines, _ = run_methods(task, baseline_methods(), ctx)
-    grid_methods = {f"{p}.{e}": grid.method(p, e) for p in PROPOSALS for e in ENERGIES}
-    rows, raw = run_methods(task, grid_methods, ctx)
-    rows = {p: {e: rows[f"{p}.{e}"] for e in ENERGIES} for p in PROPOSALS}
-    samplers = comps.methods(cfg.samplers)
-    sampler_rows, sampler_raw = run_methods(task, samplers, ctx, generator=method_generator)
-    timing["grid_s"] = time.perf_counter() - t0
-    metrics = {"experiment": "learned", "training": comps.training, "table": baselines, "grid": rows,
-               "samplers": sampler_rows, "proposal_distance_to_conditional_mean": proposal_distance(grid, ctx),
-               "timing": timing, "notes": run_notes(cfg, learned_report.NOTES)}
-    t0 = time.perf_counter()
-    h = cfg.heldout
-    held = make_contexts(range(h.first_seed, h.first_seed + h.n), h.jitter, dtype=cfg.torch_dtype, device=cfg.device)
-    metrics["heldout"] = {"jitter": h.jitter, "first_seed": h.first_seed,
-                          **run_methods(task, {k: grid.method(*k.split(".")) for k in
-                                               ("mean.analytic", "mlp.critic", "mlp.none")}, held)[0],
-                          "samplers": run_methods(task, samplers, held, generator=method_generator)[0]}
-    timing["heldout_s"] = time.perf_counter() - t0
-    if cfg.sweep.enabled:
-        t0 = time.perf_counter()
-        metrics["sweep_learned"] = run_sweep(cfg, lambda sigma: grid.method("mlp", "critic", sigma=sigma))
-        timing["sweep_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    metrics["alignment"], rec = measure_alignment(cfg, grid, ctx)
-    metrics["descended"] = measure_descended(grid, ctx)
-    timing["alignment_s"] = time.perf_counter() - t0
-    rep = Reporter(out_dir, cfg)
-    labels = {n: label(n, cfg.methods[n]) for n in cfg.samplers}
-    metrics["labels"] = {**learned_report.GRID_LABELS, **labels}
-    learned_report.report(rep, metrics, labels, cfg.sweep.enabled)
-    learned_report.log_alignment(rep, rec, metrics["alignment"], cfg.alignment_tol)
-    if cfg.figures.enabled:
-        t0 = time.perf_counter()
-        draw(cfg, grid, ctx, raw, sampler_raw, rec, metrics, rep, labels)
-        timing["figures_s"] = time.perf_counter() - t0
-    critic = cfg.models["critic"].model
-    rep.hparams({"critic_margin": critic.get("margin", 1.0), "train_seed": cfg.train_seed},
-                {"hparam/mlp_critic_success": rows["mlp"]["critic"]["success_rate"],
-                 "hparam/delta_cal_median": metrics["alignment"]["all_steps"]["delta_cal"]["median"] or float("nan")})
-    rep.close()
-    metrics["objective"] = rows["mlp"]["critic"]["success_rate"]
-    metrics["headline"] = learned_report.headline(metrics)
-    return metrics
+class Learned(Experiment):
+    """The grid and the samplers on the protocol's contexts and the held-out ones, the learned sweep, the alignment."""
 
+    name = "learned"
+    Config = LearnedConfig
+
+    def prepare(self) -> dict:
+        cfg = self.cfg
+        self.task = task = GeometricTask(cfg.task, dtype=cfg.torch_dtype, device=cfg.device)
+        task.check_operator(cfg.operator)
+        self.comps = comps = Components(task, cfg.operator, cfg.models, cfg.methods,
+                                        models_dir=cfg.models_dir or self.out_dir / "models", seed=cfg.train_seed)
+        comps.check(cfg.samplers, models=("mse", "critic"))
+        with self.timed("training_s"):
+            comps.train(cfg.samplers, models=("mse", "critic"))      # the grid's proposal and critic, then the samplers'
+        return {"training": comps.training}
+
+    def rows(self) -> dict:
+        cfg, task = self.cfg, self.task
+        with self.timed("grid_s"):
+            self.grid = grid = Grid(cfg, task, self.comps.trained["mse"], self.comps.trained["critic"])
+            self.ctx = ctx = contexts(cfg)
+            baselines, _ = run_methods(task, baseline_methods(), ctx)
+            rows, self.raw = run_methods(task, {f"{p}.{e}": grid.method(p, e) for p in PROPOSALS for e in ENERGIES}, ctx)
+            rows = {p: {e: rows[f"{p}.{e}"] for e in ENERGIES} for p in PROPOSALS}
+            self.samplers = samplers = self.comps.methods(cfg.samplers)
+            sampler_rows, self.sampler_raw = run_methods(task, samplers, ctx, generator=method_generator)
+        out = {"table": baselines, "grid": rows, "samplers": sampler_rows,
+               "proposal_distance_to_conditional_mean": proposal_distance(grid, ctx),
+               "notes": run_notes(cfg, learned_report.NOTES)}
+        with self.timed("heldout_s"):
+            h = cfg.heldout
+            held = make_contexts(range(h.first_seed, h.first_seed + h.n), h.jitter, dtype=cfg.torch_dtype,
+                                 device=cfg.device)
+            out["heldout"] = {"jitter": h.jitter, "first_seed": h.first_seed,
+                              **run_methods(task, {k: grid.method(*k.split(".")) for k in
+                                                   ("mean.analytic", "mlp.critic", "mlp.none")}, held)[0],
+                              "samplers": run_methods(task, samplers, held, generator=method_generator)[0]}
+        return out
+
+    def own(self) -> dict:
+        cfg, grid, out = self.cfg, self.grid, {}
+        if cfg.sweep.enabled:
+            with self.timed("sweep_s"):
+                out["sweep_learned"] = run_sweep(cfg, lambda sigma: grid.method("mlp", "critic", sigma=sigma))
+        with self.timed("alignment_s"):
+            out["alignment"], self.rec = measure_alignment(cfg, grid, self.ctx)
+            out["descended"] = measure_descended(grid, self.ctx)
+        return out
+
+    def report(self, rep: Reporter) -> None:
+        cfg, m = self.cfg, self.metrics
+        self.labels = {n: label(n, cfg.methods[n]) for n in cfg.samplers}
+        m["labels"] = {**learned_report.GRID_LABELS, **self.labels}
+        learned_report.report(rep, m, self.labels, cfg.sweep.enabled)
+        learned_report.log_alignment(rep, self.rec, m["alignment"], cfg.alignment_tol)
+        critic = cfg.models["critic"].model
+        rep.hparams({"critic_margin": critic.get("margin", 1.0), "train_seed": cfg.train_seed},
+                    {"hparam/mlp_critic_success": m["grid"]["mlp"]["critic"]["success_rate"],
+                     "hparam/delta_cal_median": m["alignment"]["all_steps"]["delta_cal"]["median"] or float("nan")})
+
+    def figures(self, rep: Reporter) -> None:
+        draw(self.cfg, self.grid, self.ctx, self.raw, self.sampler_raw, self.rec, self.metrics, rep, self.labels)
+
+    def objective(self) -> float:
+        return self.metrics["grid"]["mlp"]["critic"]["success_rate"]
+
+    def headline(self) -> str:
+        return learned_report.headline(self.metrics)

@@ -33,7 +33,8 @@ import torch
 from scipy.ndimage import gaussian_filter1d
 
 from settling.errors import require
-from settling.experiments.paper import ContextsConfig, SweepConfig, contexts, paper_task, run_sweep, settling_method, \
+from settling.experiments.evaluator import Experiment
+from settling.tasks.geometric.paper import ContextsConfig, SweepConfig, contexts, paper_task, run_sweep, settling_method, \
     table_methods
 from settling.harness import RunConfig, run_methods
 from settling.io import write_json
@@ -41,7 +42,7 @@ from settling.logs import get_logger
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig, settle
 from settling.progress import progress
-from settling.reporting import bench as bench_report
+from settling.tasks.geometric import bench_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks import paths
 from settling.tasks.geometric.core import make_contexts, waypoint_x
@@ -69,8 +70,6 @@ class BenchConfig:
 
 @dataclass
 class BenchExperimentConfig(RunConfig):
-    name: str = "bench"
-    _target_: str = "settling.experiments.bench.run"
     task: GeometricConfig = field(default_factory=GeometricConfig)
     contexts: ContextsConfig = field(default_factory=ContextsConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
@@ -78,8 +77,6 @@ class BenchExperimentConfig(RunConfig):
     figures: FiguresConfig = field(default_factory=FiguresConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
 
-
-Config = BenchExperimentConfig
 
 # --- the loop reference: one context at a time, numpy, as released (docs/protocol.md) -------------
 X = waypoint_x(40)
@@ -268,7 +265,7 @@ def peak_memory(batch: int, dtype: torch.dtype, steps: int, jitter: float, devic
     threads = torch.get_num_threads()
     args = json.dumps([batch, str(dtype).replace("torch.", ""), steps, jitter, threads])
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-    out = subprocess.run([sys.executable, "-m", "settling.experiments.bench", "--peak-memory", args],
+    out = subprocess.run([sys.executable, "-m", "settling.tasks.geometric.bench", "--peak-memory", args],
                          capture_output=True, text=True, timeout=600, env=env)
     if out.returncode != 0:
         return {"peak_rss_mib": None, "settle_peak_over_inputs_mib": None, "error": out.stderr.strip()[-200:]}
@@ -295,39 +292,45 @@ def _load() -> list | None:
         return None
 
 
-def run(cfg, out_dir: Path) -> dict:
-    b = cfg.bench
-    t_start = time.perf_counter()
-    result = {"experiment": "bench", "threads": torch.get_num_threads(), "device": cfg.device,
-              "torch": torch.__version__, "cpus": os.cpu_count(), "load_avg_start": _load()}
-    log.info(f"batched harness: Table 2 + 1,200-run sweep, best of {b.repeats} ...")
-    result["batched"] = batched_reference(cfg, b.repeats)
-    dtype = cfg.torch_dtype
-    points = [(int(batch), dtype) for batch in b.batch_sizes]
-    if dtype == torch.float64:     # float32 at the largest batch only: what halving the width buys
-        points.append((int(max(b.batch_sizes)), torch.float32))
-    result["throughput"] = []
-    for batch, dt in progress(points, desc="throughput"):
-        result["throughput"].append(throughput(cfg, batch, dt, b.steps, b.repeats))
-    n_loop = min(int(b.loop_contexts), cfg.contexts.n)
-    if n_loop > 0:
-        log.info(f"loop reference (numpy, one context at a time, {n_loop} contexts per point"
-                 + (f", extrapolated to {cfg.contexts.n}" if n_loop < cfg.contexts.n else "") + ") ...")
-        result["loop"] = loop_reference(cfg, n_loop)
-        result["speedup_table_plus_sweep"] = result["loop"]["total_s"] / result["batched"]["total_s"]
-    result["targets"] = {
-        "table_plus_sweep_s <= 2": result["batched"]["total_s"] <= 2.0,
-        "float64 batch 1e4 >= 1e6 context-steps/s": any(
-            t["batch"] == 10000 and t["dtype"] == "float64" and t["context_steps_per_s"] >= 1e6
-            for t in result["throughput"]),
-    }
-    result["wall_s"] = time.perf_counter() - t_start
-    result["load_avg_end"] = _load()
-    write_json(Path(out_dir) / "bench.json", result)
-    reporter = Reporter(out_dir, cfg)
-    bench_report.report(reporter, result, b)
-    reporter.close()
-    return result
+class Bench(Experiment):
+    """The benchmark: ``own`` measures everything into ``bench.json``; the report draws it."""
+
+    name = "bench"
+    Config = BenchExperimentConfig
+
+    def own(self) -> dict:
+        cfg, b = self.cfg, self.cfg.bench
+        t_start = time.perf_counter()
+        result = {"threads": torch.get_num_threads(), "device": cfg.device,
+                  "torch": torch.__version__, "cpus": os.cpu_count(), "load_avg_start": _load()}
+        log.info(f"batched harness: Table 2 + 1,200-run sweep, best of {b.repeats} ...")
+        result["batched"] = batched_reference(cfg, b.repeats)
+        dtype = cfg.torch_dtype
+        points = [(int(batch), dtype) for batch in b.batch_sizes]
+        if dtype == torch.float64:     # float32 at the largest batch only: what halving the width buys
+            points.append((int(max(b.batch_sizes)), torch.float32))
+        result["throughput"] = []
+        for batch, dt in progress(points, desc="throughput"):
+            result["throughput"].append(throughput(cfg, batch, dt, b.steps, b.repeats))
+        n_loop = min(int(b.loop_contexts), cfg.contexts.n)
+        if n_loop > 0:
+            log.info(f"loop reference (numpy, one context at a time, {n_loop} contexts per point"
+                     + (f", extrapolated to {cfg.contexts.n}" if n_loop < cfg.contexts.n else "") + ") ...")
+            result["loop"] = loop_reference(cfg, n_loop)
+            result["speedup_table_plus_sweep"] = result["loop"]["total_s"] / result["batched"]["total_s"]
+        result["targets"] = {
+            "table_plus_sweep_s <= 2": result["batched"]["total_s"] <= 2.0,
+            "float64 batch 1e4 >= 1e6 context-steps/s": any(
+                t["batch"] == 10000 and t["dtype"] == "float64" and t["context_steps_per_s"] >= 1e6
+                for t in result["throughput"]),
+        }
+        result["wall_s"] = time.perf_counter() - t_start
+        result["load_avg_end"] = _load()
+        write_json(self.out_dir / "bench.json", {"experiment": self.name, **result})
+        return result
+
+    def report(self, rep: Reporter) -> None:
+        bench_report.report(rep, self.metrics, self.cfg.bench)
 
 
 if __name__ == "__main__" and len(sys.argv) == 3 and sys.argv[1] == "--peak-memory":

@@ -1,6 +1,6 @@
 """Illustration III, made quantitative: the pitchfork of two-sensor fusion in the separation.
 
-``run(cfg, out_dir)`` is the runner behind ``python eval/evaluate.py experiment=sensor_fusion``. The sweep
+``SensorFusion`` is the experiment behind ``python eval/evaluate.py experiment=sensor_fusion``. The sweep
 runs Settling through the one harness on the sensor task (``settling.tasks.sensor``): for each separation
 Delta, mean aggregation answers m = (z1 + z2) / 2, and Settling starts there, adds a one-time seeded
 tie-break and relaxes the evidence-mixture energy. Measured against the closed forms: E(m) = Delta^2 /
@@ -9,9 +9,7 @@ tie-break and relaxes the evidence-mixture energy. Measured against the closed f
 from __future__ import annotations
 
 from settling.reporting.notes import Note, run_notes
-import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -19,6 +17,7 @@ from scipy.optimize import curve_fit
 
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import require
+from settling.experiments.evaluator import Experiment
 from settling.harness import RunConfig, run_methods
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
@@ -69,8 +68,6 @@ class SensorFigures(FiguresConfig):
 
 @dataclass
 class SensorFusionConfig(RunConfig):
-    name: str = "sensor_fusion"
-    _target_: str = "settling.experiments.sensor_fusion.run"
     task: SensorConfig = field(default_factory=SensorConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     sweep: SensorSweep = field(default_factory=SensorSweep)
@@ -85,8 +82,6 @@ class SensorFusionConfig(RunConfig):
         require(op.tie_break == "seeded" and op.anchor_to == "proposal", "operator.tie_break",
                 "'seeded', with anchor_to 'proposal' (the closed forms anchor to the mean)", op.tie_break)
 
-
-Config = SensorFusionConfig
 # Measured at the defaults (sigma = 1, 161 separations, 3000 steps of lr 1, tie-break std 1e-3, seed 0).
 SENSOR_DEFAULTS = {"task.sigma": 1.0, "task.seed": 0, "sweep.separation_n": 161, "sweep.separation_max": 4.0,
                    "operator.steps": 3000, "operator.lr": 1.0, "operator.sigma": 1e-3, "operator.tol": 1e-8}
@@ -247,24 +242,29 @@ def energy_map(cfg, sep: np.ndarray) -> dict:
     return {"x": x, "separation": sep, "energy": e - e.min(1, keepdims=True)}
 
 
-def run(cfg: SensorFusionConfig, out_dir: Path) -> dict:
-    timing = {}
-    t0 = time.perf_counter()
-    metrics = {"experiment": "sensor_fusion", **run_sweep(cfg), "timing": timing, "notes": run_notes(cfg, NOTES)}
-    timing["sweep_s"] = time.perf_counter() - t0
-    reporter = Reporter(out_dir, cfg)
-    sensor_report.report(reporter, metrics, cfg)
-    if cfg.figures.enabled:
-        t0 = time.perf_counter()
-        metrics["figure_run"] = figure_run(cfg)
-        background = energy_map(cfg, np.asarray(metrics["sweep"]["separation"]))
-        reporter.figure("sensor_fusion", sensor_plots.sensor_fusion(metrics["figure_run"], metrics, background,
-                                                                     cfg.task.sigma))
-        timing["figures_s"] = time.perf_counter() - t0
-    c = metrics["critical"]
-    reporter.hparams({"sensor/sigma": cfg.task.sigma, "sensor/dim": cfg.task.dim, "operator/lr": cfg.operator.lr},
-                     {"hparam/critical_abs_error": c["abs_error"] if c["abs_error"] is not None else float("nan")})
-    reporter.close()
-    if c.get("measured") is not None:
-        metrics["headline"] = f"critical separation {c['measured']:.5f} (closed form {c.get('closed_form')})"
-    return metrics
+class SensorFusion(Experiment):
+    """The separation sweep against the closed forms, its onset fit, and the figure."""
+
+    name = "sensor_fusion"
+    Config = SensorFusionConfig
+
+    def own(self) -> dict:
+        with self.timed("sweep_s"):
+            return {**run_sweep(self.cfg), "notes": run_notes(self.cfg, NOTES)}
+
+    def report(self, rep: Reporter) -> None:
+        cfg, c = self.cfg, self.metrics["critical"]
+        sensor_report.report(rep, self.metrics, cfg)
+        rep.hparams({"sensor/sigma": cfg.task.sigma, "sensor/dim": cfg.task.dim, "operator/lr": cfg.operator.lr},
+                    {"hparam/critical_abs_error": c["abs_error"] if c["abs_error"] is not None else float("nan")})
+
+    def figures(self, rep: Reporter) -> None:
+        m, cfg = self.metrics, self.cfg
+        m["figure_run"] = figure_run(cfg)
+        background = energy_map(cfg, np.asarray(m["sweep"]["separation"]))
+        rep.figure("sensor_fusion", sensor_plots.sensor_fusion(m["figure_run"], m, background, cfg.task.sigma))
+
+    def headline(self):
+        c = self.metrics["critical"]
+        return None if c.get("measured") is None else \
+            f"critical separation {c['measured']:.5f} (closed form {c.get('closed_form')})"

@@ -16,21 +16,20 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import List, Optional
 
 import torch
 
-from settling.components import Components, TrainedRunConfig
+from settling.components import TrainedRunConfig
 from settling.errors import ConfigError, require
 from settling.experiments import phases
 from settling.experiments.analysis import class_coverage, denoising_diagnosis, multistart_diagnostics
-from settling.experiments.phases import PHASES, run_phases
+from settling.experiments.evaluator import TrainedExperiment
+from settling.experiments.phases import PHASES
 from settling.harness import method_generator, run_methods
-from settling.io import write_json
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep
-from settling.methods.build import components_needed, draws, label, trials
+from settling.methods.build import components_needed, draws, trials
 from settling.methods.multistart import MultiStartSettling
 from settling.tasks.slalom import report as slalom_report
 from settling.reporting.reporter import FiguresConfig, Reporter
@@ -63,8 +62,6 @@ class EvalSets:
 
 @dataclass
 class SlalomExperimentConfig(TrainedRunConfig):
-    name: str = "slalom"
-    _target_: str = "settling.experiments.slalom.run"
     task: SlalomConfig = field(default_factory=SlalomConfig)
     eval: EvalSets = field(default_factory=EvalSets)
     draws: int = 4                   # repeated draws per context for the class coverage of stochastic methods (a method's own `draws` overrides)
@@ -105,25 +102,24 @@ class SlalomExperimentConfig(TrainedRunConfig):
                 "a list of integers >= 1", list(self.denoising_steps))
 
 
-Config = SlalomExperimentConfig
 
+class Slalom(TrainedExperiment):
+    """The task, its evaluation sets per K and the methods of ``run`` built on the trained models."""
 
-class Slalom:
-    """The task, its evaluation sets and the methods of ``run`` built on the trained models."""
+    name = "slalom"
+    Config = SlalomExperimentConfig
 
-    def __init__(self, cfg: SlalomExperimentConfig, out_dir: Path):
-        self.cfg = cfg
+    def prepare(self) -> dict:
+        cfg = self.cfg
         self.task = SlalomTask(cfg.task, dtype=cfg.torch_dtype, device=cfg.device, progress=cfg.progress)
-        models_dir = Path(cfg.models_dir).expanduser() if cfg.models_dir else Path(out_dir) / "models"
-        self.components = Components(self.task, cfg.operator, cfg.models, cfg.methods, models_dir=models_dir,
-                                     seed=cfg.train_seed)
-        self.components.check(cfg.run)
-        self.methods: dict = {}
-        self.labels = {name: label(name, cfg.methods[name]) for name in cfg.methods}
-
-    def train(self) -> None:
-        self.components.train(self.cfg.run, workers=self.cfg.train_workers)
-        self.methods = self.components.methods(self.cfg.run)
+        self.comps = self.components(self.task)
+        with self.timed("training_set_s"):
+            data, data_path = self.task.training_set()
+        self.methods = self.train(self.comps)
+        d = data["demos"]
+        return {"training_set": {"path": str(data_path), "contexts": int(len(d["n_demos"])), "demos": int(len(d["states"])),
+                                 "demos_per_context": float(d["n_demos"].double().mean())},
+                "training": self.comps.training, "notes": slalom_report.notes(cfg)}
 
     def contexts(self, k: int):
         """The evaluation contexts of K = k, carrying their shortest reference demonstration, and the demos."""
@@ -132,10 +128,61 @@ class Slalom:
         first = e.first_seed + k * e.seed_stride
         return self.task.evaluation_set(k, range(first, first + n))
 
+    def sweep_contexts(self):
+        """The first ``sweep_contexts`` contexts of K = sensitivity_k, where the compute and steps sweeps run."""
+        ctx, _ = self.contexts(self.cfg.sensitivity_k)
+        return ctx[torch.arange(min(self.cfg.sweep_contexts, len(ctx)))]
+
     def table(self) -> dict:
         """{name: (label, components, stochastic)}, what the figures read."""
         return {n: (self.labels[n], tuple(components_needed(self.cfg.methods[n])), m.stochastic)
                 for n, m in self.methods.items()}
+
+    def rows(self) -> dict:
+        self.examples = {}
+        with self.timed("rows_s"):
+            return {"per_k": {str(k): evaluate_k(self, k, self.examples) for k in self.cfg.eval.ks}}
+
+    def phases(self) -> dict:
+        cfg, task, methods, k = self.cfg, self.task, self.methods, self.cfg.sensitivity_k
+        gen = lambda name: method_generator(name, k=k)               # noqa: E731
+        return {
+            "sensitivity": lambda: phases.sensitivity(task, methods, self.contexts(k)[0], cfg.sigmas, gen),
+            "compute_sweep": lambda: phases.compute_sweep(task, methods, self.sweep_contexts(), cfg.compute_sweep, gen),
+            "success_vs_steps": lambda: phases.success_vs_steps(task, methods, self.sweep_contexts(), cfg.steps_sweep,
+                                                                gen),
+            "alignment": lambda: phases.alignment(task, methods, self.contexts(k)[0], gen, steps=cfg.alignment_steps,
+                                                  paths=cfg.alignment_contexts)}
+
+    def own(self) -> dict:
+        cfg = self.cfg
+        if not cfg.denoising_diagnosis:
+            return {}
+        with self.timed("denoising_s"):
+            return {"denoising": denoising_diagnosis(
+                self.task, {n: self.methods[n] for n in cfg.denoising_diagnosis}, self.sweep_contexts(),
+                cfg.denoising_steps, self.task.training_data("demonstrations")[1],
+                lambda n: method_generator(n, k=cfg.sensitivity_k))}
+
+    def report(self, rep: Reporter) -> None:
+        slalom_report.report(rep, self.metrics, self.labels, self.cfg)
+
+    def figures(self, rep: Reporter) -> None:
+        draw(self, self.metrics, self.examples, rep)
+
+    def top(self) -> dict:
+        return self.metrics["per_k"][str(max(self.cfg.eval.ks))]["methods"]
+
+    def objective(self):
+        """The sweep objective (Hydra multirun): the first multi-start learned Settling of ``run``, else the first
+        learned one, at the largest K."""
+        top = self.top()
+        learned = sorted((n for n in phases.learned_settlers(self.methods) if "n/a" not in top[n]),
+                         key=lambda n: (not isinstance(self.methods[n], MultiStartSettling), self.cfg.run.index(n)))
+        return top[learned[0]]["success"] if learned else None
+
+    def headline(self) -> str:
+        return f"K = {max(self.cfg.eval.ks)}: " + slalom_report.counts(self.top())
 
 
 def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
@@ -160,62 +207,6 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
     row["timing"] = {"seconds": time.perf_counter() - t1}
     log.info("slalom: K=%d (%.0f s): %s", k, row["timing"]["seconds"], slalom_report.counts(row["methods"]))
     return row
-
-
-def sweep_contexts(s: Slalom):
-    """The first ``sweep_contexts`` contexts of K = sensitivity_k, where the compute and steps sweeps run."""
-    ctx, _ = s.contexts(s.cfg.sensitivity_k)
-    return ctx[torch.arange(min(s.cfg.sweep_contexts, len(ctx)))]
-
-
-def run(cfg: SlalomExperimentConfig, out_dir: Path) -> dict:
-    out_dir = Path(out_dir)
-    s = Slalom(cfg, out_dir)
-    timing = {}
-    t0 = time.perf_counter()
-    data, data_path = s.task.training_set()
-    timing["training_set_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    s.train()
-    timing["training_s"] = time.perf_counter() - t0
-    t_eval = time.perf_counter()
-    d = data["demos"]
-    metrics = {"experiment": "slalom", "training_set": {"path": str(data_path), "contexts": int(len(d["n_demos"])),
-                                                        "demos": int(len(d["states"])),
-                                                        "demos_per_context": float(d["n_demos"].double().mean())},
-               "training": s.components.training, "per_k": {}, "timing": timing, "notes": slalom_report.notes(cfg)}
-    examples = {}
-    for k in cfg.eval.ks:
-        metrics["per_k"][str(k)] = evaluate_k(s, k, examples)
-    k = cfg.sensitivity_k
-    gen = lambda name: method_generator(name, k=k)               # noqa: E731
-    run_phases(metrics, timing, cfg.phases, {
-        "sensitivity": lambda: phases.sensitivity(s.task, s.methods, s.contexts(k)[0], cfg.sigmas, gen),
-        "compute_sweep": lambda: phases.compute_sweep(s.task, s.methods, sweep_contexts(s), cfg.compute_sweep, gen),
-        "success_vs_steps": lambda: phases.success_vs_steps(s.task, s.methods, sweep_contexts(s), cfg.steps_sweep, gen),
-        "alignment": lambda: phases.alignment(s.task, s.methods, s.contexts(k)[0], gen, steps=cfg.alignment_steps,
-                                              paths=cfg.alignment_contexts)})
-    if cfg.denoising_diagnosis:
-        ctx, _ = s.contexts(cfg.sensitivity_k)
-        metrics["denoising"] = denoising_diagnosis(
-            s.task, {n: s.methods[n] for n in cfg.denoising_diagnosis}, ctx[torch.arange(min(cfg.sweep_contexts, len(ctx)))],
-            cfg.denoising_steps, s.task.training_data("demonstrations")[1],
-            lambda n: method_generator(n, k=cfg.sensitivity_k))
-    timing["evaluation_s"] = time.perf_counter() - t_eval
-    write_json(Path(out_dir) / "metrics.json", metrics)   # provisional: an hour of numbers outlives a reporting error
-    rep = Reporter(out_dir, cfg)
-    slalom_report.report(rep, metrics, s.labels, cfg)
-    if cfg.figures.enabled:
-        draw(s, metrics, examples, rep)
-    rep.close()
-    top = metrics["per_k"][str(max(cfg.eval.ks))]["methods"]
-    # the sweep objective (Hydra multirun): the first multi-start learned Settling of `run`, else the first learned one
-    learned = sorted((n for n in phases.learned_settlers(s.methods) if "n/a" not in top[n]),
-                     key=lambda n: (not isinstance(s.methods[n], MultiStartSettling), cfg.run.index(n)))
-    if learned:
-        metrics["objective"] = top[learned[0]]["success"]
-    metrics["headline"] = f"K = {max(cfg.eval.ks)}: " + slalom_report.counts(top)
-    return metrics
 
 
 def draw(s: Slalom, metrics: dict, examples: dict, rep: Reporter) -> None:
