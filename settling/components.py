@@ -21,23 +21,22 @@ import torch
 
 from settling.config import join
 from settling.errors import ConfigError, require
-from settling.harness import RunConfig
+from settling.harness import ExperimentConfig
 from settling.learning.checkpoints import check_checkpoint
 from settling.learning.train import ModelSpec, build_model, load_or_train, model_class, reuse_record
 from settling.learning.workers import TrainingPool
 from settling.logs import get_logger
 from settling.methods.build import REPORT_KEYS, build_method, check_draws, check_method, components_needed, plain
-from settling.operator import OperatorConfig, operator_record
+from settling.operator import operator_record
 
 log = get_logger(__name__)
 
 
 @dataclass
-class TrainedRunConfig(RunConfig):
+class TrainedRunConfig(ExperimentConfig):
     """What an experiment that trains models and runs methods on them shares (slalom, the Panda): the operator,
     the models and methods by name, which methods run, and how the models are trained or reused."""
 
-    operator: OperatorConfig = field(default_factory=OperatorConfig)
     models: Dict[str, ModelSpec] = field(default_factory=dict)     # every learned model a method may name
     methods: Dict[str, Any] = field(default_factory=dict)          # method specs (configs/method/*.yaml)
     run: List[str] = field(default_factory=list)                   # the methods evaluated, in the report's order

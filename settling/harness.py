@@ -2,7 +2,7 @@
 
 - ``run_methods(task, methods, contexts)``: each method is ``method(contexts, generator) ->
   MethodOutput``; every one is scored by the task's one validity rule and metrics.
-- ``RunConfig``: what every evaluation's config shares. The experiments themselves run through the one evaluator,
+- ``RunConfig``: what every run's config shares; ``ExperimentConfig`` adds the operator and the figures. The experiments themselves run through the one evaluator,
   ``settling.experiments.evaluator``.
 """
 from __future__ import annotations
@@ -10,13 +10,15 @@ from __future__ import annotations
 import hashlib
 import re
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Mapping, Optional
 
 import torch
 
 from settling.errors import ConfigError, Unsupported, require
 from settling.logs import get_logger
+from settling.operator import OperatorConfig
+from settling.reporting.reporter import FiguresConfig
 
 log = get_logger(__name__)
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
@@ -101,3 +103,11 @@ class RunConfig:
     @property
     def torch_dtype(self) -> torch.dtype:
         return DTYPES[self.dtype]
+
+
+@dataclass
+class ExperimentConfig(RunConfig):
+    """What every experiment's config shares beyond the run: the settling operator and the figures."""
+
+    operator: OperatorConfig = field(default_factory=OperatorConfig)
+    figures: FiguresConfig = field(default_factory=FiguresConfig)

@@ -481,7 +481,7 @@ def test_critic_resume_is_bit_identical(tmp_path, cache, monkeypatch, interrupti
 
 
 # --- 11. end to end: train both, evaluate experiment=learned ---------------------------------------
-ROW_FIELDS = {"successes", "n", "success_rate", "collision_rate", "smoothness", "clearance", "failed_seeds"}
+ROW_FIELDS = {"valid", "n", "success", "collision_rate", "smoothness", "clearance", "failed_seeds"}
 
 
 def _learned(trained, *extra):
@@ -499,13 +499,13 @@ def test_learned_experiment_end_to_end(trained, compose_cfg, tmp_path):
         for e in ("none", "analytic", "critic"):
             row = m["grid"][p][e]
             assert ROW_FIELDS <= set(row), (p, e)
-            assert row["n"] == 10 and row["success_rate"] == pytest.approx(row["successes"] / 10)
-            assert row["collision_rate"] == pytest.approx(1 - row["successes"] / 10)
-            assert len(row["failed_seeds"]) == 10 - row["successes"] and set(row["failed_seeds"]) <= set(range(10))
-    assert m["grid"]["mean"]["none"]["successes"] == 0           # the conditional mean collides everywhere
-    assert m["grid"]["mlp"]["none"]["successes"] == 0            # so does the squared-loss proposal
+            assert row["n"] == 10 and row["success"] == pytest.approx(row["valid"] / 10)
+            assert row["collision_rate"] == pytest.approx(1 - row["valid"] / 10)
+            assert len(row["failed_seeds"]) == 10 - row["valid"] and set(row["failed_seeds"]) <= set(range(10))
+    assert m["grid"]["mean"]["none"]["valid"] == 0           # the conditional mean collides everywhere
+    assert m["grid"]["mlp"]["none"]["valid"] == 0            # so does the squared-loss proposal
     # The analytic row is the paper's settling on seeds 0-9, all of which it solves (its one failure is seed 25).
-    assert m["grid"]["mean"]["analytic"]["successes"] == 10
+    assert m["grid"]["mean"]["analytic"]["valid"] == 10
     assert [(r["sweep"], r["n"]) for r in m["sweep_learned"]] == [("jitter", 10), ("sigma", 10)]
     for block in ("all_steps", "constraint_active"):
         assert {"n_states", "delta_raw", "delta_cal", "cosine", "lemma"} <= set(m["alignment"][block])

@@ -32,7 +32,7 @@ def table(paper_cfg):
 @pytest.mark.parametrize("method", list(PAPER))
 def test_table2_success_counts_and_smoothness(table, method):
     successes, smooth = PAPER[method]
-    assert table[method]["successes"] == successes
+    assert table[method]["valid"] == successes
     assert table[method]["n"] == 100
     digits = 4 if method == "descent_exact" else 5   # the released protocol gives 0.0007 for the exact variant
     assert round(table[method]["smoothness"], digits) == smooth
@@ -47,8 +47,8 @@ def test_single_settling_failure_is_seed_25(table):
 def test_sweep_counts(paper_cfg):
     task = paper_task(paper_cfg)
     rows = run_sweep(paper_cfg, lambda sigma: settling_method(paper_cfg, task, sigma=sigma))
-    jitter = [r["successes"] for r in rows if r["sweep"] == "jitter"]
-    sigma = [r["successes"] for r in rows if r["sweep"] == "sigma"]
+    jitter = [r["valid"] for r in rows if r["sweep"] == "jitter"]
+    sigma = [r["valid"] for r in rows if r["sweep"] == "sigma"]
     assert jitter == [100, 100, 99, 99, 97, 98]
     assert sigma == [100, 100, 100, 99, 94, 94]
     assert sum(r["n"] for r in rows) == 1200
@@ -70,9 +70,9 @@ def test_evaluate_writes_metrics_and_is_deterministic(compose_cfg, tmp_path):
     assert ja["table"]["settling"]["timing"]["wall_s"] > 0
     for method in ("mean", "denoise", "descent", "descent_exact", "settling"):
         row = a["table"][method]
-        assert {"successes", "n", "success_rate", "collision_rate", "smoothness", "clearance", "failed_seeds"} <= set(row)
-    assert a["ablations"]["frozen"]["successes"] == 0
-    assert a["ablations"]["no_tie_break"]["successes"] == 0
+        assert {"valid", "n", "success", "collision_rate", "smoothness", "clearance", "failed_seeds"} <= set(row)
+    assert a["ablations"]["frozen"]["valid"] == 0
+    assert a["ablations"]["no_tie_break"]["valid"] == 0
     assert (tmp_path / "a" / "table.md").exists() and any((tmp_path / "a" / "tb").iterdir())
     assert b["table"]["settling"]["n"] == 20
     run = ja["run"]                          # what the run ran on: models' rounding differs between machines

@@ -571,14 +571,14 @@ def test_train_metrics_are_strict_json(tmp_path, cache, monkeypatch):
 def test_aggregate_reports_the_samplers_every_run_evaluated(runs):
     import copy
     a0, a1 = copy.deepcopy(_metrics(runs["a0"])), copy.deepcopy(_metrics(runs["a1"]))
-    row = {"successes": 4, "n": 5, "smoothness": 0.001, "net_evals_per_context": 50.0}
+    row = {"valid": 4, "n": 5, "smoothness": 0.001, "net_evals_per_context": 50.0}
     for m, k in ((a0, 4), (a1, 2)):
-        m["samplers"] = {"ddpm": {**row, "successes": k}}
-        m["heldout"]["samplers"] = {"ddpm": {**row, "successes": k + 1}}
+        m["samplers"] = {"ddpm": {**row, "valid": k}}
+        m["heldout"]["samplers"] = {"ddpm": {**row, "valid": k + 1}}
     a1["samplers"]["predict-mdn-flat"] = dict(row)                    # only one run has it: not pooled
     agg = aggregate([a0, a1], names=["a0", "a1"])
     assert set(agg["samplers"]) == {"ddpm"}
-    assert agg["samplers"]["ddpm"]["successes"]["values"] == [4, 2] and agg["samplers"]["ddpm"]["n"] == 5
+    assert agg["samplers"]["ddpm"]["valid"]["values"] == [4, 2] and agg["samplers"]["ddpm"]["n"] == 5
     text = "\n".join(summary_lines(None, agg))
     assert "| ddpm (50 net evals / context) | 3 [2, 4]/5 |" in text and "predict-mdn-flat" not in text
 

@@ -111,6 +111,6 @@ def test_float32_runs_the_paper_task_in_float32(compose_cfg, tmp_path):
                         tmp_path / d) for d in ("float64", "float32")}
     a, b = (runs[d]["table"] for d in ("float64", "float32"))
     assert runs["float32"]["config"]["dtype"] == "float32"
-    assert a["settling"]["successes"] == b["settling"]["successes"]
+    assert a["settling"]["valid"] == b["settling"]["valid"]
     assert a["settling"]["smoothness"] != b["settling"]["smoothness"]
     assert a["settling"]["smoothness"] == pytest.approx(b["settling"]["smoothness"], rel=0.05)   # 0.5% apart

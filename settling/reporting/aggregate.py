@@ -19,7 +19,7 @@ from settling.tasks.geometric.paper_report import PAPER_TABLE
 EVAL_IGNORED = ("train_seed", "models_dir", "device", "threads", "tensorboard", "figures", "task.data.cache_dir")
 # Record keys compared on their own: the seed is what varies between the pooled runs.
 TRAIN_IGNORED = ("seed",)
-GRID_METRICS = ("successes", "smoothness", "clearance")
+GRID_METRICS = ("valid", "smoothness", "clearance")
 HELDOUT_ROWS = ("mean.analytic", "mlp.critic", "mlp.none")
 PAPER_CONTEXTS = {"first_seed": 0, "n": 100, "jitter": 0.08}   # the contexts the paper's own counts are over
 
@@ -144,12 +144,12 @@ def aggregate(runs: list[dict], names: list[str] | None = None) -> dict:
         "first_seed": _same([_pick(r, n, "heldout", "first_seed") for r, n in zip(runs, names)], names, "heldout.first_seed"),
         "jitter": _same([_pick(r, n, "heldout", "jitter") for r, n in zip(runs, names)], names, "heldout.jitter")}
     for k in HELDOUT_ROWS:
-        s = _stats([_pick(r, n, "heldout", k, "successes") for r, n in zip(runs, names)])
+        s = _stats([_pick(r, n, "heldout", k, "valid") for r, n in zip(runs, names)])
         n_ctx = _same([_pick(r, n, "heldout", k, "n") for r, n in zip(runs, names)], names, f"heldout.{k}.n")
         out["heldout"][k] = None if s is None else {**s, "n": n_ctx}
         out["heldout_contexts"]["n"] = n_ctx
     if all("sweep_learned" in r for r in runs):
-        out["sweep_learned_successes"] = _stats([sum(x["successes"] for x in r["sweep_learned"]) for r in runs])
+        out["sweep_learned_valid"] = _stats([sum(x["valid"] for x in r["sweep_learned"]) for r in runs])
         out["sweep_learned_runs"] = _same([sum(x["n"] for x in r["sweep_learned"]) for r in runs], names,
                                           "the number of learned sweep runs")
     for block in ("all_steps", "constraint_active"):
@@ -168,11 +168,11 @@ def aggregate(runs: list[dict], names: list[str] | None = None) -> dict:
     out["labels"] = {k: v for r in runs for k, v in (r.get("labels") or {}).items()}
     for k in sorted(common):
         out["samplers"][k] = {
-            "successes": _stats([r["samplers"][k]["successes"] for r in runs]),
+            "valid": _stats([r["samplers"][k]["valid"] for r in runs]),
             "n": _same([r["samplers"][k]["n"] for r in runs], names, f"samplers.{k}.n"),
             "smoothness": _stats([r["samplers"][k]["smoothness"] for r in runs]),
             "net_evals_per_context": _stats([r["samplers"][k].get("net_evals_per_context") for r in runs]),
-            "heldout": _stats([(r["heldout"].get("samplers") or {}).get(k, {}).get("successes") for r in runs])}
+            "heldout": _stats([(r["heldout"].get("samplers") or {}).get(k, {}).get("valid") for r in runs])}
     out["alpha"] = _stats([_pick(r, n, "alignment", "alpha") for r, n in zip(runs, names)])
     out["proposal_state_l2_to_mean"] = _stats([_pick(r, n, "proposal_distance_to_conditional_mean", "state_l2_mean")
                                                for r, n in zip(runs, names)])
@@ -185,7 +185,7 @@ def check_paper(paper: dict, agg: dict, name: str = "the --paper run") -> None:
         got = paper.get("experiment") if isinstance(paper, dict) else type(paper).__name__
         raise ConfigError(f"{name} is from experiment={got}, not paper")
     for key in ("mean", "denoise", "descent", "descent_exact", "settling"):
-        for field in ("successes", "n", "smoothness"):
+        for field in ("valid", "n", "smoothness"):
             _pick(paper, name, "table", key, field)
     cfg = paper.get("config")
     if not isinstance(cfg, dict):
@@ -229,8 +229,8 @@ def summary_lines(paper: dict | None, agg: dict) -> list[str]:
     if paper is not None:
         for key in ("mean", "denoise", "descent", "descent_exact", "settling"):
             row, ref = paper["table"][key], PAPER_TABLE[key]
-            ref_text = "" if ref["successes"] is None or not on_paper_contexts else f"{ref['successes']}/100"
-            lines.append(f"| {ref['label']} (analytic) | {row['successes']}/{row['n']} | {ref_text} | "
+            ref_text = "" if ref["valid"] is None or not on_paper_contexts else f"{ref['valid']}/100"
+            lines.append(f"| {ref['label']} (analytic) | {row['valid']}/{row['n']} | {ref_text} | "
                          f"{row['smoothness']:.5f} | | | |")
     g = agg["grid"]
     al = agg["alignment"]["constraint_active"]
@@ -240,15 +240,15 @@ def summary_lines(paper: dict | None, agg: dict) -> list[str]:
         delta = rng(al["delta_cal_median"], "{:.3f}") if key == "mlp.critic" else ""   # measured on mlp + critic
         cos = rng(al["cosine_median"], "{:.3f}") if key == "mlp.critic" else ""
         smooth = "n/a" if g[key]["smoothness"] is None else rng(g[key]["smoothness"], "{:.5f}")
-        lines.append(f"| {label} | {rng(g[key]['successes'])}/{g[key]['n']} | | {smooth} | "
+        lines.append(f"| {label} | {rng(g[key]['valid'])}/{g[key]['n']} | | {smooth} | "
                      f"{'' if held is None else rng(held) + '/' + str(held['n'])} | {delta} | {cos} |")
     for key, row in (agg.get("samplers") or {}).items():
         held = row["heldout"]
         lines.append(f"| {agg.get('labels', {}).get(key, key)} ({rng(row['net_evals_per_context'], '{:.0f}')} net evals / context) | "
-                     f"{rng(row['successes'])}/{row['n']} | | {rng(row['smoothness'], '{:.5f}')} | "
+                     f"{rng(row['valid'])}/{row['n']} | | {rng(row['smoothness'], '{:.5f}')} | "
                      f"{'' if held is None else rng(held) + '/' + str(agg['heldout_contexts'].get('n', ''))} | | |")
-    if "sweep_learned_successes" in agg:
-        lines += ["", f"Learned sweep (mlp + critic): {rng(agg['sweep_learned_successes'])} of "
+    if "sweep_learned_valid" in agg:
+        lines += ["", f"Learned sweep (mlp + critic): {rng(agg['sweep_learned_valid'])} of "
                       f"{agg['sweep_learned_runs']} runs succeed."]
     lemma = agg["alignment"]["all_steps"]
     lines.append(f"Lemma 2 check: on steps where its conditions hold ({rng(lemma['conditions_held'])} steps), the analytic "

@@ -34,19 +34,19 @@ from scipy.ndimage import gaussian_filter1d
 
 from settling.errors import require
 from settling.experiments.evaluator import Experiment
-from settling.tasks.geometric.paper import ContextsConfig, SweepConfig, contexts, paper_task, run_sweep, settling_method, \
+from settling.tasks.geometric.paper import GeometricRunConfig, contexts, paper_task, run_sweep, settling_method, \
     table_methods
-from settling.harness import RunConfig, run_methods
+from settling.harness import run_methods
 from settling.io import write_json
 from settling.logs import get_logger
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig, settle
 from settling.progress import progress
 from settling.tasks.geometric import bench_report
-from settling.reporting.reporter import FiguresConfig, Reporter
+from settling.reporting.reporter import Reporter
 from settling.tasks import paths
 from settling.tasks.geometric.core import make_contexts, waypoint_x
-from settling.tasks.geometric.task import GeometricConfig, GeometricTask
+from settling.tasks.geometric.task import GeometricTask
 
 log = get_logger(__name__)
 
@@ -69,12 +69,7 @@ class BenchConfig:
 
 
 @dataclass
-class BenchExperimentConfig(RunConfig):
-    task: GeometricConfig = field(default_factory=GeometricConfig)
-    contexts: ContextsConfig = field(default_factory=ContextsConfig)
-    operator: OperatorConfig = field(default_factory=OperatorConfig)
-    sweep: SweepConfig = field(default_factory=SweepConfig)
-    figures: FiguresConfig = field(default_factory=FiguresConfig)
+class BenchExperimentConfig(GeometricRunConfig):
     bench: BenchConfig = field(default_factory=BenchConfig)
 
 
@@ -208,8 +203,8 @@ def batched_reference(cfg, repeats: int) -> dict:
     best = min(times, key=lambda t: t[2])
     return {"table_s": best[0], "sweep_s": best[1], "total_s": best[2],
             "total_s_median": float(np.median([t[2] for t in times])), "repeats": repeats,
-            "counts": {k: v["successes"] for k, v in table.items()},
-            "sweep_counts": [r["successes"] for r in sweep]}
+            "counts": {k: v["valid"] for k, v in table.items()},
+            "sweep_counts": [r["valid"] for r in sweep]}
 
 
 def _rss_kib(field: str) -> int | None:

@@ -119,9 +119,9 @@ def summarize(per_context: dict[str, torch.Tensor], seeds: torch.Tensor) -> dict
     n = int(success.numel())
     k = int(success.sum())
     return {
-        "successes": k,
+        "valid": k,
         "n": n,
-        "success_rate": k / n,
+        "success": k / n,
         "collision_rate": (n - k) / n,
         "smoothness": float(per_context["smoothness"].double().mean()),
         "clearance": float(per_context["clearance"].double().mean()),

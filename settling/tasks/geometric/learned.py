@@ -19,20 +19,19 @@ from settling.components import Components
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import require
 from settling.experiments.evaluator import Experiment
-from settling.tasks.geometric.paper import ContextsConfig, SweepConfig, baseline_methods, contexts, run_sweep
-from settling.harness import RunConfig, method_generator, run_methods
+from settling.tasks.geometric.paper import GeometricRunConfig, SweepConfig, baseline_methods, contexts, run_sweep
+from settling.harness import method_generator, run_methods
 from settling.learning.train import ModelSpec
 from settling.methods.build import label
 from settling.methods.settling import Settling
-from settling.operator import OperatorConfig
 from settling.reporting import figures as report_figures
 from settling.tasks.geometric import learned_report
 from settling.reporting.notes import run_notes
-from settling.reporting.reporter import FiguresConfig, Reporter
+from settling.reporting.reporter import Reporter
 from settling.tasks.geometric import plots_learned
 from settling.tasks.geometric.core import (CLEARANCE, ENERGY_RADIUS, NOMINAL_CENTRES, RADIUS, clearances, custom_contexts,
                                           make_contexts)
-from settling.tasks.geometric.task import GeometricConfig, GeometricTask
+from settling.tasks.geometric.task import GeometricTask
 
 PROPOSALS, ENERGIES = learned_report.PROPOSALS, learned_report.ENERGIES
 
@@ -51,12 +50,8 @@ class HeldoutConfig:
 
 
 @dataclass
-class LearnedConfig(RunConfig):
-    task: GeometricConfig = field(default_factory=GeometricConfig)
-    contexts: ContextsConfig = field(default_factory=ContextsConfig)
-    operator: OperatorConfig = field(default_factory=OperatorConfig)
+class LearnedConfig(GeometricRunConfig):
     sweep: SweepConfig = field(default_factory=SweepConfig)        # the learned sweep (MLP proposal + critic)
-    figures: FiguresConfig = field(default_factory=FiguresConfig)
     models: Dict[str, ModelSpec] = field(default_factory=dict)      # mse (the proposal), critic, the samplers' models
     methods: Dict[str, Any] = field(default_factory=dict)           # method specs (configs/method/*.yaml)
     samplers: List[str] = field(default_factory=list)              # the methods run beside the grid
@@ -205,14 +200,14 @@ class Learned(Experiment):
         learned_report.log_alignment(rep, self.rec, m["alignment"], cfg.alignment_tol)
         critic = cfg.models["critic"].model
         rep.hparams({"critic_margin": critic.get("margin", 1.0), "train_seed": cfg.train_seed},
-                    {"hparam/mlp_critic_success": m["grid"]["mlp"]["critic"]["success_rate"],
+                    {"hparam/mlp_critic_success": m["grid"]["mlp"]["critic"]["success"],
                      "hparam/delta_cal_median": m["alignment"]["all_steps"]["delta_cal"]["median"] or float("nan")})
 
     def figures(self, rep: Reporter) -> None:
         draw(self.cfg, self.grid, self.ctx, self.raw, self.sampler_raw, self.rec, self.metrics, rep, self.labels)
 
     def objective(self) -> float:
-        return self.metrics["grid"]["mlp"]["critic"]["success_rate"]
+        return self.metrics["grid"]["mlp"]["critic"]["success"]
 
     def headline(self) -> str:
         return learned_report.headline(self.metrics)

@@ -59,12 +59,12 @@ def report(rep: Reporter, metrics: dict, labels: dict, sweep: bool) -> None:
     if samplers:
         rep.section("Mode-preserving samplers on the same contexts",
                     ["| Method | Success | Held-out | Smoothness | Clearance | Net evals / ctx |", "|---|---|---|---|---|---|"] +
-                    [f"| {labels[n]} | {r['successes']}/{r['n']} | {h['samplers'][n]['successes']}/{h['samplers'][n]['n']} | "
+                    [f"| {labels[n]} | {r['valid']}/{r['n']} | {h['samplers'][n]['valid']}/{h['samplers'][n]['n']} | "
                      f"{r['smoothness']:.5f} | {r['clearance']:.3f} | {r['net_evals_per_context']:.0f} |"
                      for n, r in samplers.items()])
     rep.section(f"Held-out contexts (seeds {h['first_seed']}.., jitter {h['jitter']})",
                 ["| Method | Success |", "|---|---|"] +
-                [f"| {GRID_LABELS[k]} | {h[k]['successes']}/{h[k]['n']} |" for k in ("mean.analytic", "mlp.critic", "mlp.none")])
+                [f"| {GRID_LABELS[k]} | {h[k]['valid']}/{h[k]['n']} |" for k in ("mean.analytic", "mlp.critic", "mlp.none")])
     if sweep:
         paper_report.sweep(rep, metrics["sweep_learned"])
     rep.section("Gradient alignment (mlp proposal + critic vs analytic energy)", alignment_lines(metrics["alignment"]))
@@ -77,8 +77,8 @@ def report(rep: Reporter, metrics: dict, labels: dict, sweep: bool) -> None:
 
 def headline(metrics: dict) -> str:
     r, h, rows = metrics["grid"]["mlp"]["critic"], metrics["heldout"]["mlp.critic"], metrics["grid"]
-    return (f"{GRID_LABELS['mlp.critic']} {r['successes']}/{r['n']}, held out "
-            f"{h['successes']}/{h['n']}; {GRID_LABELS['mlp.none']} {rows['mlp']['none']['successes']}/{r['n']}")
+    return (f"{GRID_LABELS['mlp.critic']} {r['valid']}/{r['n']}, held out "
+            f"{h['valid']}/{h['n']}; {GRID_LABELS['mlp.none']} {rows['mlp']['none']['valid']}/{r['n']}")
 
 
 def log_alignment(reporter, rec: dict, report: dict, tol: float) -> None:

@@ -16,9 +16,8 @@ import torch
 
 from settling.errors import require
 from settling.experiments.evaluator import Experiment
-from settling.harness import RunConfig, run_methods, score
+from settling.harness import ExperimentConfig, run_methods, score
 from settling.methods.settling import Settling
-from settling.operator import OperatorConfig
 from settling.tasks.geometric import paper_report
 from settling.reporting.notes import run_notes
 from settling.reporting.reporter import FiguresConfig, Reporter
@@ -100,11 +99,16 @@ class PaperFigures(FiguresConfig):
 
 
 @dataclass
-class PaperConfig(RunConfig):
+class GeometricRunConfig(ExperimentConfig):
+    """What the paper task's experiments share (paper, learned, bench): the task, the contexts, the sweep."""
+
     task: GeometricConfig = field(default_factory=GeometricConfig)
     contexts: ContextsConfig = field(default_factory=ContextsConfig)
-    operator: OperatorConfig = field(default_factory=OperatorConfig)
     sweep: SweepConfig = field(default_factory=SweepConfig)
+
+
+@dataclass
+class PaperConfig(GeometricRunConfig):
     ablations: bool = True           # the ablations of Evidence IV
     figures: PaperFigures = field(default_factory=PaperFigures)
 
@@ -155,7 +159,7 @@ def run_sweep(cfg, method_for_sigma) -> list:
             m = path_metrics(out.paths, ctx, out.diverged)
             clr = m["clearance"].cpu().numpy()
             rows.append({"sweep": kind, "jitter": float(jitter), "sigma": float(sigma),
-                         "successes": int(m["success"].sum()), "n": len(ctx),
+                         "valid": int(m["success"].sum()), "n": len(ctx),
                          "clearance_median": float(np.median(clr)),
                          "clearance_q05": float(np.percentile(clr, 5)),
                          "failed_seeds": [int(s) for s in ctx.seeds[~m["success"].cpu()]]})
@@ -314,7 +318,7 @@ class Paper(Experiment):
     def report(self, rep: Reporter) -> None:
         paper_report.report(rep, self.metrics)
         rep.hparams({"operator/" + k: v for k, v in vars(self.cfg.operator).items() if v is not None},
-                    {"hparam/settling_success": self.metrics["table"]["settling"]["success_rate"]})
+                    {"hparam/settling_success": self.metrics["table"]["settling"]["success"]})
 
     def figures(self, rep: Reporter) -> None:
         figures(self.cfg, self.task, self.metrics, rep, self.out_dir)

@@ -10,12 +10,12 @@ from settling.reporting.reporter import Reporter, fmt
 
 # The paper's printed numbers (Table 2, section 7.1.3), shown next to ours; never used to compute.
 PAPER_TABLE = {
-    "mean": {"successes": 0, "smoothness": 0.00000, "clearance": -0.235, "label": "Mean-seeking aggregate"},
-    "denoise": {"successes": 100, "smoothness": 0.02631, "clearance": 0.045, "label": "Stochastic denoising"},
-    "descent": {"successes": 0, "smoothness": 0.03022, "clearance": -0.178, "label": "Direct energy descent"},
-    "descent_exact": {"successes": None, "smoothness": None, "clearance": None,
+    "mean": {"valid": 0, "smoothness": 0.00000, "clearance": -0.235, "label": "Mean-seeking aggregate"},
+    "denoise": {"valid": 100, "smoothness": 0.02631, "clearance": 0.045, "label": "Stochastic denoising"},
+    "descent": {"valid": 0, "smoothness": 0.03022, "clearance": -0.178, "label": "Direct energy descent"},
+    "descent_exact": {"valid": None, "smoothness": None, "clearance": None,
                       "label": "Direct descent, exact gradient"},
-    "settling": {"successes": 99, "smoothness": 0.00092, "clearance": 0.027, "label": "Settling"},
+    "settling": {"valid": 99, "smoothness": 0.00092, "clearance": 0.027, "label": "Settling"},
 }
 PAPER_SWEEP = {"jitter": [100, 100, 99, 99, 97, 98], "sigma": [100, 100, 100, 99, 94, 94]}
 
@@ -70,17 +70,17 @@ NOTES = {
 
 
 def table(rep, title: str, rows) -> None:
-    """rows: (label, ours, paper-or-None); ours has successes/n/collision_rate/smoothness/clearance."""
+    """rows: (label, ours, paper-or-None); ours has valid/n/collision_rate/smoothness/clearance."""
     lines = ["| Method | Success | Paper | Collision | Smooth. | Paper | Clearance | Paper |",
              "|---|---|---|---|---|---|---|---|"]
     for label, ours, paper in rows:
         paper = paper or {}
-        ps = paper.get("successes")
+        ps = paper.get("valid")
         diverged = ours.get("diverged") or 0
         if diverged:   # their paths hold NaN or inf, so the means below are nan: say why
             label = f"{label} ({diverged} of {ours['n']} diverged)"
         lines.append(
-            f"| {label} | {ours['successes']}/{ours['n']} | {'' if ps is None else f'{ps}/100'} | "
+            f"| {label} | {ours['valid']}/{ours['n']} | {'' if ps is None else f'{ps}/100'} | "
             f"{100 * ours['collision_rate']:.0f}% | {ours['smoothness']:.5f} | "
             f"{fmt(paper.get('smoothness'), '.5f') if paper.get('smoothness') is not None else ''} | "
             f"{ours['clearance']:.3f} | {fmt(paper.get('clearance'), '.3f') if paper.get('clearance') is not None else ''} |")
@@ -95,7 +95,7 @@ def sweep(rep, rows, paper: dict | None = None, title: str = "Robustness sweep (
         if paper and r["sweep"] in paper and index[r["sweep"]] < len(paper[r["sweep"]]):
             ref = f"{paper[r['sweep']][index[r['sweep']]]}/100"
         index[r["sweep"]] += 1
-        lines.append(f"| {r['sweep']} | {r['jitter']:.2f} | {r['sigma']:.2f} | {r['successes']}/{r['n']} | {ref} | "
+        lines.append(f"| {r['sweep']} | {r['jitter']:.2f} | {r['sigma']:.2f} | {r['valid']}/{r['n']} | {ref} | "
                      f"{r['clearance_median']:.4f} | {r['clearance_q05']:.4f} |")
     rep.section(title, lines)
 
@@ -103,16 +103,16 @@ def sweep_curves(rep, rows, prefix: str) -> None:
     """The robustness sweep as two TensorBoard curves, the swept value (x 100) on the step axis:
     ``<prefix>/success_vs_jitter_x100`` and ``<prefix>/success_vs_sigma_x100``."""
     for name in ("jitter", "sigma"):
-        pts = [(r[name], r["successes"] / r["n"]) for r in rows if r["sweep"] == name]
+        pts = [(r[name], r["valid"] / r["n"]) for r in rows if r["sweep"] == name]
         rep.curve(f"{prefix}/success_vs_{name}_x100", pts, scale=100)
 
 
 def ablations(rep, ab: dict) -> None:
     lines = ["| Ablation | Success |", "|---|---|",
-             f"| Frozen dynamics (proposal only) | {ab['frozen']['successes']}/{ab['frozen']['n']} |",
-             f"| No tie-break, exactly symmetric context | {ab['no_tie_break']['successes']}/{ab['no_tie_break']['n']} "
+             f"| Frozen dynamics (proposal only) | {ab['frozen']['valid']}/{ab['frozen']['n']} |",
+             f"| No tie-break, exactly symmetric context | {ab['no_tie_break']['valid']}/{ab['no_tie_break']['n']} "
              f"(final gradient norm {ab['no_tie_break']['final_grad_norm']:.1e}) |",
-             f"| sigma = 0 on the jittered contexts | {ab['sigma0_jittered']['successes']}/{ab['sigma0_jittered']['n']} |"]
+             f"| sigma = 0 on the jittered contexts | {ab['sigma0_jittered']['valid']}/{ab['sigma0_jittered']['n']} |"]
     rep.section("Ablations (Evidence IV)", lines)
 
 
@@ -130,4 +130,4 @@ def report(rep: Reporter, metrics: dict) -> None:
 
 def headline(metrics: dict) -> str:
     t = metrics["table"]
-    return ", ".join(f"{PAPER_TABLE[k]['label']} {t[k]['successes']}/{t[k]['n']}" for k in PAPER_TABLE)
+    return ", ".join(f"{PAPER_TABLE[k]['label']} {t[k]['valid']}/{t[k]['n']}" for k in PAPER_TABLE)

@@ -159,7 +159,7 @@ def robustness_sweeps(rows) -> plt.Figure:
     for col, kind in enumerate(("jitter", "sigma")):
         pts = [r for r in rows if r["sweep"] == kind]
         x = [r[kind] for r in pts]
-        axes[0, col].plot(x, [100 * r["successes"] / r["n"] for r in pts], "o-", color=COLOURS["settling"])
+        axes[0, col].plot(x, [100 * r["valid"] / r["n"] for r in pts], "o-", color=COLOURS["settling"])
         axes[0, col].set_ylim(80, 101)
         axes[0, col].set_ylabel("collision-free success (%)")
         axes[0, col].set_title(f"{kind} sweep ({'sigma 0.30' if kind == 'jitter' else 'jitter 0.08'}), "

@@ -28,7 +28,7 @@ from settling.io import save_tensors, write_json
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
 from settling.tasks.panda import report as panda_report
-from settling.reporting.reporter import FiguresConfig, Reporter
+from settling.reporting.reporter import Reporter
 from settling.tasks.panda import plots
 from settling.tasks.panda.energy import SphereVerdict
 from settling.tasks.panda.planner import plan_many
@@ -54,7 +54,6 @@ class PandaExperimentConfig(TrainedRunConfig):
     alignment_per_family: int = 1    # problems per family for Lemma 2 and the critic-vs-analytic gradients (0: off)
     alignment_every: int = 10        # ... at every this many steps of each learned Settling run
     phases: List[str] = field(default_factory=lambda: ["sensitivity", "compute_sweep", "alignment"])  # after the rows
-    figures: FiguresConfig = field(default_factory=FiguresConfig)
 
     def __post_init__(self):
         super().__post_init__()

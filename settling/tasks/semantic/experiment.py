@@ -28,11 +28,11 @@ import torch
 
 from settling.errors import ConfigError, require
 from settling.experiments.evaluator import Experiment
-from settling.harness import RunConfig, run_methods
+from settling.harness import ExperimentConfig, run_methods
 from settling.methods.settling import Settling
 from settling.operator import OperatorConfig
 from settling.tasks.semantic import report as semantic_report
-from settling.reporting.reporter import FiguresConfig, Reporter
+from settling.reporting.reporter import Reporter
 from settling.states import Euclidean
 from settling.tasks.semantic import plots as semantic_plots
 from settling.tasks.semantic.embedding import (
@@ -102,11 +102,10 @@ class SemanticSettings:
 
 
 @dataclass
-class SemanticExperimentConfig(RunConfig):
+class SemanticExperimentConfig(ExperimentConfig):
     task: SemanticConfig = field(default_factory=SemanticConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)   # stage 2 (stage 1: semantic.stage1_steps)
     semantic: SemanticSettings = field(default_factory=SemanticSettings)
-    figures: FiguresConfig = field(default_factory=FiguresConfig)
 
     def __post_init__(self):
         super().__post_init__()

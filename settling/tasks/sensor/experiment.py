@@ -18,9 +18,8 @@ from scipy.optimize import curve_fit
 from settling.energies.base import EnergySum, ProposalAnchor
 from settling.errors import require
 from settling.experiments.evaluator import Experiment
-from settling.harness import RunConfig, run_methods
+from settling.harness import ExperimentConfig, run_methods
 from settling.methods.settling import Settling
-from settling.operator import OperatorConfig
 from settling.tasks.sensor import report as sensor_report
 from settling.reporting.reporter import FiguresConfig, Reporter
 from settling.tasks.sensor import plots as sensor_plots
@@ -67,9 +66,8 @@ class SensorFigures(FiguresConfig):
 
 
 @dataclass
-class SensorFusionConfig(RunConfig):
+class SensorFusionConfig(ExperimentConfig):
     task: SensorConfig = field(default_factory=SensorConfig)
-    operator: OperatorConfig = field(default_factory=OperatorConfig)
     sweep: SensorSweep = field(default_factory=SensorSweep)
     figures: SensorFigures = field(default_factory=SensorFigures)
 

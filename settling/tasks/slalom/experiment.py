@@ -32,7 +32,7 @@ from settling.methods.base import ComputeSweep
 from settling.methods.build import components_needed, draws, trials
 from settling.methods.multistart import MultiStartSettling
 from settling.tasks.slalom import report as slalom_report
-from settling.reporting.reporter import FiguresConfig, Reporter
+from settling.reporting.reporter import Reporter
 from settling.tasks.slalom import plots
 from settling.tasks.slalom.core import check_k
 from settling.tasks.slalom.task import SlalomConfig, SlalomTask
@@ -76,7 +76,6 @@ class SlalomExperimentConfig(TrainedRunConfig):
     phases: List[str] = field(default_factory=lambda: list(PHASES))   # the phases after the rows, in this order
     denoising_diagnosis: List[str] = field(default_factory=list)   # DDPM methods of run traced along their chain
     denoising_steps: List[int] = field(default_factory=lambda: [10, 50, 200])   # ... at these denoising steps
-    figures: FiguresConfig = field(default_factory=FiguresConfig)
 
     def __post_init__(self):
         super().__post_init__()
