@@ -91,6 +91,11 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     held = sum(h and d["copy"] == 0 for h, d in zip(data["heldout"].tolist(), data["problems"]))   # originals
     assert val["split"] == "validation" and val["test"]["problems"] == held > 0
     assert val["headline"].startswith(f"success on {held} validation problems")
+    # a sampler alone: its best-of-N picks by the score model, which is loaded though no method of run needs it
+    models = f"models_dir={tmp_path / 'run' / 'models'}"
+    one = evaluate(compose("eval", overrides + ["split=validation", models, "run=[sample-mdn]", "phases=[]"]),
+                   tmp_path / "one")
+    assert one["overall"]["sample-mdn"]["candidates"] == 16 and "prim_critic" in one["training"]   # candidates: 16
 
 
 def typed_task(cfg):

@@ -20,7 +20,7 @@ import torch
 from settling.components import TrainedRunConfig
 from settling.errors import require
 from settling.experiments import phases
-from settling.tasks.panda.rows import evaluate_method, fine_rejudge, per_family
+from settling.tasks.panda.rows import best_of_n, evaluate_method, fine_rejudge, per_family
 from settling.experiments.evaluator import TrainedExperiment
 from settling.experiments.phases import PHASES
 from settling.harness import method_generator
@@ -126,12 +126,17 @@ class Panda(TrainedExperiment):
         self.ctx = ctx = task.contexts(cfg.split)
         self.ids = [task.problem(ctx, i).id for i in range(len(ctx))]
         self.comps = self.components(task)
+        self.comps.check(cfg.run, models=(cfg.score_model,))
         self.ref = None
         if cfg.reference:         # the planner first: it forks this process per problem, cheaper while it is small
             with self.timed("reference_s"):
                 self.ref = reference(task, ctx, cfg)
             log.info("panda: planner: %d/%d (%.0f s)", self.ref[0]["valid"], self.ref[0]["n"], self.timing["reference_s"])
         self.methods = self.train(self.comps)
+        if cfg.score_model not in self.comps.trained and any(best_of_n(m, cfg.methods[n], cfg.candidates)
+                                                             for n, m in self.methods.items()):
+            with self.timed("score_model_s"):     # a sampler's best-of-N picks by it, though no method of run needs it
+                self.comps.train([], models=(cfg.score_model,), workers=cfg.train_workers)
         problems = data["problems"]
         return {"training": self.comps.training,
                 "training_set": {"path": str(data_path), "problems": len(problems),

@@ -13,7 +13,7 @@ import torch
 from settling.harness import method_generator, run_methods
 from settling.methods.base import MethodOutput
 from settling.methods.build import draws, trials
-from settling.methods.multistart import grades, pick_start
+from settling.methods.multistart import MultiStartSettling, grades, pick_start
 from settling.stats import wilson_interval
 from settling.tasks.panda.problems import FAMILIES
 
@@ -139,6 +139,12 @@ def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[
         r["success_verified"] = float(sel["success_verified"][rows_f].double().mean())
         r["any_of_n"] = float(sel["oracle"][rows_f].double().mean())
     return row, fam, ctx.path(out.paths.to(ctx.dtype)).double()
+
+
+def best_of_n(method, spec: dict, n: int) -> bool:
+    """Whether ``method`` picks among several draws of its own by the experiment's learned score (a stochastic
+    method that is not a multi-start, drawn more than once)."""
+    return method.stochastic and not isinstance(method, MultiStartSettling) and draws(spec, n) > 1
 
 
 def draws_of(method, ctx, name: str, first: torch.Tensor, n: int) -> torch.Tensor:
