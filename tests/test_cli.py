@@ -158,3 +158,21 @@ def test_the_panda_energy_benchmark_refuses_bad_counts_in_one_line():
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
     assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and "--starts" in lines[0]
+
+
+@pytest.mark.parametrize("target, needle", [
+    ("os.system", "must name an experiment class of this package"),
+    ("settling.harness.RunConfig", "is not an experiment"),
+    ("settling.tasks.slalom.experiment.Nope", "is not an importable experiment"),
+])
+def test_only_this_packages_experiment_classes_run_from_a_config(target, needle):
+    from settling.errors import ConfigError
+    from settling.experiments.evaluator import experiment_class
+    with pytest.raises(ConfigError, match=needle):
+        experiment_class({"_target_": target})
+
+
+def test_a_target_that_is_not_an_experiment_is_one_line():
+    r = run_eval("experiment=paper", "_target_=os.system")
+    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+    assert r.returncode != 0 and len(lines) == 1 and "os.system" in lines[0] and "Traceback" not in r.stderr
