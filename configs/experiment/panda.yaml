@@ -41,7 +41,7 @@ models:          # every model reads the scene through the set encoder over its 
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
   ddpm_set: {model: {diffusion_steps: 100, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 32000}}   # trial 2 of 3 (docs/panda.md)
-  flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 3000}}    # trial 3 of 3 (docs/panda.md)
+  flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 32000}}   # trial 5 of 5 (docs/panda.md)
   ibc_set: {model: {encoder: set}, trainer: {steps: 2000, batch_size: 128}}   # this code's recipe (slalom's ibc_set)
   prim_critic:
     trainer: {steps: 1500, batch_size: 64}
@@ -51,7 +51,7 @@ methods:         # the shared method files, on this task's models; trials: confi
   predict-mdn: {model: mdn_set, trials: 3}      # trial 3 in use
   sample-mdn: {model: mdn_set, trials: 3}    # trial 3 in use
   sample-ddpm: {trials: 3}
-  sample-flow: {trials: 3}
+  sample-flow: {trials: 5}
   sample-ibc: {trials: 1}
   sample-ddpm-guided-analytic: {trials: 1}
   # single-start Settling draws once: its repeated draws differ only by the tie-break (the sigma sweep measures
