@@ -96,8 +96,7 @@ class Experiment:
         fns = self.phases()
         if fns:
             write_json(self.out_dir / "metrics.json", m)       # provisional: each stage's numbers as they come
-            with self.timed("phases_s"):
-                run_phases(m, self.timing, list(self.cfg.phases), fns)
+            run_phases(m, self.timing, list(self.cfg.phases), fns)       # each phase timed as <phase>_s
         m.update(self.own())
         write_json(self.out_dir / "metrics.json", m)
         rep = Reporter(self.out_dir, self.cfg)
@@ -116,13 +115,13 @@ class Experiment:
 class TrainedExperiment(Experiment):
     """An experiment that trains models and runs the methods of ``cfg.run`` on them (``TrainedRunConfig``)."""
 
-    def components(self, task) -> Components:
+    def components(self, task, models=()) -> Components:
         """The task's parts, the config's models (trained or reused on demand) and its method specs, checked against
-        ``cfg.run`` before anything trains."""
+        ``cfg.run`` (and the ``models`` it may need besides) before anything trains."""
         cfg = self.cfg
         models_dir = Path(cfg.models_dir).expanduser() if cfg.models_dir else self.out_dir / "models"
         comps = Components(task, cfg.operator, cfg.models, cfg.methods, models_dir=models_dir, seed=cfg.train_seed)
-        comps.check(cfg.run)
+        comps.check(cfg.run, models=models)
         return comps
 
     def train(self, comps: Components) -> dict:

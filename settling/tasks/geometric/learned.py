@@ -168,6 +168,7 @@ class Learned(Experiment):
             rows, self.raw = run_methods(task, {f"{p}.{e}": grid.method(p, e) for p in PROPOSALS for e in ENERGIES}, ctx)
             rows = {p: {e: rows[f"{p}.{e}"] for e in ENERGIES} for p in PROPOSALS}
             self.samplers = samplers = self.comps.methods(cfg.samplers)
+            self.labels = {n: label(n, cfg.methods[n]) for n in cfg.samplers}
             sampler_rows, self.sampler_raw = run_methods(task, samplers, ctx, generator=method_generator)
         out = {"table": baselines, "grid": rows, "samplers": sampler_rows,
                "proposal_distance_to_conditional_mean": proposal_distance(grid, ctx),
@@ -194,7 +195,6 @@ class Learned(Experiment):
 
     def report(self, rep: Reporter) -> None:
         cfg, m = self.cfg, self.metrics
-        self.labels = {n: label(n, cfg.methods[n]) for n in cfg.samplers}
         m["labels"] = {**learned_report.GRID_LABELS, **self.labels}
         learned_report.report(rep, m, self.labels, cfg.sweep.enabled)
         learned_report.log_alignment(rep, self.rec, m["alignment"], cfg.alignment_tol)

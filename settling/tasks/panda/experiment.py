@@ -125,8 +125,7 @@ class Panda(TrainedExperiment):
             data, data_path = task.training_set()
         self.ctx = ctx = task.contexts(cfg.split)
         self.ids = [task.problem(ctx, i).id for i in range(len(ctx))]
-        self.comps = self.components(task)
-        self.comps.check(cfg.run, models=(cfg.score_model,))
+        self.comps = self.components(task, models=(cfg.score_model,))
         self.ref = None
         if cfg.reference:         # the planner first: it forks this process per problem, cheaper while it is small
             with self.timed("reference_s"):
@@ -151,37 +150,35 @@ class Panda(TrainedExperiment):
                          "per_family": {f: int((ctx.family == i).sum()) for i, f in enumerate(FAMILIES)}}}
 
     def rows(self) -> dict:
-        cfg, task, ctx, ids = self.cfg, self.task, self.ctx, self.ids
-        paths_dir = self.out_dir / "paths"
-        paths_dir.mkdir(parents=True, exist_ok=True)
-        m = self.metrics
-        m.update({"overall": {}, "per_family": {f: {} for f in FAMILIES}, "labels": self.labels})
+        """The reference's row, then each method's, into ``overall`` and ``per_family`` as they come (each one
+        written to ``metrics.json`` at once, and its paths to ``paths/<name>.pt``)."""
+        cfg, task, ctx = self.cfg, self.task, self.ctx
+        (self.out_dir / "paths").mkdir(parents=True, exist_ok=True)
+        self.metrics.update({"overall": {}, "per_family": {f: {} for f in FAMILIES}, "labels": self.labels})
         self.examples = {}
-        rows = [("reference", lambda: self.reference_row())] if self.ref is not None else []
-        verdict = SphereVerdict(task.analytic_energy(task.t.verdict.substeps), task.t.verdict.clearance)
-        rows += [(n, lambda n=n, method=method: evaluate_method(task, ctx, n, method, cfg, self.comps, verdict))
-                 for n, method in self.methods.items()]
         with self.timed("methods_s"):
-            for name, row_of in rows:
+            if self.ref is not None:
+                row, fam, paths = self.ref
+                row["fine_judge"] = fine_rejudge(task, ctx, paths, row.pop("_valid"))
+                self.labels["reference"] = "RRT-Connect + simplification (OMPL; the reference, the demonstrator)"
+                self.record("reference", row, fam, paths)
+            verdict = SphereVerdict(task.analytic_energy(task.t.verdict.substeps), task.t.verdict.clearance)
+            for name, method in self.methods.items():
                 t1 = time.perf_counter()
-                row, fam, paths = row_of()
-                m["overall"][name] = row
-                for f, r in fam.items():
-                    m["per_family"][f][name] = r
-                save_tensors({"problem": ids, "waypoints": paths, **({"valid": row.pop("_valid")} if name != "reference"
-                                                                      else {})}, paths_dir / f"{name}.pt")
-                self.examples[name] = paths
-                if name != "reference":
-                    log.info("panda: %s: strict %d/%d, verified %d/%d (%.0f s)", name, row["valid"], row["n"],
-                             row["verified"]["valid"], row["n"], time.perf_counter() - t1)
-                write_json(self.out_dir / "metrics.json", m)      # provisional: each row as it comes
+                row, fam, paths = evaluate_method(task, ctx, name, method, cfg, self.comps, verdict)
+                self.record(name, row, fam, paths, valid=row.pop("_valid"))
+                log.info("panda: %s: strict %d/%d, verified %d/%d (%.0f s)", name, row["valid"], row["n"],
+                         row["verified"]["valid"], row["n"], time.perf_counter() - t1)
         return {}
 
-    def reference_row(self):
-        row, fam, paths = self.ref
-        row["fine_judge"] = fine_rejudge(self.task, self.ctx, paths, row.pop("_valid"))
-        self.labels["reference"] = "RRT-Connect + simplification (OMPL; the reference, the demonstrator)"
-        return row, fam, paths
+    def record(self, name: str, row: dict, fam: dict, paths, **saved) -> None:
+        m = self.metrics
+        m["overall"][name] = row
+        for f, r in fam.items():
+            m["per_family"][f][name] = r
+        save_tensors({"problem": self.ids, "waypoints": paths, **saved}, self.out_dir / "paths" / f"{name}.pt")
+        self.examples[name] = paths
+        write_json(self.out_dir / "metrics.json", m)      # provisional: each row as it comes
 
     def phases(self) -> dict:
         cfg, task, methods = self.cfg, self.task, self.methods
