@@ -42,6 +42,9 @@ def test_no_private_name_is_imported_across_modules():
 
 
 def test_no_task_imports_another_task():
+    """A task folder imports only itself and the shared modules directly under settling/tasks/ (base, paths, joints)."""
+    shared = {p.stem for p in (PKG / "tasks").glob("*.py")} - {"__init__"}
+    assert {"base", "paths", "joints"} <= shared
     bad = []
     for path in sorted((PKG / "tasks").rglob("*.py")):
         parts = path.relative_to(PKG / "tasks").parts
@@ -50,7 +53,7 @@ def test_no_task_imports_another_task():
         own = parts[0]
         for module, _, line in _imports(path):
             bits = module.split(".")
-            if len(bits) > 2 and bits[1] == "tasks" and bits[2] not in (own, "base", "paths"):
+            if len(bits) > 2 and bits[1] == "tasks" and bits[2] not in ({own} | shared):
                 bad.append(f"{path.relative_to(ROOT)}:{line} imports {module}")
     assert bad == []
 

@@ -29,7 +29,8 @@ from settling.errors import ConfigError  # noqa: E402
 from settling.methods.settling import Settling  # noqa: E402
 from settling.operator import OperatorConfig  # noqa: E402
 from settling.tasks.panda import problems as P  # noqa: E402
-from settling.tasks.panda.critic import PrimitiveCritic, monotone_potential  # noqa: E402
+from settling.models.critic import monotone_potential  # noqa: E402
+from settling.tasks.panda.critic import PrimitiveCritic  # noqa: E402
 from settling.tasks.panda.copies import ends_ok  # noqa: E402
 from settling.tasks.panda.config import DataConfig  # noqa: E402
 from settling.tasks.panda.energy import densify  # noqa: E402

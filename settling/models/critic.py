@@ -42,6 +42,31 @@ def ranking_accuracy(model, pairs) -> float:
         return float((ep[:, :, None] < en[:, None, :]).double().mean())
 
 
+def window(clearance: torch.Tensor, reach: float) -> torch.Tensor:
+    """The compact smooth window of a pair's potential: 1 at or inside the obstacle (clearance <= 0), 0 beyond
+    ``reach``, (1 - u^2)^2 between (u = clearance / reach), C1 at both ends; an obstacle acts only near itself."""
+    u = (clearance.clamp(min=0.0) / reach).clamp(max=1.0)
+    return (1 - u * u) ** 2
+
+
+def monotone_potential(x: torch.Tensor, heads: torch.Tensor) -> torch.Tensor:
+    """(A,) sum_h softplus(a_h) softplus(softplus(k_h) (m_h - x)) for x (A,) and heads (A, 3H) = (a, k, m): positive
+    and strictly decreasing in the clearance x, so that an obstacle repels every point near it and attracts none."""
+    a, k, m = heads.chunk(3, dim=1)
+    sp = nn.functional.softplus
+    return (sp(a) * sp(sp(k) * (m - x[:, None]))).sum(1)
+
+
+def joint_quality(q: torch.Tensor, tension_weight: torch.Tensor, rho: nn.Module, psi: nn.Module = None) -> torch.Tensor:
+    """(B,) a learned quality of joint-space paths q (B, W, J): softplus(a) x the tension mean |n dq|^2, plus
+    sum_w rho(n dq_w) / n over the segments, plus (``psi``) sum_w psi(q_w) / (n - 1) over the interior waypoints
+    (what the joints' ranges cost), n = W - 1."""
+    n = q.shape[1] - 1
+    seg = torch.diff(q, dim=1) * n
+    e = nn.functional.softplus(tension_weight) * seg.pow(2).sum(-1).mean(1) + rho(seg).squeeze(-1).sum(1) / n
+    return e if psi is None else e + psi(q[:, 1:-1]).squeeze(-1).sum(1) / (n - 1)
+
+
 class MarginCritic(Energy, Model):
     """A critic trained with the regularised margin loss on critic pairs."""
 
@@ -229,8 +254,7 @@ class CompositionalCritic(MarginCritic):
         d = torch.sqrt(dx * dx + dy * dy + 1e-12)
         edge = d - rr
         x = torch.stack((dx / rr, dy / rr, edge / self.scale, rr / 0.1), -1)
-        u = (edge.clamp(min=0.0) / self.reach).clamp(max=1.0)
-        w = (1 - u * u) ** 2 * usable.to(wp.dtype)                     # 1 inside, 0 at reach (C1), 0 if unusable
+        w = window(edge, self.reach) * usable.to(wp.dtype)             # 1 inside, 0 at reach (C1), 0 if unusable
         return (w * self.phi(x).squeeze(-1)).flatten(1).sum(1)
 
     def quality(self, wp: torch.Tensor) -> torch.Tensor:

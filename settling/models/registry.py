@@ -5,8 +5,9 @@ A checkpoint is data (see ``settling.learning.checkpoints``), and its model conf
 included, names a subclass of ``Model`` defined in one of this package's model modules:
 
 - every module of ``settling.models``;
-- the task modules in ``TASK_MODEL_MODULES`` (a task's own model, such as the Panda's critic). A task that
-  defines a model of its own adds its module here (a test checks that no model class of the package is left out).
+- a task's own models: the module ``settling.tasks.<task>.critic`` of any task folder that has one (the Panda's
+  critic, the planar arm's). A task that defines a model of its own puts it there; nothing is listed by hand (a
+  test checks that no model class of the package is left out).
 
 Any other target (``os.system``, ``shutil.copyfile``, ``torch.save``, a function of this package) is refused in
 one line that names it, before anything is imported or called. Hydra's other special keys (``_args_``,
@@ -16,19 +17,23 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+from pathlib import Path
 from typing import Any, Dict
 
 from settling.errors import CheckpointError
 from settling.models.base import Model
 
-TASK_MODEL_MODULES = ("settling.tasks.panda.critic",)
+TASK_MODEL_MODULE = "critic"     # a task's own models live in settling/tasks/<task>/critic.py
 
 
 def model_modules() -> tuple[str, ...]:
-    """The names of the modules that may define model classes (none of them imported here)."""
+    """The names of the modules that may define model classes (found on disk: none of them imported here)."""
     import settling.models as models
+    import settling.tasks as tasks
     own = tuple(f"settling.models.{m.name}" for m in pkgutil.iter_modules(models.__path__) if m.name != "registry")
-    return own + TASK_MODEL_MODULES
+    task = tuple(f"settling.tasks.{t.name}.{TASK_MODEL_MODULE}" for t in pkgutil.iter_modules(tasks.__path__)
+                 if t.ispkg and (Path(tasks.__path__[0]) / t.name / f"{TASK_MODEL_MODULE}.py").is_file())
+    return own + task
 
 
 def _subclasses(cls: type):

@@ -29,9 +29,10 @@ from torch import nn
 
 from settling.energies.base import split_terms
 from settling.models.base import check_sizes, features_of, mlp
-from settling.models.critic import MarginCritic, require_smooth
+from settling.models.critic import MarginCritic, joint_quality, monotone_potential, require_smooth, window
 from settling.errors import require
 from settling.states import make_state_space
+from settling.tasks.joints import joint_path
 from settling.tasks.panda.energy import goal_clearance, path_pairs, primitives_from_features
 from settling.tasks.panda.judge import joint_limits
 from settling.tasks.panda.kinematics import SphereArm
@@ -39,14 +40,6 @@ from settling.tasks.panda.problems import ARM
 
 
 PAIRS = ("free", "monotone")
-
-
-def monotone_potential(x: torch.Tensor, heads: torch.Tensor) -> torch.Tensor:
-    """(A,) sum_h softplus(a_h) softplus(softplus(k_h) (m_h - x)) for x (A,) and heads (A, 3H) = (a, k, m): positive
-    and strictly decreasing in the clearance x, so that a primitive repels every sphere near it and attracts none."""
-    a, k, m = heads.chunk(3, dim=1)
-    sp = nn.functional.softplus
-    return (sp(a) * sp(sp(k) * (m - x[:, None]))).sum(1)
 
 
 class PrimitiveCritic(MarginCritic):
@@ -90,17 +83,12 @@ class PrimitiveCritic(MarginCritic):
         self.tension_weight = nn.Parameter(torch.zeros(()))
 
     def path(self, state: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
-        start, goal = feats[:, :ARM], feats[:, ARM:2 * ARM]
-        t = torch.linspace(0, 1, self.waypoints, dtype=feats.dtype)[:, None]
-        line = start[:, None] + t * (goal - start)[:, None]
-        free = line[:, 1:-1] + state.reshape(state.shape[0], self.waypoints - 2, ARM).to(feats.dtype)
-        return torch.cat((line[:, :1], free, line[:, -1:]), 1)
+        return joint_path(state.to(feats.dtype), feats[:, :ARM], feats[:, ARM:2 * ARM], self.waypoints)
 
     def obstacle_energy(self, q: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
         prims = primitives_from_features(feats)
         row, sphere, prim, clear, weight = path_pairs(q, self.arm, prims, self.reach, self.substeps, self.ends)
-        u = (clear.clamp(min=0) / self.reach).clamp(max=1.0)
-        win = (1 - u * u) ** 2
+        win = window(clear, self.reach)
         # A pair's kind is a constant of its context, and one pair recurs at many of the path's configurations:
         # the kind (and with the monotone potential its heads) is computed once per distinct (row, sphere,
         # primitive), then gathered.
@@ -129,11 +117,7 @@ class PrimitiveCritic(MarginCritic):
         return d.to(q.dtype).clamp(min=-self.reach, max=self.reach)
 
     def quality(self, q: torch.Tensor) -> torch.Tensor:
-        n = q.shape[1] - 1
-        seg = torch.diff(q, dim=1) * n
-        tension = seg.pow(2).sum(-1).mean(1)
-        return (nn.functional.softplus(self.tension_weight) * tension + self.rho(seg).squeeze(-1).sum(1) / n
-                + self.psi(q[:, 1:-1]).squeeze(-1).sum(1) / (n - 1))
+        return joint_quality(q, self.tension_weight, self.rho, self.psi)
 
     def known(self, q: torch.Tensor) -> torch.Tensor:
         """(B,) the known term: ``limits`` times the squared excess beyond the URDF's joint limits (0 when off)."""

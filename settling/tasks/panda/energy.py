@@ -35,6 +35,7 @@ import torch
 
 from settling.context import BatchedContext
 from settling.energies.base import Energy, split_terms
+from settling.tasks.joints import joint_path, joint_state, straight_line
 from settling.tasks.panda.kinematics import (SphereArm, box_cylinder_distance, primitive_tensors, real_pair_distance,
                                             signed_distance)
 from settling.tasks.panda.problems import ARM, FAMILIES
@@ -74,18 +75,15 @@ class PandaContext(BatchedContext):
 
     def straight(self) -> torch.Tensor:
         """(B, W, 7): the straight joint-space line from start to goal."""
-        t = torch.linspace(0, 1, self.waypoints, dtype=self.start.dtype, device=self.start.device)[:, None]
-        return self.start[:, None] + t * (self.goal - self.start)[:, None]
+        return straight_line(self.start, self.goal, self.waypoints)
 
     def path(self, state: torch.Tensor) -> torch.Tensor:
         """(B, W, 7): the path of ``state`` (B, (W - 2) 7), its deviation from the straight line."""
-        line = self.straight()
-        free = line[:, 1:-1] + state.reshape(state.shape[0], self.waypoints - 2, ARM).to(line.dtype)
-        return torch.cat((line[:, :1], free, line[:, -1:]), 1)
+        return joint_path(state.to(self.start.dtype), self.start, self.goal, self.waypoints)
 
     def state_of(self, path: torch.Tensor) -> torch.Tensor:
         """The state (B, (W - 2) 7) of a path (B, W, 7) with these ends."""
-        return (path[:, 1:-1] - self.straight()[:, 1:-1]).flatten(1)
+        return joint_state(path, self.start, self.goal)
 
     def features(self) -> torch.Tensor:
         """(B, 14 + 14 P): the start and the goal, then one token per primitive (``TOKEN`` numbers, the mask last;

@@ -24,6 +24,7 @@ from settling.logs import get_logger
 from settling.stats import quantiles, wilson_interval
 from settling.states import Euclidean
 from settling.tasks.base import CriticPairs, Demonstrations, Task
+from settling.tasks.joints import StraightLine
 from settling.tasks.panda import problems as P
 from settling.tasks.panda.config import PandaConfig
 from settling.tasks.panda.data import problem_from, training_set
@@ -284,13 +285,3 @@ class PandaTask(Task):
             cfg.pop("pairs")
         return cfg
 
-
-class StraightLine(torch.nn.Module):
-    """The straight joint-space line from start to goal: the state 0 (no network)."""
-
-    def __init__(self, dim: int):
-        super().__init__()
-        self.dim = dim
-
-    def forward(self, context) -> torch.Tensor:
-        return torch.zeros(len(context), self.dim, dtype=context.dtype, device=context.device)
