@@ -1,5 +1,5 @@
-"""Figures that belong to no task: the benchmark's throughput and memory, and the gradient alignment of
-Lemma 2. Every function returns a ``matplotlib.figure.Figure``; the caller saves or logs it."""
+"""Figures that belong to no task: validity against K, the benchmark's throughput and memory, and the gradient
+alignment of Lemma 2. Every function returns a ``matplotlib.figure.Figure``; the caller saves or logs it."""
 from __future__ import annotations
 
 import matplotlib
@@ -14,6 +14,36 @@ from settling.alignment import cosine, relative_error  # noqa: E402
 
 def _np(x):
     return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+MARKERS = "osD^vP*Xhp<>"
+
+
+def validity_vs_k(ks, per_k: dict, labels: dict, train_ks=None) -> plt.Figure:
+    """Validity per method against K, with Wilson 95% intervals as error bars; the K's the models were
+    trained on shaded. A method that cannot represent a K (n/a) has no point there."""
+    fig, ax = plt.subplots(figsize=(9, 4))
+    if train_ks:
+        ax.axvspan(min(train_ks) - 0.4, max(train_ks) + 0.4, color="0.9", zorder=0, label="trained on these K")
+    names = list(per_k[str(ks[0])]["methods"])
+    for i, name in enumerate(names):
+        pts = [(k, per_k[str(k)]["methods"].get(name, {})) for k in ks]
+        pts = [(k, r) for k, r in pts if "success" in r]
+        if not pts:
+            continue
+        x = np.array([k for k, _ in pts], dtype=float)
+        v = np.array([r["success"] for _, r in pts])
+        ci = np.array([r["wilson95"] for _, r in pts])
+        ax.errorbar(x + 0.03 * (i - len(names) / 2), v, yerr=np.abs(ci.T - v), marker=MARKERS[i % len(MARKERS)], ms=4,
+                    capsize=2, label=labels[name][0], color=f"C{i % 10}", ls="-" if i < 10 else "--")
+    ax.set_xlabel("number of obstacles K")
+    ax.set_ylabel("validity (Wilson 95%)")
+    ax.set_xticks(ks)
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
 
 
 def bench(rows: list, *, title: str | None = None) -> plt.Figure:

@@ -32,6 +32,7 @@ from settling.methods.base import ComputeSweep
 from settling.methods.build import components_needed, draws, trials
 from settling.methods.multistart import MultiStartSettling
 from settling.tasks.slalom import report as slalom_report
+from settling.reporting.figures import validity_vs_k
 from settling.reporting.reporter import Reporter
 from settling.tasks.slalom import plots
 from settling.tasks.slalom.core import check_k
@@ -211,7 +212,7 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
 def draw(s: Slalom, metrics: dict, examples: dict, rep: Reporter) -> None:
     ks = [int(k) for k in metrics["per_k"]]
     table = s.table()
-    rep.figure("validity_vs_k", plots.validity_vs_k(ks, metrics["per_k"], table, list(s.cfg.task.train_ks)))
+    rep.figure("validity_vs_k", validity_vs_k(ks, metrics["per_k"], table, list(s.cfg.task.train_ks)))
     if metrics["compute_sweep"]:
         rep.figure("validity_vs_compute", plots.pareto(metrics["per_k"][str(s.cfg.sensitivity_k)], metrics["compute_sweep"],
                                                    table, s.cfg.sensitivity_k))

@@ -8,38 +8,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Patch  # noqa: E402
 
+from settling.reporting.figures import MARKERS  # noqa: E402
 from settling.tasks.slalom.core import is_valid  # noqa: E402
 
 
 def _np(x):
     return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
-
-
-def validity_vs_k(ks, per_k: dict, labels: dict, train_ks=None) -> plt.Figure:
-    """Validity per method against K, with Wilson 95% intervals as error bars; the K's the models were
-    trained on shaded. A method that cannot represent a K (n/a) has no point there."""
-    fig, ax = plt.subplots(figsize=(9, 4))
-    if train_ks:
-        ax.axvspan(min(train_ks) - 0.4, max(train_ks) + 0.4, color="0.9", zorder=0, label="trained on these K")
-    names = list(per_k[str(ks[0])]["methods"])
-    for i, name in enumerate(names):
-        pts = [(k, per_k[str(k)]["methods"].get(name, {})) for k in ks]
-        pts = [(k, r) for k, r in pts if "success" in r]
-        if not pts:
-            continue
-        x = np.array([k for k, _ in pts], dtype=float)
-        v = np.array([r["success"] for _, r in pts])
-        ci = np.array([r["wilson95"] for _, r in pts])
-        ax.errorbar(x + 0.03 * (i - len(names) / 2), v, yerr=np.abs(ci.T - v), marker=MARKERS[i % len(MARKERS)], ms=4,
-                    capsize=2, label=labels[name][0], color=f"C{i % 10}", ls="-" if i < 10 else "--")
-    ax.set_xlabel("number of obstacles K")
-    ax.set_ylabel("validity (Wilson 95%)")
-    ax.set_xticks(ks)
-    ax.set_ylim(-0.02, 1.02)
-    ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return fig
 
 
 def _spread(points, factor: float = 1.12) -> list:
@@ -61,7 +35,6 @@ def _spread(points, factor: float = 1.12) -> list:
     return xs
 
 
-MARKERS = "osD^vP*Xhp<>"
 
 
 def pareto(row: dict, sweep: dict, labels: dict, k: int) -> plt.Figure:
