@@ -1,5 +1,5 @@
 # Evaluation entry point: python eval/evaluate.py experiment=<name> [overrides]
-# Each experiment (configs/experiment/) composes its own schema (settling.experiments.<name>.Config):
+# Each experiment (configs/experiment/) composes its own schema (its class's Config, settling.tasks.<task>.experiment):
 # only the keys it reads exist, every one is typed and checked, and a typo is an error.
 defaults:
   - _self_

@@ -4,6 +4,7 @@
     out = compute_sweep(task, methods, ctx, sweep, generator)      # success against each method's compute knob
     out = success_vs_steps(task, methods, ctx, steps, generator)   # success against settling steps, then converged
     out = alignment(task, methods, ctx, generator, ...)            # Lemma 2 and the critic against the analytic energy
+    fns = per_k_phases(task, methods, cfg, contexts, sweep_contexts)   # all four at one K, bound to the contexts
 
 Each returns ``{method: rows}``; a row is the sweep's point plus ``task.sweep_point(per_context)``, whose
 ``success`` is the share of valid outputs in every task. ``generator(name)`` is the method's stream. The task
@@ -18,7 +19,7 @@ from typing import Callable
 import torch
 
 from settling.alignment.terms import along_run
-from settling.harness import cost
+from settling.harness import cost, method_generator
 from settling.logs import get_logger
 from settling.methods.base import MethodOutput, nonfinite_rows
 from settling.methods.multistart import MultiStartSettling
@@ -110,6 +111,20 @@ def alignment(task, methods: dict, ctx, generator: Callable, *, steps: int | Non
         out[name] = along_run(m, c, generator(name), steps=n, every=every or max(1, n // 100), free=free,
                               regions=task.alignment_regions, analytic=task.analytic_terms(), lipschitz=lipschitz)
     return out
+
+
+def per_k_phases(task, methods: dict, cfg, contexts: Callable, sweep_contexts: Callable) -> dict:
+    """The four phases of an experiment with one K of interest (``cfg.sensitivity_k``): the sensitivity and the
+    alignment on ``contexts()``, the compute and steps sweeps on ``sweep_contexts()`` (each built when its phase
+    runs), every method on its own stream at that K. ``cfg`` has sigmas, compute_sweep, steps_sweep,
+    alignment_steps and alignment_contexts."""
+    gen = lambda name: method_generator(name, k=cfg.sensitivity_k)             # noqa: E731
+    return {
+        "sensitivity": lambda: sensitivity(task, methods, contexts(), cfg.sigmas, gen),
+        "compute_sweep": lambda: compute_sweep(task, methods, sweep_contexts(), cfg.compute_sweep, gen),
+        "success_vs_steps": lambda: success_vs_steps(task, methods, sweep_contexts(), cfg.steps_sweep, gen),
+        "alignment": lambda: alignment(task, methods, contexts(), gen, steps=cfg.alignment_steps,
+                                       paths=cfg.alignment_contexts)}
 
 
 def run_phases(metrics: dict, timing: dict, phases: list[str], fns: dict) -> None:

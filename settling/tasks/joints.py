@@ -9,6 +9,23 @@ from __future__ import annotations
 import torch
 
 
+class JointPathContext:
+    """What a context with ``start``, ``goal`` (B, J) and ``waypoints`` (W) gives its paths (mixed into a
+    ``BatchedContext`` dataclass)."""
+
+    def straight(self) -> torch.Tensor:
+        """(B, W, J): the straight joint-space line from start to goal."""
+        return straight_line(self.start, self.goal, self.waypoints)
+
+    def path(self, state: torch.Tensor) -> torch.Tensor:
+        """(B, W, J): the path of ``state`` (B, (W - 2) J), its deviation from the straight line."""
+        return joint_path(state.to(self.start.dtype), self.start, self.goal, self.waypoints)
+
+    def state_of(self, path: torch.Tensor) -> torch.Tensor:
+        """The state (B, (W - 2) J) of a path (B, W, J) with these ends."""
+        return joint_state(path, self.start, self.goal)
+
+
 def straight_line(start: torch.Tensor, goal: torch.Tensor, waypoints: int) -> torch.Tensor:
     """(B, W, J): the straight joint-space line from ``start`` to ``goal`` (B, J)."""
     t = torch.linspace(0, 1, waypoints, dtype=start.dtype, device=start.device)[:, None]

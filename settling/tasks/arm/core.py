@@ -25,7 +25,7 @@ import torch
 
 from settling.context import BatchedContext
 from settling.errors import require
-from settling.tasks.joints import joint_path, joint_state, straight_line
+from settling.tasks.joints import JointPathContext
 
 JOINTS = 3
 TOKEN = 4              # a disc's token: x, y, r, mask
@@ -64,7 +64,7 @@ class ArmGeometry:
 
 
 @dataclass(frozen=True)
-class ArmContext(BatchedContext):
+class ArmContext(JointPathContext, BatchedContext):
     """B contexts: ``seeds`` name them, start and goal (B, 3), discs (B, k_max, 2) and radii, mask (B, k_max)."""
 
     seeds: torch.Tensor
@@ -79,16 +79,6 @@ class ArmContext(BatchedContext):
     @property
     def n_discs(self) -> torch.Tensor:
         return self.mask.sum(1)
-
-    def straight(self) -> torch.Tensor:
-        return straight_line(self.start, self.goal, self.waypoints)
-
-    def path(self, state: torch.Tensor) -> torch.Tensor:
-        """(B, W, 3): the path of ``state`` (B, (W - 2) 3)."""
-        return joint_path(state.to(self.start.dtype), self.start, self.goal, self.waypoints)
-
-    def state_of(self, path: torch.Tensor) -> torch.Tensor:
-        return joint_state(path, self.start, self.goal)
 
     def features(self) -> torch.Tensor:
         """(B, 6 + 4 k_max): the start and the goal, then one token [x, y, r, 1] per disc (padding all zero)."""

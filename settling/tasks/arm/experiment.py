@@ -118,15 +118,8 @@ class Arm(TrainedExperiment):
                 "reference_modes_mean": float(ref["modes"].double().mean()), "methods": rows}
 
     def phases(self) -> dict:
-        cfg, task, methods, k = self.cfg, self.task, self.methods, self.cfg.sensitivity_k
-        gen = lambda name: method_generator(name, k=k)               # noqa: E731
-        return {
-            "sensitivity": lambda: phases.sensitivity(task, methods, self.contexts(k)[0], cfg.sigmas, gen),
-            "compute_sweep": lambda: phases.compute_sweep(task, methods, self.sweep_contexts(), cfg.compute_sweep, gen),
-            "success_vs_steps": lambda: phases.success_vs_steps(task, methods, self.sweep_contexts(), cfg.steps_sweep,
-                                                                gen),
-            "alignment": lambda: phases.alignment(task, methods, self.contexts(k)[0], gen, steps=cfg.alignment_steps,
-                                                  paths=cfg.alignment_contexts)}
+        return phases.per_k_phases(self.task, self.methods, self.cfg, lambda: self.contexts(self.cfg.sensitivity_k)[0],
+                                   self.sweep_contexts)
 
     def report(self, rep: Reporter) -> None:
         m, labels = self.metrics, self.labels

@@ -35,7 +35,7 @@ import torch
 
 from settling.context import BatchedContext
 from settling.energies.base import Energy, split_terms
-from settling.tasks.joints import joint_path, joint_state, straight_line
+from settling.tasks.joints import JointPathContext
 from settling.tasks.panda.kinematics import (SphereArm, box_cylinder_distance, primitive_tensors, real_pair_distance,
                                             signed_distance)
 from settling.tasks.panda.problems import ARM, FAMILIES
@@ -44,7 +44,7 @@ TOKEN = 14     # a primitive's token: position 3, half sizes 3, the first two co
 
 
 @dataclass(frozen=True)
-class PandaContext(BatchedContext):
+class PandaContext(JointPathContext, BatchedContext):
     """B problems as tensors: ``seeds`` the problems' indices in their task's list (what names them), start and
     goal (B, 7), the family's index, and the scenes' primitives padded to the largest scene."""
 
@@ -72,18 +72,6 @@ class PandaContext(BatchedContext):
                             torch.tensor([p.goal for p in problems], dtype=dtype), **stack,
                             family=torch.tensor([FAMILIES.index(p.family) for p in problems]), waypoints=int(waypoints),
                             split=split)
-
-    def straight(self) -> torch.Tensor:
-        """(B, W, 7): the straight joint-space line from start to goal."""
-        return straight_line(self.start, self.goal, self.waypoints)
-
-    def path(self, state: torch.Tensor) -> torch.Tensor:
-        """(B, W, 7): the path of ``state`` (B, (W - 2) 7), its deviation from the straight line."""
-        return joint_path(state.to(self.start.dtype), self.start, self.goal, self.waypoints)
-
-    def state_of(self, path: torch.Tensor) -> torch.Tensor:
-        """The state (B, (W - 2) 7) of a path (B, W, 7) with these ends."""
-        return joint_state(path, self.start, self.goal)
 
     def features(self) -> torch.Tensor:
         """(B, 14 + 14 P): the start and the goal, then one token per primitive (``TOKEN`` numbers, the mask last;
