@@ -40,7 +40,7 @@ run: [predict-straight, predict-mse, predict-mdn, sample-mdn, sample-ddpm, sampl
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
-  ddpm_set: {model: {diffusion_steps: 100, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 32000}}   # trial 2 of 3 (docs/panda.md)
+  ddpm_set: {model: {diffusion_steps: 100, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 32000}}   # trial 2 of 5 (docs/panda.md)
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 32000}}   # trial 5 of 5 (docs/panda.md)
   ibc_set: {model: {encoder: set}, trainer: {steps: 2000, batch_size: 128}}   # this code's recipe (slalom's ibc_set)
   prim_critic:
@@ -50,7 +50,7 @@ methods:         # the shared method files, on this task's models; trials: confi
   predict-mse: {trials: 3}                          # trial 3 in use
   predict-mdn: {model: mdn_set, trials: 3}      # trial 3 in use
   sample-mdn: {model: mdn_set, trials: 3}    # trial 3 in use
-  sample-ddpm: {trials: 3}
+  sample-ddpm: {trials: 5}
   sample-flow: {trials: 5}
   sample-ibc: {trials: 1}
   sample-ddpm-guided-analytic: {trials: 1}
