@@ -39,8 +39,7 @@ class ArmGeometry:
     limits: List[float] = field(default_factory=lambda: [3.0, 2.6, 2.6])      # |q_j| <= limits[j] (rad)
     k_max: int = 8                     # disc slots of a context (the most discs any context may have)
     waypoints: int = 12                # W, the start and the goal included
-    # disc centres' distance from the base (from 0.6 on, no disc reaches the first link)
-    disc_distance: List[float] = field(default_factory=lambda: [0.6, 1.0])
+    disc_distance: List[float] = field(default_factory=lambda: [0.6, 1.0])   # centres' distance from the base
     radius_range: List[float] = field(default_factory=lambda: [0.06, 0.12])   # disc radii
     min_gap: float = 0.05              # discs never overlap: edge-to-edge distance >= min_gap
     clearance: float = 0.01            # validity: every link clears every disc's edge by this much
