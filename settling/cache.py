@@ -20,6 +20,7 @@ containers only, and nothing in it is executed. A directory that cannot be writt
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import sys
 from pathlib import Path
@@ -65,6 +66,12 @@ def _feed(h, obj) -> None:
         h.update(b)
     else:
         raise TypeError(f"cannot checksum a {type(obj).__name__} in a data cache")
+
+
+def spec_digest(spec: dict) -> str:
+    """16 hex digits of the sha256 of ``spec`` as sorted JSON: what names a cache file after everything that decides
+    its contents."""
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def checksum(data: dict) -> str:

@@ -57,14 +57,14 @@ def monotone_potential(x: torch.Tensor, heads: torch.Tensor) -> torch.Tensor:
     return (sp(a) * sp(sp(k) * (m - x[:, None]))).sum(1)
 
 
-def joint_quality(q: torch.Tensor, tension_weight: torch.Tensor, rho: nn.Module, psi: nn.Module = None) -> torch.Tensor:
+def joint_quality(q: torch.Tensor, tension_weight: torch.Tensor, rho: nn.Module, psi: nn.Module) -> torch.Tensor:
     """(B,) a learned quality of joint-space paths q (B, W, J): softplus(a) x the tension mean |n dq|^2, plus
-    sum_w rho(n dq_w) / n over the segments, plus (``psi``) sum_w psi(q_w) / (n - 1) over the interior waypoints
-    (what the joints' ranges cost), n = W - 1."""
+    sum_w rho(n dq_w) / n over the segments, plus sum_w psi(q_w) / (n - 1) over the interior waypoints (what the
+    joints' ranges cost), n = W - 1."""
     n = q.shape[1] - 1
     seg = torch.diff(q, dim=1) * n
-    e = nn.functional.softplus(tension_weight) * seg.pow(2).sum(-1).mean(1) + rho(seg).squeeze(-1).sum(1) / n
-    return e if psi is None else e + psi(q[:, 1:-1]).squeeze(-1).sum(1) / (n - 1)
+    return (nn.functional.softplus(tension_weight) * seg.pow(2).sum(-1).mean(1) + rho(seg).squeeze(-1).sum(1) / n
+            + psi(q[:, 1:-1]).squeeze(-1).sum(1) / (n - 1))
 
 
 class MarginCritic(Energy, Model):

@@ -75,10 +75,6 @@ class ArmContext(JointPathContext, BatchedContext):
     waypoints: int = 12
     anchor: Optional[torch.Tensor] = None
 
-    @property
-    def n_discs(self) -> torch.Tensor:
-        return self.mask.sum(1)
-
     def features(self) -> torch.Tensor:
         """(B, 6 + 4 k_max): the start and the goal, then one token [x, y, r, 1] per disc (padding all zero)."""
         m = self.mask.to(self.start.dtype)[..., None]

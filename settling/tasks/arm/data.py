@@ -12,8 +12,6 @@ named by a hash of everything that decides their contents.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import asdict, dataclass, field
 from typing import List
 from pathlib import Path
@@ -21,10 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from settling.cache import cached
+from settling.cache import cached, spec_digest
 from settling.errors import require
-from settling.operator import OperatorConfig, settle
+from settling.methods.settling import Settling
+from settling.operator import OperatorConfig
 from settling.progress import progress as progress_bar
+from settling.states import Euclidean
 from settling.tasks.arm.core import ArmContext, ArmGeometry, draw_contexts, judge, make_contexts, mode_code
 from settling.tasks.arm.energy import ArmEnergy, EnergyConfig
 from settling.tasks.base import CriticPairs, Demonstrations, training_rng
@@ -83,13 +83,11 @@ def plan(ctx: ArmContext, g: ArmGeometry, e: EnergyConfig, p: PlannerConfig, rng
     B, S = len(ctx), p.starts
     init = initialisations(ctx, p, rng)
     flat, rep = init.flatten(0, 1), ctx[torch.arange(B).repeat_interleave(S)]
-    energy, op = ArmEnergy(g, e), p.operator
+    settler = Settling(Euclidean(flat.shape[1]), None, ArmEnergy(g, e), p.operator)    # every operator key applies
     out = []
     bar = progress_bar(total=len(flat), desc="arm: planning", disable=not progress)
     for i in range(0, len(flat), p.chunk):
-        part = rep[torch.arange(i, min(i + p.chunk, len(flat)))]
-        s, _ = settle(flat[i: i + p.chunk], part, energy, steps=op.steps, lr=op.lr, stop_tol=op.stop_tol,
-                      check_every=op.check_every, line_search=op.line_search, stop_on_stall=op.stop_on_stall)
+        s = settler.relax(flat[i: i + p.chunk], rep[torch.arange(i, min(i + p.chunk, len(flat)))]).info["state"]
         out.append(s)
         bar.update(len(s))
     bar.close()
@@ -121,7 +119,7 @@ def _spec(t) -> dict:
 
 def _cached(spec: dict, cache_dir: str, kind: str, build):
     full = {"kind": kind, "format_version": FORMAT_VERSION, **spec}
-    digest = hashlib.sha256(json.dumps(full, sort_keys=True).encode()).hexdigest()[:16]
+    digest = spec_digest(full)
     path = Path(cache_dir) / f"arm-{kind}-{digest}.pt"
     return cached(path, full, build, key="task.data.cache_dir"), path
 

@@ -57,9 +57,8 @@ class ArmTask(Task):
         """The contexts ``seeds`` with K = k that the planner solves (the reference), and its plans for them."""
         ctx, plans = arm_data.evaluation_set(self.t, k, [int(s) for s in seeds], progress=self.progress)
         solved = torch.nonzero(plans["n_demos"] > 0).flatten()
-        ref = {"drawn": len(ctx), "solved": len(solved), "modes": plans["n_demos"][solved],
-               "shortest": plans["shortest"][solved]}
-        return ctx[solved].to(dtype=self.dtype), ref
+        return ctx[solved].to(dtype=self.dtype), {"drawn": len(ctx), "solved": len(solved),
+                                                  "modes": plans["n_demos"][solved]}
 
     def score(self, output, contexts) -> dict:
         paths = contexts.path(output.paths)

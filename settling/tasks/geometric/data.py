@@ -13,8 +13,6 @@ generator produced a state. The file format is documented in ``data/README.md``.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import List
@@ -22,7 +20,7 @@ from typing import List
 import numpy as np
 import torch
 
-from settling.cache import cached
+from settling.cache import cached, spec_digest
 from settling.errors import require
 from settling.resources import require_memory
 from settling.tasks.base import CriticPairs, Demonstrations, training_rng
@@ -162,7 +160,7 @@ def load_or_build(cfg: DataConfig, space, kind: str) -> dict:
         raise ValueError(f"unknown dataset kind {kind!r} (expected 'proposal' or 'critic')")
     spec = {"kind": kind, "format_version": FORMAT_VERSION, "state": space.spec()["kind"],
             **{k: v for k, v in asdict(cfg).items() if k != "cache_dir"}}
-    digest = hashlib.sha256(json.dumps({**spec, "v": FORMAT_VERSION}, sort_keys=True).encode()).hexdigest()[:16]
+    digest = spec_digest({**spec, "v": FORMAT_VERSION})
     path = Path(cfg.cache_dir) / f"{kind}-{digest}.pt"
 
     def build():

@@ -47,8 +47,6 @@ size and the planner's workers, which change no number) and the chunk files are 
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -57,7 +55,7 @@ from typing import Dict, List, Sequence, Tuple
 import numpy as np
 import torch
 
-from settling.cache import cached
+from settling.cache import cached, spec_digest
 from settling.logs import get_logger
 from settling.tasks.panda.config import DataConfig
 from settling.tasks.panda.copies import GoalIK, grasp_target, make_copy, original_rng, originals
@@ -220,7 +218,7 @@ def training_set(train: dict, cfg: DataConfig, *, waypoints: int, cache_dir: str
     settings (``PandaTask.judge_settings``). ``progress(done, total)``: problems planned, while it is built."""
     judge = dict(judge or {})
     spec = spec_of(train, cfg, waypoints, judge)
-    digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+    digest = spec_digest(spec)
     folder = Path(cache_dir).expanduser() / "panda"
     path = folder / f"panda-train-{digest}.pt"
     chunk_glob = f"panda-train-{digest}-chunk*.pt"

@@ -9,15 +9,13 @@ name is a hash of everything that determines the contents). See ``data/README.md
 """
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from settling.cache import cached
+from settling.cache import cached, spec_digest
 from settling.errors import require
 from settling.tasks.base import Demonstrations, training_rng
 from settling.tasks.slalom.core import SlalomContext, SlalomGeometry, make_slalom_contexts, sample_contexts
@@ -52,7 +50,7 @@ def _cached(spec: dict, cache_dir: str, kind: str, build):
     """(data, path): ``settling.cache.cached`` under ``slalom-{kind}-<hash of spec>.pt``; a damaged or
     mismatched file is named in a warning and rebuilt."""
     full = {"kind": kind, "format_version": FORMAT_VERSION, **spec}
-    digest = hashlib.sha256(json.dumps(full, sort_keys=True).encode()).hexdigest()[:16]
+    digest = spec_digest(full)
     path = Path(cache_dir) / f"slalom-{kind}-{digest}.pt"
     return cached(path, full, build, key="task.data.cache_dir"), path
 
