@@ -226,20 +226,6 @@ def preflight(config_dir: str, config_name: str, argv=None) -> None:
         _writable_dir(os.path.expanduser(run_dirs[-1]))
 
 
-def add_overrides(parser, experiment: str, examples: str) -> None:
-    """The ``KEY=VALUE`` arguments of an analysis script: overrides of ``experiment=<experiment>``."""
-    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
-                        help=f"overrides of experiment={experiment}, the one source of its keys ({examples}, ...)")
-
-
-def experiment_config(experiment: str, overrides=()):
-    """The typed config of ``experiment=<experiment>`` with ``overrides``, composed and checked as
-    ``eval/evaluate.py`` does it: what an analysis script that is not itself a Hydra entry point reads, so that
-    every key it shares with the experiment has one source. Bad input exits with one line."""
-    register_configs()
-    return _checked(CONFIG_DIR, "eval", [f"experiment={experiment}", *overrides])
-
-
 def run_task(task: Callable, cfg):
     """Call ``task(cfg, out_dir)`` inside a Hydra job. Errors about the user's input (an unknown key,
     a bad value, a missing or mismatched checkpoint or data cache, an unwritable directory), a training

@@ -75,55 +75,50 @@ def test_multirun_job_folders_are_named_after_their_overrides(tmp_path):
     assert len(jobs) == 2 and all("seed=" in j and "cache" not in j for j in jobs)
 
 
-def test_the_panda_energy_trials_refuse_bad_counts_in_one_line():
-    r = subprocess.run([sys.executable, str(ROOT / "eval" / "panda_energy_trials.py"), "--per-family", "0"],
-                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+PANDA_ANALYSES = ["panda_data", "panda_modes", "panda_refine", "panda_energy_trials", "panda_energy_bench"]
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["experiment=panda_energy_trials", "per_family=0"], "per_family"),
+    (["experiment=panda_energy_bench", "starts=0"], "starts"),
+    (["experiment=panda_energy_bench", "problems=176"], "problems"),
+    (["experiment=panda_refine", "source=x", "factor=0"], "factor"),
+    (["experiment=panda_refine", "source=no/such/run"], "no paths file"),
+    (["experiment=panda_modes"], "source must be"),
+    (["experiment=panda_modes", "source=no/such/run", "plans=1"], "plans"),
+    (["experiment=panda_modes", "source=no/such/run", "family=kitchen"], "family"),
+    (["experiment=panda_modes", "source=no/such/run"], "no paths file")])
+def test_the_panda_analyses_refuse_bad_input_in_one_line(args, needle):
+    r = run_eval(*args)
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-    assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and "--per-family" in lines[0]
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], r.stderr
 
 
-def load_eval(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "eval" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-@pytest.mark.parametrize("script, args, needle", [
-    ("panda_refine.py", ["x.pt", "--factor", "0"], "--factor"),
-    ("panda_refine.py", ["no/such/paths.pt"], "no paths file"),
-    ("panda_modes.py", ["no/such/run", "--plans", "1"], "--plans"),
-    ("panda_modes.py", ["no/such/run"], "no paths file")])
-def test_the_panda_trials_refuse_bad_input_in_one_line(script, args, needle):
-    r = subprocess.run([sys.executable, str(ROOT / "eval" / script), *args],
-                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+@pytest.mark.parametrize("name", PANDA_ANALYSES)
+def test_the_panda_analyses_take_experiment_keys_and_refuse_an_unknown_one_in_one_line(name):
+    r = run_eval(f"experiment={name}", "task.no_such_key=1")
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-    assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0]
+    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("error:") and "no_such_key" in lines[0]
 
 
-@pytest.mark.parametrize("script", ["panda_refine.py", "panda_modes.py", "panda_energy_trials.py", "panda_energy_bench.py"])
-def test_the_panda_analyses_take_experiment_keys_and_refuse_an_unknown_one_in_one_line(script):
-    args = (["x.pt"] if script == "panda_refine.py" else ["no/such/run"] if script == "panda_modes.py" else [])
-    r = subprocess.run([sys.executable, str(ROOT / "eval" / script), *args, "task.no_such_key=1"],
-                       capture_output=True, text=True, cwd=ROOT, timeout=300)
-    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-    assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and "no_such_key" in lines[0]
-
-
-def test_an_analysis_reads_the_experiments_values_not_the_code_defaults():
-    """One source for a key: the task YAML sets the critic's near misses, the dataclass default has none."""
-    from settling.cli import experiment_config
+@pytest.mark.parametrize("name", PANDA_ANALYSES)
+def test_an_analysis_reads_the_experiments_values_not_the_code_defaults(compose_cfg, name):
+    """One source for a key: each analysis composes experiment=panda. The task YAML sets the critic's near misses
+    (the dataclass default has none) and the operator YAML its line search; the analyses read both."""
+    from settling.config import plain
     from settling.tasks.panda.config import PandaConfig
-    exp = experiment_config("panda", ["operator.steps=7"])
-    assert PandaConfig().pairs.near_sigmas == [] and exp.task.pairs.near_sigmas == [0.03, 0.08]
-    assert exp.operator.steps == 7 and exp.operator.line_search is True
+    panda = plain(compose_cfg("eval", ["experiment=panda"]))
+    mine = plain(compose_cfg("eval", [f"experiment={name}", "operator.steps=7"]))
+    assert PandaConfig().pairs.near_sigmas == [] and mine["task"]["pairs"]["near_sigmas"] == [0.03, 0.08]
+    assert mine["operator"] == {**panda["operator"], "steps": 7} and mine["task"] == panda["task"]
+    assert mine["name"] == name and mine["_target_"] != panda["_target_"]
 
 
 def test_the_refinement_keeps_every_waypoint_and_adds_the_segments_evenly():
-    refine = load_eval("panda_refine")
+    from settling.tasks.panda.analyses import finer
     paths = torch.randn(3, 5, 7, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    assert torch.equal(refine.finer(paths, 1), paths)
-    fine = refine.finer(paths, 3)
+    assert torch.equal(finer(paths, 1), paths)
+    fine = finer(paths, 3)
     assert fine.shape == (3, 13, 7) and torch.allclose(fine[:, ::3], paths, atol=1e-15)
     steps = torch.diff(fine, dim=1).reshape(3, 4, 3, 7)          # each old segment's three equal pieces
     assert torch.allclose(steps, steps[:, :, :1].expand_as(steps), atol=1e-12)
@@ -151,13 +146,6 @@ def test_the_modes_call_a_problem_split_where_two_valid_paths_have_an_invalid_me
     assert counts["cage"] == {"problems": 2, "with_two_plans": 2, "split": 1, "mean_invalid": 1, "method_valid": 1,
                               "method_valid_where_split": 0, "method_valid_where_agree": 1, "agree": 1}
     assert counts["overall"]["problems"] == 3 and counts["overall"]["method_valid"] == 2
-
-
-def test_the_panda_energy_benchmark_refuses_bad_counts_in_one_line():
-    r = subprocess.run([sys.executable, str(ROOT / "eval" / "panda_energy_bench.py"), "--starts", "0"],
-                       capture_output=True, text=True, cwd=ROOT, timeout=300)
-    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-    assert r.returncode != 0 and len(lines) == 1 and lines[0].startswith("error:") and "--starts" in lines[0]
 
 
 @pytest.mark.parametrize("target, needle", [

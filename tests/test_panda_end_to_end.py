@@ -96,6 +96,25 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     one = evaluate(compose("eval", overrides + ["split=validation", models, "run=[sample-mdn]", "phases=[]"]),
                    tmp_path / "one")
     assert one["overall"]["sample-mdn"]["candidates"] == 16 and "prim_critic" in one["training"]   # candidates: 16
+    # the analyses compose the same task: on the run above, each writes its numbers into its own run folder
+    task_keys = [o for o in overrides if o.startswith(("task.", "operator."))] + ["progress=false"]
+
+    def analysis(name, *args):
+        return evaluate(compose("eval", [f"experiment={name}", *task_keys, *args]), tmp_path / name)
+
+    built = analysis("panda_data")["training_set"]
+    assert built["problems"] == len(data["problems"]) and built["valid"] == len(data["paths"])
+    ref = analysis("panda_refine", f"source={tmp_path / 'run'}", "row=predict-mse", "split=test")["refine"]
+    assert ref["problems"] == 14 and ref["waypoints"] == 31
+    assert ref["before"] == int(torch.load(tmp_path / "run" / "paths" / "predict-mse.pt", weights_only=True)["valid"].sum())
+    assert ref["after"] == ref["before"] + ref["gained"] - ref["lost"]
+    modes = analysis("panda_modes", f"source={tmp_path / 'run'}", "row=predict-mse", "plans=2", "per_family=1",
+                     "figures.enabled=false")["modes"]
+    assert modes["counts"]["overall"]["problems"] == 7 and len(modes["problems"]) == 7
+    trial = analysis("panda_energy_trials", "per_family=1")["trial"]
+    assert trial["n"] == 7 and 0 <= trial["valid"] <= 7
+    bench = analysis("panda_energy_bench", "problems=2", "starts=1", "repeats=1")["bench"]
+    assert bench["paths"] == 2 and bench["energy_and_gradient_s"] > 0
 
 
 def typed_task(cfg):

@@ -165,9 +165,8 @@ def test_a_paths_file_of_the_wrong_shape_or_not_data_is_one_line(probs, tmp_path
         assert "\n" not in str(err.value) and str(path) in str(err.value), name
 
 
-@pytest.mark.parametrize("script, args", [
-    ("panda_refine.py", ["{path}"]), ("panda_modes.py", ["{run}"])])
-def test_each_analysis_script_refuses_a_bad_paths_file_in_one_line_before_any_work(tmp_path, script, args):
+@pytest.mark.parametrize("name", ["panda_refine", "panda_modes"])
+def test_each_analysis_refuses_a_bad_paths_file_in_one_line_before_any_work(tmp_path, name):
     """Before the task is built: the cache here holds no problems and pip's index is unreachable, so any work
     would be a fetch error, not the paths file's line."""
     import subprocess
@@ -177,9 +176,11 @@ def test_each_analysis_script_refuses_a_bad_paths_file_in_one_line_before_any_wo
     path = run / "paths" / "predict-mse.pt"
     torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 9, 7), "valid": torch.tensor([True])}, path)
     root = Path(__file__).resolve().parents[1]
-    argv = [a.format(path=path, run=run) for a in args] + [f"task.cache_dir={tmp_path / 'empty'}"]
-    r = subprocess.run([sys.executable, str(root / "eval" / script), *argv], capture_output=True, text=True, timeout=300,
-                       env={**os.environ, "PIP_INDEX_URL": "http://127.0.0.1:9/simple", "PIP_EXTRA_INDEX_URL": ""})
+    argv = [f"experiment={name}", f"source={run}", "row=predict-mse", f"task.cache_dir={tmp_path / 'empty'}",
+            f"hydra.run.dir={tmp_path / 'out'}"]
+    r = subprocess.run([sys.executable, str(root / "eval" / "evaluate.py"), *argv], capture_output=True, text=True,
+                       timeout=300, env={**os.environ, "PIP_INDEX_URL": "http://127.0.0.1:9/simple",
+                                         "PIP_EXTRA_INDEX_URL": ""})
     lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "pybullet build time" not in ln]
     assert r.returncode == 2 and lines == [f"error: {path}: 'waypoints' has shape (1, 9, 7), expected (1, 16, 7) (its 1 "
                                            f"problems, task.waypoints=16, 7 joints): pass a paths file of this task's runs"]

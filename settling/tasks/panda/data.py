@@ -43,7 +43,7 @@ problems and plans are cached (``settling.cache.cached``: checksummed, written a
 ``<cache_dir>/panda/panda-train-<set hash>-chunk<size>-<k>.pt``, so a killed build resumes from the last finished
 chunk; the whole set then goes to ``panda-train-<set hash>.pt`` (the hash of everything that made it but the chunk
 size and the planner's workers, which change no number) and the chunk files are removed.
-``python -m settling.tasks.panda.data`` builds it (``--help``).
+``python eval/evaluate.py experiment=panda_data`` builds it alone (``settling.tasks.panda.analyses.Data``).
 """
 from __future__ import annotations
 
@@ -259,34 +259,3 @@ def training_set(train: dict, cfg: DataConfig, *, waypoints: int, cache_dir: str
         stale.unlink(missing_ok=True)
     return data, path
 
-
-def main(argv=None):
-    """``python -m settling.tasks.panda.data [KEY=VALUE ...]``: build (or find) the Panda training set that
-    ``experiment=panda`` with the same overrides uses (``task.cache_dir=DIR``, ``task.data.variants=N``, ...)."""
-    import argparse
-    from settling.cli import add_overrides, experiment_config
-    from settling.tasks.panda.task import PandaTask
-    ap = argparse.ArgumentParser(
-        prog="python -m settling.tasks.panda.data",
-        description="Build the Panda task's training set (the training originals, their perturbed copies with goals "
-                    "re-solved by IK, and their RRT-Connect demonstrations) into <task.cache_dir>/panda, in cached "
-                    "chunks (a killed build resumes): the set experiment=panda with the same overrides uses.")
-    add_overrides(ap, "panda", "task.cache_dir=DIR, task.data.variants=N, task.data.planner.workers=N, "
-                  "task.train_limit=N")
-    a = ap.parse_args(argv)
-    t0 = time.perf_counter()
-    task = PandaTask(experiment_config("panda", a.overrides).task)
-    data, path = task.training_set()
-    s = data["stats"]
-    print(f"{path} ({path.stat().st_size / 2 ** 20:.1f} MiB): {len(data['problems'])} problems, {s['valid']} "
-          f"demonstrations from {s['plans']} plans; {s['heldout_originals']} originals held out; built in "
-          f"{s['build_seconds']:.0f} s (this call {time.perf_counter() - t0:.0f} s)")
-    print("family: originals, copies, plans, demonstrations, clusters median/mean")
-    for f, r in s["per_family"].items():
-        print(f"{f}: {r['originals']}, {r['copies']}, {r['plans']}, {r['demonstrations']}, "
-              f"{r['clusters_median']:g}/{r['clusters_mean']:.2f}")
-
-
-if __name__ == "__main__":
-    from settling.cli import guard
-    guard(main)

@@ -1,13 +1,29 @@
-"""Theorem 1 on the robot, the analysis behind ``eval/panda_modes.py``: where two valid demonstrator plans of one
-problem have an invalid mean (the problem *splits*: its valid paths are not a convex set there), tallied per family
-beside a run's verdicts, with the figures that show it."""
+"""Theorem 1 on the robot, ``python eval/evaluate.py experiment=panda_modes source=<run>``: where two valid
+demonstrator plans of one problem have an invalid mean (the problem *splits*: its valid paths are not a convex set
+there), tallied per family beside a run's verdicts, with the figures that show it.
+
+The demonstrations are RRT-Connect plans, and under squared loss the best point estimate of a path is the mean of the
+demonstrator's paths for that problem. ``Modes`` plans each test problem ``plans`` more times with the training set's
+planner config (OMPL seeded apart from the training set and the reference row; evaluation only, no model sees these
+plans), keeps the plans the judge passes, and judges, waypoint by waypoint as the models see a path, the mean of every
+pair of them and the mean of them all. Per family it counts the splits beside the verdicts on the run's
+``paths/<method>.pt``; its figures are a bar chart per family and the picture of one split problem (the first of
+``family`` in the test order where the method's path fails; the pair of valid plans whose mean goes deepest into the
+scene): the arm at the mean's deepest contact on each path, and the hand's trace along each path.
+"""
 from __future__ import annotations
 
+from collections import Counter
+from dataclasses import dataclass
 from itertools import combinations
-from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
+from settling.errors import require
+from settling.reporting.reporter import Reporter
+from settling.tasks.panda.analyses import PandaAnalysis, RunPathsConfig
+from settling.tasks.panda.planner import plan_many
 from settling.tasks.panda.problems import FAMILIES
 
 
@@ -71,10 +87,9 @@ def crop(frames: dict, margin: int = 6) -> dict:
     return {k: f[r0:r1, c0:c1] for k, f in frames.items()}
 
 
-def picture(task, prob, shown: dict, s: float, out: Path) -> None:
+def picture(task, prob, shown: dict, s: float) -> Figure:
     """The arm at waypoint time ``s`` on each path of ``shown`` ({label: (W, 7)}), rendered by TinyRenderer, over
     the hand's trace along each (side view, x-z)."""
-    from matplotlib.figure import Figure
     from settling.tasks.panda.plots import Renderer
     r = Renderer(640, 480)
     try:
@@ -100,32 +115,30 @@ def picture(task, prob, shown: dict, s: float, out: Path) -> None:
     ax.legend(fontsize=8)
     ax.set_title(f"{prob.id}: the hand's trace (side view); dots: the arm shown above", fontsize=9)
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    return fig
 
 
-def report(counts: dict, rows: list, method: str, plans: int) -> None:
+def report_lines(counts: dict, rows: list, method: str, plans: int) -> list[str]:
     """The table per family, and how near the method's paths lie to the plans' mean."""
-    print(f"{plans} RRT-Connect plans per test problem; a problem splits where two valid plans' mean is invalid")
-    print(f"{'family':18s} {'2+ plans':>8s} {'split':>6s} {'all-mean invalid':>16s} {method + ' valid':>16s}"
-          f" {'where split':>12s} {'where agree':>12s}")
-    for fam, c in counts.items():
-        print(f"{fam:18s} {c['with_two_plans']:8d} {c['split']:6d} {c['mean_invalid']:16d} "
-              f"{c['method_valid']:>10d}/{c['problems']:<5d} {c['method_valid_where_split']:>6d}/{c['split']:<5d}"
-              f" {c['method_valid_where_agree']:>6d}/{c['agree']:<5d}")
+    lines = [f"{plans} RRT-Connect plans per test problem; a problem splits where two valid plans' mean is invalid",
+             "", f"| family | 2+ plans | split | all-mean invalid | {method} valid | where split | where agree |",
+             "|---|---|---|---|---|---|---|"]
+    lines += [f"| {fam} | {c['with_two_plans']} | {c['split']} | {c['mean_invalid']} | {c['method_valid']}/"
+              f"{c['problems']} | {c['method_valid_where_split']}/{c['split']} | {c['method_valid_where_agree']}/"
+              f"{c['agree']} |" for fam, c in counts.items()]
     two = [r for r in rows if r["split"] is not None]
-    if not two:
-        return
-    closer = sum(r["to_mean"] < r["to_nearest_plan"] for r in two)
-    med = {k: np.median([r[k] for r in two]) for k in ("to_mean", "to_nearest_plan")}
-    print(f"{method}'s path (RMS joint distance over the waypoints): median {med['to_mean']:.3f} rad from the "
-          f"plans' mean, {med['to_nearest_plan']:.3f} from the nearest plan; "
-          f"nearer the mean than every plan on {closer}/{len(two)}")
+    if two:
+        closer = sum(r["to_mean"] < r["to_nearest_plan"] for r in two)
+        med = {k: np.median([r[k] for r in two]) for k in ("to_mean", "to_nearest_plan")}
+        lines += ["", f"{method}'s path (RMS joint distance over the waypoints): median {med['to_mean']:.3f} rad from "
+                  f"the plans' mean, {med['to_nearest_plan']:.3f} from the nearest plan; nearer the mean than every "
+                  f"plan on {closer}/{len(two)}"]
+    return lines
 
 
-def bars(counts: dict, method: str, path: Path) -> None:
+def bars(counts: dict, method: str) -> Figure:
     """Per family: the share of problems that split, and the method's success overall, on those and on the rest,
     each bar labelled with its count."""
-    from matplotlib.figure import Figure
     groups = [*FAMILIES, "overall"]
     fig = Figure(figsize=(12, 4.4))
     ax = fig.add_subplot(111)
@@ -146,4 +159,86 @@ def bars(counts: dict, method: str, path: Path) -> None:
     ax.set_ylabel("share of the test problems")
     ax.legend(fontsize=8, ncol=2, loc="lower center", bbox_to_anchor=(0.5, 1.0))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return fig
+
+
+@dataclass
+class ModesConfig(RunPathsConfig):
+    plans: int = 4                   # RRT-Connect plans per test problem (a pair's mean needs two)
+    family: str = "bookshelf_tall"   # the family of the pictured split problem
+    per_family: int = 50             # the first N test problems of each family
+
+    def __post_init__(self):
+        require(self.plans >= 2, "plans", ">= 2 (a pair's mean needs two plans)", self.plans)
+        require(self.per_family >= 1, "per_family", ">= 1", self.per_family)
+        require(self.family in FAMILIES, "family", f"one of {list(FAMILIES)}", self.family)
+        super().__post_init__()                     # the paths file last: the values first, then the disk
+
+
+class Modes(PandaAnalysis):
+    """Where the Panda's MSE proposal fails: the demonstrator's modes, and the mean of two valid paths."""
+
+    name = "panda_modes"
+    Config = ModesConfig
+
+    def own(self) -> dict:
+        from tqdm import tqdm
+        cfg = self.cfg
+        task = self.make_task()
+        ctx = task.contexts("test")
+        saved = task.saved_paths(cfg.paths_file, ctx)
+        probs = [task.problem(ctx, i) for i in range(len(ctx))]
+        seen, chosen = Counter(), []
+        for i, p in enumerate(probs):                 # the first per_family of each family, in the test order
+            seen[p.family] += 1
+            if seen[p.family] <= cfg.per_family:
+                chosen.append(i)
+        self.probs = probs = [probs[i] for i in chosen]
+        self.method_paths = saved["waypoints"][chosen].numpy()
+        verdicts = saved["valid"][chosen]
+        bar = tqdm(total=len(probs), desc="panda_modes: planning", mininterval=2)
+        plans = plan_many(probs, task.t.data.planner, waypoints=task.t.waypoints, seed=2_000_000, repeats=cfg.plans,
+                          progress=lambda done, total: bar.update(done - bar.n), offsets=chosen,
+                          judge=task.judge_settings())
+        bar.close()
+        rows, self.plans = [], {}
+        judge = task.judge
+        for i, prob in enumerate(tqdm(probs, desc="panda_modes: judging the means", mininterval=2)):
+            mine = [r["path"] for r in plans[i * cfg.plans:(i + 1) * cfg.plans] if r["path"] is not None]
+            judge.set_scene(prob)
+            c = classify(mine, lambda w: judge.check(w).valid)
+            self.plans[i] = mine
+            m = self.method_paths[i]
+            rows.append({"problem": prob.id, "family": prob.family, "plans": len(mine), "split": c["split"],
+                         "mean_valid": c["mean_valid"], "method_valid": bool(verdicts[i]), "pairs": c["pairs"],
+                         "to_nearest_plan": min((rms(m, q) for q in mine), default=None),
+                         "to_mean": rms(m, np.mean(mine, 0)) if mine else None})
+        return {"modes": {"source": str(cfg.paths_file), "plans": cfg.plans, "method": cfg.row,
+                          "counts": tally(rows), "problems": rows}}
+
+    def report(self, rep: Reporter) -> None:
+        m = self.metrics["modes"]
+        rep.section("Theorem 1 on the robot: the demonstrator's modes",
+                    report_lines(m["counts"], m["problems"], m["method"], m["plans"]))
+
+    def figures(self, rep: Reporter) -> None:
+        cfg, m = self.cfg, self.metrics["modes"]
+        rows = m["problems"]
+        rep.figure("modes_per_family", bars(m["counts"], cfg.row))
+        pick = next((i for i, r in enumerate(rows) if r["family"] == cfg.family and r["split"]
+                     and not r["method_valid"]),
+                    next((i for i, r in enumerate(rows) if r["split"] and not r["method_valid"]), None))
+        if pick is None:
+            rep.section("The pictured problem", ["no split problem where the method fails: no picture"])
+            return
+        judge, prob, keep = self.task.judge, self.probs[pick], self.plans[pick]
+        judge.set_scene(prob)
+        depth, s, i, j = max(deepest(judge, (keep[i] + keep[j]) / 2) + (i, j)
+                             for i, j, ok, _ in rows[pick]["pairs"] if not ok)
+        shown = {f"plan {i + 1} (valid)": keep[i], f"plan {j + 1} (valid)": keep[j],
+                 f"their mean ({depth * 1000:.0f} mm inside)": (keep[i] + keep[j]) / 2,
+                 f"{cfg.row} ({'valid' if rows[pick]['method_valid'] else 'invalid'})": self.method_paths[pick]}
+        name = f"modes_{prob.id.replace('/', '_')}"
+        rep.figure(name, picture(self.task, prob, shown, s))
+        rep.section("The pictured problem", [f"{prob.id}, plans {i + 1} and {j + 1}, the mean's deepest contact "
+                                             f"{depth * 1000:.1f} mm at waypoint time {s:.2f}: figures/{name}.png"])
