@@ -91,6 +91,10 @@ FIGURE_INDEX: dict[str, tuple[str | None, str, str]] = {
     "success_vs_compute": (None, "strict success against network + gradient evaluations per problem, per family, "
                                  "on the sweep's test problems (steps, starts, denoising steps)",
                            "whether more starts or steps buy success, family by family"),
+    # experiment=panda_modes (Theorem 1 on the robot)
+    "modes_per_family": (None, "per family: the test problems where two valid demonstrator plans have an "
+                               "invalid mean (split), and the method's success overall, there and elsewhere",
+                         "how often the valid paths are not a convex set, and whether the method fails where they split"),
     # experiment=bench
     "bench": (None, "settle() throughput and peak memory against the batch size",
               "throughput against the dotted 1e6 context-steps/s target, and settle()'s own working memory"),
