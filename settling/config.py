@@ -48,10 +48,6 @@ def suggest(key: str, known) -> str:
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
-def _type_name(t) -> str:
-    return getattr(t, "__name__", str(t).replace("typing.", ""))
-
-
 def _convert(t, value, path: str):
     """``value`` as type ``t`` (a dataclass, Optional, List, Dict, a scalar type or Any), or ConfigError."""
     origin, args = typing.get_origin(t), typing.get_args(t)

@@ -17,7 +17,6 @@ from settling.alignment import AlignmentRecorder, alignment_report
 from settling.alignment.terms import descent_lemma
 from settling.energies.base import Energy
 from settling.experiments.phases import success_along_run
-from settling.methods.multistart import MultiStartSettling
 from settling.methods.settling import Settling
 from settling.models.critic import MarginCritic
 from settling.operator import OperatorConfig, settle

@@ -1,5 +1,4 @@
 """The command line: bad input gives one line naming the problem and a non-zero exit."""
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path

@@ -230,7 +230,6 @@ def test_bad_negatives_value_names_the_key(tiny_slalom):
 def test_mining_counts_long_valid_paths_only_in_quality_mode(tiny_slalom, tmp_path, mode, expect_all):
     """A stub settler that always returns a valid detour far above every obstacle (about twice the
     shortest length): 'quality' mines every one as a negative, 'invalid_only' none."""
-    from settling.learning.loop import TrainerConfig
     from settling.learning.train import train_model
     from settling.tasks.base import MiningConfig
     from settling.tasks.paths import path_length

@@ -1,7 +1,6 @@
 """The slalom path refuses bad values before any work, never reuses a stale model, resumes an interrupted
 one, honours its dtype, and leaves no worker behind (each case was a late refusal, a silent error, a
 traceback or an orphan before). Models here train for a few steps on 24 contexts."""
-import json
 import os
 import signal
 import subprocess

@@ -67,7 +67,7 @@ class LearnedConfig(GeometricRunConfig):
                 self.device)
         require(self.train_seed >= 0, "train_seed", ">= 0", self.train_seed)
         for name in ("mse", "critic"):
-            require(name in self.models, "models", f"a mapping with the grid's models 'mse' and 'critic'",
+            require(name in self.models, "models", "a mapping with the grid's models 'mse' and 'critic'",
                     sorted(self.models))
 
 

@@ -74,11 +74,6 @@ def apply(problem: Problem, pert: Perturbation, copy: int) -> Problem:
     return replace(problem, obstacles=prims, copy=copy)
 
 
-def perturb(problem: Problem, rng: np.random.Generator, cfg: DataConfig, copy: int) -> Problem:
-    """One perturbed scene of ``problem``, its start and goal kept (``make_copy`` re-solves the goal)."""
-    return apply(problem, draw(problem, rng, cfg), copy)
-
-
 # --- the goal's IK ------------------------------------------------------------------------------------------------
 def _rotvec(target, current) -> np.ndarray:
     """The rotation vector (world frame) that turns orientation ``current`` into ``target`` (quaternions x, y, z, w)."""
@@ -86,12 +81,6 @@ def _rotvec(target, current) -> np.ndarray:
     v = np.array([x, y, z]) * (1.0 if w >= 0 else -1.0)
     n = float(np.linalg.norm(v))
     return np.zeros(3) if n < 1e-15 else 2.0 * math.atan2(n, abs(w)) * v / n
-
-
-def pose_error(target, current) -> Tuple[float, float]:
-    """(position error (m), angle (rad)) between two poses (position, quaternion x, y, z, w)."""
-    return float(np.linalg.norm(np.asarray(target[0]) - np.asarray(current[0]))), \
-        float(np.linalg.norm(_rotvec(target[1], current[1])))
 
 
 class GoalIK:

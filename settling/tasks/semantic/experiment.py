@@ -199,7 +199,6 @@ def risk_commitment_panel(cfg) -> dict:
 
 def commitment_pitchfork(cfg) -> dict:
     """(a4) K = 2 equal scores over alpha: the ambiguous state loses stability at alpha_c = 1 (Curie-Weiss)."""
-    sc = cfg.semantic
     alphas = np.linspace(0.0, 3.0, 61)
     out = two_stage(cfg, np.full((len(alphas), 2), 0.5), torch.as_tensor(alphas), seeds=np.arange(len(alphas)))
     p = out["p_settled"]
