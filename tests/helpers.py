@@ -20,6 +20,17 @@ def compose(name: str, overrides=()):
         GlobalHydra.instance().clear()
 
 
+def required_overrides(experiment: str, folder) -> list:
+    """What an experiment config needs besides its file: the analyses that read a run's returned paths get a
+    source run under ``folder`` holding one good ``paths/predict-mse.pt`` (they check it when the config builds)."""
+    if experiment not in ("panda_modes", "panda_refine"):
+        return []
+    (folder / "paths").mkdir(parents=True, exist_ok=True)
+    torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 16, 7, dtype=torch.float64),
+                "valid": torch.tensor([True])}, folder / "paths" / "predict-mse.pt")
+    return [f"source={folder}"]
+
+
 def tensors_equal(a, b) -> bool:
     """Every tensor of two nested state containers is bit-identical (and the structure matches)."""
     if isinstance(a, torch.Tensor):

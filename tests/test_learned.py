@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import compose, tensors_equal
+from helpers import compose, required_overrides, tensors_equal
 from hydra.utils import instantiate
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -320,13 +320,7 @@ def test_local_lipschitz_of_a_quadratic_is_its_top_eigenvalue(free, eigs):
 # --- 7. every config composes and instantiates -----------------------------------------------------
 @pytest.mark.parametrize("experiment", sorted(p.stem for p in (ROOT / "configs" / "experiment").glob("*.yaml")))
 def test_eval_config_composes_with_each_experiment(compose_cfg, experiment, tmp_path):
-    over = []
-    if experiment in ("panda_modes", "panda_refine"):       # they read a run's paths, checked when the config builds
-        (tmp_path / "paths").mkdir()
-        torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 16, 7, dtype=torch.float64),
-                    "valid": torch.tensor([True])}, tmp_path / "paths" / "predict-mse.pt")
-        over = [f"source={tmp_path}"]
-    cfg = compose_cfg("eval", [f"experiment={experiment}", *over])
+    cfg = compose_cfg("eval", [f"experiment={experiment}", *required_overrides(experiment, tmp_path)])
     cls = experiment_class(cfg)
     assert issubclass(cls, Experiment)
     schema = {"slalom_full": "slalom", "panda_full": "panda"}.get(experiment, experiment)   # variants of the two

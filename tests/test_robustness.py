@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import compose, tensors_equal
+from helpers import compose, required_overrides, tensors_equal
 
 import settling.io
 import settling.learning.checkpoints
@@ -476,10 +476,10 @@ def test_plus_keys_outside_the_schema_are_errors(script, arg, needle):
     assert "unknown config key" in line
 
 
-def test_unknown_key_check_accepts_every_shipped_config():
+def test_unknown_key_check_accepts_every_shipped_config(tmp_path):
     # The typed config (settling.config.build) is the unknown-key check: every shipped config passes it.
     for path in sorted((ROOT / "configs" / "experiment").glob("*.yaml")):
-        typed(compose("eval", [f"experiment={path.stem}"]))
+        typed(compose("eval", [f"experiment={path.stem}", *required_overrides(path.stem, tmp_path)]))
     for model in sorted(p.stem for p in (ROOT / "configs" / "model").glob("*.yaml")):   # every model and task file
         typed(compose("train", ["task=geometric", f"model={model}"]))
     for task in sorted(p.stem for p in (ROOT / "configs" / "task").glob("*.yaml")):
