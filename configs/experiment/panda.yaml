@@ -39,20 +39,22 @@ run: [predict-straight, predict-mse, predict-mdn, sample-mdn, sample-ddpm, sampl
       sample-ibc, settle-mse-prim-tol, settle-mdn16-prim-tol, settle-straight-analytic-tol, settle-mse-analytic-tol]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
-  mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 4 (docs/panda.md)
+  mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 5 (docs/panda.md)
   ddpm_set: {model: {diffusion_steps: 100, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 32000}}   # trial 2 of 5 (docs/panda.md)
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 32000}}   # trial 5 of 5 (docs/panda.md)
-  ibc_set: {model: {encoder: set}, trainer: {steps: 2000, batch_size: 128}}   # this code's recipe (slalom's ibc_set); 1 of 2
+  ibc_set:       # trial 3 of 5, the released DFO recipe: 256 uniform counter-examples (docs/panda.md)
+    model: {encoder: set, negatives: 256, langevin_fraction: 0.0, box_pad: 0.05}
+    trainer: {steps: 2000, batch_size: 128}
   prim_critic:
     trainer: {steps: 1500, batch_size: 64}
     mining: {method: settle-mse-prim-tol, every: 500, contexts: 128, slot: random}
 methods:         # the shared method files, on this task's models; trials: configs tried on the Panda
   predict-mse: {trials: 3}                          # trial 3 in use
-  predict-mdn: {model: mdn_set, trials: 4}      # trial 3 in use
-  sample-mdn: {model: mdn_set, trials: 4}    # trial 3 in use
+  predict-mdn: {model: mdn_set, trials: 5}      # trial 3 in use
+  sample-mdn: {model: mdn_set, trials: 5}    # trial 3 in use
   sample-ddpm: {trials: 5}
   sample-flow: {trials: 5}
-  sample-ibc: {trials: 2}
+  sample-ibc: {trials: 5, label: "IBC (set), released DFO recipe", inference: dfo, samples: 16384, dfo_iters: 3}   # trial 3 in use
   sample-ddpm-guided-analytic: {trials: 1}
   # single-start Settling draws once: its repeated draws differ only by the tie-break (the sigma sweep measures
   # that), and drawing them 4 times cost a third of the cold run; the multi-start rows' starts are their N
