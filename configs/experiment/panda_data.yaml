@@ -9,4 +9,3 @@ defaults:
 
 name: panda_data
 _target_: settling.tasks.panda.analyses.Data
-

@@ -8,4 +8,3 @@ defaults:
 
 name: panda_energy_bench
 _target_: settling.tasks.panda.analyses.EnergyBench
-

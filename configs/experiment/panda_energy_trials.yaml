@@ -9,4 +9,3 @@ defaults:
 
 name: panda_energy_trials
 _target_: settling.tasks.panda.analyses.EnergyTrials
-
