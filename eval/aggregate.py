@@ -3,7 +3,8 @@
 Each RUN_DIR is an ``experiment=learned`` or an ``experiment=panda`` run directory (it holds metrics.json; a Panda
 run also its ``paths/``), all of one experiment. Panda runs: each method's strict and verified success per seed and
 the mean, and a paired exact McNemar test per seed between the headline row and each other row
-(``settling.tasks.panda.aggregate``). Learned runs are pooled
+(``settling.tasks.panda.aggregate``); ``--add TAG=RUN_DIR`` joins a later run's rows (a row added beside a seed's
+run, on the same split and task) to the run of its training seed, as ``<row>@TAG``. Learned runs are pooled
 only when they were evaluated under the same config, of distinct checkpoints trained under the same
 config except the seed (``settling.reporting.aggregate``); otherwise one ``error:`` line names what differs.
 Writes ``aggregate.json`` and ``aggregate.md`` into ``--out`` (default: the first run's parent).
@@ -52,6 +53,8 @@ def main(argv=None):
     ap.add_argument("runs", nargs="+", type=Path, help="experiment=learned (or experiment=panda) run directories")
     ap.add_argument("--paper", type=Path, default=None, help="an experiment=paper run directory (analytic rows)")
     ap.add_argument("--headline", default=panda_aggregate.HEADLINE, help="Panda: the row the McNemar tests pair")
+    ap.add_argument("--add", action="append", default=[], metavar="TAG=RUN_DIR",
+                    help="Panda: a run whose rows join the run of its training seed, as <row>@TAG (repeatable)")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
     first = args.runs[0] if args.runs[0].is_file() else args.runs[0] / "metrics.json"
@@ -61,8 +64,14 @@ def main(argv=None):
         kind = "learned"                 # load_metrics names the problem
     if kind == "panda":
         runs = [load_metrics(d, "panda") for d in args.runs]
-        agg = panda_aggregate.aggregate_panda(runs, [str(d) for d in args.runs], args.runs, args.headline)
-        return write(args.out or args.runs[0].parent, agg, panda_aggregate.summary_lines(agg, runs[0].get("labels")))
+        added = []
+        for spec in args.add:
+            tag, sep, d = spec.partition("=")
+            if not (sep and tag and d):
+                fail(f"--add takes TAG=RUN_DIR, got {spec!r}")
+            added.append((load_metrics(Path(d), "panda"), Path(d), tag))
+        agg = panda_aggregate.aggregate_panda(runs, [str(d) for d in args.runs], args.runs, args.headline, added)
+        return write(args.out or args.runs[0].parent, agg, panda_aggregate.summary_lines(agg, agg["labels"]))
     runs = [load_metrics(d, "learned") for d in args.runs]
     paper = load_metrics(args.paper, "paper") if args.paper else None
     agg = aggregate(runs, names=[str(d) for d in args.runs])

@@ -22,8 +22,8 @@ def test_mcnemar_exact_is_scipys_two_sided_binomial_test(b, c):
     assert mcnemar_exact(b, c) == pytest.approx(want, rel=1e-12)
 
 
-def _run(tmp_path, seed, verdicts: dict, problems, **config):
-    d = tmp_path / f"s{seed}"
+def _run(tmp_path, seed, verdicts: dict, problems, folder=None, **config):
+    d = tmp_path / (folder or f"s{seed}")
     (d / "paths").mkdir(parents=True)
     overall = {}
     for m, v in verdicts.items():
@@ -61,3 +61,40 @@ def test_runs_that_cannot_be_pooled_are_refused(tmp_path):
         aggregate_panda(runs, ["a", "b"], [a, b])
     with pytest.raises(ConfigError, match="repeat"):
         aggregate_panda([runs[0], runs[0]], ["a", "a2"], [a, a])
+
+
+def load(d):
+    return json.loads((d / "metrics.json").read_text())
+
+
+def test_a_later_run_adds_its_rows_to_the_run_of_its_seed(tmp_path):
+    """A row evaluated later beside a seed's run (its own method config) joins that seed as <row>@<tag>, paired
+    with the headline by its own paths; another task, a seed not aggregated, or a name taken is refused."""
+    probs = [f"box/{i:04d}" for i in range(4)]
+    task = {"task": {"waypoints": 16}, "split": "test"}
+    a = _run(tmp_path, 0, {"settle-mdn16-prim-tol": [1, 1, 0, 0], "sample-ibc": [0, 0, 0, 0]}, probs, **task)
+    b = _run(tmp_path, 1, {"settle-mdn16-prim-tol": [1, 0, 0, 0], "sample-ibc": [0, 0, 0, 0]}, probs, **task)
+    later = [_run(tmp_path, s, {"sample-ibc": v}, probs, folder=f"ibc{s}", methods={"sample-ibc": {"samples": 9}},
+                  **task) for s, v in ((1, [1, 1, 1, 0]), (0, [0, 0, 1, 1]))]
+    agg = aggregate_panda([load(a), load(b)], ["a", "b"], [a, b], added=[(load(d), d, "dfo") for d in later])
+    assert agg["methods"]["sample-ibc@dfo"]["strict"] == [2, 3]            # seed 0's from ibc0, seed 1's from ibc1
+    assert agg["methods"]["sample-ibc"]["strict"] == [0, 0]               # the seed runs' own row is kept
+    assert [(x["wins"], x["losses"]) for x in agg["mcnemar"]["sample-ibc@dfo"]] == [(2, 2), (0, 2)]
+    assert agg["labels"]["sample-ibc@dfo"] == "sample-ibc [dfo]"
+    other = _run(tmp_path, 0, {"sample-ibc": [1, 1, 1, 1]}, probs, folder="other", task={"waypoints": 8},
+                 split="test")
+    with pytest.raises(ConfigError, match="task.waypoints"):
+        aggregate_panda([load(a), load(b)], ["a", "b"], [a, b], added=[(load(other), other, "x")])
+    stray = _run(tmp_path, 7, {"sample-ibc": [1, 1, 1, 1]}, probs, **task)
+    with pytest.raises(ConfigError, match="seeds"):
+        aggregate_panda([load(a), load(b)], ["a", "b"], [a, b], added=[(load(stray), stray, "x")])
+    with pytest.raises(ConfigError, match="already has"):
+        aggregate_panda([load(a), load(b)], ["a", "b"], [a, b], added=[(load(later[1]), later[1], "t")] * 2)
+    r = subprocess.run([sys.executable, "eval/aggregate.py", str(a), str(b), "--add", f"dfo={later[0]}", "--add",
+                        f"dfo={later[1]}", "--out", str(tmp_path / "agg")], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "sample-ibc [dfo]" in (tmp_path / "agg" / "aggregate.md").read_text()
+    r = subprocess.run([sys.executable, "eval/aggregate.py", str(a), "--add", str(later[0])], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "TAG=RUN_DIR" in r.stderr

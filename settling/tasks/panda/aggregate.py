@@ -13,7 +13,8 @@ from pathlib import Path
 import torch
 
 from settling.errors import ConfigError
-from settling.reporting.aggregate import check_same_config
+from settling.reporting.aggregate import (EVAL_IGNORED, check_same_config, drop_keys, first_few,
+                                          flatten_keys, key_differences)
 from settling.stats import mcnemar_exact
 from settling.tasks.panda.runs import read_paths
 
@@ -24,15 +25,50 @@ def load_verdicts(run_dir: Path, method: str, problems: list) -> torch.Tensor:
     """(B,) bool: the judge's verdict on each strict path of ``method`` in ``run_dir``, in ``problems``' order."""
     saved = read_paths(Path(run_dir) / "paths" / f"{method}.pt")
     if list(saved["problem"]) != list(problems):
-        raise ConfigError(f"{Path(run_dir) / 'paths' / f'{method}.pt'} is over other problems than the first run's: "
+        raise ConfigError(f"{Path(run_dir) / 'paths' / f'{method}.pt'} is over other problems than its seed's run: "
                           f"the runs cannot be paired")
     return saved["valid"]
 
 
-def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], headline: str = HEADLINE) -> dict:
+def _split_and_task(config: dict) -> dict:
+    return {k: v for k, v in drop_keys(flatten_keys(config), EVAL_IGNORED).items()
+            if k == "split" or k.startswith("task.")}
+
+
+def add_rows(runs: list[dict], names: list[str], run_dirs: list[Path], added) -> tuple[list[dict], dict]:
+    """The runs with the rows of ``added`` ((metrics, run dir, tag) each) joined to the run of the same training seed,
+    as ``<row>@<tag>`` (labelled ``<its label> [<tag>]``): rows evaluated later, beside a seed's run, on the same split and task. An added run's other
+    keys (its methods' and models' configs, ``run``) may differ. Returns (runs, {(run index, row): (run dir, the row's
+    name in that run's paths)})."""
+    runs = [{**r, "overall": dict(r["overall"])} for r in runs]
+    source = {(i, m): (Path(d), m) for i, (r, d) in enumerate(zip(runs, run_dirs)) for m in r["overall"]}
+    seeds = [r["config"]["train_seed"] for r in runs]
+    for extra, d, tag in added:
+        seed = extra.get("config", {}).get("train_seed")
+        if extra.get("experiment") != "panda" or seed not in seeds:
+            raise ConfigError(f"{d}: an added run must be a panda run of one of the seeds {seeds} "
+                              f"(experiment={extra.get('experiment')}, train_seed={seed})")
+        i = seeds.index(seed)
+        diff = key_differences(_split_and_task(runs[i]["config"]), _split_and_task(extra["config"]))
+        if diff:
+            raise ConfigError(f"cannot add {d} to {names[i]}: another split or task ({first_few(diff)})")
+        for m, row in extra["overall"].items():
+            if m == "reference":
+                continue
+            name = f"{m}@{tag}"
+            if name in runs[i]["overall"]:
+                raise ConfigError(f"cannot add {d}: {names[i]} already has a row {name!r}")
+            runs[i]["overall"][name] = row
+            runs[i]["labels"] = {**runs[i].get("labels", {}), name: f"{extra.get('labels', {}).get(m, m)} [{tag}]"}
+            source[(i, name)] = (Path(d), m)
+    return runs, source
+
+
+def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], headline: str = HEADLINE,
+                    added=()) -> dict:
     """{'seeds', 'methods': {name: {'strict': [per seed], 'verified': [...], 'strict_mean', 'verified_mean', 'n'}},
     'mcnemar': {peer: [per seed {'wins', 'losses', 'p'}]}}: ``wins`` the problems the headline solves and the peer
-    does not."""
+    does not. ``added``: runs whose rows join their seed's run (``add_rows``)."""
     if not runs:
         raise ConfigError("no panda runs to aggregate")
     for r, name in zip(runs, names):
@@ -42,8 +78,10 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
     seeds = [r["config"]["train_seed"] for r in runs]
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"cannot aggregate: training seeds {seeds} repeat; each seed may be counted once")
+    runs, source = add_rows(runs, names, run_dirs, added)
     methods = [m for m in runs[0]["overall"] if all(m in r["overall"] for r in runs)]
-    out = {"seeds": seeds, "runs": names, "headline": headline, "methods": {}, "mcnemar": {}}
+    out = {"seeds": seeds, "runs": names, "added": [str(d) for _, d, _ in added], "headline": headline,
+           "labels": runs[0].get("labels", {}), "methods": {}, "mcnemar": {}}
     for m in methods:
         strict = [int(r["overall"][m]["valid"]) for r in runs]
         verified = [int(r["overall"][m].get("verified", {"valid": r["overall"][m]["valid"]})["valid"]) for r in runs]
@@ -56,8 +94,8 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
             if m in (headline, "reference"):
                 continue
             out["mcnemar"][m] = []
-            for d, probs in zip(run_dirs, problems):
-                a, b = load_verdicts(d, headline, probs), load_verdicts(d, m, probs)
+            for i, probs in enumerate(problems):
+                a, b = load_verdicts(*source[(i, headline)], probs), load_verdicts(*source[(i, m)], probs)
                 wins, losses = int((a & ~b).sum()), int((~a & b).sum())
                 out["mcnemar"][m].append({"wins": wins, "losses": losses, "p": mcnemar_exact(wins, losses)})
     return out
