@@ -272,7 +272,8 @@ TINY_OVERRIDES = [
                                                  "settle-mdn16-comp-k12",
                                                  "settle-mdn4-comp-k100", "settle-ddpm4-comp-k100",
                                                  "settle-mdn16-comp-tol", "settle-mdn16-compt0-tol",
-                                                 "settle-mdn16-compt2-tol")],
+                                                 "settle-mdn16-compt2-tol", "settle-ddpm16-comp-tol",
+                                                 "settle-mdn8ddpm8-comp-tol")],
     *[f"models.{m}.mining.{k}" for m in ("comp_critic_t0", "comp_critic_t2") for k in ("every=10", "contexts=8")],
 ]
 # name -> (stochastic?, reads any K?) of every default method
@@ -285,7 +286,8 @@ METHODS = {"predict-mse-flat": (False, False), "predict-mdn-flat": (False, False
            "settle-mdn8-comp-k100": (True, True), "settle-ddpm4-comp-k100": (True, True),
            "settle-mdn8-analytic-fixed": (True, True), "settle-mse-analytic-fixed": (True, True),
            "settle-mdn16-comp-k12": (True, True), "sample-flow": (True, True), "settle-mdn16-comp-tol": (True, True),
-           "settle-mdn16-compt0-tol": (True, True), "settle-mdn16-compt2-tol": (True, True)}
+           "settle-mdn16-compt0-tol": (True, True), "settle-mdn16-compt2-tol": (True, True),
+           "settle-ddpm16-comp-tol": (True, True), "settle-mdn8ddpm8-comp-tol": (True, True)}
 
 
 def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):

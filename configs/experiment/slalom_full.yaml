@@ -32,6 +32,8 @@ defaults:
   - /method@methods.settle-mdn16-compt0-tol: settle-mdn16-comp-tol
   - /model@models.comp_critic_t2.model: comp_critic
   - /method@methods.settle-mdn16-compt2-tol: settle-mdn16-comp-tol
+  - /method@methods.settle-ddpm16-comp-tol: settle-mdn16-comp-tol
+  - /method@methods.settle-mdn8ddpm8-comp-tol: settle-mdn16-comp-tol
   - _self_
 
 name: slalom_full
@@ -39,7 +41,8 @@ run: [predict-mse-flat, predict-mdn-flat, sample-mdn-flat, sample-ddpm-flat, sam
       settle-mse-critic-fixed-flat, settle-mdn-critic-fixed-flat, settle-mse-analytic-fixed-flat, predict-mse,
       predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-best8, sample-flow, sample-ibc, settle-mse-comp-k100,
       settle-mdn8-comp-k100, settle-mdn16-comp-k12, settle-ddpm4-comp-k100, settle-mdn16-comp-tol,
-      settle-mdn16-compt0-tol, settle-mdn16-compt2-tol, settle-mse-analytic-fixed, settle-mdn8-analytic-fixed]
+      settle-mdn16-compt0-tol, settle-mdn16-compt2-tol, settle-ddpm16-comp-tol, settle-mdn8ddpm8-comp-tol,
+      settle-mse-analytic-fixed, settle-mdn8-analytic-fixed]
 models:          # the flat models' sizes and training, each its rows' winner on validation seeds (docs/slalom.md)
   mse: {model: {hidden: 128, depth: 3}, trainer: {steps: 5000}}
   critic:
@@ -87,3 +90,12 @@ methods:
   settle-mdn16-compt2-tol:
     label: learned Settling (16 MDN-set starts, settled to convergence + comp. critic t2, denoising term)
     constraint: comp_critic_t2
+  # The headline's start source against DDPM's and a mix of the two, on the default critic: the same settling and
+  # 16 starts a context; validation seeds choose the source (docs/slalom.md, "Starts and unseen seeds").
+  settle-ddpm16-comp-tol:
+    label: learned Settling (16 DDPM-set starts, settled to convergence + comp. critic)
+    proposal: ddpm_set
+  settle-mdn8ddpm8-comp-tol:
+    label: learned Settling (8 MDN-set + 8 DDPM-set starts, settled to convergence + comp. critic)
+    proposal: [mdn_set, ddpm_set]
+    starts: 8
