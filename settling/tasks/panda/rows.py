@@ -14,6 +14,7 @@ from settling.harness import method_generator, run_methods
 from settling.methods.base import MethodOutput
 from settling.methods.build import draws, trials
 from settling.methods.multistart import MultiStartSettling, grades, pick_start
+from settling.progress import progress
 from settling.stats import wilson_interval
 from settling.tasks.panda.problems import FAMILIES
 
@@ -38,15 +39,16 @@ def clamp_to_limits(task, ctx, states: torch.Tensor) -> torch.Tensor:
     return ctx.state_of(torch.maximum(torch.minimum(ctx.path(states.to(ctx.dtype)), upper), lower))
 
 
-def candidates(task, ctx, name: str, method, detail: dict, n: int):
+def candidates(task, ctx, name: str, method, detail: dict, n: int, show: bool = False):
     """(B, N, D) the candidates of a method, clamped to the joint limits, and the scorer of its strict pick: a
     multi-start's settled starts and its own energy; a stochastic method's first draw and N - 1 more (each from its
-    own stream) and None (the experiment's learned score); otherwise its one output (N = 1)."""
+    own stream) and None (the experiment's learned score); otherwise its one output (N = 1). ``show``: a bar over
+    the draws."""
     info = detail["info"]
     if "all_paths" in info:                                          # multi-start: its starts, settled
         states, scorer = info["all_paths"], method.constraint
     elif method.stochastic and n > 1:
-        states, scorer = draws_of(method, ctx, name, info["state"], n), None
+        states, scorer = draws_of(method, ctx, name, info["state"], n, show), None
     else:
         states, scorer = info["state"][:, None], None
     B, N, D = states.shape
@@ -109,7 +111,7 @@ def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[
     own, detail = rows[name], raw[name]
     t0 = time.perf_counter()
     n = draws(cfg.methods[name], cfg.candidates)
-    cands, scorer = candidates(task, ctx, name, method, detail, n)
+    cands, scorer = candidates(task, ctx, name, method, detail, n, show=cfg.progress)
     if scorer is None and cands.shape[1] > 1:
         scorer = comps.trained[cfg.score_model]               # a sampler's best-of-N: by the experiment's learned score
     drawn_s = time.perf_counter() - t0
@@ -147,7 +149,8 @@ def best_of_n(method, spec: dict, n: int) -> bool:
     return method.stochastic and not isinstance(method, MultiStartSettling) and draws(spec, n) > 1
 
 
-def draws_of(method, ctx, name: str, first: torch.Tensor, n: int) -> torch.Tensor:
-    """(B, n, D): the first draw's states and n - 1 more, each from its own stream."""
-    more = [method(ctx, method_generator(name, draw=d)).info["state"] for d in range(1, n)]
+def draws_of(method, ctx, name: str, first: torch.Tensor, n: int, show: bool = False) -> torch.Tensor:
+    """(B, n, D): the first draw's states and n - 1 more, each from its own stream (``show``: a bar over them)."""
+    more = [method(ctx, method_generator(name, draw=d)).info["state"]
+            for d in progress(range(1, n), desc=f"{name}: draws 2-{n}", disable=not show)]
     return torch.stack([first, *more], 1)
