@@ -17,6 +17,7 @@ from settling.alignment import AlignmentRecorder, alignment_report
 from settling.alignment.terms import descent_lemma
 from settling.energies.base import Energy
 from settling.experiments.phases import success_along_run
+from settling.methods.multistart import MultiStartSettling
 from settling.methods.settling import Settling
 from settling.models.critic import MarginCritic
 from settling.operator import OperatorConfig, settle
@@ -179,3 +180,32 @@ def test_an_option_at_its_neutral_value_leaves_the_reuse_record_alone():
     off, on = operator_record(OperatorConfig()), operator_record(OperatorConfig(stop_on_stall=True))
     assert "stop_on_stall" not in off and on["stop_on_stall"] is True
     assert {k: v for k, v in on.items() if k != "stop_on_stall"} == off
+
+
+class NoisyMean:
+    """A sampler for the test below: the mean proposal plus N(0, 0.5^2) on the free coordinates, from the generator."""
+
+    def __init__(self, task):
+        self.mean, self.free = task.mean_proposal(), task.space.interior().double()
+
+    def sample(self, context, generator):
+        s = self.mean(context)
+        return s + 0.5 * torch.randn(s.shape, generator=generator, dtype=s.dtype) * self.free, 1
+
+
+def test_every_point_of_the_steps_sweep_settles_the_same_draws():
+    """A multi-start from random draws: each point of the sweep (its step counts and the configured run,
+    'converged') equals a separate run from a generator of the same seed, so the sweep compares steps, not draws."""
+    task = GeometricTask()
+    ctx = task.contexts(range(40), jitter=0.08)
+    op = OperatorConfig(steps=40, stop_tol=1e-3, check_every=10, sigma=0.0)
+    multi = MultiStartSettling(task.space, NoisyMean(task), task.analytic_energy(), op, starts=2)
+
+    def valid(method, seed):
+        return task.score(method(ctx, torch.Generator().manual_seed(seed)), ctx)["valid"]
+
+    assert not torch.equal(valid(multi, 7), valid(multi, 8))                # the draws matter on these contexts
+    rows = success_along_run(task, multi, ctx, torch.Generator().manual_seed(7), [5, 40])
+    for r in rows[:-1]:
+        assert r["success"] == float(valid(multi.variant(steps=r["steps"], stop_tol=None), 7).double().mean())
+    assert rows[-1]["success"] == float(valid(multi, 7).double().mean())
