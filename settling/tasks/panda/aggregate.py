@@ -37,9 +37,9 @@ def _split_and_task(config: dict) -> dict:
 
 def add_rows(runs: list[dict], names: list[str], run_dirs: list[Path], added) -> tuple[list[dict], dict]:
     """The runs with the rows of ``added`` ((metrics, run dir, tag) each) joined to the run of the same training seed,
-    as ``<row>@<tag>`` (labelled ``<its label> [<tag>]``): rows evaluated later, beside a seed's run, on the same split and task. An added run's other
-    keys (its methods' and models' configs, ``run``) may differ. Returns (runs, {(run index, row): (run dir, the row's
-    name in that run's paths)})."""
+    as ``<row>@<tag>`` (labelled ``<its label> [<tag>]``): rows evaluated later, beside a seed's run, on the same
+    split and task. An added run's other keys (its methods' and models' configs, ``run``) may differ. Returns (runs,
+    {(run index, row): (run dir, the row's name in that run's paths)})."""
     runs = [{**r, "overall": dict(r["overall"])} for r in runs]
     source = {(i, m): (Path(d), m) for i, (r, d) in enumerate(zip(runs, run_dirs)) for m in r["overall"]}
     seeds = [r["config"]["train_seed"] for r in runs]
