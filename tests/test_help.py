@@ -49,7 +49,7 @@ def test_every_config_field_has_a_description():
 def test_help_lists_the_experiments_own_keys_with_descriptions(compose_cfg):
     slalom = help_text(compose_cfg("eval", ["experiment=slalom"]))
     assert "models.mdn_set.model.components = 8    # mixture components" in slalom
-    assert "methods.settle-mdn16-comp-k12.starts = 16" in slalom
+    assert "methods.settle-ddpm16-comp-k12.starts = 16" in slalom
     assert "contexts.jitter" not in slalom and "sweep.jitters" not in slalom      # the paper task's keys
     paper = help_text(compose_cfg("eval", ["experiment=paper"]))
     assert "operator.lr = 0.025    # step size" in paper and "models." not in paper

@@ -287,7 +287,8 @@ METHODS = {"predict-mse-flat": (False, False), "predict-mdn-flat": (False, False
            "settle-mdn8-analytic-fixed": (True, True), "settle-mse-analytic-fixed": (True, True),
            "settle-mdn16-comp-k12": (True, True), "sample-flow": (True, True), "settle-mdn16-comp-tol": (True, True),
            "settle-mdn16-compt0-tol": (True, True), "settle-mdn16-compt2-tol": (True, True),
-           "settle-ddpm16-comp-tol": (True, True), "settle-mdn8ddpm8-comp-tol": (True, True)}
+           "settle-ddpm16-comp-tol": (True, True), "settle-mdn8ddpm8-comp-tol": (True, True),
+           "settle-ddpm16-analytic-fixed": (True, True), "settle-ddpm16-comp-k12": (True, True)}
 
 
 def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
@@ -327,7 +328,7 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
                                        "settle-mdn8-comp-k100", "settle-mdn16-comp-k12", "settle-ddpm4-comp-k100",
                                        "settle-mdn16-comp-tol", "settle-mdn16-compt0-tol",
                                        "settle-mdn16-compt2-tol", "settle-ddpm16-comp-tol",
-                                       "settle-mdn8ddpm8-comp-tol"}
+                                       "settle-mdn8ddpm8-comp-tol", "settle-ddpm16-comp-k12"}
     single, multi = saved["alignment"]["settle-mse-comp-k100"], saved["alignment"]["settle-mdn8-comp-k100"]
     assert (single["paths"], single["steps"], single["lemma"]["steps"]) == (3, 10, 3 * 10)
     assert (multi["paths"], multi["lemma"]["steps"]) == (1 * 8, 1 * 8 * 10)          # ceil(3 / 8) contexts x 8 starts

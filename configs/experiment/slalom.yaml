@@ -27,10 +27,10 @@ defaults:
   - /method@methods.sample-ddpm-guided-comp: sample-ddpm-guided-comp
   - /method@methods.sample-ddpm-best8: sample-ddpm-best8
   - /method@methods.settle-mdn4-comp-tol: settle-mdn4-comp-tol
-  - /method@methods.settle-mdn16-comp-tol: settle-mdn16-comp-tol
+  - /method@methods.settle-ddpm16-comp-tol: settle-ddpm16-comp-tol
   - /method@methods.settle-mse-comp-tol: settle-mse-comp-tol
-  - /method@methods.settle-mdn16-comp-k12: settle-mdn16-comp-k12
-  - /method@methods.settle-mdn8-analytic-fixed: settle-mdn8-analytic-fixed
+  - /method@methods.settle-ddpm16-comp-k12: settle-ddpm16-comp-k12
+  - /method@methods.settle-ddpm16-analytic-fixed: settle-ddpm16-analytic-fixed
   - /method@methods.settle-mse-analytic-fixed: settle-mse-analytic-fixed
   - _self_
 
@@ -38,12 +38,13 @@ name: slalom
 _target_: settling.tasks.slalom.experiment.Slalom
 # Every learned model here reads the obstacles through the same set encoder (a fair comparison, and
 # defined for any K): the baselines, then Settling on the compositional critic (single start, the paper's
-# form, and multi-start), then the same starts on the analytic energy (the ceiling).
+# form, and multi-start from DDPM's starts, the source validation picked), then the same starts on the analytic
+# energy (the ceiling).
 # It lists only the models and methods it runs (and the critic's mining method); experiment=slalom_full adds the
 # flat-MLP versions of the baselines and of Settling and the rest (IBC's released recipes, the few-start rows).
 run: [predict-mse, predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-best8, sample-ddpm-guided-comp,
-      sample-potential, sample-flow, sample-ibc, settle-mse-comp-tol, settle-mdn16-comp-tol, settle-mdn16-comp-k12,
-      settle-mse-analytic-fixed, settle-mdn8-analytic-fixed]
+      sample-potential, sample-flow, sample-ibc, settle-mse-comp-tol, settle-ddpm16-comp-tol, settle-ddpm16-comp-k12,
+      settle-mse-analytic-fixed, settle-ddpm16-analytic-fixed]
 models:          # each model's sizes (configs/model/) and training (settling.learning.loop.TrainerConfig)
   mse_set: {model: {hidden: 128, depth: 3, encoder: set}, trainer: {steps: 5000}}
   comp_critic:   # the margin loss, negatives mined where the 4-start converged runs end, no denoising term (chosen
@@ -51,11 +52,11 @@ models:          # each model's sizes (configs/model/) and training (settling.le
     model: {dsm_weight: 0.0}
     trainer: {steps: 4000, batch_size: 128}
     mining: {method: settle-mdn4-comp-tol, every: 500, contexts: 256, slot: random}
-  mdn_set: {model: {components: 8, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}  # Settling's starts
+  mdn_set: {model: {components: 8, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}  # the mining's starts
   # The baselines' own MDNs, each its rows' winner of 5 trials on validation seeds (docs/slalom.md):
   mdn_set_k16: {model: {components: 16, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}
   mdn_set_w256: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
-  ddpm_set: {model: {diffusion_steps: 200, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 60000}}  # 5 trials
+  ddpm_set: {model: {diffusion_steps: 200, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 60000}}  # 5 trials; Settling's starts
   ibc_set: {model: {near_fraction: 0.25, encoder: set}, trainer: {steps: 2000, batch_size: 128}}
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 32000}}  # 5 trials
   potential_set: {trainer: {steps: 64000}}   # 5 trials; 32k -> 64k: 121 -> 130 of 200, flattening (docs/slalom.md)

@@ -32,7 +32,9 @@ defaults:
   - /method@methods.settle-mdn16-compt0-tol: settle-mdn16-comp-tol
   - /model@models.comp_critic_t2.model: comp_critic
   - /method@methods.settle-mdn16-compt2-tol: settle-mdn16-comp-tol
-  - /method@methods.settle-ddpm16-comp-tol: settle-mdn16-comp-tol
+  - /method@methods.settle-mdn16-comp-tol: settle-mdn16-comp-tol
+  - /method@methods.settle-mdn16-comp-k12: settle-mdn16-comp-k12
+  - /method@methods.settle-mdn8-analytic-fixed: settle-mdn8-analytic-fixed
   - /method@methods.settle-mdn8ddpm8-comp-tol: settle-mdn16-comp-tol
   - _self_
 
@@ -40,9 +42,9 @@ name: slalom_full
 run: [predict-mse-flat, predict-mdn-flat, sample-mdn-flat, sample-ddpm-flat, sample-ibc-flat,
       settle-mse-critic-fixed-flat, settle-mdn-critic-fixed-flat, settle-mse-analytic-fixed-flat, predict-mse,
       predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-best8, sample-flow, sample-ibc, settle-mse-comp-k100,
-      settle-mdn8-comp-k100, settle-mdn16-comp-k12, settle-ddpm4-comp-k100, settle-mdn16-comp-tol,
+      settle-mdn8-comp-k100, settle-mdn16-comp-k12, settle-ddpm16-comp-k12, settle-ddpm4-comp-k100, settle-mdn16-comp-tol,
       settle-mdn16-compt0-tol, settle-mdn16-compt2-tol, settle-ddpm16-comp-tol, settle-mdn8ddpm8-comp-tol,
-      settle-mse-analytic-fixed, settle-mdn8-analytic-fixed]
+      settle-mse-analytic-fixed, settle-mdn8-analytic-fixed, settle-ddpm16-analytic-fixed]
 models:          # the flat models' sizes and training, each its rows' winner on validation seeds (docs/slalom.md)
   mse: {model: {hidden: 128, depth: 3}, trainer: {steps: 5000}}
   critic:
@@ -90,11 +92,9 @@ methods:
   settle-mdn16-compt2-tol:
     label: learned Settling (16 MDN-set starts, settled to convergence + comp. critic t2, denoising term)
     constraint: comp_critic_t2
-  # The headline's start source against DDPM's and a mix of the two, on the default critic: the same settling and
-  # 16 starts a context; validation seeds choose the source (docs/slalom.md, "Starts and unseen seeds").
-  settle-ddpm16-comp-tol:
-    label: learned Settling (16 DDPM-set starts, settled to convergence + comp. critic)
-    proposal: ddpm_set
+  # The start sources that validation seeds compared with DDPM's (the default's): MDN's 16 (the default until
+  # 2026-12-24) and a mix of the two, on the default critic and the same settling (docs/slalom.md, "Starts and
+  # unseen seeds").
   settle-mdn8ddpm8-comp-tol:
     label: learned Settling (8 MDN-set + 8 DDPM-set starts, settled to convergence + comp. critic)
     proposal: [mdn_set, ddpm_set]

@@ -1,0 +1,10 @@
+# The ceiling when the constraint is known, from the learned row's starts: 16 draws of the set-encoder DDPM
+# settled on the analytic energy, the lowest analytic energy kept.
+_target_: settling.methods.multistart.MultiStartSettling
+label: analytic Settling (16 DDPM-set starts + analytic energy)
+proposal: ddpm_set
+constraint: analytic
+trials: 1              # the proposal's defaults; the energy is known
+starts: 16
+operator:
+  sigma: 0.0

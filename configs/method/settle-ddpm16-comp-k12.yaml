@@ -1,0 +1,13 @@
+# Multi-start learned Settling, short, from DDPM's starts: 16 draws of the set-encoder DDPM, 12 steps each on
+# the compositional critic, the lowest critic energy kept. The converged row's starts (settle-ddpm16-comp-tol)
+# with the short row's 12 steps (settle-mdn16-comp-k12, chosen on the compute sweep at K = 6).
+_target_: settling.methods.multistart.MultiStartSettling
+label: learned Settling (16 DDPM-set starts x 12 steps + comp. critic)
+proposal: ddpm_set
+constraint: comp_critic
+trials: 10             # the critic's: 10 configs on validation seeds (t0-t4, then c1, c2, c4-c6; docs/slalom.md)
+starts: 16
+operator:
+  lr: 0.002
+  steps: 12
+  sigma: 0.0
