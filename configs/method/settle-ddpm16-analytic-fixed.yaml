@@ -1,5 +1,5 @@
-# The ceiling when the constraint is known, from the learned row's starts: 16 draws of the set-encoder DDPM
-# settled on the analytic energy, the lowest analytic energy kept.
+# The constraint known, from the learned row's starts: 16 draws of the set-encoder DDPM (its whole 200-step chain
+# each) settled on the analytic energy, the lowest analytic energy kept.
 _target_: settling.methods.multistart.MultiStartSettling
 label: analytic Settling (16 DDPM-set starts + analytic energy)
 proposal: ddpm_set
