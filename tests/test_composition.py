@@ -275,6 +275,21 @@ def test_the_failure_split_is_disjoint_and_sums_to_the_failures():
     assert f["starts_any_before"] == pytest.approx(3 / 5) and f["starts_any_after"] == pytest.approx(3 / 5)
 
 
+def test_the_selection_detail_reads_only_the_contexts_lost_to_selection():
+    from settling.experiments.analysis import selection_detail
+    F, T_ = False, True
+    valid = torch.tensor([[F, T_, T_], [F, F, F], [T_, F, F], [F, T_, F]])
+    energy = torch.tensor([[-3.0, -1.0, -2.5], [-1.0, -2.0, -3.0], [-1.0, -2.0, -0.5], [0.0, 1.0, 2.0]])
+    pick = energy.argmin(1)                            # 0, 2, 1, 0: contexts 0, 2 and 3 lost to selection, 1 has no valid start
+    length = torch.tensor([[1.3, 1.0, 1.0], [1.0, 1.0, 1.0], [1.0, 1.1, 1.0], [1.2, 1.0, 1.0]])
+    d = selection_detail(energy.double(), valid, pick, {"length_ratio": length})
+    assert d["contexts"] == 3
+    # best valid minus picked: -2.5 - -3.0, -1.0 - -2.0, 1.0 - 0.0
+    assert (d["energy_gap"]["p0"], d["energy_gap"]["p50"], d["energy_gap"]["p100"]) == pytest.approx((0.5, 1.0, 1.0))
+    assert (d["picked_length_ratio"]["p0"], d["picked_length_ratio"]["p100"]) == pytest.approx((1.1, 1.3))
+    assert selection_detail(energy.double(), valid, torch.tensor([1, 0, 0, 1]), {}) == {"contexts": 0}
+
+
 def test_the_multistart_diagnostics_split_the_rows_own_failures():
     from settling.experiments.analysis import multistart_diagnostics
     method, _ = _multistart(4, steps=30)

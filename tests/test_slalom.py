@@ -320,6 +320,12 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     split = ms["multistart"]["failures"]           # the failures, three ways: they sum to the row's own
     assert split["n"] - split["failed"] == ms["valid"]
     assert split["no_start"] + split["settling_broke"] + split["selection"] == split["failed"]
+    for k in ("2", "3"):                       # the lowest energy picks: no valid start is below the returned one
+        for r in saved["per_k"][k]["methods"].values():
+            detail = r.get("multistart", {}).get("failures", {}).get("selection_detail")
+            if detail is not None:
+                assert detail["contexts"] <= r["multistart"]["failures"]["selection"]
+                assert detail["contexts"] == 0 or detail["energy_gap"]["p0"] >= 0
     assert set(saved["sensitivity"]) == {"settle-mse-critic-fixed-flat", "settle-mdn-critic-fixed-flat",
                                          "settle-mse-analytic-fixed-flat",
                                          "settle-mse-comp-k100", "settle-mse-analytic-fixed"}

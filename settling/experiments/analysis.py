@@ -6,6 +6,7 @@ import torch
 
 from settling.errors import ConfigError
 from settling.methods.base import MethodOutput, nonfinite_rows
+from settling.stats import quantiles
 
 
 def anchors_metrics(valid, collision, paths) -> dict:
@@ -64,8 +65,30 @@ def multistart_diagnostics(task, raw: dict, ctx) -> dict:
     if "all_starts" in raw["info"] and "picked" in raw["info"]:
         starts = raw["info"]["all_starts"].flatten(0, 1)                                  # (B N, D) states
         before = task.score(MethodOutput(task.space.decode(starts), nonfinite_rows(starts)), rep)["valid"].reshape(B, N)
-        picked = valid[torch.arange(B), raw["info"]["picked"].to(torch.long).cpu()]
+        pick = raw["info"]["picked"].to(torch.long).cpu()
+        picked = valid[torch.arange(B), pick]
         out["failures"] = failure_split(before, valid, picked)
+        if "energy" in raw["info"]:
+            out["failures"]["selection_detail"] = selection_detail(
+                raw["info"]["energy"].reshape(B, N).double().cpu(), valid, pick,
+                {k: sc[k].reshape(B, N) for k in ("collision_intensity", "length_ratio") if k in sc})
+    return out
+
+
+def selection_detail(energy, valid, pick, per_start: dict) -> dict:
+    """On the contexts lost to selection (some settled start valid, an invalid one returned): how far the
+    returned path's final energy is below the best valid start's (``energy_gap``: p0, p50, p100; >= 0 when the
+    lowest energy picks), and the returned paths' ``per_start`` metrics ((B, N) each: the task's collision
+    intensity and length ratio, where it has them)."""
+    rows = torch.arange(len(pick))
+    lost = ~valid[rows, pick] & valid.any(1)
+    out = {"contexts": int(lost.sum())}
+    if not bool(lost.any()):
+        return out
+    best_valid = torch.where(valid, energy, torch.full_like(energy, float("inf"))).amin(1)
+    out["energy_gap"] = quantiles((best_valid - energy[rows, pick])[lost], (0, 50, 100))
+    for key, v in per_start.items():
+        out[f"picked_{key}"] = quantiles(v[rows, pick][lost].double(), (0, 50, 100))
     return out
 
 
