@@ -38,8 +38,8 @@ name: slalom
 _target_: settling.tasks.slalom.experiment.Slalom
 # Every learned model here reads the obstacles through the same set encoder (a fair comparison, and
 # defined for any K): the baselines, then Settling on the compositional critic (single start, the paper's
-# form, and multi-start from DDPM's starts, the source validation picked), then the same starts on the analytic
-# energy (the ceiling).
+# form, and multi-start from DDPM's starts, the source validation picked), then the analytic energy from those
+# starts' sources (the constraint known).
 # It lists only the models and methods it runs (and the critic's mining method); experiment=slalom_full adds the
 # flat-MLP versions of the baselines and of Settling and the rest (IBC's released recipes, the few-start rows).
 run: [predict-mse, predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-best8, sample-ddpm-guided-comp,
@@ -56,7 +56,8 @@ models:          # each model's sizes (configs/model/) and training (settling.le
   # The baselines' own MDNs, each its rows' winner of 5 trials on validation seeds (docs/slalom.md):
   mdn_set_k16: {model: {components: 16, hidden: 128, depth: 3, encoder: set}, trainer: {steps: 8000}}
   mdn_set_w256: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 8000}}
-  ddpm_set: {model: {diffusion_steps: 200, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 60000}}  # 5 trials; Settling's starts
+  ddpm_set: {model: {diffusion_steps: 200, hidden: 512, depth: 3, encoder: set}, trainer: {steps: 60000}}  # 5 trials
+  # (ddpm_set also draws Settling's starts: validation chose them over the MDN's, docs/slalom.md)
   ibc_set: {model: {near_fraction: 0.25, encoder: set}, trainer: {steps: 2000, batch_size: 128}}
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 32000}}  # 5 trials
   potential_set: {trainer: {steps: 64000}}   # 5 trials; 32k -> 64k: 121 -> 130 of 200, flattening (docs/slalom.md)

@@ -42,9 +42,9 @@ name: slalom_full
 run: [predict-mse-flat, predict-mdn-flat, sample-mdn-flat, sample-ddpm-flat, sample-ibc-flat,
       settle-mse-critic-fixed-flat, settle-mdn-critic-fixed-flat, settle-mse-analytic-fixed-flat, predict-mse,
       predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-best8, sample-flow, sample-ibc, settle-mse-comp-k100,
-      settle-mdn8-comp-k100, settle-mdn16-comp-k12, settle-ddpm16-comp-k12, settle-ddpm4-comp-k100, settle-mdn16-comp-tol,
-      settle-mdn16-compt0-tol, settle-mdn16-compt2-tol, settle-ddpm16-comp-tol, settle-mdn8ddpm8-comp-tol,
-      settle-mse-analytic-fixed, settle-mdn8-analytic-fixed, settle-ddpm16-analytic-fixed]
+      settle-mdn8-comp-k100, settle-mdn16-comp-k12, settle-ddpm16-comp-k12, settle-ddpm4-comp-k100,
+      settle-mdn16-comp-tol, settle-mdn16-compt0-tol, settle-mdn16-compt2-tol, settle-ddpm16-comp-tol,
+      settle-mdn8ddpm8-comp-tol, settle-mse-analytic-fixed, settle-mdn8-analytic-fixed, settle-ddpm16-analytic-fixed]
 models:          # the flat models' sizes and training, each its rows' winner on validation seeds (docs/slalom.md)
   mse: {model: {hidden: 128, depth: 3}, trainer: {steps: 5000}}
   critic:
