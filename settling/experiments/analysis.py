@@ -81,7 +81,7 @@ def selection_detail(energy, valid, pick, per_start: dict) -> dict:
     lowest energy picks), and the returned paths' ``per_start`` metrics ((B, N) each: the task's collision
     intensity and length ratio, where it has them)."""
     rows = torch.arange(len(pick))
-    lost = ~valid[rows, pick] & valid.any(1)
+    lost = lost_to_selection(valid, valid[rows, pick])
     out = {"contexts": int(lost.sum())}
     if not bool(lost.any()):
         return out
@@ -101,10 +101,15 @@ def failure_split(before, after, picked) -> dict:
     b_any, a_any = before.any(1), after.any(1)
     failed = ~picked
     parts = {"no_start": failed & ~b_any & ~a_any, "settling_broke": failed & b_any & ~a_any,
-             "selection": failed & a_any}
+             "selection": lost_to_selection(after, picked)}
     assert int(sum(int(v.sum()) for v in parts.values())) == int(failed.sum())
     return {"n": int(len(picked)), "failed": int(failed.sum()), **{k: int(v.sum()) for k, v in parts.items()},
             "starts_any_before": float(b_any.double().mean()), "starts_any_after": float(a_any.double().mean())}
+
+
+def lost_to_selection(after, picked) -> torch.Tensor:
+    """(B,) bool: some start is valid after settling (``after``, (B, N)), but the returned path (``picked``) is not."""
+    return ~picked & after.any(1)
 
 
 def denoising_trace(task, model, ctx, generator, steps) -> list[dict]:
