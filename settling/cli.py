@@ -36,11 +36,17 @@ HYDRA_FLAGS = {"-m", "--multirun", "--hydra-help", "-c", "--cfg", "--info", "--v
 INPUT_ERRORS = (ConfigError, CheckpointError, DataError)
 
 
+_REGISTERED: set[str] = set()
+
+
 def register_configs(config_dir: str = CONFIG_DIR) -> None:
-    """Store the ``Config`` of every experiment class that a file of ``configs/experiment/`` (or ``train.yaml``) names
+    """Once per process and config folder (storing a schema converts its dataclass, about 40 ms each):
+    store the ``Config`` of every experiment class that a file of ``configs/experiment/`` (or ``train.yaml``) names
     by its ``_target_`` as ``schema/<class name>`` (an experiment file composes its schema first, so only the keys
     it reads exist and every one is typed), and every task's config class as ``task_schema/<name>`` (each
     ``configs/task/<name>.yaml`` composes the one of its ``_target_``)."""
+    if str(Path(config_dir).resolve()) in _REGISTERED:
+        return
     cs = ConfigStore.instance()
     for path in [*sorted(Path(config_dir, "experiment").glob("*.yaml")), Path(config_dir, "train.yaml")]:
         target = OmegaConf.load(path).get("_target_")
@@ -51,6 +57,7 @@ def register_configs(config_dir: str = CONFIG_DIR) -> None:
         target = OmegaConf.load(path).get("_target_")
         if target:
             cs.store(group="task_schema", name=path.stem, node=get_class(target).Config)
+    _REGISTERED.add(str(Path(config_dir).resolve()))
 
 
 def fail(message: str, code: int = 2):

@@ -1,10 +1,11 @@
 """Small helpers the tests share (imported as ``helpers``: pytest puts tests/ on the path)."""
+import pytest
 import torch
 from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from settling.cli import register_configs
+from settling.cli import preflight, register_configs
 from settling.config import CONFIG_DIR
 
 
@@ -40,3 +41,13 @@ def tensors_equal(a, b) -> bool:
     if isinstance(a, (list, tuple)):
         return len(a) == len(b) and all(tensors_equal(x, y) for x, y in zip(a, b))
     return a == b
+
+
+def preflight_error(capsys, config_name: str, *argv) -> tuple[int, list[str]]:
+    """What an entry point's check of its command line (``settling.cli.preflight``, the first thing each script
+    runs) does with ``argv``, in this process: its exit status and its non-empty stderr lines. A few tests per
+    script run the real process; the many bad-input cases are checked here, without a Python start each."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        preflight(CONFIG_DIR, config_name, list(argv))
+    return exit_.value.code, [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]

@@ -2,10 +2,10 @@
 prints, the help of an experiment lists only its own keys (with its models' and methods' keys), and an
 unknown key suggests the real one."""
 import dataclasses
-import subprocess
-import sys
 import typing
 from pathlib import Path
+
+from helpers import preflight_error
 
 from settling.cli import help_text
 from settling.experiments.evaluator import experiment_class
@@ -55,11 +55,9 @@ def test_help_lists_the_experiments_own_keys_with_descriptions(compose_cfg):
     assert "operator.lr = 0.025    # step size" in paper and "models." not in paper
 
 
-def test_unknown_key_suggests_the_real_one():
-    out = subprocess.run([sys.executable, str(ROOT / "train" / "train.py"), "model=mlp_critic", "hidden=64"],
-                         capture_output=True, text=True, cwd=ROOT, timeout=300)
-    assert out.returncode == 2
-    assert "did you mean 'model.hidden'?" in out.stderr and out.stderr.count("\n") == 1
+def test_unknown_key_suggests_the_real_one(capsys):
+    code, lines = preflight_error(capsys, "train", "model=mlp_critic", "hidden=64")      # train/train.py's check
+    assert code == 2 and len(lines) == 1 and "did you mean 'model.hidden'?" in lines[0]
 
 
 def test_the_learned_grid_names_its_methods_by_their_config_labels():

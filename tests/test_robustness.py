@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import compose, required_overrides, tensors_equal
+from helpers import compose, preflight_error, required_overrides, tensors_equal
 
 import settling.io
 import settling.learning.checkpoints
@@ -464,16 +464,18 @@ def test_sigint_on_the_command_line_is_one_line(tmp_path, cache):
 
 
 # --- the command line: '+' keys, model keys, unwritable directories ------------------------------------
-@pytest.mark.parametrize("script, arg, needle", [
-    ("eval/evaluate.py", "+contxts.n=3", "contxts"),
-    ("eval/evaluate.py", "+foo=1", "foo"),
-    ("eval/evaluate.py", "+operator.stepz=3", "operator.stepz"),
-    ("train/train.py", "+foo=1", "foo"),
-    ("train/train.py", "+trainer.stepz=3", "trainer.stepz"),
+@pytest.mark.parametrize("config, arg, needle", [
+    ("eval", "+contxts.n=3", "contxts"),
+    ("eval", "+foo=1", "foo"),
+    ("eval", "+operator.stepz=3", "operator.stepz"),
+    ("train", "+foo=1", "foo"),
+    ("train", "+trainer.stepz=3", "trainer.stepz"),
 ])
-def test_plus_keys_outside_the_schema_are_errors(script, arg, needle):
-    line = _one_error_line(_run(script, arg), needle, code=2)
-    assert "unknown config key" in line
+def test_plus_keys_outside_the_schema_are_errors(capsys, config, arg, needle):
+    # the check eval/evaluate.py (config "eval") and train/train.py ("train") run first, in this process
+    code, lines = preflight_error(capsys, config, arg)
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error:"), lines
+    assert needle in lines[0] and "unknown config key" in lines[0]
 
 
 def test_unknown_key_check_accepts_every_shipped_config(tmp_path):
