@@ -256,6 +256,7 @@ TINY_OVERRIDES = [
     "eval.n=6", "task.reference_classes=8",
     "task.data.contexts=24", "task.data.heldout=6", "draws=2", "sigmas=[0.0,0.1]",
     "operator.steps=10", "task.planner.operator.steps=60", "alignment_contexts=3", "progress=false",
+    "steps_sweep=[2,5]",
     *[f"models.{m}.trainer.tensorboard=false" for m in MODELS], "tensorboard=false", "figures.formats=[png]",
     "sweep_contexts=4", "compute_sweep.sample_steps=[10,50]", "compute_sweep.starts=[1,2]",
     "compute_sweep.settle_fractions=[0.5,1.0]", "compute_sweep.small=[[1,2]]",
@@ -344,6 +345,9 @@ def test_every_method_runs_end_to_end_on_a_tiny_config(compose_cfg, tmp_path):
     assert sum(by_term["total_vs_analytic"][r]["states"] for r in ("colliding", "margin", "free")) <= 8 * 11
     assert "by_term" in saved["alignment"]["settle-mse-critic-fixed-flat"] and \
         set(saved["alignment"]["settle-mse-critic-fixed-flat"]["by_term"]) == {"total_vs_analytic"}   # flat: no parts
+    for name, rows in saved["success_vs_steps"].items():     # every tolerance-stopped method, along one run
+        assert [r["steps"] for r in rows] == [2, 5, "converged"] and rows[-1]["steps_used"]["max"] <= 10, name
+    assert "settle-mdn16-comp-tol" in saved["success_vs_steps"] and "settle-mdn8-comp-k100" not in saved["success_vs_steps"]
     sweep = saved["compute_sweep"]
     assert [r["steps"] for r in sweep["sample-ddpm"]] == [10, 50]
     assert [r["starts"] for r in sweep["sample-ddpm-best8"]] == [1, 2]
