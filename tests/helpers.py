@@ -1,4 +1,11 @@
 """Small helpers the tests share (imported as ``helpers``: pytest puts tests/ on the path)."""
+import contextlib
+import io
+import runpy
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 from hydra import compose as hydra_compose
@@ -7,6 +14,8 @@ from hydra.core.global_hydra import GlobalHydra
 
 from settling.cli import preflight, register_configs
 from settling.config import CONFIG_DIR
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def compose(name: str, overrides=()):
@@ -51,3 +60,22 @@ def preflight_error(capsys, config_name: str, *argv) -> tuple[int, list[str]]:
     with pytest.raises(SystemExit) as exit_:
         preflight(CONFIG_DIR, config_name, list(argv))
     return exit_.value.code, [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+
+
+def run_script(script: str, *args) -> subprocess.CompletedProcess:
+    """``python <script> <args>`` for a plain (non-Hydra) entry point of ``eval/``, run in this process as its
+    ``__main__`` with that argv: its exit status and what it printed, as a CompletedProcess."""
+    out, err, code = io.StringIO(), io.StringIO(), 0
+    argv = [str(ROOT / script), *map(str, args)]
+    saved = sys.argv
+    try:
+        sys.argv = argv
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            runpy.run_path(argv[0], run_name="__main__")
+    except SystemExit as exit_:
+        code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
+        if not isinstance(exit_.code, (int, type(None))):
+            err.write(f"{exit_.code}\n")
+    finally:
+        sys.argv = saved
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from helpers import run_script
 from scipy.stats import binomtest
 
 from settling.errors import ConfigError
@@ -90,11 +91,9 @@ def test_a_later_run_adds_its_rows_to_the_run_of_its_seed(tmp_path):
         aggregate_panda([load(a), load(b)], ["a", "b"], [a, b], added=[(load(stray), stray, "x")])
     with pytest.raises(ConfigError, match="already has"):
         aggregate_panda([load(a), load(b)], ["a", "b"], [a, b], added=[(load(later[1]), later[1], "t")] * 2)
-    r = subprocess.run([sys.executable, "eval/aggregate.py", str(a), str(b), "--add", f"dfo={later[0]}", "--add",
-                        f"dfo={later[1]}", "--out", str(tmp_path / "agg")], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120)
+    r = run_script("eval/aggregate.py", a, b, "--add", f"dfo={later[0]}", "--add", f"dfo={later[1]}",
+                   "--out", tmp_path / "agg")
     assert r.returncode == 0, r.stderr
     assert "sample-ibc [dfo]" in (tmp_path / "agg" / "aggregate.md").read_text()
-    r = subprocess.run([sys.executable, "eval/aggregate.py", str(a), "--add", str(later[0])], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120)
+    r = run_script("eval/aggregate.py", a, "--add", later[0])
     assert r.returncode == 2 and "TAG=RUN_DIR" in r.stderr

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import compose, preflight_error, required_overrides, tensors_equal
+from helpers import compose, preflight_error, required_overrides, run_script, tensors_equal
 
 import settling.io
 import settling.learning.checkpoints
@@ -165,7 +165,7 @@ def test_aggregate_pools_matching_runs_and_prints_n_from_the_data(runs, tmp_path
 
 
 def test_aggregate_cli_refuses_runs_over_different_contexts(runs, tmp_path):
-    r = _run("eval/aggregate.py", runs["a0"], runs["b0"], "--out", tmp_path)
+    r = run_script("eval/aggregate.py", runs["a0"], runs["b0"], "--out", tmp_path)
     line = _one_error_line(r, "contexts.n", code=2)
     assert "contexts.first_seed" in line and "contexts.jitter" in line
     assert not (tmp_path / "aggregate.json").exists()
@@ -193,14 +193,14 @@ def test_aggregate_cli_bad_files_give_one_line(runs, tmp_path):
     broken.mkdir()
     text = (runs["a1"] / "metrics.json").read_text()
     (broken / "metrics.json").write_text(text[: len(text) // 2])
-    _one_error_line(_run("eval/aggregate.py", runs["a0"], broken, "--out", tmp_path), str(broken / "metrics.json"),
+    _one_error_line(run_script("eval/aggregate.py", runs["a0"], broken, "--out", tmp_path), str(broken / "metrics.json"),
                     "not valid JSON", code=2)
-    _one_error_line(_run("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["a0"], "--out", tmp_path),
+    _one_error_line(run_script("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["a0"], "--out", tmp_path),
                     "experiment=learned, not paper", code=2)
-    _one_error_line(_run("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["paper8"], "--out", tmp_path),
+    _one_error_line(run_script("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["paper8"], "--out", tmp_path),
                     "contexts.n", code=2)
     assert not (tmp_path / "aggregate.json").exists()
-    ok = _run("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["paper5"], "--out", tmp_path)
+    ok = run_script("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["paper5"], "--out", tmp_path)
     assert ok.returncode == 0, ok.stderr
     assert "| Mean-seeking aggregate (analytic) | 0/5 |" in ok.stdout and "| Settling (analytic) | 5/5 |" in ok.stdout
     _strict_json((tmp_path / "aggregate.json").read_text())
@@ -497,12 +497,12 @@ def test_a_model_that_cannot_be_built_is_one_line(tmp_path, cache, arg, needle):
     _one_error_line(r, needle, code=2)
 
 
-def test_unwritable_output_directories_are_one_line(tmp_path, cache, readonly_dir):
+def test_unwritable_output_directories_are_one_line(tmp_path, cache, readonly_dir, capsys):
     target = readonly_dir / "run"
-    r = _run("train/train.py", *TRAIN, *QUIET, *SMALL, f"task.data.cache_dir={cache}", "trainer.steps=2",
-             f"hydra.run.dir={target}")
-    _one_error_line(r, str(target), code=2)
-    r = _run("eval/main.py", "--no-figures", "--out", readonly_dir / "main")
+    code, lines = preflight_error(capsys, "train", *TRAIN, *QUIET, *SMALL, f"task.data.cache_dir={cache}",
+                                  "trainer.steps=2", f"hydra.run.dir={target}")    # train/train.py's first check
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error:") and str(target) in lines[0], lines
+    r = run_script("eval/main.py", "--no-figures", "--out", readonly_dir / "main")
     _one_error_line(r, str(readonly_dir / "main"), code=2)
     # Inside the task (the run directory exists, but its checkpoints/ cannot be made): the path is named.
     run = tmp_path / "run"

@@ -1,11 +1,9 @@
 """eval/timings.py builds the time table from the runs' own metrics.json: every timed phase, every model
 trained (not the reused ones), the total, and when and under what load each run was measured."""
 import json
-import subprocess
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import run_script
 
 
 def _metrics(d: Path, experiment: str, total: float, training=None, **phases):
@@ -18,8 +16,7 @@ def _metrics(d: Path, experiment: str, total: float, training=None, **phases):
 
 
 def _run(*args):
-    return subprocess.run([sys.executable, str(ROOT / "eval" / "timings.py"), *map(str, args)],
-                          capture_output=True, text=True, cwd=ROOT)
+    return run_script("eval/timings.py", *args)
 
 
 def test_the_table_comes_from_the_runs(tmp_path):
