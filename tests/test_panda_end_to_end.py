@@ -38,7 +38,7 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
         "models.mdn_set.trainer.steps=5", "models.mdn_set.trainer.tensorboard=false",
         "models.prim_critic.trainer.tensorboard=false", "train_workers=1", "draws=3",
         "methods.settle-mse-prim-tol.draws=2", "methods.settle-mse-analytic-tol.draws=1",
-        "methods.settle-mdn4-prim-tol-verdict4.rounds=2"]
+        "methods.settle-mdn4-prim-tol-verdict4.rounds=2", "alignment_starts=2"]
     cfg = compose("eval", overrides)
     metrics = evaluate(cfg, tmp_path / "run")
     saved = json.loads((tmp_path / "run" / "metrics.json").read_text())
@@ -62,7 +62,7 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     al = saved["alignment"]                          # the learned Settling rows only, on 1 problem per family
     assert saved["phase_problems"]["alignment"] == 7 and set(al) == {"settle-mse-prim-tol",
                                                                      "settle-mdn4-prim-tol-verdict4"}
-    for name, paths in (("settle-mse-prim-tol", 7), ("settle-mdn4-prim-tol-verdict4", 28)):
+    for name, paths in (("settle-mse-prim-tol", 7), ("settle-mdn4-prim-tol-verdict4", 14)):
         a = al[name]
         assert a["paths"] == paths and a["lemma"]["steps"] == paths          # 4 steps, every 10th: the first
         assert a["lemma"]["lipschitz"] == "exact" and a["lemma"]["L"]["n"] == paths

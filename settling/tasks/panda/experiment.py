@@ -53,6 +53,7 @@ class PandaExperimentConfig(TrainedRunConfig):
     examples: int = 2                # problems rendered per family shown (PNG and GIF)
     alignment_per_family: int = 1    # problems per family for Lemma 2 and the critic-vs-analytic gradients (0: off)
     alignment_every: int = 10        # ... at every this many steps of each learned Settling run
+    alignment_starts: int = 4        # ... on this many starts of a multi-start row (each costs a Hessian per step)
     phases: List[str] = field(default_factory=lambda: ["sensitivity", "compute_sweep", "alignment"])  # after the rows
 
     def __post_init__(self):
@@ -64,14 +65,11 @@ class PandaExperimentConfig(TrainedRunConfig):
         require(self.examples >= 0, "examples", ">= 0", self.examples)
         require(self.alignment_per_family >= 0, "alignment_per_family", ">= 0 (0: off)", self.alignment_per_family)
         require(self.alignment_every >= 1, "alignment_every", ">= 1", self.alignment_every)
+        require(self.alignment_starts >= 1, "alignment_starts", ">= 1", self.alignment_starts)
         require(self.split in ("test", "validation"), "split", "test or validation", self.split)
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
         bad = [p for p in self.phases if p not in PANDA_PHASES]
         require(not bad, "phases", f"a list of {list(PANDA_PHASES)}", bad)
-
-
-
-ALIGNMENT_STARTS = 4               # the starts of a multi-start row the alignment reads (each costs a Hessian per step)
 
 
 def reference(task, ctx, cfg) -> tuple[dict, dict, torch.Tensor]:
@@ -190,7 +188,7 @@ class Panda(TrainedExperiment):
                                                          lambda n: method_generator(n, draw=100)),
                "compute_sweep": lambda: phases.compute_sweep(task, methods, small, cfg.compute_sweep, method_generator),
                "alignment": lambda: {} if few is None else phases.alignment(
-                   task, methods, few, method_generator, every=cfg.alignment_every, starts=ALIGNMENT_STARTS,
+                   task, methods, few, method_generator, every=cfg.alignment_every, starts=cfg.alignment_starts,
                    lipschitz="exact")}
         return fns
 
