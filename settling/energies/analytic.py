@@ -36,13 +36,6 @@ class WaypointEnergy(Energy):
     def xy_energy_and_grad(self, x, y, context, need_gx=True):  # -> (B,), (B, N) or None, (B, N)
         raise NotImplementedError
 
-    def path_energy(self, waypoints, context):
-        return self.xy_energy(waypoints[..., 0], waypoints[..., 1], context)
-
-    def path_energy_and_grad(self, waypoints, context):
-        e, gx, gy = self.xy_energy_and_grad(waypoints[..., 0], waypoints[..., 1], context)
-        return e, torch.stack((gx, gy), dim=-1)
-
     def forward(self, state, context):
         x, y = self.space.decode_xy(state)
         return self.xy_energy(x, y, context)
