@@ -274,8 +274,9 @@ TINY_OVERRIDES = [
                                                  "settle-mdn4-comp-k100", "settle-ddpm4-comp-k100",
                                                  "settle-mdn16-comp-tol", "settle-mdn16-compt0-tol",
                                                  "settle-mdn16-compt2-tol", "settle-ddpm16-comp-tol",
-                                                 "settle-mdn8ddpm8-comp-tol")],
+                                                 "settle-mdn8ddpm8-comp-tol", "settle-mdn4-comp-tol")],
     *[f"models.{m}.mining.{k}" for m in ("comp_critic_t0", "comp_critic_t2") for k in ("every=10", "contexts=8")],
+    "models.comp_critic_t0.mining.method.operator.steps=10", "models.comp_critic_t2.mining.method.operator.steps=10",
 ]
 # name -> (stochastic?, reads any K?) of every default method
 METHODS = {"predict-mse-flat": (False, False), "predict-mdn-flat": (False, False), "sample-mdn-flat": (True, False),
