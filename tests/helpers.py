@@ -52,14 +52,29 @@ def tensors_equal(a, b) -> bool:
     return a == b
 
 
-def preflight_error(capsys, config_name: str, *argv) -> tuple[int, list[str]]:
+def preflight_error(capsys, config_name: str, *argv) -> subprocess.CompletedProcess:
     """What an entry point's check of its command line (``settling.cli.preflight``, the first thing each script
-    runs) does with ``argv``, in this process: its exit status and its non-empty stderr lines. A few tests per
-    script run the real process; the many bad-input cases are checked here, without a Python start each."""
+    runs) does with ``argv``, in this process: its exit status and what it printed, as a CompletedProcess. A few
+    tests per script run the real process; the many bad-input cases are checked here, without a Python start each."""
     capsys.readouterr()
     with pytest.raises(SystemExit) as exit_:
         preflight(CONFIG_DIR, config_name, list(argv))
-    return exit_.value.code, [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess([config_name, *argv], exit_.value.code, out.out, out.err)
+
+
+def one_error_line(r: subprocess.CompletedProcess, *needles, code=None) -> str:
+    """The command failed (with status ``code``, if given) and wrote exactly one non-empty stderr line,
+    'error: ...', containing every needle; that line."""
+    assert r.returncode != 0, r.stdout[-2000:]
+    if code is not None:
+        assert r.returncode == code, (r.returncode, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("error:"), lines[0]
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    return lines[0]
 
 
 def run_script(script: str, *args) -> subprocess.CompletedProcess:

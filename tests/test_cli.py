@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import preflight_error
+from helpers import one_error_line, preflight_error
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,15 +26,11 @@ def run_eval(*args):
     ("operator.steps=abc", "abc"),
 ])
 def test_bad_config_gives_one_line_error(capsys, arg, needle):
-    code, lines = preflight_error(capsys, "eval", arg)
-    assert code == 2 and len(lines) == 1, lines
-    assert lines[0].startswith("error:") and needle in lines[0]
+    one_error_line(preflight_error(capsys, "eval", arg), needle, code=2)
 
 
 def test_the_script_itself_gives_the_one_line_error():
-    r = run_eval("operator.stepz=5")
-    lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-    assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith("error:") and "stepz" in lines[0], r.stderr
+    one_error_line(run_eval("operator.stepz=5"), "stepz", code=2)
 
 
 def test_every_experiment_config_composes_and_names_an_experiment_class(compose_cfg):
@@ -93,14 +89,12 @@ PANDA_ANALYSES = ["panda_data", "panda_modes", "panda_refine", "panda_energy_tri
     (["experiment=panda_modes", "source=no/such/run", "family=kitchen"], "family"),
     (["experiment=panda_modes", "source=no/such/run"], "no paths file")])
 def test_the_panda_analyses_refuse_bad_input_in_one_line(capsys, args, needle):
-    code, lines = preflight_error(capsys, "eval", *args)
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("error:") and needle in lines[0], lines
+    one_error_line(preflight_error(capsys, "eval", *args), needle, code=2)
 
 
 @pytest.mark.parametrize("name", PANDA_ANALYSES)
 def test_the_panda_analyses_take_experiment_keys_and_refuse_an_unknown_one_in_one_line(capsys, name):
-    code, lines = preflight_error(capsys, "eval", f"experiment={name}", "task.no_such_key=1")
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("error:") and "no_such_key" in lines[0], lines
+    one_error_line(preflight_error(capsys, "eval", f"experiment={name}", "task.no_such_key=1"), "no_such_key", code=2)
 
 
 @pytest.mark.parametrize("name", PANDA_ANALYSES)

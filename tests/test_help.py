@@ -5,7 +5,7 @@ import dataclasses
 import typing
 from pathlib import Path
 
-from helpers import preflight_error
+from helpers import one_error_line, preflight_error
 
 from settling.cli import help_text
 from settling.experiments.evaluator import experiment_class
@@ -56,8 +56,8 @@ def test_help_lists_the_experiments_own_keys_with_descriptions(compose_cfg):
 
 
 def test_unknown_key_suggests_the_real_one(capsys):
-    code, lines = preflight_error(capsys, "train", "model=mlp_critic", "hidden=64")      # train/train.py's check
-    assert code == 2 and len(lines) == 1 and "did you mean 'model.hidden'?" in lines[0]
+    r = preflight_error(capsys, "train", "model=mlp_critic", "hidden=64")               # train/train.py's check
+    one_error_line(r, "did you mean 'model.hidden'?", code=2)
 
 
 def test_the_learned_grid_names_its_methods_by_their_config_labels():

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from helpers import compose, preflight_error, required_overrides, run_script, tensors_equal
+from helpers import compose, one_error_line, preflight_error, required_overrides, run_script, tensors_equal
 
 import settling.io
 import settling.learning.checkpoints
@@ -68,19 +68,6 @@ def _strict_json(text):
 def _run(script, *args, timeout=300):
     return subprocess.run([sys.executable, str(ROOT / script), *map(str, args)], capture_output=True, text=True,
                           cwd=ROOT, timeout=timeout)
-
-
-def _one_error_line(r, *needles, code=None):
-    """The process failed with exactly one non-empty stderr line, 'error: ...', containing every needle."""
-    assert r.returncode != 0, r.stdout[-2000:]
-    if code is not None:
-        assert r.returncode == code, (r.returncode, r.stderr)
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, r.stderr
-    assert lines[0].startswith("error:"), lines[0]
-    for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
-    return lines[0]
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -166,7 +153,7 @@ def test_aggregate_pools_matching_runs_and_prints_n_from_the_data(runs, tmp_path
 
 def test_aggregate_cli_refuses_runs_over_different_contexts(runs, tmp_path):
     r = run_script("eval/aggregate.py", runs["a0"], runs["b0"], "--out", tmp_path)
-    line = _one_error_line(r, "contexts.n", code=2)
+    line = one_error_line(r, "contexts.n", code=2)
     assert "contexts.first_seed" in line and "contexts.jitter" in line
     assert not (tmp_path / "aggregate.json").exists()
 
@@ -193,11 +180,11 @@ def test_aggregate_cli_bad_files_give_one_line(runs, tmp_path):
     broken.mkdir()
     text = (runs["a1"] / "metrics.json").read_text()
     (broken / "metrics.json").write_text(text[: len(text) // 2])
-    _one_error_line(run_script("eval/aggregate.py", runs["a0"], broken, "--out", tmp_path), str(broken / "metrics.json"),
+    one_error_line(run_script("eval/aggregate.py", runs["a0"], broken, "--out", tmp_path), str(broken / "metrics.json"),
                     "not valid JSON", code=2)
-    _one_error_line(run_script("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["a0"], "--out", tmp_path),
+    one_error_line(run_script("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["a0"], "--out", tmp_path),
                     "experiment=learned, not paper", code=2)
-    _one_error_line(run_script("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["paper8"], "--out", tmp_path),
+    one_error_line(run_script("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["paper8"], "--out", tmp_path),
                     "contexts.n", code=2)
     assert not (tmp_path / "aggregate.json").exists()
     ok = run_script("eval/aggregate.py", runs["a0"], runs["a1"], "--paper", runs["paper5"], "--out", tmp_path)
@@ -290,7 +277,7 @@ def test_an_unwritable_cache_directory_is_one_line(tmp_path, readonly_dir):
         load_or_build(_small_data(blocker / "cache"), SPACE, "critic")
     r = _run("train/train.py", *TRAIN, *QUIET, *SMALL, "trainer.steps=2", f"task.data.cache_dir={readonly_dir / 'cache'}",
              f"hydra.run.dir={tmp_path / 'run'}")
-    _one_error_line(r, str(readonly_dir), "task.data.cache_dir", code=2)
+    one_error_line(r, str(readonly_dir), "task.data.cache_dir", code=2)
 
 
 def test_slalom_demonstrations_use_the_checked_cache(tmp_path, capfd):
@@ -458,7 +445,7 @@ def test_sigint_on_the_command_line_is_one_line(tmp_path, cache):
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=240)
     r = subprocess.CompletedProcess(p.args, p.returncode, out, err)
-    line = _one_error_line(r, "interrupted at step", "trainer.resume=true", code=130)
+    line = one_error_line(r, "interrupted at step", "trainer.resume=true", code=130)
     step = int(line.split("interrupted at step ")[1].split(";")[0])
     assert torch.load(ckpt, weights_only=True)["meta"]["step"] == step >= 20
 
@@ -473,9 +460,7 @@ def test_sigint_on_the_command_line_is_one_line(tmp_path, cache):
 ])
 def test_plus_keys_outside_the_schema_are_errors(capsys, config, arg, needle):
     # the check eval/evaluate.py (config "eval") and train/train.py ("train") run first, in this process
-    code, lines = preflight_error(capsys, config, arg)
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("error:"), lines
-    assert needle in lines[0] and "unknown config key" in lines[0]
+    one_error_line(preflight_error(capsys, config, arg), needle, "unknown config key", code=2)
 
 
 def test_unknown_key_check_accepts_every_shipped_config(tmp_path):
@@ -494,23 +479,23 @@ def test_unknown_key_check_accepts_every_shipped_config(tmp_path):
 def test_a_model_that_cannot_be_built_is_one_line(tmp_path, cache, arg, needle):
     r = _run("train/train.py", *TRAIN, *QUIET, *SMALL, f"task.data.cache_dir={cache}", "trainer.steps=2",
              f"hydra.run.dir={tmp_path / 'run'}", arg)
-    _one_error_line(r, needle, code=2)
+    one_error_line(r, needle, code=2)
 
 
 def test_unwritable_output_directories_are_one_line(tmp_path, cache, readonly_dir, capsys):
     target = readonly_dir / "run"
-    code, lines = preflight_error(capsys, "train", *TRAIN, *QUIET, *SMALL, f"task.data.cache_dir={cache}",
-                                  "trainer.steps=2", f"hydra.run.dir={target}")    # train/train.py's first check
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("error:") and str(target) in lines[0], lines
+    r = preflight_error(capsys, "train", *TRAIN, *QUIET, *SMALL, f"task.data.cache_dir={cache}", "trainer.steps=2",
+                        f"hydra.run.dir={target}")                        # train/train.py's first check
+    one_error_line(r, str(target), code=2)
     r = run_script("eval/main.py", "--no-figures", "--out", readonly_dir / "main")
-    _one_error_line(r, str(readonly_dir / "main"), code=2)
+    one_error_line(r, str(readonly_dir / "main"), code=2)
     # Inside the task (the run directory exists, but its checkpoints/ cannot be made): the path is named.
     run = tmp_path / "run"
     run.mkdir()
     (run / "checkpoints").write_text("not a directory")
     r = _run("train/train.py", *TRAIN, *QUIET, *SMALL, f"task.data.cache_dir={cache}", "trainer.steps=2",
              f"hydra.run.dir={run}")
-    _one_error_line(r, str(run / "checkpoints"), code=2)
+    one_error_line(r, str(run / "checkpoints"), code=2)
 
 
 # --- checkpoints ------------------------------------------------------------------------------------
