@@ -26,6 +26,7 @@ from settling.learning.checkpoints import check_checkpoint
 from settling.learning.train import ModelSpec, build_model, load_or_train, model_class, reuse_record
 from settling.learning.workers import TrainingPool
 from settling.logs import get_logger
+from settling.methods.multistart import DrawCache, MultiStartSettling
 from settling.methods.build import REPORT_KEYS, build_method, check_draws, check_method, components_needed, plain
 from settling.operator import operator_record
 
@@ -93,6 +94,10 @@ class Components:
             if name not in self.method_specs:
                 raise ConfigError(f"run lists {name!r}, which is not one of the methods {sorted(self.method_specs)}")
             check_method(self.method_specs[name], self.names(), self.operator, join(self.methods_key, name))
+            other = plain(self.method_specs[name]).get("stream")
+            if other is not None and other not in self.method_specs:
+                raise ConfigError(f"{join(self.methods_key, name, 'stream')} must name one of the methods "
+                                  f"{sorted(self.method_specs)} (it draws that method's stream), got {other!r}")
         for name in self.needed(run, models):
             with torch.random.fork_rng():            # building a model draws its initial weights
                 build_model(self.specs[name], self.task, self.key(name))
@@ -214,8 +219,14 @@ class Components:
         return self.trained
 
     def methods(self, run) -> dict:
+        """The methods of ``run`` on the trained models; the multi-start ones share one ``DrawCache``, so two that
+        draw the same stream on the same contexts (a spec's ``stream``) sample their starts once."""
         comps = {**self.fixed, **self.trained}
         built = {name: build_method(self.method_specs[name], comps, self.task.space, self.operator,
                                     join(self.methods_key, name)) for name in run}
         check_draws(self.method_specs, built, self.methods_key)
+        cache = DrawCache()
+        for method in built.values():
+            if isinstance(method, MultiStartSettling):
+                method.draw_cache = cache
         return built

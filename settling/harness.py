@@ -28,7 +28,7 @@ def run_methods(task, methods: Mapping[str, Callable], contexts, *,
                 generator: Optional[Callable[[str], torch.Generator]] = None) -> tuple[dict, dict]:
     """Run each method on the same contexts and score it by the task's rule.
 
-    ``generator(name)``, if given, makes each method's seeded ``torch.Generator``. Returns
+    ``generator(name)``, if given, makes each method's seeded ``torch.Generator`` (``name``: its ``stream``). Returns
     ({name: table row}, {name: detail}), the detail holding the method's output, the per-context
     metrics and the seconds taken. A method that cannot represent these contexts (it raises
     ``Unsupported``: a flat model asked about more obstacles than it has slots for) gets the row
@@ -38,7 +38,7 @@ def run_methods(task, methods: Mapping[str, Callable], contexts, *,
     for name, method in methods.items():
         t0 = time.perf_counter()
         try:
-            out = method(contexts, None if generator is None else generator(name))
+            out = method(contexts, None if generator is None else generator(stream(name, method)))
         except Unsupported as err:
             rows[name] = {"n/a": str(err)}
             continue
@@ -47,6 +47,12 @@ def run_methods(task, methods: Mapping[str, Callable], contexts, *,
         rows[name] = {**task.summarise(per_context, contexts), **cost(out, seconds, len(contexts))}
         raw[name] = {"output": out, "waypoints": out.paths, "info": out.info, **per_context, "seconds": seconds}
     return rows, raw
+
+
+def stream(name: str, method) -> str:
+    """The name whose stream method ``name`` draws from: its spec's ``stream`` (another method's name: the same
+    draws, so two methods can be compared on the same starts), or its own name."""
+    return getattr(method, "stream", None) or name
 
 
 def method_generator(name: str, *, k: int = 0, draw: int = 0) -> torch.Generator:

@@ -202,3 +202,47 @@ def test_a_multi_starts_proposal_may_name_a_list_of_samplers_each_checked_and_re
     built = build_method(spec, {"mdn": a, "nearest": b, "analytic": energy}, Euclidean(3), op, "methods.m")
     alone = build_method({**spec, "proposal": "mdn"}, {"mdn": a, "analytic": energy}, Euclidean(3), op, "methods.m")
     assert built.samplers == [a, b] and alone.samplers == [a] and alone.sampler is a
+
+
+def test_methods_on_one_stream_settle_the_same_starts_drawn_once():
+    """A spec's ``stream`` names another method: both draw that method's stream, so on the same contexts they settle
+    the same starts. The shared ``DrawCache`` samples them once and changes no number: the second method's output is
+    bit-identical to its run without the cache on the same stream."""
+    from settling.methods.multistart import DrawCache
+    task, ctx, op = make_task("slalom")
+    comps = components(task)
+    calls = []
+    ddpm = comps["ddpm_set"]
+    sample = ddpm.sample
+    ddpm.sample = lambda *a, **kw: (calls.append(1), sample(*a, **kw))[1]
+    names = ("settle-ddpm16-comp-tol", "settle-ddpm16-analytic-fixed")
+    built = {n: build_method(tiny(SPECS[n], op), comps, task.space, op, f"methods.{n}") for n in names}
+    assert built[names[1]].stream == names[0] and built[names[0]].stream is None
+    alone = built[names[1]](ctx, method_generator(names[0]))       # no cache: its own draws of that stream
+    assert len(calls) == 1
+    cache = DrawCache()
+    for m in built.values():
+        m.draw_cache = cache
+    _, raw = run_methods(task, built, ctx, generator=lambda n: method_generator(n))
+    assert len(calls) == 2 and cache.hits == 1                     # the second method's starts came from the cache
+    first, second = (raw[n]["info"] for n in names)
+    assert torch.equal(first["all_starts"], second["all_starts"])
+    assert torch.equal(raw[names[1]]["waypoints"], alone.paths)
+    other = build_method(tiny(SPECS["settle-ddpm16-comp-k12"], op), comps, task.space, op, "m")
+    other.stream = None                                             # its own stream: other starts
+    assert not torch.equal(other(ctx, method_generator("settle-ddpm16-comp-k12")).info["all_starts"],
+                           first["all_starts"])
+
+
+@pytest.mark.parametrize("value, needle", [("nope", r"methods\.a\.stream must name one of the methods \['a', 'b'\]"),
+                                           ("", r"methods\.a\.stream must name a method"),
+                                           (3, r"methods\.a\.stream must name a method")])
+def test_a_stream_that_names_no_method_is_refused_before_anything_trains(tmp_path, value, needle):
+    from settling.components import Components
+    from settling.errors import ConfigError
+    task, _, op = make_task("geometric")
+    spec = {"_target_": "settling.methods.settling.Settling", "proposal": "mean", "constraint": "analytic"}
+    comps = Components(task, op, {}, {"a": {**spec, "stream": value}, "b": spec}, models_dir=tmp_path, seed=0)
+    with pytest.raises(ConfigError, match=needle):
+        comps.check(["a"])
+    Components(task, op, {}, {"a": {**spec, "stream": "b"}, "b": spec}, models_dir=tmp_path, seed=0).check(["a"])

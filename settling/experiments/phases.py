@@ -7,7 +7,7 @@
     fns = per_k_phases(task, methods, cfg, contexts, sweep_contexts)   # all four at one K, bound to the contexts
 
 Each returns ``{method: rows}``; a row is the sweep's point plus ``task.sweep_point(per_context)``, whose
-``success`` is the share of valid outputs in every task. ``generator(name)`` is the method's stream. The task
+``success`` is the share of valid outputs in every task. ``generator(name)`` is the method's stream (``streams``). The task
 supplies what is its own through its methods: ``sweep_point``, ``analytic_terms`` and ``alignment_regions``.
 ``run_phases`` runs the ones a config's ``phases`` lists, in its order, and times each.
 """
@@ -19,7 +19,7 @@ from typing import Callable
 import torch
 
 from settling.alignment.terms import along_run
-from settling.harness import cost, method_generator
+from settling.harness import cost, method_generator, stream
 from settling.logs import get_logger
 from settling.methods.base import MethodOutput, nonfinite_rows
 from settling.methods.multistart import MultiStartSettling
@@ -117,12 +117,17 @@ def alignment(task, methods: dict, ctx, generator: Callable, *, steps: int | Non
     return out
 
 
+def streams(methods: dict, **where) -> Callable:
+    """name -> the generator of method ``name``'s stream (``harness.stream``) at ``where`` (k, draw)."""
+    return lambda name: method_generator(stream(name, methods.get(name)), **where)
+
+
 def per_k_phases(task, methods: dict, cfg, contexts: Callable, sweep_contexts: Callable) -> dict:
     """The four phases of an experiment with one K of interest (``cfg.sensitivity_k``): the sensitivity and the
     alignment on ``contexts()``, the compute and steps sweeps on ``sweep_contexts()`` (each built when its phase
     runs), every method on its own stream at that K. ``cfg`` has sigmas, compute_sweep, steps_sweep,
     alignment_steps and alignment_contexts."""
-    gen = lambda name: method_generator(name, k=cfg.sensitivity_k)             # noqa: E731
+    gen = streams(methods, k=cfg.sensitivity_k)
     return {
         "sensitivity": lambda: sensitivity(task, methods, contexts(), cfg.sigmas, gen),
         "compute_sweep": lambda: compute_sweep(task, methods, sweep_contexts(), cfg.compute_sweep, gen),

@@ -54,6 +54,8 @@ class Method:
 
     tasks: Optional[tuple] = None
     stochastic: bool = False                 # do repeated draws with other generators differ?
+    stream: Optional[str] = None             # whose random stream it draws from (its spec's ``stream``: another
+                                             # method's name, for the same draws); None: its own name
 
     def __call__(self, contexts, generator: Optional[torch.Generator] = None) -> MethodOutput:
         raise NotImplementedError

@@ -7,6 +7,7 @@ A spec (one file under ``configs/method/``) names its class and the components i
     proposal: mse          # a component by name: a trained model, 'mean' or 'analytic'
     constraint: critic
     operator: {lr: 0.03}   # overrides of the experiment's one operator config
+    stream: other-method   # optional: draw from that method's random stream (the same starts), not its own
 
 ``check_method`` validates a spec before anything is trained (the class imports, the components it
 names exist, the operator overrides are valid, the keywords fit the class); ``build_method`` then
@@ -26,7 +27,7 @@ from settling.errors import ConfigError
 
 COMPONENT_KEYS = ("model", "proposal", "constraint", "verdict")   # spec keys whose values name components
 REPORT_KEYS = ("label", "trials", "draws")   # what the experiment and its report read: no model depends on them
-META_KEYS = ("_target_",) + REPORT_KEYS      # not passed to the class
+META_KEYS = ("_target_", "stream") + REPORT_KEYS   # not passed to the class (``stream``: set on the built method)
 
 
 def plain(spec) -> dict:
@@ -75,6 +76,8 @@ def check_method(spec, components, operator, key: str) -> None:
         for n in _names(spec[k]) if spec.get(k) is not None else []:
             if not isinstance(n, str) or n not in components:
                 raise ConfigError(f"{key}.{k} must name one of {sorted(components)} (or a list of them), got {n!r}")
+    if spec.get("stream") is not None and (not isinstance(spec["stream"], str) or not spec["stream"]):
+        raise ConfigError(f"{key}.stream must name a method (its draws are then that method's), got {spec['stream']!r}")
     kwargs = {k: v for k, v in spec.items() if k not in META_KEYS}
     params = inspect.signature(cls).parameters
     if "operator" in kwargs or "cfg" in params:
@@ -118,9 +121,11 @@ def build_method(spec, components: Mapping[str, object], space, operator, key: s
         kwargs.pop("operator", None)
         kwargs["cfg"] = _operator(spec, operator, key)
     try:
-        return cls(space, **kwargs)
+        method = cls(space, **kwargs)
     except (TypeError, ConfigError) as err:
         raise ConfigError(f"{key}: {err}") from None
+    method.stream = spec.get("stream")
+    return method
 
 
 def label(name: str, spec) -> str:

@@ -2,11 +2,13 @@
 
 ``pick_start`` is the one selection rule (the lowest final energy, among the starts a verdict calls feasible
 where there is one); ``MultiStartSettling`` draws, settles (in rounds where a verdict says more starts are
-needed) and picks.
+needed) and picks. ``DrawCache`` lets methods that draw the same stream share their starts.
 """
 from __future__ import annotations
 
+import hashlib
 import inspect
+from collections import OrderedDict
 from dataclasses import replace
 from typing import Callable, Optional
 
@@ -44,6 +46,43 @@ def pick_start(energy: torch.Tensor, free: Optional[torch.Tensor] = None) -> tor
     best = grade.min(1, keepdim=True).values
     among = torch.where(grade == best, energy, torch.full_like(energy, float("inf"))).argmin(1)
     return torch.where(torch.isfinite(best[:, 0]), among, pick)
+
+
+def _digest(value) -> bytes:
+    h = hashlib.sha256()
+    for part in value:
+        if isinstance(part, torch.Tensor):
+            h.update(repr((part.dtype, tuple(part.shape))).encode())
+            h.update(part.detach().cpu().contiguous().numpy().tobytes())
+        else:
+            h.update(repr(part).encode())
+    return h.digest()
+
+
+class DrawCache:
+    """A sampler's draws already made, by (sampler, generator state, contexts, keywords): a second method that
+    draws the same stream on the same contexts gets the same starts, and the generator's state after them,
+    without sampling again. The same inputs give the same draws, so a hit changes no number, only the time (a
+    method still counts the draws' network evaluations). Holds the last ``size`` draws."""
+
+    def __init__(self, size: int = 4):
+        self.size, self.entries, self.hits = int(size), OrderedDict(), 0
+
+    def sample(self, sampler, rep, generator, kw: dict):
+        if generator is None:
+            return sampler.sample(rep, generator, **kw)
+        key = _digest([id(sampler), generator.get_state(), rep, *(part for k in sorted(kw) for part in (k, kw[k]))])
+        entry = self.entries.get(key)
+        if entry is None or entry[0] is not sampler:
+            s0, evals = sampler.sample(rep, generator, **kw)
+            entry = self.entries[key] = (sampler, s0, evals, generator.get_state())
+            while len(self.entries) > self.size:
+                self.entries.popitem(last=False)
+        else:
+            self.hits += 1
+            generator.set_state(entry[3])
+            self.entries.move_to_end(key)
+        return entry[1].clone(), entry[2]
 
 
 class MultiStartSettling(Method):
@@ -108,6 +147,7 @@ class MultiStartSettling(Method):
         self.verdict, self.rounds, self.sample_temperature = verdict, int(rounds), sample_temperature
         self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
         self.samplers = samplers
+        self.draw_cache: Optional[DrawCache] = None      # shared with the experiment's other methods (Components)
         self.settling = Settling(space, samplers[0], constraint, cfg, step_hook=step_hook, record=record)
         self.cfg = self.settling.cfg
 
@@ -122,11 +162,13 @@ class MultiStartSettling(Method):
 
     def variant(self, *, starts: Optional[int] = None, sample_steps: Optional[int] = None,
                 step_hook: Optional[Callable] = None, record: bool = False, **operator):
-        return MultiStartSettling(self.space, self.sampler, self.settling.constraint, replace(self.cfg, **operator),
-                                  starts=self.starts if starts is None else starts, rounds=self.rounds,
-                                  sample_steps=self.sample_steps if sample_steps is None else sample_steps,
-                                  verdict=self.verdict, sample_temperature=self.sample_temperature,
-                                  step_hook=step_hook, record=record)
+        other = MultiStartSettling(self.space, self.sampler, self.settling.constraint, replace(self.cfg, **operator),
+                                   starts=self.starts if starts is None else starts, rounds=self.rounds,
+                                   sample_steps=self.sample_steps if sample_steps is None else sample_steps,
+                                   verdict=self.verdict, sample_temperature=self.sample_temperature,
+                                   step_hook=step_hook, record=record)
+        other.draw_cache = self.draw_cache
+        return other
 
     def compute_curve(self, sweep) -> list:
         """Over its starts at its steps, its steps at its starts, and the small (starts, steps) pairs; best-of-N
@@ -157,7 +199,8 @@ class MultiStartSettling(Method):
             if _takes(sampler, "index"):
                 kw["index"] = (first + torch.arange(N)).repeat(b)
             with torch.no_grad():
-                s0, e = sampler.sample(rep, generator, **kw)
+                s0, e = (sampler.sample(rep, generator, **kw) if self.draw_cache is None
+                         else self.draw_cache.sample(sampler, rep, generator, kw))
             parts.append(s0.to(context.dtype).reshape(b, N, -1))
             evals += float(e) / len(self.samplers)
         return torch.cat(parts, 1).flatten(0, 1), evals

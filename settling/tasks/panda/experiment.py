@@ -23,7 +23,6 @@ from settling.experiments import phases
 from settling.tasks.panda.rows import best_of_n, evaluate_method, fine_rejudge, per_family
 from settling.experiments.evaluator import TrainedExperiment
 from settling.experiments.phases import PHASES
-from settling.harness import method_generator
 from settling.io import save_tensors, write_json
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
@@ -185,10 +184,11 @@ class Panda(TrainedExperiment):
         self.metrics["phase_problems"] = {"sensitivity": len(small), "compute_sweep": len(small),
                                           "alignment": 0 if few is None else len(few)}
         fns = {"sensitivity": lambda: phases.sensitivity(task, methods, small, cfg.sigmas,
-                                                         lambda n: method_generator(n, draw=100)),
-               "compute_sweep": lambda: phases.compute_sweep(task, methods, small, cfg.compute_sweep, method_generator),
+                                                         phases.streams(methods, draw=100)),
+               "compute_sweep": lambda: phases.compute_sweep(task, methods, small, cfg.compute_sweep,
+                                                             phases.streams(methods)),
                "alignment": lambda: {} if few is None else phases.alignment(
-                   task, methods, few, method_generator, every=cfg.alignment_every, starts=cfg.alignment_starts,
+                   task, methods, few, phases.streams(methods), every=cfg.alignment_every, starts=cfg.alignment_starts,
                    lipschitz="exact")}
         return fns
 

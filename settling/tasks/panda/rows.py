@@ -10,7 +10,7 @@ from typing import Optional
 
 import torch
 
-from settling.harness import method_generator, run_methods
+from settling.harness import method_generator, run_methods, stream
 from settling.methods.base import MethodOutput
 from settling.methods.build import draws, trials
 from settling.methods.multistart import MultiStartSettling, grades, pick_start
@@ -151,6 +151,6 @@ def best_of_n(method, spec: dict, n: int) -> bool:
 
 def draws_of(method, ctx, name: str, first: torch.Tensor, n: int, show: bool = False) -> torch.Tensor:
     """(B, n, D): the first draw's states and n - 1 more, each from its own stream (``show``: a bar over them)."""
-    more = [method(ctx, method_generator(name, draw=d)).info["state"]
+    more = [method(ctx, method_generator(stream(name, method), draw=d)).info["state"]
             for d in progress(range(1, n), desc=f"{name}: draws 2-{n}", disable=not show)]
     return torch.stack([first, *more], 1)

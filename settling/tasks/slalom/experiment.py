@@ -155,7 +155,7 @@ class Slalom(TrainedExperiment):
             return {"denoising": denoising_diagnosis(
                 self.task, {n: self.methods[n] for n in cfg.denoising_diagnosis}, self.sweep_contexts(),
                 cfg.denoising_steps, self.task.training_data("demonstrations")[1],
-                lambda n: method_generator(n, k=cfg.sensitivity_k))}
+                phases.streams(self.methods, k=cfg.sensitivity_k))}
 
     def report(self, rep: Reporter) -> None:
         slalom_report.report(rep, self.metrics, self.labels, self.cfg)
@@ -191,7 +191,7 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
                 r["multistart"] = multistart_diagnostics(s.task, raw[name], ctx)
                 r["any_of_n"] = r["multistart"]["oracle_success"]
             elif s.methods[name].stochastic and (n_draws := draws(s.cfg.methods[name], s.cfg.draws)) > 1:
-                gens = [method_generator(name, k=k, draw=d) for d in range(1, n_draws)]
+                gens = [phases.streams(s.methods, k=k, draw=d)(name) for d in range(1, n_draws)]
                 r["coverage"] = class_coverage(s.task, s.methods[name], ctx, gens, raw[name], row["demo_classes_mean"])
                 r["any_of_n"] = r["coverage"]["anchors"]["any_of_n"]
             if k == max(s.cfg.eval.ks):
