@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 NONFINITE_KEY = "nonfinite"
@@ -62,15 +63,9 @@ def dumps(obj) -> str:
 def write_json(path, obj) -> Path:
     """Write ``obj`` to ``path`` as strict JSON, atomically (a temp file unique to this process,
     then os.replace). Non-finite floats are written as null and listed under ``"nonfinite"``."""
-    path = Path(path)
-    text = dumps(obj)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+    path, text = Path(path), dumps(obj)
+    with replaced(path) as tmp:
         tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path
 
 
@@ -78,15 +73,23 @@ def save_tensors(obj, path) -> Path:
     """``torch.save(obj, path)`` atomically (a temp file unique to this process, then os.replace): a reader, or a
     second run, never sees half a file."""
     import torch
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")   # unique to this process and call
-    try:
+    with replaced(Path(path)) as tmp:
         torch.save(obj, tmp)
+    return Path(path)
+
+
+@contextmanager
+def replaced(path: Path, suffix: str = ".tmp"):
+    """A temporary path beside ``path``, ``.<name>.<pid>.<hex><suffix>`` (unique to this process and call), for the
+    block to write; moved onto ``path`` (os.replace) when the block ends without error, so a reader never sees half
+    a file, and removed in any case."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}{suffix}")
+    try:
+        yield tmp
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
-    return path
 
 
 class DirectoryLock:

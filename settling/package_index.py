@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
 from settling.errors import DataError
+from settling.io import replaced
 
 DEFAULT_INDEX = "https://pypi.org/simple"
 JSON_TYPE = "application/vnd.pypi.simple.v1+json"
@@ -262,10 +263,8 @@ def download(client: Client, url: str, dest: Path, sha256: str, *, desc: str) ->
     """``url`` at ``dest`` (written under a temporary name beside it, renamed once its SHA-256 is ``sha256``); a
     progress bar while it comes. A mismatch is a DataError, and nothing is left behind."""
     from settling.progress import progress
-    dest = Path(dest)
-    tmp = dest.with_name(f".{dest.name}.{os.getpid()}.{os.urandom(4).hex()}.part")
-    h = hashlib.sha256()
-    try:
+    dest, h = Path(dest), hashlib.sha256()
+    with replaced(dest, ".part") as tmp:
         response, _, size = client.open(url)
         with response, open(tmp, "wb") as out, progress(total=size, desc=desc, unit="B", unit_scale=True,
                                                         unit_divisor=1024) as bar:
@@ -278,8 +277,4 @@ def download(client: Client, url: str, dest: Path, sha256: str, *, desc: str) ->
                 bar.update(len(chunk))
         if h.hexdigest() != sha256:
             raise DataError(f"{url} has sha256 {h.hexdigest()}, not the pinned {sha256}; refusing it")
-        os.replace(tmp, dest)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return dest
