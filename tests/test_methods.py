@@ -5,6 +5,7 @@ and the paper's baselines. The learned components are untrained networks of the 
 this checks the plumbing (shapes, finiteness, the task's scoring, the cost accounting), not
 quality, which the experiments measure.
 """
+import dataclasses
 from dataclasses import replace
 from pathlib import Path
 
@@ -232,6 +233,29 @@ def test_methods_on_one_stream_settle_the_same_starts_drawn_once():
     other.stream = None                                             # its own stream: other starts
     assert not torch.equal(other(ctx, method_generator("settle-ddpm16-comp-k12")).info["all_starts"],
                            first["all_starts"])
+
+
+def test_the_draw_cache_keys_a_draw_by_content_never_by_a_summary():
+    """Two variants of one method on the same stream (the compute sweep's 8 and 16 starts) must not share draws;
+    and contexts that differ in one number inside a tensor too large to print whole are different keys."""
+    from settling.methods.multistart import DrawCache, _digest
+    task, ctx, op = make_task("slalom")
+    m = build_method(tiny(SPECS["settle-ddpm16-comp-tol"], op), components(task), task.space, op, "m")
+    m.draw_cache = DrawCache()
+    for n in (8, 16, 8):
+        out = m.variant(starts=n)(ctx, method_generator("m"))
+        assert out.info["all_starts"].shape[:2] == (len(ctx), n)
+    assert m.draw_cache.hits == 1                                  # the second 8-start run only
+    big = task.contexts(range(300), 3)
+    first = [f for f in dataclasses.fields(big) if isinstance(getattr(big, f.name), torch.Tensor)
+             and getattr(big, f.name).is_floating_point() and getattr(big, f.name).numel() > 1000][0]
+    bumped = getattr(big, first.name).clone()
+    bumped.view(-1)[bumped.numel() // 2] += 1e-9
+    changed = dataclasses.replace(big, **{first.name: bumped})
+    assert repr(getattr(changed, first.name)) == repr(getattr(big, first.name))   # what a repr key would confuse
+    assert _digest(changed) != _digest(big) and _digest(big) == _digest(dataclasses.replace(big))
+    with pytest.raises(TypeError, match="cannot key a draw on a object"):
+        _digest(object())
 
 
 @pytest.mark.parametrize("value, needle", [("nope", r"methods\.a\.stream must name one of the methods \['a', 'b'\]"),

@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import inspect
 from collections import OrderedDict
-from dataclasses import replace
+from dataclasses import fields, is_dataclass, replace
 from typing import Callable, Optional
 
 import torch
@@ -48,15 +48,29 @@ def pick_start(energy: torch.Tensor, free: Optional[torch.Tensor] = None) -> tor
     return torch.where(torch.isfinite(best[:, 0]), among, pick)
 
 
-def _digest(value) -> bytes:
-    h = hashlib.sha256()
-    for part in value:
-        if isinstance(part, torch.Tensor):
-            h.update(repr((part.dtype, tuple(part.shape))).encode())
-            h.update(part.detach().cpu().contiguous().numpy().tobytes())
-        else:
-            h.update(repr(part).encode())
-    return h.digest()
+def _digest(value, h=None) -> bytes:
+    """SHA-256 of ``value`` by content: tensors by dtype, shape and bytes (never their repr, which elides the
+    middle of a large tensor), dataclasses (a task's contexts) field by field, containers item by item; any other
+    object is a TypeError rather than a guess."""
+    top, h = h is None, h or hashlib.sha256()
+    if isinstance(value, torch.Tensor):
+        h.update(repr((value.dtype, tuple(value.shape))).encode())
+        h.update(value.detach().cpu().contiguous().numpy().tobytes())
+    elif is_dataclass(value):
+        h.update(type(value).__qualname__.encode())
+        for f in fields(value):
+            _digest((f.name, getattr(value, f.name)), h)
+    elif isinstance(value, (list, tuple)):
+        h.update(f"{type(value).__name__}{len(value)}".encode())
+        for part in value:
+            _digest(part, h)
+    elif isinstance(value, dict):
+        _digest(sorted(value.items(), key=lambda item: str(item[0])), h)
+    elif value is None or isinstance(value, (bool, int, float, str)):
+        h.update(repr(value).encode())
+    else:
+        raise TypeError(f"DrawCache cannot key a draw on a {type(value).__name__}")
+    return h.digest() if top else b""
 
 
 class DrawCache:
@@ -71,7 +85,7 @@ class DrawCache:
     def sample(self, sampler, rep, generator, kw: dict):
         if generator is None:
             return sampler.sample(rep, generator, **kw)
-        key = _digest([id(sampler), generator.get_state(), rep, *(part for k in sorted(kw) for part in (k, kw[k]))])
+        key = _digest([id(sampler), generator.get_state(), rep, kw])
         entry = self.entries.get(key)
         if entry is None or entry[0] is not sampler:
             s0, evals = sampler.sample(rep, generator, **kw)
