@@ -7,8 +7,8 @@
     fns = per_k_phases(task, methods, cfg, contexts, sweep_contexts)   # all four at one K, bound to the contexts
 
 Each returns ``{method: rows}``; a row is the sweep's point plus ``task.sweep_point(per_context)``, whose
-``success`` is the share of valid outputs in every task. ``generator(name)`` is the method's stream (``streams``). The task
-supplies what is its own through its methods: ``sweep_point``, ``analytic_terms`` and ``alignment_regions``.
+``success`` is the share of valid outputs in every task. ``generator(name)`` is the method's stream (``streams``).
+The task supplies what is its own through its methods: ``sweep_point``, ``analytic_terms`` and ``alignment_regions``.
 ``run_phases`` runs the ones a config's ``phases`` lists, in its order, and times each.
 """
 from __future__ import annotations
@@ -125,7 +125,7 @@ def streams(methods: dict, **where) -> Callable:
 def per_k_phases(task, methods: dict, cfg, contexts: Callable, sweep_contexts: Callable) -> dict:
     """The four phases of an experiment with one K of interest (``cfg.sensitivity_k``): the sensitivity and the
     alignment on ``contexts()``, the compute and steps sweeps on ``sweep_contexts()`` (each built when its phase
-    runs), every method on its own stream at that K. ``cfg`` has sigmas, compute_sweep, steps_sweep,
+    runs), every method on its stream at that K (``streams``). ``cfg`` has sigmas, compute_sweep, steps_sweep,
     alignment_steps and alignment_contexts."""
     gen = streams(methods, k=cfg.sensitivity_k)
     return {
