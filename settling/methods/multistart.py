@@ -86,8 +86,8 @@ class DrawCache:
         if generator is None:
             return sampler.sample(rep, generator, **kw)
         key = _digest([id(sampler), generator.get_state(), rep, kw])
-        entry = self.entries.get(key)
-        if entry is None or entry[0] is not sampler:
+        entry = self.entries.get(key)       # the entry holds its sampler, so that sampler's id stays its own
+        if entry is None:
             s0, evals = sampler.sample(rep, generator, **kw)
             entry = self.entries[key] = (sampler, s0, evals, generator.get_state())
             while len(self.entries) > self.size:
