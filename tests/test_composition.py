@@ -70,6 +70,69 @@ def test_compositional_critic_gradient_matches_central_differences(central_diffe
     torch.testing.assert_close(g, central_differences(lambda x: critic(x, ctx), s), rtol=1e-5, atol=1e-7)
 
 
+def test_the_critics_max_term_is_its_constant_potential_exactly_where_a_waypoint_is_inside_an_obstacle():
+    """With phi = c everywhere, the largest pair term is c * the largest window weight: c exactly when some
+    waypoint is inside or on an obstacle (the window is 1 there and below 1 outside), by the geometry alone."""
+    torch.manual_seed(2)
+    critic = CompositionalCritic(**KW, hidden=16).double()
+    with torch.no_grad():
+        critic.phi[-1].weight.zero_()
+        critic.phi[-1].bias.fill_(0.3)
+    ctx = make_slalom_contexts(range(40), 2, T)
+    s = torch.randn(40, T.n_knots, dtype=torch.float64) * 0.5
+    wp = critic.space.decode(s)
+    o = ctx.features().reshape(40, -1, 4).double()
+    gap = (wp[:, None] - o[:, :, None, :2]).norm(dim=-1) - o[:, :, None, 2]       # (B, K, N) edge distances
+    inside = (gap <= 0).flatten(1).any(1)
+    term = critic.max_term(s, ctx)
+    assert 0 < int(inside.sum()) < 40                                       # both kinds of path are tested
+    torch.testing.assert_close(term[inside], torch.full_like(term[inside], 0.3))
+    assert bool((term[~inside] < 0.3).all()) and bool((term >= 0).all())
+    with torch.no_grad():                                                   # a sum of its terms, as before
+        torch.testing.assert_close(critic.part_energy(s, ctx, "constraint"),
+                                   critic.pair_terms(wp, ctx.features().double()).flatten(1).sum(1))
+
+
+def test_the_starts_rank_by_the_select_scores_in_turn_then_by_draw_order():
+    inf = float("inf")
+    energy = torch.tensor([[3.0, 2.0, 1.0], [3.0, 2.0, 1.0], [1.0, inf, 3.0], [inf, inf, inf]])
+    worst = torch.tensor([[0.0, 0.0, 5.0], [1.0, 0.0, 0.5], [2.0, -1.0, 2.0], [0.0, 0.0, 0.0]])
+    # row 0: two starts tie on the worst term, the lower energy (1) or the first drawn (0) wins; row 1: one
+    # start has the lowest worst term; row 2: the diverged start never wins, a tie falls to the energy or the
+    # draw order; row 3: all diverged, the first
+    assert pick_start(energy, None, [worst]).tolist() == [0, 1, 0, 0]
+    assert pick_start(energy, None, [worst, energy]).tolist() == [1, 1, 0, 0]
+    assert pick_start(energy).tolist() == pick_start(energy, None, [energy]).tolist() == [2, 2, 0, 0]
+    grade = torch.tensor([[inf, inf, 0.0], [0.0, inf, 0.0], [inf, inf, inf], [0.0, 0.0, 0.0]])
+    assert pick_start(energy, grade, [worst]).tolist() == [2, 2, 0, 0]     # the verdict still ranks first
+
+
+def test_a_multistart_selects_by_the_critics_worst_term_when_asked_and_refuses_an_energy_without_one():
+    method, analytic = _multistart(4, steps=10)
+    torch.manual_seed(3)
+    critic = CompositionalCritic(**KW, hidden=16).double()
+    ctx = make_slalom_contexts(range(6), 4, T)
+    runs = {tuple(sel): MultiStartSettling(method.space, method.sampler, critic, method.cfg, starts=4, select=sel)(
+        ctx, torch.Generator().manual_seed(0)) for sel in (["energy"], ["max_term"], ["max_term", "energy"])}
+    scores = runs[("energy",)].info["scores"]
+    assert set(scores) == {"energy", "max_term"}
+    for sel, out in runs.items():
+        assert torch.equal(out.info["scores"]["max_term"], scores["max_term"])   # the same settled starts
+        assert torch.equal(out.info["picked"], pick_start(scores["energy"], None, [scores[n] for n in sel]))
+    torch.testing.assert_close(critic.max_term(runs[("max_term",)].info["state"], ctx),
+                               scores["max_term"].min(1).values)
+    from settling.experiments.analysis import by_select
+    valid = torch.rand(6, 4, generator=torch.Generator().manual_seed(1)) > 0.5
+    rows = torch.arange(6)
+    assert by_select(runs[("energy",)].info, valid) == {
+        ",".join(sel): float(valid[rows, out.info["picked"]].double().mean()) for sel, out in runs.items()}
+    assert set(method(ctx, torch.Generator().manual_seed(0)).info["scores"]) == {"energy"}   # analytic: no terms
+    for bad, match in ((["max_term"], "max_term needs a constraint that is a sum"), ("energy", "non-empty list"),
+                       ([], "non-empty list"), (["lowest"], "non-empty list")):
+        with pytest.raises(ConfigError, match=match):
+            MultiStartSettling(method.space, method.sampler, analytic, method.cfg, starts=4, select=bad)
+
+
 def test_ddpm_respacing_at_every_step_is_the_full_sampler():
     torch.manual_seed(0)
     model = DDPM(**KW, diffusion_steps=20, hidden=32, depth=2, encoder="set", encoder_width=16).eval()

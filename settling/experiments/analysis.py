@@ -6,6 +6,7 @@ import torch
 
 from settling.errors import ConfigError
 from settling.methods.base import MethodOutput, nonfinite_rows
+from settling.methods.multistart import pick_start
 from settling.stats import quantiles
 
 
@@ -68,11 +69,26 @@ def multistart_diagnostics(task, raw: dict, ctx) -> dict:
         pick = raw["info"]["picked"].to(torch.long).cpu()
         picked = valid[torch.arange(B), pick]
         out["failures"] = failure_split(before, valid, picked)
+        if raw["info"].get("scores"):
+            out["by_select"] = by_select(raw["info"], valid)
         if "energy" in raw["info"]:
             out["failures"]["selection_detail"] = selection_detail(
                 raw["info"]["energy"].reshape(B, N).double().cpu(), valid, pick,
                 {k: sc[k].reshape(B, N) for k in ("collision_intensity", "length_ratio") if k in sc})
     return out
+
+
+RULES = (("energy",), ("max_term",), ("max_term", "energy"))    # the ``select`` rules ``by_select`` compares
+
+
+def by_select(info: dict, valid: torch.Tensor) -> dict:
+    """The validity of the start each ``select`` rule of ``RULES`` would have picked among the same settled starts
+    (``valid``: (B, N)), for the rules whose scores the run recorded (``info['scores']``), keyed by the rule's
+    names joined by commas; the method's own verdict, if any, still ranks first."""
+    scores, rows = {k: v.double().cpu() for k, v in info["scores"].items()}, torch.arange(len(valid))
+    free = None if info.get("verdict") is None else info["verdict"].cpu()
+    return {",".join(rule): float(valid[rows, pick_start(scores["energy"], free, [scores[n] for n in rule])]
+                                  .double().mean()) for rule in RULES if all(n in scores for n in rule)}
 
 
 def selection_detail(energy, valid, pick, per_start: dict) -> dict:

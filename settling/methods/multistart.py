@@ -1,7 +1,7 @@
 """Multi-start Settling: several draws of a mode-preserving sampler per context, each settled, one kept.
 
-``pick_start`` is the one selection rule (the lowest final energy, among the starts a verdict calls feasible
-where there is one); ``MultiStartSettling`` draws, settles (in rounds where a verdict says more starts are
+``pick_start`` is the one selection rule (the lowest final energy, or the learned scores ``select`` names, among
+the starts a verdict calls feasible where there is one); ``MultiStartSettling`` draws, settles (in rounds where a verdict says more starts are
 needed) and picks. ``DrawCache`` lets methods that draw the same stream share their starts.
 """
 from __future__ import annotations
@@ -35,17 +35,23 @@ def grades(verdict: torch.Tensor) -> torch.Tensor:
     return verdict
 
 
-def pick_start(energy: torch.Tensor, free: Optional[torch.Tensor] = None) -> torch.Tensor:
-    """(B,) the start kept per context from final energies (B, N) (inf: diverged): the lowest energy, first on
-    ties; with ``free`` (B, N), a verdict (bools, or grades: ``grades``), the lowest energy among the starts of
-    the best feasible grade (a diverged start is never feasible), and the lowest of all where none is feasible."""
-    pick = energy.argmin(1)
-    if free is None:
-        return pick
-    grade = torch.where(torch.isfinite(energy), grades(free).to(energy), float("inf"))
-    best = grade.min(1, keepdim=True).values
-    among = torch.where(grade == best, energy, torch.full_like(energy, float("inf"))).argmin(1)
-    return torch.where(torch.isfinite(best[:, 0]), among, pick)
+def pick_start(energy: torch.Tensor, free: Optional[torch.Tensor] = None, keys: Optional[list] = None) -> torch.Tensor:
+    """(B,) the start kept per context from final energies (B, N) (inf: diverged). The starts rank by ``keys``
+    ((B, N) learned scores compared in turn, a tie on one falling to the next; default: the energy alone), then by
+    draw order. A diverged start never beats one that is not. With ``free`` (B, N), a verdict (bools, or grades:
+    ``grades``), only the starts of the best feasible grade compete (a diverged start is never feasible), and all
+    of them where none is feasible."""
+    alive = torch.isfinite(energy)
+    mask = alive | ~alive.any(1, keepdim=True)
+    if free is not None:
+        grade = torch.where(alive, grades(free).to(energy), float("inf"))
+        best = grade.min(1, keepdim=True).values
+        mask = torch.where(torch.isfinite(best), grade == best, mask)
+    for key in [energy] if keys is None else keys:
+        k = torch.where(mask, key.to(energy), float("inf"))
+        best = k.min(1, keepdim=True).values
+        mask = mask & ((k == best) | ~torch.isfinite(best))
+    return mask.to(torch.int32).argmax(1)           # the first start still in the running
 
 
 def _digest(value, h=None) -> bytes:
@@ -99,6 +105,9 @@ class DrawCache:
         return entry[1].clone(), entry[2]
 
 
+SCORES = ("energy", "max_term")      # the learned scores a multi-start can select by (``select``)
+
+
 class MultiStartSettling(Method):
     """Settling from ``starts`` samples of a mode-preserving model per context, the lowest energy kept.
 
@@ -118,6 +127,11 @@ class MultiStartSettling(Method):
     verdict: calls none feasible) draw and settle ``starts`` more, up to ``rounds`` rounds, so compute goes
     where the first starts failed.
     The pick is over every start settled. A recorded run (``record=True``, the diagnostics) settles one round.
+    ``select``: the learned scores that rank the settled starts, compared in turn (``pick_start``): ``energy``, the
+    final energy (the default), and ``max_term``, the constraint's largest single term (an energy that is a sum of
+    terms, one per constraint, such as the compositional critic's pair potentials: a path is valid only if every
+    term is, so its worst term ranks it). ``info['scores']`` holds each score the constraint offers, for every
+    start, so a run can report what each rule would have picked.
     ``sample_temperature`` (an MDN's): its draws at that multiple of its scale (0: the drawn component's mean).
     ``proposal`` may be a list of samplers: each draws ``starts`` per context in every round (``draw``), and
     ``sample_temperature`` and ``sample_steps`` go to the samplers that take them.
@@ -134,7 +148,7 @@ class MultiStartSettling(Method):
     def __init__(self, space: StateSpace, proposal, constraint, cfg, *, starts: int = 8, rounds: int = 1,
                  sample_steps: Optional[int] = None, verdict: Optional[Callable] = None,
                  sample_temperature: Optional[float] = None, step_hook: Optional[Callable] = None,
-                 record: bool = False):
+                 record: bool = False, select=("energy",)):
         for key, value in (("starts", starts), ("rounds", rounds)):
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ConfigError(f"{key} must be an integer >= 1, got {value!r}")
@@ -158,6 +172,12 @@ class MultiStartSettling(Method):
         if sample_steps is not None and not any(_takes(s, "steps") for s in samplers):
             raise ConfigError(f"sample_steps is set ({sample_steps!r}) but no sampler's sample() takes steps "
                               f"({[type(s).__name__ for s in samplers]})")
+        if isinstance(select, str) or not select or any(n not in SCORES for n in select):
+            raise ConfigError(f"select must be a non-empty list of the scores {list(SCORES)}, got {select!r}")
+        if "max_term" in select and not hasattr(constraint, "max_term"):
+            raise ConfigError(f"select: max_term needs a constraint that is a sum of terms with a max_term() "
+                              f"(the compositional critic), got {type(constraint).__name__}")
+        self.select = tuple(str(n) for n in select)
         self.verdict, self.rounds, self.sample_temperature = verdict, int(rounds), sample_temperature
         self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
         self.samplers = samplers
@@ -180,7 +200,7 @@ class MultiStartSettling(Method):
                                    starts=self.starts if starts is None else starts, rounds=self.rounds,
                                    sample_steps=self.sample_steps if sample_steps is None else sample_steps,
                                    verdict=self.verdict, sample_temperature=self.sample_temperature,
-                                   step_hook=step_hook, record=record)
+                                   step_hook=step_hook, record=record, select=self.select)
         other.draw_cache = self.draw_cache
         return other
 
@@ -233,7 +253,14 @@ class MultiStartSettling(Method):
         if self.verdict is not None:
             with torch.no_grad():
                 free = grades(torch.as_tensor(self.verdict(out.info["state"], rep), device=final.device)).reshape(b, N)
-        return {"out": out, "energy": final.reshape(b, N), "free": free, "rep": rep,
+        part = {}
+        if hasattr(self.constraint, "max_term"):
+            state = out.info["state"]
+            state = torch.where(torch.isfinite(state).all(-1, keepdim=True), state, torch.zeros_like(state))
+            with torch.no_grad():
+                term = self.constraint.max_term(state, rep).to(final)
+            part["max_term"] = torch.where(torch.isfinite(final), term, float("inf")).reshape(b, N)
+        return {**part, "out": out, "energy": final.reshape(b, N), "free": free, "rep": rep,
                 "state": out.info["state"].reshape(b, N, -1), "start": s0.reshape(b, N, -1),
                 "paths": out.paths.reshape(b, N, *out.paths.shape[1:]), "diverged": out.diverged.reshape(b, N)}
 
@@ -243,17 +270,18 @@ class MultiStartSettling(Method):
         first = self.settle_round(context, generator)
         if rounds == 1:
             parts, ran = [first], torch.ones(B, N, dtype=torch.bool, device=first["energy"].device)
-            keys = ("energy", "free", "state", "start", "paths", "diverged")
-            whole = {k: first[k] for k in keys}
+            keys = ("energy", "free", "state", "start", "paths", "diverged", *SCORES[1:])
+            whole = {k: first[k] for k in keys if k in first}
         else:
             parts, whole, ran = self.more_rounds(context, generator, first, rounds)
-        pick = pick_start(whole["energy"], whole["free"])
+        scores = {n: whole[n] for n in SCORES if n in whole}
+        pick = pick_start(whole["energy"], whole["free"], [scores[n] for n in self.select])
         rows = torch.arange(B, device=pick.device)
         settled = first["out"].info if rounds == 1 else {"state": whole["state"].flatten(0, 1)}
         stats = SettleStats.cat([p["out"].info["stats"] for p in parts])
         info = {"state": whole["state"][rows, pick], "start": whole["start"][rows, pick], "energy": whole["energy"],
                 "picked": pick, "verdict": whole["free"], "all_paths": whole["paths"], "all_starts": whole["start"],
-                "all_diverged": whole["diverged"], "ran": ran, "context": context, "settled": settled, "stats": stats}
+                "all_diverged": whole["diverged"], "ran": ran, "scores": scores, "context": context, "settled": settled, "stats": stats}
         learned = 1.0 if is_learned(self.settling.constraint) else 0.0
         settled_starts = [len(p["rep"]) for p in parts]
         net = sum(m * (p["out"].net_evals + learned) for m, p in zip(settled_starts, parts)) / B
@@ -266,7 +294,7 @@ class MultiStartSettling(Method):
         parts, the (B, starts x rounds) tensors (NaN states, inf energy and diverged where not settled), ``ran``."""
         B, N = len(context), self.per_round
         fill = {"energy": float("inf"), "free": float("inf"), "diverged": True, "state": float("nan"),
-                "start": float("nan"), "paths": float("nan")}
+                "start": float("nan"), "paths": float("nan"), **{n: float("inf") for n in SCORES[1:] if n in first}}
         whole = {k: torch.full((B, N * rounds, *first[k].shape[2:]), v, dtype=first[k].dtype,
                                device=first[k].device) for k, v in fill.items()}
         ran = torch.zeros(B, N * rounds, dtype=torch.bool, device=first["energy"].device)

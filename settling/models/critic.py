@@ -242,8 +242,9 @@ class CompositionalCritic(MarginCritic):
         dy = wp[:, None, :, 1] - c[..., 1:2]
         return dx, dy, r[..., None].expand_as(dx), real[..., None].expand_as(dx)
 
-    def obstacle_energy(self, wp: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
-        """(B,) sum over (waypoint, obstacle) pairs of w * phi, for waypoints (B, N, 2)."""
+    def pair_terms(self, wp: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        """(B, K, W) w * phi of every (obstacle, waypoint) pair that can fall inside the window (0 for the others),
+        for waypoints (B, N, 2)."""
         B = wp.shape[0]
         if feats.shape[1] % 4:
             raise Unsupported(f"the compositional critic reads 4 features per obstacle; got {feats.shape[1]}")
@@ -255,7 +256,18 @@ class CompositionalCritic(MarginCritic):
         edge = d - rr
         x = torch.stack((dx / rr, dy / rr, edge / self.scale, rr / 0.1), -1)
         w = window(edge, self.reach) * usable.to(wp.dtype)             # 1 inside, 0 at reach (C1), 0 if unusable
-        return (w * self.phi(x).squeeze(-1)).flatten(1).sum(1)
+        return w * self.phi(x).squeeze(-1)
+
+    def obstacle_energy(self, wp: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        """(B,) sum over (waypoint, obstacle) pairs of w * phi, for waypoints (B, N, 2)."""
+        return self.pair_terms(wp, feats).flatten(1).sum(1)
+
+    def max_term(self, state, context) -> torch.Tensor:
+        """(B,) the largest single pair potential w * phi of each state: 0 where no pair is positive and some pair
+        lies outside the window, and the path's worst (obstacle, waypoint) interaction otherwise. A multi-start
+        may rank its settled starts by it (``select: [max_term]``): a path is valid only if every pair is."""
+        wp = self._waypoints(state)
+        return self.pair_terms(wp, features_of(context).to(wp.dtype)).flatten(1).amax(1).to(state.dtype)
 
     def quality(self, wp: torch.Tensor) -> torch.Tensor:
         n = wp.shape[1] - 1
@@ -263,19 +275,19 @@ class CompositionalCritic(MarginCritic):
         tension = seg.pow(2).sum(-1).mean(1)
         return nn.functional.softplus(self.tension_weight) * tension + self.rho(seg).squeeze(-1).sum(1) / n
 
-    def forward(self, state, context) -> torch.Tensor:
-        dtype = self.tension_weight.dtype
-        feats = features_of(context).to(dtype)
+    def _waypoints(self, state) -> torch.Tensor:
+        """(B, N, 2) the waypoints of states, in the critic's dtype."""
         wp = self.space.decode(state.to(self.space.basis.dtype if hasattr(self.space, "basis") else state.dtype))
-        wp = wp.to(dtype)
-        return (self.obstacle_energy(wp, feats) + self.quality(wp)).to(state.dtype)
+        return wp.to(self.tension_weight.dtype)
+
+    def forward(self, state, context) -> torch.Tensor:
+        wp = self._waypoints(state)
+        return (self.obstacle_energy(wp, features_of(context).to(wp.dtype)) + self.quality(wp)).to(state.dtype)
 
     def part_energy(self, state, context, part: str) -> torch.Tensor:
         """The obstacle potentials ('constraint') or the path-quality term ('quality') alone."""
-        dtype = self.tension_weight.dtype
-        wp = self.space.decode(state.to(self.space.basis.dtype if hasattr(self.space, "basis") else state.dtype))
-        wp = wp.to(dtype)
-        e = self.obstacle_energy(wp, features_of(context).to(dtype)) if part == "constraint" else self.quality(wp)
+        wp = self._waypoints(state)
+        e = self.obstacle_energy(wp, features_of(context).to(wp.dtype)) if part == "constraint" else self.quality(wp)
         return e.to(state.dtype)
 
     def terms(self) -> dict:
