@@ -121,6 +121,15 @@ def test_a_multistart_selects_by_the_critics_worst_term_when_asked_and_refuses_a
         assert torch.equal(out.info["picked"], pick_start(scores["energy"], None, [scores[n] for n in sel]))
     torch.testing.assert_close(critic.max_term(runs[("max_term",)].info["state"], ctx),
                                scores["max_term"].min(1).values)
+    worst = MultiStartSettling(method.space, method.sampler, critic, method.cfg, starts=4, select=["max_term"])
+    out = runs[("max_term",)]
+    rep = ctx[torch.arange(6).repeat_interleave(4)]
+    assert torch.equal(worst.pick(out.info["settled"]["state"], rep, out.info["energy"].flatten()), out.info["picked"])
+    from settling.experiments.phases import success_along_run         # the steps sweep picks by the same rule
+    task = SlalomTask(T)
+    sweep = success_along_run(task, worst, ctx, torch.Generator().manual_seed(0), [4])
+    assert sweep[0]["success"] == float(task.score(worst.variant(steps=4)(ctx, torch.Generator().manual_seed(0)),
+                                                   ctx)["valid"].double().mean())
     from settling.experiments.analysis import by_select
     valid = torch.rand(6, 4, generator=torch.Generator().manual_seed(1)) > 0.5
     rows = torch.arange(6)

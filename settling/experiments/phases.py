@@ -64,8 +64,8 @@ def compute_sweep(task, methods: dict, ctx, sweep, generator: Callable) -> dict:
 def success_along_run(task, method, ctx, generator, steps: list[int]) -> list[dict]:
     """Success at each number of settling steps of ``steps``, read off one run of ``method`` (a Settling or a
     multi-start Settling) to the largest of them without its stopping rule: the state after n steps of a longer
-    run is the state of an n-step run, and a multi-start method picks, at each point, the start of lowest energy
-    there. Then the method as it is configured (its stopping rule: 'converged'), from the same draws: ``generator``
+    run is the state of an n-step run, and a multi-start method picks, at each point, the start its ``select``
+    ranks first there (the lowest energy by default). Then the method as it is configured (its stopping rule: 'converged'), from the same draws: ``generator``
     is rewound to its state at the call, so every point settles the same starts."""
     start = None if generator is None else generator.get_state()
     run = method.variant(steps=max(steps), stop_tol=None, record=True)
@@ -76,7 +76,10 @@ def success_along_run(task, method, ctx, generator, steps: list[int]) -> list[di
     for n in sorted(steps):
         state, energy = stats.trajectory[n], stats.energy[:, n].clone()  # (M, D), (M,)
         energy[nonfinite_rows(state) | ~torch.isfinite(energy)] = float("inf")
-        pick = torch.arange(B) * N + energy.reshape(B, N).argmin(1)
+        if isinstance(method, MultiStartSettling):
+            pick = torch.arange(B) * N + method.pick(state, ctx[torch.arange(B).repeat_interleave(N)], energy)
+        else:
+            pick = torch.arange(B) * N + energy.reshape(B, N).argmin(1)
         paths = method.space.decode(state[pick])
         rows.append({"steps": n, **task.sweep_point(task.score(MethodOutput(paths, nonfinite_rows(paths)), ctx))})
     if generator is not None:

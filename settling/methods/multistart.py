@@ -253,16 +253,28 @@ class MultiStartSettling(Method):
         if self.verdict is not None:
             with torch.no_grad():
                 free = grades(torch.as_tensor(self.verdict(out.info["state"], rep), device=final.device)).reshape(b, N)
-        part = {}
-        if hasattr(self.constraint, "max_term"):
-            state = out.info["state"]
-            state = torch.where(torch.isfinite(state).all(-1, keepdim=True), state, torch.zeros_like(state))
-            with torch.no_grad():
-                term = self.constraint.max_term(state, rep).to(final)
-            part["max_term"] = torch.where(torch.isfinite(final), term, float("inf")).reshape(b, N)
+        part = {k: v.reshape(b, N) for k, v in self.scores(out.info["state"], rep, final).items() if k != "energy"}
         return {**part, "out": out, "energy": final.reshape(b, N), "free": free, "rep": rep,
                 "state": out.info["state"].reshape(b, N, -1), "start": s0.reshape(b, N, -1),
                 "paths": out.paths.reshape(b, N, *out.paths.shape[1:]), "diverged": out.diverged.reshape(b, N)}
+
+    def scores(self, state, rep, energy) -> dict:
+        """(M,) each learned score of ``SCORES`` the constraint offers for settled states (M, D) in their contexts,
+        ``energy`` (M,) their final energies (inf: diverged, which every score then is too)."""
+        out = {"energy": energy}
+        if hasattr(self.constraint, "max_term"):
+            safe = torch.where(torch.isfinite(state).all(-1, keepdim=True), state, torch.zeros_like(state))
+            with torch.no_grad():
+                term = self.constraint.max_term(safe, rep).to(energy)
+            out["max_term"] = torch.where(torch.isfinite(energy), term, float("inf"))
+        return out
+
+    def pick(self, state, rep, energy) -> torch.Tensor:
+        """(B,) the start ``select`` keeps per context, from N settled states per context (B x N, D) and their
+        final energies (B x N,); no verdict (the steps sweep's reading of one run)."""
+        B = len(energy) // self.per_round
+        sc = {k: v.reshape(B, -1) for k, v in self.scores(state, rep, energy).items()}
+        return pick_start(sc["energy"], None, [sc[n] for n in self.select])
 
     def __call__(self, context, generator: Optional[torch.Generator] = None) -> MethodOutput:
         B, N = len(context), self.per_round
