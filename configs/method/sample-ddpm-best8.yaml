@@ -1,5 +1,5 @@
-# DDPM's best-of-N: 8 draws of the set-encoder DDPM at 50 steps, the lowest compositional-critic
-# energy kept (zero settling steps: selection only).
+# DDPM's best-of-N: 8 draws of the set-encoder DDPM at 50 steps, the one the compositional critic ranks first
+# (`select`: the lowest energy by default; experiment=slalom sets its largest pair term; zero settling steps).
 _target_: settling.methods.multistart.MultiStartSettling
 label: DDPM (set), best of 8 by the comp. critic
 proposal: ddpm_set

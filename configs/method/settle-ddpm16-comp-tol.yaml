@@ -1,6 +1,7 @@
 # Multi-start learned Settling settled to convergence, from DDPM's starts: 16 draws of the set-encoder DDPM
 # (each its whole 200-step chain), each relaxed on the compositional critic until its gradient norm is below
-# stop_tol (checked every 25 steps, at most 2000 steps), the lowest critic energy kept (no validity oracle). The
+# stop_tol (checked every 25 steps, at most 2000 steps), the start its `select` ranks first kept (the lowest critic
+# energy by default; experiment=slalom sets the critic's largest pair term), no validity oracle. The
 # start source was chosen on validation seeds over 16 MDN draws and 8 MDN + 8 DDPM draws, by the largest sum of
 # valid contexts over K = 6, 8 and 10 (docs/slalom.md, "Starts and unseen seeds"); every other setting is the MDN
 # row's.
