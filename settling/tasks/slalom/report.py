@@ -80,9 +80,10 @@ def report(rep: Reporter, metrics: dict, labels: dict, cfg) -> None:
                 names = list(dict.fromkeys(k for d in rules.values() for k in d))
                 lines += ["", "The same settled starts, picked by each learned rule (`select`; ties fall to the next "
                           "score, then to the draw order): validity.", "",
-                          "| Method | " + " | ".join(f"`[{k}]`" for k in names) + " |", "|---" * (len(names) + 1) + "|"]
-                lines += [f"| {labels[n]} | " + " | ".join(fmt(d.get(k), ".3f") for k in names) + " |"
-                          for n, d in rules.items()]
+                          "| Method | Its rule | " + " | ".join(f"`[{k}]`" for k in names) + " |",
+                          "|---" * (len(names) + 2) + "|"]
+                lines += [f"| {labels[n]} | `[{','.join(multi[n].get('select', []))}]` | "
+                          + " | ".join(fmt(d.get(k), ".3f") for k in names) + " |" for n, d in rules.items()]
         anchors = {n: (r.get("multistart") or r.get("coverage") or {}).get("anchors") for n, r in row["methods"].items()
                    if "n/a" not in r}
         anchors = {n: a for n, a in anchors.items() if a}
