@@ -65,8 +65,9 @@ def success_along_run(task, method, ctx, generator, steps: list[int]) -> list[di
     """Success at each number of settling steps of ``steps``, read off one run of ``method`` (a Settling or a
     multi-start Settling) to the largest of them without its stopping rule: the state after n steps of a longer
     run is the state of an n-step run, and a multi-start method picks, at each point, the start its ``select``
-    ranks first there (the lowest energy by default). Then the method as it is configured (its stopping rule: 'converged'), from the same draws: ``generator``
-    is rewound to its state at the call, so every point settles the same starts."""
+    ranks first there (the lowest energy by default). Then the method as it is configured (its stopping rule:
+    'converged'), from the same draws: ``generator`` is rewound to its state at the call, so every point settles
+    the same starts."""
     start = None if generator is None else generator.get_state()
     run = method.variant(steps=max(steps), stop_tol=None, record=True)
     stats = run(ctx, generator).info["stats"]

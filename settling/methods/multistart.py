@@ -1,8 +1,8 @@
 """Multi-start Settling: several draws of a mode-preserving sampler per context, each settled, one kept.
 
 ``pick_start`` is the one selection rule (the lowest final energy, or the learned scores ``select`` names, among
-the starts a verdict calls feasible where there is one); ``MultiStartSettling`` draws, settles (in rounds where a verdict says more starts are
-needed) and picks. ``DrawCache`` lets methods that draw the same stream share their starts.
+the starts a verdict calls feasible where there is one); ``MultiStartSettling`` draws, settles (in rounds where a
+verdict says more starts are needed) and picks. ``DrawCache`` lets methods that draw the same stream share their starts.
 """
 from __future__ import annotations
 
@@ -109,12 +109,12 @@ SCORES = ("energy", "max_term")      # the learned scores a multi-start can sele
 
 
 class MultiStartSettling(Method):
-    """Settling from ``starts`` samples of a mode-preserving model per context, the lowest energy kept.
+    """Settling from ``starts`` samples of a mode-preserving model per context, the one ``select`` ranks first kept.
 
     The sampler (an MDN or a DDPM: ``proposal.sample(context, generator[, steps])``) draws ``starts``
     initial states per context; all of them are settled in one batch on the same energy (the
     constraint, plus the anchor when ``lam_anchor > 0``), and the one whose final energy is lowest
-    is returned. No validity oracle is used. With ``operator.steps = 0`` nothing moves: this is
+    (or that ``select`` ranks first) is returned. No validity oracle is used. With ``operator.steps = 0`` nothing moves: this is
     best-of-N selection of the sampler's draws by the energy (the baselines' best-of-N).
 
     ``verdict`` (optional): a model's prediction of which settled states are feasible,
@@ -293,7 +293,8 @@ class MultiStartSettling(Method):
         stats = SettleStats.cat([p["out"].info["stats"] for p in parts])
         info = {"state": whole["state"][rows, pick], "start": whole["start"][rows, pick], "energy": whole["energy"],
                 "picked": pick, "verdict": whole["free"], "all_paths": whole["paths"], "all_starts": whole["start"],
-                "all_diverged": whole["diverged"], "ran": ran, "scores": scores, "context": context, "settled": settled, "stats": stats}
+                "all_diverged": whole["diverged"], "ran": ran, "scores": scores, "context": context, "settled": settled,
+                "stats": stats}
         learned = 1.0 if is_learned(self.settling.constraint) else 0.0
         settled_starts = [len(p["rep"]) for p in parts]
         net = sum(m * (p["out"].net_evals + learned) for m, p in zip(settled_starts, parts)) / B

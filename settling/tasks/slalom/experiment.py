@@ -188,7 +188,8 @@ def evaluate_k(s: Slalom, k: int, examples: dict) -> dict:
         r["trials"] = trials(s.cfg.methods[name])
         if "n/a" not in r:
             if "all_paths" in raw[name]["info"]:            # a multi-start method: its starts are its draws
-                r["multistart"] = {**multistart_diagnostics(s.task, raw[name], ctx), "select": list(s.methods[name].select)}
+                r["multistart"] = {**multistart_diagnostics(s.task, raw[name], ctx),
+                                   "select": list(s.methods[name].select)}
                 r["any_of_n"] = r["multistart"]["oracle_success"]
             elif s.methods[name].stochastic and (n_draws := draws(s.cfg.methods[name], s.cfg.draws)) > 1:
                 gens = [phases.streams(s.methods, k=k, draw=d)(name) for d in range(1, n_draws)]
