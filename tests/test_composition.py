@@ -3,6 +3,8 @@ multi-start Settling: the properties each must have by construction."""
 import pytest
 import torch
 
+from settling.energies.analytic import Tension
+from settling.energies.base import EnergySum
 from settling.errors import ConfigError, Unsupported
 from settling.methods.multistart import MultiStartSettling, grades, pick_start
 from settling.methods.settling import Settling
@@ -135,11 +137,30 @@ def test_a_multistart_selects_by_the_critics_worst_term_when_asked_and_refuses_a
     rows = torch.arange(6)
     assert by_select(runs[("energy",)].info, valid) == {
         ",".join(sel): float(valid[rows, out.info["picked"]].double().mean()) for sel, out in runs.items()}
-    assert set(method(ctx, torch.Generator().manual_seed(0)).info["scores"]) == {"energy"}   # analytic: no terms
+    tension = EnergySum([Tension(method.space, 1.0)])                   # no term of terms: no max_term
+    assert set(MultiStartSettling(method.space, method.sampler, tension, method.cfg, starts=4)(
+        ctx, torch.Generator().manual_seed(0)).info["scores"]) == {"energy"}
     for bad, match in ((["max_term"], "max_term needs a constraint that is a sum"), ("energy", "non-empty list"),
                        ([], "non-empty list"), (["lowest"], "non-empty list")):
         with pytest.raises(ConfigError, match=match):
-            MultiStartSettling(method.space, method.sampler, analytic, method.cfg, starts=4, select=bad)
+            MultiStartSettling(method.space, method.sampler, tension, method.cfg, starts=4, select=bad)
+
+
+def test_the_analytic_energys_max_term_is_its_deepest_single_barrier_term():
+    """The slalom energy's max_term: the barrier's largest weight * relu(radius + margin - d)^2 over waypoints and
+    obstacles, from the geometry; 0 for a path that keeps the margin from every obstacle."""
+    space = task_space(T)
+    cfg = EnergyConfig()
+    energy = analytic_energy(space, cfg)
+    torch.manual_seed(0)
+    ctx = make_slalom_contexts(range(30), 2, T)
+    s = torch.randn(30, T.n_knots, dtype=torch.float64)
+    wp = space.decode(s)
+    d = ((wp[:, None] - ctx.centres[:, :, None]).pow(2).sum(-1) + 1e-8).sqrt()     # the barrier's d (its eps 1e-8)
+    gap = d - (ctx.radii + cfg.margin)[..., None]                                   # (B, K, N)
+    want = cfg.lam_obs * (-gap).clamp(min=0).pow(2).flatten(1).amax(1)
+    torch.testing.assert_close(energy.max_term(s, ctx), want)
+    assert bool((want == 0).any()) and bool((want > 0).any())
 
 
 def test_ddpm_respacing_at_every_step_is_the_full_sampler():

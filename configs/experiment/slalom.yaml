@@ -61,11 +61,13 @@ models:          # each model's sizes (configs/model/) and training (settling.le
   ibc_set: {model: {near_fraction: 0.25, encoder: set}, trainer: {steps: 2000, batch_size: 128}}
   flow_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 32000}}  # 5 trials
   potential_set: {trainer: {steps: 64000}}   # 5 trials; 32k -> 64k: 121 -> 130 of 200, flattening (docs/slalom.md)
-# The rows that pick among starts by the compositional critic rank them by its largest single pair term
-# (`select: [max_term]`; a tie, such as two starts no pair penalises, by draw order), chosen on validation seeds
-# over the lowest energy (docs/slalom.md, "The selection rule"). The critic's mining method keeps the lowest
-# energy (it trains the critic), and the analytic rows select by their own energy.
+# Every row that picks among starts ranks them by its energy's largest single term (`select: [max_term]`; a
+# tie, such as two starts no term penalises, by draw order): the compositional critic's (obstacle, waypoint)
+# potential, chosen on validation seeds over the lowest energy (docs/slalom.md, "The selection rule"), and, so
+# that the comparison has one rule, the analytic barrier's (waypoint, obstacle) term. The critic's mining method
+# keeps the lowest energy (it trains the critic).
 methods:
   settle-ddpm16-comp-tol: {select: [max_term]}
   settle-ddpm16-comp-k12: {select: [max_term]}
   sample-ddpm-best8: {select: [max_term]}
+  settle-ddpm16-analytic-fixed: {select: [max_term]}

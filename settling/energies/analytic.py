@@ -81,6 +81,15 @@ class ObstacleBarrier(WaypointEnergy):
             total = total + torch.relu(r - d).pow(2).sum(1)
         return self.weight * total
 
+    def max_term(self, state, context) -> torch.Tensor:
+        """(B,) the largest single (waypoint, obstacle) term weight * relu(radius - d)^2: 0 where the path keeps
+        the barrier's radius from every obstacle (a multi-start's ``select: [max_term]``)."""
+        x, y = self.space.decode_xy(state)
+        worst = torch.zeros(y.shape[0], dtype=y.dtype, device=y.device)
+        for r, _, _, d in self._distances(x, y, context):
+            worst = torch.maximum(worst, torch.relu(r - d).pow(2).amax(1))
+        return self.weight * worst
+
     def xy_energy_and_grad(self, x, y, context, need_gx=True):
         energy, gx, gy = 0.0, None, None
         for r, dx, dy, d in self._distances(x, y, context):

@@ -65,6 +65,14 @@ class EnergySum(Energy):
         self.weights = [1.0] * len(self.terms) if weights is None else [float(w) for w in weights]
         if len(self.weights) != len(self.terms):
             raise ValueError(f"EnergySum got {len(self.terms)} terms but {len(self.weights)} weights")
+        if any(hasattr(t, "max_term") for t in self.terms):
+            self.max_term = self._max_term          # only a sum that has a term of terms offers one
+
+    def _max_term(self, state, context):
+        """(B,) the largest single term of the terms that are sums of terms (weighted), such as a barrier's
+        (waypoint, obstacle) terms; the other terms (a path's tension) are not a constraint's and are left out."""
+        return torch.stack([w * t.max_term(state, context) for w, t in zip(self.weights, self.terms)
+                            if hasattr(t, "max_term")]).amax(0)
 
     def forward(self, state, context):
         return sum(w * term(state, context) for w, term in zip(self.weights, self.terms))

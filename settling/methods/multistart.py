@@ -176,7 +176,7 @@ class MultiStartSettling(Method):
             raise ConfigError(f"select must be a non-empty list of the scores {list(SCORES)}, got {select!r}")
         if "max_term" in select and not hasattr(constraint, "max_term"):
             raise ConfigError(f"select: max_term needs a constraint that is a sum of terms with a max_term() "
-                              f"(the compositional critic), got {type(constraint).__name__}")
+                              f"(the compositional critic, an obstacle barrier), got {type(constraint).__name__}")
         self.select = tuple(str(n) for n in select)
         self.verdict, self.rounds, self.sample_temperature = verdict, int(rounds), sample_temperature
         self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
