@@ -129,8 +129,8 @@ class MultiStartSettling(Method):
     The pick is over every start settled. A recorded run (``record=True``, the diagnostics) settles one round.
     ``select``: the learned scores that rank the settled starts, compared in turn (``pick_start``): ``energy``, the
     final energy (the default), and ``max_term``, the constraint's largest single term (an energy that is a sum of
-    terms, one per constraint, such as the compositional critic's pair potentials: a path is valid only if every
-    term is, so its worst term ranks it). ``info['scores']`` holds each score the constraint offers, for every
+    terms, one per constraint, such as the compositional critic's pair potentials or an obstacle barrier's: a path
+    is valid only if every term is, so its worst term ranks it). ``info['scores']`` holds each score the constraint offers, for every
     start, so a run can report what each rule would have picked.
     ``sample_temperature`` (an MDN's): its draws at that multiple of its scale (0: the drawn component's mean).
     ``proposal`` may be a list of samplers: each draws ``starts`` per context in every round (``draw``), and
