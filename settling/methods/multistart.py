@@ -114,8 +114,8 @@ class MultiStartSettling(Method):
     The sampler (an MDN or a DDPM: ``proposal.sample(context, generator[, steps])``) draws ``starts``
     initial states per context; all of them are settled in one batch on the same energy (the
     constraint, plus the anchor when ``lam_anchor > 0``), and the one whose final energy is lowest
-    (or that ``select`` ranks first) is returned. No validity oracle is used. With ``operator.steps = 0`` nothing moves: this is
-    best-of-N selection of the sampler's draws by the energy (the baselines' best-of-N).
+    (or that ``select`` ranks first) is returned. No validity oracle is used. With ``operator.steps = 0``
+    nothing moves: this is best-of-N selection of the sampler's draws by the energy (the baselines' best-of-N).
 
     ``verdict`` (optional): a model's prediction of which settled states are feasible,
     ``verdict(states, contexts) -> (M,)`` bools, or float grades (0 best, +inf infeasible), such as the
@@ -130,8 +130,8 @@ class MultiStartSettling(Method):
     ``select``: the learned scores that rank the settled starts, compared in turn (``pick_start``): ``energy``, the
     final energy (the default), and ``max_term``, the constraint's largest single term (an energy that is a sum of
     terms, one per constraint, such as the compositional critic's pair potentials or an obstacle barrier's: a path
-    is valid only if every term is, so its worst term ranks it). ``info['scores']`` holds each score the constraint offers, for every
-    start, so a run can report what each rule would have picked.
+    is valid only if every term is, so its worst term ranks it). ``info['scores']`` holds each score the
+    constraint offers, for every start, so a run can report what each rule would have picked.
     ``sample_temperature`` (an MDN's): its draws at that multiple of its scale (0: the drawn component's mean).
     ``proposal`` may be a list of samplers: each draws ``starts`` per context in every round (``draw``), and
     ``sample_temperature`` and ``sample_steps`` go to the samplers that take them.
@@ -269,12 +269,15 @@ class MultiStartSettling(Method):
             out["max_term"] = torch.where(torch.isfinite(energy), term, float("inf"))
         return out
 
+    def rank(self, scores: dict, free: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """(B,) the start kept per context from the starts' scores (each (B, N)) and the verdict, by ``select``."""
+        return pick_start(scores["energy"], free, [scores[n] for n in self.select])
+
     def pick(self, state, rep, energy) -> torch.Tensor:
         """(B,) the start ``select`` keeps per context, from N settled states per context (B x N, D) and their
         final energies (B x N,); no verdict (the steps sweep's reading of one run)."""
         B = len(energy) // self.per_round
-        sc = {k: v.reshape(B, -1) for k, v in self.scores(state, rep, energy).items()}
-        return pick_start(sc["energy"], None, [sc[n] for n in self.select])
+        return self.rank({k: v.reshape(B, -1) for k, v in self.scores(state, rep, energy).items()})
 
     def __call__(self, context, generator: Optional[torch.Generator] = None) -> MethodOutput:
         B, N = len(context), self.per_round
@@ -287,7 +290,7 @@ class MultiStartSettling(Method):
         else:
             parts, whole, ran = self.more_rounds(context, generator, first, rounds)
         scores = {n: whole[n] for n in SCORES if n in whole}
-        pick = pick_start(whole["energy"], whole["free"], [scores[n] for n in self.select])
+        pick = self.rank(scores, whole["free"])
         rows = torch.arange(B, device=pick.device)
         settled = first["out"].info if rounds == 1 else {"state": whole["state"].flatten(0, 1)}
         stats = SettleStats.cat([p["out"].info["stats"] for p in parts])
