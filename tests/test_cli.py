@@ -87,7 +87,9 @@ PANDA_ANALYSES = ["panda_data", "panda_modes", "panda_refine", "panda_energy_tri
     (["experiment=panda_modes"], "source must be"),
     (["experiment=panda_modes", "source=no/such/run", "plans=1"], "plans"),
     (["experiment=panda_modes", "source=no/such/run", "family=kitchen"], "family"),
-    (["experiment=panda_modes", "source=no/such/run"], "no paths file")])
+    (["experiment=panda_modes", "source=no/such/run"], "no paths file"),
+    (["experiment=panda", "select=[bogus]"], "select must be a non-empty list"),
+    (["experiment=panda", "select=[]"], "select must be a non-empty list")])
 def test_the_panda_analyses_refuse_bad_input_in_one_line(capsys, args, needle):
     one_error_line(preflight_error(capsys, "eval", *args), needle, code=2)
 

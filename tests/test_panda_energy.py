@@ -9,6 +9,7 @@
   the arm;
 - settling with the line search lowers the energy at every step on the fixture problems.
 """
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -252,3 +253,25 @@ def test_ends_see_a_last_segment_through_an_obstacle_that_substeps_miss(setup):
     at[0, 0] = 2.25
     one = (0.005 - plain.clearance(at[None], ctx)).clamp(min=0).pow(2).sum()
     assert float(one) > 0 and float(ends(s, ctx)) == pytest.approx(100.0 * float(one) / 8, rel=1e-9)
+
+
+@pytest.mark.parametrize("substeps,ends", [(1, 0), (3, 5)])
+def test_max_term_is_the_worst_weighted_hinge_of_every_pair(setup, substeps, ends):
+    """Against the all-pairs clearance (another code path): collision x the largest weight x relu(margin - d)^2
+    over every (configuration, sphere, primitive) the collision term reads, 0 where every pair clears the margin;
+    and never above the collision term it is a term of."""
+    arm, ctx = setup
+    energy = PathEnergy(arm, LOWER, UPPER, margin=0.05, collision=1000.0, substeps=substeps, ends=ends)
+    rep = ctx[torch.arange(2).repeat(4)]
+    s = 0.3 * torch.randn(len(rep), 10 * 7, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
+    s[:2] = 0.0                                                                  # the straight lines too
+    dense, weight = densify(rep.path(s), substeps, ends)
+    d = energy.clearance(dense[:, 1:-1], rep)                                   # (B, W', S, P)
+    hinge = (energy.margin - d).clamp(min=0).pow(2) * weight[1:-1, None, None]
+    want = energy.collision * hinge.flatten(1).amax(1)
+    got = energy.max_term(s, rep)
+    assert bool((want > 0).all()) and bool((want < want.max()).any())
+    assert torch.allclose(got, want, rtol=1e-9, atol=1e-12)
+    assert bool((got <= energy.part_energy(s, rep, "constraint") * (1 + 1e-12)).all())
+    away = dataclasses.replace(rep, position=rep.position + 100.0)              # every primitive 100 m off
+    assert bool((energy.max_term(s, away) == 0).all())

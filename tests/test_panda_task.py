@@ -234,13 +234,20 @@ def test_the_critic_evaluates_each_distinct_pair_once_as_the_sum_over_every_occu
         x = clear / critic.scale
         phi = (critic.phi(torch.cat((x[:, None], kind), 1)).squeeze(-1) if pair == "free"
                else monotone_potential(x, critic.phi(kind)))
-        return torch.zeros(len(state)).index_add(0, row, win * phi * weight)
+        return row, win * phi * weight
 
-    got, want = critic.obstacle_energy(critic.path(s, feats), feats), every_occurrence(s)
+    def summed(state):
+        row, term = every_occurrence(state)
+        return torch.zeros(len(state)).index_add(0, row, term)
+
+    got, want = critic.obstacle_energy(critic.path(s, feats), feats), summed(s)
     assert float(want.detach().abs().min()) > 0 and torch.allclose(got, want, rtol=1e-5, atol=1e-6)
+    row, term = every_occurrence(s)                  # the largest single term, path by path, 0 where none is positive
+    worst = torch.stack([term[row == b].max().clamp(min=0) for b in range(len(s))])
+    assert torch.allclose(critic.max_term(s, rep), worst.float(), rtol=1e-5, atol=1e-7)
     params = list(critic.phi.parameters())
     g_got = torch.autograd.grad(got.sum(), [s, *params])
-    g_want = torch.autograd.grad(want.sum(), [s, *params])
+    g_want = torch.autograd.grad(summed(s).sum(), [s, *params])
     for a, b in zip(g_got, g_want):
         assert torch.allclose(a, b, rtol=1e-4, atol=1e-6)
 
@@ -415,3 +422,40 @@ def test_a_plan_longer_than_the_waypoints_is_shortened_and_laid_on_them_not_drop
                 assert np.allclose(out["path"][0], prob.start) and np.allclose(out["path"][-1], prob.goal)
             if out["found"]:
                 assert out["vertices"] >= 2
+
+
+class _Scores:
+    """A scorer whose energy and worst term rank three candidates in opposite orders."""
+
+    def __call__(self, states, ctx):
+        return torch.arange(len(states), dtype=torch.float64) % 3
+
+    def max_term(self, states, ctx):
+        return 2.0 - torch.arange(len(states), dtype=torch.float64) % 3
+
+
+def test_every_methods_pick_ranks_by_the_select_scores_and_every_rule_is_counted(probs, tmp_path):
+    """The one selection rule of the Panda rows: the strict pick is the candidate the ``select`` scores rank first
+    (the energy's lowest, or the worst term's), the verified one the same among the verdict's free candidates;
+    ``by_select`` counts, for each rule, how many of its picks the judge passes; a rule naming a score the scorer
+    lacks is refused."""
+    from settling.tasks.panda.rows import select
+    task = make_task(probs, tmp_path)
+    ctx = task.contexts()
+    g = torch.Generator().manual_seed(3)
+    states = torch.stack([torch.zeros(2, task.space.dim, dtype=torch.float64),
+                          0.4 * torch.randn(2, task.space.dim, generator=g, dtype=torch.float64),
+                          0.8 * torch.randn(2, task.space.dim, generator=g, dtype=torch.float64)], 1)   # (2, 3, D)
+    free = lambda s, c: torch.arange(len(s)) % 3 == 1                        # noqa: E731  the verdict frees the middle one
+    by_energy = select(task, ctx, states, _Scores(), free, ("energy",))
+    by_term = select(task, ctx, states, _Scores(), free, ("max_term",))
+    assert by_energy["strict"].tolist() == [0, 0] and by_term["strict"].tolist() == [2, 2]
+    assert by_energy["verified"].tolist() == [1, 1] == by_term["verified"].tolist()
+    valid = by_energy["valid"]
+    assert torch.equal(valid, by_term["valid"]) and valid[:, 0].tolist() == [True, False]   # the line: table_pick, cage
+    assert by_term["by_select"] == by_energy["by_select"] == {
+        "energy": {"strict": int(valid[:, 0].sum()), "verified": int(valid[:, 1].sum())},
+        "max_term": {"strict": int(valid[:, 2].sum()), "verified": int(valid[:, 1].sum())},
+        "max_term,energy": {"strict": int(valid[:, 2].sum()), "verified": int(valid[:, 1].sum())}}
+    with pytest.raises(ConfigError, match="max_term"):
+        select(task, ctx, states, lambda s, c: torch.zeros(len(s), dtype=torch.float64), free, ("max_term",))

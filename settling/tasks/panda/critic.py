@@ -86,6 +86,22 @@ class PrimitiveCritic(MarginCritic):
         return joint_path(state.to(feats.dtype), feats[:, :ARM], feats[:, ARM:2 * ARM], self.waypoints)
 
     def obstacle_energy(self, q: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        """(B,) the sum of every (configuration, sphere, primitive) term of paths q (B, W', 7)."""
+        row, e = self.pair_terms(q, feats)
+        return torch.zeros(q.shape[0], dtype=q.dtype).index_add(0, row, e)
+
+    def max_term(self, state, context) -> torch.Tensor:
+        """(B,) the largest single term of the obstacle sum (one sphere at one configuration against one
+        primitive): 0 where no pair is within ``reach``. A path is valid only if every pair is clear, so a
+        multi-start may rank its candidates by their worst pair (``select: [max_term]``) rather than by the sum."""
+        q, feats = self._path(state, context)
+        row, e = self.pair_terms(q, feats)
+        return torch.zeros(q.shape[0], dtype=q.dtype).scatter_reduce(0, row, e, "amax").to(state.dtype)
+
+    def pair_terms(self, q: torch.Tensor, feats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The obstacle sum's terms of paths q (B, W', 7): (A,) the path each term belongs to, and (A,) the term,
+        win(d) phi(d, kind) times its configuration's weight, for every (configuration, sphere, primitive) pair
+        within ``reach``."""
         prims = primitives_from_features(feats)
         row, sphere, prim, clear, weight = path_pairs(q, self.arm, prims, self.reach, self.substeps, self.ends)
         win = window(clear, self.reach)
@@ -105,8 +121,7 @@ class PrimitiveCritic(MarginCritic):
             phi = self.phi(torch.cat((x[:, None], kind[at]), 1)).squeeze(-1)
         else:
             phi = monotone_potential(x, self.phi(kind)[at])
-        e = win * phi * weight.to(phi)
-        return torch.zeros(q.shape[0], dtype=q.dtype).index_add(0, row, e)
+        return row, win * phi * weight.to(phi)
 
     def goal_clearance(self, q: torch.Tensor, prims: dict, row, sphere, prim) -> torch.Tensor:
         """(A,) the goal's own clearance of each pair (sphere k at the goal q[:, -1], primitive p), within

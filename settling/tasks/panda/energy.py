@@ -224,6 +224,20 @@ class PathEnergy(Energy):
     def collision_term(self, q: torch.Tensor, ctx) -> torch.Tensor:
         """(B,) the sum of squared hinges of every pair within the margin, over the path's interior configurations
         at ``substeps`` per segment (``ends`` in the first and last), each weighted 1 / its segment's count."""
+        row, hinge = self.hinges(q, ctx)
+        return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
+
+    def max_term(self, state, ctx) -> torch.Tensor:
+        """(B,) the collision term's largest single (weighted) hinge, times ``collision``: the path's worst pair,
+        0 where every pair clears the margin (``select: [max_term]``)."""
+        q = ctx.path(state)
+        row, hinge = self.hinges(q, ctx)
+        worst = torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).scatter_reduce(0, row, hinge, "amax")
+        return (self.collision * worst).to(state.dtype)
+
+    def hinges(self, q: torch.Tensor, ctx) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The collision term's terms of paths q (B, W, 7): (A,) the path of each pair within the margin, and (A,)
+        its squared hinge times its configuration's weight."""
         prims = self.prims(ctx)
         row, sphere, prim, clear, weight, on_last = path_pairs(q, self.arm, prims, self.margin, self.substeps,
                                                                self.ends, last=True)
@@ -232,8 +246,7 @@ class PathEnergy(Energy):
             at_goal = goal_clearance(q, self.arm, prims, row, sphere, prim).to(clear).clamp(min=0, max=self.margin)
             margin = torch.where(goal_allowed(self.arm, sphere, on_last, self.goal_rule), at_goal,
                                  torch.full_like(at_goal, self.margin))
-        hinge = (margin - clear).clamp(min=0).pow(2) * weight
-        return torch.zeros(q.shape[0], dtype=hinge.dtype, device=hinge.device).index_add(0, row, hinge)
+        return row, (margin - clear).clamp(min=0).pow(2) * weight
 
     def smooth_and_limits(self, q: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """(B,), (B,): the unweighted smoothness and joint-limit terms of paths q (B, W, 7)."""

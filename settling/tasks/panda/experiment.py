@@ -26,6 +26,7 @@ from settling.experiments.phases import PHASES
 from settling.io import save_tensors, write_json
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
+from settling.methods.multistart import SCORES, MultiStartSettling
 from settling.tasks.panda import report as panda_report
 from settling.reporting.reporter import Reporter
 from settling.tasks.panda import plots
@@ -44,6 +45,7 @@ class PandaExperimentConfig(TrainedRunConfig):
     draws: int = 4                   # draws of a stochastic method for the anchors' any-of-N (multi-start: its starts; a method's own `draws` overrides)
     candidates: int = 16             # N, the candidates of every method that draws several (a sampler's draws; a multi-start's starts)
     score_model: str = "prim_critic"  # the learned score a sampler's best-of-N picks by (Settling: its own energy)
+    select: List[str] = field(default_factory=lambda: ["energy"])  # the scores every strict pick ranks by, in turn (SCORES)
     reference: bool = True           # plan the test problems with the planner (the reference row)
     split: str = "test"              # evaluate on test (the 350 held-out problems) or validation (held-out training ones)
     sweep_per_family: int = 10       # test problems per family of the sensitivity and compute sweeps
@@ -67,6 +69,8 @@ class PandaExperimentConfig(TrainedRunConfig):
         require(self.alignment_starts >= 1, "alignment_starts", ">= 1", self.alignment_starts)
         require(self.split in ("test", "validation"), "split", "test or validation", self.split)
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
+        require(not isinstance(self.select, str) and len(self.select) > 0 and all(n in SCORES for n in self.select),
+                "select", f"a non-empty list of the scores {list(SCORES)}", self.select)
         bad = [p for p in self.phases if p not in PANDA_PHASES]
         require(not bad, "phases", f"a list of {list(PANDA_PHASES)}", bad)
 
@@ -133,6 +137,7 @@ class Panda(TrainedExperiment):
                                                              for n, m in self.methods.items()):
             with self.timed("score_model_s"):     # a sampler's best-of-N picks by it, though no method of run needs it
                 self.comps.train([], models=(cfg.score_model,), workers=cfg.train_workers)
+        self.check_select()
         problems = data["problems"]
         return {"training": self.comps.training,
                 "training_set": {"path": str(data_path), "problems": len(problems),
@@ -145,6 +150,20 @@ class Panda(TrainedExperiment):
                 "split": cfg.split,
                 "test": {"problems": len(ctx),
                          "per_family": {f: int((ctx.family == i).sum()) for i, f in enumerate(FAMILIES)}}}
+
+    def check_select(self) -> None:
+        """Every scorer a strict pick reads (a multi-start's energy, the score model of a best-of-N) offers each
+        score of ``select``: refused before any row runs, not after the first."""
+        cfg = self.cfg
+        for name, method in self.methods.items():
+            if isinstance(method, MultiStartSettling):
+                scorer, whose = method.constraint, f"{name}'s energy"
+            elif best_of_n(method, cfg.methods[name], cfg.candidates):
+                scorer, whose = self.comps.trained[cfg.score_model], f"score_model {cfg.score_model!r}"
+            else:
+                continue
+            missing = [n for n in cfg.select if n != "energy" and not hasattr(scorer, n)]
+            require(not missing, "select", f"scores that {whose} ({type(scorer).__name__}) offers", cfg.select)
 
     def rows(self) -> dict:
         """The reference's row, then each method's, into ``overall`` and ``per_family`` as they come (each one

@@ -36,8 +36,9 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
         f"{where}. Training: {ts['problems']} problems ({ts['originals']} originals and their perturbed "
         f"copies), {ts['demonstrations']} demonstrations from {ts['plans']} RRT-Connect plans "
         f"({ts['found']} found; {ts['heldout_problems']} problems held out for the models' held-out scores).",
-        "Strict: the one path a method returns, picked among its N candidates by its learned score alone (Settling: "
-        "its own energy; a sampler: the lowest critic energy of N draws), passes the judge (PyBullet on the Panda's "
+        "Strict: the one path a method returns, picked among its N candidates by learned scores alone (the "
+        "experiment's `select`, compared in turn; Settling: its own energy's; a sampler: the critic's, of N draws), "
+        "passes the judge (PyBullet on the Panda's "
         "meshes, self-collision, joint limits, 0.02 rad between checked configurations). Verified: the same N "
         "candidates, the lowest score among those the sphere model calls free. Single draw: a sampler's first draw. "
         "Any of N: solved when any candidate passes. Every candidate is clamped to the joint limits. Verdicts "
@@ -54,6 +55,19 @@ def report(rep: Reporter, metrics: dict, labels: dict) -> None:
                          (f" / {r['success_verified']:.2f}" if "success_verified" in r else ""))
         lines.append(f"| {labels.get(n, n)} | " + " | ".join(cells) + " |")
     rep.section("Success per family (strict / verified)", lines)
+    picks = {n: r["by_select"] for n, r in metrics["overall"].items() if r.get("by_select")}
+    if picks:
+        rules = list(next(iter(picks.values())))
+        lines = ["What each selection rule would pick among the same N candidates of every row that picks: the "
+                 "learned scores compared in turn (energy: the scorer's energy; max_term: its largest single term), "
+                 f"strict / verified, of {test['problems']}. Each row's own rule is marked *.", "",
+                 "| Method | " + " | ".join(f"[{r}]" for r in rules) + " |", "|---|" + "---|" * len(rules)]
+        for n, by in picks.items():
+            own = ",".join(metrics["overall"][n].get("select", ["energy"]))
+            lines.append(f"| {labels.get(n, n)} | " + " | ".join(
+                f"{by[r]['strict']} / {by[r]['verified']}{' *' if r == own else ''}" if r in by else ""
+                for r in rules) + " |")
+        rep.section("Selection rules", lines)
     sens, sizes = metrics.get("sensitivity") or {}, metrics.get("phase_problems", {})
     if sens:
         sig = [r["sigma"] for r in next(iter(sens.values()))]

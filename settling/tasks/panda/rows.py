@@ -13,6 +13,8 @@ import torch
 from settling.harness import method_generator, run_methods, stream
 from settling.methods.base import MethodOutput
 from settling.methods.build import draws, trials
+from settling.errors import ConfigError
+from settling.experiments.analysis import RULES
 from settling.methods.multistart import MultiStartSettling, grades, pick_start
 from settling.progress import progress
 from settling.stats import wilson_interval
@@ -59,36 +61,58 @@ def candidates(task, ctx, name: str, method, detail: dict, n: int, show: bool = 
     return flat.reshape(B, N, D), scorer
 
 
-def select(task, ctx, states: torch.Tensor, scorer, verdict) -> dict:
-    """One selection rule for every method, on its N candidates (B, N, D): ``strict``, the lowest learned score
-    (``scorer``'s energy) with no geometric test; ``verified``, the lowest score among the candidates the sphere
-    model's ``verdict`` calls free (the lowest of all where it calls none free); both judged, with the oracle (any
-    candidate valid). N = 1: both are the one candidate."""
+def learned_scores(scorer, states: torch.Tensor, ctx) -> dict:
+    """(M,) each learned score of ``SCORES`` that ``scorer`` offers for states (M, D) in their contexts: its energy,
+    and its largest single term where it has one (``max_term``); NaN read as inf."""
+    out = {"energy": scorer(states, ctx)}
+    if hasattr(scorer, "max_term"):
+        out["max_term"] = scorer.max_term(states, ctx)
+    return {k: torch.nan_to_num(v.to(ctx.dtype).cpu(), nan=float("inf")) for k, v in out.items()}
+
+
+def select(task, ctx, states: torch.Tensor, scorer, verdict, rule=("energy",)) -> dict:
+    """One selection rule for every method, on its N candidates (B, N, D): ``strict``, the candidate that the
+    learned scores of ``rule`` rank first (``pick_start``: compared in turn, then by draw order), with no geometric
+    test; ``verified``, the same ranking among the candidates the sphere model's ``verdict`` calls free (all of
+    them where it calls none free); both judged, with the oracle (any candidate valid) and what each rule of
+    ``RULES`` would have picked (``by_select``). N = 1: both are the one candidate."""
     B, N, D = states.shape
     rep = ctx[torch.arange(B).repeat_interleave(N)]
     flat = states.reshape(B * N, D)
     ok = torch.isfinite(flat).all(1)
-    energy = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
+    scores = {"energy": torch.full((B * N,), float("inf"), dtype=ctx.dtype)}
     grade = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
     t0 = time.perf_counter()
     with torch.no_grad():
         if N > 1 and ok.any():
-            energy[ok] = torch.nan_to_num(scorer(flat[ok], rep[torch.nonzero(ok).flatten()]).to(ctx.dtype).cpu(),
-                                          nan=float("inf"))
-            grade[ok] = grades(verdict(flat[ok], rep[torch.nonzero(ok).flatten()]).cpu()).to(ctx.dtype)
+            some = rep[torch.nonzero(ok).flatten()]
+            for k, v in learned_scores(scorer, flat[ok], some).items():
+                scores.setdefault(k, torch.full((B * N,), float("inf"), dtype=ctx.dtype))[ok] = v
+            grade[ok] = grades(verdict(flat[ok], some).cpu()).to(ctx.dtype)
     score_s = time.perf_counter() - t0                  # the pick's cost (the judge's below is evaluation)
-    energy, grade = energy.reshape(B, N), grade.reshape(B, N)
-    strict = energy.argmin(1) if N > 1 else torch.zeros(B, dtype=torch.long)
-    verified = pick_start(energy, grade) if N > 1 else strict
+    scores, grade = {k: v.reshape(B, N) for k, v in scores.items()}, grade.reshape(B, N)
+    if N > 1 and any(n not in scores for n in rule):
+        raise ConfigError(f"select: {list(rule)} names a score that {type(scorer).__name__} does not offer "
+                          f"(it offers {sorted(scores)})")
+
+    def ranked(free=None, names=rule):
+        return pick_start(scores["energy"], free, [scores[n] for n in names]) if N > 1 \
+            else torch.zeros(B, dtype=torch.long)
+
+    strict, verified = ranked(), ranked(grade)
     valid = torch.zeros(B * N, dtype=torch.bool)
     some = rep[torch.nonzero(ok).flatten()]
     judged = task.judge_paths(some.path(flat[ok]), some)
     valid[ok] = judged["valid"]
     valid = valid.reshape(B, N)
     rows = torch.arange(B)
+    by_rule = {",".join(r): {"strict": int(valid[rows, ranked(names=r)].sum()),
+                             "verified": int(valid[rows, ranked(grade, r)].sum())}
+               for r in RULES if N > 1 and all(n in scores for n in r)}
     return {"strict": strict, "verified": verified, "valid": valid, "pick": states[rows, strict],
             "success_strict": valid[rows, strict], "success_verified": valid[rows, verified],
-            "oracle": valid.any(1), "verdict_free": torch.isfinite(grade) & (grade == 0), "score_s": score_s}
+            "oracle": valid.any(1), "verdict_free": torch.isfinite(grade) & (grade == 0), "score_s": score_s,
+            "by_select": by_rule}
 
 
 def fine_rejudge(task, ctx, paths: torch.Tensor, valid: torch.Tensor, diverged: Optional[torch.Tensor] = None) -> dict:
@@ -115,7 +139,7 @@ def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[
     if scorer is None and cands.shape[1] > 1:
         scorer = comps.trained[cfg.score_model]               # a sampler's best-of-N: by the experiment's learned score
     drawn_s = time.perf_counter() - t0
-    sel = select(task, ctx, cands, scorer, verdict)
+    sel = select(task, ctx, cands, scorer, verdict, cfg.select)
     pick = sel["pick"]
     out = MethodOutput(torch.nan_to_num(pick), ~torch.isfinite(pick).all(1))
     per_ctx = task.score(out, ctx)
@@ -131,7 +155,8 @@ def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[
         "grad_evals_per_context": own["grad_evals_per_context"] * (1 if "all_paths" in detail["info"] else cands.shape[1]),
         "timing": {"wall_s": seconds, "wall_ms_per_context": 1e3 * seconds / B, "method_s": detail["seconds"],
                    "more_draws_s": drawn_s, "score_s": sel["score_s"]},
-        "trials": trials(cfg.methods[name]), "_valid": per_ctx["valid"]})
+        "trials": trials(cfg.methods[name]), "select": list(cfg.select), "by_select": sel["by_select"],
+        "_valid": per_ctx["valid"]})
     row["fine_judge"] = fine_rejudge(task, ctx, ctx.path(out.paths.to(ctx.dtype)), per_ctx["valid"], out.diverged)
     if method.stochastic and "all_paths" not in detail["info"]:
         row["single"] = {"success": own["success"], "valid": own["valid"], "wilson95": own["wilson95"]}
