@@ -61,8 +61,8 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
             r["fine_judge"]["valid"]
     for name in ("settle-mse-prim-tol", "settle-mdn4-prim-tol-verdict4"):   # the rows that pick: every rule counted
         r = rows[name]
-        assert r["select"] == ["energy"] and set(r["by_select"]) == {"energy", "max_term", "max_term,energy"}
-        assert r["by_select"]["energy"] == {"strict": r["valid"], "verified": r["verified"]["valid"]}
+        assert r["select"] == ["max_term"] and set(r["by_select"]) == {"energy", "max_term", "max_term,energy"}
+        assert r["by_select"]["max_term"] == {"strict": r["valid"], "verified": r["verified"]["valid"]}
     al = saved["alignment"]                          # the learned Settling rows only, on 1 problem per family
     assert saved["phase_problems"]["alignment"] == 7 and set(al) == {"settle-mse-prim-tol",
                                                                      "settle-mdn4-prim-tol-verdict4"}
@@ -89,10 +89,10 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     assert metrics["headline"].startswith("success on 14 test problems")
     # the validation split: the same models, reused, on the training problems held out of training
     val = evaluate(compose("eval", overrides + ["split=validation", f"models_dir={tmp_path / 'run' / 'models'}",
-                                                "alignment_per_family=0", "select=[max_term]"]), tmp_path / "val")
+                                                "alignment_per_family=0", "select=[energy]"]), tmp_path / "val")
     r = json.loads((tmp_path / "val" / "metrics.json").read_text())["overall"]["settle-mdn4-prim-tol-verdict4"]
-    assert r["select"] == ["max_term"]                                      # the pick is the rule's own count
-    assert r["by_select"]["max_term"] == {"strict": r["valid"], "verified": r["verified"]["valid"]}
+    assert r["select"] == ["energy"]                                        # the pick is the rule's own count
+    assert r["by_select"]["energy"] == {"strict": r["valid"], "verified": r["verified"]["valid"]}
     assert val["alignment"] == {} and val["phase_problems"]["alignment"] == 0   # 0: off
     data = task.training_set()[0]
     held = sum(h and d["copy"] == 0 for h, d in zip(data["heldout"].tolist(), data["problems"]))   # originals

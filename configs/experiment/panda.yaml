@@ -31,10 +31,11 @@ defaults:
 name: panda
 _target_: settling.tasks.panda.experiment.Panda
 # Every method that draws several candidates draws `candidates` (16) and is reported twice by one rule (the
-# experiment's selection phase): `success`, strict, picked by its learned score alone (Settling: its own energy; a
-# sampler: best of 16 by the critic, beside its single draw); `success_verified`, the same 16 picked by the sphere
-# model's verdict. It lists only the methods it runs; experiment=panda_full adds the rows left out for time
-# (docs/panda.md).
+# experiment's selection phase): `success`, strict, picked by learned scores alone, `select` (Settling: its own
+# energy's; a sampler: best of 16 by the critic's, beside its single draw); `success_verified`, the same 16 ranked
+# the same way among those the sphere model's verdict calls free. It lists only the methods it runs;
+# experiment=panda_full adds the rows left out for time (docs/panda.md).
+select: [max_term]   # the largest single term of the obstacle sum; chosen on validation, 107 against 97 of 140 (docs/panda.md)
 run: [predict-straight, predict-mse, predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-guided-analytic, sample-flow,
       sample-ibc, settle-mse-prim-tol, settle-mdn16-prim-tol, settle-straight-analytic-tol, settle-mse-analytic-tol]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal

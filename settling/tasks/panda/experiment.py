@@ -71,6 +71,10 @@ class PandaExperimentConfig(TrainedRunConfig):
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
         require(not isinstance(self.select, str) and len(self.select) > 0 and all(n in SCORES for n in self.select),
                 "select", f"a non-empty list of the scores {list(SCORES)}", self.select)
+        for name in self.run:                    # one rule for every row: the experiment's, never a method's own
+            own = (self.methods.get(name) or {}).get("select")
+            require(own is None or list(own) == list(self.select), f"methods.{name}.select", "absent or the "
+                    f"experiment's select {list(self.select)} (one rule for every row: set `select`)", own)
         bad = [p for p in self.phases if p not in PANDA_PHASES]
         require(not bad, "phases", f"a list of {list(PANDA_PHASES)}", bad)
 
@@ -137,7 +141,7 @@ class Panda(TrainedExperiment):
                                                              for n, m in self.methods.items()):
             with self.timed("score_model_s"):     # a sampler's best-of-N picks by it, though no method of run needs it
                 self.comps.train([], models=(cfg.score_model,), workers=cfg.train_workers)
-        self.check_select()
+        self.apply_select()
         problems = data["problems"]
         return {"training": self.comps.training,
                 "training_set": {"path": str(data_path), "problems": len(problems),
@@ -151,9 +155,11 @@ class Panda(TrainedExperiment):
                 "test": {"problems": len(ctx),
                          "per_family": {f: int((ctx.family == i).sum()) for i, f in enumerate(FAMILIES)}}}
 
-    def check_select(self) -> None:
-        """Every scorer a strict pick reads (a multi-start's energy, the score model of a best-of-N) offers each
-        score of ``select``: refused before any row runs, not after the first."""
+    def apply_select(self) -> None:
+        """One rule for every row: each multi-start ranks its settled starts by the experiment's ``select`` (its
+        phases' picks as well as its row's), and every scorer a pick reads (a multi-start's energy, the score model
+        of a best-of-N) offers each of its scores, refused before any row runs (a method's own ``select`` that
+        differs is refused with the config)."""
         cfg = self.cfg
         for name, method in self.methods.items():
             if isinstance(method, MultiStartSettling):
@@ -164,6 +170,8 @@ class Panda(TrainedExperiment):
                 continue
             missing = [n for n in cfg.select if n != "energy" and not hasattr(scorer, n)]
             require(not missing, "select", f"scores that {whose} ({type(scorer).__name__}) offers", cfg.select)
+            if isinstance(method, MultiStartSettling):
+                method.select = tuple(cfg.select)
 
     def rows(self) -> dict:
         """The reference's row, then each method's, into ``overall`` and ``per_family`` as they come (each one
