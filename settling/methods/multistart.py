@@ -108,6 +108,19 @@ class DrawCache:
 SCORES = ("energy", "max_term")      # the learned scores a multi-start can select by (``select``)
 
 
+def check_select(select, scorer=None, whose: str = "") -> tuple:
+    """``select`` as a tuple, refused unless it is a non-empty list of ``SCORES`` and (given ``scorer``, the
+    energy that scores the candidates) the scorer offers every score it names beside the energy."""
+    if isinstance(select, str) or not select or any(n not in SCORES for n in select):
+        raise ConfigError(f"select must be a non-empty list of the scores {list(SCORES)}, got {select!r}")
+    for n in select:
+        if scorer is not None and n != "energy" and not hasattr(scorer, n):
+            raise ConfigError(f"select: {n} needs a constraint that is a sum of terms with a {n}() (the "
+                              f"compositional critics, the barrier, the Panda's sphere energy), got "
+                              f"{whose + ' ' if whose else ''}{type(scorer).__name__}")
+    return tuple(str(n) for n in select)
+
+
 class MultiStartSettling(Method):
     """Settling from ``starts`` samples of a mode-preserving model per context, the one ``select`` ranks first kept.
 
@@ -172,12 +185,7 @@ class MultiStartSettling(Method):
         if sample_steps is not None and not any(_takes(s, "steps") for s in samplers):
             raise ConfigError(f"sample_steps is set ({sample_steps!r}) but no sampler's sample() takes steps "
                               f"({[type(s).__name__ for s in samplers]})")
-        if isinstance(select, str) or not select or any(n not in SCORES for n in select):
-            raise ConfigError(f"select must be a non-empty list of the scores {list(SCORES)}, got {select!r}")
-        if "max_term" in select and not hasattr(constraint, "max_term"):
-            raise ConfigError(f"select: max_term needs a constraint that is a sum of terms with a max_term() "
-                              f"(the compositional critic, an obstacle barrier), got {type(constraint).__name__}")
-        self.select = tuple(str(n) for n in select)
+        self.select = check_select(select, constraint)
         self.verdict, self.rounds, self.sample_temperature = verdict, int(rounds), sample_temperature
         self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
         self.samplers = samplers

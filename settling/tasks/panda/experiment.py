@@ -26,7 +26,7 @@ from settling.experiments.phases import PHASES
 from settling.io import save_tensors, write_json
 from settling.logs import get_logger
 from settling.methods.base import ComputeSweep, MethodOutput
-from settling.methods.multistart import SCORES, MultiStartSettling
+from settling.methods.multistart import MultiStartSettling, check_select
 from settling.tasks.panda import report as panda_report
 from settling.reporting.reporter import Reporter
 from settling.tasks.panda import plots
@@ -69,8 +69,7 @@ class PandaExperimentConfig(TrainedRunConfig):
         require(self.alignment_starts >= 1, "alignment_starts", ">= 1", self.alignment_starts)
         require(self.split in ("test", "validation"), "split", "test or validation", self.split)
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
-        require(not isinstance(self.select, str) and len(self.select) > 0 and all(n in SCORES for n in self.select),
-                "select", f"a non-empty list of the scores {list(SCORES)}", self.select)
+        check_select(self.select)
         for name in self.run:                    # one rule for every row: the experiment's, never a method's own
             own = (self.methods.get(name) or {}).get("select")
             require(own is None or list(own) == list(self.select), f"methods.{name}.select", "absent or the "
@@ -168,10 +167,9 @@ class Panda(TrainedExperiment):
                 scorer, whose = self.comps.trained[cfg.score_model], f"score_model {cfg.score_model!r}"
             else:
                 continue
-            missing = [n for n in cfg.select if n != "energy" and not hasattr(scorer, n)]
-            require(not missing, "select", f"scores that {whose} ({type(scorer).__name__}) offers", cfg.select)
+            rule = check_select(cfg.select, scorer, whose)
             if isinstance(method, MultiStartSettling):
-                method.select = tuple(cfg.select)
+                method.select = rule
 
     def rows(self) -> dict:
         """The reference's row, then each method's, into ``overall`` and ``per_family`` as they come (each one

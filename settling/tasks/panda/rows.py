@@ -13,9 +13,8 @@ import torch
 from settling.harness import method_generator, run_methods, stream
 from settling.methods.base import MethodOutput
 from settling.methods.build import draws, trials
-from settling.errors import ConfigError
 from settling.experiments.analysis import RULES
-from settling.methods.multistart import MultiStartSettling, grades, pick_start
+from settling.methods.multistart import MultiStartSettling, check_select, grades, pick_start
 from settling.progress import progress
 from settling.stats import wilson_interval
 from settling.tasks.panda.problems import FAMILIES
@@ -91,9 +90,8 @@ def select(task, ctx, states: torch.Tensor, scorer, verdict, rule=("energy",)) -
             grade[ok] = grades(verdict(flat[ok], some).cpu()).to(ctx.dtype)
     score_s = time.perf_counter() - t0                  # the pick's cost (the judge's below is evaluation)
     scores, grade = {k: v.reshape(B, N) for k, v in scores.items()}, grade.reshape(B, N)
-    if N > 1 and any(n not in scores for n in rule):
-        raise ConfigError(f"select: {list(rule)} names a score that {type(scorer).__name__} does not offer "
-                          f"(it offers {sorted(scores)})")
+    if N > 1:
+        check_select(rule, scorer)
 
     def ranked(free=None, names=rule):
         return pick_start(scores["energy"], free, [scores[n] for n in names]) if N > 1 \
