@@ -118,9 +118,9 @@ class PrimitiveCritic(MarginCritic):
         kind = torch.cat(kind, 1)
         x = clear / self.scale
         if self.pair == "free":
-            phi = self.phi(torch.cat((x[:, None], kind[at]), 1)).squeeze(-1)
+            phi = self.phi(torch.cat((x[:, None], kind.index_select(0, at)), 1)).squeeze(-1)
         else:
-            phi = monotone_potential(x, self.phi(kind)[at])
+            phi = monotone_potential(x, self.phi(kind).index_select(0, at))
         return row, win * phi * weight.to(phi)
 
     def goal_clearance(self, q: torch.Tensor, prims: dict, row, sphere, prim) -> torch.Tensor:

@@ -102,8 +102,10 @@ def near_pairs(centres: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float
     gradient through ``centres`` (B, M, S, 3) of ``arm``'s spheres. Returns (row (A,), configuration (A,), sphere
     (A,), primitive (A,), clearance (A,)). Found without a graph in float32 (with 1 mm to spare): first each link's bounding sphere
     against every primitive, then the spheres of the links that came near; then recomputed for those pairs alone
-    in the centres' dtype."""
+    in the centres' dtype. Pairs are gathered by one flat index each (``rows``): the same numbers as indexing by
+    (row, primitive), several times faster."""
     B, M, S, _ = centres.shape
+    P = prims["position"].shape[1]
     pad = cutoff + 1e-3
     with torch.no_grad():
         screen = {k: (v.float() if v.is_floating_point() else v) for k, v in prims.items()}
@@ -114,16 +116,23 @@ def near_pairs(centres: torch.Tensor, arm: SphereArm, prims: dict, cutoff: float
                                screen["is_box"], prims["real"]).reshape(B, M, L, -1) - arm.link_radius.float()[:, None]
         b, m, link, p = (d < pad).nonzero(as_tuple=True)                                # padding: +inf
         k = arm.link_spheres[link]                                                       # (C, n) candidate spheres
-        use = k >= 0
-        b, m, p = (t[:, None].expand_as(k)[use] for t in (b, m, p))
-        k = k[use]
-        dk = box_cylinder_distance(c32[b, m, k], screen["position"][b, p], screen["rotation"][b, p],
-                                   screen["half"][b, p], screen["is_box"][b, p]) - arm.radii.float()[k]
-        near = dk < pad
-        b, m, k, p = b[near], m[near], k[near], p[near]
-    dist = box_cylinder_distance(centres[b, m, k], prims["position"][b, p], prims["rotation"][b, p], prims["half"][b, p],
-                                 prims["is_box"][b, p])
+        at, col = (k >= 0).nonzero(as_tuple=True)
+        b, m, p, k = b[at], m[at], p[at], k[at, col]
+        point, pair = (b * M + m) * S + k, b * P + p
+        dk = box_cylinder_distance(*rows(c32, point, screen, pair)) - arm.radii.float()[k]
+        near = torch.nonzero(dk < pad).flatten()
+        b, m, k, p, point, pair = (t.index_select(0, near) for t in (b, m, k, p, point, pair))
+    dist = box_cylinder_distance(*rows(centres, point, prims, pair))
     return b, m, k, p, dist - arm.radii[k].to(dist)
+
+
+def rows(points: torch.Tensor, point: torch.Tensor, prims: dict, pair: torch.Tensor) -> tuple:
+    """The arguments of ``box_cylinder_distance`` for pairs given by flat indices: ``point`` into points (..., 3)
+    and ``pair`` into the primitives' (B, P) leading dimensions."""
+    def take(t):
+        return t.reshape(-1, *t.shape[2:]).index_select(0, pair)
+    return (points.reshape(-1, 3).index_select(0, point), take(prims["position"]), take(prims["rotation"]),
+            take(prims["half"]), take(prims["is_box"]))
 
 
 def _cut(a: torch.Tensor, b: torch.Tensor, n: int) -> torch.Tensor:

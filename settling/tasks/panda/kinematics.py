@@ -90,7 +90,7 @@ class SphereArm:
         poses = self.chain.forward_kinematics_tensor(q.reshape(-1, ARM).to(self.dtype))[self.frames]  # (L, N, 4, 4)
         if torch.is_grad_enabled() and q.requires_grad:
             m = poses.transpose(0, 1)                                                    # (N, L, 4, 4)
-            rot, shift = m[..., :3, :3][:, self.index], m[..., :3, 3][:, self.index]    # (N, S, 3, 3), (N, S, 3)
+            rot, shift = m[..., :3, :3].index_select(1, self.index), m[..., :3, 3].index_select(1, self.index)  # (N, S, 3, 3), (N, S, 3)
             c = (rot @ self.offsets[..., None]).squeeze(-1) + shift
         else:   # no gradient: link by link, with no gather of the rotations (the same numbers, a third faster)
             c = torch.cat([_apply(poses[l, :, None], o) for l, o in enumerate(self.link_offsets)], 1)
@@ -205,8 +205,14 @@ def real_pair_distance(points: torch.Tensor, position, rotation, half, is_box, r
 def box_cylinder_distance(points: torch.Tensor, position, rotation, half, is_box) -> torch.Tensor:
     """(A,): the signed distance of each point (A, 3) to its own primitive (position (A, 3), rotation (A, 3, 3),
     half (A, 3), is_box (A,)): ``signed_distance`` pair by pair."""
-    local = torch.einsum("aj,aji->ai", points - position, rotation)
-    return _local_distance(local, half, is_box)
+    return _local_distance(_rotate(points - position, rotation), half, is_box)
+
+
+def _rotate(v: torch.Tensor, rotation: torch.Tensor) -> torch.Tensor:
+    """(..., 3): v R for vectors v (..., 3) and rotations (..., 3, 3), written out: the same numbers as batched
+    1 x 3 by 3 x 3 products (bmm, einsum), and faster than them for many vectors of one rotation each."""
+    return v[..., 0, None] * rotation[..., 0, :] + v[..., 1, None] * rotation[..., 1, :] + \
+        v[..., 2, None] * rotation[..., 2, :]
 
 
 class Scene:
