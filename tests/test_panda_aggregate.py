@@ -97,3 +97,23 @@ def test_a_later_run_adds_its_rows_to_the_run_of_its_seed(tmp_path):
     assert "sample-ibc [dfo]" in (tmp_path / "agg" / "aggregate.md").read_text()
     r = run_script("eval/aggregate.py", a, "--add", later[0])
     assert r.returncode == 2 and "TAG=RUN_DIR" in r.stderr
+
+
+def test_runs_that_ran_other_rows_pool_the_rows_they_share(tmp_path):
+    """Which rows and phases a run ran (run, reference, phases) changes no row: such runs pool the rows every run
+    has, and a row that some seeds lack is listed with the seeds that ran it, never averaged over fewer seeds."""
+    probs = [f"box/{i:04d}" for i in range(4)]
+    a = _run(tmp_path, 0, {"settle-mdn16-prim-tol": [1, 1, 0, 0], "sample-ibc": [0, 0, 0, 1]}, probs,
+             reference=True, phases=["alignment"])
+    b = _run(tmp_path, 1, {"settle-mdn16-prim-tol": [1, 0, 0, 0]}, probs, reference=False, phases=[])
+    agg = aggregate_panda([load(a), load(b)], ["a", "b"], [a, b])
+    assert list(agg["methods"]) == ["settle-mdn16-prim-tol"]
+    assert agg["methods"]["settle-mdn16-prim-tol"]["strict"] == [2, 1]
+    assert agg["partial"] == {"sample-ibc": [0]}
+    r = run_script("eval/aggregate.py", a, b, "--out", tmp_path / "agg")
+    assert r.returncode == 0, r.stderr
+    assert "sample-ibc (seeds 0)" in (tmp_path / "agg" / "aggregate.md").read_text()
+    c = _run(tmp_path, 2, {"settle-mdn16-prim-tol": [1, 0, 0, 0]}, probs, folder="c", reference=False, phases=[],
+             select=["energy"])
+    with pytest.raises(ConfigError, match="select"):
+        aggregate_panda([load(a), load(c)], ["a", "c"], [a, c])

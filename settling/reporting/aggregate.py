@@ -68,11 +68,11 @@ def first_few(items: list[str], n: int = 4) -> str:
     return ", ".join(items[:n]) + (f" and {len(items) - n} more" if len(items) > n else "")
 
 
-def check_same_config(runs: list[dict], names: list[str]) -> None:
-    """ConfigError unless every run was evaluated under the first one's config, but for ``EVAL_IGNORED``."""
-    ref = drop_keys(flatten_keys(runs[0]["config"]), EVAL_IGNORED)
+def check_same_config(runs: list[dict], names: list[str], ignored: tuple = EVAL_IGNORED) -> None:
+    """ConfigError unless every run was evaluated under the first one's config, but for the keys ``ignored``."""
+    ref = drop_keys(flatten_keys(runs[0]["config"]), ignored)
     for r, name in zip(runs[1:], names[1:]):
-        diff = key_differences(ref, drop_keys(flatten_keys(r["config"]), EVAL_IGNORED))
+        diff = key_differences(ref, drop_keys(flatten_keys(r["config"]), ignored))
         if diff:
             raise ConfigError(f"cannot aggregate {names[0]} and {name}: they were evaluated under different "
                               f"configs: {first_few(diff)}")

@@ -2,8 +2,9 @@
 their mean, and a paired exact McNemar test, per seed, between the headline row and every other row.
 
 Runs are pooled only when they were evaluated under the same config except the training seed (and the keys that
-change no result, ``aggregate.EVAL_IGNORED``), on the same problems, each seed once; otherwise one ``ConfigError``
-names what differs. The paired verdicts come from each run's ``paths/<method>.pt`` (``valid``, in the order of
+change no result, ``aggregate.EVAL_IGNORED``, and ``ROW_CHOICE``: which rows and phases a run ran), on the same
+problems, each seed once; otherwise one ``ConfigError`` names what differs. A row is pooled where every run has it;
+the others are listed (``partial``) with the seeds that ran them. The paired verdicts come from each run's ``paths/<method>.pt`` (``valid``, in the order of
 ``problem``), read as data.
 """
 from __future__ import annotations
@@ -19,6 +20,9 @@ from settling.stats import mcnemar_exact
 from settling.tasks.panda.runs import read_paths
 
 HEADLINE = "settle-mdn16-prim-tol"
+# Which rows and phases a run ran. No row depends on them: each method draws from a stream named by the method,
+# and each model is trained from its own config and the seed, whatever else runs beside it.
+ROW_CHOICE = ("run", "reference", "phases")
 
 
 def load_verdicts(run_dir: Path, method: str, problems: list) -> torch.Tensor:
@@ -74,14 +78,17 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
     for r, name in zip(runs, names):
         if r.get("experiment") != "panda":
             raise ConfigError(f"{name} is from experiment={r.get('experiment')}, not panda")
-    check_same_config(runs, names)
+    check_same_config(runs, names, EVAL_IGNORED + ROW_CHOICE)
     seeds = [r["config"]["train_seed"] for r in runs]
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"cannot aggregate: training seeds {seeds} repeat; each seed may be counted once")
     runs, source = add_rows(runs, names, run_dirs, added)
-    methods = [m for m in runs[0]["overall"] if all(m in r["overall"] for r in runs)]
+    rows = list(dict.fromkeys(m for r in runs for m in r["overall"]))
+    methods = [m for m in rows if all(m in r["overall"] for r in runs)]
+    partial = {m: [s for s, r in zip(seeds, runs) if m in r["overall"]] for m in rows if m not in methods}
+    labels = {k: v for r in reversed(runs) for k, v in r.get("labels", {}).items()}
     out = {"seeds": seeds, "runs": names, "added": [str(d) for _, d, _ in added], "headline": headline,
-           "labels": runs[0].get("labels", {}), "methods": {}, "mcnemar": {}}
+           "labels": labels, "methods": {}, "mcnemar": {}, "partial": partial}
     for m in methods:
         strict = [int(r["overall"][m]["valid"]) for r in runs]
         verified = [int(r["overall"][m].get("verified", {"valid": r["overall"][m]["valid"]})["valid"]) for r in runs]
@@ -113,4 +120,7 @@ def summary_lines(agg: dict, labels: dict | None = None) -> list[str]:
         lines.append(f"| {labels.get(m, m)} | {', '.join(map(str, r['strict']))} / {r['n']} | "
                      f"{r['strict_mean'] / r['n']:.3f} | {', '.join(map(str, r['verified']))} | "
                      f"{r['verified_mean'] / r['n']:.3f} | {cell} |")
+    if agg.get("partial"):
+        lines += ["", "Rows not run on every seed, left out above: " + "; ".join(
+            f"{labels.get(m, m)} (seeds {', '.join(map(str, s))})" for m, s in agg["partial"].items()) + "."]
     return lines
