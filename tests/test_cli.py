@@ -82,6 +82,8 @@ PANDA_ANALYSES = ["panda_data", "panda_modes", "panda_refine", "panda_energy_tri
     (["experiment=panda_energy_trials", "per_family=0"], "per_family"),
     (["experiment=panda_energy_bench", "starts=0"], "starts"),
     (["experiment=panda_energy_bench", "problems=176"], "problems"),
+    (["experiment=panda_energy_bench", "energy=learned"], "energy must be"),
+    (["experiment=panda_energy_bench", "energy=critic", "models_dir=no/such/models"], "models_dir must be"),
     (["experiment=panda_refine", "source=x", "factor=0"], "factor"),
     (["experiment=panda_refine", "source=no/such/run"], "no paths file"),
     (["experiment=panda_modes"], "source must be"),

@@ -122,6 +122,9 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     assert trial["n"] == 7 and 0 <= trial["valid"] <= 7
     bench = analysis("panda_energy_bench", "problems=2", "starts=1", "repeats=1")["bench"]
     assert bench["paths"] == 2 and bench["energy_and_gradient_s"] > 0
+    crit = analysis("panda_energy_bench", "problems=2", "starts=1", "repeats=1", "energy=critic",
+                    f"models_dir={tmp_path / 'run' / 'models'}")["bench"]
+    assert crit["energy"] == "critic" and crit["configurations"] == 2 * (15 * 4 - 1)   # 4 substeps, no ends
 
 
 def typed_task(cfg):

@@ -6,6 +6,7 @@ key have that one source) and adds a few keys of its own (``--help`` lists them)
     python eval/evaluate.py experiment=panda_refine source=<run> row=<method>     # a run's paths refined (a trial)
     python eval/evaluate.py experiment=panda_energy_trials task.energy.substeps=8 # one analytic-energy config
     python eval/evaluate.py experiment=panda_energy_bench                         # the analytic energy's speed
+    python eval/evaluate.py experiment=panda_energy_bench energy=critic models_dir=<a run's models>  # the critic's
 
 Each writes ``metrics.json`` and ``table.md`` into its own run folder (``runs/<name>/<time>``), as every experiment
 does. A source run's paths file is read and checked when the config is built, before any work.
@@ -20,7 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from settling.energies.base import Energy
 from settling.errors import require
+from settling.learning.checkpoints import load_model
 from settling.experiments.evaluator import Experiment
 from settling.harness import method_generator
 from settling.methods.settling import Settling
@@ -186,6 +189,7 @@ class EnergyBenchConfig(PandaExperimentConfig):
     starts: int = 4                  # paths per problem
     repeats: int = 5                 # timed calls of each kind, after one warm-up
     spread: float = 0.1              # the random bends' scale (rad)
+    energy: str = "analytic"         # 'analytic' or 'critic' (score_model's checkpoint under models_dir)
 
     def __post_init__(self):
         super().__post_init__()
@@ -193,6 +197,15 @@ class EnergyBenchConfig(PandaExperimentConfig):
             require(getattr(self, key) >= 1, key, ">= 1", getattr(self, key))
         require(self.problems <= 175, "problems", "at most 175 (every other of the 350 test problems)", self.problems)
         require(self.spread >= 0, "spread", ">= 0", self.spread)
+        require(self.energy in ("analytic", "critic"), "energy", "'analytic' or 'critic'", self.energy)
+        if self.energy == "critic":
+            require(self.critic_file.exists(), "models_dir", f"a folder holding a trained {self.score_model} "
+                    f"(<models_dir>/{self.score_model}/checkpoints/last.pt; an experiment=panda run's models)",
+                    self.models_dir)
+
+    @property
+    def critic_file(self) -> Path:
+        return Path(self.models_dir or "").expanduser() / self.score_model / "checkpoints" / "last.pt"
 
 
 def median_seconds(fn, repeats: int) -> float:
@@ -207,9 +220,9 @@ def median_seconds(fn, repeats: int) -> float:
 
 
 class EnergyBench(PandaAnalysis):
-    """Benchmark: the analytic energy as the settling rows call it, with its gradient (each step) and alone (each
-    trial of the line search, and the verdict), on the straight line plus smooth random bends of ``spread`` rad
-    (seeded). To compare two versions of the code, run it against each (``PYTHONPATH=<other checkout>``) in one
+    """Benchmark: the analytic energy (or with ``energy=critic`` the trained critic) as the settling rows call it,
+    with its gradient (each step) and alone (each trial of the line search, and the verdict), on the straight
+    line plus smooth random bends of ``spread`` rad (seeded). To compare two versions of the code, run it against each (``PYTHONPATH=<other checkout>``) in one
     session and quote the ratio."""
 
     name = "panda_energy_bench"
@@ -218,7 +231,10 @@ class EnergyBench(PandaAnalysis):
     def own(self) -> dict:
         cfg = self.cfg
         task = self.make_task(progress=False)
-        energy = task.analytic_energy()
+        if cfg.energy == "critic":
+            energy = load_model(cfg.critic_file, Energy, space=task.space.spec())[0]
+        else:
+            energy = task.analytic_energy()
         rows = (torch.arange(cfg.problems) * 2 + 1).repeat_interleave(cfg.starts)
         ctx = task.contexts("test")[rows]
         straight = torch.zeros(len(rows), task.space.dim, dtype=torch.float64)
@@ -234,13 +250,14 @@ class EnergyBench(PandaAnalysis):
 
         dense, _ = densify(ctx[:1].path(state[:1]), energy.substeps, energy.ends)
         configs = len(rows) * (dense.shape[1] - 2)                      # the interior configurations it reads
-        return {"bench": {"paths": len(rows), "configurations": configs, "threads": torch.get_num_threads(),
+        return {"bench": {"energy": cfg.energy, "paths": len(rows), "configurations": configs,
+                          "threads": torch.get_num_threads(),
                           **{k: median_seconds(fn, cfg.repeats) for k, fn in
                              (("energy_and_gradient_s", with_grad), ("energy_alone_s", alone))}}}
 
     def report(self, rep: Reporter) -> None:
         b, cfg = self.metrics["bench"], self.cfg
-        rep.section("The analytic energy's speed", [
+        rep.section(f"The {b.get('energy', 'analytic')} energy's speed", [
             f"{b['paths']} paths ({cfg.problems} problems x {cfg.starts}), {b['configurations']} configurations per "
             f"call, {b['threads']} threads", "",
             *(f"- {what}: {b[key]:.3f} s per call, {b['configurations'] / b[key]:,.0f} configurations/s"
