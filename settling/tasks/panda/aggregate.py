@@ -4,8 +4,8 @@ their mean, and a paired exact McNemar test, per seed, between the headline row 
 Runs are pooled only when they were evaluated under the same config except the training seed (and the keys that
 change no result, ``aggregate.EVAL_IGNORED``, and ``ROW_CHOICE``: which rows and phases a run ran), on the same
 problems, each seed once; otherwise one ``ConfigError`` names what differs. A row is pooled where every run has it;
-the others are listed (``partial``) with the seeds that ran them. The paired verdicts come from each run's ``paths/<method>.pt`` (``valid``, in the order of
-``problem``), read as data.
+the others are listed (``partial``) with the seeds that ran them. The paired verdicts come from each run's
+``paths/<method>.pt`` (``valid``, in the order of ``problem``), read as data.
 """
 from __future__ import annotations
 

@@ -23,9 +23,9 @@ import torch
 
 from settling.energies.base import Energy
 from settling.errors import require
-from settling.learning.checkpoints import load_model
 from settling.experiments.evaluator import Experiment
 from settling.harness import method_generator
+from settling.learning.checkpoints import load_model
 from settling.methods.settling import Settling
 from settling.reporting.reporter import Reporter
 from settling.states import Euclidean
@@ -222,8 +222,8 @@ def median_seconds(fn, repeats: int) -> float:
 class EnergyBench(PandaAnalysis):
     """Benchmark: the analytic energy (or with ``energy=critic`` the trained critic) as the settling rows call it,
     with its gradient (each step) and alone (each trial of the line search, and the verdict), on the straight
-    line plus smooth random bends of ``spread`` rad (seeded). To compare two versions of the code, run it against each (``PYTHONPATH=<other checkout>``) in one
-    session and quote the ratio."""
+    line plus smooth random bends of ``spread`` rad (seeded). To compare two versions of the code, run it against
+    each (``PYTHONPATH=<other checkout>``) in one session and quote the ratio."""
 
     name = "panda_energy_bench"
     Config = EnergyBenchConfig
