@@ -3,8 +3,9 @@
 Each RUN_DIR is an ``experiment=learned`` or an ``experiment=panda`` run directory (it holds metrics.json; a Panda
 run also its ``paths/``), all of one experiment. Panda runs: each method's strict and verified success per seed and
 the mean, and a paired exact McNemar test per seed between the headline row and each other row
-(``settling.tasks.panda.aggregate``); ``--add TAG=RUN_DIR`` joins a later run's rows (a row added beside a seed's
-run, on the same split and task) to the run of its training seed, as ``<row>@TAG``. Learned runs are pooled
+(``settling.tasks.panda.aggregate``). Several runs of one seed under one config (a row run later) merge, each row
+counted once; ``--add TAG=RUN_DIR`` joins a later run's rows under another config (on the same split and task) to
+the run of its training seed, as ``<row>@TAG``. Learned runs are pooled
 only when they were evaluated under the same config, of distinct checkpoints trained under the same
 config except the seed (``settling.reporting.aggregate``); otherwise one ``error:`` line names what differs.
 Writes ``aggregate.json`` and ``aggregate.md`` into ``--out`` (default: the first run's parent).

@@ -117,3 +117,18 @@ def test_runs_that_ran_other_rows_pool_the_rows_they_share(tmp_path):
              select=["energy"])
     with pytest.raises(ConfigError, match="select"):
         aggregate_panda([load(a), load(c)], ["a", "c"], [a, c])
+
+
+def test_the_runs_of_one_seed_merge_and_a_row_counts_once(tmp_path):
+    """A seed's rows may come from two runs under one config (a row run later): they merge under the rows' own names,
+    the McNemar pairs read each row's own paths, and a row in two runs of a seed is refused."""
+    probs = [f"box/{i:04d}" for i in range(4)]
+    a = _run(tmp_path, 0, {"settle-mdn16-prim-tol": [1, 1, 0, 0], "sample-ibc": [0, 0, 0, 1]}, probs)
+    b = _run(tmp_path, 1, {"settle-mdn16-prim-tol": [1, 0, 0, 0]}, probs)
+    b2 = _run(tmp_path, 1, {"sample-ibc": [0, 1, 1, 0]}, probs, folder="s1_ibc")
+    agg = aggregate_panda([load(a), load(b), load(b2)], ["a", "b", "b2"], [a, b, b2])
+    assert agg["seeds"] == [0, 1] and agg["runs"] == ["a", "b + b2"] and agg["partial"] == {}
+    assert agg["methods"]["sample-ibc"]["strict"] == [1, 2]
+    assert [(x["wins"], x["losses"]) for x in agg["mcnemar"]["sample-ibc"]] == [(2, 1), (1, 2)]
+    with pytest.raises(ConfigError, match="in two runs"):
+        aggregate_panda([load(a), load(b), load(b)], ["a", "b", "b again"], [a, b, b])

@@ -3,9 +3,11 @@ their mean, and a paired exact McNemar test, per seed, between the headline row 
 
 Runs are pooled only when they were evaluated under the same config except the training seed (and the keys that
 change no result, ``aggregate.EVAL_IGNORED``, and ``ROW_CHOICE``: which rows and phases a run ran), on the same
-problems, each seed once; otherwise one ``ConfigError`` names what differs. A row is pooled where every run has it;
-the others are listed (``partial``) with the seeds that ran them. The paired verdicts come from each run's
-``paths/<method>.pt`` (``valid``, in the order of ``problem``), read as data.
+problems; otherwise one ``ConfigError`` names what differs. A seed's rows may come from several runs
+(``merge_seeds``): a row evaluated later under the same config joins its seed under its own name, and a row in two
+runs of one seed is refused. A row is pooled where every seed has it; the others are listed (``partial``) with the
+seeds that ran them. The paired verdicts come from each run's ``paths/<method>.pt`` (``valid``, in the order of
+``problem``), read as data.
 """
 from __future__ import annotations
 
@@ -39,13 +41,36 @@ def _split_and_task(config: dict) -> dict:
             if k == "split" or k.startswith("task.")}
 
 
-def add_rows(runs: list[dict], names: list[str], run_dirs: list[Path], added) -> tuple[list[dict], dict]:
+def merge_seeds(runs: list[dict], names: list[str], run_dirs: list[Path]) -> tuple[list[dict], list[str], dict]:
+    """One run per training seed: the runs of a seed under one config (each ran some of the rows, ``ROW_CHOICE``)
+    merged, in the order the seeds first appear; a row in two runs of a seed is refused. Returns (runs, their names,
+    {(run index, row): (run dir, the row's name in that run's paths)})."""
+    merged, merged_names, source, seeds = [], [], {}, []
+    for r, name, d in zip(runs, names, run_dirs):
+        seed = r["config"]["train_seed"]
+        if seed not in seeds:
+            seeds.append(seed)
+            merged.append({**r, "overall": {}, "labels": {}})
+            merged_names.append(name)
+        i = seeds.index(seed)
+        if merged_names[i] != name:
+            merged_names[i] += f" + {name}"
+        for m, row in r["overall"].items():
+            if (i, m) in source:
+                raise ConfigError(f"cannot aggregate: seed {seed}'s row {m!r} is in two runs ({source[(i, m)][0]} and "
+                                  f"{d}); the runs of a seed must not repeat a row")
+            merged[i]["overall"][m] = row
+            source[(i, m)] = (Path(d), m)
+        merged[i]["labels"].update(r.get("labels", {}))
+    return merged, merged_names, source
+
+
+def add_rows(runs: list[dict], names: list[str], source: dict, added) -> list[dict]:
     """The runs with the rows of ``added`` ((metrics, run dir, tag) each) joined to the run of the same training seed,
     as ``<row>@<tag>`` (labelled ``<its label> [<tag>]``): rows evaluated later, beside a seed's run, on the same
-    split and task. An added run's other keys (its methods' and models' configs, ``run``) may differ. Returns (runs,
-    {(run index, row): (run dir, the row's name in that run's paths)})."""
+    split and task. An added run's other keys (its methods' and models' configs, ``run``) may differ. ``source``
+    ({(run index, row): (run dir, row)}) gains the added rows."""
     runs = [{**r, "overall": dict(r["overall"])} for r in runs]
-    source = {(i, m): (Path(d), m) for i, (r, d) in enumerate(zip(runs, run_dirs)) for m in r["overall"]}
     seeds = [r["config"]["train_seed"] for r in runs]
     for extra, d, tag in added:
         seed = extra.get("config", {}).get("train_seed")
@@ -65,7 +90,7 @@ def add_rows(runs: list[dict], names: list[str], run_dirs: list[Path], added) ->
             runs[i]["overall"][name] = row
             runs[i]["labels"] = {**runs[i].get("labels", {}), name: f"{extra.get('labels', {}).get(m, m)} [{tag}]"}
             source[(i, name)] = (Path(d), m)
-    return runs, source
+    return runs
 
 
 def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], headline: str = HEADLINE,
@@ -79,10 +104,9 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
         if r.get("experiment") != "panda":
             raise ConfigError(f"{name} is from experiment={r.get('experiment')}, not panda")
     check_same_config(runs, names, EVAL_IGNORED + ROW_CHOICE)
+    runs, names, source = merge_seeds(runs, names, run_dirs)
     seeds = [r["config"]["train_seed"] for r in runs]
-    if len(set(seeds)) != len(seeds):
-        raise ConfigError(f"cannot aggregate: training seeds {seeds} repeat; each seed may be counted once")
-    runs, source = add_rows(runs, names, run_dirs, added)
+    runs = add_rows(runs, names, source, added)
     rows = list(dict.fromkeys(m for r in runs for m in r["overall"]))
     methods = [m for m in rows if all(m in r["overall"] for r in runs)]
     partial = {m: [s for s, r in zip(seeds, runs) if m in r["overall"]] for m in rows if m not in methods}
@@ -96,7 +120,8 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
         out["methods"][m] = {"n": n, "strict": strict, "verified": verified,
                              "strict_mean": sum(strict) / len(strict), "verified_mean": sum(verified) / len(verified)}
     if headline in methods:
-        problems = [read_paths(Path(d) / "paths" / f"{headline}.pt")["problem"] for d in run_dirs]
+        problems = [read_paths(source[(i, headline)][0] / "paths" / f"{headline}.pt")["problem"]
+                    for i in range(len(runs))]
         for m in methods:
             if m in (headline, "reference"):
                 continue
