@@ -75,7 +75,8 @@ def test_multirun_job_folders_are_named_after_their_overrides(tmp_path):
     assert len(jobs) == 2 and all("seed=" in j and "cache" not in j for j in jobs)
 
 
-PANDA_ANALYSES = ["panda_data", "panda_modes", "panda_refine", "panda_energy_trials", "panda_energy_bench"]
+PANDA_ANALYSES = ["panda_data", "panda_modes", "panda_refine", "panda_energy_trials", "panda_energy_bench",
+                  "panda_select"]
 
 
 @pytest.mark.parametrize("args, needle", [
@@ -90,11 +91,28 @@ PANDA_ANALYSES = ["panda_data", "panda_modes", "panda_refine", "panda_energy_tri
     (["experiment=panda_modes", "source=no/such/run", "plans=1"], "plans"),
     (["experiment=panda_modes", "source=no/such/run", "family=kitchen"], "family"),
     (["experiment=panda_modes", "source=no/such/run"], "no paths file"),
+    (["experiment=panda_select", "source=no/such/run"], "no paths file"),
     (["experiment=panda", "select=[bogus]"], "select must be a non-empty list"),
     (["experiment=panda", "select=[]"], "select must be a non-empty list"),
     (["experiment=panda", "+methods.settle-mdn16-prim-tol.select=[energy]"], "methods.settle-mdn16-prim-tol.select")])
 def test_the_panda_analyses_refuse_bad_input_in_one_line(capsys, args, needle):
     one_error_line(preflight_error(capsys, "eval", *args), needle, code=2)
+
+
+def test_panda_select_refuses_a_row_without_saved_candidates_or_models_in_one_line(capsys, tmp_path):
+    """A row saved before candidates were (or one that drew once) has nothing to pick again; the score model must
+    be there to score them."""
+    run = tmp_path / "run"
+    (run / "paths").mkdir(parents=True)
+    torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 16, 7), "valid": torch.ones(1, dtype=torch.bool)},
+               run / "paths" / "settle-mdn16-prim-tol.pt")
+    one_error_line(preflight_error(capsys, "eval", "experiment=panda_select", f"source={run}"),
+                   "row must be a row that picked among candidates", code=2)
+    torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 16, 7), "valid": torch.ones(1, dtype=torch.bool),
+                "candidate_states": torch.zeros(1, 2, 98), "candidate_valid": torch.ones(1, 2, dtype=torch.bool),
+                "candidate_grade": torch.zeros(1, 2)}, run / "paths" / "settle-mdn16-prim-tol.pt")
+    one_error_line(preflight_error(capsys, "eval", "experiment=panda_select", f"source={run}",
+                                   f"models_dir={tmp_path / 'none'}"), "models_dir must be the run's models", code=2)
 
 
 @pytest.mark.parametrize("name", PANDA_ANALYSES)

@@ -125,6 +125,16 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
     crit = analysis("panda_energy_bench", "problems=2", "starts=1", "repeats=1", "energy=critic",
                     f"models_dir={tmp_path / 'run' / 'models'}")["bench"]
     assert crit["energy"] == "critic" and crit["configurations"] == 2 * (15 * 4 - 1)   # 4 substeps, no ends
+    # a row's saved candidates picked again: the run's own rule gives the run's strict count back
+    for row in ("settle-mdn4-prim-tol-verdict4", "settle-mse-prim-tol"):
+        again = analysis("panda_select", f"source={tmp_path / 'run'}", f"row={row}", "split=test",
+                         f"models_dir={tmp_path / 'run' / 'models'}", "select=[energy]")["select"]
+        assert again["same_as_run"] and again["run_strict"] == saved["overall"][row]["valid"]
+        assert again["candidates"] == saved["overall"][row]["candidates"]
+        assert again["strict"] == again["by_select"]["energy"]["strict"] == \
+            saved["overall"][row]["by_select"]["energy"]["strict"]
+        assert again["by_select"]["max_term"]["verified"] == saved["overall"][row]["by_select"]["max_term"]["verified"]
+        assert again["strict"] <= again["any_of_n"] == round(saved["overall"][row]["any_of_n"] * 14)
 
 
 def typed_task(cfg):

@@ -11,6 +11,6 @@
 - ``task.py``: ``PandaTask``, the plug-in the harness runs; ``plots.py``: its figures and renders;
 - ``report.py``: its tables; ``aggregate.py``: runs over training seeds pooled, McNemar per seed;
 - ``experiment.py``: ``experiment=panda``; ``rows.py``: its rows; ``analyses.py``: the analyses that compose it
-  (``experiment=panda_data``, ``panda_refine``, ``panda_energy_trials``, ``panda_energy_bench``);
+  (``experiment=panda_data``, ``panda_refine``, ``panda_select``, ``panda_energy_trials``, ``panda_energy_bench``);
 - ``modes.py``: Theorem 1 on the robot (where two valid plans have an invalid mean), ``experiment=panda_modes``.
 """

@@ -4,6 +4,7 @@ key have that one source) and adds a few keys of its own (``--help`` lists them)
     python eval/evaluate.py experiment=panda_data                                 # the training set alone
     python eval/evaluate.py experiment=panda_modes source=runs/panda/latest       # Theorem 1 on the robot (modes.py)
     python eval/evaluate.py experiment=panda_refine source=<run> row=<method>     # a run's paths refined (a trial)
+    python eval/evaluate.py experiment=panda_select source=<run> "select=[energy]"  # a row's candidates picked again
     python eval/evaluate.py experiment=panda_energy_trials task.energy.substeps=8 # one analytic-energy config
     python eval/evaluate.py experiment=panda_energy_bench                         # the analytic energy's speed
     python eval/evaluate.py experiment=panda_energy_bench energy=critic models_dir=<a run's models>  # the critic's
@@ -22,9 +23,11 @@ import numpy as np
 import torch
 
 from settling.energies.base import Energy
-from settling.errors import require
+from settling.errors import ConfigError, require
+from settling.experiments.analysis import RULES
 from settling.experiments.evaluator import Experiment
 from settling.harness import method_generator
+from settling.methods.multistart import check_select, pick_start
 from settling.learning.checkpoints import load_model
 from settling.methods.settling import Settling
 from settling.reporting.reporter import Reporter
@@ -33,7 +36,8 @@ from settling.tasks.panda.energy import densify
 from settling.tasks.panda.experiment import PandaExperimentConfig
 from settling.tasks.panda.pairs import bent
 from settling.tasks.panda.problems import FAMILIES
-from settling.tasks.panda.runs import read_paths
+from settling.tasks.panda.rows import learned_scores
+from settling.tasks.panda.runs import read_metrics, read_paths
 from settling.tasks.panda.task import PandaTask
 
 
@@ -53,6 +57,11 @@ class RunPathsConfig(PandaExperimentConfig):
     @property
     def paths_file(self) -> Path:
         return Path(self.source).expanduser() / "paths" / f"{self.row}.pt"
+
+
+def score_model_file(cfg) -> Path:
+    """The trained ``score_model``'s checkpoint under ``models_dir`` (an ``experiment=panda`` run's models)."""
+    return Path(cfg.models_dir or "").expanduser() / cfg.score_model / "checkpoints" / "last.pt"
 
 
 class PandaAnalysis(Experiment):
@@ -144,6 +153,83 @@ class Refine(PandaAnalysis):
 
 
 @dataclass
+class SelectConfig(RunPathsConfig):
+    """``experiment=panda``'s keys (``select``, ``score_model``, ``models_dir``), and the run's row whose candidates
+    are picked again."""
+
+    row: str = "settle-mdn16-prim-tol"
+
+    def __post_init__(self):
+        super().__post_init__()
+        saved = read_paths(self.paths_file, self.task.waypoints)
+        require(CANDIDATE_KEYS <= set(saved), "row", f"a row that picked among candidates and saved them "
+                f"({sorted(CANDIDATE_KEYS)}; runs from 2026-12-25 on)", f"{self.row} of {self.source}")
+        require(score_model_file(self).exists(), "models_dir", f"the run's models, holding {self.score_model} "
+                f"(<models_dir>/{self.score_model}/checkpoints/last.pt)", self.models_dir)
+
+
+CANDIDATE_KEYS = {"candidate_states", "candidate_valid", "candidate_grade"}
+
+
+class Select(PandaAnalysis):
+    """A row's saved candidates picked again by the learned scores of ``select`` (``rows.select``'s rule, by
+    ``score_model``: the critic), with no settling and no judge: each candidate's verdict was saved with it. The
+    strict and verified counts under ``select`` and under every rule of ``RULES``, the oracle, and under the run's
+    own rule the run's count again (``same_as_run``: a check). A multi-start whose energy is not ``score_model`` is
+    refused. A rule is chosen on a validation run; on test this is a report."""
+
+    name = "panda_select"
+    Config = SelectConfig
+
+    def own(self) -> dict:
+        cfg = self.cfg
+        task = self.make_task(progress=False)
+        ctx = task.contexts(cfg.split)
+        saved = task.saved_paths(cfg.paths_file, ctx)
+        run = read_metrics(Path(cfg.source).expanduser())
+        spec = run.get("config", {}).get("methods", {}).get(cfg.row, {})
+        if spec.get("constraint") not in (None, cfg.score_model):
+            raise ConfigError(f"{cfg.row} picks by its own energy {spec['constraint']!r}, not score_model "
+                              f"{cfg.score_model!r}: this analysis scores by the score model alone")
+        scorer = load_model(score_model_file(cfg), Energy, space=task.space.spec())[0]
+        states, valid, grade = (saved[k] for k in ("candidate_states", "candidate_valid", "candidate_grade"))
+        B, N, D = states.shape
+        rep = ctx[torch.arange(B).repeat_interleave(N)]
+        flat = states.reshape(B * N, D).to(ctx.dtype)
+        ok = torch.isfinite(flat).all(1)
+        scores = {}
+        with torch.no_grad(), self.timed("score_s"):
+            some = rep[torch.nonzero(ok).flatten()]
+            for k, v in learned_scores(scorer, flat[ok], some).items():
+                scores[k] = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
+                scores[k][ok] = v
+        scores = {k: v.reshape(B, N) for k, v in scores.items()}
+        rows = torch.arange(B)
+
+        def count(rule, free=None) -> int:
+            check_select(rule, scorer, f"score_model {cfg.score_model!r}")
+            return int(valid[rows, pick_start(scores["energy"], free, [scores[n] for n in rule])].sum())
+
+        rules = {",".join(r): r for r in [tuple(cfg.select), *RULES] if all(n in scores for n in r)}
+        own = tuple(run.get("config", {}).get("select", ["energy"]))
+        return {"select": {"row": cfg.row, "source": str(cfg.paths_file), "problems": B, "candidates": N,
+                           "rule": list(cfg.select), "strict": count(cfg.select), "verified": count(cfg.select, grade),
+                           "any_of_n": int(valid.any(1).sum()),
+                           "by_select": {k: {"strict": count(r), "verified": count(r, grade)} for k, r in rules.items()},
+                           "run_rule": list(own), "run_strict": int(saved["valid"].sum()),
+                           "same_as_run": count(own) == int(saved["valid"].sum())}}
+
+    def report(self, rep: Reporter) -> None:
+        r = self.metrics["select"]
+        rep.section(f"{r['row']}'s {r['candidates']} candidates picked again ({r['source']})", [
+            f"select {r['rule']}: strict {r['strict']}/{r['problems']}, verified {r['verified']}; any of "
+            f"{r['candidates']} {r['any_of_n']}",
+            *(f"- {k}: strict {v['strict']}, verified {v['verified']}" for k, v in r["by_select"].items()),
+            f"the run's own rule {r['run_rule']} picks its strict count again: {r['same_as_run']} "
+            f"({r['run_strict']})"])
+
+
+@dataclass
 class EnergyTrialsConfig(PandaExperimentConfig):
     per_family: int = 10             # training originals per family (the first n; never a test problem)
 
@@ -199,13 +285,9 @@ class EnergyBenchConfig(PandaExperimentConfig):
         require(self.spread >= 0, "spread", ">= 0", self.spread)
         require(self.energy in ("analytic", "critic"), "energy", "'analytic' or 'critic'", self.energy)
         if self.energy == "critic":
-            require(self.critic_file.exists(), "models_dir", f"a folder holding a trained {self.score_model} "
+            require(score_model_file(self).exists(), "models_dir", f"a folder holding a trained {self.score_model} "
                     f"(<models_dir>/{self.score_model}/checkpoints/last.pt; an experiment=panda run's models)",
                     self.models_dir)
-
-    @property
-    def critic_file(self) -> Path:
-        return Path(self.models_dir or "").expanduser() / self.score_model / "checkpoints" / "last.pt"
 
 
 def median_seconds(fn, repeats: int) -> float:
@@ -232,7 +314,7 @@ class EnergyBench(PandaAnalysis):
         cfg = self.cfg
         task = self.make_task(progress=False)
         if cfg.energy == "critic":
-            energy = load_model(cfg.critic_file, Energy, space=task.space.spec())[0]
+            energy = load_model(score_model_file(cfg), Energy, space=task.space.spec())[0]
         else:
             energy = task.analytic_energy()
         rows = (torch.arange(cfg.problems) * 2 + 1).repeat_interleave(cfg.starts)

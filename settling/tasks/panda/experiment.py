@@ -181,14 +181,15 @@ class Panda(TrainedExperiment):
         with self.timed("methods_s"):
             if self.ref is not None:
                 row, fam, paths = self.ref
-                row["fine_judge"] = fine_rejudge(task, ctx, paths, row.pop("_valid"))
+                valid = row.pop("_valid")
+                row["fine_judge"] = fine_rejudge(task, ctx, paths, valid)
                 self.labels["reference"] = "RRT-Connect + simplification (OMPL; the reference, the demonstrator)"
-                self.record("reference", row, fam, paths)
+                self.record("reference", row, fam, paths, valid=valid)
             verdict = SphereVerdict(task.analytic_energy(task.t.verdict.substeps), task.t.verdict.clearance)
             for name, method in self.methods.items():
                 t1 = time.perf_counter()
-                row, fam, paths = evaluate_method(task, ctx, name, method, cfg, self.comps, verdict)
-                self.record(name, row, fam, paths, valid=row.pop("_valid"))
+                row, fam, paths, saved = evaluate_method(task, ctx, name, method, cfg, self.comps, verdict)
+                self.record(name, row, fam, paths, **saved)
                 log.info("panda: %s: strict %d/%d, verified %d/%d (%.0f s)", name, row["valid"], row["n"],
                          row["verified"]["valid"], row["n"], time.perf_counter() - t1)
         return {}

@@ -107,7 +107,7 @@ def select(task, ctx, states: torch.Tensor, scorer, verdict, rule=("energy",)) -
     by_rule = {",".join(r): {"strict": int(valid[rows, ranked(names=r)].sum()),
                              "verified": int(valid[rows, ranked(grade, r)].sum())}
                for r in RULES if N > 1 and all(n in scores for n in r)}
-    return {"strict": strict, "verified": verified, "valid": valid, "pick": states[rows, strict],
+    return {"strict": strict, "verified": verified, "valid": valid, "grade": grade, "pick": states[rows, strict],
             "success_strict": valid[rows, strict], "success_verified": valid[rows, verified],
             "oracle": valid.any(1), "verdict_free": torch.isfinite(grade) & (grade == 0), "score_s": score_s,
             "by_select": by_rule}
@@ -125,10 +125,12 @@ def fine_rejudge(task, ctx, paths: torch.Tensor, valid: torch.Tensor, diverged: 
             "invalid_to_valid": int((~valid & fine).sum())}
 
 
-def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[dict, dict, torch.Tensor]:
+def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[dict, dict, torch.Tensor, dict]:
     """One method's row: its ``cfg.candidates`` candidates (``candidates``), the one selection rule (``select``):
     ``success`` strict, ``success_verified``; for a sampler its single draw's success as well (``single``). Then its
-    rows per family and its strict paths (B, W, 7)."""
+    rows per family, its strict paths (B, W, 7) and what its paths file keeps beside them: the judge's verdict on
+    each strict path, and where it picks among N > 1 every candidate's state (B, N, D), verdict (B, N) and sphere-
+    model grade (B, N), so that another learned rule can pick again without settling (``experiment=panda_select``)."""
     rows, raw = run_methods(task, {name: method}, ctx, generator=lambda n: method_generator(n))
     own, detail = rows[name], raw[name]
     t0 = time.perf_counter()
@@ -153,8 +155,10 @@ def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[
         "grad_evals_per_context": own["grad_evals_per_context"] * (1 if "all_paths" in detail["info"] else cands.shape[1]),
         "timing": {"wall_s": seconds, "wall_ms_per_context": 1e3 * seconds / B, "method_s": detail["seconds"],
                    "more_draws_s": drawn_s, "score_s": sel["score_s"]},
-        "trials": trials(cfg.methods[name]), "select": list(cfg.select), "by_select": sel["by_select"],
-        "_valid": per_ctx["valid"]})
+        "trials": trials(cfg.methods[name]), "select": list(cfg.select), "by_select": sel["by_select"]})
+    saved = {"valid": per_ctx["valid"]}
+    if cands.shape[1] > 1:
+        saved.update(candidate_states=cands.double(), candidate_valid=sel["valid"], candidate_grade=sel["grade"])
     row["fine_judge"] = fine_rejudge(task, ctx, ctx.path(out.paths.to(ctx.dtype)), per_ctx["valid"], out.diverged)
     if method.stochastic and "all_paths" not in detail["info"]:
         row["single"] = {"success": own["success"], "valid": own["valid"], "wilson95": own["wilson95"]}
@@ -163,7 +167,7 @@ def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[
         rows_f = ctx.family == FAMILIES.index(f)
         r["success_verified"] = float(sel["success_verified"][rows_f].double().mean())
         r["any_of_n"] = float(sel["oracle"][rows_f].double().mean())
-    return row, fam, ctx.path(out.paths.to(ctx.dtype)).double()
+    return row, fam, ctx.path(out.paths.to(ctx.dtype)).double(), saved
 
 
 def best_of_n(method, spec: dict, n: int) -> bool:

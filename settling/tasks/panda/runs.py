@@ -1,7 +1,8 @@
-"""What an ``experiment=panda`` run saves and the Panda's analysis scripts read back: ``paths/<method>.pt``, read as
-data only and checked before any work."""
+"""What an ``experiment=panda`` run saves and the Panda's analysis scripts read back: ``paths/<method>.pt`` and
+``metrics.json``, read as data only and checked before any work."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Optional
 
@@ -42,3 +43,16 @@ def read_paths(path, waypoints: Optional[int] = None) -> dict:
         shape = (str(valid.dtype), tuple(valid.shape)) if isinstance(valid, torch.Tensor) else type(valid).__name__
         raise ConfigError(f"{path}: 'valid' must be ({n},) bool, one verdict per problem, got {shape}")
     return saved
+
+
+def read_metrics(run_dir) -> dict:
+    """A run's ``metrics.json``, checked to be an ``experiment=panda`` run's (one ConfigError naming the file)."""
+    path = Path(run_dir) / "metrics.json"
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"cannot read {path} ({type(err).__name__}): pass an experiment=panda run's folder") from None
+    if not isinstance(metrics, dict) or metrics.get("experiment") != "panda":
+        got = metrics.get("experiment") if isinstance(metrics, dict) else type(metrics).__name__
+        raise ConfigError(f"{path} is not an experiment=panda run's metrics (experiment={got})")
+    return metrics
