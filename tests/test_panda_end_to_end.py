@@ -135,6 +135,11 @@ def test_the_panda_experiment_runs_end_to_end_on_two_problems_per_family(tmp_pat
             saved["overall"][row]["by_select"]["energy"]["strict"]
         assert again["by_select"]["max_term"]["verified"] == saved["overall"][row]["by_select"]["max_term"]["verified"]
         assert again["strict"] <= again["any_of_n"] == round(saved["overall"][row]["any_of_n"] * 14)
+    fine = analysis("panda_select", f"source={tmp_path / 'run'}", "row=settle-mdn4-prim-tol-verdict4", "split=test",
+                    f"models_dir={tmp_path / 'run' / 'models'}", "score_substeps=8", "score_ends=16")["select"]
+    multi = saved["overall"]["settle-mdn4-prim-tol-verdict4"]
+    assert (fine["substeps"], fine["ends"]) == (8, 16) and fine["strict"] <= fine["any_of_n"]
+    assert fine["any_of_n"] == round(multi["any_of_n"] * 14)            # the verdicts are the run's, whatever the grid
 
 
 def typed_task(cfg):

@@ -18,6 +18,7 @@ import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import torch
@@ -158,9 +159,14 @@ class SelectConfig(RunPathsConfig):
     are picked again."""
 
     row: str = "settle-mdn16-prim-tol"
+    score_substeps: Optional[int] = None  # the score model read at this many configurations a segment (null: its own)
+    score_ends: Optional[int] = None      # ... and this many in the first and last segment (null: its own; 0: substeps)
 
     def __post_init__(self):
         super().__post_init__()
+        require(self.score_substeps is None or self.score_substeps >= 1, "score_substeps", ">= 1 or null",
+                self.score_substeps)
+        require(self.score_ends is None or self.score_ends >= 0, "score_ends", ">= 0 or null", self.score_ends)
         saved = read_paths(self.paths_file, self.task.waypoints)
         require(CANDIDATE_KEYS <= set(saved), "row", f"a row that picked among candidates and saved them "
                 f"({sorted(CANDIDATE_KEYS)}; runs from 2026-12-25 on)", f"{self.row} of {self.source}")
@@ -192,6 +198,12 @@ class Select(PandaAnalysis):
             raise ConfigError(f"{cfg.row} picks by its own energy {spec['constraint']!r}, not score_model "
                               f"{cfg.score_model!r}: this analysis scores by the score model alone")
         scorer = load_model(score_model_file(cfg), Energy, space=task.space.spec())[0]
+        for key in ("substeps", "ends"):                  # the same weights, read on another grid of the path
+            value = getattr(cfg, f"score_{key}")
+            if value is not None:
+                if not hasattr(scorer, key):
+                    raise ConfigError(f"score_{key}: {type(scorer).__name__} reads no grid of configurations")
+                setattr(scorer, key, int(value))
         states, valid, grade = (saved[k] for k in ("candidate_states", "candidate_valid", "candidate_grade"))
         B, N, D = states.shape
         rep = ctx[torch.arange(B).repeat_interleave(N)]
@@ -212,7 +224,8 @@ class Select(PandaAnalysis):
 
         rules = {",".join(r): r for r in [tuple(cfg.select), *RULES] if all(n in scores for n in r)}
         own = tuple(run.get("config", {}).get("select", ["energy"]))
-        return {"select": {"row": cfg.row, "source": str(cfg.paths_file), "problems": B, "candidates": N,
+        grid = {k: getattr(scorer, k, None) for k in ("substeps", "ends")}
+        return {"select": {"row": cfg.row, "source": str(cfg.paths_file), "problems": B, "candidates": N, **grid,
                            "rule": list(cfg.select), "strict": count(cfg.select), "verified": count(cfg.select, grade),
                            "any_of_n": int(valid.any(1).sum()),
                            "by_select": {k: {"strict": count(r), "verified": count(r, grade)} for k, r in rules.items()},
@@ -225,8 +238,8 @@ class Select(PandaAnalysis):
             f"select {r['rule']}: strict {r['strict']}/{r['problems']}, verified {r['verified']}; any of "
             f"{r['candidates']} {r['any_of_n']}",
             *(f"- {k}: strict {v['strict']}, verified {v['verified']}" for k, v in r["by_select"].items()),
-            f"the run's own rule {r['run_rule']} picks its strict count again: {r['same_as_run']} "
-            f"({r['run_strict']})"])
+            f"the score model read at {r['substeps']} configurations a segment ({r['ends']} at the ends); the run's "
+            f"own rule {r['run_rule']} picks its strict count again: {r['same_as_run']} ({r['run_strict']})"])
 
 
 @dataclass
