@@ -94,6 +94,8 @@ PANDA_ANALYSES = ["panda_data", "panda_modes", "panda_refine", "panda_energy_tri
     (["experiment=panda_select", "source=no/such/run"], "no paths file"),
     (["experiment=panda", "select=[bogus]"], "select must be a non-empty list"),
     (["experiment=panda", "select=[]"], "select must be a non-empty list"),
+    (["experiment=panda", "score_substeps=0"], "score_substeps must be >= 1"),
+    (["experiment=panda", "score_ends=-1"], "score_ends must be >= 0"),
     (["experiment=panda", "+methods.settle-mdn16-prim-tol.select=[energy]"], "methods.settle-mdn16-prim-tol.select")])
 def test_the_panda_analyses_refuse_bad_input_in_one_line(capsys, args, needle):
     one_error_line(preflight_error(capsys, "eval", *args), needle, code=2)

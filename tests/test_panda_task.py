@@ -459,3 +459,25 @@ def test_every_methods_pick_ranks_by_the_select_scores_and_every_rule_is_counted
         "max_term,energy": {"strict": int(valid[:, 2].sum()), "verified": int(valid[:, 1].sum())}}
     with pytest.raises(ConfigError, match="max_term"):
         select(task, ctx, states, lambda s, c: torch.zeros(len(s), dtype=torch.float64), free, ("max_term",))
+
+
+def test_a_pick_reads_its_scorer_on_another_grid_and_the_settling_energy_keeps_its_own(probs, tmp_path):
+    """``read_on_grid``: the same weights read at other substeps and ends give what the critic built with that
+    grid gives, the original (the energy that settles) is untouched, and a scorer with no grid is refused; a
+    multi-start's variants keep the pick's scorer."""
+    from settling.tasks.panda.rows import read_on_grid
+    task = make_task(probs, tmp_path)
+    torch.manual_seed(0)
+    critic = PrimitiveCritic(**task.model_kwargs(), reach=0.3, pair="monotone", goal_input=True)
+    built = PrimitiveCritic(**task.model_kwargs(), reach=0.3, pair="monotone", goal_input=True, substeps=8, ends=16)
+    built.load_state_dict(critic.state_dict())
+    ctx = task.contexts()
+    rep = ctx[torch.arange(2).repeat(3)]
+    s = 0.3 * torch.randn(6, task.space.dim, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    fine = read_on_grid(critic, 8, 16)
+    with torch.no_grad():
+        assert torch.equal(fine(s, rep), built(s, rep)) and torch.equal(fine.max_term(s, rep), built.max_term(s, rep))
+        assert not torch.equal(fine.max_term(s, rep), critic.max_term(s, rep))
+    assert (critic.substeps, critic.ends) == (1, 0) and read_on_grid(critic) is critic
+    with pytest.raises(ConfigError, match="score_substeps"):
+        read_on_grid(lambda state, context: state.sum(1), 8)

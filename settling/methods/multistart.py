@@ -190,6 +190,7 @@ class MultiStartSettling(Method):
         self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
         self.samplers = samplers
         self.draw_cache: Optional[DrawCache] = None      # shared with the experiment's other methods (Components)
+        self.scorer = None          # the energy whose scores beside the final energy rank the starts (None: constraint)
         self.settling = Settling(space, samplers[0], constraint, cfg, step_hook=step_hook, record=record)
         self.cfg = self.settling.cfg
 
@@ -209,7 +210,7 @@ class MultiStartSettling(Method):
                                    sample_steps=self.sample_steps if sample_steps is None else sample_steps,
                                    verdict=self.verdict, sample_temperature=self.sample_temperature,
                                    step_hook=step_hook, record=record, select=self.select)
-        other.draw_cache = self.draw_cache
+        other.draw_cache, other.scorer = self.draw_cache, self.scorer
         return other
 
     def compute_curve(self, sweep) -> list:
@@ -269,11 +270,11 @@ class MultiStartSettling(Method):
     def scores(self, state, rep, energy) -> dict:
         """(M,) each learned score of ``SCORES`` the constraint offers for settled states (M, D) in their contexts,
         ``energy`` (M,) their final energies (inf: diverged, which every score then is too)."""
-        out = {"energy": energy}
-        if hasattr(self.constraint, "max_term"):
+        out, scorer = {"energy": energy}, self.scorer or self.constraint
+        if hasattr(scorer, "max_term"):
             safe = torch.where(torch.isfinite(state).all(-1, keepdim=True), state, torch.zeros_like(state))
             with torch.no_grad():
-                term = self.constraint.max_term(safe, rep).to(energy)
+                term = scorer.max_term(safe, rep).to(energy)
             out["max_term"] = torch.where(torch.isfinite(energy), term, float("inf"))
         return out
 

@@ -18,7 +18,6 @@ import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import torch
@@ -37,7 +36,7 @@ from settling.tasks.panda.energy import densify
 from settling.tasks.panda.experiment import PandaExperimentConfig
 from settling.tasks.panda.pairs import bent
 from settling.tasks.panda.problems import FAMILIES
-from settling.tasks.panda.rows import learned_scores
+from settling.tasks.panda.rows import learned_scores, read_on_grid
 from settling.tasks.panda.runs import read_metrics, read_paths
 from settling.tasks.panda.task import PandaTask
 
@@ -159,14 +158,9 @@ class SelectConfig(RunPathsConfig):
     are picked again."""
 
     row: str = "settle-mdn16-prim-tol"
-    score_substeps: Optional[int] = None  # the score model read at this many configurations a segment (null: its own)
-    score_ends: Optional[int] = None      # ... and this many in the first and last segment (null: its own; 0: substeps)
 
     def __post_init__(self):
         super().__post_init__()
-        require(self.score_substeps is None or self.score_substeps >= 1, "score_substeps", ">= 1 or null",
-                self.score_substeps)
-        require(self.score_ends is None or self.score_ends >= 0, "score_ends", ">= 0 or null", self.score_ends)
         saved = read_paths(self.paths_file, self.task.waypoints)
         require(CANDIDATE_KEYS <= set(saved), "row", f"a row that picked among candidates and saved them "
                 f"({sorted(CANDIDATE_KEYS)}; runs from 2026-12-25 on)", f"{self.row} of {self.source}")
@@ -180,8 +174,9 @@ CANDIDATE_KEYS = {"candidate_states", "candidate_valid", "candidate_grade"}
 class Select(PandaAnalysis):
     """A row's saved candidates picked again by the learned scores of ``select`` (``rows.select``'s rule, by
     ``score_model``: the critic), with no settling and no judge: each candidate's verdict was saved with it. The
-    strict and verified counts under ``select`` and under every rule of ``RULES``, the oracle, and under the run's
-    own rule the run's count again (``same_as_run``: a check). A multi-start whose energy is not ``score_model`` is
+    strict and verified counts under ``select`` and under every rule of ``RULES``, with the score model read on the
+    experiment's grid (``score_substeps``, ``score_ends``), the oracle, and under the run's own rule and grid the
+    run's count again (``same_as_run``: a check). A multi-start whose energy is not ``score_model`` is
     refused. A rule is chosen on a validation run; on test this is a report."""
 
     name = "panda_select"
@@ -197,40 +192,43 @@ class Select(PandaAnalysis):
         if spec.get("constraint") not in (None, cfg.score_model):
             raise ConfigError(f"{cfg.row} picks by its own energy {spec['constraint']!r}, not score_model "
                               f"{cfg.score_model!r}: this analysis scores by the score model alone")
-        scorer = load_model(score_model_file(cfg), Energy, space=task.space.spec())[0]
-        for key in ("substeps", "ends"):                  # the same weights, read on another grid of the path
-            value = getattr(cfg, f"score_{key}")
-            if value is not None:
-                if not hasattr(scorer, key):
-                    raise ConfigError(f"score_{key}: {type(scorer).__name__} reads no grid of configurations")
-                setattr(scorer, key, int(value))
+        model = load_model(score_model_file(cfg), Energy, space=task.space.spec())[0]
         states, valid, grade = (saved[k] for k in ("candidate_states", "candidate_valid", "candidate_grade"))
         B, N, D = states.shape
         rep = ctx[torch.arange(B).repeat_interleave(N)]
         flat = states.reshape(B * N, D).to(ctx.dtype)
         ok = torch.isfinite(flat).all(1)
-        scores = {}
-        with torch.no_grad(), self.timed("score_s"):
-            some = rep[torch.nonzero(ok).flatten()]
-            for k, v in learned_scores(scorer, flat[ok], some).items():
-                scores[k] = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
-                scores[k][ok] = v
-        scores = {k: v.reshape(B, N) for k, v in scores.items()}
-        rows = torch.arange(B)
+        some, rows = rep[torch.nonzero(ok).flatten()], torch.arange(B)
 
-        def count(rule, free=None) -> int:
-            check_select(rule, scorer, f"score_model {cfg.score_model!r}")
+        def scores_on(substeps, ends) -> tuple:
+            """The score model read on that grid, and its learned scores (B, N) of every candidate."""
+            scorer = read_on_grid(model, substeps, ends, f"score_model {cfg.score_model!r}")
+            out = {}
+            with torch.no_grad():
+                for k, v in learned_scores(scorer, flat[ok], some).items():
+                    out[k] = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
+                    out[k][ok] = v
+            return scorer, {k: v.reshape(B, N) for k, v in out.items()}
+
+        def count(scores, rule, free=None) -> int:
             return int(valid[rows, pick_start(scores["energy"], free, [scores[n] for n in rule])].sum())
 
+        with self.timed("score_s"):
+            scorer, scores = scores_on(cfg.score_substeps, cfg.score_ends)
+            ran = run.get("config", {})                  # the run's own rule and grid: its strict count again
+            own = tuple(ran.get("select", ["energy"]))
+            _, theirs = scores_on(ran.get("score_substeps"), ran.get("score_ends"))
+        for rule in (cfg.select, own):
+            check_select(rule, scorer, f"score_model {cfg.score_model!r}")
         rules = {",".join(r): r for r in [tuple(cfg.select), *RULES] if all(n in scores for n in r)}
-        own = tuple(run.get("config", {}).get("select", ["energy"]))
         grid = {k: getattr(scorer, k, None) for k in ("substeps", "ends")}
         return {"select": {"row": cfg.row, "source": str(cfg.paths_file), "problems": B, "candidates": N, **grid,
-                           "rule": list(cfg.select), "strict": count(cfg.select), "verified": count(cfg.select, grade),
-                           "any_of_n": int(valid.any(1).sum()),
-                           "by_select": {k: {"strict": count(r), "verified": count(r, grade)} for k, r in rules.items()},
+                           "rule": list(cfg.select), "strict": count(scores, cfg.select),
+                           "verified": count(scores, cfg.select, grade), "any_of_n": int(valid.any(1).sum()),
+                           "by_select": {k: {"strict": count(scores, r), "verified": count(scores, r, grade)}
+                                         for k, r in rules.items()},
                            "run_rule": list(own), "run_strict": int(saved["valid"].sum()),
-                           "same_as_run": count(own) == int(saved["valid"].sum())}}
+                           "same_as_run": count(theirs, own) == int(saved["valid"].sum())}}
 
     def report(self, rep: Reporter) -> None:
         r = self.metrics["select"]
@@ -239,7 +237,7 @@ class Select(PandaAnalysis):
             f"{r['candidates']} {r['any_of_n']}",
             *(f"- {k}: strict {v['strict']}, verified {v['verified']}" for k, v in r["by_select"].items()),
             f"the score model read at {r['substeps']} configurations a segment ({r['ends']} at the ends); the run's "
-            f"own rule {r['run_rule']} picks its strict count again: {r['same_as_run']} ({r['run_strict']})"])
+            f"own rule and grid pick its strict count again: {r['same_as_run']} ({r['run_strict']})"])
 
 
 @dataclass

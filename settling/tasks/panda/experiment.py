@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import List
+from typing import List, Optional
 
 import torch
 
 from settling.components import TrainedRunConfig
 from settling.errors import require
 from settling.experiments import phases
-from settling.tasks.panda.rows import best_of_n, evaluate_method, fine_rejudge, per_family
+from settling.tasks.panda.rows import best_of_n, evaluate_method, fine_rejudge, per_family, read_on_grid
 from settling.experiments.evaluator import TrainedExperiment
 from settling.experiments.phases import PHASES
 from settling.io import save_tensors, write_json
@@ -46,6 +46,8 @@ class PandaExperimentConfig(TrainedRunConfig):
     candidates: int = 16             # N, the candidates of every method that draws several (a sampler's draws; a multi-start's starts)
     score_model: str = "prim_critic"  # the learned score a sampler's best-of-N picks by (Settling: its own energy)
     select: List[str] = field(default_factory=lambda: ["energy"])  # the scores every strict pick ranks by, in turn (SCORES)
+    score_substeps: Optional[int] = None  # every pick reads its scorer at this many configurations a segment (null: its own)
+    score_ends: Optional[int] = None      # ... and this many in the first and last segment (null: its own; 0: substeps)
     reference: bool = True           # plan the test problems with the planner (the reference row)
     split: str = "test"              # evaluate on test (the 350 held-out problems) or validation (held-out training ones)
     sweep_per_family: int = 10       # test problems per family of the sensitivity and compute sweeps
@@ -70,6 +72,9 @@ class PandaExperimentConfig(TrainedRunConfig):
         require(self.split in ("test", "validation"), "split", "test or validation", self.split)
         require(all(s >= 0 for s in self.sigmas), "sigmas", "a list of values >= 0", list(self.sigmas))
         check_select(self.select)
+        require(self.score_substeps is None or self.score_substeps >= 1, "score_substeps", ">= 1 or null",
+                self.score_substeps)
+        require(self.score_ends is None or self.score_ends >= 0, "score_ends", ">= 0 or null", self.score_ends)
         for name in self.run:                    # one rule for every row: the experiment's, never a method's own
             own = (self.methods.get(name) or {}).get("select")
             require(own is None or list(own) == list(self.select), f"methods.{name}.select", "absent or the "
@@ -155,10 +160,11 @@ class Panda(TrainedExperiment):
                          "per_family": {f: int((ctx.family == i).sum()) for i, f in enumerate(FAMILIES)}}}
 
     def apply_select(self) -> None:
-        """One rule for every row: each multi-start ranks its settled starts by the experiment's ``select`` (its
-        phases' picks as well as its row's), and every scorer a pick reads (a multi-start's energy, the score model
-        of a best-of-N) offers each of its scores, refused before any row runs (a method's own ``select`` that
-        differs is refused with the config)."""
+        """One rule for every row: each multi-start ranks its settled starts by the experiment's ``select``, its
+        scorer read on the experiment's grid (``score_substeps``, ``score_ends``; its phases' picks as well as its
+        row's), and every scorer a pick reads (a multi-start's energy, the score model of a best-of-N) offers each of
+        its scores and the grid, refused before any row runs (a method's own ``select`` that differs is refused with
+        the config)."""
         cfg = self.cfg
         for name, method in self.methods.items():
             if isinstance(method, MultiStartSettling):
@@ -168,8 +174,9 @@ class Panda(TrainedExperiment):
             else:
                 continue
             rule = check_select(cfg.select, scorer, whose)
+            grid = read_on_grid(scorer, cfg.score_substeps, cfg.score_ends, whose)
             if isinstance(method, MultiStartSettling):
-                method.select = rule
+                method.select, method.scorer = rule, grid
 
     def rows(self) -> dict:
         """The reference's row, then each method's, into ``overall`` and ``per_family`` as they come (each one

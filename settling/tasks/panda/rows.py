@@ -5,11 +5,13 @@ the rows per family; and the strict paths judged again at ``FINE_RESOLUTION``.
 """
 from __future__ import annotations
 
+import copy
 import time
 from typing import Optional
 
 import torch
 
+from settling.errors import ConfigError
 from settling.harness import method_generator, run_methods, stream
 from settling.methods.base import MethodOutput
 from settling.methods.build import draws, trials
@@ -58,6 +60,22 @@ def candidates(task, ctx, name: str, method, detail: dict, n: int, show: bool = 
     ok = torch.isfinite(flat).all(1)
     flat = torch.where(ok[:, None], clamp_to_limits(task, rep, torch.nan_to_num(flat)), flat.to(ctx.dtype))
     return flat.reshape(B, N, D), scorer
+
+
+def read_on_grid(scorer, substeps: Optional[int] = None, ends: Optional[int] = None, whose: str = "the scorer"):
+    """``scorer`` read on another grid of the path, for a pick: ``substeps`` configurations a segment and ``ends``
+    in the first and last (None: its own). A shallow copy, so the same weights, while the energy that settles keeps
+    its own grid. A scorer with no such grid is refused (ConfigError)."""
+    grid = {k: v for k, v in (("substeps", substeps), ("ends", ends)) if v is not None}
+    if not grid:
+        return scorer
+    missing = [k for k in grid if not hasattr(scorer, k)]
+    if missing:
+        raise ConfigError(f"score_{missing[0]}: {whose} ({type(scorer).__name__}) reads no grid of configurations")
+    other = copy.copy(scorer)
+    for k, v in grid.items():
+        setattr(other, k, int(v))
+    return other
 
 
 def learned_scores(scorer, states: torch.Tensor, ctx) -> dict:
@@ -138,6 +156,8 @@ def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[
     cands, scorer = candidates(task, ctx, name, method, detail, n, show=cfg.progress)
     if scorer is None and cands.shape[1] > 1:
         scorer = comps.trained[cfg.score_model]               # a sampler's best-of-N: by the experiment's learned score
+    if cands.shape[1] > 1:
+        scorer = read_on_grid(scorer, cfg.score_substeps, cfg.score_ends)
     drawn_s = time.perf_counter() - t0
     sel = select(task, ctx, cands, scorer, verdict, cfg.select)
     pick = sel["pick"]
