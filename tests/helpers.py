@@ -32,13 +32,23 @@ def compose(name: str, overrides=()):
 
 def required_overrides(experiment: str, folder) -> list:
     """What an experiment config needs besides its file: the analyses that read a run's returned paths get a
-    source run under ``folder`` holding one good ``paths/predict-mse.pt`` (they check it when the config builds)."""
-    if experiment not in ("panda_modes", "panda_refine"):
+    source run under ``folder`` holding one good ``paths/predict-mse.pt`` (they check it when the config builds);
+    ``panda_select`` a row with its saved candidates, and a models folder holding the score model's checkpoint
+    (only its presence is checked then)."""
+    if experiment not in ("panda_modes", "panda_refine", "panda_select"):
         return []
     (folder / "paths").mkdir(parents=True, exist_ok=True)
-    torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 16, 7, dtype=torch.float64),
-                "valid": torch.tensor([True])}, folder / "paths" / "predict-mse.pt")
-    return [f"source={folder}"]
+    paths = {"problem": ["box/0001"], "waypoints": torch.zeros(1, 16, 7, dtype=torch.float64),
+             "valid": torch.tensor([True])}
+    if experiment != "panda_select":
+        torch.save(paths, folder / "paths" / "predict-mse.pt")
+        return [f"source={folder}"]
+    torch.save({**paths, "candidate_states": torch.zeros(1, 2, 98, dtype=torch.float64),
+                "candidate_valid": torch.ones(1, 2, dtype=torch.bool), "candidate_grade": torch.zeros(1, 2)},
+               folder / "paths" / "settle-mdn16-prim-tol.pt")
+    (folder / "models" / "prim_critic" / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (folder / "models" / "prim_critic" / "checkpoints" / "last.pt").touch()
+    return [f"source={folder}", f"models_dir={folder / 'models'}"]
 
 
 def tensors_equal(a, b) -> bool:
