@@ -27,7 +27,7 @@ from settling.errors import ConfigError, require
 from settling.experiments.analysis import RULES
 from settling.experiments.evaluator import Experiment
 from settling.harness import method_generator
-from settling.methods.multistart import check_select, pick_start
+from settling.methods.multistart import check_select
 from settling.learning.checkpoints import load_model
 from settling.methods.settling import Settling
 from settling.reporting.reporter import Reporter
@@ -36,7 +36,7 @@ from settling.tasks.panda.energy import densify
 from settling.tasks.panda.experiment import PandaExperimentConfig
 from settling.tasks.panda.pairs import bent
 from settling.tasks.panda.problems import FAMILIES
-from settling.tasks.panda.rows import learned_scores, read_on_grid
+from settling.tasks.panda.rows import rank, read_on_grid, scores_of
 from settling.tasks.panda.runs import read_metrics, read_paths
 from settling.tasks.panda.task import PandaTask
 
@@ -60,8 +60,12 @@ class RunPathsConfig(PandaExperimentConfig):
 
 
 def score_model_file(cfg) -> Path:
-    """The trained ``score_model``'s checkpoint under ``models_dir`` (an ``experiment=panda`` run's models)."""
-    return Path(cfg.models_dir or "").expanduser() / cfg.score_model / "checkpoints" / "last.pt"
+    """The trained ``score_model``'s checkpoint under ``models_dir`` (an ``experiment=panda`` run's models); a
+    ConfigError where there is none."""
+    path = Path(cfg.models_dir or "").expanduser() / cfg.score_model / "checkpoints" / "last.pt"
+    require(path.exists(), "models_dir", f"the run's models, holding a trained {cfg.score_model} "
+            f"(<models_dir>/{cfg.score_model}/checkpoints/last.pt; an experiment=panda run's models)", cfg.models_dir)
+    return path
 
 
 class PandaAnalysis(Experiment):
@@ -164,8 +168,7 @@ class SelectConfig(RunPathsConfig):
         saved = read_paths(self.paths_file, self.task.waypoints)
         require(CANDIDATE_KEYS <= set(saved), "row", f"a row that picked among candidates and saved them "
                 f"({sorted(CANDIDATE_KEYS)}; runs from 2026-12-25 on)", f"{self.row} of {self.source}")
-        require(score_model_file(self).exists(), "models_dir", f"the run's models, holding {self.score_model} "
-                f"(<models_dir>/{self.score_model}/checkpoints/last.pt)", self.models_dir)
+        score_model_file(self)
 
 
 CANDIDATE_KEYS = {"candidate_states", "candidate_valid", "candidate_grade"}
@@ -203,15 +206,11 @@ class Select(PandaAnalysis):
         def scores_on(substeps, ends) -> tuple:
             """The score model read on that grid, and its learned scores (B, N) of every candidate."""
             scorer = read_on_grid(model, substeps, ends, f"score_model {cfg.score_model!r}")
-            out = {}
             with torch.no_grad():
-                for k, v in learned_scores(scorer, flat[ok], some).items():
-                    out[k] = torch.full((B * N,), float("inf"), dtype=ctx.dtype)
-                    out[k][ok] = v
-            return scorer, {k: v.reshape(B, N) for k, v in out.items()}
+                return scorer, {k: v.reshape(B, N) for k, v in scores_of(scorer, flat, ok, some).items()}
 
         def count(scores, rule, free=None) -> int:
-            return int(valid[rows, pick_start(scores["energy"], free, [scores[n] for n in rule])].sum())
+            return int(valid[rows, rank(scores, rule, free)].sum())
 
         with self.timed("score_s"):
             scorer, scores = scores_on(cfg.score_substeps, cfg.score_ends)
@@ -296,9 +295,7 @@ class EnergyBenchConfig(PandaExperimentConfig):
         require(self.spread >= 0, "spread", ">= 0", self.spread)
         require(self.energy in ("analytic", "critic"), "energy", "'analytic' or 'critic'", self.energy)
         if self.energy == "critic":
-            require(score_model_file(self).exists(), "models_dir", f"a folder holding a trained {self.score_model} "
-                    f"(<models_dir>/{self.score_model}/checkpoints/last.pt; an experiment=panda run's models)",
-                    self.models_dir)
+            score_model_file(self)
 
 
 def median_seconds(fn, repeats: int) -> float:

@@ -49,7 +49,7 @@ def candidates(task, ctx, name: str, method, detail: dict, n: int, show: bool = 
     the draws."""
     info = detail["info"]
     if "all_paths" in info:                                          # multi-start: its starts, settled
-        states, scorer = info["all_paths"], method.constraint
+        states, scorer = info["all_paths"], getattr(method, "scorer", None) or method.constraint   # its pick grid
     elif method.stochastic and n > 1:
         states, scorer = draws_of(method, ctx, name, info["state"], n, show), None
     else:
@@ -87,6 +87,22 @@ def learned_scores(scorer, states: torch.Tensor, ctx) -> dict:
     return {k: torch.nan_to_num(v.to(ctx.dtype).cpu(), nan=float("inf")) for k, v in out.items()}
 
 
+def scores_of(scorer, flat: torch.Tensor, ok: torch.Tensor, some) -> dict:
+    """(M,) each learned score (``learned_scores``) of candidates flat (M, D): those ``ok`` (finite) scored in their
+    contexts ``some``, the others inf."""
+    out = {}
+    for k, v in learned_scores(scorer, flat[ok], some).items():
+        out[k] = torch.full((len(flat),), float("inf"), dtype=v.dtype)
+        out[k][ok] = v
+    return out
+
+
+def rank(scores: dict, rule, free: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """(B,) the candidate that the scores (each (B, N)) of ``rule`` rank first (``pick_start``), among those of the
+    best grade of ``free`` where given."""
+    return pick_start(scores["energy"], free, [scores[n] for n in rule])
+
+
 def select(task, ctx, states: torch.Tensor, scorer, verdict, rule=("energy",)) -> dict:
     """One selection rule for every method, on its N candidates (B, N, D): ``strict``, the candidate that the
     learned scores of ``rule`` rank first (``pick_start``: compared in turn, then by draw order), with no geometric
@@ -103,8 +119,7 @@ def select(task, ctx, states: torch.Tensor, scorer, verdict, rule=("energy",)) -
     with torch.no_grad():
         if N > 1 and ok.any():
             some = rep[torch.nonzero(ok).flatten()]
-            for k, v in learned_scores(scorer, flat[ok], some).items():
-                scores.setdefault(k, torch.full((B * N,), float("inf"), dtype=ctx.dtype))[ok] = v
+            scores = scores_of(scorer, flat, ok, some)
             grade[ok] = grades(verdict(flat[ok], some).cpu()).to(ctx.dtype)
     score_s = time.perf_counter() - t0                  # the pick's cost (the judge's below is evaluation)
     scores, grade = {k: v.reshape(B, N) for k, v in scores.items()}, grade.reshape(B, N)
@@ -112,8 +127,7 @@ def select(task, ctx, states: torch.Tensor, scorer, verdict, rule=("energy",)) -
         check_select(rule, scorer)
 
     def ranked(free=None, names=rule):
-        return pick_start(scores["energy"], free, [scores[n] for n in names]) if N > 1 \
-            else torch.zeros(B, dtype=torch.long)
+        return rank(scores, names, free) if N > 1 else torch.zeros(B, dtype=torch.long)
 
     strict, verified = ranked(), ranked(grade)
     valid = torch.zeros(B * N, dtype=torch.bool)
@@ -154,10 +168,8 @@ def evaluate_method(task, ctx, name: str, method, cfg, comps, verdict) -> tuple[
     t0 = time.perf_counter()
     n = draws(cfg.methods[name], cfg.candidates)
     cands, scorer = candidates(task, ctx, name, method, detail, n, show=cfg.progress)
-    if scorer is None and cands.shape[1] > 1:
-        scorer = comps.trained[cfg.score_model]               # a sampler's best-of-N: by the experiment's learned score
-    if cands.shape[1] > 1:
-        scorer = read_on_grid(scorer, cfg.score_substeps, cfg.score_ends)
+    if scorer is None and cands.shape[1] > 1:                 # a sampler's best-of-N: by the experiment's learned score
+        scorer = read_on_grid(comps.trained[cfg.score_model], cfg.score_substeps, cfg.score_ends)
     drawn_s = time.perf_counter() - t0
     sel = select(task, ctx, cands, scorer, verdict, cfg.select)
     pick = sel["pick"]
