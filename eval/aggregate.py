@@ -12,6 +12,7 @@ Writes ``aggregate.json`` and ``aggregate.md`` into ``--out`` (default: the firs
 """
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from settling.tasks.panda import aggregate as panda_aggregate
@@ -21,7 +22,9 @@ from settling.io import write_json
 
 
 def load_metrics(d: Path, experiment: str) -> dict:
-    """The metrics.json of run directory ``d`` (or ``d`` itself if it is the file), or one error line."""
+    """The metrics.json of run directory ``d`` (or ``d`` itself if it is the file), or one error line. A Panda run
+    that stopped before its end (its provisional metrics.json: the config, no ``run`` record) gives the rows it
+    finished, each final when written, and a warning; any other unfinished run is refused."""
     f = d if d.is_file() else d / "metrics.json"
     if not f.exists():
         fail(f"{f} does not exist (is {d} an experiment={experiment} run directory?)")
@@ -36,6 +39,14 @@ def load_metrics(d: Path, experiment: str) -> dict:
         fail(f"{f} holds a JSON {type(m).__name__}, not an evaluation's metrics")
     if m.get("experiment") != experiment:
         fail(f"{f} is from experiment={m.get('experiment')}, not {experiment}")
+    if "config" not in m:
+        fail(f"{f} has no config: it is the provisional metrics.json of a run that stopped (written before runs "
+             f"recorded their config); rerun it")
+    if "run" not in m:
+        if experiment != "panda":
+            fail(f"{f} is the provisional metrics.json of a run that did not finish; rerun it")
+        print(f"warning: {f} is from a run that did not finish: only the rows it finished are pooled",
+              file=sys.stderr)
     return m
 
 

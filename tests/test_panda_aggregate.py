@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from helpers import run_script
+from helpers import one_error_line, run_script
 from scipy.stats import binomtest
 
 from settling.errors import ConfigError
@@ -31,7 +31,7 @@ def _run(tmp_path, seed, verdicts: dict, problems, folder=None, **config):
         v = torch.tensor(v, dtype=torch.bool)
         torch.save({"problem": problems, "waypoints": torch.zeros(len(v), 3, 7), "valid": v}, d / "paths" / f"{m}.pt")
         overall[m] = {"valid": int(v.sum()), "n": len(v), "verified": {"valid": int(v.sum()) + 1}}
-    (d / "metrics.json").write_text(json.dumps({"experiment": "panda", "overall": overall,
+    (d / "metrics.json").write_text(json.dumps({"experiment": "panda", "overall": overall, "run": {"command": "x"},
                                                 "config": {"train_seed": seed, "run": list(verdicts), **config}}))
     return d
 
@@ -51,6 +51,19 @@ def test_counts_per_seed_and_mcnemar_per_seed(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "agg" / "aggregate.json").read_text())["seeds"] == [0, 1]
+    assert "did not finish" not in r.stderr
+    # A run killed after some rows (its provisional metrics.json: the config, no run record) gives those rows,
+    # with a warning; one without its config (written before runs recorded it) is refused in one line.
+    m = load(b)
+    del m["run"]
+    (b / "metrics.json").write_text(json.dumps(m))
+    r = run_script("eval/aggregate.py", a, b, "--out", tmp_path / "agg2")
+    assert r.returncode == 0 and "did not finish" in r.stderr and str(b / "metrics.json") in r.stderr, r.stderr
+    assert json.loads((tmp_path / "agg2" / "aggregate.json").read_text())["methods"]["sample-ddpm"]["strict"] == [2, 3]
+    del m["config"]
+    (b / "metrics.json").write_text(json.dumps(m))
+    one_error_line(run_script("eval/aggregate.py", a, b, "--out", tmp_path / "agg3"), str(b / "metrics.json"),
+                   "has no config", code=2)
 
 
 def test_runs_that_cannot_be_pooled_are_refused(tmp_path):

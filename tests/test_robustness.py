@@ -193,6 +193,29 @@ def test_aggregate_cli_bad_files_give_one_line(runs, tmp_path):
     _strict_json((tmp_path / "aggregate.json").read_text())
 
 
+def test_a_run_stopped_after_its_rows_leaves_metrics_that_name_their_config(runs, tmp_path, monkeypatch):
+    """A run that dies after its rows (here in its report) leaves metrics.json with the rows and the config that
+    ran, but no run record; the aggregate refuses such an unfinished learned run in one line."""
+    done = _metrics(runs["a0"])
+    ck = {name: done["config"]["models"][name]["checkpoint"] for name in ("mse", "critic")}
+    cfg = compose("eval", [*LEARNED_EVAL, f"models.mse.checkpoint={ck['mse']}", f"models.critic.checkpoint={ck['critic']}",
+                           "contexts.n=5"])
+
+    def broken_report(*args, **kwargs):
+        raise RuntimeError("the report failed")
+
+    monkeypatch.setattr("settling.experiments.evaluator.Reporter", broken_report)
+    with pytest.raises(RuntimeError, match="the report failed"):
+        evaluate(cfg, tmp_path / "stopped")
+    left = _metrics(tmp_path / "stopped")
+    def valid(m):
+        return {kind: {name: row["valid"] for name, row in rows.items()} for kind, rows in m["grid"].items()}
+
+    assert "run" not in left and left["config"] == done["config"] and valid(left) == valid(done)
+    one_error_line(run_script("eval/aggregate.py", runs["a1"], tmp_path / "stopped", "--out", tmp_path),
+                   "did not finish", code=2)
+
+
 # --- item 2: the data cache checks itself -----------------------------------------------------------
 def _small_data(tmp_path):
     return DataConfig(n_contexts=40, heldout_contexts=10, candidates_per_context=16, cache_dir=str(tmp_path))

@@ -11,7 +11,7 @@ An experiment is a config (``configs/experiment/<name>.yaml``) whose ``_target_`
     headline()  the run's one line; ``objective`` is what a Hydra sweep maximises
 
 ``metrics.json`` is written after the rows and again after the phases, so a long run's numbers outlive an error in
-its report. ``evaluate(cfg, out_dir)``, what ``eval/evaluate.py`` and ``train/train.py`` call, builds the experiment's
+its report (or a kill: a provisional file has the config but no ``run`` record). ``evaluate(cfg, out_dir)``, what ``eval/evaluate.py`` and ``train/train.py`` call, builds the experiment's
 typed config (``settling.config.build``: every value checked before anything runs), runs it and writes the final
 ``metrics.json`` with exactly the config that ran.
 """
@@ -220,12 +220,15 @@ def _evaluate(cfg, out_dir: Path, command, overrides, latest: bool) -> dict:
         torch.set_num_threads(int(spec.threads))
     try:
         t0 = time.perf_counter()
-        metrics = cls(spec, out_dir).run()
+        experiment = cls(spec, out_dir)
+        experiment.metrics["config"] = to_dict(spec)     # so the provisional metrics.json of a killed run says what ran
+        metrics = experiment.run()
     finally:
         torch.set_num_threads(before)
     metrics.setdefault("timing", {})["total_s"] = time.perf_counter() - t0
     record["timing"]["load_avg_end"] = _load()
-    metrics["run"] = record
+    metrics.pop("config", None)
+    metrics["run"] = record                              # its presence marks a finished run
     metrics["config"] = to_dict(spec)
     write_json(out_dir / "metrics.json", metrics)
     table = out_dir / "table.md"
