@@ -8,7 +8,9 @@
 #   starts are triggered by the sphere model's verdict (a geometric test: departures from the strict rule, labelled
 #   so in docs/panda.md); their strict column is still the lowest critic energy among every start they settled;
 # - settle-nearest4-prim-tol-verdict4: the nearest training demonstrations as the starts (the retrieval trial of
-#   docs/panda.md), and settle-nearest4-analytic-tol-verdict1, the same starts on the analytic energy in one round.
+#   docs/panda.md), and settle-nearest4-analytic-tol-verdict1, the same starts on the analytic energy in one round;
+# - settle-mdn8nearest8-prim-tol: the headline's 16 starts split between the MDN and the nearest demonstrations, one
+#   round, no verdict (the start-mix trial of docs/panda.md).
 defaults:
   - panda
   - /method/panda@methods.settle-mdn4-prim-tol-verdict4: settle-mdn4-prim-tol-verdict4
@@ -17,10 +19,12 @@ defaults:
   - /method/panda@methods.settle-nearest4-prim-tol-verdict4: settle-nearest4-prim-tol-verdict4
   - /method/panda@methods.settle-ddpm16-prim-tol: settle-ddpm16-prim-tol
   - /method/panda@methods.settle-nearest4-analytic-tol-verdict1: settle-nearest4-analytic-tol-verdict1
+  - /method/panda@methods.settle-mdn8nearest8-prim-tol: settle-mdn8nearest8-prim-tol
   - _self_
 
 name: panda_full
 run: [predict-straight, predict-mse, predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-guided-analytic, sample-flow,
       sample-ibc, settle-mse-prim-tol, settle-mdn16-prim-tol, settle-ddpm16-prim-tol, settle-straight-analytic-tol,
       settle-mse-analytic-tol, settle-mdn4-prim-tol-verdict4, settle-mdn4-analytic-tol-verdict4,
-      settle-mdn2nearest2-prim-tol-verdict4, settle-nearest4-prim-tol-verdict4, settle-nearest4-analytic-tol-verdict1]
+      settle-mdn2nearest2-prim-tol-verdict4, settle-nearest4-prim-tol-verdict4, settle-nearest4-analytic-tol-verdict1,
+      settle-mdn8nearest8-prim-tol]
