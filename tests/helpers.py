@@ -45,7 +45,7 @@ def required_overrides(experiment: str, folder) -> list:
         return [f"source={folder}"]
     torch.save({**paths, "candidate_states": torch.zeros(1, 2, 98, dtype=torch.float64),
                 "candidate_valid": torch.ones(1, 2, dtype=torch.bool), "candidate_grade": torch.zeros(1, 2)},
-               folder / "paths" / "settle-mdn16-prim-tol.pt")
+               folder / "paths" / "settle-mdn8nearest8-prim-tol.pt")
     (folder / "models" / "prim_critic" / "checkpoints").mkdir(parents=True, exist_ok=True)
     (folder / "models" / "prim_critic" / "checkpoints" / "last.pt").touch()
     return [f"source={folder}", f"models_dir={folder / 'models'}"]

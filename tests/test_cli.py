@@ -96,7 +96,7 @@ PANDA_ANALYSES = ["panda_data", "panda_modes", "panda_refine", "panda_energy_tri
     (["experiment=panda", "select=[]"], "select must be a non-empty list"),
     (["experiment=panda", "score_substeps=0"], "score_substeps must be >= 1"),
     (["experiment=panda", "score_ends=-1"], "score_ends must be >= 0"),
-    (["experiment=panda", "+methods.settle-mdn16-prim-tol.select=[energy]"], "methods.settle-mdn16-prim-tol.select")])
+    (["experiment=panda", "+methods.settle-mdn8nearest8-prim-tol.select=[energy]"], "methods.settle-mdn8nearest8-prim-tol.select")])
 def test_the_panda_analyses_refuse_bad_input_in_one_line(capsys, args, needle):
     one_error_line(preflight_error(capsys, "eval", *args), needle, code=2)
 
@@ -107,12 +107,12 @@ def test_panda_select_refuses_a_row_without_saved_candidates_or_models_in_one_li
     run = tmp_path / "run"
     (run / "paths").mkdir(parents=True)
     torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 16, 7), "valid": torch.ones(1, dtype=torch.bool)},
-               run / "paths" / "settle-mdn16-prim-tol.pt")
+               run / "paths" / "settle-mdn8nearest8-prim-tol.pt")
     one_error_line(preflight_error(capsys, "eval", "experiment=panda_select", f"source={run}"),
                    "row must be a row that picked among candidates", code=2)
     torch.save({"problem": ["box/0001"], "waypoints": torch.zeros(1, 16, 7), "valid": torch.ones(1, dtype=torch.bool),
                 "candidate_states": torch.zeros(1, 2, 98), "candidate_valid": torch.ones(1, 2, dtype=torch.bool),
-                "candidate_grade": torch.zeros(1, 2)}, run / "paths" / "settle-mdn16-prim-tol.pt")
+                "candidate_grade": torch.zeros(1, 2)}, run / "paths" / "settle-mdn8nearest8-prim-tol.pt")
     one_error_line(preflight_error(capsys, "eval", "experiment=panda_select", f"source={run}",
                                    f"models_dir={tmp_path / 'none'}"), "models_dir must be the run's models", code=2)
 

@@ -38,12 +38,12 @@ def _run(tmp_path, seed, verdicts: dict, problems, folder=None, **config):
 
 def test_counts_per_seed_and_mcnemar_per_seed(tmp_path):
     probs = [f"box/{i:04d}" for i in range(6)]
-    a = _run(tmp_path, 0, {"settle-mdn16-prim-tol": [1, 1, 1, 1, 0, 0], "sample-ddpm": [1, 0, 0, 0, 0, 1]}, probs)
-    b = _run(tmp_path, 1, {"settle-mdn16-prim-tol": [1, 1, 1, 0, 0, 0], "sample-ddpm": [1, 1, 1, 0, 0, 0]}, probs)
+    a = _run(tmp_path, 0, {"settle-mdn8nearest8-prim-tol": [1, 1, 1, 1, 0, 0], "sample-ddpm": [1, 0, 0, 0, 0, 1]}, probs)
+    b = _run(tmp_path, 1, {"settle-mdn8nearest8-prim-tol": [1, 1, 1, 0, 0, 0], "sample-ddpm": [1, 1, 1, 0, 0, 0]}, probs)
     runs = [json.loads((d / "metrics.json").read_text()) for d in (a, b)]
     agg = aggregate_panda(runs, ["a", "b"], [a, b])
-    assert agg["methods"]["settle-mdn16-prim-tol"]["strict"] == [4, 3]
-    assert agg["methods"]["settle-mdn16-prim-tol"]["strict_mean"] == 3.5
+    assert agg["methods"]["settle-mdn8nearest8-prim-tol"]["strict"] == [4, 3]
+    assert agg["methods"]["settle-mdn8nearest8-prim-tol"]["strict_mean"] == 3.5
     assert agg["methods"]["sample-ddpm"]["verified"] == [3, 4]
     assert agg["mcnemar"]["sample-ddpm"][0] == {"wins": 3, "losses": 1, "p": mcnemar_exact(3, 1)}
     assert agg["mcnemar"]["sample-ddpm"][1] == {"wins": 0, "losses": 0, "p": 1.0}
@@ -68,8 +68,8 @@ def test_counts_per_seed_and_mcnemar_per_seed(tmp_path):
 
 def test_runs_that_cannot_be_pooled_are_refused(tmp_path):
     probs = ["box/0001"]
-    a = _run(tmp_path, 0, {"settle-mdn16-prim-tol": [1]}, probs, candidates=16)
-    b = _run(tmp_path, 1, {"settle-mdn16-prim-tol": [1]}, probs, candidates=8)
+    a = _run(tmp_path, 0, {"settle-mdn8nearest8-prim-tol": [1]}, probs, candidates=16)
+    b = _run(tmp_path, 1, {"settle-mdn8nearest8-prim-tol": [1]}, probs, candidates=8)
     runs = [json.loads((d / "metrics.json").read_text()) for d in (a, b)]
     with pytest.raises(ConfigError, match="candidates"):
         aggregate_panda(runs, ["a", "b"], [a, b])
@@ -86,8 +86,8 @@ def test_a_later_run_adds_its_rows_to_the_run_of_its_seed(tmp_path):
     with the headline by its own paths; another task, a seed not aggregated, or a name taken is refused."""
     probs = [f"box/{i:04d}" for i in range(4)]
     task = {"task": {"waypoints": 16}, "split": "test"}
-    a = _run(tmp_path, 0, {"settle-mdn16-prim-tol": [1, 1, 0, 0], "sample-ibc": [0, 0, 0, 0]}, probs, **task)
-    b = _run(tmp_path, 1, {"settle-mdn16-prim-tol": [1, 0, 0, 0], "sample-ibc": [0, 0, 0, 0]}, probs, **task)
+    a = _run(tmp_path, 0, {"settle-mdn8nearest8-prim-tol": [1, 1, 0, 0], "sample-ibc": [0, 0, 0, 0]}, probs, **task)
+    b = _run(tmp_path, 1, {"settle-mdn8nearest8-prim-tol": [1, 0, 0, 0], "sample-ibc": [0, 0, 0, 0]}, probs, **task)
     later = [_run(tmp_path, s, {"sample-ibc": v}, probs, folder=f"ibc{s}", methods={"sample-ibc": {"samples": 9}},
                   **task) for s, v in ((1, [1, 1, 1, 0]), (0, [0, 0, 1, 1]))]
     agg = aggregate_panda([load(a), load(b)], ["a", "b"], [a, b], added=[(load(d), d, "dfo") for d in later])
@@ -116,17 +116,17 @@ def test_runs_that_ran_other_rows_pool_the_rows_they_share(tmp_path):
     """Which rows and phases a run ran (run, reference, phases) changes no row: such runs pool the rows every run
     has, and a row that some seeds lack is listed with the seeds that ran it, never averaged over fewer seeds."""
     probs = [f"box/{i:04d}" for i in range(4)]
-    a = _run(tmp_path, 0, {"settle-mdn16-prim-tol": [1, 1, 0, 0], "sample-ibc": [0, 0, 0, 1]}, probs,
+    a = _run(tmp_path, 0, {"settle-mdn8nearest8-prim-tol": [1, 1, 0, 0], "sample-ibc": [0, 0, 0, 1]}, probs,
              reference=True, phases=["alignment"])
-    b = _run(tmp_path, 1, {"settle-mdn16-prim-tol": [1, 0, 0, 0]}, probs, reference=False, phases=[])
+    b = _run(tmp_path, 1, {"settle-mdn8nearest8-prim-tol": [1, 0, 0, 0]}, probs, reference=False, phases=[])
     agg = aggregate_panda([load(a), load(b)], ["a", "b"], [a, b])
-    assert list(agg["methods"]) == ["settle-mdn16-prim-tol"]
-    assert agg["methods"]["settle-mdn16-prim-tol"]["strict"] == [2, 1]
+    assert list(agg["methods"]) == ["settle-mdn8nearest8-prim-tol"]
+    assert agg["methods"]["settle-mdn8nearest8-prim-tol"]["strict"] == [2, 1]
     assert agg["partial"] == {"sample-ibc": [0]}
     r = run_script("eval/aggregate.py", a, b, "--out", tmp_path / "agg")
     assert r.returncode == 0, r.stderr
     assert "sample-ibc (seeds 0)" in (tmp_path / "agg" / "aggregate.md").read_text()
-    c = _run(tmp_path, 2, {"settle-mdn16-prim-tol": [1, 0, 0, 0]}, probs, folder="c", reference=False, phases=[],
+    c = _run(tmp_path, 2, {"settle-mdn8nearest8-prim-tol": [1, 0, 0, 0]}, probs, folder="c", reference=False, phases=[],
              select=["energy"])
     with pytest.raises(ConfigError, match="select"):
         aggregate_panda([load(a), load(c)], ["a", "c"], [a, c])
@@ -136,8 +136,8 @@ def test_the_runs_of_one_seed_merge_and_a_row_counts_once(tmp_path):
     """A seed's rows may come from two runs under one config (a row run later): they merge under the rows' own names,
     the McNemar pairs read each row's own paths, and a row in two runs of a seed is refused."""
     probs = [f"box/{i:04d}" for i in range(4)]
-    a = _run(tmp_path, 0, {"settle-mdn16-prim-tol": [1, 1, 0, 0], "sample-ibc": [0, 0, 0, 1]}, probs)
-    b = _run(tmp_path, 1, {"settle-mdn16-prim-tol": [1, 0, 0, 0]}, probs)
+    a = _run(tmp_path, 0, {"settle-mdn8nearest8-prim-tol": [1, 1, 0, 0], "sample-ibc": [0, 0, 0, 1]}, probs)
+    b = _run(tmp_path, 1, {"settle-mdn8nearest8-prim-tol": [1, 0, 0, 0]}, probs)
     b2 = _run(tmp_path, 1, {"sample-ibc": [0, 1, 1, 0]}, probs, folder="s1_ibc")
     agg = aggregate_panda([load(a), load(b), load(b2)], ["a", "b", "b2"], [a, b, b2])
     assert agg["seeds"] == [0, 1] and agg["runs"] == ["a", "b + b2"] and agg["partial"] == {}

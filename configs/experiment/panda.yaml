@@ -24,7 +24,7 @@ defaults:
   - /method@methods.sample-ibc: sample-ibc
   - /method/panda@methods.settle-mse-analytic-tol: settle-mse-analytic-tol
   - /method/panda@methods.settle-mse-prim-tol: settle-mse-prim-tol
-  - /method/panda@methods.settle-mdn16-prim-tol: settle-mdn16-prim-tol
+  - /method/panda@methods.settle-mdn8nearest8-prim-tol: settle-mdn8nearest8-prim-tol
   - /method/panda@methods.sample-ddpm-guided-analytic: sample-ddpm-guided-analytic
   - _self_
 
@@ -36,8 +36,9 @@ _target_: settling.tasks.panda.experiment.Panda
 # the same way among those the sphere model's verdict calls free. It lists only the methods it runs;
 # experiment=panda_full adds the rows left out for time (docs/panda.md).
 select: [max_term]   # the largest single term of the obstacle sum; chosen on validation, 107 against 97 of 140 (docs/panda.md)
+score_ends: 16       # every pick reads the critic at 16 configurations in the end segments (4 inside); 116 against 107 of 140 on validation
 run: [predict-straight, predict-mse, predict-mdn, sample-mdn, sample-ddpm, sample-ddpm-guided-analytic, sample-flow,
-      sample-ibc, settle-mse-prim-tol, settle-mdn16-prim-tol, settle-straight-analytic-tol, settle-mse-analytic-tol]
+      sample-ibc, settle-mse-prim-tol, settle-mdn8nearest8-prim-tol, settle-straight-analytic-tol, settle-mse-analytic-tol]
 models:          # every model reads the scene through the set encoder over its primitives, beside start and goal
   mse_set: {model: {hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 3 (docs/panda.md)
   mdn_set: {model: {components: 8, hidden: 256, depth: 3, encoder: set}, trainer: {steps: 1500}}   # trial 3 of 5 (docs/panda.md)

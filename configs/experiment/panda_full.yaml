@@ -9,8 +9,8 @@
 #   so in docs/panda.md); their strict column is still the lowest critic energy among every start they settled;
 # - settle-nearest4-prim-tol-verdict4: the nearest training demonstrations as the starts (the retrieval trial of
 #   docs/panda.md), and settle-nearest4-analytic-tol-verdict1, the same starts on the analytic energy in one round;
-# - settle-mdn8nearest8-prim-tol: the headline's 16 starts split between the MDN and the nearest demonstrations, one
-#   round, no verdict (the start-mix trial of docs/panda.md).
+# - settle-mdn16-prim-tol: learned Settling from 16 MDN starts, the headline until the start-mix trial of
+#   docs/panda.md gave its starts to the MDN and the nearest demonstrations, 8 each.
 defaults:
   - panda
   - /method/panda@methods.settle-mdn4-prim-tol-verdict4: settle-mdn4-prim-tol-verdict4
@@ -19,7 +19,7 @@ defaults:
   - /method/panda@methods.settle-nearest4-prim-tol-verdict4: settle-nearest4-prim-tol-verdict4
   - /method/panda@methods.settle-ddpm16-prim-tol: settle-ddpm16-prim-tol
   - /method/panda@methods.settle-nearest4-analytic-tol-verdict1: settle-nearest4-analytic-tol-verdict1
-  - /method/panda@methods.settle-mdn8nearest8-prim-tol: settle-mdn8nearest8-prim-tol
+  - /method/panda@methods.settle-mdn16-prim-tol: settle-mdn16-prim-tol
   - _self_
 
 name: panda_full

@@ -21,7 +21,7 @@ from settling.reporting.aggregate import (EVAL_IGNORED, check_same_config, drop_
 from settling.stats import mcnemar_exact
 from settling.tasks.panda.runs import read_paths
 
-HEADLINE = "settle-mdn16-prim-tol"
+HEADLINE = "settle-mdn8nearest8-prim-tol"
 # Which rows and phases a run ran. No row depends on them: each method draws from a stream named by the method,
 # and each model is trained from its own config and the seed, whatever else runs beside it.
 ROW_CHOICE = ("run", "reference", "phases")

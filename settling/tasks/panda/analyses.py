@@ -161,7 +161,7 @@ class SelectConfig(RunPathsConfig):
     """``experiment=panda``'s keys (``select``, ``score_model``, ``models_dir``), and the run's row whose candidates
     are picked again."""
 
-    row: str = "settle-mdn16-prim-tol"
+    row: str = "settle-mdn8nearest8-prim-tol"
 
     def __post_init__(self):
         super().__post_init__()
