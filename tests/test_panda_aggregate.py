@@ -95,6 +95,10 @@ def test_a_later_run_adds_its_rows_to_the_run_of_its_seed(tmp_path):
     assert agg["methods"]["sample-ibc"]["strict"] == [0, 0]               # the seed runs' own row is kept
     assert [(x["wins"], x["losses"]) for x in agg["mcnemar"]["sample-ibc@dfo"]] == [(2, 2), (0, 2)]
     assert agg["labels"]["sample-ibc@dfo"] == "sample-ibc [dfo]"
+    # an added row may be the headline the others are paired with, read from its own run's paths
+    agg = aggregate_panda([load(a), load(b)], ["a", "b"], [a, b], headline="sample-ibc@dfo",
+                          added=[(load(d), d, "dfo") for d in later])
+    assert [(x["wins"], x["losses"]) for x in agg["mcnemar"]["settle-mdn8nearest8-prim-tol"]] == [(2, 2), (2, 0)]
     other = _run(tmp_path, 0, {"sample-ibc": [1, 1, 1, 1]}, probs, folder="other", task={"waypoints": 8},
                  split="test")
     with pytest.raises(ConfigError, match="task.waypoints"):

@@ -120,8 +120,8 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
         out["methods"][m] = {"n": n, "strict": strict, "verified": verified,
                              "strict_mean": sum(strict) / len(strict), "verified_mean": sum(verified) / len(verified)}
     if headline in methods:
-        problems = [read_paths(source[(i, headline)][0] / "paths" / f"{headline}.pt")["problem"]
-                    for i in range(len(runs))]
+        problems = [read_paths(d / "paths" / f"{row}.pt")["problem"]       # an added row's file has its own name
+                    for d, row in (source[(i, headline)] for i in range(len(runs)))]
         for m in methods:
             if m in (headline, "reference"):
                 continue
