@@ -227,7 +227,6 @@ def _evaluate(cfg, out_dir: Path, command, overrides, latest: bool) -> dict:
         torch.set_num_threads(before)
     metrics.setdefault("timing", {})["total_s"] = time.perf_counter() - t0
     record["timing"]["load_avg_end"] = _load()
-    metrics.pop("config", None)
     metrics["run"] = record                              # its presence marks a finished run
     metrics["config"] = to_dict(spec)
     write_json(out_dir / "metrics.json", metrics)

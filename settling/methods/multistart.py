@@ -267,10 +267,16 @@ class MultiStartSettling(Method):
                 "state": out.info["state"].reshape(b, N, -1), "start": s0.reshape(b, N, -1),
                 "paths": out.paths.reshape(b, N, *out.paths.shape[1:]), "diverged": out.diverged.reshape(b, N)}
 
+    @property
+    def pick_scorer(self):
+        """The energy whose learned scores rank the settled starts: ``scorer`` where an experiment set one (the
+        same weights read on its grid), else the constraint."""
+        return self.scorer or self.constraint
+
     def scores(self, state, rep, energy) -> dict:
         """(M,) each learned score of ``SCORES`` the constraint offers for settled states (M, D) in their contexts,
         ``energy`` (M,) their final energies (inf: diverged, which every score then is too)."""
-        out, scorer = {"energy": energy}, self.scorer or self.constraint
+        out, scorer = {"energy": energy}, self.pick_scorer
         if hasattr(scorer, "max_term"):
             safe = torch.where(torch.isfinite(state).all(-1, keepdim=True), state, torch.zeros_like(state))
             with torch.no_grad():
