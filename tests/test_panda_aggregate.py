@@ -11,7 +11,7 @@ from helpers import one_error_line, run_script
 from scipy.stats import binomtest
 
 from settling.errors import ConfigError
-from settling.tasks.panda.aggregate import aggregate_panda
+from settling.tasks.panda.aggregate import aggregate_panda, summary_lines
 from settling.stats import mcnemar_exact
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,14 +23,15 @@ def test_mcnemar_exact_is_scipys_two_sided_binomial_test(b, c):
     assert mcnemar_exact(b, c) == pytest.approx(want, rel=1e-12)
 
 
-def _run(tmp_path, seed, verdicts: dict, problems, folder=None, **config):
+def _run(tmp_path, seed, verdicts: dict, problems, folder=None, rows=None, **config):
     d = tmp_path / (folder or f"s{seed}")
     (d / "paths").mkdir(parents=True)
     overall = {}
     for m, v in verdicts.items():
         v = torch.tensor(v, dtype=torch.bool)
         torch.save({"problem": problems, "waypoints": torch.zeros(len(v), 3, 7), "valid": v}, d / "paths" / f"{m}.pt")
-        overall[m] = {"valid": int(v.sum()), "n": len(v), "verified": {"valid": int(v.sum()) + 1}}
+        overall[m] = {"valid": int(v.sum()), "n": len(v), "verified": {"valid": int(v.sum()) + 1},
+                      **(rows or {}).get(m, {})}
     (d / "metrics.json").write_text(json.dumps({"experiment": "panda", "overall": overall, "run": {"command": "x"},
                                                 "config": {"train_seed": seed, "run": list(verdicts), **config}}))
     return d
@@ -64,6 +65,35 @@ def test_counts_per_seed_and_mcnemar_per_seed(tmp_path):
     (b / "metrics.json").write_text(json.dumps(m))
     one_error_line(run_script("eval/aggregate.py", a, b, "--out", tmp_path / "agg3"), str(b / "metrics.json"),
                    "has no config", code=2)
+
+
+def test_per_family_counts_come_from_the_paths_and_the_finer_judge_is_counted(tmp_path):
+    """Each row's strict verdicts are grouped by the family in its problems' names, for an added row too; the verdicts
+    the finer judge changes (either way) and the recorded seconds per problem are kept per seed."""
+    probs = ["box/0001", "box/0002", "cage/0001", "cage/0002", "cage/0003"]
+    fine = {"settle-mdn8nearest8-prim-tol": {"fine_judge": {"valid_to_invalid": 2, "invalid_to_valid": 1},
+                                             "seconds_per_problem": 1.5}}
+    a = _run(tmp_path, 0, {"settle-mdn8nearest8-prim-tol": [1, 1, 0, 1, 0], "sample-ddpm": [0, 1, 0, 0, 0]}, probs,
+             rows=fine)
+    b = _run(tmp_path, 1, {"settle-mdn8nearest8-prim-tol": [1, 0, 1, 1, 1], "sample-ddpm": [0, 0, 0, 0, 1]}, probs)
+    extra = _run(tmp_path, 1, {"sample-ibc": [1, 1, 1, 0, 0]}, probs, folder="ibc1")
+    extra0 = _run(tmp_path, 0, {"sample-ibc": [0, 0, 0, 0, 1]}, probs, folder="ibc0")
+    agg = aggregate_panda([load(a), load(b)], ["a", "b"], [a, b],
+                          added=[(load(extra0), extra0, "x"), (load(extra), extra, "x")])
+    fam = agg["per_family"]
+    assert (fam["box"]["n"], fam["cage"]["n"]) == (2, 3)
+    assert fam["box"]["strict"]["settle-mdn8nearest8-prim-tol"] == [2, 1]
+    assert fam["cage"]["strict"]["settle-mdn8nearest8-prim-tol"] == [1, 3]
+    assert fam["box"]["strict"]["sample-ibc@x"] == [0, 2] and fam["cage"]["strict"]["sample-ibc@x"] == [1, 1]
+    head = agg["methods"]["settle-mdn8nearest8-prim-tol"]
+    assert head["fine_changed"] == [3, None] and head["seconds_per_problem"] == [1.5, None]
+    text = "\n".join(summary_lines(agg))
+    assert "| box (2) | cage (3) |" in text and "| 0.75 | 0.67 |" in text            # (2 + 1) / 2 / 2, (1 + 3) / 2 / 3
+    other = _run(tmp_path, 1, {"sample-ibc": [1, 1, 1, 0, 0]}, ["box/0001"] + probs[2:] + ["cage/0004"],
+                 folder="other")
+    with pytest.raises(ConfigError, match="per family"):
+        aggregate_panda([load(a), load(b)], ["a", "b"], [a, b],
+                        added=[(load(extra0), extra0, "x"), (load(other), other, "x")])
 
 
 def test_runs_that_cannot_be_pooled_are_refused(tmp_path):

@@ -1,5 +1,7 @@
 """Aggregate ``experiment=panda`` runs over training seeds: each method's strict and verified success per seed and
-their mean, and a paired exact McNemar test, per seed, between the headline row and every other row.
+their mean, a paired exact McNemar test, per seed, between the headline row and every other row, each method's
+strict success per family (from its paths' problem names), the verdicts that the finer judge (``fine_judge``)
+changes and the seconds per problem each run recorded.
 
 Runs are pooled only when they were evaluated under the same config except the training seed (and the keys that
 change no result, ``aggregate.EVAL_IGNORED``, and ``ROW_CHOICE``: which rows and phases a run ran), on the same
@@ -118,7 +120,11 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
         verified = [int(r["overall"][m].get("verified", {"valid": r["overall"][m]["valid"]})["valid"]) for r in runs]
         n = runs[0]["overall"][m]["n"]
         out["methods"][m] = {"n": n, "strict": strict, "verified": verified,
-                             "strict_mean": sum(strict) / len(strict), "verified_mean": sum(verified) / len(verified)}
+                             "strict_mean": sum(strict) / len(strict), "verified_mean": sum(verified) / len(verified),
+                             "fine_changed": [fine_changed(r["overall"][m]) for r in runs],
+                             "seconds_per_problem": [r["overall"][m].get("seconds_per_problem") for r in runs]}
+    if methods:
+        out["per_family"] = per_family_counts(methods, source, len(runs))
     if headline in methods:
         problems = [read_paths(d / "paths" / f"{row}.pt")["problem"]       # an added row's file has its own name
                     for d, row in (source[(i, headline)] for i in range(len(runs)))]
@@ -133,18 +139,56 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
     return out
 
 
+def fine_changed(row: dict):
+    """How many of a row's strict verdicts the finer judge changes (either way), or None where it was not run."""
+    fine = row.get("fine_judge")
+    return None if not fine else int(fine["valid_to_invalid"]) + int(fine["invalid_to_valid"])
+
+
+def per_family_counts(methods: list, source: dict, n_runs: int) -> dict:
+    """{family: {'n': problems, 'strict': {method: [valid per seed]}}}, each run's verdicts grouped by the family in
+    its problems' names (``<family>/<index>``), so that rows added from other runs count the same way."""
+    out = {}
+    for m in methods:
+        for i in range(n_runs):
+            d, row = source[(i, m)]
+            saved = read_paths(d / "paths" / f"{row}.pt")
+            for fam in dict.fromkeys(str(p).split("/")[0] for p in saved["problem"]):
+                rows = torch.tensor([str(p).split("/")[0] == fam for p in saved["problem"]])
+                entry = out.setdefault(fam, {"n": int(rows.sum()), "strict": {}})
+                if int(rows.sum()) != entry["n"]:
+                    raise ConfigError(f"{d / 'paths' / f'{row}.pt'} has {int(rows.sum())} {fam} problems where "
+                                      f"another run has {entry['n']}: the runs cannot be pooled per family")
+                entry["strict"].setdefault(m, []).append(int(saved["valid"][rows].sum()))
+    return out
+
+
+def _cells(values) -> str:
+    return ", ".join("n/a" if v is None else (f"{v:.2f}" if isinstance(v, float) else str(v)) for v in values)
+
+
 def summary_lines(agg: dict, labels: dict | None = None) -> list[str]:
     labels = labels or {}
     seeds = agg["seeds"]
     lines = [f"# Panda over training seeds {', '.join(map(str, seeds))}", "",
-             "| Method | Strict per seed | Strict mean | Verified per seed | Verified mean | McNemar vs "
-             f"{agg['headline']} per seed (wins/losses, p) |", "|---|---|---|---|---|---|"]
+             "| Method | Strict per seed | Strict mean | Verified per seed | Verified mean | Changed at the finer "
+             f"judge | s / problem (as recorded) | McNemar vs {agg['headline']} per seed (wins/losses, p) |",
+             "|---|---|---|---|---|---|---|---|"]
     for m, r in agg["methods"].items():
         mc = agg["mcnemar"].get(m)
         cell = "" if not mc else "; ".join(f"{x['wins']}/{x['losses']}, p = {x['p']:.2g}" for x in mc)
         lines.append(f"| {labels.get(m, m)} | {', '.join(map(str, r['strict']))} / {r['n']} | "
                      f"{r['strict_mean'] / r['n']:.3f} | {', '.join(map(str, r['verified']))} | "
-                     f"{r['verified_mean'] / r['n']:.3f} | {cell} |")
+                     f"{r['verified_mean'] / r['n']:.3f} | {_cells(r.get('fine_changed', []))} | "
+                     f"{_cells(r.get('seconds_per_problem', []))} | {cell} |")
+    fams = agg.get("per_family") or {}
+    if fams:
+        lines += ["", "Strict per family, the mean over the seeds:", "",
+                  "| Method | " + " | ".join(f"{f} ({e['n']})" for f, e in fams.items()) + " |",
+                  "|---|" + "---|" * len(fams)]
+        for m in agg["methods"]:
+            lines.append(f"| {labels.get(m, m)} | " + " | ".join(
+                f"{sum(e['strict'][m]) / len(e['strict'][m]) / e['n']:.2f}" for e in fams.values()) + " |")
     if agg.get("partial"):
         lines += ["", "Rows not run on every seed, left out above: " + "; ".join(
             f"{labels.get(m, m)} (seeds {', '.join(map(str, s))})" for m, s in agg["partial"].items()) + "."]
