@@ -94,6 +94,10 @@ def test_per_family_counts_come_from_the_paths_and_the_finer_judge_is_counted(tm
     with pytest.raises(ConfigError, match="per family"):
         aggregate_panda([load(a), load(b)], ["a", "b"], [a, b],
                         added=[(load(extra0), extra0, "x"), (load(other), other, "x")])
+    boxes = _run(tmp_path, 1, {"sample-ibc": [1, 1]}, probs[:2], folder="boxes")          # no cage problems
+    with pytest.raises(ConfigError, match="lack the cage problems"):
+        aggregate_panda([load(a), load(b)], ["a", "b"], [a, b],
+                        added=[(load(extra0), extra0, "x"), (load(boxes), boxes, "x")])
 
 
 def test_runs_that_cannot_be_pooled_are_refused(tmp_path):

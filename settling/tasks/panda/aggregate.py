@@ -97,9 +97,10 @@ def add_rows(runs: list[dict], names: list[str], source: dict, added) -> list[di
 
 def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], headline: str = HEADLINE,
                     added=()) -> dict:
-    """{'seeds', 'methods': {name: {'strict': [per seed], 'verified': [...], 'strict_mean', 'verified_mean', 'n'}},
-    'mcnemar': {peer: [per seed {'wins', 'losses', 'p'}]}}: ``wins`` the problems the headline solves and the peer
-    does not. ``added``: runs whose rows join their seed's run (``add_rows``)."""
+    """{'seeds', 'methods': {name: {'strict': [per seed], 'verified': [...], 'strict_mean', 'verified_mean', 'n',
+    'fine_changed': [...], 'seconds_per_problem': [...]}}, 'per_family' (``per_family_counts``), 'mcnemar': {peer:
+    [per seed {'wins', 'losses', 'p'}]}}: ``wins`` the problems the headline solves and the peer does not.
+    ``added``: runs whose rows join their seed's run (``add_rows``)."""
     if not runs:
         raise ConfigError("no panda runs to aggregate")
     for r, name in zip(runs, names):
@@ -160,6 +161,11 @@ def per_family_counts(methods: list, source: dict, n_runs: int) -> dict:
                     raise ConfigError(f"{d / 'paths' / f'{row}.pt'} has {int(rows.sum())} {fam} problems where "
                                       f"another run has {entry['n']}: the runs cannot be pooled per family")
                 entry["strict"].setdefault(m, []).append(int(saved["valid"][rows].sum()))
+    for fam, entry in out.items():
+        short = [m for m in methods if len(entry["strict"].get(m, [])) != n_runs]
+        if short:
+            raise ConfigError(f"the paths of {short[0]!r} lack the {fam} problems in some run: the runs cannot be "
+                              f"pooled per family")
     return out
 
 
