@@ -2,7 +2,8 @@
 
 Each RUN_DIR is an ``experiment=learned`` or an ``experiment=panda`` run directory (it holds metrics.json; a Panda
 run also its ``paths/``), all of one experiment. Panda runs: each method's strict and verified success per seed and
-the mean, and a paired exact McNemar test per seed between the headline row and each other row
+the mean, a paired exact McNemar test per seed between the headline row and each other row, the strict success per
+family, the verdicts the finer judge changes and the recorded seconds per problem
 (``settling.tasks.panda.aggregate``). Several runs of one seed under one config (a row run later) merge, each row
 counted once; ``--add TAG=RUN_DIR`` joins a later run's rows under another config (on the same split and task) to
 the run of its training seed, as ``<row>@TAG``. Learned runs are pooled
