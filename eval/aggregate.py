@@ -9,7 +9,8 @@ counted once; ``--add TAG=RUN_DIR`` joins a later run's rows under another confi
 the run of its training seed, as ``<row>@TAG``. Learned runs are pooled
 only when they were evaluated under the same config, of distinct checkpoints trained under the same
 config except the seed (``settling.reporting.aggregate``); otherwise one ``error:`` line names what differs.
-Writes ``aggregate.json`` and ``aggregate.md`` into ``--out`` (default: the first run's parent).
+Writes ``aggregate.json`` and ``aggregate.md`` into ``--out`` (default: the first run's parent), and for Panda runs
+``per_family.png``: each row's strict success per family, the mean over the seeds.
 """
 import argparse
 import json
@@ -84,7 +85,14 @@ def main(argv=None):
                 fail(f"--add takes TAG=RUN_DIR, got {spec!r}")
             added.append((load_metrics(Path(d), "panda"), Path(d), tag))
         agg = panda_aggregate.aggregate_panda(runs, [str(d) for d in args.runs], args.runs, args.headline, added)
-        return write(args.out or args.runs[0].parent, agg, panda_aggregate.summary_lines(agg, agg["labels"]))
+        out = args.out or args.runs[0].parent
+        write(out, agg, panda_aggregate.summary_lines(agg, agg["labels"]))
+        if agg["methods"]:
+            from settling.tasks.panda.plots import success_per_family     # matplotlib, only for Panda runs
+            fig = success_per_family(panda_aggregate.as_metrics(agg), agg["labels"], title="Strict success per family, "
+                                     f"the mean over training seeds {', '.join(map(str, agg['seeds']))}")
+            fig.savefig(out / "per_family.png", dpi=120, bbox_inches="tight")
+        return agg
     runs = [load_metrics(d, "learned") for d in args.runs]
     paper = load_metrics(args.paper, "paper") if args.paper else None
     agg = aggregate(runs, names=[str(d) for d in args.runs])

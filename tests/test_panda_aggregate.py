@@ -11,7 +11,7 @@ from helpers import one_error_line, run_script
 from scipy.stats import binomtest
 
 from settling.errors import ConfigError
-from settling.tasks.panda.aggregate import aggregate_panda, summary_lines
+from settling.tasks.panda.aggregate import aggregate_panda, as_metrics, summary_lines
 from settling.stats import mcnemar_exact
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,6 +52,7 @@ def test_counts_per_seed_and_mcnemar_per_seed(tmp_path):
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "agg" / "aggregate.json").read_text())["seeds"] == [0, 1]
+    assert (tmp_path / "agg" / "per_family.png").stat().st_size > 0
     assert "did not finish" not in r.stderr
     # A run killed after some rows (its provisional metrics.json: the config, no run record) gives those rows,
     # with a warning; one without its config (written before runs recorded it) is refused in one line.
@@ -87,6 +88,9 @@ def test_per_family_counts_come_from_the_paths_and_the_finer_judge_is_counted(tm
     assert fam["box"]["strict"]["sample-ibc@x"] == [0, 2] and fam["cage"]["strict"]["sample-ibc@x"] == [1, 1]
     head = agg["methods"]["settle-mdn8nearest8-prim-tol"]
     assert head["fine_changed"] == [3, None] and head["seconds_per_problem"] == [1.5, None]
+    means = as_metrics(agg)                                   # the figure's input: the means in one run's shape
+    assert means["per_family"]["cage"]["settle-mdn8nearest8-prim-tol"]["success"] == pytest.approx(4 / 6)
+    assert means["overall"]["sample-ddpm"]["success"] == pytest.approx(1 / 5)       # 1 and 1 of 5
     text = "\n".join(summary_lines(agg))
     assert "| box (2) | cage (3) |" in text and "| 0.75 | 0.67 |" in text            # (2 + 1) / 2 / 2, (1 + 3) / 2 / 3
     other = _run(tmp_path, 1, {"sample-ibc": [1, 1, 1, 0, 0]}, ["box/0001"] + probs[2:] + ["cage/0004"],

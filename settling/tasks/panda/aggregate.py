@@ -169,6 +169,15 @@ def per_family_counts(methods: list, source: dict, n_runs: int) -> dict:
     return out
 
 
+def as_metrics(agg: dict) -> dict:
+    """The aggregate's means over the seeds in the shape of one run's metrics (``overall[m]['success']``,
+    ``per_family[f][m]['success']``), so that a run's figures draw it."""
+    fams = agg.get("per_family") or {}
+    return {"overall": {m: {"success": r["strict_mean"] / r["n"]} for m, r in agg["methods"].items()},
+            "per_family": {f: {m: {"success": sum(v) / len(v) / e["n"]} for m, v in e["strict"].items()}
+                           for f, e in fams.items()}}
+
+
 def _cells(values) -> str:
     return ", ".join("n/a" if v is None else (f"{v:.2f}" if isinstance(v, float) else str(v)) for v in values)
 

@@ -16,21 +16,23 @@ from settling.tasks.panda.problems import ARM, FAMILIES  # noqa: E402
 GRASP_LINK = 11                  # panda_grasptarget in pybullet_data's Panda URDF
 
 
-def success_per_family(metrics: dict, labels: dict) -> Figure:
+def success_per_family(metrics: dict, labels: dict, title: str | None = None) -> Figure:
     names = list(metrics["overall"])
-    fig = Figure(figsize=(12, 4.5))
+    fig = Figure(figsize=(12, 6))
     ax = fig.add_subplot(111)
     width = 0.8 / len(names)
     groups = [*FAMILIES, "overall"]
     colours = matplotlib.colormaps["tab20"]
     for k, n in enumerate(names):
-        vals = [metrics["per_family"][f].get(n, {}).get("success", np.nan) for f in FAMILIES] + [metrics["overall"][n]["success"]]
+        vals = [metrics["per_family"].get(f, {}).get(n, {}).get("success", np.nan) for f in FAMILIES] + [metrics["overall"][n]["success"]]
         ax.bar(np.arange(len(groups)) + (k - (len(names) - 1) / 2) * width, vals, width, label=labels.get(n, n),
                color=colours(k % 20))
     ax.set_xticks(np.arange(len(groups)), groups, rotation=20)
     ax.set_ylabel("strict success (the returned path passes the judge)")
     ax.set_ylim(0, 1)
-    ax.legend(fontsize=7, ncol=2, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.2))
     fig.tight_layout()
     return fig
 
