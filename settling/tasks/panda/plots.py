@@ -17,6 +17,8 @@ GRASP_LINK = 11                  # panda_grasptarget in pybullet_data's Panda UR
 
 
 def success_per_family(metrics: dict, labels: dict, title: str | None = None) -> Figure:
+    """Bars of each row's strict success per family and overall, from a run's metrics (or anything of their shape:
+    ``overall[row]['success']``, ``per_family[family][row]['success']``); a family a row lacks is left empty."""
     names = list(metrics["overall"])
     fig = Figure(figsize=(12, 6))
     ax = fig.add_subplot(111)
@@ -24,7 +26,8 @@ def success_per_family(metrics: dict, labels: dict, title: str | None = None) ->
     groups = [*FAMILIES, "overall"]
     colours = matplotlib.colormaps["tab20"]
     for k, n in enumerate(names):
-        vals = [metrics["per_family"].get(f, {}).get(n, {}).get("success", np.nan) for f in FAMILIES] + [metrics["overall"][n]["success"]]
+        vals = [metrics["per_family"].get(f, {}).get(n, {}).get("success", np.nan) for f in FAMILIES]
+        vals.append(metrics["overall"][n]["success"])
         ax.bar(np.arange(len(groups)) + (k - (len(names) - 1) / 2) * width, vals, width, label=labels.get(n, n),
                color=colours(k % 20))
     ax.set_xticks(np.arange(len(groups)), groups, rotation=20)
