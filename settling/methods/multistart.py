@@ -187,10 +187,10 @@ class MultiStartSettling(Method):
                               f"({[type(s).__name__ for s in samplers]})")
         self.select = check_select(select, constraint)
         self.verdict, self.rounds, self.sample_temperature = verdict, int(rounds), sample_temperature
-        self.space, self.sampler, self.starts, self.sample_steps = space, proposal, int(starts), sample_steps
-        self.samplers = samplers
+        self.space, self.sampler, self.samplers = space, proposal, samplers
+        self.starts, self.sample_steps = int(starts), sample_steps
         self.draw_cache: Optional[DrawCache] = None      # shared with the experiment's other methods (Components)
-        self.scorer = None          # the energy whose scores beside the final energy rank the starts (None: constraint)
+        self.scorer = constraint    # whose learned scores rank the starts (an experiment may set its own grid)
         self.settling = Settling(space, samplers[0], constraint, cfg, step_hook=step_hook, record=record)
         self.cfg = self.settling.cfg
 
@@ -267,16 +267,10 @@ class MultiStartSettling(Method):
                 "state": out.info["state"].reshape(b, N, -1), "start": s0.reshape(b, N, -1),
                 "paths": out.paths.reshape(b, N, *out.paths.shape[1:]), "diverged": out.diverged.reshape(b, N)}
 
-    @property
-    def pick_scorer(self):
-        """The energy whose learned scores rank the settled starts: ``scorer`` where an experiment set one (the
-        same weights read on its grid), else the constraint."""
-        return self.scorer or self.constraint
-
     def scores(self, state, rep, energy) -> dict:
         """(M,) each learned score of ``SCORES`` the constraint offers for settled states (M, D) in their contexts,
         ``energy`` (M,) their final energies (inf: diverged, which every score then is too)."""
-        out, scorer = {"energy": energy}, self.pick_scorer
+        out, scorer = {"energy": energy}, self.scorer
         if hasattr(scorer, "max_term"):
             safe = torch.where(torch.isfinite(state).all(-1, keepdim=True), state, torch.zeros_like(state))
             with torch.no_grad():

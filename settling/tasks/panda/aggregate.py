@@ -29,13 +29,23 @@ HEADLINE = "settle-mdn8nearest8-prim-tol"
 ROW_CHOICE = ("run", "reference", "phases")
 
 
-def load_verdicts(run_dir: Path, method: str, problems: list) -> torch.Tensor:
-    """(B,) bool: the judge's verdict on each strict path of ``method`` in ``run_dir``, in ``problems``' order."""
-    saved = read_paths(Path(run_dir) / "paths" / f"{method}.pt")
-    if list(saved["problem"]) != list(problems):
-        raise ConfigError(f"{Path(run_dir) / 'paths' / f'{method}.pt'} is over other problems than its seed's run: "
-                          f"the runs cannot be paired")
-    return saved["valid"]
+def load_verdicts(source: dict, keys) -> dict:
+    """{(run index, row): {'file', 'problem', 'valid'}}: each row's strict verdicts, read once from the paths file
+    that ``source`` names for it (an added row's file has its own name)."""
+    out = {}
+    for key in keys:
+        d, row = source[key]
+        f = Path(d) / "paths" / f"{row}.pt"
+        saved = read_paths(f)
+        out[key] = {"file": f, "problem": list(saved["problem"]), "valid": saved["valid"]}
+    return out
+
+
+def paired(a: dict, b: dict) -> tuple[int, int]:
+    """(wins, losses) of verdicts ``a`` against ``b`` over the same problems in the same order."""
+    if b["problem"] != a["problem"]:
+        raise ConfigError(f"{b['file']} is over other problems than its seed's run: the runs cannot be paired")
+    return int((a["valid"] & ~b["valid"]).sum()), int((~a["valid"] & b["valid"]).sum())
 
 
 def _split_and_task(config: dict) -> dict:
@@ -124,18 +134,16 @@ def aggregate_panda(runs: list[dict], names: list[str], run_dirs: list[Path], he
                              "strict_mean": sum(strict) / len(strict), "verified_mean": sum(verified) / len(verified),
                              "fine_changed": [fine_changed(r["overall"][m]) for r in runs],
                              "seconds_per_problem": [r["overall"][m].get("seconds_per_problem") for r in runs]}
+    verdicts = load_verdicts(source, [(i, m) for m in methods for i in range(len(runs))])
     if methods:
-        out["per_family"] = per_family_counts(methods, source, len(runs))
+        out["per_family"] = per_family_counts(methods, verdicts, len(runs))
     if headline in methods:
-        problems = [read_paths(d / "paths" / f"{row}.pt")["problem"]       # an added row's file has its own name
-                    for d, row in (source[(i, headline)] for i in range(len(runs)))]
         for m in methods:
             if m in (headline, "reference"):
                 continue
             out["mcnemar"][m] = []
-            for i, probs in enumerate(problems):
-                a, b = load_verdicts(*source[(i, headline)], probs), load_verdicts(*source[(i, m)], probs)
-                wins, losses = int((a & ~b).sum()), int((~a & b).sum())
+            for i in range(len(runs)):
+                wins, losses = paired(verdicts[(i, headline)], verdicts[(i, m)])
                 out["mcnemar"][m].append({"wins": wins, "losses": losses, "p": mcnemar_exact(wins, losses)})
     return out
 
@@ -146,21 +154,21 @@ def fine_changed(row: dict):
     return None if not fine else int(fine["valid_to_invalid"]) + int(fine["invalid_to_valid"])
 
 
-def per_family_counts(methods: list, source: dict, n_runs: int) -> dict:
-    """{family: {'n': problems, 'strict': {method: [valid per seed]}}}, each run's verdicts grouped by the family in
-    its problems' names (``<family>/<index>``), so that rows added from other runs count the same way."""
+def per_family_counts(methods: list, verdicts: dict, n_runs: int) -> dict:
+    """{family: {'n': problems, 'strict': {method: [valid per seed]}}}, each run's verdicts (``load_verdicts``)
+    grouped by the family in its problems' names (``<family>/<index>``), so that added rows count the same way."""
     out = {}
     for m in methods:
         for i in range(n_runs):
-            d, row = source[(i, m)]
-            saved = read_paths(d / "paths" / f"{row}.pt")
-            for fam in dict.fromkeys(str(p).split("/")[0] for p in saved["problem"]):
-                rows = torch.tensor([str(p).split("/")[0] == fam for p in saved["problem"]])
+            v = verdicts[(i, m)]
+            families = [str(p).split("/")[0] for p in v["problem"]]
+            for fam in dict.fromkeys(families):
+                rows = torch.tensor([f == fam for f in families])
                 entry = out.setdefault(fam, {"n": int(rows.sum()), "strict": {}})
                 if int(rows.sum()) != entry["n"]:
-                    raise ConfigError(f"{d / 'paths' / f'{row}.pt'} has {int(rows.sum())} {fam} problems where "
-                                      f"another run has {entry['n']}: the runs cannot be pooled per family")
-                entry["strict"].setdefault(m, []).append(int(saved["valid"][rows].sum()))
+                    raise ConfigError(f"{v['file']} has {int(rows.sum())} {fam} problems where another run has "
+                                      f"{entry['n']}: the runs cannot be pooled per family")
+                entry["strict"].setdefault(m, []).append(int(v["valid"][rows].sum()))
     for fam, entry in out.items():
         short = [m for m in methods if len(entry["strict"].get(m, [])) != n_runs]
         if short:
@@ -201,9 +209,9 @@ def summary_lines(agg: dict, labels: dict | None = None) -> list[str]:
         lines += ["", "Strict per family, the mean over the seeds:", "",
                   "| Method | " + " | ".join(f"{f} ({e['n']})" for f, e in fams.items()) + " |",
                   "|---|" + "---|" * len(fams)]
+        means = as_metrics(agg)["per_family"]
         for m in agg["methods"]:
-            lines.append(f"| {labels.get(m, m)} | " + " | ".join(
-                f"{sum(e['strict'][m]) / len(e['strict'][m]) / e['n']:.2f}" for e in fams.values()) + " |")
+            lines.append(f"| {labels.get(m, m)} | " + " | ".join(f"{means[f][m]['success']:.2f}" for f in fams) + " |")
     if agg.get("partial"):
         lines += ["", "Rows not run on every seed, left out above: " + "; ".join(
             f"{labels.get(m, m)} (seeds {', '.join(map(str, s))})" for m, s in agg["partial"].items()) + "."]

@@ -49,7 +49,7 @@ def candidates(task, ctx, name: str, method, detail: dict, n: int, show: bool = 
     the draws."""
     info = detail["info"]
     if "all_paths" in info:                                          # multi-start: its starts, settled
-        states, scorer = info["all_paths"], method.pick_scorer
+        states, scorer = info["all_paths"], method.scorer
     elif method.stochastic and n > 1:
         states, scorer = draws_of(method, ctx, name, info["state"], n, show), None
     else:
